@@ -1,0 +1,180 @@
+//! Small discrete-time filters shared by the simulated plant and, later, the controller.
+//!
+//! All filters here run at a fixed sample period chosen at construction and keep their
+//! own state; none allocates. Coefficients come from exact (zero-order-hold) or
+//! pre-warped bilinear discretisation, so a resonance sits at exactly the configured
+//! frequency whatever the sample rate.
+
+use std::f64::consts::PI;
+
+/// A first-order low-pass `H(s) = 1 / (1 + s/ωc)`, discretised exactly for a
+/// piecewise-constant input (zero-order hold): `y ← y + a (x − y)`, `a = 1 − e^(−ωc T)`.
+#[derive(Debug, Clone, Copy)]
+pub struct FirstOrderLowPass {
+    a: f64,
+    y: f64,
+}
+
+impl FirstOrderLowPass {
+    /// A filter with corner `corner_hz` at sample period `dt_s`, initialised at `y0`.
+    pub fn new(corner_hz: f64, dt_s: f64, y0: f64) -> Self {
+        let a = 1.0 - (-2.0 * PI * corner_hz * dt_s).exp();
+        Self { a, y: y0 }
+    }
+
+    /// A filter with time constant `tau_s` instead of a corner frequency.
+    pub fn with_time_constant(tau_s: f64, dt_s: f64, y0: f64) -> Self {
+        let a = 1.0 - (-dt_s / tau_s).exp();
+        Self { a, y: y0 }
+    }
+
+    /// Advances one sample and returns the output.
+    #[inline(always)]
+    pub fn step(&mut self, x: f64) -> f64 {
+        self.y += self.a * (x - self.y);
+        self.y
+    }
+
+    /// The current output.
+    pub fn value(&self) -> f64 {
+        self.y
+    }
+
+    /// Sets the state (and so the output) to `y`.
+    pub fn reset_to(&mut self, y: f64) {
+        self.y = y;
+    }
+}
+
+/// A second-order section in direct form I:
+/// `y = b0 x + b1 x₋₁ + b2 x₋₂ − a1 y₋₁ − a2 y₋₂`.
+#[derive(Debug, Clone, Copy)]
+pub struct Biquad {
+    b0: f64,
+    b1: f64,
+    b2: f64,
+    a1: f64,
+    a2: f64,
+    x1: f64,
+    x2: f64,
+    y1: f64,
+    y2: f64,
+}
+
+impl Biquad {
+    /// A unit-DC-gain resonant low-pass `ωn² / (s² + 2ζωn s + ωn²)` (one mechanical
+    /// mode), by the bilinear transform pre-warped at ωn so the resonance is exact.
+    pub fn resonant_low_pass(freq_hz: f64, damping_ratio: f64, dt_s: f64) -> Self {
+        let wn = 2.0 * PI * freq_hz;
+        let k = wn / (wn * dt_s / 2.0).tan();
+        let k2 = k * k;
+        let wn2 = wn * wn;
+        let a0 = k2 + 2.0 * damping_ratio * wn * k + wn2;
+        Self {
+            b0: wn2 / a0,
+            b1: 2.0 * wn2 / a0,
+            b2: wn2 / a0,
+            a1: (2.0 * wn2 - 2.0 * k2) / a0,
+            a2: (k2 - 2.0 * damping_ratio * wn * k + wn2) / a0,
+            x1: 0.0,
+            x2: 0.0,
+            y1: 0.0,
+            y2: 0.0,
+        }
+    }
+
+    /// A notch `(s² + ωn²) / (s² + 2ζωn s + ωn²)` at `freq_hz` whose width is set by
+    /// `damping_ratio`, pre-warped bilinear; unit gain at DC and at Nyquist.
+    pub fn notch(freq_hz: f64, damping_ratio: f64, dt_s: f64) -> Self {
+        let wn = 2.0 * PI * freq_hz;
+        let k = wn / (wn * dt_s / 2.0).tan();
+        let k2 = k * k;
+        let wn2 = wn * wn;
+        let a0 = k2 + 2.0 * damping_ratio * wn * k + wn2;
+        Self {
+            b0: (k2 + wn2) / a0,
+            b1: (2.0 * wn2 - 2.0 * k2) / a0,
+            b2: (k2 + wn2) / a0,
+            a1: (2.0 * wn2 - 2.0 * k2) / a0,
+            a2: (k2 - 2.0 * damping_ratio * wn * k + wn2) / a0,
+            x1: 0.0,
+            x2: 0.0,
+            y1: 0.0,
+            y2: 0.0,
+        }
+    }
+
+    /// Advances one sample and returns the output.
+    #[inline(always)]
+    pub fn step(&mut self, x: f64) -> f64 {
+        let y = self.b0 * x + self.b1 * self.x1 + self.b2 * self.x2
+            - self.a1 * self.y1
+            - self.a2 * self.y2;
+        self.x2 = self.x1;
+        self.x1 = x;
+        self.y2 = self.y1;
+        self.y1 = y;
+        y
+    }
+
+    /// Puts the filter in the steady state of a constant input `x` (output = DC gain · x).
+    pub fn reset_to(&mut self, x: f64) {
+        let dc = (self.b0 + self.b1 + self.b2) / (1.0 + self.a1 + self.a2);
+        self.x1 = x;
+        self.x2 = x;
+        self.y1 = dc * x;
+        self.y2 = dc * x;
+    }
+
+    /// The complex gain at `freq_hz` for sample period `dt_s`, as (magnitude, phase rad).
+    pub fn response(&self, freq_hz: f64, dt_s: f64) -> (f64, f64) {
+        let w = 2.0 * PI * freq_hz * dt_s;
+        // z⁻¹ = e^{−jw}
+        let (c1, s1) = (w.cos(), -w.sin());
+        let (c2, s2) = ((2.0 * w).cos(), -(2.0 * w).sin());
+        let num_re = self.b0 + self.b1 * c1 + self.b2 * c2;
+        let num_im = self.b1 * s1 + self.b2 * s2;
+        let den_re = 1.0 + self.a1 * c1 + self.a2 * c2;
+        let den_im = self.a1 * s1 + self.a2 * s2;
+        let mag = (num_re.hypot(num_im)) / den_re.hypot(den_im);
+        let phase = num_im.atan2(num_re) - den_im.atan2(den_re);
+        (mag, phase)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resonant_low_pass_has_unit_dc_gain_and_peaks_at_its_frequency() {
+        let dt = 1.0 / 50_000.0;
+        let f = Biquad::resonant_low_pass(422.37, 0.015, dt);
+        let (dc, _) = f.response(1e-3, dt);
+        assert!((dc - 1.0).abs() < 1e-9, "dc gain {dc}");
+        let (peak, phase) = f.response(422.37, dt);
+        // |H(jωn)| = 1/(2ζ) for the continuous prototype; pre-warping keeps it there.
+        assert!(
+            (peak - 1.0 / 0.03).abs() / (1.0 / 0.03) < 1e-3,
+            "peak {peak}"
+        );
+        assert!((phase + PI / 2.0).abs() < 1e-6, "phase {phase}");
+    }
+
+    #[test]
+    fn notch_removes_its_frequency_and_passes_dc() {
+        let dt = 1.0e-4;
+        let f = Biquad::notch(357.0, 0.3, dt);
+        assert!(f.response(357.0, dt).0 < 1e-9);
+        assert!((f.response(0.01, dt).0 - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn first_order_low_pass_settles_to_its_input() {
+        let mut f = FirstOrderLowPass::new(1000.0, 1e-5, 0.0);
+        for _ in 0..10_000 {
+            f.step(2.0);
+        }
+        assert!((f.value() - 2.0).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,10 @@
+//! Hysteresis models of the piezo actuator, forward and inverse.
+//!
+//! Owns the classical Bouc–Wen model of SPEC §3 in the three forms the workbench needs:
+//! a stateful stepper for the real-time loop, an allocation-free batch function for the
+//! identification cost, and the exact inverse used by feedforward. Knows nothing of the
+//! stage, the GUI or threads.
+
+pub mod bouc_wen;
+
+pub use bouc_wen::{BoucWen, BoucWenInverse, BoucWenParams, InverseError};

@@ -1,0 +1,36 @@
+//! # piezo-workbench
+//!
+//! The GUI-free core of a workbench for a two-axis piezo nanopositioning stage (the
+//! optical-image-stabilisation platform of `../shared/SPEC.md`): its models, its
+//! experiments, and the files it reads and writes.
+//!
+//! ## Crate map
+//!
+//! | module | owns |
+//! |---|---|
+//! | [`hysteresis`] | Bouc–Wen forward (stepper, batch) and exact inverse (SPEC §3) |
+//! | [`stage`] | the [`stage::Stage`] trait and the simulated stage (SPEC §1, §6) |
+//! | [`experiments`] | the paper's open-loop tests on any stage (SPEC §6) |
+//! | [`filters`] | first-order and second-order discrete filters |
+//! | [`session`] | the versioned session file, strict loading, atomic saving |
+//! | [`drive_file`] | voltage waveforms from CSV, positions to CSV |
+//! | [`validate`] | range checks that name the field |
+//! | [`atomic_file`] | write-then-rename file replacement |
+//!
+//! ## Data flow
+//!
+//! A [`session::Session`] holds the stage configuration → [`stage::SimStage::new`]
+//! builds the plant → an experiment (or `simulate`) sends voltage blocks through
+//! [`stage::Stage::run_block`] and gets timestamped positions back → results are
+//! serialisable structs the CLI prints as tables or JSON.
+//!
+//! Nothing in this crate spawns threads or imports a GUI toolkit.
+
+pub mod atomic_file;
+pub mod drive_file;
+pub mod experiments;
+pub mod filters;
+pub mod hysteresis;
+pub mod session;
+pub mod stage;
+pub mod validate;

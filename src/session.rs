@@ -1,0 +1,228 @@
+//! The session file: everything the user set, versioned, validated, saved atomically.
+//!
+//! A session is JSON with a `version` field. Loading reads the version first and
+//! refuses files written by a newer workbench; then the file is deserialised strictly
+//! (unknown fields are refused, so a mistyped name is an error rather than silently
+//! ignored), with the full dotted path, line and column of any bad field; then every
+//! value is range-checked and all problems are reported at once. Saving goes through
+//! [`crate::atomic_file`], so a failed save leaves the previous file intact.
+//!
+//! The default session, `sessions/paper-platform.json`, is compiled into the binary so
+//! the workbench runs with no files around it.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::atomic_file;
+use crate::stage::SimStageConfig;
+use crate::validate::{FieldError, Validate};
+
+/// The session format this build writes, and the newest it reads.
+pub const SESSION_VERSION: u32 = 1;
+
+/// The default session's text, as shipped in `sessions/paper-platform.json`.
+pub const PAPER_PLATFORM_JSON: &str = include_str!("../sessions/paper-platform.json");
+
+/// Everything a user set up: the stage model now; geometry, fitted model, gains and
+/// trajectories join it as the workbench grows.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Session {
+    /// Format version of the file ([`SESSION_VERSION`]).
+    pub version: u32,
+    /// A name for people.
+    pub name: String,
+    /// Free text: where the numbers came from.
+    #[serde(default)]
+    pub notes: String,
+    /// The simulated stage.
+    pub stage: SimStageConfig,
+}
+
+/// Why a session could not be loaded or saved. Every variant names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    /// The file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// The file is not valid JSON.
+    #[error("{path}:{line}:{column}: not valid JSON: {message}")]
+    Syntax {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line.
+        line: usize,
+        /// 1-based column.
+        column: usize,
+        /// What the parser said.
+        message: String,
+    },
+    /// The `version` field is missing or not a whole number.
+    #[error("{path}: field `version` {problem}")]
+    Version {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        problem: String,
+    },
+    /// The file comes from a newer workbench.
+    #[error(
+        "{path}: session version {found} was written by a newer piezo-workbench; this build reads versions up to {supported}"
+    )]
+    NewerVersion {
+        /// The file.
+        path: PathBuf,
+        /// Its version.
+        found: u64,
+        /// The newest this build reads.
+        supported: u32,
+    },
+    /// A field is missing, unknown or of the wrong type.
+    #[error("{path}:{line}:{column}: field `{field}`: {message}")]
+    Field {
+        /// The file.
+        path: PathBuf,
+        /// Dotted path of the field.
+        field: String,
+        /// 1-based line.
+        line: usize,
+        /// 1-based column.
+        column: usize,
+        /// What is wrong.
+        message: String,
+    },
+    /// Values are out of range.
+    #[error("{path}: {}", list(.errors))]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// Every bad value.
+        errors: Vec<FieldError>,
+    },
+}
+
+fn list(errors: &[FieldError]) -> String {
+    errors
+        .iter()
+        .map(ToString::to_string)
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+impl Session {
+    /// The paper's platform, from the compiled-in default session.
+    pub fn paper_platform() -> Result<Self, SessionError> {
+        Self::from_json(
+            PAPER_PLATFORM_JSON,
+            Path::new("sessions/paper-platform.json"),
+        )
+    }
+
+    /// Reads and validates a session file.
+    pub fn load(path: &Path) -> Result<Self, SessionError> {
+        let text = std::fs::read_to_string(path).map_err(|source| SessionError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::from_json(&text, path)
+    }
+
+    /// Parses and validates session text; `path` is only used in messages.
+    pub fn from_json(text: &str, path: &Path) -> Result<Self, SessionError> {
+        let path_buf = || path.to_owned();
+        let value: serde_json::Value =
+            serde_json::from_str(text).map_err(|e| SessionError::Syntax {
+                path: path_buf(),
+                line: e.line(),
+                column: e.column(),
+                message: strip_position(&e.to_string()),
+            })?;
+        let version = match value.get("version") {
+            None => {
+                return Err(SessionError::Version {
+                    path: path_buf(),
+                    problem: "is missing".into(),
+                });
+            }
+            Some(v) => v.as_u64().ok_or_else(|| SessionError::Version {
+                path: path_buf(),
+                problem: format!("is {v}, expected a whole number such as {SESSION_VERSION}"),
+            })?,
+        };
+        if version > u64::from(SESSION_VERSION) {
+            return Err(SessionError::NewerVersion {
+                path: path_buf(),
+                found: version,
+                supported: SESSION_VERSION,
+            });
+        }
+        let mut de = serde_json::Deserializer::from_str(text);
+        let session: Session = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+            let inner = e.inner();
+            let (line, column) = (inner.line(), inner.column());
+            let message = strip_position(&inner.to_string());
+            let mut field = e.path().to_string();
+            // serde reports a missing field at its parent; name the field itself.
+            if let Some(name) = message
+                .strip_prefix("missing field `")
+                .and_then(|rest| rest.split('`').next())
+            {
+                field = if field == "." {
+                    name.to_owned()
+                } else {
+                    format!("{field}.{name}")
+                };
+            }
+            SessionError::Field {
+                path: path_buf(),
+                field,
+                line,
+                column,
+                message,
+            }
+        })?;
+        let errors = session.errors("");
+        if !errors.is_empty() {
+            return Err(SessionError::Invalid {
+                path: path_buf(),
+                errors,
+            });
+        }
+        Ok(session)
+    }
+
+    /// The session as pretty JSON (fields in declaration order, so saved files diff well).
+    pub fn to_json(&self) -> String {
+        // Serialising plain structs of numbers and strings cannot fail.
+        serde_json::to_string_pretty(self).unwrap_or_default() + "\n"
+    }
+
+    /// Saves atomically: on failure the previous file is intact.
+    pub fn save(&self, path: &Path) -> Result<(), SessionError> {
+        atomic_file::write(path, self.to_json().as_bytes()).map_err(|source| SessionError::Io {
+            path: path.to_owned(),
+            source,
+        })
+    }
+}
+
+impl Validate for Session {
+    fn validate(&self, path: &str, errors: &mut Vec<FieldError>) {
+        self.stage
+            .validate(&crate::validate::join(path, "stage"), errors);
+    }
+}
+
+/// serde_json appends " at line L column C"; the workbench puts the position up front.
+fn strip_position(message: &str) -> String {
+    match message.rfind(" at line ") {
+        Some(i) => message[..i].to_owned(),
+        None => message.to_owned(),
+    }
+}

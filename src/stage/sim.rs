@@ -1,0 +1,754 @@
+//! The simulated two-axis stage: the virtual twin of the paper's rig (SPEC §1, §6).
+//!
+//! Per axis, in signal order:
+//!
+//! 1. **Amplifier**: the command is clamped to 0–150 V, slew limited, and passed
+//!    through a first-order low-pass (a voltage amplifier driving the stack's
+//!    capacitance has a finite bandwidth). Its output noise is added as a small-signal
+//!    disturbance (see 4).
+//! 2. **PZT** (output expressed in stage-output µm: the bridge's amplification and the
+//!    guides' load are folded into the gains):
+//!    - Bouc–Wen hysteresis, SPEC §3, in the discrete form of [`crate::hysteresis`].
+//!      The defaults (α = 0.12 µm/V, β = 0.015 /V, γ = 0.005 /V, n = 1) give a loop
+//!      about 13 % of the range wide at 0–130 V, typical of an open-loop soft-PZT
+//!      stack. They keep the paper's convention and signs (x = k u + h, all
+//!      parameters positive), so fitted parameters compare directly with the paper's.
+//!      In that convention the loop runs clockwise in the voltage–displacement plane
+//!      and, in cyclic operation, the stage at 0 V sits slightly *below* its virgin
+//!      zero, so a trajectory from 0 µm is reachable without negative voltage, as the
+//!      paper's tracking results require. A stack whose loop runs the other way is
+//!      the same model with α < 0 (and γ negated); validation accepts both.
+//!    - **effects the classical model does not capture**, each physically motivated:
+//!      * *convexity*: a small quadratic term `q u²` (the piezo coefficient of soft PZT
+//!        rises with field strength, so the stroke curve bends upward);
+//!      * *rate dependence*: the hysteresis gain α grows with the drive rate,
+//!        `α (1 + g tanh(|u̇_f|/u̇_c))`, with u̇ low-passed over a few ms (domain-wall
+//!        motion lags the field, so loops widen at higher frequency while the classical
+//!        model is rate independent);
+//!      * *creep*: logarithmic creep approximated by a Prony chain of first-order lags
+//!        with time constants one decade apart, each adding `c` (per decade) of the
+//!        instantaneous displacement (slow domain relaxation: after a step, the
+//!        displacement keeps growing by about c per decade of time).
+//!    The linear gain k is derived so that a 0 → 150 V ramp from rest gives exactly
+//!    `stroke_um` of instantaneous (pre-creep) displacement; the geometry model can set
+//!    that stroke.
+//! 3. **Mechanism**: a sum of two unit-DC-gain modes: the axis's own translational mode
+//!    (422.37 Hz X, 424.00 Hz Y) and the carrier's rotational mode (356.96 Hz), which
+//!    the sensor sees with a small participation factor because the laser spot is not
+//!    on the rotation centre. Damping ratios are typical of a monolithic aluminium
+//!    flexure stage (ζ ≈ 0.01–0.02).
+//! 4. **Amplifier noise** enters as `(k + α) · n_u` ahead of the mechanism — the
+//!    small-signal linearisation. Feeding white voltage noise into the Bouc–Wen state
+//!    itself would act as a dither that erases hysteresis within a second, which a
+//!    real stack (whose capacitance filters the noise) does not show.
+//! 5. **Cross-axis coupling**: each measured axis sees a fixed share of the other
+//!    axis's mechanical motion (2.28 % X→Y, 1.98 % Y→X, the paper's measured values),
+//!    dynamic because it acts on the modal response.
+//! 6. **Sensor**: white noise and quantisation at 50 kHz (the paper's laser heads),
+//!    giving the paper's 30 nm (6σ) resolution.
+//!
+//! Fixed-step at the configured rate (50 kHz by default); the noise comes from a seeded
+//! xoshiro256++ generator drawn in a fixed order, so a given seed gives the same output
+//! bit for bit on every run.
+
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use rand_xoshiro::Xoshiro256PlusPlus;
+use serde::{Deserialize, Serialize};
+
+use super::{Axis, Capabilities, Measurement, Stage, StageError};
+use crate::filters::{Biquad, FirstOrderLowPass};
+use crate::hysteresis::BoucWenParams;
+use crate::validate::{FieldError, Validate, check_positive, check_range, join};
+
+/// Configuration of the whole simulated stage (the `stage` section of a session).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimStageConfig {
+    /// Plant integration, drive and sensor rate, Hz (the paper's sensor runs at 50 kHz).
+    pub sample_rate_hz: f64,
+    /// Seed of the noise generator.
+    pub seed: u64,
+    /// The X axis.
+    pub x: AxisConfig,
+    /// The Y axis.
+    pub y: AxisConfig,
+    /// The carrier's rotational (θz) mode, seen by both sensors.
+    pub rotation_mode: ModeConfig,
+    /// Share of X's mechanical motion that the Y sensor sees, %.
+    pub coupling_x_to_y_pct: f64,
+    /// Share of Y's mechanical motion that the X sensor sees, %.
+    pub coupling_y_to_x_pct: f64,
+}
+
+/// One axis: amplifier, actuator, mechanism mode and sensor.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AxisConfig {
+    /// The voltage amplifier.
+    pub amplifier: AmplifierConfig,
+    /// The piezo stack, expressed at the stage output.
+    pub pzt: PztConfig,
+    /// The axis's own translational mode.
+    pub mode: ModeConfig,
+    /// Share of the sensed motion that rides on the rotational mode, 0–0.5.
+    pub rotation_participation: f64,
+    /// The displacement sensor.
+    pub sensor: SensorConfig,
+}
+
+/// The voltage amplifier of one axis.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AmplifierConfig {
+    /// Lowest output voltage, V.
+    pub min_v: f64,
+    /// Highest output voltage, V.
+    pub max_v: f64,
+    /// Small-signal bandwidth into the stack's capacitance, Hz.
+    pub bandwidth_hz: f64,
+    /// Largest output slew rate, V/s.
+    pub slew_v_per_s: f64,
+    /// Output voltage noise, V rms over the plant bandwidth.
+    pub noise_v_rms: f64,
+}
+
+/// The piezo actuator, with its response expressed as stage-output displacement.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PztConfig {
+    /// Instantaneous (pre-creep) stage displacement after a 0 → max_v ramp from rest, µm.
+    pub stroke_um: f64,
+    /// Bouc–Wen α, µm/V.
+    pub alpha_um_per_v: f64,
+    /// Bouc–Wen β, 1/V.
+    pub beta_per_v: f64,
+    /// Bouc–Wen γ, 1/V.
+    pub gamma_per_v: f64,
+    /// Bouc–Wen n.
+    pub n: f64,
+    /// Convexity: quadratic stroke term q in q·u², µm/V².
+    pub quadratic_um_per_v2: f64,
+    /// Logarithmic creep, % of the instantaneous displacement per decade of time.
+    pub creep_pct_per_decade: f64,
+    /// Shortest creep time constant, s (the chain spans `creep_decades` decades from it).
+    pub creep_tau_min_s: f64,
+    /// Number of decades (Prony terms) in the creep chain.
+    pub creep_decades: u32,
+    /// Rate dependence: relative growth of α at high drive rate, dimensionless.
+    pub rate_gain: f64,
+    /// Rate dependence: the drive rate at which α has grown by 76 % of `rate_gain`, V/s.
+    pub rate_corner_v_per_s: f64,
+    /// Rate dependence: time constant of the drive-rate filter, s.
+    pub rate_tau_s: f64,
+}
+
+/// One lightly damped mechanical mode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModeConfig {
+    /// Natural frequency, Hz.
+    pub freq_hz: f64,
+    /// Damping ratio ζ, dimensionless.
+    pub damping_ratio: f64,
+}
+
+/// The displacement sensor of one axis.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorConfig {
+    /// White measurement noise, nm rms per sample.
+    pub noise_nm_rms: f64,
+    /// Quantisation step of the reading, nm (0 for none).
+    pub quantum_nm: f64,
+}
+
+impl Default for SimStageConfig {
+    /// The paper's platform (SPEC §1, §6), calibrated as `sessions/paper-platform.json`
+    /// documents.
+    fn default() -> Self {
+        let axis = |stroke_um: f64, freq_hz: f64| AxisConfig {
+            amplifier: AmplifierConfig {
+                min_v: 0.0,
+                max_v: 150.0,
+                bandwidth_hz: 3000.0,
+                slew_v_per_s: 50_000.0,
+                noise_v_rms: 0.003,
+            },
+            pzt: PztConfig {
+                stroke_um,
+                alpha_um_per_v: 0.12,
+                beta_per_v: 0.015,
+                gamma_per_v: 0.005,
+                n: 1.0,
+                quadratic_um_per_v2: 2.0e-5,
+                creep_pct_per_decade: 0.6,
+                creep_tau_min_s: 0.1,
+                creep_decades: 4,
+                rate_gain: 0.15,
+                rate_corner_v_per_s: 1000.0,
+                rate_tau_s: 0.005,
+            },
+            mode: ModeConfig {
+                freq_hz,
+                damping_ratio: 0.015,
+            },
+            rotation_participation: 0.06,
+            sensor: SensorConfig {
+                noise_nm_rms: 4.3,
+                quantum_nm: 2.0,
+            },
+        };
+        Self {
+            sample_rate_hz: 50_000.0,
+            seed: 1,
+            x: axis(53.01, 422.37),
+            y: axis(53.17, 424.00),
+            rotation_mode: ModeConfig {
+                freq_hz: 356.96,
+                damping_ratio: 0.012,
+            },
+            coupling_x_to_y_pct: 2.28,
+            coupling_y_to_x_pct: 1.98,
+        }
+    }
+}
+
+impl Validate for SimStageConfig {
+    fn validate(&self, path: &str, errors: &mut Vec<FieldError>) {
+        check_range(
+            errors,
+            path,
+            "sample_rate_hz",
+            self.sample_rate_hz,
+            2_000.0,
+            1.0e6,
+            "Hz",
+        );
+        self.x.validate(&join(path, "x"), errors);
+        self.y.validate(&join(path, "y"), errors);
+        self.rotation_mode
+            .validate(&join(path, "rotation_mode"), errors);
+        check_range(
+            errors,
+            path,
+            "coupling_x_to_y_pct",
+            self.coupling_x_to_y_pct,
+            -20.0,
+            20.0,
+            "%",
+        );
+        check_range(
+            errors,
+            path,
+            "coupling_y_to_x_pct",
+            self.coupling_y_to_x_pct,
+            -20.0,
+            20.0,
+            "%",
+        );
+        let nyquist_hz = self.sample_rate_hz / 2.0;
+        for (name, mode) in [
+            ("x.mode", &self.x.mode),
+            ("y.mode", &self.y.mode),
+            ("rotation_mode", &self.rotation_mode),
+        ] {
+            if self.sample_rate_hz.is_finite() && mode.freq_hz >= 0.2 * nyquist_hz {
+                errors.push(FieldError {
+                    field: join(&join(path, name), "freq_hz"),
+                    value: format!("{}", mode.freq_hz),
+                    expected: format!(
+                        "a mode below a tenth of the sample rate ({} Hz) so the plant is resolved",
+                        0.1 * self.sample_rate_hz
+                    ),
+                });
+            }
+        }
+    }
+}
+
+impl Validate for AxisConfig {
+    fn validate(&self, path: &str, errors: &mut Vec<FieldError>) {
+        self.amplifier.validate(&join(path, "amplifier"), errors);
+        self.pzt.validate(&join(path, "pzt"), errors);
+        self.mode.validate(&join(path, "mode"), errors);
+        check_range(
+            errors,
+            path,
+            "rotation_participation",
+            self.rotation_participation,
+            0.0,
+            0.5,
+            "",
+        );
+        self.sensor.validate(&join(path, "sensor"), errors);
+    }
+}
+
+impl Validate for AmplifierConfig {
+    fn validate(&self, path: &str, errors: &mut Vec<FieldError>) {
+        check_range(errors, path, "min_v", self.min_v, -50.0, 0.0, "V");
+        check_range(errors, path, "max_v", self.max_v, 1.0, 1000.0, "V");
+        check_positive(errors, path, "bandwidth_hz", self.bandwidth_hz, 1.0e6, "Hz");
+        check_positive(
+            errors,
+            path,
+            "slew_v_per_s",
+            self.slew_v_per_s,
+            1.0e9,
+            "V/s",
+        );
+        check_range(errors, path, "noise_v_rms", self.noise_v_rms, 0.0, 1.0, "V");
+    }
+}
+
+impl Validate for PztConfig {
+    fn validate(&self, path: &str, errors: &mut Vec<FieldError>) {
+        check_positive(errors, path, "stroke_um", self.stroke_um, 1000.0, "µm");
+        check_range(
+            errors,
+            path,
+            "alpha_um_per_v",
+            self.alpha_um_per_v,
+            -10.0,
+            10.0,
+            "µm/V",
+        );
+        check_range(
+            errors,
+            path,
+            "beta_per_v",
+            self.beta_per_v,
+            0.0,
+            10.0,
+            "1/V",
+        );
+        check_range(
+            errors,
+            path,
+            "gamma_per_v",
+            self.gamma_per_v,
+            -10.0,
+            10.0,
+            "1/V",
+        );
+        check_range(errors, path, "n", self.n, 1.0, 5.0, "");
+        check_range(
+            errors,
+            path,
+            "quadratic_um_per_v2",
+            self.quadratic_um_per_v2,
+            -1.0e-3,
+            1.0e-3,
+            "µm/V²",
+        );
+        check_range(
+            errors,
+            path,
+            "creep_pct_per_decade",
+            self.creep_pct_per_decade,
+            0.0,
+            10.0,
+            "%",
+        );
+        check_positive(
+            errors,
+            path,
+            "creep_tau_min_s",
+            self.creep_tau_min_s,
+            100.0,
+            "s",
+        );
+        if self.creep_decades > 8 {
+            errors.push(FieldError {
+                field: join(path, "creep_decades"),
+                value: self.creep_decades.to_string(),
+                expected: "a whole number from 0 to 8".into(),
+            });
+        }
+        check_range(errors, path, "rate_gain", self.rate_gain, 0.0, 2.0, "");
+        check_positive(
+            errors,
+            path,
+            "rate_corner_v_per_s",
+            self.rate_corner_v_per_s,
+            1.0e7,
+            "V/s",
+        );
+        check_positive(errors, path, "rate_tau_s", self.rate_tau_s, 10.0, "s");
+        // Bounded hysteresis needs β > 0 and β + sign(α)·γ > 0 (SPEC §3's form).
+        let bound = self.beta_per_v + self.alpha_um_per_v.signum() * self.gamma_per_v;
+        if self.alpha_um_per_v != 0.0 && !(self.beta_per_v > 0.0 && bound > 0.0) {
+            errors.push(FieldError {
+                field: join(path, "gamma_per_v"),
+                value: format!("{}", self.gamma_per_v),
+                expected: "beta_per_v > 0 and beta_per_v + sign(alpha_um_per_v)·gamma_per_v > 0, so the hysteresis stays bounded".into(),
+            });
+        }
+    }
+}
+
+impl Validate for ModeConfig {
+    fn validate(&self, path: &str, errors: &mut Vec<FieldError>) {
+        check_positive(errors, path, "freq_hz", self.freq_hz, 1.0e5, "Hz");
+        check_positive(errors, path, "damping_ratio", self.damping_ratio, 1.0, "");
+    }
+}
+
+impl Validate for SensorConfig {
+    fn validate(&self, path: &str, errors: &mut Vec<FieldError>) {
+        check_range(
+            errors,
+            path,
+            "noise_nm_rms",
+            self.noise_nm_rms,
+            0.0,
+            1000.0,
+            "nm",
+        );
+        check_range(
+            errors,
+            path,
+            "quantum_nm",
+            self.quantum_nm,
+            0.0,
+            1000.0,
+            "nm",
+        );
+    }
+}
+
+impl PztConfig {
+    /// The Bouc–Wen hysteresis shape with the given linear gain.
+    fn bouc_wen(&self, k_um_per_v: f64) -> BoucWenParams {
+        BoucWenParams {
+            k_um_per_v,
+            alpha_um_per_v: self.alpha_um_per_v,
+            beta_per_v: self.beta_per_v,
+            gamma_per_v: self.gamma_per_v,
+            n: self.n,
+            x0_um: 0.0,
+        }
+    }
+
+    /// The linear gain k that makes a slow 0 → `max_v` ramp from rest give `stroke_um`
+    /// of instantaneous displacement (hysteresis and convexity included, creep not).
+    pub fn derived_k_um_per_v(&self, max_v: f64) -> f64 {
+        // h after the ramp does not depend on k (the BW state is driven by u alone).
+        const STEPS: usize = 15_000;
+        let p = self.bouc_wen(1.0);
+        let du = max_v / STEPS as f64;
+        let mut h = 0.0;
+        for _ in 0..STEPS {
+            h = p.h_next(h, du);
+        }
+        (self.stroke_um - self.quadratic_um_per_v2 * max_v * max_v - h) / max_v
+    }
+}
+
+/// The dynamic state of one axis.
+#[derive(Debug, Clone)]
+struct AxisModel {
+    min_v: f64,
+    max_v: f64,
+    slew_v_per_sample: f64,
+    noise_v_rms: f64,
+    cmd_v: f64,
+    amp: FirstOrderLowPass,
+    bw: BoucWenParams,
+    quadratic_um_per_v2: f64,
+    rate_gain: f64,
+    rate_corner_v_per_s: f64,
+    rate: FirstOrderLowPass,
+    u_prev_v: f64,
+    h_um: f64,
+    creep_weight: f64,
+    creep: Vec<FirstOrderLowPass>,
+    small_signal_um_per_v: f64,
+    own_mode: Biquad,
+    rot_mode: Biquad,
+    rot_share: f64,
+    sample_rate_hz: f64,
+}
+
+impl AxisModel {
+    fn new(cfg: &AxisConfig, rotation: &ModeConfig, sample_rate_hz: f64) -> Self {
+        let dt_s = 1.0 / sample_rate_hz;
+        let k = cfg.pzt.derived_k_um_per_v(cfg.amplifier.max_v);
+        let creep = (0..cfg.pzt.creep_decades)
+            .map(|j| {
+                let tau_s = cfg.pzt.creep_tau_min_s * 10f64.powi(j as i32);
+                FirstOrderLowPass::with_time_constant(tau_s, dt_s, 0.0)
+            })
+            .collect();
+        Self {
+            min_v: cfg.amplifier.min_v,
+            max_v: cfg.amplifier.max_v,
+            slew_v_per_sample: cfg.amplifier.slew_v_per_s * dt_s,
+            noise_v_rms: cfg.amplifier.noise_v_rms,
+            cmd_v: 0.0,
+            amp: FirstOrderLowPass::new(cfg.amplifier.bandwidth_hz, dt_s, 0.0),
+            bw: cfg.pzt.bouc_wen(k),
+            quadratic_um_per_v2: cfg.pzt.quadratic_um_per_v2,
+            rate_gain: cfg.pzt.rate_gain,
+            rate_corner_v_per_s: cfg.pzt.rate_corner_v_per_s,
+            rate: FirstOrderLowPass::with_time_constant(cfg.pzt.rate_tau_s, dt_s, 0.0),
+            u_prev_v: 0.0,
+            h_um: 0.0,
+            creep_weight: cfg.pzt.creep_pct_per_decade / 100.0,
+            creep,
+            small_signal_um_per_v: k + cfg.pzt.alpha_um_per_v,
+            own_mode: Biquad::resonant_low_pass(cfg.mode.freq_hz, cfg.mode.damping_ratio, dt_s),
+            rot_mode: Biquad::resonant_low_pass(rotation.freq_hz, rotation.damping_ratio, dt_s),
+            rot_share: cfg.rotation_participation,
+            sample_rate_hz,
+        }
+    }
+
+    /// One plant sample: command voltage and two standard-normal draws (amplifier noise)
+    /// in, mechanical displacement out.
+    #[inline(always)]
+    fn step(&mut self, command_v: f64, amp_noise: f64) -> f64 {
+        let target = command_v.clamp(self.min_v, self.max_v);
+        self.cmd_v += (target - self.cmd_v).clamp(-self.slew_v_per_sample, self.slew_v_per_sample);
+        let u = self.amp.step(self.cmd_v).clamp(self.min_v, self.max_v);
+        let du = u - self.u_prev_v;
+        self.u_prev_v = u;
+        let rate_v_per_s = self.rate.step(du * self.sample_rate_hz);
+        let rate_factor =
+            1.0 + self.rate_gain * (rate_v_per_s.abs() / self.rate_corner_v_per_s).tanh();
+        let h = self.h_um;
+        let p = &self.bw;
+        self.h_um = if p.n == 1.0 {
+            h + p.alpha_um_per_v * rate_factor * du
+                - p.beta_per_v * du.abs() * h
+                - p.gamma_per_v * du * h.abs()
+        } else {
+            let scaled = BoucWenParams {
+                alpha_um_per_v: p.alpha_um_per_v * rate_factor,
+                ..*p
+            };
+            scaled.h_next(h, du)
+        };
+        let x_inst = p.k_um_per_v * u + self.quadratic_um_per_v2 * u * u + self.h_um;
+        let creep_in = self.creep_weight * x_inst;
+        let mut x_qs = x_inst;
+        for c in &mut self.creep {
+            x_qs += c.step(creep_in);
+        }
+        x_qs += self.small_signal_um_per_v * self.noise_v_rms * amp_noise;
+        (1.0 - self.rot_share) * self.own_mode.step(x_qs)
+            + self.rot_share * self.rot_mode.step(x_qs)
+    }
+
+    fn applied_v(&self) -> f64 {
+        self.amp.value().clamp(self.min_v, self.max_v)
+    }
+
+    fn is_finite(&self) -> bool {
+        self.h_um.is_finite()
+            && self.amp.value().is_finite()
+            && self.creep.iter().all(|c| c.value().is_finite())
+    }
+}
+
+/// The simulated stage. Build it from a validated [`SimStageConfig`].
+#[derive(Debug, Clone)]
+pub struct SimStage {
+    config: SimStageConfig,
+    x: AxisModel,
+    y: AxisModel,
+    coupling_x_to_y: f64,
+    coupling_y_to_x: f64,
+    noise_x_um: f64,
+    noise_y_um: f64,
+    quantum_x_um: f64,
+    quantum_y_um: f64,
+    rng: Xoshiro256PlusPlus,
+    sample: u64,
+    dt_s: f64,
+}
+
+/// Duration of the smooth ramp to 0 V when the stage goes to its safe state, s.
+pub const SAFE_RAMP_S: f64 = 0.05;
+
+impl SimStage {
+    /// A stage at rest at 0 V, with the noise generator seeded from `config.seed`.
+    ///
+    /// Returns every configuration error at once if `config` is invalid.
+    pub fn new(config: SimStageConfig) -> Result<Self, Vec<FieldError>> {
+        let errors = config.errors("stage");
+        if !errors.is_empty() {
+            return Err(errors);
+        }
+        let fs = config.sample_rate_hz;
+        Ok(Self {
+            x: AxisModel::new(&config.x, &config.rotation_mode, fs),
+            y: AxisModel::new(&config.y, &config.rotation_mode, fs),
+            coupling_x_to_y: config.coupling_x_to_y_pct / 100.0,
+            coupling_y_to_x: config.coupling_y_to_x_pct / 100.0,
+            noise_x_um: config.x.sensor.noise_nm_rms * 1e-3,
+            noise_y_um: config.y.sensor.noise_nm_rms * 1e-3,
+            quantum_x_um: config.x.sensor.quantum_nm * 1e-3,
+            quantum_y_um: config.y.sensor.quantum_nm * 1e-3,
+            rng: Xoshiro256PlusPlus::seed_from_u64(config.seed),
+            sample: 0,
+            dt_s: 1.0 / fs,
+            config,
+        })
+    }
+
+    /// The configuration this stage was built from.
+    pub fn config(&self) -> &SimStageConfig {
+        &self.config
+    }
+
+    /// The Bouc–Wen parameters of one axis's actuator (with the derived k), as the
+    /// classical model sees it: what an ideal identification would find, ignoring the
+    /// effects the model does not capture.
+    pub fn nominal_bouc_wen(&self, axis: Axis) -> BoucWenParams {
+        match axis {
+            Axis::X => self.x.bw,
+            Axis::Y => self.y.bw,
+        }
+    }
+
+    /// The stage clock: time of the next sample, s.
+    pub fn time_s(&self) -> f64 {
+        self.sample as f64 * self.dt_s
+    }
+
+    #[inline(always)]
+    fn normal(&mut self) -> f64 {
+        StandardNormal.sample(&mut self.rng)
+    }
+
+    #[inline(always)]
+    fn quantise(value: f64, quantum: f64) -> f64 {
+        if quantum > 0.0 {
+            (value / quantum).round() * quantum
+        } else {
+            value
+        }
+    }
+
+    /// Advances one sample and returns the measured (x, y), µm.
+    #[inline(always)]
+    fn step(&mut self, ux_v: f64, uy_v: f64) -> (f64, f64) {
+        let nx = self.normal();
+        let ny = self.normal();
+        let sx = self.normal();
+        let sy = self.normal();
+        let xm = self.x.step(ux_v, nx);
+        let ym = self.y.step(uy_v, ny);
+        let x_true = xm + self.coupling_y_to_x * ym;
+        let y_true = ym + self.coupling_x_to_y * xm;
+        self.sample += 1;
+        (
+            Self::quantise(x_true + self.noise_x_um * sx, self.quantum_x_um),
+            Self::quantise(y_true + self.noise_y_um * sy, self.quantum_y_um),
+        )
+    }
+
+    fn fault_to_safe(&mut self, err: StageError) -> StageError {
+        // Best effort: a non-finite plant cannot be ramped, so reset it to rest at 0 V.
+        if !(self.x.is_finite() && self.y.is_finite()) {
+            let fs = self.config.sample_rate_hz;
+            self.x = AxisModel::new(&self.config.x, &self.config.rotation_mode, fs);
+            self.y = AxisModel::new(&self.config.y, &self.config.rotation_mode, fs);
+        } else {
+            let _ = self.go_safe();
+        }
+        err
+    }
+}
+
+impl Stage for SimStage {
+    fn name(&self) -> String {
+        "simulated stage".into()
+    }
+
+    fn capabilities(&self) -> Capabilities {
+        Capabilities {
+            sample_rate_hz: self.config.sample_rate_hz,
+            host_closed_loop: true,
+            max_block_len: None,
+            voltage_min_v: self
+                .config
+                .x
+                .amplifier
+                .min_v
+                .max(self.config.y.amplifier.min_v),
+            voltage_max_v: self
+                .config
+                .x
+                .amplifier
+                .max_v
+                .min(self.config.y.amplifier.max_v),
+        }
+    }
+
+    fn run_block(
+        &mut self,
+        x_v: &[f64],
+        y_v: &[f64],
+        out: &mut Measurement,
+    ) -> Result<(), StageError> {
+        out.clear();
+        if x_v.len() != y_v.len() {
+            return Err(StageError::LengthMismatch {
+                x_len: x_v.len(),
+                y_len: y_v.len(),
+            });
+        }
+        for (axis, block) in [(Axis::X, x_v), (Axis::Y, y_v)] {
+            if let Some((index, &value)) = block.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                return Err(self.fault_to_safe(StageError::NonFiniteVoltage {
+                    axis,
+                    index,
+                    value,
+                }));
+            }
+        }
+        out.t_s.reserve(x_v.len());
+        out.x_um.reserve(x_v.len());
+        out.y_um.reserve(x_v.len());
+        for (&ux, &uy) in x_v.iter().zip(y_v) {
+            let t = self.time_s();
+            let (x, y) = self.step(ux, uy);
+            out.t_s.push(t);
+            out.x_um.push(x);
+            out.y_um.push(y);
+        }
+        for (axis, ok) in [(Axis::X, self.x.is_finite()), (Axis::Y, self.y.is_finite())] {
+            if !ok {
+                out.clear();
+                return Err(self.fault_to_safe(StageError::Diverged { axis }));
+            }
+        }
+        Ok(())
+    }
+
+    fn go_safe(&mut self) -> Result<(), StageError> {
+        let [x0, y0] = self.applied_voltage_v();
+        let n = (SAFE_RAMP_S * self.config.sample_rate_hz).ceil() as usize;
+        for i in 1..=n {
+            // Raised-cosine ramp: zero slope at both ends, so no mode is kicked.
+            let s = 0.5 * (1.0 + (std::f64::consts::PI * i as f64 / n as f64).cos());
+            self.step(x0 * s, y0 * s);
+        }
+        // Hold 0 V until the amplifier has settled there (bounded: 10 ms at most).
+        let settle = (0.01 * self.config.sample_rate_hz).ceil() as usize;
+        for _ in 0..settle {
+            if self.applied_voltage_v().iter().all(|v| v.abs() <= 1e-9) {
+                break;
+            }
+            self.step(0.0, 0.0);
+        }
+        Ok(())
+    }
+
+    fn applied_voltage_v(&self) -> [f64; 2] {
+        [self.x.applied_v(), self.y.applied_v()]
+    }
+}

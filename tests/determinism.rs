@@ -1,0 +1,62 @@
+//! Same seed, same output, bit for bit; a different seed, different noise.
+
+use piezo_workbench::stage::{Measurement, SimStage, SimStageConfig, Stage};
+
+fn record(seed: u64) -> Measurement {
+    let config = SimStageConfig {
+        seed,
+        ..SimStageConfig::default()
+    };
+    let mut stage = SimStage::new(config).unwrap();
+    let n = 50_000;
+    let x: Vec<f64> = (0..n)
+        .map(|i| 60.0 * (1.0 - (i as f64 * 1e-4).cos()))
+        .collect();
+    let y: Vec<f64> = (0..n)
+        .map(|i| 40.0 + 30.0 * (i as f64 * 3e-4).sin())
+        .collect();
+    let mut all = Measurement::default();
+    let mut part = Measurement::default();
+    // Uneven blocks: the result must not depend on how the waveform was cut.
+    let mut start = 0;
+    for len in [1usize, 5, 7, 1000, 48_987] {
+        stage
+            .run_block(&x[start..start + len], &y[start..start + len], &mut part)
+            .unwrap();
+        all.extend_from(&part);
+        start += len;
+    }
+    all
+}
+
+#[test]
+fn same_seed_gives_the_same_output_bit_for_bit() {
+    let a = record(7);
+    let b = record(7);
+    assert_eq!(a.len(), 50_000);
+    for i in 0..a.len() {
+        assert_eq!(a.x_um[i].to_bits(), b.x_um[i].to_bits(), "x at {i}");
+        assert_eq!(a.y_um[i].to_bits(), b.y_um[i].to_bits(), "y at {i}");
+        assert_eq!(a.t_s[i].to_bits(), b.t_s[i].to_bits(), "t at {i}");
+    }
+}
+
+#[test]
+fn different_seeds_give_different_noise_of_the_same_size() {
+    let a = record(7);
+    let b = record(8);
+    let diffs: Vec<f64> = a.x_um.iter().zip(&b.x_um).map(|(p, q)| p - q).collect();
+    assert!(diffs.iter().any(|d| *d != 0.0));
+    // The difference of two independent noise records: √2 × the single-record noise
+    // (sensor 4.3 nm and amplifier noise), far below a micrometre.
+    let rms = (diffs.iter().map(|d| d * d).sum::<f64>() / diffs.len() as f64).sqrt();
+    assert!(rms > 0.004 && rms < 0.02, "rms difference {rms} µm");
+}
+
+#[test]
+fn timestamps_run_at_50_khz_without_gaps() {
+    let m = record(1);
+    for w in m.t_s.windows(2) {
+        assert!((w[1] - w[0] - 2e-5).abs() < 1e-12);
+    }
+}
