@@ -1,5 +1,7 @@
 //! Bouc–Wen batch throughput: ns per sample on a 40 000-sample sweep (issue 2).
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};

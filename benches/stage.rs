@@ -1,6 +1,8 @@
 //! Simulated stage throughput: both axes, every effect on, at 50 kHz (issue 2).
 //! Criterion reports elements/s; divided by 50 000 that is the real-time factor.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};

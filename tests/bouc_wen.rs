@@ -1,5 +1,7 @@
 //! Bouc–Wen (SPEC §3): the closed-form limits, the degenerate case, and the inverse.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use piezo_workbench::hysteresis::{BoucWen, BoucWenInverse, BoucWenParams};
 use proptest::prelude::*;
 

@@ -1,5 +1,7 @@
 //! The command line, run as a user would: the real binary, its JSON keys and its errors.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::process::Command;
 
 fn workbench(args: &[&str]) -> std::process::Output {

@@ -1,5 +1,7 @@
 //! Same seed, same output, bit for bit; a different seed, different noise.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use piezo_workbench::stage::{Measurement, SimStage, SimStageConfig, Stage};
 
 fn record(seed: u64) -> Measurement {

@@ -1,6 +1,8 @@
 //! The paper's open-loop tests (SPEC §6) run on the default simulated stage and compared
 //! with the paper's measurements (SPEC §1), each with its tolerance.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use piezo_workbench::experiments::{hysteresis_loop, staircase, sweep, travel};
 use piezo_workbench::session::Session;
 use piezo_workbench::stage::SimStage;

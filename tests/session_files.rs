@@ -1,6 +1,8 @@
 //! Session files: the default loads, bad files fail with errors that name the file and
 //! the field, newer versions are refused, and a failed save keeps the previous file.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::path::Path;
 
 use piezo_workbench::atomic_file;

@@ -1,5 +1,7 @@
 //! The simulated stage's limits and safe state: clamping, faults, and the ramp to 0 V.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use piezo_workbench::stage::{
     Axis, Measurement, SimStage, SimStageConfig, Stage, StageError, run_waveform,
 };

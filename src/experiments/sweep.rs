@@ -376,12 +376,14 @@ pub fn merge_modes(peaks: &[Peak], tolerance: f64) -> Vec<f64> {
     sorted.sort_by(|a, b| a.freq_hz.total_cmp(&b.freq_hz));
     let mut modes: Vec<(f64, Axis, usize)> = Vec::new();
     for p in sorted {
-        if let Some(last) = modes.last_mut() {
-            if last.1 != p.axis && last.2 == 1 && (p.freq_hz - last.0).abs() <= tolerance * last.0 {
-                last.0 = 0.5 * (last.0 + p.freq_hz);
-                last.2 = 2;
-                continue;
-            }
+        if let Some(last) = modes.last_mut()
+            && last.1 != p.axis
+            && last.2 == 1
+            && (p.freq_hz - last.0).abs() <= tolerance * last.0
+        {
+            last.0 = 0.5 * (last.0 + p.freq_hz);
+            last.2 = 2;
+            continue;
         }
         modes.push((p.freq_hz, p.axis, 1));
     }

@@ -22,13 +22,14 @@
 //!      * *convexity*: a small quadratic term `q u²` (the piezo coefficient of soft PZT
 //!        rises with field strength, so the stroke curve bends upward);
 //!      * *rate dependence*: the hysteresis gain α grows with the drive rate,
-//!        `α (1 + g tanh(|u̇_f|/u̇_c))`, with u̇ low-passed over a few ms (domain-wall
+//!        `α (1 + g r/(1 + r))` with `r = |u̇_f|/u̇_c`, with u̇ low-passed over a few ms (domain-wall
 //!        motion lags the field, so loops widen at higher frequency while the classical
 //!        model is rate independent);
 //!      * *creep*: logarithmic creep approximated by a Prony chain of first-order lags
 //!        with time constants one decade apart, each adding `c` (per decade) of the
 //!        instantaneous displacement (slow domain relaxation: after a step, the
 //!        displacement keeps growing by about c per decade of time).
+//!
 //!    The linear gain k is derived so that a 0 → 150 V ramp from rest gives exactly
 //!    `stroke_um` of instantaneous (pre-creep) displacement; the geometry model can set
 //!    that stroke.
@@ -137,7 +138,7 @@ pub struct PztConfig {
     pub creep_decades: u32,
     /// Rate dependence: relative growth of α at high drive rate, dimensionless.
     pub rate_gain: f64,
-    /// Rate dependence: the drive rate at which α has grown by 76 % of `rate_gain`, V/s.
+    /// Rate dependence: the drive rate at which α has grown by half of `rate_gain`, V/s.
     pub rate_corner_v_per_s: f64,
     /// Rate dependence: time constant of the drive-rate filter, s.
     pub rate_tau_s: f64,
@@ -458,7 +459,7 @@ struct AxisModel {
     bw: BoucWenParams,
     quadratic_um_per_v2: f64,
     rate_gain: f64,
-    rate_corner_v_per_s: f64,
+    inv_rate_corner_s_per_v: f64,
     rate: FirstOrderLowPass,
     u_prev_v: f64,
     h_um: f64,
@@ -491,7 +492,7 @@ impl AxisModel {
             bw: cfg.pzt.bouc_wen(k),
             quadratic_um_per_v2: cfg.pzt.quadratic_um_per_v2,
             rate_gain: cfg.pzt.rate_gain,
-            rate_corner_v_per_s: cfg.pzt.rate_corner_v_per_s,
+            inv_rate_corner_s_per_v: 1.0 / cfg.pzt.rate_corner_v_per_s,
             rate: FirstOrderLowPass::with_time_constant(cfg.pzt.rate_tau_s, dt_s, 0.0),
             u_prev_v: 0.0,
             h_um: 0.0,
@@ -515,21 +516,15 @@ impl AxisModel {
         let du = u - self.u_prev_v;
         self.u_prev_v = u;
         let rate_v_per_s = self.rate.step(du * self.sample_rate_hz);
-        let rate_factor =
-            1.0 + self.rate_gain * (rate_v_per_s.abs() / self.rate_corner_v_per_s).tanh();
-        let h = self.h_um;
+        // A smooth saturation r/(1 + r): as physical as tanh here and much cheaper.
+        let r = rate_v_per_s.abs() * self.inv_rate_corner_s_per_v;
+        let rate_factor = 1.0 + self.rate_gain * r / (1.0 + r);
         let p = &self.bw;
-        self.h_um = if p.n == 1.0 {
-            h + p.alpha_um_per_v * rate_factor * du
-                - p.beta_per_v * du.abs() * h
-                - p.gamma_per_v * du * h.abs()
-        } else {
-            let scaled = BoucWenParams {
-                alpha_um_per_v: p.alpha_um_per_v * rate_factor,
-                ..*p
-            };
-            scaled.h_next(h, du)
+        let scaled = BoucWenParams {
+            alpha_um_per_v: p.alpha_um_per_v * rate_factor,
+            ..*p
         };
+        self.h_um = scaled.h_next(self.h_um, du);
         let x_inst = p.k_um_per_v * u + self.quadratic_um_per_v2 * u * u + self.h_um;
         let creep_in = self.creep_weight * x_inst;
         let mut x_qs = x_inst;
@@ -564,9 +559,15 @@ pub struct SimStage {
     noise_y_um: f64,
     quantum_x_um: f64,
     quantum_y_um: f64,
+    inv_quantum_x: f64,
+    inv_quantum_y: f64,
     rng: Xoshiro256PlusPlus,
     sample: u64,
     dt_s: f64,
+}
+
+fn inv_or_zero(v: f64) -> f64 {
+    if v > 0.0 { 1.0 / v } else { 0.0 }
 }
 
 /// Duration of the smooth ramp to 0 V when the stage goes to its safe state, s.
@@ -591,6 +592,8 @@ impl SimStage {
             noise_y_um: config.y.sensor.noise_nm_rms * 1e-3,
             quantum_x_um: config.x.sensor.quantum_nm * 1e-3,
             quantum_y_um: config.y.sensor.quantum_nm * 1e-3,
+            inv_quantum_x: inv_or_zero(config.x.sensor.quantum_nm * 1e-3),
+            inv_quantum_y: inv_or_zero(config.y.sensor.quantum_nm * 1e-3),
             rng: Xoshiro256PlusPlus::seed_from_u64(config.seed),
             sample: 0,
             dt_s: 1.0 / fs,
@@ -624,9 +627,13 @@ impl SimStage {
     }
 
     #[inline(always)]
-    fn quantise(value: f64, quantum: f64) -> f64 {
+    fn quantise(value: f64, inv_quantum: f64, quantum: f64) -> f64 {
+        // Round to nearest (ties to even) by the 1.5·2^52 trick: exact for |v| < 2^51
+        // and a plain add/subtract, where `f64::round` is a library call on baseline
+        // x86-64. Readings beyond ±2^51 quanta do not occur.
+        const MAGIC: f64 = 6_755_399_441_055_744.0;
         if quantum > 0.0 {
-            (value / quantum).round() * quantum
+            ((value * inv_quantum + MAGIC) - MAGIC) * quantum
         } else {
             value
         }
@@ -645,8 +652,16 @@ impl SimStage {
         let y_true = ym + self.coupling_x_to_y * xm;
         self.sample += 1;
         (
-            Self::quantise(x_true + self.noise_x_um * sx, self.quantum_x_um),
-            Self::quantise(y_true + self.noise_y_um * sy, self.quantum_y_um),
+            Self::quantise(
+                x_true + self.noise_x_um * sx,
+                self.inv_quantum_x,
+                self.quantum_x_um,
+            ),
+            Self::quantise(
+                y_true + self.noise_y_um * sy,
+                self.inv_quantum_y,
+                self.quantum_y_um,
+            ),
         )
     }
 
@@ -737,13 +752,18 @@ impl Stage for SimStage {
             let s = 0.5 * (1.0 + (std::f64::consts::PI * i as f64 / n as f64).cos());
             self.step(x0 * s, y0 * s);
         }
-        // Hold 0 V until the amplifier has settled there (bounded: 10 ms at most).
+        // Hold 0 V until the amplifier has settled there (bounded: 10 ms at most), then
+        // take its last nanovolts as zero so the safe state is exactly 0 V.
         let settle = (0.01 * self.config.sample_rate_hz).ceil() as usize;
         for _ in 0..settle {
             if self.applied_voltage_v().iter().all(|v| v.abs() <= 1e-9) {
                 break;
             }
             self.step(0.0, 0.0);
+        }
+        for axis in [&mut self.x, &mut self.y] {
+            axis.cmd_v = 0.0;
+            axis.amp.reset_to(0.0);
         }
         Ok(())
     }
