@@ -28,6 +28,19 @@ use serde::{Deserialize, Serialize};
 ///
 /// For n = 1 the hysteretic part saturates on a long monotone ramp at
 /// `alpha_um_per_v / (beta_per_v + gamma_per_v)` µm.
+///
+/// ```
+/// use piezo_workbench::hysteresis::BoucWenParams;
+///
+/// let p = BoucWenParams::REFERENCE; // k 0.36, α 0.06, β 0.008, γ 0.004
+/// assert!((p.h_saturation_um() - 5.0).abs() < 1e-12);
+/// // A 0 → 130 V ramp, simulated in one allocation-free pass:
+/// let u: Vec<f64> = (0..=1300).map(|i| i as f64 * 0.1).collect();
+/// let mut x = vec![0.0; u.len()];
+/// let h_end = p.simulate_into(&u, 0.0, &mut x);
+/// assert!(h_end > 4.0 && h_end < 5.0);
+/// assert!((x[1300] - (0.36 * 130.0 + h_end)).abs() < 1e-9);
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BoucWenParams {
@@ -240,6 +253,18 @@ pub enum InverseError {
 }
 
 /// The exact inverse of the discrete model, for feedforward (SPEC §3).
+///
+/// ```
+/// use piezo_workbench::hysteresis::{BoucWen, BoucWenInverse, BoucWenParams};
+///
+/// let p = BoucWenParams::REFERENCE;
+/// let (mut inverse, mut forward) = (BoucWenInverse::new(p), BoucWen::new(p));
+/// for i in 0..1000 {
+///     let x_ref_um = 24.0 * (1.0 - (i as f64 * 0.01).cos());
+///     let u_v = inverse.step(x_ref_um).unwrap();
+///     assert!((forward.step(u_v) - x_ref_um).abs() < 1e-9);
+/// }
+/// ```
 ///
 /// It carries the same state ĥ as a forward model driven by the voltages it commands.
 /// For each wanted `x_ref` it solves `k u_i + h_i(u_i) + x0 = x_ref` exactly: since

@@ -180,6 +180,19 @@ pub trait Stage: Send {
 
 /// Plays a whole waveform through `stage`, splitting it into blocks the stage accepts,
 /// and returns the concatenated measurement.
+///
+/// ```
+/// use piezo_workbench::stage::{SimStage, SimStageConfig, Stage, run_waveform};
+///
+/// let mut stage = SimStage::new(SimStageConfig::default()).unwrap();
+/// // 0.2 s ramp of X to 75 V at 50 kHz, Y at 0 V.
+/// let x_v: Vec<f64> = (0..10_000).map(|i| 75.0 * i as f64 / 9_999.0).collect();
+/// let m = run_waveform(&mut stage, &x_v, &vec![0.0; x_v.len()]).unwrap();
+/// assert_eq!(m.len(), 10_000);
+/// assert!(m.x_um[9_999] > 20.0 && m.x_um[9_999] < 35.0);
+/// stage.go_safe().unwrap();
+/// assert_eq!(stage.applied_voltage_v(), [0.0, 0.0]);
+/// ```
 pub fn run_waveform(
     stage: &mut dyn Stage,
     x_v: &[f64],
