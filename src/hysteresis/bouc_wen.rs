@@ -38,7 +38,8 @@ use serde::{Deserialize, Serialize};
 /// let u: Vec<f64> = (0..=1300).map(|i| i as f64 * 0.1).collect();
 /// let mut x = vec![0.0; u.len()];
 /// let h_end = p.simulate_into(&u, 0.0, &mut x);
-/// assert!(h_end > 4.0 && h_end < 5.0);
+/// // The continuous model's h = α/(β+γ) (1 − e^{−(β+γ)u}); 0.1 V steps are close to it.
+/// assert!((h_end - 5.0 * (1.0 - (-0.012f64 * 130.0).exp())).abs() < 0.01);
 /// assert!((x[1300] - (0.36 * 130.0 + h_end)).abs() < 1e-9);
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
