@@ -11,6 +11,8 @@
 //! | [`hysteresis`] | Bouc–Wen forward (stepper, batch) and exact inverse (SPEC §3) |
 //! | [`stage`] | the [`stage::Stage`] trait and the simulated stage (SPEC §1, §6) |
 //! | [`experiments`] | the paper's open-loop tests on any stage (SPEC §6) |
+//! | [`identify`] | fitting Bouc–Wen to a sweep: HGAPSO, GA, PSO, DE, Nelder–Mead refinement (SPEC §4) |
+//! | [`sweep`] | recorded-sweep CSV import: column detection by name and unit, strict errors |
 //! | [`filters`] | first-order and second-order discrete filters |
 //! | [`session`] | the versioned session file, strict loading, atomic saving |
 //! | [`drive_file`] | voltage waveforms from CSV, positions to CSV |
@@ -31,6 +33,8 @@ pub mod drive_file;
 pub mod experiments;
 pub mod filters;
 pub mod hysteresis;
+pub mod identify;
 pub mod session;
 pub mod stage;
+pub mod sweep;
 pub mod validate;

@@ -1,0 +1,207 @@
+//! One call from a recorded sweep to a fitted Bouc–Wen model: the global search by the
+//! chosen method, then the local refinement.
+
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use serde::Serialize;
+
+use super::baselines::{De, Ga, Pso};
+use super::hgapso::Hgapso;
+use super::problem::{BoucWenProblem, Bounds, FreeParams, Problem, default_bounds};
+use super::refine::{NelderMead, refine};
+use super::solver::{Executor, Observer, Solver, StopRules, Termination};
+use crate::hysteresis::BoucWenParams;
+
+/// The global optimiser.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// The paper's hybrid GA/PSO (SPEC §4).
+    #[default]
+    Hgapso,
+    /// Plain real-coded GA.
+    Ga,
+    /// Plain particle swarm.
+    Pso,
+    /// Differential evolution.
+    De,
+}
+
+impl Method {
+    /// Every method.
+    pub const ALL: [Method; 4] = [Method::Hgapso, Method::Ga, Method::Pso, Method::De];
+
+    /// The lower-case name used on the command line and in JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Hgapso => "hgapso",
+            Method::Ga => "ga",
+            Method::Pso => "pso",
+            Method::De => "de",
+        }
+    }
+
+    /// The solver with `population` candidates.
+    pub fn solver(self, population: usize) -> Box<dyn Solver> {
+        match self {
+            Method::Hgapso => Box::new(Hgapso::new(population)),
+            Method::Ga => Box::new(Ga::new(population)),
+            Method::Pso => Box::new(Pso::new(population)),
+            Method::De => Box::new(De::new(population)),
+        }
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Method::ALL
+            .into_iter()
+            .find(|m| m.name() == s.to_lowercase())
+            .ok_or_else(|| format!("unknown method `{s}`: expected hgapso, ga, pso or de"))
+    }
+}
+
+/// Everything that shapes a fit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FitSettings {
+    /// Global optimiser.
+    pub method: Method,
+    /// Seed of the run.
+    pub seed: u64,
+    /// Population size.
+    pub population: usize,
+    /// Stop rules of the global search.
+    pub stop: StopRules,
+    /// Run the local refinement afterwards.
+    pub refine: bool,
+    /// Which parameters are searched.
+    pub free: FreeParams,
+    /// Search box; `None` derives it from the data.
+    pub bounds: Option<Bounds>,
+}
+
+impl Default for FitSettings {
+    fn default() -> Self {
+        Self {
+            method: Method::Hgapso,
+            seed: 1,
+            population: 48,
+            stop: StopRules {
+                max_generations: 60,
+                stall_generations: 15,
+                stall_tolerance: 1e-3,
+                target_cost: None,
+                max_wall: None,
+            },
+            refine: true,
+            free: FreeParams::default(),
+            bounds: None,
+        }
+    }
+}
+
+/// A fitted model and how it was found.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FitResult {
+    /// The fitted parameters.
+    pub params: BoucWenParams,
+    /// RMSE of the fitted model on the sweep, µm.
+    pub rmse_um: f64,
+    /// RMSE at the end of the global search, before refinement, µm.
+    pub global_rmse_um: f64,
+    /// Cost evaluations (passes over the data), global search plus refinement.
+    pub evaluations: usize,
+    /// Of which in the refinement.
+    pub refine_evaluations: usize,
+    /// Generations of the global search.
+    pub generations: usize,
+    /// Wall time, s.
+    pub wall_s: f64,
+    /// The global method.
+    pub method: Method,
+    /// The seed.
+    pub seed: u64,
+    /// Why the global search stopped.
+    pub termination: Termination,
+    /// The search box used: (lower, upper) per searched parameter, in `names` order.
+    pub bounds: Vec<(f64, f64)>,
+    /// Names of the searched parameters.
+    pub names: Vec<&'static str>,
+    /// Best cost after each generation of the global search, µm.
+    pub history: Vec<f64>,
+}
+
+/// Builds the problem for a sweep (deriving the bounds unless given).
+pub fn problem_for(
+    u_v: &[f64],
+    x_um: &[f64],
+    settings: &FitSettings,
+) -> Result<BoucWenProblem, String> {
+    let bounds = match &settings.bounds {
+        Some(b) => b.clone(),
+        None => default_bounds(u_v, x_um, &settings.free)?,
+    };
+    BoucWenProblem::new(u_v.to_vec(), x_um.to_vec(), settings.free, bounds)
+}
+
+/// Fits a problem. Observers see every generation of the global search; the cancel flag
+/// stops it (the refinement is then skipped).
+pub fn fit(
+    problem: &BoucWenProblem,
+    settings: &FitSettings,
+    observers: &mut [&mut dyn Observer],
+    cancel: Option<Arc<AtomicBool>>,
+) -> Result<FitResult, String> {
+    let start = std::time::Instant::now();
+    let solver = settings.method.solver(settings.population);
+    let mut exec = Executor::new(problem, solver)
+        .with_stop_rules(settings.stop.clone())?
+        .with_seed(settings.seed);
+    for obs in observers.iter_mut() {
+        exec = exec.with_observer(&mut **obs);
+    }
+    if let Some(c) = cancel {
+        exec = exec.with_cancel(c);
+    }
+    let outcome = exec.run();
+    let global = problem.free().params(&outcome.best);
+    let (params, rmse_um, refine_evaluations) =
+        if settings.refine && outcome.termination != Termination::Cancelled {
+            let r = refine(problem, &outcome.best, &NelderMead::default());
+            (r.params, r.rmse_um, r.evaluations)
+        } else {
+            (global, outcome.best_cost, 0)
+        };
+    let bounds = problem.bounds();
+    Ok(FitResult {
+        params,
+        rmse_um,
+        global_rmse_um: outcome.best_cost,
+        evaluations: outcome.evaluations + refine_evaluations,
+        refine_evaluations,
+        generations: outcome.generations,
+        wall_s: start.elapsed().as_secs_f64(),
+        method: settings.method,
+        seed: settings.seed,
+        termination: outcome.termination,
+        bounds: bounds
+            .lower()
+            .iter()
+            .copied()
+            .zip(bounds.upper().iter().copied())
+            .collect(),
+        names: problem.free().names(),
+        history: outcome.history,
+    })
+}
+
+/// The stop rules with a wall-time budget (for callers that want one).
+pub fn with_wall(stop: StopRules, wall: Duration) -> StopRules {
+    StopRules {
+        max_wall: Some(wall),
+        ..stop
+    }
+}

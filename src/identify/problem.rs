@@ -1,0 +1,415 @@
+//! What an optimiser minimises: a [`Problem`] with box [`Bounds`], and the Bouc–Wen
+//! identification problem of SPEC §4 with its fast population cost.
+
+use rand::RngExt;
+use rayon::prelude::*;
+
+use crate::hysteresis::BoucWenParams;
+
+/// How a candidate that leaves the box is brought back.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum BoundaryHandling {
+    /// Mirror it back in at the bound it crossed (repeatedly, for large steps).
+    #[default]
+    Reflect,
+    /// Draw the offending coordinate afresh, uniformly inside the box.
+    Resample,
+}
+
+/// A search box: `lower[i] ≤ x[i] ≤ upper[i]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Bounds {
+    lower: Vec<f64>,
+    upper: Vec<f64>,
+}
+
+impl Bounds {
+    /// A box; every lower bound must be finite and below its upper bound.
+    pub fn new(lower: Vec<f64>, upper: Vec<f64>) -> Result<Self, String> {
+        if lower.len() != upper.len() || lower.is_empty() {
+            return Err(format!(
+                "bounds need as many lower as upper values (got {} and {})",
+                lower.len(),
+                upper.len()
+            ));
+        }
+        for (i, (l, u)) in lower.iter().zip(&upper).enumerate() {
+            if !(l.is_finite() && u.is_finite() && l < u) {
+                return Err(format!(
+                    "bound {i}: [{l}, {u}] is not a finite, non-empty interval"
+                ));
+            }
+        }
+        Ok(Self { lower, upper })
+    }
+
+    /// Number of dimensions.
+    pub fn dim(&self) -> usize {
+        self.lower.len()
+    }
+
+    /// Lower bounds.
+    pub fn lower(&self) -> &[f64] {
+        &self.lower
+    }
+
+    /// Upper bounds.
+    pub fn upper(&self) -> &[f64] {
+        &self.upper
+    }
+
+    /// Width of each interval.
+    pub fn width(&self, i: usize) -> f64 {
+        self.upper[i] - self.lower[i]
+    }
+
+    /// A uniformly random point.
+    pub fn sample(&self, rng: &mut impl rand::Rng, out: &mut [f64]) {
+        for (i, x) in out.iter_mut().enumerate() {
+            *x = rng.random_range(self.lower[i]..self.upper[i]);
+        }
+    }
+
+    /// Brings `x` back into the box.
+    pub fn apply(&self, x: &mut [f64], handling: BoundaryHandling, rng: &mut impl rand::Rng) {
+        for (i, xi) in x.iter_mut().enumerate() {
+            let (lo, hi) = (self.lower[i], self.upper[i]);
+            if *xi >= lo && *xi <= hi {
+                continue;
+            }
+            if !xi.is_finite() {
+                *xi = rng.random_range(lo..hi);
+                continue;
+            }
+            match handling {
+                BoundaryHandling::Resample => *xi = rng.random_range(lo..hi),
+                BoundaryHandling::Reflect => {
+                    // Unfold the real line onto [lo, hi] by mirror images.
+                    let w = hi - lo;
+                    let mut r = (*xi - lo).rem_euclid(2.0 * w);
+                    if r > w {
+                        r = 2.0 * w - r;
+                    }
+                    *xi = lo + r;
+                }
+            }
+        }
+    }
+}
+
+/// A cost to minimise over a box.
+pub trait Problem: Sync {
+    /// The search box (its dimension is the problem's).
+    fn bounds(&self) -> &Bounds;
+
+    /// The cost of one candidate. Non-finite results are treated as +∞ by solvers.
+    fn cost(&self, x: &[f64]) -> f64;
+
+    /// Costs of many candidates stored row by row in `xs` (`dim` values each) into
+    /// `out`. The default evaluates them in parallel one by one; a problem can do better.
+    /// Each candidate's cost must not depend on how the batch is split, so results are
+    /// the same whatever the thread count.
+    fn costs(&self, xs: &[f64], out: &mut [f64]) {
+        let dim = self.bounds().dim();
+        out.par_iter_mut()
+            .zip(xs.par_chunks(dim))
+            .for_each(|(c, x)| *c = sanitize(self.cost(x)));
+    }
+}
+
+/// Non-finite costs become +∞ so comparisons stay total.
+pub fn sanitize(c: f64) -> f64 {
+    if c.is_finite() { c } else { f64::INFINITY }
+}
+
+/// Which Bouc–Wen parameters are searched; the rest are fixed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FreeParams {
+    /// Search x0 (else it is `x0_um`).
+    pub fit_x0: bool,
+    /// Search n (else it is `n`).
+    pub fit_n: bool,
+    /// x0 when not searched, µm.
+    pub x0_um: f64,
+    /// n when not searched.
+    pub n: f64,
+}
+
+impl Default for FreeParams {
+    fn default() -> Self {
+        Self {
+            fit_x0: false,
+            fit_n: false,
+            x0_um: 0.0,
+            n: 1.0,
+        }
+    }
+}
+
+impl FreeParams {
+    /// Names of the searched coordinates, in order.
+    pub fn names(&self) -> Vec<&'static str> {
+        let mut names = vec!["k", "alpha", "beta", "gamma"];
+        if self.fit_x0 {
+            names.push("x0");
+        }
+        if self.fit_n {
+            names.push("n");
+        }
+        names
+    }
+
+    /// The full parameter set a search vector stands for.
+    pub fn params(&self, v: &[f64]) -> BoucWenParams {
+        let mut i = 4;
+        let mut next = |fixed: f64, free: bool| {
+            if free {
+                let value = v.get(i).copied().unwrap_or(fixed);
+                i += 1;
+                value
+            } else {
+                fixed
+            }
+        };
+        let x0_um = next(self.x0_um, self.fit_x0);
+        let n = next(self.n, self.fit_n);
+        BoucWenParams {
+            k_um_per_v: v[0],
+            alpha_um_per_v: v[1],
+            beta_per_v: v[2],
+            gamma_per_v: v[3],
+            n,
+            x0_um,
+        }
+    }
+
+    /// The search vector of a parameter set.
+    pub fn vector(&self, p: &BoucWenParams) -> Vec<f64> {
+        let mut v = vec![p.k_um_per_v, p.alpha_um_per_v, p.beta_per_v, p.gamma_per_v];
+        if self.fit_x0 {
+            v.push(p.x0_um);
+        }
+        if self.fit_n {
+            v.push(p.n);
+        }
+        v
+    }
+}
+
+/// Candidates advanced together in one pass over the data: their recurrences are
+/// independent, so interleaving them hides the serial h → h latency of each.
+pub const LANES: usize = 4;
+
+/// The identification problem of SPEC §4: J = RMSE between a measured displacement
+/// record and the discrete Bouc–Wen model's response to the same voltage record.
+#[derive(Debug, Clone)]
+pub struct BoucWenProblem {
+    u_v: Vec<f64>,
+    du_v: Vec<f64>,
+    x_um: Vec<f64>,
+    free: FreeParams,
+    bounds: Bounds,
+}
+
+/// Default search box, derived from the data so that sweeps of any scale fit without
+/// hand-set bounds.
+///
+/// From the least-squares line `x ≈ s u + b` and the ranges U of u and X of x:
+/// k ∈ [0.2 s, 2 s], α ∈ [−s, s], β ∈ [0, 20/U], γ ∈ [−20/U, 20/U],
+/// x0 ∈ [b − X/4, b + X/4], n ∈ [1, 3]. The hysteretic part then ranges up to
+/// |α|/(β ± γ), which covers loops from a sliver to the whole stroke.
+pub fn default_bounds(u_v: &[f64], x_um: &[f64], free: &FreeParams) -> Result<Bounds, String> {
+    let n = u_v.len().min(x_um.len());
+    if n < 10 {
+        return Err(format!("a sweep needs at least 10 samples to fit, got {n}"));
+    }
+    let (mut su, mut sx, mut suu, mut sux) = (0.0, 0.0, 0.0, 0.0);
+    for (&u, &x) in u_v.iter().zip(x_um) {
+        su += u;
+        sx += x;
+        suu += u * u;
+        sux += u * x;
+    }
+    let nf = n as f64;
+    let var_u = suu - su * su / nf;
+    let range = |v: &[f64]| {
+        let (lo, hi) = v
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                (a.min(x), b.max(x))
+            });
+        hi - lo
+    };
+    let u_range = range(u_v);
+    let x_range = range(x_um);
+    if !(var_u > 0.0 && u_range > 0.0) {
+        return Err("the voltage record is constant: nothing to identify".into());
+    }
+    let slope = (sux - su * sx / nf) / var_u;
+    let intercept = (sx - slope * su) / nf;
+    let s = slope.abs().max(1e-12);
+    let b = 20.0 / u_range;
+    let mut lower = vec![0.2 * s, -s, 0.0, -b];
+    let mut upper = vec![2.0 * s, s, b, b];
+    if free.fit_x0 {
+        let w = (0.25 * x_range).max(1e-9);
+        lower.push(intercept - w);
+        upper.push(intercept + w);
+    }
+    if free.fit_n {
+        lower.push(1.0);
+        upper.push(3.0);
+    }
+    Bounds::new(lower, upper)
+}
+
+impl BoucWenProblem {
+    /// A problem over a voltage record `u_v` and the displacement `x_um` measured for it.
+    pub fn new(
+        u_v: Vec<f64>,
+        x_um: Vec<f64>,
+        free: FreeParams,
+        bounds: Bounds,
+    ) -> Result<Self, String> {
+        if u_v.len() != x_um.len() {
+            return Err(format!(
+                "voltage and displacement records differ in length ({} and {})",
+                u_v.len(),
+                x_um.len()
+            ));
+        }
+        if bounds.dim() != free.names().len() {
+            return Err(format!(
+                "bounds have {} dimensions but {} parameters are searched ({})",
+                bounds.dim(),
+                free.names().len(),
+                free.names().join(", ")
+            ));
+        }
+        if let Some((i, v)) = u_v
+            .iter()
+            .chain(&x_um)
+            .enumerate()
+            .find(|(_, v)| !v.is_finite())
+        {
+            return Err(format!("sample {i} is {v}, not a finite number"));
+        }
+        let mut du_v = Vec::with_capacity(u_v.len());
+        let mut prev = u_v.first().copied().unwrap_or(0.0);
+        for &u in &u_v {
+            du_v.push(u - prev);
+            prev = u;
+        }
+        Ok(Self {
+            u_v,
+            du_v,
+            x_um,
+            free,
+            bounds,
+        })
+    }
+
+    /// Which parameters are searched.
+    pub fn free(&self) -> &FreeParams {
+        &self.free
+    }
+
+    /// The voltage record, V.
+    pub fn u_v(&self) -> &[f64] {
+        &self.u_v
+    }
+
+    /// The measured displacement, µm.
+    pub fn x_um(&self) -> &[f64] {
+        &self.x_um
+    }
+
+    /// Number of samples.
+    pub fn len(&self) -> usize {
+        self.u_v.len()
+    }
+
+    /// Whether the record is empty.
+    pub fn is_empty(&self) -> bool {
+        self.u_v.is_empty()
+    }
+
+    /// RMSE of `L` parameter sets in one pass over the data (n = 1 for all of them).
+    ///
+    /// Each lane runs exactly the arithmetic of [`BoucWenParams::h_next_n1`], so a
+    /// candidate's cost is the same bit for bit whichever lane or batch it is in.
+    pub fn rmse_lanes_n1<const L: usize>(&self, p: &[BoucWenParams; L]) -> [f64; L] {
+        let mut h = [0.0f64; L];
+        let mut sse = [0.0f64; L];
+        let k: [f64; L] = std::array::from_fn(|j| p[j].k_um_per_v);
+        let a: [f64; L] = std::array::from_fn(|j| p[j].alpha_um_per_v);
+        let b: [f64; L] = std::array::from_fn(|j| p[j].beta_per_v);
+        let g: [f64; L] = std::array::from_fn(|j| p[j].gamma_per_v);
+        let x0: [f64; L] = std::array::from_fn(|j| p[j].x0_um);
+        for ((&u, &du), &x) in self.u_v.iter().zip(&self.du_v).zip(&self.x_um) {
+            let adu = du.abs();
+            for j in 0..L {
+                let c_h = 1.0 - b[j] * adu;
+                let c_abs = g[j] * du;
+                let c = if h[j] >= 0.0 {
+                    c_h - c_abs
+                } else {
+                    c_h + c_abs
+                };
+                h[j] = c * h[j] + a[j] * du;
+                let e = k[j] * u + h[j] + x0[j] - x;
+                sse[j] += e * e;
+            }
+        }
+        let n = self.u_v.len().max(1) as f64;
+        std::array::from_fn(|j| sanitize((sse[j] / n).sqrt()))
+    }
+
+    /// RMSE of one parameter set (any n).
+    pub fn rmse(&self, p: &BoucWenParams) -> f64 {
+        if p.n == 1.0 {
+            self.rmse_lanes_n1(&[*p])[0]
+        } else {
+            sanitize(p.rmse_um(&self.u_v, &self.x_um))
+        }
+    }
+}
+
+impl Problem for BoucWenProblem {
+    fn bounds(&self) -> &Bounds {
+        &self.bounds
+    }
+
+    fn cost(&self, x: &[f64]) -> f64 {
+        self.rmse(&self.free.params(x))
+    }
+
+    fn costs(&self, xs: &[f64], out: &mut [f64]) {
+        let dim = self.bounds.dim();
+        if self.free.fit_n {
+            out.par_iter_mut()
+                .zip(xs.par_chunks(dim))
+                .for_each(|(c, x)| *c = self.cost(x));
+            return;
+        }
+        // n is fixed: four candidates per pass, groups spread over the threads.
+        let n_fixed = self.free.n;
+        out.par_chunks_mut(LANES)
+            .zip(xs.par_chunks(dim * LANES))
+            .for_each(|(c, x)| {
+                let count = c.len();
+                if n_fixed != 1.0 {
+                    for (cj, xj) in c.iter_mut().zip(x.chunks(dim)) {
+                        *cj = self.cost(xj);
+                    }
+                    return;
+                }
+                let params: [BoucWenParams; LANES] = std::array::from_fn(|j| {
+                    self.free
+                        .params(x.chunks(dim).nth(j.min(count - 1)).unwrap_or(&x[..dim]))
+                });
+                let r = self.rmse_lanes_n1(&params);
+                c.copy_from_slice(&r[..count]);
+            });
+    }
+}
