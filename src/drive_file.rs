@@ -101,7 +101,11 @@ impl Drive {
             .map(|h| h.trim_start_matches('\u{feff}').to_ascii_lowercase())
             .collect();
         let find = |name: &str| headers.iter().position(|h| h == name);
-        let (ti, xi, yi) = (find("t_s"), find("x_v"), find("y_v"));
+        let (ti, yi) = (find("t_s"), find("y_v"));
+        // A one-axis file may call its voltage `u_v` or `voltage_v`.
+        let xi = find("x_v")
+            .or_else(|| find("u_v"))
+            .or_else(|| find("voltage_v"));
         if xi.is_none() && yi.is_none() {
             return Err(DriveFileError::NoVoltageColumn {
                 path: p(),

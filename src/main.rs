@@ -1,18 +1,18 @@
 //! The `piezo-workbench` binary: the GUI by default (once it lands), subcommands for
-//! headless jobs. Parses arguments, loads the session, runs the core, prints results as
-//! a table or JSON. All errors reach the user as text with their context; none panics.
+//! headless jobs. Parses arguments and hands each job to `cli`, which loads the session,
+//! runs the core and prints a table or JSON. Errors reach the user as text with their
+//! context; none panics.
 
-use std::path::{Path, PathBuf};
+mod cli;
+
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Context, Result, anyhow};
-use clap::{Parser, Subcommand, ValueEnum};
-use serde::Serialize;
-
-use piezo_workbench::drive_file::{Drive, write_positions};
-use piezo_workbench::experiments::{hysteresis_loop, staircase, sweep, travel};
-use piezo_workbench::session::Session;
-use piezo_workbench::stage::{SimStage, Stage, run_waveform};
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use piezo_workbench::experiments::record::{RecordSettings, Shape};
+use piezo_workbench::identify::Method;
+use piezo_workbench::stage::Axis;
 
 /// Design, identify, tune and drive a two-axis piezo nanopositioning stage.
 #[derive(Debug, Parser)]
@@ -22,13 +22,28 @@ struct Cli {
     command: Option<Command>,
 }
 
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum AxisArg {
+    X,
+    Y,
+}
+
+impl From<AxisArg> for Axis {
+    fn from(a: AxisArg) -> Axis {
+        match a {
+            AxisArg::X => Axis::X,
+            AxisArg::Y => Axis::Y,
+        }
+    }
+}
+
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Run one of the paper's open-loop tests on the simulated stage.
     Experiment {
         /// Which test.
         #[arg(value_enum)]
-        which: Which,
+        which: cli::experiment::Which,
         /// Session file (default: the built-in paper platform).
         #[arg(long)]
         session: Option<PathBuf>,
@@ -48,18 +63,92 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-}
-
-#[derive(Debug, Clone, Copy, ValueEnum)]
-enum Which {
-    /// 150 V on one axis: travel and cross-axis coupling.
-    Travel,
-    /// 2 V stepped-sine sweep 0.1–500 Hz: resonances.
-    Sweep,
-    /// 0–3 V staircase: resolution.
-    Staircase,
-    /// 0–130 V sine at 0.5 Hz: hysteresis loop width.
-    Loop,
+    /// Record an identification sweep from the simulated stage.
+    Record {
+        /// Session file (default: the built-in paper platform).
+        #[arg(long)]
+        session: Option<PathBuf>,
+        /// The axis driven.
+        #[arg(long, value_enum, default_value = "x")]
+        axis: AxisArg,
+        /// Drive shape: sine, triangle or nested (minor loops on a major cycle).
+        #[arg(long, default_value = "sine")]
+        shape: Shape,
+        /// Peak voltage, V.
+        #[arg(long, default_value_t = 130.0)]
+        amplitude_v: f64,
+        /// Frequency of the major cycle, Hz.
+        #[arg(long, default_value_t = 0.5)]
+        freq_hz: f64,
+        /// Major cycles.
+        #[arg(long, default_value_t = 2.0)]
+        cycles: f64,
+        /// Rate of the saved record, Hz.
+        #[arg(long, default_value_t = 5000.0)]
+        record_rate_hz: f64,
+        /// Where to write `t_s,x_v,x_um` (or `y_…`).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Fit the Bouc–Wen model to a recorded sweep.
+    Fit {
+        /// The sweep (CSV; columns found by header name and unit).
+        sweep: PathBuf,
+        /// The axis to fit.
+        #[arg(long, value_enum, default_value = "x")]
+        axis: AxisArg,
+        /// Explicit 1-based columns for files without a header, e.g. t=2,u=4,x=3 (or x=3:nm).
+        #[arg(long)]
+        columns: Option<String>,
+        /// Global optimiser.
+        #[arg(long, default_value = "hgapso")]
+        method: Method,
+        /// Seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Most generations of the global search.
+        #[arg(long)]
+        generations: Option<usize>,
+        /// Population size.
+        #[arg(long)]
+        population: Option<usize>,
+        /// Fit the offset x0 too.
+        #[arg(long)]
+        fit_x0: bool,
+        /// Fit the exponent n too.
+        #[arg(long)]
+        fit_n: bool,
+        /// Override the search box, e.g. k=0.1:1,alpha=-0.5:0.5.
+        #[arg(long)]
+        bounds: Option<String>,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Store the fitted model in this session file (created from the default if absent).
+        #[arg(long)]
+        save_session: Option<PathBuf>,
+        /// Write t, u, measured, model and residual to this CSV.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Make a synthetic sweep with the discrete Bouc–Wen model.
+    Synth {
+        /// Model, e.g. k=0.36,alpha=0.06,beta=0.008,gamma=0.004 (n, x0 optional).
+        #[arg(long)]
+        params: String,
+        /// Voltage CSV (`u_v` or `x_v`, optionally `t_s`).
+        #[arg(long)]
+        input: PathBuf,
+        /// Gaussian noise, µm rms.
+        #[arg(long, default_value_t = 0.0)]
+        noise_um: f64,
+        /// Seed of the noise.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Where to write `t_s,x_v,x_um`.
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 fn main() -> ExitCode {
@@ -85,176 +174,67 @@ fn run(cli: Cli) -> Result<()> {
             which,
             session,
             json,
-        }) => experiment(which, session.as_deref(), json),
+        }) => cli::experiment::experiment(which, session.as_deref(), json),
         Some(Command::Simulate {
             session,
             input,
             out,
-        }) => simulate(session.as_deref(), &input, &out),
-    }
-}
-
-fn load_session(path: Option<&Path>) -> Result<Session> {
-    Ok(match path {
-        Some(p) => Session::load(p)?,
-        None => Session::paper_platform()?,
-    })
-}
-
-fn sim_stage(session: &Session) -> Result<SimStage> {
-    SimStage::new(session.stage.clone()).map_err(|errors| {
-        anyhow!(
-            "invalid stage configuration: {}",
-            errors
-                .iter()
-                .map(ToString::to_string)
-                .collect::<Vec<_>>()
-                .join("; ")
-        )
-    })
-}
-
-/// One row of a readable result table.
-struct Row {
-    quantity: &'static str,
-    value: String,
-    unit: &'static str,
-    paper: &'static str,
-}
-
-fn row(
-    quantity: &'static str,
-    value: f64,
-    decimals: usize,
-    unit: &'static str,
-    paper: &'static str,
-) -> Row {
-    Row {
-        quantity,
-        value: format!("{value:.decimals$}"),
-        unit,
-        paper,
-    }
-}
-
-fn print_table(title: &str, rows: &[Row]) {
-    println!("{title}");
-    let w = rows
-        .iter()
-        .map(|r| r.quantity.len())
-        .max()
-        .unwrap_or(8)
-        .max(8);
-    let v = rows.iter().map(|r| r.value.len()).max().unwrap_or(5).max(5);
-    println!(
-        "  {:<w$}  {:>v$}  {:<6}  paper",
-        "quantity", "value", "unit"
-    );
-    for r in rows {
-        println!(
-            "  {:<w$}  {:>v$}  {:<6}  {}",
-            r.quantity, r.value, r.unit, r.paper
-        );
-    }
-}
-
-fn emit<T: Serialize>(json: bool, result: &T, title: &str, rows: &[Row]) -> Result<()> {
-    if json {
-        println!("{}", serde_json::to_string_pretty(result)?);
-    } else {
-        print_table(title, rows);
-    }
-    Ok(())
-}
-
-fn experiment(which: Which, session: Option<&Path>, json: bool) -> Result<()> {
-    let session = load_session(session)?;
-    let mut stage = sim_stage(&session)?;
-    match which {
-        Which::Travel => {
-            let r = travel::run(&mut stage, &travel::TravelSettings::default())
-                .context("travel test")?;
-            emit(
-                json,
-                &r,
-                "Travel and coupling at 150 V (one axis driven, the other at 0 V)",
-                &[
-                    row("travel X", r.travel_x_um, 2, "µm", "53.76"),
-                    row("travel Y", r.travel_y_um, 2, "µm", "53.92"),
-                    row("coupling X→Y", r.coupling_x_pct, 2, "%", "2.28"),
-                    row("coupling Y→X", r.coupling_y_pct, 2, "%", "1.98"),
-                ],
-            )
+        }) => cli::experiment::simulate(session.as_deref(), &input, &out),
+        Some(Command::Record {
+            session,
+            axis,
+            shape,
+            amplitude_v,
+            freq_hz,
+            cycles,
+            record_rate_hz,
+            out,
+        }) => {
+            let settings = RecordSettings {
+                axis: axis.into(),
+                shape,
+                amplitude_v,
+                freq_hz,
+                cycles,
+                record_rate_hz,
+            };
+            cli::experiment::record(session.as_deref(), &settings, &out)
         }
-        Which::Sweep => {
-            let r = sweep::run(&mut stage, &sweep::SweepSettings::default())
-                .context("frequency sweep")?;
-            let paper = ["356.96", "422.37", "424.00"];
-            let rows: Vec<Row> = r
-                .modes_hz
-                .iter()
-                .enumerate()
-                .map(|(i, &f)| {
-                    row(
-                        ["mode 1", "mode 2", "mode 3"][i.min(2)],
-                        f,
-                        2,
-                        "Hz",
-                        paper[i.min(2)],
-                    )
-                })
-                .collect();
-            emit(
-                json,
-                &r,
-                "Resonances found in a 2 V stepped-sine sweep, 0.1–500 Hz",
-                &rows,
-            )
-        }
-        Which::Staircase => {
-            let r = staircase::run(&mut stage, &staircase::StaircaseSettings::default())
-                .context("staircase test")?;
-            emit(
-                json,
-                &r,
-                "Resolution from a 0–3 V staircase (6σ of plateau fluctuation)",
-                &[
-                    row("resolution", r.resolution_nm, 1, "nm", "30"),
-                    row("resolution X", r.resolution_x_nm, 1, "nm", ""),
-                    row("resolution Y", r.resolution_y_nm, 1, "nm", ""),
-                    row("largest p-p", r.peak_to_peak_nm, 1, "nm", ""),
-                    row("step X", r.step_x_nm, 1, "nm", ""),
-                    row("step Y", r.step_y_nm, 1, "nm", ""),
-                ],
-            )
-        }
-        Which::Loop => {
-            let r = hysteresis_loop::run(&mut stage, &hysteresis_loop::LoopSettings::default())
-                .context("loop test")?;
-            emit(
-                json,
-                &r,
-                "Open-loop hysteresis, 0–130 V sine at 0.5 Hz",
-                &[
-                    row("loop width", r.loop_width_pct, 2, "%", ""),
-                    row("width X", r.x.width_um, 2, "µm", ""),
-                    row("width Y", r.y.width_um, 2, "µm", ""),
-                    row("range X", r.x.range_um, 2, "µm", ""),
-                    row("range Y", r.y.range_um, 2, "µm", ""),
-                ],
-            )
-        }
+        Some(Command::Fit {
+            sweep,
+            axis,
+            columns,
+            method,
+            seed,
+            generations,
+            population,
+            fit_x0,
+            fit_n,
+            bounds,
+            json,
+            save_session,
+            out,
+        }) => cli::fit::run_fit(&cli::fit::FitArgs {
+            sweep,
+            axis: axis.into(),
+            columns,
+            method,
+            seed,
+            generations,
+            population,
+            fit_x0,
+            fit_n,
+            bounds,
+            json,
+            save_session,
+            out,
+        }),
+        Some(Command::Synth {
+            params,
+            input,
+            noise_um,
+            seed,
+            out,
+        }) => cli::fit::synth(&params, &input, noise_um, seed, &out),
     }
-}
-
-fn simulate(session: Option<&Path>, input: &Path, out: &Path) -> Result<()> {
-    let session = load_session(session)?;
-    let mut stage = sim_stage(&session)?;
-    let drive = Drive::read(input)?;
-    let (x_v, y_v) = drive.resampled(stage.capabilities().sample_rate_hz);
-    let m = run_waveform(&mut stage, &x_v, &y_v).context("running the drive through the stage")?;
-    stage.go_safe().context("returning the stage to 0 V")?;
-    write_positions(out, &x_v, &y_v, &m)?;
-    eprintln!("wrote {} samples to {}", m.len(), out.display());
-    Ok(())
 }

@@ -15,6 +15,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::atomic_file;
+use crate::hysteresis::BoucWenParams;
 use crate::stage::SimStageConfig;
 use crate::validate::{FieldError, Validate};
 
@@ -38,6 +39,40 @@ pub struct Session {
     pub notes: String,
     /// The simulated stage.
     pub stage: SimStageConfig,
+    /// The identified hysteresis models that feedforward inverts.
+    #[serde(default)]
+    pub model: HysteresisModels,
+}
+
+/// Bouc–Wen models per axis, as identified from recorded sweeps.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HysteresisModels {
+    /// The X axis's model.
+    #[serde(default)]
+    pub x: Option<BoucWenParams>,
+    /// The Y axis's model.
+    #[serde(default)]
+    pub y: Option<BoucWenParams>,
+    /// Where the models came from (sweep file, method, seed, RMSE).
+    #[serde(default)]
+    pub source: String,
+}
+
+impl Validate for HysteresisModels {
+    fn validate(&self, path: &str, errors: &mut Vec<FieldError>) {
+        for (name, model) in [("x", &self.x), ("y", &self.y)] {
+            if let Some(p) = model
+                && !p.is_valid()
+            {
+                errors.push(FieldError {
+                    field: crate::validate::join(path, name),
+                    value: format!("{p:?}"),
+                    expected: "finite parameters with k_um_per_v > 0 and n ≥ 1".into(),
+                });
+            }
+        }
+    }
 }
 
 /// Why a session could not be loaded or saved. Every variant names the file.

@@ -820,6 +820,44 @@ pub fn import_reader<R: Read>(
     Ok(sweep)
 }
 
+/// Writes a sweep as `t_s,x_v,x_um[,y_v,y_um]` (the importer reads it back), atomically.
+pub fn write(path: &Path, sweep: &Sweep) -> Result<(), SweepError> {
+    use std::fmt::Write as _;
+    let mut text = String::with_capacity(48 * sweep.len() + 64);
+    let axes: Vec<&AxisRecord> = [sweep.x.as_ref(), sweep.y.as_ref()]
+        .into_iter()
+        .flatten()
+        .collect();
+    let mut header: Vec<&str> = Vec::new();
+    if sweep.t_s.is_some() {
+        header.push("t_s");
+    }
+    if sweep.x.is_some() {
+        header.extend(["x_v", "x_um"]);
+    }
+    if sweep.y.is_some() {
+        header.extend(["y_v", "y_um"]);
+    }
+    text.push_str(&header.join(","));
+    text.push('\n');
+    for i in 0..sweep.len() {
+        let mut cells: Vec<String> = Vec::with_capacity(5);
+        // µs, 0.1 mV and 0.1 nm: finer than any rig's converters, and short lines.
+        if let Some(t) = &sweep.t_s {
+            cells.push(format!("{:.6}", t[i]));
+        }
+        for a in &axes {
+            cells.push(format!("{:.4}", a.voltage_v[i]));
+            cells.push(format!("{:.4}", a.displacement_um[i]));
+        }
+        let _ = writeln!(text, "{}", cells.join(","));
+    }
+    crate::atomic_file::write(path, text.as_bytes()).map_err(|e| SweepError::Io {
+        path: path.to_owned(),
+        message: e.to_string(),
+    })
+}
+
 fn record_mut(sweep: &mut Sweep, axis: Axis) -> &mut AxisRecord {
     let slot = match axis {
         Axis::X => &mut sweep.x,

@@ -129,3 +129,135 @@ fn simulate_names_the_bad_cell() {
     );
     assert!(!out.exists());
 }
+
+#[test]
+fn fit_json_has_the_documented_keys_and_recovers_a_synthetic_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let volts = dir.path().join("volts.csv");
+    let mut text = String::from("t_s,u_v\n");
+    for i in 0..20_000 {
+        let t = i as f64 / 10_000.0;
+        text.push_str(&format!(
+            "{t},{}\n",
+            65.0 * (1.0 - (2.0 * std::f64::consts::PI * 0.5 * t).cos())
+        ));
+    }
+    std::fs::write(&volts, text).unwrap();
+    let sweep = dir.path().join("sweep.csv");
+    let run = workbench(&[
+        "synth",
+        "--params",
+        "k=0.36,alpha=0.06,beta=0.008,gamma=0.004",
+        "--input",
+        volts.to_str().unwrap(),
+        "--noise-um",
+        "0.01",
+        "--seed",
+        "3",
+        "--out",
+        sweep.to_str().unwrap(),
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let session = dir.path().join("fitted.json");
+    let out = dir.path().join("model.csv");
+    let v = json(&[
+        "fit",
+        sweep.to_str().unwrap(),
+        "--json",
+        "--seed",
+        "4",
+        "--save-session",
+        session.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    for key in ["k", "alpha", "beta", "gamma", "n", "x0"] {
+        assert!(v["params"][key].is_f64(), "params.{key} missing in {v}");
+    }
+    for key in ["rmse_um", "wall_s"] {
+        assert!(v[key].as_f64().unwrap() > 0.0, "{key} in {v}");
+    }
+    for key in ["evaluations", "generations", "seed"] {
+        assert!(v[key].as_u64().is_some(), "{key} in {v}");
+    }
+    assert_eq!(v["method"], "hgapso");
+    assert_eq!(v["seed"], 4);
+    assert!(
+        (v["params"]["k"].as_f64().unwrap() - 0.36).abs() < 0.36 * 0.02,
+        "{v}"
+    );
+    assert!(v["rmse_um"].as_f64().unwrap() < 0.0105, "{v}");
+    // The model went into the session, and the comparison file has every row.
+    let saved = piezo_workbench::session::Session::load(&session).unwrap();
+    assert!((saved.model.x.unwrap().alpha_um_per_v - 0.06).abs() < 0.06 * 0.02);
+    let rows = std::fs::read_to_string(&out).unwrap().lines().count();
+    assert_eq!(rows, 20_001);
+}
+
+#[test]
+fn fit_reads_a_headerless_file_with_columns_and_refuses_bad_options() {
+    let dir = tempfile::tempdir().unwrap();
+    let sweep = dir.path().join("raw.csv");
+    let mut text = String::new();
+    let p = piezo_workbench::hysteresis::BoucWenParams::REFERENCE;
+    let u: Vec<f64> = (0..4000)
+        .map(|i| 65.0 * (1.0 - (i as f64 * 3e-3).cos()))
+        .collect();
+    let mut x = vec![0.0; u.len()];
+    p.simulate_into(&u, 0.0, &mut x);
+    for i in 0..u.len() {
+        // Columns: junk, time, displacement in nm, voltage.
+        text.push_str(&format!("7,{},{},{}\n", i as f64 * 1e-4, x[i] * 1e3, u[i]));
+    }
+    std::fs::write(&sweep, text).unwrap();
+    let v = json(&[
+        "fit",
+        sweep.to_str().unwrap(),
+        "--columns",
+        "t=2,u=4,x=3:nm",
+        "--json",
+        "--method",
+        "de",
+    ]);
+    assert_eq!(v["method"], "de");
+    assert!(v["rmse_um"].as_f64().unwrap() < 1e-3, "{v}");
+    let run = workbench(&["fit", sweep.to_str().unwrap()]);
+    assert!(!run.status.success());
+    assert!(String::from_utf8_lossy(&run.stderr).contains("--columns"));
+    let run = workbench(&[
+        "fit",
+        sweep.to_str().unwrap(),
+        "--columns",
+        "t=2,u=4,x=3",
+        "--bounds",
+        "kappa=0:1",
+    ]);
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        err.contains("unknown parameter `kappa`") && err.contains("k, alpha, beta, gamma"),
+        "{err}"
+    );
+}
+
+#[test]
+fn the_shipped_example_sweeps_load_and_fit() {
+    for (file, axis) in [
+        ("assets/sweep-x-nested.csv", "x"),
+        ("assets/sweep-y-sine.csv", "y"),
+    ] {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/").to_owned() + file;
+        let v = json(&["fit", &path, "--axis", axis, "--json"]);
+        // Recorded from the simulated stage: the classical model leaves tens of nm of
+        // unmodelled creep, convexity and rate dependence, far above the 4.3 nm noise.
+        let rmse = v["rmse_um"].as_f64().unwrap();
+        assert!(rmse > 0.01 && rmse < 0.1, "{file}: {v}");
+        assert!(
+            (v["params"]["alpha"].as_f64().unwrap() - 0.12).abs() < 0.02,
+            "{file}: {v}"
+        );
+    }
+}

@@ -9,8 +9,10 @@
 //! - [`sweep`]: 2 V stepped-sine sweep 0.1–500 Hz → frequency response and resonances.
 //! - [`staircase`]: 0–3 V triangular staircase → resolution.
 //! - [`hysteresis_loop`]: 0–130 V sine at 0.5 Hz → loop width as % of range.
+//! - [`record`]: an identification sweep of a chosen shape, for the fitter.
 
 pub mod hysteresis_loop;
+pub mod record;
 pub mod staircase;
 pub mod sweep;
 pub mod travel;

@@ -1,0 +1,364 @@
+//! `fit` and `synth`: identification from the command line.
+
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, anyhow, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+use piezo_workbench::drive_file::Drive;
+use piezo_workbench::hysteresis::BoucWenParams;
+use piezo_workbench::identify::synth::synthetic_displacement;
+use piezo_workbench::identify::{
+    Bounds, FitResult, FitSettings, FreeParams, Method, Observer, Progress, fit, problem_for,
+};
+use piezo_workbench::session::Session;
+use piezo_workbench::stage::Axis;
+use piezo_workbench::sweep::{AxisRecord, ColumnMap, ImportOptions, Sweep};
+use serde::Serialize;
+
+use super::table::{emit, row};
+
+/// Everything `fit` takes.
+pub struct FitArgs {
+    /// The sweep file.
+    pub sweep: PathBuf,
+    /// The axis to fit.
+    pub axis: Axis,
+    /// Explicit column mapping.
+    pub columns: Option<String>,
+    /// Global method.
+    pub method: Method,
+    /// Seed.
+    pub seed: u64,
+    /// Generation budget.
+    pub generations: Option<usize>,
+    /// Population size.
+    pub population: Option<usize>,
+    /// Fit x0 too.
+    pub fit_x0: bool,
+    /// Fit n too.
+    pub fit_n: bool,
+    /// Search-box override, `k=LO:HI,alpha=LO:HI,…`.
+    pub bounds: Option<String>,
+    /// JSON output.
+    pub json: bool,
+    /// Save the model into this session file.
+    pub save_session: Option<PathBuf>,
+    /// Write model vs measured here.
+    pub out: Option<PathBuf>,
+}
+
+/// The progress bar: one tick per generation, the best cost in the message.
+struct Bar(ProgressBar);
+
+impl Observer for Bar {
+    fn observe(&mut self, p: &Progress<'_>) -> ControlFlow<()> {
+        self.0.set_position(p.generation as u64);
+        self.0.set_message(format!(
+            "best {:.5} µm, mean {:.4} µm, diversity {:.3}",
+            p.best_cost, p.mean_cost, p.diversity
+        ));
+        ControlFlow::Continue(())
+    }
+}
+
+#[derive(Serialize)]
+struct ParamsJson {
+    k: f64,
+    alpha: f64,
+    beta: f64,
+    gamma: f64,
+    n: f64,
+    x0: f64,
+}
+
+#[derive(Serialize)]
+struct FitJson<'a> {
+    params: ParamsJson,
+    rmse_um: f64,
+    evaluations: usize,
+    generations: usize,
+    wall_s: f64,
+    method: &'static str,
+    seed: u64,
+    axis: &'static str,
+    samples: usize,
+    global_rmse_um: f64,
+    refine_evaluations: usize,
+    termination: piezo_workbench::identify::Termination,
+    bounds: std::collections::BTreeMap<&'static str, [f64; 2]>,
+    sweep: &'a str,
+}
+
+fn parse_bounds(spec: &str, free: &FreeParams, defaults: &Bounds) -> Result<Bounds> {
+    let names = free.names();
+    let mut lower = defaults.lower().to_vec();
+    let mut upper = defaults.upper().to_vec();
+    for part in spec.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+        let (name, range) = part
+            .split_once('=')
+            .ok_or_else(|| anyhow!("--bounds `{part}`: expected NAME=LO:HI"))?;
+        let i = names
+            .iter()
+            .position(|n| *n == name.trim())
+            .ok_or_else(|| {
+                anyhow!(
+                    "--bounds: unknown parameter `{name}`; the searched parameters are {}",
+                    names.join(", ")
+                )
+            })?;
+        let (lo, hi) = range
+            .split_once(':')
+            .ok_or_else(|| anyhow!("--bounds `{part}`: expected LO:HI"))?;
+        lower[i] = lo
+            .trim()
+            .parse()
+            .with_context(|| format!("--bounds `{part}`: `{lo}` is not a number"))?;
+        upper[i] = hi
+            .trim()
+            .parse()
+            .with_context(|| format!("--bounds `{part}`: `{hi}` is not a number"))?;
+    }
+    Bounds::new(lower, upper).map_err(|e| anyhow!("--bounds: {e}"))
+}
+
+/// Fits a Bouc–Wen model to one axis of a recorded sweep.
+pub fn run_fit(args: &FitArgs) -> Result<()> {
+    let options = ImportOptions {
+        columns: args
+            .columns
+            .as_deref()
+            .map(ColumnMap::parse)
+            .transpose()
+            .map_err(|e| anyhow!("--columns: {e}"))?,
+    };
+    let sweep = piezo_workbench::sweep::import(&args.sweep, &options)?;
+    let record = sweep.axis(args.axis).ok_or_else(|| {
+        anyhow!(
+            "{}: has no {} axis (voltage and displacement columns)",
+            args.sweep.display(),
+            args.axis.name().to_uppercase()
+        )
+    })?;
+    let mut settings = FitSettings {
+        method: args.method,
+        seed: args.seed,
+        free: FreeParams {
+            fit_x0: args.fit_x0,
+            fit_n: args.fit_n,
+            ..FreeParams::default()
+        },
+        ..FitSettings::default()
+    };
+    if let Some(g) = args.generations {
+        if g == 0 {
+            bail!("--generations must be at least 1");
+        }
+        settings.stop.max_generations = g;
+    }
+    if let Some(p) = args.population {
+        if p < 4 {
+            bail!("--population must be at least 4, got {p}");
+        }
+        settings.population = p;
+    }
+    if let Some(spec) = &args.bounds {
+        let defaults = piezo_workbench::identify::problem::default_bounds(
+            &record.voltage_v,
+            &record.displacement_um,
+            &settings.free,
+        )
+        .map_err(|e| anyhow!("{}: {e}", args.sweep.display()))?;
+        settings.bounds = Some(parse_bounds(spec, &settings.free, &defaults)?);
+    }
+    let problem = problem_for(&record.voltage_v, &record.displacement_um, &settings)
+        .map_err(|e| anyhow!("{}: {e}", args.sweep.display()))?;
+    let bar = ProgressBar::new(settings.stop.max_generations as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} generations  {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    bar.set_prefix(args.method.name());
+    let mut observer = Bar(bar.clone());
+    let result = fit(&problem, &settings, &mut [&mut observer], None).map_err(|e| anyhow!(e))?;
+    bar.finish_and_clear();
+
+    if let Some(out) = &args.out {
+        write_model_vs_measured(out, sweep.t_s.as_deref(), record, &result.params)?;
+    }
+    if let Some(path) = &args.save_session {
+        save_model(path, args, &result)?;
+    }
+    print_fit(args, &result, record.voltage_v.len())
+}
+
+fn print_fit(args: &FitArgs, r: &FitResult, samples: usize) -> Result<()> {
+    let p = r.params;
+    let json = FitJson {
+        params: ParamsJson {
+            k: p.k_um_per_v,
+            alpha: p.alpha_um_per_v,
+            beta: p.beta_per_v,
+            gamma: p.gamma_per_v,
+            n: p.n,
+            x0: p.x0_um,
+        },
+        rmse_um: r.rmse_um,
+        evaluations: r.evaluations,
+        generations: r.generations,
+        wall_s: r.wall_s,
+        method: r.method.name(),
+        seed: r.seed,
+        axis: args.axis.name(),
+        samples,
+        global_rmse_um: r.global_rmse_um,
+        refine_evaluations: r.refine_evaluations,
+        termination: r.termination,
+        bounds: r
+            .names
+            .iter()
+            .copied()
+            .zip(r.bounds.iter().map(|&(a, b)| [a, b]))
+            .collect(),
+        sweep: args.sweep.to_str().unwrap_or(""),
+    };
+    emit(
+        args.json,
+        &json,
+        &format!(
+            "Bouc–Wen fit of {} ({} axis, {} samples)",
+            args.sweep.display(),
+            args.axis.name().to_uppercase(),
+            samples
+        ),
+        &[
+            row("k", p.k_um_per_v, 6, "µm/V", ""),
+            row("alpha", p.alpha_um_per_v, 6, "µm/V", ""),
+            row("beta", p.beta_per_v, 6, "1/V", ""),
+            row("gamma", p.gamma_per_v, 6, "1/V", ""),
+            row("n", p.n, 4, "", ""),
+            row("x0", p.x0_um, 4, "µm", ""),
+            row("RMSE", r.rmse_um * 1e3, 2, "nm", ""),
+            row("evaluations", r.evaluations as f64, 0, "", ""),
+            row("generations", r.generations as f64, 0, "", ""),
+            row("wall time", r.wall_s * 1e3, 1, "ms", ""),
+        ],
+    )
+}
+
+fn write_model_vs_measured(
+    out: &Path,
+    t_s: Option<&[f64]>,
+    record: &AxisRecord,
+    p: &BoucWenParams,
+) -> Result<()> {
+    use std::fmt::Write as _;
+    let mut model = vec![0.0; record.voltage_v.len()];
+    p.simulate_into(&record.voltage_v, 0.0, &mut model);
+    let mut text = String::from("t_s,u_v,measured_um,model_um,residual_um\n");
+    for i in 0..model.len() {
+        let t = t_s.map_or(i as f64, |t| t[i]);
+        let m = record.displacement_um[i];
+        let _ = writeln!(
+            text,
+            "{t},{},{m},{},{}",
+            record.voltage_v[i],
+            model[i],
+            m - model[i]
+        );
+    }
+    piezo_workbench::atomic_file::write(out, text.as_bytes())
+        .with_context(|| format!("writing {}", out.display()))
+}
+
+fn save_model(path: &Path, args: &FitArgs, r: &FitResult) -> Result<()> {
+    let mut session = if path.exists() {
+        Session::load(path)?
+    } else {
+        Session::paper_platform()?
+    };
+    match args.axis {
+        Axis::X => session.model.x = Some(r.params),
+        Axis::Y => session.model.y = Some(r.params),
+    }
+    session.model.source = format!(
+        "{} axis: fitted to {} by {} (seed {}), RMSE {:.2} nm",
+        args.axis.name().to_uppercase(),
+        args.sweep.display(),
+        r.method.name(),
+        r.seed,
+        r.rmse_um * 1e3
+    );
+    session.save(path)?;
+    eprintln!(
+        "saved the {} model to {}",
+        args.axis.name().to_uppercase(),
+        path.display()
+    );
+    Ok(())
+}
+
+/// Parses `k=..,alpha=..,beta=..,gamma=..[,n=..][,x0=..]`.
+pub fn parse_params(spec: &str) -> Result<BoucWenParams> {
+    let mut p = BoucWenParams {
+        n: 1.0,
+        x0_um: 0.0,
+        ..BoucWenParams::REFERENCE
+    };
+    let mut seen = Vec::new();
+    for part in spec.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+        let (name, value) = part
+            .split_once('=')
+            .ok_or_else(|| anyhow!("--params `{part}`: expected NAME=VALUE"))?;
+        let v: f64 = value
+            .trim()
+            .parse()
+            .ok()
+            .filter(|v: &f64| v.is_finite())
+            .ok_or_else(|| anyhow!("--params `{part}`: `{value}` is not a finite number"))?;
+        let slot = match name.trim() {
+            "k" => &mut p.k_um_per_v,
+            "alpha" => &mut p.alpha_um_per_v,
+            "beta" => &mut p.beta_per_v,
+            "gamma" => &mut p.gamma_per_v,
+            "n" => &mut p.n,
+            "x0" => &mut p.x0_um,
+            other => bail!(
+                "--params: unknown parameter `{other}`; expected k, alpha, beta, gamma, n, x0"
+            ),
+        };
+        *slot = v;
+        seen.push(name.trim().to_owned());
+    }
+    for required in ["k", "alpha", "beta", "gamma"] {
+        if !seen.iter().any(|s| s == required) {
+            bail!("--params: `{required}` is missing; give k, alpha, beta and gamma");
+        }
+    }
+    if !p.is_valid() {
+        bail!("--params: {p:?} is not a valid model (k must be > 0 and n ≥ 1)");
+    }
+    Ok(p)
+}
+
+/// Makes a synthetic sweep with the discrete model.
+pub fn synth(params: &str, input: &Path, noise_um: f64, seed: u64, out: &Path) -> Result<()> {
+    let p = parse_params(params)?;
+    if !(noise_um.is_finite() && noise_um >= 0.0) {
+        bail!("--noise-um must be a non-negative number, got {noise_um}");
+    }
+    let drive = Drive::read(input)?;
+    let x = synthetic_displacement(&p, &drive.x_v, noise_um, seed);
+    let sweep = Sweep {
+        t_s: drive.t_s.clone(),
+        x: Some(AxisRecord {
+            voltage_v: drive.x_v.clone(),
+            displacement_um: x,
+        }),
+        y: None,
+    };
+    piezo_workbench::sweep::write(out, &sweep)?;
+    eprintln!("wrote {} rows to {}", sweep.len(), out.display());
+    Ok(())
+}
