@@ -89,9 +89,12 @@ impl Default for FitSettings {
             method: Method::Hgapso,
             seed: 1,
             population: 48,
+            // The profiled refinement converges from anywhere in the right basin, so
+            // the global search only has to find the basin: 20 generations (1 200
+            // evaluations) reach it on every test sweep with a wide margin.
             stop: StopRules {
-                max_generations: 60,
-                stall_generations: 15,
+                max_generations: 20,
+                stall_generations: 8,
                 stall_tolerance: 1e-3,
                 target_cost: None,
                 max_wall: None,

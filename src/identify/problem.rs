@@ -198,17 +198,18 @@ impl FreeParams {
 
 /// Candidates advanced together in one pass over the data: their recurrences are
 /// independent, so interleaving them hides the serial h → h latency of each.
-pub const LANES: usize = 4;
+pub const LANES: usize = 8;
 
 /// The identification problem of SPEC §4: J = RMSE between a measured displacement
 /// record and the discrete Bouc–Wen model's response to the same voltage record.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct BoucWenProblem {
     u_v: Vec<f64>,
     du_v: Vec<f64>,
     x_um: Vec<f64>,
     free: FreeParams,
     bounds: Bounds,
+    sums: std::sync::Mutex<Option<(f64, [f64; 5])>>,
 }
 
 /// Default search box, derived from the data so that sweeps of any scale fit without
@@ -306,6 +307,7 @@ impl BoucWenProblem {
             x_um,
             free,
             bounds,
+            sums: std::sync::Mutex::new(None),
         })
     }
 
@@ -332,6 +334,31 @@ impl BoucWenProblem {
     /// Whether the record is empty.
     pub fn is_empty(&self) -> bool {
         self.u_v.is_empty()
+    }
+
+    /// Σu², Σu, Σu·x̃, Σx̃, Σx̃² with x̃ = x − `x0_um`: the data-only sums of the
+    /// profiled least-squares fit, cached for the last offset asked for.
+    pub fn data_sums(&self, x0_um: f64) -> [f64; 5] {
+        if let Ok(cache) = self.sums.lock()
+            && let Some((x0, sums)) = *cache
+            && x0.to_bits() == x0_um.to_bits()
+        {
+            return sums;
+        }
+        let (mut suu, mut su, mut sux, mut sx, mut sxx) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for (&u, &x) in self.u_v.iter().zip(&self.x_um) {
+            let xt = x - x0_um;
+            suu += u * u;
+            su += u;
+            sux += u * xt;
+            sx += xt;
+            sxx += xt * xt;
+        }
+        let sums = [suu, su, sux, sx, sxx];
+        if let Ok(mut cache) = self.sums.lock() {
+            *cache = Some((x0_um, sums));
+        }
+        sums
     }
 
     /// RMSE of `L` parameter sets in one pass over the data (n = 1 for all of them).

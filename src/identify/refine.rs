@@ -202,24 +202,19 @@ pub fn profile_n1(
     };
     let (u, x) = (problem.u_v(), problem.x_um());
     let x0_fixed = if free.fit_x0 { 0.0 } else { free.x0_um };
-    let (mut suu, mut sug, mut sgg, mut su, mut sg, mut sux, mut sgx, mut sx, mut sxx) =
-        (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    // The sums that do not involve g are the same for every (β, γ): computed once.
+    let [suu, su, sux, sx, sxx] = problem.data_sums(x0_fixed);
+    let (mut sug, mut sgg, mut sg, mut sgx) = (0.0, 0.0, 0.0, 0.0);
     let mut h = 0.0;
     let mut u_prev = u.first().copied()?;
     for (&ui, &xi) in u.iter().zip(x) {
         h = basis.h_next_n1(h, ui - u_prev);
         u_prev = ui;
         let g = sign * h;
-        let xt = xi - x0_fixed;
-        suu += ui * ui;
         sug += ui * g;
         sgg += g * g;
-        su += ui;
         sg += g;
-        sux += ui * xt;
-        sgx += g * xt;
-        sx += xt;
-        sxx += xt * xt;
+        sgx += g * (xi - x0_fixed);
     }
     if !h.is_finite() {
         return None;
