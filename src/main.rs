@@ -131,6 +131,15 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Measure the headline speed figures (median, min, max of repeated runs).
+    Bench {
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Fewer, shorter runs (under ten seconds).
+        #[arg(long)]
+        quick: bool,
+    },
     /// Make a synthetic sweep with the discrete Bouc–Wen model.
     Synth {
         /// Model, e.g. k=0.36,alpha=0.06,beta=0.008,gamma=0.004 (n, x0 optional).
@@ -229,6 +238,7 @@ fn run(cli: Cli) -> Result<()> {
             save_session,
             out,
         }),
+        Some(Command::Bench { json, quick }) => cli::bench::print(&cli::bench::run(quick)?, json),
         Some(Command::Synth {
             params,
             input,

@@ -261,3 +261,41 @@ fn the_shipped_example_sweeps_load_and_fit() {
         );
     }
 }
+
+#[test]
+fn bench_quick_reports_every_landed_figure_as_finite_and_positive() {
+    let v = json(&["bench", "--quick", "--json"]);
+    for key in [
+        "bw_serial_ns_per_sample",
+        "bw_population_ns_per_sample_candidate",
+        "fit_default_wall_s",
+        "fit_default_evaluations",
+        "fit_default_rmse_over_sigma",
+        "stage_realtime_factor",
+    ] {
+        let f = &v[key];
+        for stat in ["median", "min", "max"] {
+            let x = f[stat]
+                .as_f64()
+                .unwrap_or_else(|| panic!("{key}.{stat} missing in {v}"));
+            assert!(x.is_finite() && x > 0.0, "{key}.{stat} = {x}");
+        }
+        assert!(f["runs"].as_u64().unwrap() >= 3, "{key}");
+        assert!(
+            f["min"].as_f64() <= f["median"].as_f64() && f["median"].as_f64() <= f["max"].as_f64(),
+            "{key}: {f}"
+        );
+    }
+    assert!(v["bw_population_threads"].as_u64().unwrap() >= 1);
+    assert!(v["machine"]["cores"].as_u64().unwrap() >= 1);
+    assert!(
+        v["machine"]["cpu_model"]
+            .as_str()
+            .is_some_and(|s| !s.is_empty())
+    );
+    // The fit in the benchmark reaches the noise floor, as the fitter's tests require.
+    assert!(
+        v["fit_default_rmse_over_sigma"]["max"].as_f64().unwrap() <= 1.05,
+        "{v}"
+    );
+}

@@ -13,7 +13,12 @@ fuzz_target!(|data: &[u8]| {
         // Whatever loads is finite and consistent.
         for axis in [&sweep.x, &sweep.y].into_iter().flatten() {
             assert_eq!(axis.voltage_v.len(), axis.displacement_um.len());
-            assert!(axis.voltage_v.iter().chain(&axis.displacement_um).all(|v| v.is_finite()));
+            assert!(
+                axis.voltage_v
+                    .iter()
+                    .chain(&axis.displacement_um)
+                    .all(|v| v.is_finite())
+            );
         }
         if let Some(t) = &sweep.t_s {
             assert!(t.windows(2).all(|w| w[1] > w[0]));

@@ -1,5 +1,6 @@
 //! The subcommands' implementations (the binary's part; the core library does the work).
 
+pub mod bench;
 pub mod experiment;
 pub mod fit;
 pub mod table;

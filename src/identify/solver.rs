@@ -276,7 +276,7 @@ impl<'a> Executor<'a> {
         if stop.max_generations == 0 {
             return Err("max_generations must be at least 1".into());
         }
-        if !(stop.stall_tolerance >= 0.0) {
+        if stop.stall_tolerance.is_nan() || stop.stall_tolerance < 0.0 {
             return Err(format!(
                 "stall_tolerance must be ≥ 0, got {}",
                 stop.stall_tolerance

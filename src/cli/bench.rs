@@ -1,0 +1,242 @@
+//! `bench`: the headline speed figures in one run, as a table or JSON (issue 9).
+//!
+//! Every figure is measured `runs` times after a warm-up and reported as median, min
+//! and max. Figures whose feature has not landed yet are absent, not zero.
+
+use std::time::Instant;
+
+use anyhow::{Result, anyhow};
+use piezo_workbench::hysteresis::BoucWenParams;
+use piezo_workbench::identify::synth::reference_sweep;
+use piezo_workbench::identify::{FitSettings, Problem, fit, problem_for};
+use piezo_workbench::stage::{Measurement, SimStage, SimStageConfig, Stage};
+use rand::SeedableRng;
+use serde::Serialize;
+
+/// Median, min and max of repeated runs.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Figure {
+    /// Median.
+    pub median: f64,
+    /// Smallest.
+    pub min: f64,
+    /// Largest.
+    pub max: f64,
+    /// Runs measured (after the warm-up).
+    pub runs: usize,
+}
+
+impl Figure {
+    fn of(mut values: Vec<f64>) -> Self {
+        values.sort_by(f64::total_cmp);
+        let n = values.len();
+        let median = if n % 2 == 1 {
+            values[n / 2]
+        } else {
+            0.5 * (values[n / 2 - 1] + values[n / 2])
+        };
+        Self {
+            median,
+            min: values[0],
+            max: values[n - 1],
+            runs: n,
+        }
+    }
+}
+
+/// The machine the figures come from.
+#[derive(Debug, Clone, Serialize)]
+pub struct Machine {
+    /// Logical cores available to this process.
+    pub cores: usize,
+    /// CPU model, from /proc/cpuinfo where there is one.
+    pub cpu_model: String,
+    /// `release` or `debug`.
+    pub build_profile: &'static str,
+    /// Whether the GUI feature is compiled in.
+    pub gui_feature: bool,
+}
+
+/// The whole report; keys are issue 9's.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    /// The machine.
+    pub machine: Machine,
+    /// Quick mode (fewer runs, shorter records).
+    pub quick: bool,
+    /// Bouc–Wen batch, one parameter set, 40 000 samples, ns per sample.
+    pub bw_serial_ns_per_sample: Figure,
+    /// The fitter's cost over 48 candidates on the same sweep, ns per sample per
+    /// candidate of wall time, on `bw_population_threads` threads.
+    pub bw_population_ns_per_sample_candidate: Figure,
+    /// Threads the population cost used.
+    pub bw_population_threads: usize,
+    /// Default HGAPSO fit of the reference sweep: wall time, s.
+    pub fit_default_wall_s: Figure,
+    /// Its cost evaluations.
+    pub fit_default_evaluations: Figure,
+    /// Its RMSE over the noise σ = 0.01 µm.
+    pub fit_default_rmse_over_sigma: Figure,
+    /// Simulated stage alone, both axes, every effect on, 50 kHz: simulated seconds per
+    /// wall second.
+    pub stage_realtime_factor: Figure,
+}
+
+fn measure(runs: usize, mut f: impl FnMut() -> f64) -> Figure {
+    f(); // warm-up
+    Figure::of((0..runs).map(|_| f()).collect())
+}
+
+fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|text| {
+            text.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, v)| v.trim().to_owned())
+        })
+        .unwrap_or_else(|| std::env::consts::ARCH.to_owned())
+}
+
+/// Measures everything.
+pub fn run(quick: bool) -> Result<Report> {
+    let runs = if quick { 3 } else { 9 };
+    let (u, x) = reference_sweep();
+
+    let p = BoucWenParams::REFERENCE;
+    let mut out = vec![0.0; u.len()];
+    let reps = if quick { 20 } else { 100 };
+    let bw_serial = measure(runs, || {
+        let t = Instant::now();
+        for _ in 0..reps {
+            std::hint::black_box(p.simulate_into(std::hint::black_box(&u), 0.0, &mut out));
+        }
+        t.elapsed().as_secs_f64() * 1e9 / (reps * u.len()) as f64
+    });
+
+    let settings = FitSettings::default();
+    let problem = problem_for(&u, &x, &settings).map_err(|e| anyhow!(e))?;
+    let dim = problem.bounds().dim();
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(7);
+    let mut population = vec![0.0; 48 * dim];
+    for row in population.chunks_mut(dim) {
+        problem.bounds().sample(&mut rng, row);
+    }
+    let mut costs = vec![0.0; 48];
+    let pop_reps = if quick { 3 } else { 10 };
+    let bw_population = measure(runs, || {
+        let t = Instant::now();
+        for _ in 0..pop_reps {
+            problem.costs(std::hint::black_box(&population), &mut costs);
+        }
+        t.elapsed().as_secs_f64() * 1e9 / (pop_reps * 48 * u.len()) as f64
+    });
+
+    let mut fits = Vec::new();
+    for seed in 0..=runs as u64 {
+        let s = FitSettings {
+            seed: seed + 1,
+            ..settings.clone()
+        };
+        let r = fit(&problem, &s, &mut [], None).map_err(|e| anyhow!(e))?;
+        fits.push(r);
+    }
+    fits.remove(0); // warm-up
+    let fit_wall = Figure::of(fits.iter().map(|r| r.wall_s).collect());
+    let fit_evals = Figure::of(fits.iter().map(|r| r.evaluations as f64).collect());
+    let fit_rmse = Figure::of(fits.iter().map(|r| r.rmse_um / 0.01).collect());
+
+    let mut stage = SimStage::new(SimStageConfig::default()).map_err(|e| anyhow!("{e:?}"))?;
+    let fs = stage.capabilities().sample_rate_hz;
+    let n = if quick { 50_000 } else { 250_000 };
+    let xv: Vec<f64> = (0..n)
+        .map(|i| 60.0 * (1.0 - (i as f64 * 6.3e-5).cos()))
+        .collect();
+    let yv: Vec<f64> = (0..n)
+        .map(|i| 60.0 * (1.0 - (i as f64 * 4.1e-5).sin()))
+        .collect();
+    let mut m = Measurement::with_capacity(n);
+    let stage_rt = measure(runs, || {
+        let t = Instant::now();
+        let _ = stage.run_block(&xv, &yv, &mut m);
+        (n as f64 / fs) / t.elapsed().as_secs_f64()
+    });
+
+    Ok(Report {
+        machine: Machine {
+            cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            cpu_model: cpu_model(),
+            build_profile: if cfg!(debug_assertions) {
+                "debug"
+            } else {
+                "release"
+            },
+            gui_feature: cfg!(feature = "gui"),
+        },
+        quick,
+        bw_serial_ns_per_sample: bw_serial,
+        bw_population_ns_per_sample_candidate: bw_population,
+        bw_population_threads: rayon::current_num_threads(),
+        fit_default_wall_s: fit_wall,
+        fit_default_evaluations: fit_evals,
+        fit_default_rmse_over_sigma: fit_rmse,
+        stage_realtime_factor: stage_rt,
+    })
+}
+
+/// Prints the report.
+pub fn print(report: &Report, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(report)?);
+        return Ok(());
+    }
+    let m = &report.machine;
+    println!(
+        "piezo-workbench bench{} — {} cores, {}, {} build",
+        if report.quick { " --quick" } else { "" },
+        m.cores,
+        m.cpu_model,
+        m.build_profile
+    );
+    let line = |name: &str, unit: &str, f: &Figure| {
+        println!(
+            "  {name:<44} {:>12.4} {unit:<10} (min {:.4}, max {:.4}, {} runs)",
+            f.median, f.min, f.max, f.runs
+        );
+    };
+    line(
+        "Bouc–Wen batch, 40 000 samples",
+        "ns/sample",
+        &report.bw_serial_ns_per_sample,
+    );
+    line(
+        &format!(
+            "population cost, 48 candidates, {} threads",
+            report.bw_population_threads
+        ),
+        "ns/s/cand",
+        &report.bw_population_ns_per_sample_candidate,
+    );
+    line(
+        "default HGAPSO fit: wall time",
+        "s",
+        &report.fit_default_wall_s,
+    );
+    line(
+        "default HGAPSO fit: evaluations",
+        "",
+        &report.fit_default_evaluations,
+    );
+    line(
+        "default HGAPSO fit: RMSE / σ",
+        "",
+        &report.fit_default_rmse_over_sigma,
+    );
+    line(
+        "simulated stage, both axes, 50 kHz",
+        "× real time",
+        &report.stage_realtime_factor,
+    );
+    Ok(())
+}
