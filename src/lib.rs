@@ -29,6 +29,7 @@
 //! Nothing in this crate spawns threads or imports a GUI toolkit.
 
 pub mod atomic_file;
+pub mod control;
 pub mod drive_file;
 pub mod experiments;
 pub mod filters;

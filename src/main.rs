@@ -131,6 +131,33 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Track a trajectory on the simulated stage under a controller.
+    Track {
+        /// The trajectory.
+        #[arg(long, value_enum)]
+        trajectory: cli::track::Kind,
+        /// Stroke (sine, step) or diameter (circle, spiral), µm.
+        #[arg(long, default_value_t = 48.0)]
+        amplitude_um: f64,
+        /// Frequency, Hz (default 0.5 for the sine, 1 for circle and spiral).
+        #[arg(long)]
+        freq_hz: Option<f64>,
+        /// Cycles (default 3; the spiral 4).
+        #[arg(long)]
+        cycles: Option<f64>,
+        /// The controller.
+        #[arg(long)]
+        controller: piezo_workbench::control::Mode,
+        /// Session file (default: the built-in paper platform).
+        #[arg(long)]
+        session: Option<PathBuf>,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Write every control tick to this CSV.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Measure the headline speed figures (median, min, max of repeated runs).
     Bench {
         /// Print JSON instead of a table.
@@ -238,6 +265,27 @@ fn run(cli: Cli) -> Result<()> {
             save_session,
             out,
         }),
+        Some(Command::Track {
+            trajectory,
+            amplitude_um,
+            freq_hz,
+            cycles,
+            controller,
+            session,
+            json,
+            out,
+        }) => cli::track::track(
+            &cli::track::TrackArgs {
+                kind: trajectory,
+                amplitude_um,
+                freq_hz,
+                cycles,
+                mode: controller,
+            },
+            session.as_deref(),
+            json,
+            out.as_deref(),
+        ),
         Some(Command::Bench { json, quick }) => cli::bench::print(&cli::bench::run(quick)?, json),
         Some(Command::Synth {
             params,

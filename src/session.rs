@@ -15,6 +15,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::atomic_file;
+use crate::control::ControlConfig;
 use crate::hysteresis::BoucWenParams;
 use crate::stage::SimStageConfig;
 use crate::validate::{FieldError, Validate};
@@ -42,6 +43,9 @@ pub struct Session {
     /// The identified hysteresis models that feedforward inverts.
     #[serde(default)]
     pub model: HysteresisModels,
+    /// The controller: mode, gains, notch, limits, safety thresholds.
+    #[serde(default)]
+    pub control: ControlConfig,
 }
 
 /// Bouc–Wen models per axis, as identified from recorded sweeps.

@@ -282,14 +282,33 @@ fn save_model(path: &Path, args: &FitArgs, r: &FitResult) -> Result<()> {
         Axis::X => session.model.x = Some(r.params),
         Axis::Y => session.model.y = Some(r.params),
     }
-    session.model.source = format!(
-        "{} axis: fitted to {} by {} (seed {}), RMSE {:.2} nm",
+    // Keep the other axis's part of the provenance.
+    let this = format!(
+        "{}: fitted to {} by {} (seed {}), RMSE {:.2} nm",
         args.axis.name().to_uppercase(),
         args.sweep.display(),
         r.method.name(),
         r.seed,
         r.rmse_um * 1e3
     );
+    let other_prefix = format!("{}:", args.axis.other().name().to_uppercase());
+    let other: Vec<&str> = session
+        .model
+        .source
+        .split("; ")
+        .filter(|p| p.starts_with(&other_prefix))
+        .collect();
+    session.model.source = match args.axis {
+        Axis::X => std::iter::once(this.as_str())
+            .chain(other)
+            .collect::<Vec<_>>()
+            .join("; "),
+        Axis::Y => other
+            .into_iter()
+            .chain(std::iter::once(this.as_str()))
+            .collect::<Vec<_>>()
+            .join("; "),
+    };
     session.save(path)?;
     eprintln!(
         "saved the {} model to {}",

@@ -4,6 +4,7 @@ pub mod bench;
 pub mod experiment;
 pub mod fit;
 pub mod table;
+pub mod track;
 
 use std::path::Path;
 

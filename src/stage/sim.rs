@@ -9,9 +9,9 @@
 //! 2. **PZT** (output expressed in stage-output µm: the bridge's amplification and the
 //!    guides' load are folded into the gains):
 //!    - Bouc–Wen hysteresis, SPEC §3, in the discrete form of [`crate::hysteresis`].
-//!      The defaults (α = 0.12 µm/V, β = 0.015 /V, γ = 0.005 /V, n = 1) give a loop
-//!      about 13 % of the range wide at 0–130 V, typical of an open-loop soft-PZT
-//!      stack. They keep the paper's convention and signs (x = k u + h, all
+//!      The defaults (α = 0.15 µm/V, β = 0.015 /V, γ = 0.005 /V, n = 1, with the
+//!      level asymmetry below) give a loop about 12.5 % of the range wide at 0–130 V,
+//!      typical of an open-loop soft-PZT stack. They keep the paper's convention and signs (x = k u + h, all
 //!      parameters positive), so fitted parameters compare directly with the paper's.
 //!      In that convention the loop runs clockwise in the voltage–displacement plane
 //!      and, in cyclic operation, the stage at 0 V sits slightly *below* its virgin
@@ -25,6 +25,9 @@
 //!        `α (1 + g r/(1 + r))` with `r = |u̇_f|/u̇_c`, with u̇ low-passed over a few ms (domain-wall
 //!        motion lags the field, so loops widen at higher frequency while the classical
 //!        model is rate independent);
+//!      * *level asymmetry*: α grows with the drive level, so loops are wider near the
+//!        top of the range than near 0 V (the domain-switching share of the strain
+//!        rises with field), which a constant-α model cannot follow;
 //!      * *creep*: logarithmic creep approximated by a Prony chain of first-order lags
 //!        with time constants one decade apart, each adding `c` (per decade) of the
 //!        instantaneous displacement (slow domain relaxation: after a step, the
@@ -142,6 +145,9 @@ pub struct PztConfig {
     pub rate_corner_v_per_s: f64,
     /// Rate dependence: time constant of the drive-rate filter, s.
     pub rate_tau_s: f64,
+    /// Level asymmetry: α grows linearly with the drive level, from `1 − s` times its
+    /// value at 0 V to `1 + s` times at full voltage (s is this, dimensionless).
+    pub alpha_level_slope: f64,
 }
 
 /// One lightly damped mechanical mode.
@@ -178,7 +184,7 @@ impl Default for SimStageConfig {
             },
             pzt: PztConfig {
                 stroke_um,
-                alpha_um_per_v: 0.12,
+                alpha_um_per_v: 0.15,
                 beta_per_v: 0.015,
                 gamma_per_v: 0.005,
                 n: 1.0,
@@ -189,6 +195,7 @@ impl Default for SimStageConfig {
                 rate_gain: 0.15,
                 rate_corner_v_per_s: 1000.0,
                 rate_tau_s: 0.005,
+                alpha_level_slope: 0.3,
             },
             mode: ModeConfig {
                 freq_hz,
@@ -203,8 +210,8 @@ impl Default for SimStageConfig {
         Self {
             sample_rate_hz: 50_000.0,
             seed: 1,
-            x: axis(53.01, 422.37),
-            y: axis(53.17, 424.00),
+            x: axis(52.99, 422.37),
+            y: axis(53.14, 424.00),
             rotation_mode: ModeConfig {
                 freq_hz: 356.96,
                 damping_ratio: 0.012,
@@ -377,6 +384,15 @@ impl Validate for PztConfig {
             "V/s",
         );
         check_positive(errors, path, "rate_tau_s", self.rate_tau_s, 10.0, "s");
+        check_range(
+            errors,
+            path,
+            "alpha_level_slope",
+            self.alpha_level_slope,
+            -0.9,
+            0.9,
+            "",
+        );
         // Bounded hysteresis needs β > 0 and β + sign(α)·γ > 0 (SPEC §3's form).
         let bound = self.beta_per_v + self.alpha_um_per_v.signum() * self.gamma_per_v;
         if self.alpha_um_per_v != 0.0 && !(self.beta_per_v > 0.0 && bound > 0.0) {
@@ -440,8 +456,13 @@ impl PztConfig {
         let p = self.bouc_wen(1.0);
         let du = max_v / STEPS as f64;
         let mut h = 0.0;
-        for _ in 0..STEPS {
-            h = p.h_next(h, du);
+        for i in 1..=STEPS {
+            let level = 1.0 + self.alpha_level_slope * (2.0 * (i as f64 * du) / max_v - 1.0);
+            let scaled = BoucWenParams {
+                alpha_um_per_v: p.alpha_um_per_v * level,
+                ..p
+            };
+            h = scaled.h_next(h, du);
         }
         (self.stroke_um - self.quadratic_um_per_v2 * max_v * max_v - h) / max_v
     }
@@ -460,6 +481,8 @@ struct AxisModel {
     quadratic_um_per_v2: f64,
     rate_gain: f64,
     inv_rate_corner_s_per_v: f64,
+    alpha_level_slope: f64,
+    inv_max_v: f64,
     rate: FirstOrderLowPass,
     u_prev_v: f64,
     h_um: f64,
@@ -493,6 +516,8 @@ impl AxisModel {
             quadratic_um_per_v2: cfg.pzt.quadratic_um_per_v2,
             rate_gain: cfg.pzt.rate_gain,
             inv_rate_corner_s_per_v: 1.0 / cfg.pzt.rate_corner_v_per_s,
+            alpha_level_slope: cfg.pzt.alpha_level_slope,
+            inv_max_v: 1.0 / cfg.amplifier.max_v,
             rate: FirstOrderLowPass::with_time_constant(cfg.pzt.rate_tau_s, dt_s, 0.0),
             u_prev_v: 0.0,
             h_um: 0.0,
@@ -519,9 +544,11 @@ impl AxisModel {
         // A smooth saturation r/(1 + r): as physical as tanh here and much cheaper.
         let r = rate_v_per_s.abs() * self.inv_rate_corner_s_per_v;
         let rate_factor = 1.0 + self.rate_gain * r / (1.0 + r);
+        // Level asymmetry: the loop is wider near the top of the range than near 0 V.
+        let level_factor = 1.0 + self.alpha_level_slope * (2.0 * u * self.inv_max_v - 1.0);
         let p = &self.bw;
         let scaled = BoucWenParams {
-            alpha_um_per_v: p.alpha_um_per_v * rate_factor,
+            alpha_um_per_v: p.alpha_um_per_v * rate_factor * level_factor,
             ..*p
         };
         self.h_um = scaled.h_next(self.h_um, du);

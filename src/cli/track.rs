@@ -1,0 +1,229 @@
+//! `track`: a trajectory on the simulated stage under a chosen controller.
+
+use std::path::Path;
+
+use anyhow::{Result, anyhow};
+use piezo_workbench::control::controller::open_loop_gain;
+use piezo_workbench::control::{ClosedLoop, Mode, RunRecord, Shape, Trajectory, run_trajectory};
+use piezo_workbench::hysteresis::BoucWenParams;
+use piezo_workbench::session::Session;
+use serde::Serialize;
+
+use super::table::{Row, emit, row};
+use super::{load_session, sim_stage};
+
+/// Which trajectory.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum Kind {
+    /// 0 → A µm sine on both axes.
+    Sine,
+    /// A circle of diameter A, centred in the travel range.
+    Circle,
+    /// A spiral out to diameter A and back in.
+    Spiral,
+    /// A step of A µm on both axes.
+    Step,
+}
+
+/// Everything `track` takes.
+pub struct TrackArgs {
+    /// The trajectory.
+    pub kind: Kind,
+    /// Stroke or diameter, µm.
+    pub amplitude_um: f64,
+    /// Frequency, Hz (default: 0.5 for the sine, 1 for circle and spiral).
+    pub freq_hz: Option<f64>,
+    /// Cycles (default: 3, the spiral 4).
+    pub cycles: Option<f64>,
+    /// The controller.
+    pub mode: Mode,
+}
+
+/// The feedforward models of a session, or a clear error.
+pub fn session_models(session: &Session) -> Result<[BoucWenParams; 2]> {
+    let need = |m: Option<BoucWenParams>, axis: &str| {
+        m.ok_or_else(|| anyhow!("the session has no {axis} hysteresis model; fit one with `piezo-workbench fit SWEEP.csv --axis {} --save-session FILE`", axis.to_lowercase()))
+    };
+    Ok([need(session.model.x, "X")?, need(session.model.y, "Y")?])
+}
+
+/// The trajectory `track` runs, centred in the models' travel range.
+pub fn trajectory(args: &TrackArgs, models: &[BoucWenParams; 2]) -> Result<Trajectory> {
+    let a = args.amplitude_um;
+    let travel = models
+        .iter()
+        .map(|m| open_loop_gain(m, 150.0) * 150.0)
+        .fold(f64::INFINITY, f64::min);
+    let c = 0.5 * travel;
+    let (shape, default_cycles) = match args.kind {
+        Kind::Sine => (
+            Shape::Sine {
+                amplitude_um: a,
+                offset_um: 0.0,
+                freq_hz: args.freq_hz.unwrap_or(0.5),
+            },
+            3.0,
+        ),
+        Kind::Circle => (
+            Shape::Circle {
+                diameter_um: a,
+                center_um: [c, c],
+                freq_hz: args.freq_hz.unwrap_or(1.0),
+            },
+            3.0,
+        ),
+        Kind::Spiral => (
+            Shape::Spiral {
+                diameter_um: a,
+                center_um: [c, c],
+                freq_hz: args.freq_hz.unwrap_or(1.0),
+            },
+            4.0,
+        ),
+        Kind::Step => (
+            Shape::Step {
+                from_um: 0.0,
+                to_um: a,
+                at_s: 0.2,
+            },
+            0.5,
+        ),
+    };
+    let t = Trajectory::new(shape, args.cycles.unwrap_or(default_cycles));
+    t.validate().map_err(|e| anyhow!(e))?;
+    Ok(t)
+}
+
+/// Runs a trajectory under a controller on a session's simulated stage.
+pub fn run(session: &Session, args: &TrackArgs) -> Result<RunRecord> {
+    let models = session_models(session)?;
+    let traj = trajectory(args, &models)?;
+    let mut stage = sim_stage(session)?;
+    let mut config = session.control.clone();
+    config.mode = args.mode;
+    let mut lp = ClosedLoop::new(&mut stage, config, models)?;
+    Ok(run_trajectory(&mut lp, &traj, args.amplitude_um))
+}
+
+#[derive(Serialize)]
+struct TrackJson<'a> {
+    max_err_x_um: f64,
+    max_err_y_um: f64,
+    rms_err_x_um: f64,
+    rms_err_y_um: f64,
+    err_pct_x: f64,
+    err_pct_y: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    radial_max_um: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    radial_rms_um: Option<f64>,
+    phase_lag_x_deg: Option<f64>,
+    phase_lag_y_deg: Option<f64>,
+    trips: &'a [String],
+    controller: &'static str,
+    samples: usize,
+}
+
+/// The `track` subcommand.
+pub fn track(
+    args: &TrackArgs,
+    session: Option<&Path>,
+    json: bool,
+    out: Option<&Path>,
+) -> Result<()> {
+    let session = load_session(session)?;
+    let r = run(&session, args)?;
+    if let Some(out) = out {
+        write_run(out, &r)?;
+    }
+    let m = &r.metrics;
+    let j = TrackJson {
+        max_err_x_um: m.max_err_x_um,
+        max_err_y_um: m.max_err_y_um,
+        rms_err_x_um: m.rms_err_x_um,
+        rms_err_y_um: m.rms_err_y_um,
+        err_pct_x: m.err_pct_x,
+        err_pct_y: m.err_pct_y,
+        radial_max_um: m.radial_max_um,
+        radial_rms_um: m.radial_rms_um,
+        phase_lag_x_deg: m.phase_lag_x_deg,
+        phase_lag_y_deg: m.phase_lag_y_deg,
+        trips: &r.trips,
+        controller: r.mode.name(),
+        samples: m.samples,
+    };
+    let mut rows: Vec<Row> = vec![
+        row(
+            "max error X",
+            m.max_err_x_um,
+            3,
+            "µm",
+            "ff 2.23, composite 0.43",
+        ),
+        row(
+            "max error Y",
+            m.max_err_y_um,
+            3,
+            "µm",
+            "ff 2.15, composite 0.47",
+        ),
+        row("RMS error X", m.rms_err_x_um, 3, "µm", ""),
+        row("RMS error Y", m.rms_err_y_um, 3, "µm", ""),
+        row(
+            "max error X / stroke",
+            m.err_pct_x,
+            2,
+            "%",
+            "ff 4.65, composite 0.90",
+        ),
+        row(
+            "max error Y / stroke",
+            m.err_pct_y,
+            2,
+            "%",
+            "ff 4.45, composite 0.98",
+        ),
+    ];
+    if let Some(rad) = m.radial_max_um {
+        rows.push(row("max radial error", rad, 3, "µm", "submicron"));
+    }
+    if let Some(lag) = m.phase_lag_x_deg {
+        rows.push(row("phase lag X", lag, 2, "°", ""));
+    }
+    emit(
+        json,
+        &j,
+        &format!(
+            "Tracking with the {} controller{}",
+            r.mode.name(),
+            if r.trips.is_empty() {
+                String::new()
+            } else {
+                format!(" — TRIPPED: {}", r.trips.join("; "))
+            }
+        ),
+        &rows,
+    )
+}
+
+fn write_run(path: &Path, r: &RunRecord) -> Result<()> {
+    use std::fmt::Write as _;
+    let mut text = String::from("t_s,ref_x_um,ref_y_um,x_um,y_um,x_v,y_v,err_x_um,err_y_um\n");
+    for s in &r.samples {
+        let _ = writeln!(
+            text,
+            "{:.6},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.5},{:.5}",
+            s.t_s,
+            s.reference_um[0],
+            s.reference_um[1],
+            s.measured_um[0],
+            s.measured_um[1],
+            s.voltage_v[0],
+            s.voltage_v[1],
+            s.error_um[0],
+            s.error_um[1]
+        );
+    }
+    piezo_workbench::atomic_file::write(path, text.as_bytes())
+        .map_err(|e| anyhow!("{}: {e}", path.display()))
+}

@@ -1,0 +1,297 @@
+//! The control loop over a [`Stage`]: at every control tick the reference is sampled,
+//! each axis's controller computes a limited voltage from the last measurement, the
+//! stage runs that voltage for one control period (several plant samples, zero-order
+//! hold), and the detector checks the tick. A trip ramps the outputs to 0 V through the
+//! stage's safe state, opens the loop and is reported once.
+//!
+//! The measurement used at a tick is the last plant sample of the previous period: one
+//! control period of delay, as on a real digital controller.
+
+use serde::Serialize;
+
+use super::controller::{AxisController, ControlConfig, Mode};
+use super::metrics::{TrackingMetrics, tracking};
+use super::pid::PidGains;
+use super::safety::{Detector, TripReason};
+use super::trajectory::Trajectory;
+use crate::hysteresis::BoucWenParams;
+use crate::stage::{Measurement, Stage, StageError};
+
+/// One control tick's telemetry.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Sample {
+    /// Time since the loop started, s.
+    pub t_s: f64,
+    /// Reference, µm.
+    pub reference_um: [f64; 2],
+    /// Measured position (end of the tick), µm.
+    pub measured_um: [f64; 2],
+    /// Applied voltage, V.
+    pub voltage_v: [f64; 2],
+    /// Reference minus measured, µm.
+    pub error_um: [f64; 2],
+}
+
+/// Errors that stop a loop from being built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LoopError {
+    /// The plant rate is not a whole multiple of the control rate.
+    #[error(
+        "the stage's {plant_hz} Hz is not a whole multiple of the {control_hz} Hz control rate"
+    )]
+    Rates {
+        /// Plant rate, Hz.
+        plant_hz: f64,
+        /// Control rate, Hz.
+        control_hz: f64,
+    },
+    /// The stage cannot close a loop on the host.
+    #[error("this stage cannot close a loop sample by sample on the host")]
+    NoHostLoop,
+}
+
+/// A running control loop.
+pub struct ClosedLoop<'a> {
+    stage: &'a mut dyn Stage,
+    config: ControlConfig,
+    axes: [AxisController; 2],
+    mode: Mode,
+    detector: Detector,
+    dt_s: f64,
+    t_s: f64,
+    measured_um: [f64; 2],
+    tripped: Option<TripReason>,
+    block: Measurement,
+    bx: Vec<f64>,
+    by: Vec<f64>,
+    rails_v: (f64, f64),
+}
+
+impl<'a> ClosedLoop<'a> {
+    /// A loop over `stage` with feedforward models for X and Y.
+    pub fn new(
+        stage: &'a mut dyn Stage,
+        config: ControlConfig,
+        models: [BoucWenParams; 2],
+    ) -> Result<Self, LoopError> {
+        let caps = stage.capabilities();
+        if !caps.host_closed_loop {
+            return Err(LoopError::NoHostLoop);
+        }
+        let ratio = caps.sample_rate_hz / config.control_rate_hz;
+        if (ratio - ratio.round()).abs() > 1e-9 || ratio < 1.0 {
+            return Err(LoopError::Rates {
+                plant_hz: caps.sample_rate_hz,
+                control_hz: config.control_rate_hz,
+            });
+        }
+        let rails_v = (caps.voltage_min_v, caps.voltage_max_v);
+        let axes = [
+            AxisController::new(models[0], config.gains_x, &config, rails_v),
+            AxisController::new(models[1], config.gains_y, &config, rails_v),
+        ];
+        let dt_s = 1.0 / config.control_rate_hz;
+        let plant_per_tick = ratio.round() as usize;
+        Ok(Self {
+            stage,
+            detector: Detector::new(config.safety, dt_s),
+            mode: config.mode,
+            config,
+            axes,
+            dt_s,
+            t_s: 0.0,
+            measured_um: [0.0, 0.0],
+            tripped: None,
+            block: Measurement::with_capacity(plant_per_tick),
+            bx: vec![0.0; plant_per_tick],
+            by: vec![0.0; plant_per_tick],
+            rails_v,
+        })
+    }
+
+    /// The controller in use.
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// Switches controller; the new one starts from rest but the output continues from
+    /// the present voltage (through the slew limit).
+    pub fn set_mode(&mut self, mode: Mode) {
+        if mode != self.mode {
+            for a in &mut self.axes {
+                let at = a.output_v();
+                a.reset(&self.config, self.rails_v, at);
+            }
+            self.mode = mode;
+        }
+    }
+
+    /// Changes the gains of both axes without a bump.
+    pub fn set_gains(&mut self, gains: [PidGains; 2]) {
+        self.axes[0].set_gains(gains[0]);
+        self.axes[1].set_gains(gains[1]);
+        self.config.gains_x = gains[0];
+        self.config.gains_y = gains[1];
+    }
+
+    /// The gains in use.
+    pub fn gains(&self) -> [PidGains; 2] {
+        [self.axes[0].gains(), self.axes[1].gains()]
+    }
+
+    /// Why the loop tripped, if it did.
+    pub fn tripped(&self) -> Option<&TripReason> {
+        self.tripped.as_ref()
+    }
+
+    /// Clears a trip so the loop can run again (the controllers restart from rest).
+    pub fn rearm(&mut self) {
+        self.tripped = None;
+        for a in &mut self.axes {
+            a.reset(&self.config, self.rails_v, 0.0);
+        }
+        self.detector = Detector::new(self.config.safety, self.dt_s);
+    }
+
+    /// Loop time, s.
+    pub fn time_s(&self) -> f64 {
+        self.t_s
+    }
+
+    /// The control period, s.
+    pub fn dt_s(&self) -> f64 {
+        self.dt_s
+    }
+
+    fn trip(&mut self, reason: TripReason) {
+        if self.tripped.is_none() {
+            self.tripped = Some(reason);
+            // The stage ramps its own outputs to 0 V; the controllers follow.
+            let _ = self.stage.go_safe();
+            for a in &mut self.axes {
+                a.reset(&self.config, self.rails_v, 0.0);
+            }
+        }
+    }
+
+    /// One control tick toward `reference_um`. After a trip the loop stays open at 0 V.
+    pub fn tick(&mut self, reference_um: [f64; 2]) -> Sample {
+        let mut voltage_v = [0.0, 0.0];
+        if self.tripped.is_none() {
+            for i in 0..2 {
+                voltage_v[i] = self.axes[i].step(self.mode, reference_um[i], self.measured_um[i]);
+            }
+            self.bx.fill(voltage_v[0]);
+            self.by.fill(voltage_v[1]);
+            match self.stage.run_block(&self.bx, &self.by, &mut self.block) {
+                Ok(()) => {
+                    if let (Some(&x), Some(&y)) = (self.block.x_um.last(), self.block.y_um.last()) {
+                        self.measured_um = [x, y];
+                    }
+                }
+                Err(e) => self.trip(TripReason::StageFault {
+                    message: stage_message(&e),
+                }),
+            }
+            if self.tripped.is_none()
+                && let Some(reason) = self.detector.check(
+                    reference_um,
+                    self.measured_um,
+                    voltage_v,
+                    self.rails_v,
+                    matches!(self.mode, Mode::Pid | Mode::Composite),
+                )
+            {
+                self.trip(reason);
+            }
+        }
+        if self.tripped.is_some() {
+            // Open loop at 0 V: keep the plant (and its clock) running so the record
+            // shows the ring-down.
+            voltage_v = [0.0, 0.0];
+            self.bx.fill(0.0);
+            self.by.fill(0.0);
+            if self
+                .stage
+                .run_block(&self.bx, &self.by, &mut self.block)
+                .is_ok()
+                && let (Some(&x), Some(&y)) = (self.block.x_um.last(), self.block.y_um.last())
+            {
+                self.measured_um = [x, y];
+            }
+        }
+        self.t_s += self.dt_s;
+        Sample {
+            t_s: self.t_s,
+            reference_um,
+            measured_um: self.measured_um,
+            voltage_v,
+            error_um: [
+                reference_um[0] - self.measured_um[0],
+                reference_um[1] - self.measured_um[1],
+            ],
+        }
+    }
+}
+
+fn stage_message(e: &StageError) -> String {
+    e.to_string()
+}
+
+/// A finished run: the record, its figures and any trip.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunRecord {
+    /// Every tick.
+    #[serde(skip)]
+    pub samples: Vec<Sample>,
+    /// Tracking figures after the ramp-in.
+    pub metrics: TrackingMetrics,
+    /// Trip reasons (empty if none).
+    pub trips: Vec<String>,
+    /// The controller.
+    pub mode: Mode,
+}
+
+/// Runs a whole trajectory through a loop and computes its figures over the path (after
+/// the ramp-in). `stroke_um` is what the error percentage refers to.
+pub fn run_trajectory(
+    lp: &mut ClosedLoop<'_>,
+    trajectory: &Trajectory,
+    stroke_um: f64,
+) -> RunRecord {
+    let ticks = (trajectory.duration_s() / lp.dt_s()).round() as usize;
+    let mut samples = Vec::with_capacity(ticks);
+    let t0 = lp.time_s();
+    for k in 0..ticks {
+        let r = trajectory.reference(k as f64 * lp.dt_s());
+        let mut s = lp.tick(r);
+        s.t_s -= t0;
+        samples.push(s);
+    }
+    let start = samples
+        .iter()
+        .position(|s| s.t_s > trajectory.ramp_in_s)
+        .unwrap_or(samples.len());
+    let path = &samples[start..];
+    let t: Vec<f64> = path.iter().map(|s| s.t_s - trajectory.ramp_in_s).collect();
+    let col = |f: &dyn Fn(&Sample) -> f64| path.iter().map(f).collect::<Vec<f64>>();
+    let (rx, ry) = (col(&|s| s.reference_um[0]), col(&|s| s.reference_um[1]));
+    let (mx, my) = (col(&|s| s.measured_um[0]), col(&|s| s.measured_um[1]));
+    let metrics = tracking(
+        &t,
+        [&rx, &ry],
+        [&mx, &my],
+        stroke_um,
+        trajectory.center_um(),
+        trajectory.freq_hz(),
+    );
+    RunRecord {
+        samples,
+        metrics,
+        trips: lp
+            .tripped()
+            .map(|r| vec![r.to_string()])
+            .unwrap_or_default(),
+        mode: lp.mode(),
+    }
+}

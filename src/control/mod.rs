@@ -1,0 +1,18 @@
+//! Control and tracking (SPEC §5): PID, inverse Bouc–Wen feedforward and the composite
+//! controller, trajectories, tracking metrics, the instability detector, and the loop
+//! that runs them over any [`crate::stage::Stage`]. Single-threaded and deterministic;
+//! the worker thread drives it live.
+
+pub mod closed_loop;
+pub mod controller;
+pub mod limiter;
+pub mod metrics;
+pub mod pid;
+pub mod safety;
+pub mod trajectory;
+
+pub use closed_loop::{ClosedLoop, RunRecord, Sample, run_trajectory};
+pub use controller::{ControlConfig, Mode, NotchConfig};
+pub use pid::PidGains;
+pub use safety::{SafetyConfig, TripReason};
+pub use trajectory::{Shape, Trajectory};

@@ -1,0 +1,185 @@
+//! A discrete PID in parallel form for one axis (SPEC §5's C(s)).
+//!
+//! `u = Kp e + I + Kd d`, where `I` integrates `Ki e` (backward Euler), and `d` is the
+//! derivative of the *measurement* (not of the error, so a reference step does not kick
+//! the output) through a first-order filter with time constant `tf_s`. Anti-windup:
+//! the integrator holds while the final output (after feedforward and the limiter) is
+//! saturated in the direction the error pushes. Gains may change while running without a
+//! bump: the integrator absorbs the change of the proportional and derivative terms.
+
+use serde::{Deserialize, Serialize};
+
+use crate::validate::{FieldError, Validate, check_range};
+
+/// PID gains for one axis.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PidGains {
+    /// Proportional gain, V/µm.
+    pub kp_v_per_um: f64,
+    /// Integral gain, V/(µm·s).
+    pub ki_v_per_um_s: f64,
+    /// Derivative gain, V·s/µm.
+    pub kd_v_s_per_um: f64,
+    /// Derivative filter time constant, s.
+    pub tf_s: f64,
+}
+
+impl Default for PidGains {
+    /// Integral-dominant gains for the paper's stage, from the resonance-limited rule of
+    /// [`crate::control::tuning`]: the loop gain stays well below 1 at the lightly
+    /// damped 422–424 Hz modes.
+    fn default() -> Self {
+        Self {
+            kp_v_per_um: 0.02,
+            ki_v_per_um_s: 60.0,
+            kd_v_s_per_um: 0.0,
+            tf_s: 2e-4,
+        }
+    }
+}
+
+impl Validate for PidGains {
+    fn validate(&self, path: &str, errors: &mut Vec<FieldError>) {
+        check_range(
+            errors,
+            path,
+            "kp_v_per_um",
+            self.kp_v_per_um,
+            0.0,
+            1e3,
+            "V/µm",
+        );
+        check_range(
+            errors,
+            path,
+            "ki_v_per_um_s",
+            self.ki_v_per_um_s,
+            0.0,
+            1e6,
+            "V/(µm·s)",
+        );
+        check_range(
+            errors,
+            path,
+            "kd_v_s_per_um",
+            self.kd_v_s_per_um,
+            0.0,
+            10.0,
+            "V·s/µm",
+        );
+        check_range(errors, path, "tf_s", self.tf_s, 1e-6, 1.0, "s");
+    }
+}
+
+/// The PID's state.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Pid {
+    gains: PidGains,
+    dt_s: f64,
+    integral_v: f64,
+    deriv_um_per_s: f64,
+    prev_meas_um: Option<f64>,
+    last_error_um: f64,
+}
+
+impl Pid {
+    /// A PID at rest.
+    pub fn new(gains: PidGains, dt_s: f64) -> Self {
+        Self {
+            gains,
+            dt_s,
+            integral_v: 0.0,
+            deriv_um_per_s: 0.0,
+            prev_meas_um: None,
+            last_error_um: 0.0,
+        }
+    }
+
+    /// The gains in use.
+    pub fn gains(&self) -> PidGains {
+        self.gains
+    }
+
+    /// The integrator's contribution, V.
+    pub fn integral_v(&self) -> f64 {
+        self.integral_v
+    }
+
+    /// Changes the gains without a jump in the output.
+    pub fn set_gains(&mut self, gains: PidGains) {
+        let old = self.gains.kp_v_per_um * self.last_error_um
+            - self.gains.kd_v_s_per_um * self.deriv_um_per_s;
+        let new =
+            gains.kp_v_per_um * self.last_error_um - gains.kd_v_s_per_um * self.deriv_um_per_s;
+        if gains.ki_v_per_um_s > 0.0 || self.gains.ki_v_per_um_s > 0.0 {
+            self.integral_v += old - new;
+        }
+        self.gains = gains;
+    }
+
+    /// One control step: reference and measurement in; the PID output out. `push_up`
+    /// and `push_down` say whether the final output is saturated high or low, so the
+    /// integrator holds instead of winding up.
+    pub fn step(
+        &mut self,
+        reference_um: f64,
+        measured_um: f64,
+        saturated_high: bool,
+        saturated_low: bool,
+    ) -> f64 {
+        let g = self.gains;
+        let e = reference_um - measured_um;
+        self.last_error_um = e;
+        let winding_up = (saturated_high && e > 0.0) || (saturated_low && e < 0.0);
+        if !winding_up {
+            self.integral_v += g.ki_v_per_um_s * e * self.dt_s;
+        }
+        let rate = self
+            .prev_meas_um
+            .map_or(0.0, |p| (measured_um - p) / self.dt_s);
+        self.prev_meas_um = Some(measured_um);
+        let a = g.tf_s / (g.tf_s + self.dt_s);
+        self.deriv_um_per_s = a * self.deriv_um_per_s + (1.0 - a) * rate;
+        g.kp_v_per_um * e + self.integral_v - g.kd_v_s_per_um * self.deriv_um_per_s
+    }
+
+    /// Clears the state (integrator, derivative, memory of the last measurement).
+    pub fn reset(&mut self) {
+        *self = Self::new(self.gains, self.dt_s);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_gain_change_does_not_bump_the_output() {
+        let mut pid = Pid::new(PidGains::default(), 1e-4);
+        let mut out = 0.0;
+        for i in 0..100 {
+            out = pid.step(10.0, 9.0 + 0.001 * i as f64, false, false);
+        }
+        pid.set_gains(PidGains {
+            kp_v_per_um: 0.5,
+            kd_v_s_per_um: 1e-4,
+            ..PidGains::default()
+        });
+        // Same inputs as the last step: the output continues from where it was (only
+        // the integrator's one-step increment and the changed rates differ).
+        let next = pid.step(10.0, 9.0 + 0.001 * 100.0, false, false);
+        assert!((next - out).abs() < 0.02, "{out} → {next}");
+    }
+
+    #[test]
+    fn the_integrator_holds_while_saturated() {
+        let mut pid = Pid::new(PidGains::default(), 1e-4);
+        pid.step(10.0, 0.0, true, false);
+        let held = pid.integral_v();
+        pid.step(10.0, 0.0, true, false);
+        assert_eq!(pid.integral_v(), held);
+        pid.step(10.0, 0.0, false, false);
+        assert!(pid.integral_v() > held);
+    }
+}

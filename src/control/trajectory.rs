@@ -1,0 +1,376 @@
+//! Reference trajectories in XY (SPEC §5, §6): sine, step, staircase, circle, spiral, or
+//! points read from CSV. Every trajectory starts with a smooth ramp-in from where the
+//! stage rests, so the stage is never kicked, and reports its own duration.
+
+use std::f64::consts::PI;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+/// The shape of a reference path.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum Shape {
+    /// Both axes `offset + A/2 (1 − cos 2πft)`: 0 → A, as in the paper's Fig. 8.
+    Sine {
+        /// Stroke A, µm.
+        amplitude_um: f64,
+        /// Offset, µm.
+        offset_um: f64,
+        /// Frequency, Hz.
+        freq_hz: f64,
+    },
+    /// Both axes at `from_um` until `at_s`, then at `to_um`.
+    Step {
+        /// Level before the step, µm.
+        from_um: f64,
+        /// Level after the step, µm.
+        to_um: f64,
+        /// Step time after the ramp-in, s.
+        at_s: f64,
+    },
+    /// Both axes climb `steps` equal steps of `step_um`, each held `hold_s`, then back.
+    Staircase {
+        /// Step height, µm.
+        step_um: f64,
+        /// Steps up (and as many down).
+        steps: usize,
+        /// Hold per level, s.
+        hold_s: f64,
+    },
+    /// A circle of diameter `diameter_um` about `center_um`.
+    Circle {
+        /// Diameter, µm.
+        diameter_um: f64,
+        /// Centre (x, y), µm.
+        center_um: [f64; 2],
+        /// Revolutions per second, Hz.
+        freq_hz: f64,
+    },
+    /// A spiral whose radius ramps out to `diameter_um`/2 over half the run and back in.
+    Spiral {
+        /// Largest diameter, µm.
+        diameter_um: f64,
+        /// Centre (x, y), µm.
+        center_um: [f64; 2],
+        /// Revolutions per second, Hz.
+        freq_hz: f64,
+    },
+    /// Points (t, x, y) read from CSV, interpolated linearly.
+    Points {
+        /// Times, s, increasing.
+        t_s: Vec<f64>,
+        /// X references, µm.
+        x_um: Vec<f64>,
+        /// Y references, µm.
+        y_um: Vec<f64>,
+    },
+}
+
+/// A trajectory: a shape, how long it runs, and its ramp-in.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Trajectory {
+    /// The path.
+    pub shape: Shape,
+    /// Cycles (periodic shapes) — the run lasts `cycles / freq_hz` after the ramp-in.
+    pub cycles: f64,
+    /// Ramp-in from the rest position, s.
+    pub ramp_in_s: f64,
+    /// Where the stage rests before the run, µm.
+    pub start_um: [f64; 2],
+}
+
+impl Trajectory {
+    /// A trajectory with a 0.25 s ramp-in from the origin.
+    pub fn new(shape: Shape, cycles: f64) -> Self {
+        Self {
+            shape,
+            cycles,
+            ramp_in_s: 0.25,
+            start_um: [0.0, 0.0],
+        }
+    }
+
+    /// Checks the numbers; the message names the bad one.
+    pub fn validate(&self) -> Result<(), String> {
+        let pos = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(format!(
+                    "trajectory `{name}` = {v}: expected a positive number"
+                ))
+            }
+        };
+        pos("cycles", self.cycles)?;
+        if !(self.ramp_in_s.is_finite() && self.ramp_in_s >= 0.0) {
+            return Err(format!(
+                "trajectory `ramp_in_s` = {}: expected ≥ 0",
+                self.ramp_in_s
+            ));
+        }
+        match &self.shape {
+            Shape::Sine {
+                amplitude_um,
+                freq_hz,
+                ..
+            } => {
+                pos("amplitude_um", *amplitude_um)?;
+                pos("freq_hz", *freq_hz)
+            }
+            Shape::Circle {
+                diameter_um,
+                freq_hz,
+                ..
+            }
+            | Shape::Spiral {
+                diameter_um,
+                freq_hz,
+                ..
+            } => {
+                pos("diameter_um", *diameter_um)?;
+                pos("freq_hz", *freq_hz)
+            }
+            Shape::Step { at_s, .. } => pos("at_s", *at_s + 1e-300),
+            Shape::Staircase { steps, hold_s, .. } => {
+                pos("steps", *steps as f64)?;
+                pos("hold_s", *hold_s)
+            }
+            Shape::Points { t_s, x_um, y_um } => {
+                if t_s.len() < 2 || t_s.len() != x_um.len() || t_s.len() != y_um.len() {
+                    return Err("trajectory points need at least two rows of t, x, y".into());
+                }
+                if t_s.windows(2).any(|w| w[1] <= w[0]) {
+                    return Err("trajectory point times must increase".into());
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// Duration of the path itself (after the ramp-in), s.
+    pub fn path_duration_s(&self) -> f64 {
+        match &self.shape {
+            Shape::Sine { freq_hz, .. }
+            | Shape::Circle { freq_hz, .. }
+            | Shape::Spiral { freq_hz, .. } => self.cycles / freq_hz,
+            Shape::Step { at_s, .. } => at_s + self.cycles,
+            Shape::Staircase { steps, hold_s, .. } => (2 * steps + 1) as f64 * hold_s,
+            Shape::Points { t_s, .. } => t_s.last().copied().unwrap_or(0.0),
+        }
+    }
+
+    /// Total duration, s.
+    pub fn duration_s(&self) -> f64 {
+        self.ramp_in_s + self.path_duration_s()
+    }
+
+    /// The path's fundamental frequency, Hz (for phase lag), if periodic.
+    pub fn freq_hz(&self) -> Option<f64> {
+        match &self.shape {
+            Shape::Sine { freq_hz, .. }
+            | Shape::Circle { freq_hz, .. }
+            | Shape::Spiral { freq_hz, .. } => Some(*freq_hz),
+            _ => None,
+        }
+    }
+
+    /// The path's centre for radial error, if it has one.
+    pub fn center_um(&self) -> Option<[f64; 2]> {
+        match &self.shape {
+            Shape::Circle { center_um, .. } | Shape::Spiral { center_um, .. } => Some(*center_um),
+            _ => None,
+        }
+    }
+
+    /// The path at time `t` after the ramp-in.
+    fn path(&self, t: f64) -> [f64; 2] {
+        match &self.shape {
+            Shape::Sine {
+                amplitude_um,
+                offset_um,
+                freq_hz,
+            } => {
+                let v = offset_um + 0.5 * amplitude_um * (1.0 - (2.0 * PI * freq_hz * t).cos());
+                [v, v]
+            }
+            Shape::Step {
+                from_um,
+                to_um,
+                at_s,
+            } => {
+                let v = if t < *at_s { *from_um } else { *to_um };
+                [v, v]
+            }
+            Shape::Staircase {
+                step_um,
+                steps,
+                hold_s,
+            } => {
+                let k = (t / hold_s).floor() as usize;
+                let level = if k <= *steps {
+                    k
+                } else {
+                    (2 * steps).saturating_sub(k)
+                };
+                let v = level as f64 * step_um;
+                [v, v]
+            }
+            Shape::Circle {
+                diameter_um,
+                center_um,
+                freq_hz,
+            } => {
+                let a = 2.0 * PI * freq_hz * t;
+                [
+                    center_um[0] + 0.5 * diameter_um * a.cos(),
+                    center_um[1] + 0.5 * diameter_um * a.sin(),
+                ]
+            }
+            Shape::Spiral {
+                diameter_um,
+                center_um,
+                freq_hz,
+            } => {
+                let half = 0.5 * self.path_duration_s();
+                let frac = if t <= half {
+                    t / half
+                } else {
+                    (2.0 * half - t).max(0.0) / half
+                };
+                let r = 0.5 * diameter_um * frac;
+                let a = 2.0 * PI * freq_hz * t;
+                [center_um[0] + r * a.cos(), center_um[1] + r * a.sin()]
+            }
+            Shape::Points { t_s, x_um, y_um } => {
+                let i = t_s.partition_point(|&ti| ti <= t);
+                if i == 0 {
+                    return [x_um[0], y_um[0]];
+                }
+                if i >= t_s.len() {
+                    return [x_um[t_s.len() - 1], y_um[t_s.len() - 1]];
+                }
+                let w = (t - t_s[i - 1]) / (t_s[i] - t_s[i - 1]);
+                [
+                    x_um[i - 1] + w * (x_um[i] - x_um[i - 1]),
+                    y_um[i - 1] + w * (y_um[i] - y_um[i - 1]),
+                ]
+            }
+        }
+    }
+
+    /// The reference at time `t` from the start: a raised-cosine blend from the rest
+    /// position to the path during the ramp-in, then the path.
+    pub fn reference(&self, t: f64) -> [f64; 2] {
+        if t < self.ramp_in_s {
+            let s = 0.5 * (1.0 - (PI * t / self.ramp_in_s).cos());
+            let p = self.path(0.0);
+            return [
+                self.start_um[0] + s * (p[0] - self.start_um[0]),
+                self.start_um[1] + s * (p[1] - self.start_um[1]),
+            ];
+        }
+        self.path(t - self.ramp_in_s)
+    }
+
+    /// Reads `t_s,x_um,y_um` points from CSV (header required).
+    pub fn read_points(path: &Path) -> Result<Shape, String> {
+        let mut reader = csv::ReaderBuilder::new()
+            .trim(csv::Trim::All)
+            .from_path(path)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        let headers: Vec<String> = reader
+            .headers()
+            .map_err(|e| format!("{}: {e}", path.display()))?
+            .iter()
+            .map(|h| h.trim_start_matches('\u{feff}').to_lowercase())
+            .collect();
+        let col = |n: &str| {
+            headers.iter().position(|h| h == n).ok_or_else(|| {
+                format!(
+                    "{}:1: no `{n}` column (expected t_s, x_um, y_um), found {headers:?}",
+                    path.display()
+                )
+            })
+        };
+        let (ti, xi, yi) = (col("t_s")?, col("x_um")?, col("y_um")?);
+        let (mut t_s, mut x_um, mut y_um) = (Vec::new(), Vec::new(), Vec::new());
+        for record in reader.records() {
+            let record = record.map_err(|e| format!("{}: {e}", path.display()))?;
+            let line = record.position().map_or(0, |p| p.line());
+            let cell = |i: usize, name: &str| -> Result<f64, String> {
+                let raw = record.get(i).unwrap_or("");
+                raw.parse::<f64>()
+                    .ok()
+                    .filter(|v| v.is_finite())
+                    .ok_or_else(|| {
+                        format!(
+                            "{}:{line}: `{name}` is {raw:?}, expected a finite number",
+                            path.display()
+                        )
+                    })
+            };
+            let t = cell(ti, "t_s")?;
+            if t_s.last().is_some_and(|&p| t <= p) {
+                return Err(format!(
+                    "{}:{line}: `t_s` = {t} does not increase",
+                    path.display()
+                ));
+            }
+            t_s.push(t);
+            x_um.push(cell(xi, "x_um")?);
+            y_um.push(cell(yi, "y_um")?);
+        }
+        if t_s.len() < 2 {
+            return Err(format!("{}: needs at least two points", path.display()));
+        }
+        Ok(Shape::Points { t_s, x_um, y_um })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn circles_start_smoothly_and_keep_their_radius() {
+        let t = Trajectory::new(
+            Shape::Circle {
+                diameter_um: 48.0,
+                center_um: [27.0, 27.0],
+                freq_hz: 1.0,
+            },
+            2.0,
+        );
+        assert_eq!(t.reference(0.0), [0.0, 0.0]);
+        // The ramp-in ends on the circle, continuously.
+        let a = t.reference(t.ramp_in_s - 1e-9);
+        let b = t.reference(t.ramp_in_s);
+        assert!((a[0] - b[0]).abs() < 1e-6 && (a[1] - b[1]).abs() < 1e-6);
+        for i in 0..100 {
+            let p = t.reference(t.ramp_in_s + i as f64 * 0.013);
+            let r = ((p[0] - 27.0).powi(2) + (p[1] - 27.0).powi(2)).sqrt();
+            assert!((r - 24.0).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn spirals_ramp_out_and_back_in() {
+        let t = Trajectory::new(
+            Shape::Spiral {
+                diameter_um: 40.0,
+                center_um: [27.0, 27.0],
+                freq_hz: 1.0,
+            },
+            4.0,
+        );
+        let r = |s: f64| {
+            let p = t.reference(t.ramp_in_s + s);
+            ((p[0] - 27.0).powi(2) + (p[1] - 27.0).powi(2)).sqrt()
+        };
+        assert!(r(0.0) < 1e-9);
+        assert!((r(2.0) - 20.0).abs() < 1e-9);
+        assert!(r(4.0) < 1e-9);
+    }
+}
