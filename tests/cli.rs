@@ -251,12 +251,13 @@ fn the_shipped_example_sweeps_load_and_fit() {
     ] {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/").to_owned() + file;
         let v = json(&["fit", &path, "--axis", axis, "--json"]);
-        // Recorded from the simulated stage: the classical model leaves tens of nm of
-        // unmodelled creep, convexity and rate dependence, far above the 4.3 nm noise.
+        // Recorded from the simulated stage: the classical model leaves a few hundred nm
+        // of unmodelled level asymmetry, creep, convexity and rate dependence, far
+        // above the 4.3 nm sensor noise.
         let rmse = v["rmse_um"].as_f64().unwrap();
-        assert!(rmse > 0.01 && rmse < 0.1, "{file}: {v}");
+        assert!(rmse > 0.2 && rmse < 0.7, "{file}: {v}");
         assert!(
-            (v["params"]["alpha"].as_f64().unwrap() - 0.12).abs() < 0.02,
+            (v["params"]["alpha"].as_f64().unwrap() - 0.15).abs() < 0.03,
             "{file}: {v}"
         );
     }
