@@ -112,7 +112,7 @@ fn params() -> impl Strategy<Value = BoucWenParams> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(256))]
+    #![proptest_config(ProptestConfig { cases: 256, failure_persistence: None, ..ProptestConfig::default() })]
 
     /// Inverse then forward returns the wanted displacement within 1e-9 µm.
     #[test]

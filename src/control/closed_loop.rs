@@ -61,6 +61,7 @@ pub struct ClosedLoop<'a> {
     t_s: f64,
     measured_um: [f64; 2],
     tripped: Option<TripReason>,
+    tripped_at_s: Option<f64>,
     block: Measurement,
     bx: Vec<f64>,
     by: Vec<f64>,
@@ -102,6 +103,7 @@ impl<'a> ClosedLoop<'a> {
             t_s: 0.0,
             measured_um: [0.0, 0.0],
             tripped: None,
+            tripped_at_s: None,
             block: Measurement::with_capacity(plant_per_tick),
             bx: vec![0.0; plant_per_tick],
             by: vec![0.0; plant_per_tick],
@@ -144,9 +146,15 @@ impl<'a> ClosedLoop<'a> {
         self.tripped.as_ref()
     }
 
+    /// Loop time at which it tripped, s.
+    pub fn tripped_at_s(&self) -> Option<f64> {
+        self.tripped_at_s
+    }
+
     /// Clears a trip so the loop can run again (the controllers restart from rest).
     pub fn rearm(&mut self) {
         self.tripped = None;
+        self.tripped_at_s = None;
         for a in &mut self.axes {
             a.reset(&self.config, self.rails_v, 0.0);
         }
@@ -166,6 +174,7 @@ impl<'a> ClosedLoop<'a> {
     fn trip(&mut self, reason: TripReason) {
         if self.tripped.is_none() {
             self.tripped = Some(reason);
+            self.tripped_at_s = Some(self.t_s + self.dt_s);
             // The stage ramps its own outputs to 0 V; the controllers follow.
             let _ = self.stage.go_safe();
             for a in &mut self.axes {
