@@ -13,6 +13,8 @@
 //! | [`experiments`] | the paper's open-loop tests on any stage (SPEC §6) |
 //! | [`identify`] | fitting Bouc–Wen to a sweep: HGAPSO, GA, PSO, DE, Nelder–Mead refinement (SPEC §4) |
 //! | [`sweep`] | recorded-sweep CSV import: column detection by name and unit, strict errors |
+//! | [`control`] | PID, feedforward, composite, trajectories, metrics, safety, the loop (SPEC §5) |
+//! | [`worker`] | the thread that owns a stage and the loop; commands in, events and telemetry out |
 //! | [`filters`] | first-order and second-order discrete filters |
 //! | [`session`] | the versioned session file, strict loading, atomic saving |
 //! | [`drive_file`] | voltage waveforms from CSV, positions to CSV |
@@ -26,7 +28,8 @@
 //! [`stage::Stage::run_block`] and gets timestamped positions back → results are
 //! serialisable structs the CLI prints as tables or JSON.
 //!
-//! Nothing in this crate spawns threads or imports a GUI toolkit.
+//! Only [`worker`] spawns a thread (and the fitter's population cost uses rayon); nothing
+//! here imports a GUI toolkit.
 
 pub mod atomic_file;
 pub mod control;
@@ -39,3 +42,4 @@ pub mod session;
 pub mod stage;
 pub mod sweep;
 pub mod validate;
+pub mod worker;

@@ -50,9 +50,9 @@ pub enum LoopError {
     NoHostLoop,
 }
 
-/// A running control loop.
-pub struct ClosedLoop<'a> {
-    stage: &'a mut dyn Stage,
+/// A running control loop over a stage it owns (or borrows: `&mut S` is a stage too).
+pub struct ClosedLoop<S: Stage> {
+    stage: S,
     config: ControlConfig,
     axes: [AxisController; 2],
     mode: Mode,
@@ -68,10 +68,10 @@ pub struct ClosedLoop<'a> {
     rails_v: (f64, f64),
 }
 
-impl<'a> ClosedLoop<'a> {
+impl<S: Stage> ClosedLoop<S> {
     /// A loop over `stage` with feedforward models for X and Y.
     pub fn new(
-        stage: &'a mut dyn Stage,
+        stage: S,
         config: ControlConfig,
         models: [BoucWenParams; 2],
     ) -> Result<Self, LoopError> {
@@ -159,6 +159,27 @@ impl<'a> ClosedLoop<'a> {
             a.reset(&self.config, self.rails_v, 0.0);
         }
         self.detector = Detector::new(self.config.safety, self.dt_s);
+    }
+
+    /// Replaces the feedforward models (the controllers restart from the present
+    /// voltage).
+    pub fn set_models(&mut self, models: [BoucWenParams; 2]) {
+        let gains = self.gains();
+        for i in 0..2 {
+            let at = self.axes[i].output_v();
+            self.axes[i] = AxisController::new(models[i], gains[i], &self.config, self.rails_v);
+            self.axes[i].reset(&self.config, self.rails_v, at);
+        }
+    }
+
+    /// The stage.
+    pub fn stage_mut(&mut self) -> &mut S {
+        &mut self.stage
+    }
+
+    /// Gives the stage back.
+    pub fn into_stage(self) -> S {
+        self.stage
     }
 
     /// Loop time, s.
@@ -263,8 +284,8 @@ pub struct RunRecord {
 
 /// Runs a whole trajectory through a loop and computes its figures over the path (after
 /// the ramp-in). `stroke_um` is what the error percentage refers to.
-pub fn run_trajectory(
-    lp: &mut ClosedLoop<'_>,
+pub fn run_trajectory<S: Stage>(
+    lp: &mut ClosedLoop<S>,
     trajectory: &Trajectory,
     stroke_um: f64,
 ) -> RunRecord {

@@ -1,0 +1,592 @@
+//! The worker: the one module that spawns a thread. It owns a [`Stage`] and the control
+//! loop, steps the loop at the control rate, and talks to the GUI (or a test) over
+//! crossbeam channels — one [`Command`] enum in, one [`Event`] enum out, and telemetry
+//! batches on their own bounded channel.
+//!
+//! - Lifecycle events are sent blocking (they are few); telemetry goes in batches at GUI
+//!   rate with `try_send`: when the channel is full the batch is dropped and counted, so
+//!   the loop never waits for a reader and memory stays bounded.
+//! - Every run has an id and ends with exactly one of `Completed`, `Stopped`, `Tripped`
+//!   or `Failed`.
+//! - A panic inside the worker is caught, the stage is sent to its safe state, and the
+//!   panic is reported as [`Event::Panicked`]; the thread keeps serving commands.
+//! - Pacing: real time (live tuning: simulated time follows the wall clock) or as fast
+//!   as possible (batch runs).
+//! - The GUI is woken through a closure it hands in (`move || ctx.request_repaint()`),
+//!   so this module knows nothing of egui.
+
+pub mod recorder;
+
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError, bounded};
+
+use crate::control::metrics::{TrackingMetrics, tracking};
+use crate::control::{ClosedLoop, ControlConfig, Mode, PidGains, Sample, Trajectory, TripReason};
+use crate::hysteresis::BoucWenParams;
+use crate::stage::Stage;
+pub use recorder::Recorder;
+
+/// How simulated time relates to the wall clock.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pacing {
+    /// Simulated time follows the wall clock (live tuning).
+    RealTime,
+    /// As fast as the machine allows (batch runs).
+    AsFastAsPossible,
+}
+
+/// What the GUI asks of the worker.
+#[derive(Debug, Clone)]
+pub enum Command {
+    /// Start a trajectory; `stroke_um` is what error percentages refer to.
+    Start {
+        /// The path.
+        trajectory: Trajectory,
+        /// Stroke for the error percentage, µm.
+        stroke_um: f64,
+    },
+    /// Pause the running trajectory (the loop keeps holding the present reference).
+    Pause,
+    /// Resume a paused trajectory.
+    Resume,
+    /// Stop the running trajectory and ramp the stage to 0 V.
+    Stop,
+    /// Change the PID gains of X and Y, live and without a bump.
+    SetGains([PidGains; 2]),
+    /// Choose the controller.
+    SetMode(Mode),
+    /// Replace the feedforward models.
+    LoadModels([BoucWenParams; 2]),
+    /// Choose the pacing.
+    SetPacing(Pacing),
+    /// Clear a trip and return the stage to rest at 0 V.
+    Reset,
+    /// Write the recorder's history to CSV.
+    ExportRecording(PathBuf),
+    /// For fault-injection tests: panic inside the worker.
+    InjectPanic,
+    /// Stop the thread (after ramping the stage to 0 V).
+    Shutdown,
+}
+
+/// What the worker tells the GUI.
+#[derive(Debug, Clone)]
+pub enum Event {
+    /// A run started.
+    Started {
+        /// Its id.
+        run_id: u64,
+    },
+    /// A run finished its trajectory.
+    Completed {
+        /// Its id.
+        run_id: u64,
+        /// Its figures (after the ramp-in).
+        metrics: TrackingMetrics,
+    },
+    /// A run was stopped by a command.
+    Stopped {
+        /// Its id.
+        run_id: u64,
+    },
+    /// The loop tripped to the safe state.
+    Tripped {
+        /// The run, if one was going.
+        run_id: u64,
+        /// Why.
+        reason: TripReason,
+        /// Loop time of the trip, s.
+        at_s: f64,
+    },
+    /// A run could not start or failed.
+    Failed {
+        /// Its id.
+        run_id: u64,
+        /// Why.
+        message: String,
+    },
+    /// New gains are in effect from `at_s`.
+    GainsApplied {
+        /// The gains.
+        gains: [PidGains; 2],
+        /// Loop time, s.
+        at_s: f64,
+    },
+    /// The controller changed.
+    ModeChanged(Mode),
+    /// New models are in use.
+    ModelsLoaded,
+    /// Paused or resumed.
+    Paused(bool),
+    /// The trip is cleared.
+    ResetDone,
+    /// The recording was written.
+    Exported {
+        /// Where.
+        path: PathBuf,
+        /// Rows.
+        rows: usize,
+    },
+    /// Writing the recording failed.
+    ExportFailed {
+        /// Where.
+        path: PathBuf,
+        /// Why.
+        message: String,
+    },
+    /// A panic was caught inside the worker; the stage went to 0 V.
+    Panicked {
+        /// The panic message.
+        message: String,
+    },
+    /// The thread has ended.
+    ShutDown,
+}
+
+/// A batch of control ticks.
+#[derive(Debug, Clone)]
+pub struct TelemetryBatch {
+    /// The run (0 when idle).
+    pub run_id: u64,
+    /// The ticks.
+    pub samples: Vec<Sample>,
+    /// Gains in effect at the end of the batch.
+    pub gains: [PidGains; 2],
+    /// Batches dropped so far because nobody read them.
+    pub dropped_total: u64,
+}
+
+/// How the worker is set up.
+pub struct WorkerConfig {
+    /// The controller's configuration.
+    pub control: ControlConfig,
+    /// Feedforward models.
+    pub models: [BoucWenParams; 2],
+    /// Simulated seconds per telemetry batch (GUI rate: 1/60 s is a frame).
+    pub batch_s: f64,
+    /// Batches the telemetry channel holds before dropping.
+    pub telemetry_capacity: usize,
+    /// Seconds the recorder keeps.
+    pub recorder_s: f64,
+    /// The pacing at start.
+    pub pacing: Pacing,
+}
+
+impl WorkerConfig {
+    /// Defaults: 1/60 s batches, 16 in flight, a 10 s recorder, real-time pacing.
+    pub fn new(control: ControlConfig, models: [BoucWenParams; 2]) -> Self {
+        Self {
+            control,
+            models,
+            batch_s: 1.0 / 60.0,
+            telemetry_capacity: 16,
+            recorder_s: 10.0,
+            pacing: Pacing::RealTime,
+        }
+    }
+}
+
+/// The GUI's handle on the worker thread.
+pub struct Worker {
+    commands: Sender<Command>,
+    events: Receiver<Event>,
+    telemetry: Receiver<TelemetryBatch>,
+    dropped: Arc<AtomicU64>,
+    handle: Option<JoinHandle<()>>,
+}
+
+impl Worker {
+    /// Spawns the worker on `stage`. `wake` is called after every event or batch.
+    pub fn spawn(
+        stage: Box<dyn Stage>,
+        config: WorkerConfig,
+        wake: Box<dyn Fn() + Send>,
+    ) -> std::io::Result<Self> {
+        let (cmd_tx, cmd_rx) = bounded::<Command>(256);
+        let (ev_tx, ev_rx) = bounded::<Event>(1024);
+        let (tel_tx, tel_rx) = bounded::<TelemetryBatch>(config.telemetry_capacity.max(1));
+        let dropped = Arc::new(AtomicU64::new(0));
+        let dropped_w = dropped.clone();
+        let handle = std::thread::Builder::new()
+            .name("piezo-worker".into())
+            .spawn(move || {
+                let mut state =
+                    match State::new(stage, config, ev_tx.clone(), tel_tx, dropped_w, wake) {
+                        Ok(s) => s,
+                        Err(message) => {
+                            let _ = ev_tx.send(Event::Failed { run_id: 0, message });
+                            let _ = ev_tx.send(Event::ShutDown);
+                            return;
+                        }
+                    };
+                state.serve(&cmd_rx);
+            })?;
+        Ok(Self {
+            commands: cmd_tx,
+            events: ev_rx,
+            telemetry: tel_rx,
+            dropped,
+            handle: Some(handle),
+        })
+    }
+
+    /// Queues a command; false if the worker has gone.
+    pub fn send(&self, command: Command) -> bool {
+        self.commands.send(command).is_ok()
+    }
+
+    /// The lifecycle events.
+    pub fn events(&self) -> &Receiver<Event> {
+        &self.events
+    }
+
+    /// The telemetry batches.
+    pub fn telemetry(&self) -> &Receiver<TelemetryBatch> {
+        &self.telemetry
+    }
+
+    /// Telemetry batches dropped so far.
+    pub fn dropped_batches(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+
+    /// Asks the worker to stop and waits for it.
+    pub fn shutdown(mut self) {
+        let _ = self.commands.send(Command::Shutdown);
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+impl Drop for Worker {
+    fn drop(&mut self) {
+        let _ = self.commands.send(Command::Shutdown);
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+struct Run {
+    id: u64,
+    trajectory: Trajectory,
+    stroke_um: f64,
+    tick: usize,
+    ticks: usize,
+    paused: bool,
+    samples: Vec<Sample>,
+}
+
+struct State {
+    lp: ClosedLoop<Box<dyn Stage>>,
+    events: Sender<Event>,
+    telemetry: Sender<TelemetryBatch>,
+    dropped: Arc<AtomicU64>,
+    wake: Box<dyn Fn() + Send>,
+    batch_ticks: usize,
+    pacing: Pacing,
+    recorder: Recorder,
+    run: Option<Run>,
+    next_run_id: u64,
+    wall_start: Instant,
+    sim_start_s: f64,
+    hold_um: [f64; 2],
+}
+
+impl State {
+    fn new(
+        stage: Box<dyn Stage>,
+        config: WorkerConfig,
+        events: Sender<Event>,
+        telemetry: Sender<TelemetryBatch>,
+        dropped: Arc<AtomicU64>,
+        wake: Box<dyn Fn() + Send>,
+    ) -> Result<Self, String> {
+        let rate = config.control.control_rate_hz;
+        let lp =
+            ClosedLoop::new(stage, config.control, config.models).map_err(|e| e.to_string())?;
+        Ok(Self {
+            lp,
+            events,
+            telemetry,
+            dropped,
+            wake,
+            batch_ticks: ((config.batch_s * rate).round() as usize).max(1),
+            pacing: config.pacing,
+            recorder: Recorder::new(config.recorder_s, rate),
+            run: None,
+            next_run_id: 1,
+            wall_start: Instant::now(),
+            sim_start_s: 0.0,
+            hold_um: [0.0, 0.0],
+        })
+    }
+
+    fn emit(&self, e: Event) -> bool {
+        let ok = self.events.send(e).is_ok();
+        (self.wake)();
+        ok
+    }
+
+    /// Serves commands until shutdown or until the GUI goes away.
+    fn serve(&mut self, commands: &Receiver<Command>) {
+        loop {
+            let idle = self.run.is_none();
+            let command = if idle {
+                match commands.recv_timeout(Duration::from_millis(50)) {
+                    Ok(c) => Some(c),
+                    Err(RecvTimeoutError::Timeout) => None,
+                    Err(RecvTimeoutError::Disconnected) => Some(Command::Shutdown),
+                }
+            } else {
+                match commands.try_recv() {
+                    Ok(c) => Some(c),
+                    Err(crossbeam_channel::TryRecvError::Empty) => None,
+                    Err(crossbeam_channel::TryRecvError::Disconnected) => Some(Command::Shutdown),
+                }
+            };
+            let outcome = catch_unwind(AssertUnwindSafe(|| {
+                if let Some(c) = command {
+                    if !self.handle(c) {
+                        return false;
+                    }
+                }
+                if self.run.is_some() {
+                    self.step_batch();
+                }
+                true
+            }));
+            match outcome {
+                Ok(true) => {}
+                Ok(false) => break,
+                Err(payload) => {
+                    let message = payload
+                        .downcast_ref::<&str>()
+                        .map(|s| (*s).to_owned())
+                        .or_else(|| payload.downcast_ref::<String>().cloned())
+                        .unwrap_or_else(|| "unknown panic".into());
+                    let _ = self.lp.stage_mut().go_safe();
+                    self.lp.rearm();
+                    if let Some(run) = self.run.take() {
+                        let _ = self.emit(Event::Failed {
+                            run_id: run.id,
+                            message: format!("worker panic: {message}"),
+                        });
+                    }
+                    if !self.emit(Event::Panicked { message }) {
+                        break;
+                    }
+                }
+            }
+        }
+        let _ = self.lp.stage_mut().go_safe();
+        let _ = self.emit(Event::ShutDown);
+    }
+
+    /// Handles one command; false to shut down.
+    fn handle(&mut self, command: Command) -> bool {
+        match command {
+            Command::Start {
+                trajectory,
+                stroke_um,
+            } => {
+                let id = self.next_run_id;
+                self.next_run_id += 1;
+                if let Some(old) = self.run.take() {
+                    self.emit(Event::Stopped { run_id: old.id });
+                }
+                if let Err(message) = trajectory.validate() {
+                    return self.emit(Event::Failed {
+                        run_id: id,
+                        message,
+                    });
+                }
+                if self.lp.tripped().is_some() {
+                    return self.emit(Event::Failed {
+                        run_id: id,
+                        message: "the loop is tripped: reset it first".into(),
+                    });
+                }
+                let ticks = (trajectory.duration_s() / self.lp.dt_s()).round() as usize;
+                let mut trajectory = trajectory;
+                trajectory.start_um = self.hold_um;
+                self.run = Some(Run {
+                    id,
+                    trajectory,
+                    stroke_um,
+                    tick: 0,
+                    ticks,
+                    paused: false,
+                    samples: Vec::with_capacity(ticks.min(2_000_000)),
+                });
+                self.reset_pacing();
+                self.emit(Event::Started { run_id: id })
+            }
+            Command::Pause | Command::Resume => {
+                let pause = matches!(command, Command::Pause);
+                if let Some(r) = self.run.as_mut() {
+                    r.paused = pause;
+                }
+                self.reset_pacing();
+                self.emit(Event::Paused(pause))
+            }
+            Command::Stop => {
+                if let Some(r) = self.run.take() {
+                    let _ = self.lp.stage_mut().go_safe();
+                    self.lp.rearm();
+                    self.hold_um = [0.0, 0.0];
+                    return self.emit(Event::Stopped { run_id: r.id });
+                }
+                true
+            }
+            Command::SetGains(g) => {
+                self.lp.set_gains(g);
+                self.emit(Event::GainsApplied {
+                    gains: g,
+                    at_s: self.lp.time_s(),
+                })
+            }
+            Command::SetMode(m) => {
+                self.lp.set_mode(m);
+                self.emit(Event::ModeChanged(m))
+            }
+            Command::LoadModels(m) => {
+                self.lp.set_models(m);
+                self.emit(Event::ModelsLoaded)
+            }
+            Command::SetPacing(p) => {
+                self.pacing = p;
+                self.reset_pacing();
+                true
+            }
+            Command::Reset => {
+                let _ = self.lp.stage_mut().go_safe();
+                self.lp.rearm();
+                self.hold_um = [0.0, 0.0];
+                self.emit(Event::ResetDone)
+            }
+            Command::ExportRecording(path) => {
+                let header = format!(
+                    "piezo-workbench recording, {} ticks, gains {:?}",
+                    self.recorder.len(),
+                    self.lp.gains()
+                );
+                match self.recorder.export_csv(&path, &header) {
+                    Ok(rows) => self.emit(Event::Exported { path, rows }),
+                    Err(e) => self.emit(Event::ExportFailed {
+                        path,
+                        message: e.to_string(),
+                    }),
+                }
+            }
+            Command::InjectPanic => panic!("fault injection: panic requested by a test"),
+            Command::Shutdown => false,
+        }
+    }
+
+    fn reset_pacing(&mut self) {
+        self.wall_start = Instant::now();
+        self.sim_start_s = self.lp.time_s();
+    }
+
+    /// Runs one telemetry batch of ticks and publishes it.
+    fn step_batch(&mut self) {
+        let mut batch = Vec::with_capacity(self.batch_ticks);
+        let run_id = self.run.as_ref().map_or(0, |r| r.id);
+        for _ in 0..self.batch_ticks {
+            let reference = match self.run.as_mut() {
+                Some(r) if !r.paused => {
+                    let t = r.tick as f64 * self.lp.dt_s();
+                    r.tick += 1;
+                    r.trajectory.reference(t)
+                }
+                _ => self.hold_um,
+            };
+            self.hold_um = reference;
+            let sample = self.lp.tick(reference);
+            self.recorder.push(sample);
+            if let Some(r) = self.run.as_mut() {
+                r.samples.push(sample);
+            }
+            batch.push(sample);
+            if let Some(reason) = self.lp.tripped().cloned() {
+                let at_s = self.lp.tripped_at_s().unwrap_or(0.0);
+                self.publish(run_id, batch);
+                self.run = None;
+                self.hold_um = [0.0, 0.0];
+                self.emit(Event::Tripped {
+                    run_id,
+                    reason,
+                    at_s,
+                });
+                return;
+            }
+            if self.run.as_ref().is_some_and(|r| r.tick >= r.ticks) {
+                break;
+            }
+        }
+        self.publish(run_id, batch);
+        if self.run.as_ref().is_some_and(|r| r.tick >= r.ticks)
+            && let Some(r) = self.run.take()
+        {
+            let metrics = run_metrics(&r);
+            self.emit(Event::Completed {
+                run_id: r.id,
+                metrics,
+            });
+        }
+        if self.pacing == Pacing::RealTime {
+            let sim_elapsed = self.lp.time_s() - self.sim_start_s;
+            let wall_elapsed = self.wall_start.elapsed().as_secs_f64();
+            if sim_elapsed > wall_elapsed {
+                std::thread::sleep(Duration::from_secs_f64(
+                    (sim_elapsed - wall_elapsed).min(0.1),
+                ));
+            }
+        }
+    }
+
+    fn publish(&self, run_id: u64, samples: Vec<Sample>) {
+        let batch = TelemetryBatch {
+            run_id,
+            samples,
+            gains: self.lp.gains(),
+            dropped_total: self.dropped.load(Ordering::Relaxed),
+        };
+        match self.telemetry.try_send(batch) {
+            Ok(()) => (self.wake)(),
+            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
+                self.dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+}
+
+fn run_metrics(r: &Run) -> TrackingMetrics {
+    let ramp = r.trajectory.ramp_in_s;
+    let path: Vec<&Sample> = r
+        .samples
+        .iter()
+        .filter(|s| s.t_s - r.samples[0].t_s >= ramp)
+        .collect();
+    let t0 = r.samples.first().map_or(0.0, |s| s.t_s);
+    let t: Vec<f64> = path.iter().map(|s| s.t_s - t0 - ramp).collect();
+    let col = |f: &dyn Fn(&Sample) -> f64| path.iter().map(|s| f(s)).collect::<Vec<f64>>();
+    let (rx, ry) = (col(&|s| s.reference_um[0]), col(&|s| s.reference_um[1]));
+    let (mx, my) = (col(&|s| s.measured_um[0]), col(&|s| s.measured_um[1]));
+    tracking(
+        &t,
+        [&rx, &ry],
+        [&mx, &my],
+        r.stroke_um,
+        r.trajectory.center_um(),
+        r.trajectory.freq_hz(),
+    )
+}

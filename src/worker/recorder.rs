@@ -1,0 +1,84 @@
+//! The recorder: the last N seconds of telemetry in a ring buffer, exportable as CSV.
+
+use std::collections::VecDeque;
+use std::path::Path;
+
+use crate::control::Sample;
+
+/// A bounded history of control ticks.
+#[derive(Debug, Clone)]
+pub struct Recorder {
+    samples: VecDeque<Sample>,
+    capacity: usize,
+}
+
+impl Recorder {
+    /// Keeps the last `seconds` at `rate_hz` ticks per second.
+    pub fn new(seconds: f64, rate_hz: f64) -> Self {
+        let capacity = ((seconds * rate_hz).ceil() as usize).max(1);
+        Self {
+            samples: VecDeque::with_capacity(capacity),
+            capacity,
+        }
+    }
+
+    /// Adds a tick, dropping the oldest when full.
+    pub fn push(&mut self, s: Sample) {
+        if self.samples.len() == self.capacity {
+            self.samples.pop_front();
+        }
+        self.samples.push_back(s);
+    }
+
+    /// Ticks held.
+    pub fn len(&self) -> usize {
+        self.samples.len()
+    }
+
+    /// Whether empty.
+    pub fn is_empty(&self) -> bool {
+        self.samples.is_empty()
+    }
+
+    /// The most ticks it holds.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// The ticks, oldest first.
+    pub fn iter(&self) -> impl Iterator<Item = &Sample> {
+        self.samples.iter()
+    }
+
+    /// Forgets everything.
+    pub fn clear(&mut self) {
+        self.samples.clear();
+    }
+
+    /// Writes the history as CSV (atomically), returning the rows written.
+    pub fn export_csv(&self, path: &Path, header_comment: &str) -> std::io::Result<usize> {
+        use std::fmt::Write as _;
+        let mut text = String::with_capacity(96 * self.samples.len() + 256);
+        for line in header_comment.lines() {
+            let _ = writeln!(text, "# {line}");
+        }
+        text.push_str("t_s,ref_x_um,ref_y_um,x_um,y_um,x_v,y_v,err_x_um,err_y_um\n");
+        for s in &self.samples {
+            let _ = writeln!(
+                text,
+                "{:.6},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.5},{:.5}",
+                s.t_s,
+                s.reference_um[0],
+                s.reference_um[1],
+                s.measured_um[0],
+                s.measured_um[1],
+                s.voltage_v[0],
+                s.voltage_v[1],
+                s.error_um[0],
+                s.error_um[1]
+            );
+        }
+        crate::atomic_file::write(path, text.as_bytes())?;
+        Ok(self.samples.len())
+    }
+}

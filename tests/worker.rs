@@ -1,0 +1,285 @@
+//! The worker thread: gains change live, telemetry never blocks the loop, trips and
+//! panics become events, every run ends with one terminal event.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::time::{Duration, Instant};
+
+use piezo_workbench::control::{Mode, PidGains, Shape, Trajectory};
+use piezo_workbench::session::Session;
+use piezo_workbench::stage::SimStage;
+use piezo_workbench::worker::{Command, Event, Pacing, Worker, WorkerConfig};
+
+fn worker(pacing: Pacing, telemetry_capacity: usize) -> Worker {
+    let s = Session::paper_platform().unwrap();
+    let stage = Box::new(SimStage::new(s.stage.clone()).unwrap());
+    let mut config = WorkerConfig::new(s.control.clone(), [s.model.x.unwrap(), s.model.y.unwrap()]);
+    config.pacing = pacing;
+    config.telemetry_capacity = telemetry_capacity;
+    Worker::spawn(stage, config, Box::new(|| {})).unwrap()
+}
+
+fn hold(level_um: f64, seconds: f64) -> Trajectory {
+    Trajectory::new(
+        Shape::Step {
+            from_um: level_um,
+            to_um: level_um,
+            at_s: 0.0,
+        },
+        seconds,
+    )
+}
+
+fn wait_for(w: &Worker, timeout: Duration, mut pred: impl FnMut(&Event) -> bool) -> Event {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let e = w
+            .events()
+            .recv_timeout(left)
+            .expect("event before the timeout");
+        if pred(&e) {
+            return e;
+        }
+    }
+}
+
+/// RMS of tick-to-tick changes: the loop's fast response to sensor noise, which scales
+/// with the proportional gain, free of the slow drift a plain standard deviation sees.
+fn jitter(v: &[f64]) -> f64 {
+    let d: Vec<f64> = v.windows(2).map(|w| w[1] - w[0]).collect();
+    (d.iter().map(|x| x * x).sum::<f64>() / d.len() as f64).sqrt()
+}
+
+#[test]
+fn a_gain_change_takes_effect_within_one_telemetry_batch() {
+    let w = worker(Pacing::RealTime, 64);
+    w.send(Command::Start {
+        trajectory: hold(20.0, 30.0),
+        stroke_um: 20.0,
+    });
+    wait_for(&w, Duration::from_secs(5), |e| {
+        matches!(e, Event::Started { .. })
+    });
+    // Let it settle for a few batches, reading telemetry.
+    let mut before = Vec::new();
+    for _ in 0..20 {
+        let b = w.telemetry().recv_timeout(Duration::from_secs(5)).unwrap();
+        before = b.samples.iter().map(|s| s.voltage_v[0]).collect();
+    }
+    let stiff = PidGains {
+        kp_v_per_um: 0.5,
+        ..PidGains::default()
+    };
+    w.send(Command::SetGains([stiff, stiff]));
+    let applied_at = match wait_for(&w, Duration::from_secs(5), |e| {
+        matches!(e, Event::GainsApplied { .. })
+    }) {
+        Event::GainsApplied { at_s, gains } => {
+            assert_eq!(gains[0], stiff);
+            at_s
+        }
+        _ => unreachable!(),
+    };
+    // The first batch that ends after the change carries the new gains, and its
+    // voltage already shows them: 25× the proportional gain on 4 nm of sensor noise.
+    let after = loop {
+        let b = w.telemetry().recv_timeout(Duration::from_secs(5)).unwrap();
+        if b.samples.last().unwrap().t_s > applied_at + 1e-9 {
+            assert_eq!(
+                b.gains[0], stiff,
+                "the batch after the change runs the new gains"
+            );
+            break b
+                .samples
+                .iter()
+                .filter(|s| s.t_s > applied_at)
+                .map(|s| s.voltage_v[0])
+                .collect::<Vec<_>>();
+        }
+    };
+    assert!(after.len() > 10, "{} samples after the change", after.len());
+    let (sb, sa) = (jitter(&before), jitter(&after));
+    println!("voltage jitter before {sb:.6} V, after {sa:.6} V");
+    assert!(sa > 5.0 * sb, "before {sb}, after {sa}");
+    w.shutdown();
+}
+
+#[test]
+fn telemetry_keeps_flowing_while_nobody_reads_it_with_memory_bounded() {
+    let capacity = 4;
+    let w = worker(Pacing::AsFastAsPossible, capacity);
+    w.send(Command::Start {
+        trajectory: hold(10.0, 3.0),
+        stroke_um: 10.0,
+    });
+    // Nobody reads telemetry; the run still completes, batches are dropped and counted.
+    let e = wait_for(&w, Duration::from_secs(20), |e| {
+        matches!(
+            e,
+            Event::Completed { .. } | Event::Tripped { .. } | Event::Failed { .. }
+        )
+    });
+    assert!(matches!(e, Event::Completed { .. }), "{e:?}");
+    assert!(w.telemetry().len() <= capacity);
+    // 3.25 s at 1/60 s per batch: about 195 batches, all but `capacity` dropped.
+    let dropped = w.dropped_batches();
+    assert!(dropped >= 150, "dropped {dropped}");
+    // The queue holds the oldest batches; once a reader drains it, new batches flow
+    // again and carry the count of what was dropped meanwhile.
+    let queued: Vec<_> = w.telemetry().try_iter().collect();
+    assert_eq!(queued.len(), capacity);
+    w.send(Command::Start {
+        trajectory: hold(10.0, 0.1),
+        stroke_um: 10.0,
+    });
+    let next = w.telemetry().recv_timeout(Duration::from_secs(5)).unwrap();
+    assert!(
+        next.dropped_total >= dropped,
+        "{} < {dropped}",
+        next.dropped_total
+    );
+    w.shutdown();
+}
+
+#[test]
+fn an_unstable_gain_set_trips_and_reports_why() {
+    let w = worker(Pacing::AsFastAsPossible, 1024);
+    let hot = PidGains {
+        kp_v_per_um: 2.0,
+        ki_v_per_um_s: 2000.0,
+        ..PidGains::default()
+    };
+    w.send(Command::SetGains([hot, hot]));
+    w.send(Command::Start {
+        trajectory: hold(20.0, 2.0),
+        stroke_um: 20.0,
+    });
+    let e = wait_for(&w, Duration::from_secs(10), |e| {
+        matches!(e, Event::Tripped { .. } | Event::Completed { .. })
+    });
+    let Event::Tripped { reason, at_s, .. } = e else {
+        panic!("{e:?}")
+    };
+    println!("tripped at {at_s:.3} s: {reason}");
+    assert!(at_s < 0.25 + 0.05, "trip at {at_s} s (ramp-in 0.25 s)");
+    // Every voltage the worker reported stayed within 0–150 V.
+    for b in w.telemetry().try_iter() {
+        assert!(
+            b.samples
+                .iter()
+                .all(|s| s.voltage_v.iter().all(|v| (0.0..=150.0).contains(v)))
+        );
+    }
+    // A new run is refused until the trip is reset; after a reset it runs.
+    w.send(Command::Start {
+        trajectory: hold(5.0, 0.1),
+        stroke_um: 5.0,
+    });
+    let e = wait_for(&w, Duration::from_secs(5), |e| {
+        matches!(e, Event::Failed { .. } | Event::Started { .. })
+    });
+    assert!(matches!(e, Event::Failed { .. }), "{e:?}");
+    w.send(Command::SetGains([PidGains::default(); 2]));
+    w.send(Command::Reset);
+    wait_for(&w, Duration::from_secs(5), |e| {
+        matches!(e, Event::ResetDone)
+    });
+    w.send(Command::Start {
+        trajectory: hold(5.0, 0.1),
+        stroke_um: 5.0,
+    });
+    let e = wait_for(&w, Duration::from_secs(10), |e| {
+        matches!(e, Event::Completed { .. } | Event::Tripped { .. })
+    });
+    assert!(matches!(e, Event::Completed { .. }), "{e:?}");
+    w.shutdown();
+}
+
+#[test]
+fn a_panic_inside_the_worker_is_an_event_not_a_crash() {
+    let w = worker(Pacing::AsFastAsPossible, 16);
+    w.send(Command::Start {
+        trajectory: hold(5.0, 100.0),
+        stroke_um: 5.0,
+    });
+    wait_for(&w, Duration::from_secs(5), |e| {
+        matches!(e, Event::Started { .. })
+    });
+    w.send(Command::InjectPanic);
+    let failed = wait_for(&w, Duration::from_secs(5), |e| {
+        matches!(e, Event::Failed { .. } | Event::Panicked { .. })
+    });
+    assert!(
+        matches!(failed, Event::Failed { .. }),
+        "the run ends with its terminal event first: {failed:?}"
+    );
+    let e = wait_for(&w, Duration::from_secs(5), |e| {
+        matches!(e, Event::Panicked { .. })
+    });
+    let Event::Panicked { message } = e else {
+        unreachable!()
+    };
+    assert!(message.contains("fault injection"), "{message}");
+    // The thread still serves commands.
+    w.send(Command::SetMode(Mode::Feedforward));
+    wait_for(&w, Duration::from_secs(5), |e| {
+        matches!(e, Event::ModeChanged(Mode::Feedforward))
+    });
+    w.shutdown();
+}
+
+#[test]
+fn a_circle_run_completes_with_its_radial_error_and_exports_the_recording() {
+    let w = worker(Pacing::AsFastAsPossible, 1024);
+    let traj = Trajectory::new(
+        Shape::Circle {
+            diameter_um: 40.0,
+            center_um: [27.0, 27.0],
+            freq_hz: 1.0,
+        },
+        2.0,
+    );
+    w.send(Command::Start {
+        trajectory: traj,
+        stroke_um: 40.0,
+    });
+    let e = wait_for(&w, Duration::from_secs(20), |e| {
+        matches!(
+            e,
+            Event::Completed { .. } | Event::Tripped { .. } | Event::Failed { .. }
+        )
+    });
+    let Event::Completed { metrics, .. } = e else {
+        panic!("{e:?}")
+    };
+    let radial = metrics.radial_max_um.unwrap();
+    assert!(radial > 0.0 && radial < 1.0, "{metrics:?}");
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("rec.csv");
+    w.send(Command::ExportRecording(path.clone()));
+    let e = wait_for(&w, Duration::from_secs(5), |e| {
+        matches!(e, Event::Exported { .. } | Event::ExportFailed { .. })
+    });
+    let Event::Exported { rows, .. } = e else {
+        panic!("{e:?}")
+    };
+    // 2.25 s of 10 kHz ticks fit in the 10 s recorder.
+    assert_eq!(rows, 22_500);
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(text.starts_with("# piezo-workbench recording"));
+    assert_eq!(text.lines().count(), 22_500 + 2);
+    w.shutdown();
+}
+
+#[test]
+fn dropping_the_gui_side_stops_the_worker_cleanly() {
+    let w = worker(Pacing::AsFastAsPossible, 4);
+    w.send(Command::Start {
+        trajectory: hold(5.0, 1000.0),
+        stroke_um: 5.0,
+    });
+    let t = Instant::now();
+    drop(w);
+    assert!(t.elapsed() < Duration::from_secs(5));
+}
