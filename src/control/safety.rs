@@ -284,7 +284,7 @@ impl Detector {
             }
         }
         self.ticks += 1;
-        if self.ticks % self.window_ticks == 0 {
+        if self.ticks.is_multiple_of(self.window_ticks) {
             let n = self.window_ticks as f64;
             for (i, axis) in Axis::BOTH.into_iter().enumerate() {
                 let w = &mut self.axes[i];

@@ -353,10 +353,10 @@ impl State {
                 }
             };
             let outcome = catch_unwind(AssertUnwindSafe(|| {
-                if let Some(c) = command {
-                    if !self.handle(c) {
-                        return false;
-                    }
+                if let Some(c) = command
+                    && !self.handle(c)
+                {
+                    return false;
                 }
                 if self.run.is_some() {
                     self.step_batch();
