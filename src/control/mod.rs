@@ -10,6 +10,7 @@ pub mod metrics;
 pub mod pid;
 pub mod safety;
 pub mod trajectory;
+pub mod tuning;
 
 pub use closed_loop::{ClosedLoop, RunRecord, Sample, run_trajectory};
 pub use controller::{ControlConfig, Mode, NotchConfig};

@@ -1,0 +1,312 @@
+//! Tuning helpers: PID gains from an open-loop step test by a documented rule, and the
+//! loop's frequency response with its gain and phase margins and bandwidth.
+//!
+//! ## The step-response rule
+//!
+//! The paper tuned its PID by step response (SPEC §5). A flexure stage is a lightly
+//! damped resonance on top of a static gain, so what limits the gains is the loop gain
+//! at the resonance, not a time constant (Ziegler–Nichols or SIMC rules, made for lag
+//! plants, give unstable gains here). From a small open-loop voltage step the workbench
+//! reads the static gain K (µm/V), the ringing frequency f_r and the damping ratio ζ
+//! (logarithmic decrement of successive ringing peaks). At the resonance the plant's gain
+//! is about K/(2ζ); the integral and proportional terms act there in quadrature, so
+//! giving each half the budget of a gain margin GM,
+//!
+//! ```text
+//! Ki = 2ζ ω_r / (√2 · GM · K)        Kp = 2ζ / (√2 · GM · K)        Kd = 0
+//! ```
+//!
+//! makes |L(jω_r)| = 1/GM. GM = 2.5 (8 dB) is the default. The resulting loop is
+//! integral-dominant, with a bandwidth of a few tens of hertz: ample for the paper's
+//! 0.5–1 Hz trajectories, where the feedforward does the heavy lifting.
+
+use std::f64::consts::PI;
+
+use serde::Serialize;
+
+use super::controller::ControlConfig;
+use super::pid::PidGains;
+use crate::filters::Biquad;
+use crate::stage::sim::{AxisConfig, ModeConfig};
+use crate::stage::{Axis, Stage, StageError, run_waveform};
+
+/// What an open-loop step test found.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct StepIdentification {
+    /// Static gain, µm/V.
+    pub gain_um_per_v: f64,
+    /// Ringing frequency, Hz.
+    pub ringing_hz: f64,
+    /// Damping ratio from the logarithmic decrement.
+    pub damping_ratio: f64,
+}
+
+/// Runs a small open-loop step on one axis (bias, settle, step, record) and reads K,
+/// f_r and ζ from the response.
+pub fn step_test(
+    stage: &mut dyn Stage,
+    axis: Axis,
+    bias_v: f64,
+    step_v: f64,
+) -> Result<StepIdentification, String> {
+    let fs = stage.capabilities().sample_rate_hz;
+    let n_bias = (0.5 * fs) as usize;
+    let n_hold = (0.3 * fs) as usize;
+    let n_step = (0.2 * fs) as usize;
+    let mut drive: Vec<f64> = (0..n_bias)
+        .map(|i| bias_v * 0.5 * (1.0 - (PI * i as f64 / n_bias as f64).cos()))
+        .collect();
+    drive.extend(std::iter::repeat_n(bias_v, n_hold));
+    drive.extend(std::iter::repeat_n(bias_v + step_v, n_step));
+    let zeros = vec![0.0; drive.len()];
+    let m = match axis {
+        Axis::X => run_waveform(stage, &drive, &zeros),
+        Axis::Y => run_waveform(stage, &zeros, &drive),
+    }
+    .map_err(|e: StageError| e.to_string())?;
+    let _ = stage.go_safe();
+    let y = match axis {
+        Axis::X => &m.x_um,
+        Axis::Y => &m.y_um,
+    };
+    let before = &y[n_bias + n_hold - (0.05 * fs) as usize..n_bias + n_hold];
+    let after = &y[n_bias + n_hold..];
+    let y0 = before.iter().sum::<f64>() / before.len() as f64;
+    let tail = &after[after.len() - (0.05 * fs) as usize..];
+    let y1 = tail.iter().sum::<f64>() / tail.len() as f64;
+    let gain_um_per_v = (y1 - y0) / step_v;
+    // Ringing about the final value in the first 60 ms: zero crossings give the
+    // period, successive positive peaks the decrement.
+    let ring: Vec<f64> = after[..(0.06 * fs) as usize]
+        .iter()
+        .map(|v| v - y1)
+        .collect();
+    let crossings: Vec<usize> = (1..ring.len())
+        .filter(|&i| ring[i - 1] < 0.0 && ring[i] >= 0.0)
+        .collect();
+    if crossings.len() < 3 {
+        return Err("the step response shows no ringing to read a resonance from".into());
+    }
+    let periods =
+        (crossings[crossings.len() - 1] - crossings[0]) as f64 / (crossings.len() - 1) as f64;
+    let ringing_hz = fs / periods;
+    let peaks: Vec<f64> = crossings
+        .windows(2)
+        .map(|w| {
+            ring[w[0]..w[1]]
+                .iter()
+                .cloned()
+                .fold(f64::NEG_INFINITY, f64::max)
+        })
+        .filter(|p| *p > 0.0)
+        .collect();
+    if peaks.len() < 2 {
+        return Err("too few ringing peaks to read the damping".into());
+    }
+    let cycles = (peaks.len() - 1) as f64;
+    let delta = (peaks[0] / peaks[peaks.len() - 1]).ln() / cycles;
+    let damping_ratio = delta / (4.0 * PI * PI + delta * delta).sqrt();
+    Ok(StepIdentification {
+        gain_um_per_v,
+        ringing_hz,
+        damping_ratio,
+    })
+}
+
+/// The resonance-limited rule above, for gain margin `gm`.
+pub fn gains_from_step(id: &StepIdentification, gm: f64) -> PidGains {
+    let share = std::f64::consts::SQRT_2 * gm * id.gain_um_per_v;
+    let wr = 2.0 * PI * id.ringing_hz;
+    PidGains {
+        kp_v_per_um: 2.0 * id.damping_ratio / share,
+        ki_v_per_um_s: 2.0 * id.damping_ratio * wr / share,
+        kd_v_s_per_um: 0.0,
+        tf_s: PidGains::default().tf_s,
+    }
+}
+
+/// A linear model of one axis for loop analysis: small-signal gain, amplifier, modes
+/// and the loop's delay.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinearPlant {
+    /// Small-signal gain, µm/V.
+    pub gain_um_per_v: f64,
+    /// Amplifier bandwidth, Hz.
+    pub amplifier_hz: f64,
+    /// The axis's own mode.
+    pub mode: ModeConfig,
+    /// The rotational mode and its share.
+    pub rotation: (ModeConfig, f64),
+}
+
+impl LinearPlant {
+    /// The simulated stage's linear part for one axis (gain k + α/2: the mean slope
+    /// of the hysteresis loop).
+    pub fn from_sim(axis: &AxisConfig, rotation: &ModeConfig) -> Self {
+        let k = axis.pzt.derived_k_um_per_v(axis.amplifier.max_v);
+        Self {
+            gain_um_per_v: k + 0.5 * axis.pzt.alpha_um_per_v,
+            amplifier_hz: axis.amplifier.bandwidth_hz,
+            mode: axis.mode.clone(),
+            rotation: (rotation.clone(), axis.rotation_participation),
+        }
+    }
+
+    /// The plant's complex gain at `f` Hz (continuous-time model).
+    pub fn response(&self, f: f64) -> (f64, f64) {
+        let s = |f: f64| (0.0, 2.0 * PI * f);
+        let mode = |m: &ModeConfig| {
+            let wn = 2.0 * PI * m.freq_hz;
+            let (_, w) = s(f);
+            // wn² / (wn² − w² + j 2ζ wn w)
+            let (re, im) = (wn * wn - w * w, 2.0 * m.damping_ratio * wn * w);
+            let d = re * re + im * im;
+            (wn * wn * re / d, -wn * wn * im / d)
+        };
+        let a = mode(&self.mode);
+        let b = mode(&self.rotation.0);
+        let r = self.rotation.1;
+        let mech = ((1.0 - r) * a.0 + r * b.0, (1.0 - r) * a.1 + r * b.1);
+        let wc = 2.0 * PI * self.amplifier_hz;
+        let w = 2.0 * PI * f;
+        let amp = (wc * wc / (wc * wc + w * w), -wc * w / (wc * wc + w * w));
+        let p = cmul(mech, amp);
+        (self.gain_um_per_v * p.0, self.gain_um_per_v * p.1)
+    }
+}
+
+fn cmul(a: (f64, f64), b: (f64, f64)) -> (f64, f64) {
+    (a.0 * b.0 - a.1 * b.1, a.0 * b.1 + a.1 * b.0)
+}
+
+/// The loop's frequency response and its figures.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LoopAnalysis {
+    /// Frequencies, Hz.
+    pub freq_hz: Vec<f64>,
+    /// |L|, dB.
+    pub magnitude_db: Vec<f64>,
+    /// ∠L, degrees (unwrapped).
+    pub phase_deg: Vec<f64>,
+    /// Gain margin, dB (infinite if the phase never crosses −180°).
+    pub gain_margin_db: f64,
+    /// Phase margin, degrees (NaN if |L| never crosses 1).
+    pub phase_margin_deg: f64,
+    /// Gain-crossover frequency, Hz.
+    pub crossover_hz: f64,
+    /// Closed-loop −3 dB bandwidth, Hz.
+    pub bandwidth_hz: f64,
+    /// Whether the margins are both positive.
+    pub stable: bool,
+}
+
+/// L(jω) = C(e^{jωT}) · G(jω) · e^{−jωτ} with τ = 1.5 control periods (one period of
+/// measurement delay plus the zero-order hold), over `points` log-spaced frequencies up
+/// to the control Nyquist frequency.
+pub fn analyse(
+    plant: &LinearPlant,
+    gains: &PidGains,
+    config: &ControlConfig,
+    points: usize,
+) -> LoopAnalysis {
+    let t = 1.0 / config.control_rate_hz;
+    let f_max = 0.45 * config.control_rate_hz;
+    let notch = config
+        .notch
+        .map(|n| Biquad::notch(n.freq_hz, n.damping_ratio, t));
+    let a = gains.tf_s / (gains.tf_s + t);
+    let mut freq_hz = Vec::with_capacity(points);
+    let mut l = Vec::with_capacity(points);
+    for i in 0..points {
+        let f = 0.1 * (f_max / 0.1).powf(i as f64 / (points - 1) as f64);
+        let w = 2.0 * PI * f * t;
+        let zinv = (w.cos(), -w.sin());
+        let one_minus_zinv = (1.0 - zinv.0, -zinv.1);
+        // Integrator Ki T / (1 − z⁻¹)
+        let d = one_minus_zinv.0 * one_minus_zinv.0 + one_minus_zinv.1 * one_minus_zinv.1;
+        let integ = (
+            gains.ki_v_per_um_s * t * one_minus_zinv.0 / d,
+            -gains.ki_v_per_um_s * t * one_minus_zinv.1 / d,
+        );
+        // Derivative (1 − a)(1 − z⁻¹)/T / (1 − a z⁻¹)
+        let den = (1.0 - a * zinv.0, -a * zinv.1);
+        let dd = den.0 * den.0 + den.1 * den.1;
+        let num = (
+            (1.0 - a) * one_minus_zinv.0 / t,
+            (1.0 - a) * one_minus_zinv.1 / t,
+        );
+        let deriv = (
+            (num.0 * den.0 + num.1 * den.1) / dd,
+            (num.1 * den.0 - num.0 * den.1) / dd,
+        );
+        let mut c = (
+            gains.kp_v_per_um + integ.0 + gains.kd_v_s_per_um * deriv.0,
+            integ.1 + gains.kd_v_s_per_um * deriv.1,
+        );
+        if let Some(n) = &notch {
+            let (m, p) = n.response(f, t);
+            c = cmul(c, (m * p.cos(), m * p.sin()));
+        }
+        let g = plant.response(f);
+        let delay = -2.0 * PI * f * 1.5 * t;
+        let lv = cmul(cmul(c, g), (delay.cos(), delay.sin()));
+        freq_hz.push(f);
+        l.push(lv);
+    }
+    let magnitude_db: Vec<f64> = l.iter().map(|v| 20.0 * v.0.hypot(v.1).log10()).collect();
+    let mut phase_deg: Vec<f64> = Vec::with_capacity(points);
+    let mut prev = 0.0;
+    for v in &l {
+        let mut p = v.1.atan2(v.0).to_degrees();
+        while p - prev > 180.0 {
+            p -= 360.0;
+        }
+        while p - prev < -180.0 {
+            p += 360.0;
+        }
+        phase_deg.push(p);
+        prev = p;
+    }
+    let mut crossover_hz = f64::NAN;
+    let mut phase_margin_deg = f64::NAN;
+    for i in 1..points {
+        if magnitude_db[i - 1] >= 0.0 && magnitude_db[i] < 0.0 && crossover_hz.is_nan() {
+            let w = magnitude_db[i - 1] / (magnitude_db[i - 1] - magnitude_db[i]);
+            crossover_hz = freq_hz[i - 1] + w * (freq_hz[i] - freq_hz[i - 1]);
+            let ph = phase_deg[i - 1] + w * (phase_deg[i] - phase_deg[i - 1]);
+            phase_margin_deg = 180.0 + ph;
+        }
+    }
+    // Gain margin: the smallest 1/|L| where the phase crosses −180° (mod 360°).
+    let mut gain_margin_db = f64::INFINITY;
+    for i in 1..points {
+        let (p0, p1) = (phase_deg[i - 1], phase_deg[i]);
+        let k0 = ((p0 + 180.0) / 360.0).floor();
+        let k1 = ((p1 + 180.0) / 360.0).floor();
+        if k0 != k1 {
+            let target = k0.max(k1) * 360.0 - 180.0;
+            let w = (target - p0) / (p1 - p0);
+            let m = magnitude_db[i - 1] + w * (magnitude_db[i] - magnitude_db[i - 1]);
+            gain_margin_db = gain_margin_db.min(-m);
+        }
+    }
+    let bandwidth_hz = l
+        .iter()
+        .zip(&freq_hz)
+        .find(|(v, _)| {
+            let one_plus = (1.0 + v.0, v.1);
+            v.0.hypot(v.1) / one_plus.0.hypot(one_plus.1) < std::f64::consts::FRAC_1_SQRT_2
+        })
+        .map_or(f64::NAN, |(_, f)| *f);
+    let stable = gain_margin_db > 0.0 && (phase_margin_deg.is_nan() || phase_margin_deg > 0.0);
+    LoopAnalysis {
+        freq_hz,
+        magnitude_db,
+        phase_deg,
+        gain_margin_db,
+        phase_margin_deg,
+        crossover_hz,
+        bandwidth_hz,
+        stable,
+    }
+}

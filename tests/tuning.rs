@@ -1,0 +1,87 @@
+//! Tuning helpers: the step-response rule and the loop's margins, checked against the
+//! simulated closed loop.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use piezo_workbench::control::tuning::{LinearPlant, analyse, gains_from_step, step_test};
+use piezo_workbench::control::{
+    ClosedLoop, ControlConfig, Mode, PidGains, Shape, Trajectory, run_trajectory,
+};
+use piezo_workbench::session::Session;
+use piezo_workbench::stage::{Axis, SimStage};
+
+#[test]
+fn a_step_test_reads_the_stage_gain_resonance_and_damping() {
+    let s = Session::paper_platform().unwrap();
+    let mut stage = SimStage::new(s.stage.clone()).unwrap();
+    let id = step_test(&mut stage, Axis::X, 60.0, 3.0).unwrap();
+    println!("{id:?}");
+    // The X mode is 422.37 Hz with ζ = 0.015 (with 6 % of the motion on the 357 Hz
+    // rotational mode, which blurs the decrement a little).
+    assert!((id.ringing_hz - 422.37).abs() < 0.03 * 422.37, "{id:?}");
+    assert!(
+        id.damping_ratio > 0.008 && id.damping_ratio < 0.03,
+        "{id:?}"
+    );
+    assert!(id.gain_um_per_v > 0.3 && id.gain_um_per_v < 0.5, "{id:?}");
+}
+
+#[test]
+fn rule_gains_have_the_margins_they_were_designed_for_and_track_well() {
+    let s = Session::paper_platform().unwrap();
+    let mut stage = SimStage::new(s.stage.clone()).unwrap();
+    let id = step_test(&mut stage, Axis::X, 60.0, 3.0).unwrap();
+    let gains = gains_from_step(&id, 2.5);
+    let plant = LinearPlant::from_sim(&s.stage.x, &s.stage.rotation_mode);
+    let a = analyse(&plant, &gains, &s.control, 800);
+    println!(
+        "gains {gains:?}: GM {:.1} dB, PM {:.0}°, crossover {:.1} Hz, bandwidth {:.1} Hz",
+        a.gain_margin_db, a.phase_margin_deg, a.crossover_hz, a.bandwidth_hz
+    );
+    assert!(a.stable);
+    // Designed for GM = 2.5 (8 dB) at the resonance; the model differs a little from
+    // what the step test saw.
+    assert!(a.gain_margin_db > 4.0 && a.gain_margin_db < 14.0, "{a:?}");
+    assert!(a.phase_margin_deg > 45.0, "PM {}", a.phase_margin_deg);
+    assert!(
+        a.bandwidth_hz > 3.0 && a.bandwidth_hz < 100.0,
+        "bandwidth {}",
+        a.bandwidth_hz
+    );
+    // And the simulated loop with those gains tracks the paper's sine without a trip.
+    let config = ControlConfig {
+        mode: Mode::Composite,
+        gains_x: gains,
+        gains_y: gains,
+        ..s.control.clone()
+    };
+    let mut stage = SimStage::new(s.stage.clone()).unwrap();
+    let mut lp =
+        ClosedLoop::new(&mut stage, config, [s.model.x.unwrap(), s.model.y.unwrap()]).unwrap();
+    let traj = Trajectory::new(
+        Shape::Sine {
+            amplitude_um: 48.0,
+            offset_um: 0.0,
+            freq_hz: 0.5,
+        },
+        2.0,
+    );
+    let r = run_trajectory(&mut lp, &traj, 48.0);
+    assert!(r.trips.is_empty(), "{:?}", r.trips);
+    assert!(r.metrics.max_err_x_um < 0.6, "{:?}", r.metrics);
+}
+
+#[test]
+fn margins_predict_which_gains_the_simulation_finds_unstable() {
+    let s = Session::paper_platform().unwrap();
+    let plant = LinearPlant::from_sim(&s.stage.x, &s.stage.rotation_mode);
+    let default = analyse(&plant, &s.control.gains_x, &s.control, 800);
+    assert!(default.stable, "{default:?}");
+    let hot = PidGains {
+        kp_v_per_um: 2.0,
+        ki_v_per_um_s: 2000.0,
+        ..PidGains::default()
+    };
+    let a = analyse(&plant, &hot, &s.control, 800);
+    assert!(!a.stable && a.gain_margin_db < 0.0, "{a:?}");
+}
