@@ -7,6 +7,15 @@
 
 use std::f64::consts::PI;
 
+/// Values this small are set to zero by the filters' `flush`. A filter decaying toward
+/// a zero input would otherwise reach subnormal numbers, which cost about a hundred
+/// cycles per operation on x86: a stage resting at 0 V ran three times slower before
+/// the simulated stage flushed its filters every few dozen samples.
+#[inline(always)]
+pub fn flush_tiny(v: f64) -> f64 {
+    if v.abs() < 1e-200 { 0.0 } else { v }
+}
+
 /// A first-order low-pass `H(s) = 1 / (1 + s/ωc)`, discretised exactly for a
 /// piecewise-constant input (zero-order hold): `y ← y + a (x − y)`, `a = 1 − e^(−ωc T)`.
 #[derive(Debug, Clone, Copy)]
@@ -38,6 +47,11 @@ impl FirstOrderLowPass {
     /// The current output.
     pub fn value(&self) -> f64 {
         self.y
+    }
+
+    /// Sets vanishingly small state to zero (see [`flush_tiny`]).
+    pub fn flush(&mut self) {
+        self.y = flush_tiny(self.y);
     }
 
     /// Sets the state (and so the output) to `y`.
@@ -115,6 +129,14 @@ impl Biquad {
         self.y2 = self.y1;
         self.y1 = y;
         y
+    }
+
+    /// Sets vanishingly small state to zero (see [`flush_tiny`]); call it every few
+    /// dozen samples where the input may rest at exactly zero.
+    pub fn flush(&mut self) {
+        for v in [&mut self.x1, &mut self.x2, &mut self.y1, &mut self.y2] {
+            *v = flush_tiny(*v);
+        }
     }
 
     /// Puts the filter in the steady state of a constant input `x` (output = DC gain · x).

@@ -273,6 +273,7 @@ fn bench_quick_reports_every_landed_figure_as_finite_and_positive() {
         "fit_default_evaluations",
         "fit_default_rmse_over_sigma",
         "stage_realtime_factor",
+        "closed_loop_realtime_factor",
     ] {
         let f = &v[key];
         for stat in ["median", "min", "max"] {

@@ -6,6 +6,7 @@
 use std::time::Instant;
 
 use anyhow::{Result, anyhow};
+use piezo_workbench::control::{ClosedLoop, ControlConfig, Mode, Shape, Trajectory};
 use piezo_workbench::hysteresis::BoucWenParams;
 use piezo_workbench::identify::synth::reference_sweep;
 use piezo_workbench::identify::{FitSettings, Problem, fit, problem_for};
@@ -80,6 +81,9 @@ pub struct Report {
     /// Simulated stage alone, both axes, every effect on, 50 kHz: simulated seconds per
     /// wall second.
     pub stage_realtime_factor: Figure,
+    /// Composite control at 10 kHz over the 50 kHz stage, both axes, as fast as possible
+    /// on one core: simulated seconds per wall second.
+    pub closed_loop_realtime_factor: Figure,
 }
 
 fn measure(runs: usize, mut f: impl FnMut() -> f64) -> Figure {
@@ -163,6 +167,45 @@ pub fn run(quick: bool) -> Result<Report> {
         (n as f64 / fs) / t.elapsed().as_secs_f64()
     });
 
+    let session = piezo_workbench::session::Session::paper_platform()?;
+    let models = [
+        session
+            .model
+            .x
+            .ok_or_else(|| anyhow!("the default session has no X model"))?,
+        session
+            .model
+            .y
+            .ok_or_else(|| anyhow!("the default session has no Y model"))?,
+    ];
+    let mut cl_stage = SimStage::new(session.stage.clone()).map_err(|e| anyhow!("{e:?}"))?;
+    let config = ControlConfig {
+        mode: Mode::Composite,
+        ..session.control.clone()
+    };
+    let mut lp = ClosedLoop::new(&mut cl_stage, config, models)?;
+    let circle = Trajectory::new(
+        Shape::Circle {
+            diameter_um: 40.0,
+            center_um: [27.0, 27.0],
+            freq_hz: 1.0,
+        },
+        1000.0,
+    );
+    let ticks = if quick { 5_000 } else { 20_000 };
+    let mut tick = 0usize;
+    let closed_loop = measure(runs, || {
+        let t = Instant::now();
+        for _ in 0..ticks {
+            lp.tick(circle.reference(tick as f64 * lp.dt_s()));
+            tick += 1;
+        }
+        (ticks as f64 * lp.dt_s()) / t.elapsed().as_secs_f64()
+    });
+    if let Some(reason) = lp.tripped() {
+        return Err(anyhow!("the benchmark's closed loop tripped: {reason}"));
+    }
+
     Ok(Report {
         machine: Machine {
             cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
@@ -182,6 +225,7 @@ pub fn run(quick: bool) -> Result<Report> {
         fit_default_evaluations: fit_evals,
         fit_default_rmse_over_sigma: fit_rmse,
         stage_realtime_factor: stage_rt,
+        closed_loop_realtime_factor: closed_loop,
     })
 }
 
@@ -237,6 +281,11 @@ pub fn print(report: &Report, json: bool) -> Result<()> {
         "simulated stage, both axes, 50 kHz",
         "× real time",
         &report.stage_realtime_factor,
+    );
+    line(
+        "composite loop, 10 kHz over the 50 kHz stage",
+        "× real time",
+        &report.closed_loop_realtime_factor,
     );
     Ok(())
 }

@@ -15,7 +15,7 @@ use super::pid::PidGains;
 use super::safety::{Detector, TripReason};
 use super::trajectory::Trajectory;
 use crate::hysteresis::BoucWenParams;
-use crate::stage::{Measurement, Stage, StageError};
+use crate::stage::{Stage, StageError};
 
 /// One control tick's telemetry.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -62,9 +62,7 @@ pub struct ClosedLoop<S: Stage> {
     measured_um: [f64; 2],
     tripped: Option<TripReason>,
     tripped_at_s: Option<f64>,
-    block: Measurement,
-    bx: Vec<f64>,
-    by: Vec<f64>,
+    plant_per_tick: usize,
     rails_v: (f64, f64),
 }
 
@@ -104,9 +102,7 @@ impl<S: Stage> ClosedLoop<S> {
             measured_um: [0.0, 0.0],
             tripped: None,
             tripped_at_s: None,
-            block: Measurement::with_capacity(plant_per_tick),
-            bx: vec![0.0; plant_per_tick],
-            by: vec![0.0; plant_per_tick],
+            plant_per_tick,
             rails_v,
         })
     }
@@ -211,14 +207,11 @@ impl<S: Stage> ClosedLoop<S> {
             for i in 0..2 {
                 voltage_v[i] = self.axes[i].step(self.mode, reference_um[i], self.measured_um[i]);
             }
-            self.bx.fill(voltage_v[0]);
-            self.by.fill(voltage_v[1]);
-            match self.stage.run_block(&self.bx, &self.by, &mut self.block) {
-                Ok(()) => {
-                    if let (Some(&x), Some(&y)) = (self.block.x_um.last(), self.block.y_um.last()) {
-                        self.measured_um = [x, y];
-                    }
-                }
+            match self
+                .stage
+                .hold(voltage_v[0], voltage_v[1], self.plant_per_tick)
+            {
+                Ok(m) => self.measured_um = m,
                 Err(e) => self.trip(TripReason::StageFault {
                     message: stage_message(&e),
                 }),
@@ -239,15 +232,8 @@ impl<S: Stage> ClosedLoop<S> {
             // Open loop at 0 V: keep the plant (and its clock) running so the record
             // shows the ring-down.
             voltage_v = [0.0, 0.0];
-            self.bx.fill(0.0);
-            self.by.fill(0.0);
-            if self
-                .stage
-                .run_block(&self.bx, &self.by, &mut self.block)
-                .is_ok()
-                && let (Some(&x), Some(&y)) = (self.block.x_um.last(), self.block.y_um.last())
-            {
-                self.measured_um = [x, y];
+            if let Ok(m) = self.stage.hold(0.0, 0.0, self.plant_per_tick) {
+                self.measured_um = m;
             }
         }
         self.t_s += self.dt_s;

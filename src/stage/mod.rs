@@ -171,6 +171,19 @@ pub trait Stage: Send {
         out: &mut Measurement,
     ) -> Result<(), StageError>;
 
+    /// Holds the voltages `(x_v, y_v)` for `samples` samples and returns the last
+    /// measurement (x, y) in µm: what a control loop needs from one control period.
+    /// The default goes through [`Stage::run_block`]; a stage may do it without
+    /// building the whole block.
+    fn hold(&mut self, x_v: f64, y_v: f64, samples: usize) -> Result<[f64; 2], StageError> {
+        let mut out = Measurement::with_capacity(samples);
+        self.run_block(&vec![x_v; samples], &vec![y_v; samples], &mut out)?;
+        match (out.x_um.last(), out.y_um.last()) {
+            (Some(&x), Some(&y)) => Ok([x, y]),
+            _ => Err(StageError::Fault("the stage returned no samples".into())),
+        }
+    }
+
     /// Brings both actuators to 0 V without a jump and leaves them there.
     fn go_safe(&mut self) -> Result<(), StageError>;
 
@@ -179,6 +192,9 @@ pub trait Stage: Send {
 }
 
 impl<S: Stage + ?Sized> Stage for &mut S {
+    fn hold(&mut self, x_v: f64, y_v: f64, samples: usize) -> Result<[f64; 2], StageError> {
+        (**self).hold(x_v, y_v, samples)
+    }
     fn name(&self) -> String {
         (**self).name()
     }
@@ -202,6 +218,9 @@ impl<S: Stage + ?Sized> Stage for &mut S {
 }
 
 impl<S: Stage + ?Sized> Stage for Box<S> {
+    fn hold(&mut self, x_v: f64, y_v: f64, samples: usize) -> Result<[f64; 2], StageError> {
+        (**self).hold(x_v, y_v, samples)
+    }
     fn name(&self) -> String {
         (**self).name()
     }

@@ -563,6 +563,18 @@ impl AxisModel {
             + self.rot_share * self.rot_mode.step(x_qs)
     }
 
+    /// Flushes vanishing filter states to zero (no subnormal arithmetic at rest).
+    fn flush(&mut self) {
+        self.amp.flush();
+        self.rate.flush();
+        for c in &mut self.creep {
+            c.flush();
+        }
+        self.own_mode.flush();
+        self.rot_mode.flush();
+        self.h_um = crate::filters::flush_tiny(self.h_um);
+    }
+
     fn applied_v(&self) -> f64 {
         self.amp.value().clamp(self.min_v, self.max_v)
     }
@@ -755,7 +767,11 @@ impl Stage for SimStage {
         out.t_s.reserve(x_v.len());
         out.x_um.reserve(x_v.len());
         out.y_um.reserve(x_v.len());
-        for (&ux, &uy) in x_v.iter().zip(y_v) {
+        for (i, (&ux, &uy)) in x_v.iter().zip(y_v).enumerate() {
+            if i % 64 == 63 {
+                self.x.flush();
+                self.y.flush();
+            }
             let t = self.time_s();
             let (x, y) = self.step(ux, uy);
             out.t_s.push(t);
@@ -769,6 +785,35 @@ impl Stage for SimStage {
             }
         }
         Ok(())
+    }
+
+    fn hold(&mut self, x_v: f64, y_v: f64, samples: usize) -> Result<[f64; 2], StageError> {
+        for (axis, value) in [(Axis::X, x_v), (Axis::Y, y_v)] {
+            if !value.is_finite() {
+                return Err(self.fault_to_safe(StageError::NonFiniteVoltage {
+                    axis,
+                    index: 0,
+                    value,
+                }));
+            }
+        }
+        let mut last = [0.0, 0.0];
+        for i in 0..samples {
+            if i % 64 == 63 {
+                self.x.flush();
+                self.y.flush();
+            }
+            let (x, y) = self.step(x_v, y_v);
+            last = [x, y];
+        }
+        self.x.flush();
+        self.y.flush();
+        for (axis, ok) in [(Axis::X, self.x.is_finite()), (Axis::Y, self.y.is_finite())] {
+            if !ok {
+                return Err(self.fault_to_safe(StageError::Diverged { axis }));
+            }
+        }
+        Ok(last)
     }
 
     fn go_safe(&mut self) -> Result<(), StageError> {
