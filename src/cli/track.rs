@@ -4,6 +4,7 @@ use std::path::Path;
 
 use anyhow::{Result, anyhow};
 use piezo_workbench::control::controller::open_loop_gain;
+use piezo_workbench::control::metrics::{StepMetrics, step};
 use piezo_workbench::control::{ClosedLoop, Mode, RunRecord, Shape, Trajectory, run_trajectory};
 use piezo_workbench::hysteresis::BoucWenParams;
 use piezo_workbench::session::Session;
@@ -119,6 +120,10 @@ struct TrackJson<'a> {
     radial_rms_um: Option<f64>,
     phase_lag_x_deg: Option<f64>,
     phase_lag_y_deg: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    step_x: Option<StepMetrics>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    step_y: Option<StepMetrics>,
     trips: &'a [String],
     controller: &'static str,
     samples: usize,
@@ -137,6 +142,42 @@ pub fn track(
         write_run(out, &r)?;
     }
     let m = &r.metrics;
+    // Step figures, for a step trajectory.
+    let (step_x, step_y) = match (
+        &args.kind,
+        trajectory(args, &session_models(&session)?)?.shape,
+    ) {
+        (
+            Kind::Step,
+            Shape::Step {
+                from_um,
+                to_um,
+                at_s,
+            },
+        ) => {
+            let ramp = Trajectory::new(
+                Shape::Step {
+                    from_um,
+                    to_um,
+                    at_s,
+                },
+                1.0,
+            )
+            .ramp_in_s;
+            let t: Vec<f64> = r.samples.iter().map(|s| s.t_s).collect();
+            let ax = |i: usize| {
+                r.samples
+                    .iter()
+                    .map(|s| s.measured_um[i])
+                    .collect::<Vec<f64>>()
+            };
+            (
+                step(&t, &ax(0), from_um, to_um, ramp + at_s, 2.0),
+                step(&t, &ax(1), from_um, to_um, ramp + at_s, 2.0),
+            )
+        }
+        _ => (None, None),
+    };
     let j = TrackJson {
         max_err_x_um: m.max_err_x_um,
         max_err_y_um: m.max_err_y_um,
@@ -148,6 +189,8 @@ pub fn track(
         radial_rms_um: m.radial_rms_um,
         phase_lag_x_deg: m.phase_lag_x_deg,
         phase_lag_y_deg: m.phase_lag_y_deg,
+        step_x: step_x.clone(),
+        step_y,
         trips: &r.trips,
         controller: r.mode.name(),
         samples: m.samples,
@@ -189,6 +232,30 @@ pub fn track(
     }
     if let Some(lag) = m.phase_lag_x_deg {
         rows.push(row("phase lag X", lag, 2, "°", ""));
+    }
+    if let Some(sx) = &step_x {
+        rows.push(row(
+            "rise time X (10–90 %)",
+            sx.rise_time_s * 1e3,
+            2,
+            "ms",
+            "",
+        ));
+        rows.push(row("overshoot X", sx.overshoot_pct, 2, "%", ""));
+        rows.push(row(
+            "settling time X (2 %)",
+            sx.settling_time_s * 1e3,
+            2,
+            "ms",
+            "",
+        ));
+        rows.push(row(
+            "steady-state error X",
+            sx.steady_state_error_um,
+            4,
+            "µm",
+            "",
+        ));
     }
     emit(
         json,

@@ -6,9 +6,11 @@
 //!   rising by a factor in each of several windows in a row, above a floor;
 //! - **a saturated output**: the voltage on a rail for longer than a limit while the
 //!   error is large (the loop has lost authority);
-//! - **energy near the first resonance**: the RMS of the measured position through a
-//!   band-pass around the stage's first modes above a threshold (an oscillating loop
-//!   rings there; normal tracking content is orders of magnitude lower in frequency).
+//! - **sustained energy near the first resonance**: the RMS of the measured position
+//!   through a band-pass around the stage's first modes staying above a threshold
+//!   without decaying for several windows (an oscillating loop rings there and keeps
+//!   ringing; the ringing after a reference step decays, and normal tracking content is
+//!   orders of magnitude lower in frequency).
 
 use std::fmt;
 
@@ -196,6 +198,8 @@ struct AxisWatch {
     band: Biquad,
     window_sse: f64,
     band_sse: f64,
+    last_band_rms: f64,
+    band_sustained: u32,
     last_rms: f64,
     growing: u32,
     saturated_ticks: usize,
@@ -220,6 +224,8 @@ impl Detector {
                 band: Biquad::notch(config.resonance_hz, 1.0 / (2.0 * config.resonance_q), dt_s),
                 window_sse: 0.0,
                 band_sse: 0.0,
+                last_band_rms: 0.0,
+                band_sustained: 0,
                 last_rms: 0.0,
                 growing: 0,
                 saturated_ticks: 0,
@@ -292,8 +298,20 @@ impl Detector {
                 let band_rms = (w.band_sse / n).sqrt();
                 w.window_sse = 0.0;
                 w.band_sse = 0.0;
-                // The band filter needs a few windows to settle after a start.
-                if self.ticks > 2 * self.window_ticks && band_rms > c.resonance_rms_um {
+                // Ringing after a step decays (ζ ≈ 0.015 loses about a fifth per 5 ms
+                // window); an unstable or limit-cycling loop does not. Trip when the band
+                // holds above the threshold without decaying for `growth_windows − 1`
+                // windows in a row. The band filter needs a few windows to settle.
+                if self.ticks > 2 * self.window_ticks
+                    && band_rms > c.resonance_rms_um
+                    && band_rms >= 0.95 * w.last_band_rms
+                {
+                    w.band_sustained += 1;
+                } else {
+                    w.band_sustained = 0;
+                }
+                w.last_band_rms = band_rms;
+                if w.band_sustained + 1 >= c.growth_windows {
                     return Some(TripReason::Resonance {
                         axis,
                         rms_um: band_rms,
