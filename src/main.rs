@@ -191,6 +191,15 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
+        // A reader that went away (`… | head`) is not an error of ours.
+        Err(e)
+            if e.chain().any(|c| {
+                c.downcast_ref::<std::io::Error>()
+                    .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+            }) =>
+        {
+            ExitCode::SUCCESS
+        }
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
@@ -202,8 +211,9 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         None => {
             use clap::CommandFactory;
-            Cli::command().print_help()?;
-            println!();
+            let help = Cli::command().render_help();
+            use std::io::Write as _;
+            writeln!(std::io::stdout().lock(), "{help}")?;
             Ok(())
         }
         Some(Command::Experiment {

@@ -301,3 +301,20 @@ fn bench_quick_reports_every_landed_figure_as_finite_and_positive() {
         "{v}"
     );
 }
+
+#[test]
+fn a_closed_pipe_on_stdout_is_not_a_panic() {
+    use std::process::Stdio;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_piezo-workbench"))
+        .args(["experiment", "staircase"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Close our end before the program writes its table (as `| head -0` would).
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(out.status.success(), "{err}");
+}

@@ -232,28 +232,31 @@ pub fn run(quick: bool) -> Result<Report> {
 /// Prints the report.
 pub fn print(report: &Report, json: bool) -> Result<()> {
     if json {
-        println!("{}", serde_json::to_string_pretty(report)?);
+        outln!("{}", serde_json::to_string_pretty(report)?)?;
         return Ok(());
     }
     let m = &report.machine;
-    println!(
+    outln!(
         "piezo-workbench bench{} — {} cores, {}, {} build",
         if report.quick { " --quick" } else { "" },
         m.cores,
         m.cpu_model,
         m.build_profile
-    );
+    )?;
     let line = |name: &str, unit: &str, f: &Figure| {
-        println!(
+        outln!(
             "  {name:<44} {:>12.4} {unit:<10} (min {:.4}, max {:.4}, {} runs)",
-            f.median, f.min, f.max, f.runs
-        );
+            f.median,
+            f.min,
+            f.max,
+            f.runs
+        )
     };
     line(
         "Bouc–Wen batch, 40 000 samples",
         "ns/sample",
         &report.bw_serial_ns_per_sample,
-    );
+    )?;
     line(
         &format!(
             "population cost, 48 candidates, {} threads",
@@ -261,31 +264,31 @@ pub fn print(report: &Report, json: bool) -> Result<()> {
         ),
         "ns/s/cand",
         &report.bw_population_ns_per_sample_candidate,
-    );
+    )?;
     line(
         "default HGAPSO fit: wall time",
         "s",
         &report.fit_default_wall_s,
-    );
+    )?;
     line(
         "default HGAPSO fit: evaluations",
         "",
         &report.fit_default_evaluations,
-    );
+    )?;
     line(
         "default HGAPSO fit: RMSE / σ",
         "",
         &report.fit_default_rmse_over_sigma,
-    );
+    )?;
     line(
         "simulated stage, both axes, 50 kHz",
         "× real time",
         &report.stage_realtime_factor,
-    );
+    )?;
     line(
         "composite loop, 10 kHz over the 50 kHz stage",
         "× real time",
         &report.closed_loop_realtime_factor,
-    );
+    )?;
     Ok(())
 }

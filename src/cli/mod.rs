@@ -1,5 +1,14 @@
 //! The subcommands' implementations (the binary's part; the core library does the work).
 
+/// `println!` that returns the write error instead of panicking (a closed pipe, as in
+/// `piezo-workbench … | head`, must not become a panic).
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        writeln!(std::io::stdout().lock(), $($arg)*)
+    }};
+}
+
 pub mod bench;
 pub mod experiment;
 pub mod fit;

@@ -32,8 +32,8 @@ pub fn row(
 }
 
 /// Prints a titled table.
-pub fn print_table(title: &str, rows: &[Row]) {
-    println!("{title}");
+pub fn print_table(title: &str, rows: &[Row]) -> std::io::Result<()> {
+    outln!("{title}")?;
     let w = rows
         .iter()
         .map(|r| r.quantity.chars().count())
@@ -41,24 +41,30 @@ pub fn print_table(title: &str, rows: &[Row]) {
         .unwrap_or(8)
         .max(8);
     let v = rows.iter().map(|r| r.value.len()).max().unwrap_or(5).max(5);
-    println!(
+    outln!(
         "  {:<w$}  {:>v$}  {:<6}  paper",
-        "quantity", "value", "unit"
-    );
+        "quantity",
+        "value",
+        "unit"
+    )?;
     for r in rows {
-        println!(
+        outln!(
             "  {:<w$}  {:>v$}  {:<6}  {}",
-            r.quantity, r.value, r.unit, r.paper
-        );
+            r.quantity,
+            r.value,
+            r.unit,
+            r.paper
+        )?;
     }
+    Ok(())
 }
 
 /// JSON on stdout with `json`, else the table.
 pub fn emit<T: Serialize>(json: bool, result: &T, title: &str, rows: &[Row]) -> Result<()> {
     if json {
-        println!("{}", serde_json::to_string_pretty(result)?);
+        outln!("{}", serde_json::to_string_pretty(result)?)?;
     } else {
-        print_table(title, rows);
+        print_table(title, rows)?;
     }
     Ok(())
 }
