@@ -283,3 +283,60 @@ fn dropping_the_gui_side_stops_the_worker_cleanly() {
     drop(w);
     assert!(t.elapsed() < Duration::from_secs(5));
 }
+
+#[test]
+fn a_fit_on_the_worker_streams_progress_and_cancels_with_a_terminal_event() {
+    use piezo_workbench::experiments::record::RecordSettings;
+    use piezo_workbench::identify::FitSettings;
+    let w = worker(Pacing::AsFastAsPossible, 16);
+    w.send(Command::RecordSweep(RecordSettings::default()));
+    let e = wait_for(&w, Duration::from_secs(10), |e| {
+        matches!(e, Event::SweepRecorded(_) | Event::RecordFailed(_))
+    });
+    let Event::SweepRecorded(sweep) = e else {
+        panic!("{e:?}")
+    };
+    let rec = sweep.x.clone().unwrap();
+    assert_eq!(rec.voltage_v.len(), 20_000);
+    // A complete fit streams one progress event per generation and completes.
+    w.send(Command::Fit {
+        voltage_v: rec.voltage_v.clone(),
+        displacement_um: rec.displacement_um.clone(),
+        settings: FitSettings::default(),
+    });
+    let mut generations = Vec::new();
+    let done = wait_for(&w, Duration::from_secs(30), |e| {
+        if let Event::FitProgress(p) = e {
+            generations.push(p.generation);
+            assert_eq!(p.population_alpha_beta.len(), 48);
+        }
+        matches!(
+            e,
+            Event::FitCompleted { .. } | Event::FitFailed { .. } | Event::FitCancelled { .. }
+        )
+    });
+    let Event::FitCompleted { result, .. } = done else {
+        panic!("{done:?}")
+    };
+    assert_eq!(generations, (0..=result.generations).collect::<Vec<_>>());
+    // A long fit is cancelled part-way and ends with FitCancelled.
+    let mut long = FitSettings::default();
+    long.stop.max_generations = 100_000;
+    long.stop.stall_generations = usize::MAX;
+    w.send(Command::Fit {
+        voltage_v: rec.voltage_v,
+        displacement_um: rec.displacement_um,
+        settings: long,
+    });
+    wait_for(
+        &w,
+        Duration::from_secs(10),
+        |e| matches!(e, Event::FitProgress(p) if p.generation >= 3),
+    );
+    w.send(Command::CancelFit);
+    let e = wait_for(&w, Duration::from_secs(10), |e| {
+        matches!(e, Event::FitCancelled { .. } | Event::FitCompleted { .. })
+    });
+    assert!(matches!(e, Event::FitCancelled { .. }), "{e:?}");
+    w.shutdown();
+}

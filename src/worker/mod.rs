@@ -26,10 +26,17 @@ use std::time::{Duration, Instant};
 
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError, bounded};
 
+use std::ops::ControlFlow;
+use std::sync::atomic::AtomicBool;
+
 use crate::control::metrics::{TrackingMetrics, tracking};
 use crate::control::{ClosedLoop, ControlConfig, Mode, PidGains, Sample, Trajectory, TripReason};
+use crate::experiments::record::{RecordSettings, record_sweep};
 use crate::hysteresis::BoucWenParams;
+use crate::identify::problem::FreeParams;
+use crate::identify::{FitResult, FitSettings, Observer, Progress, Termination, fit, problem_for};
 use crate::stage::Stage;
+use crate::sweep::Sweep;
 pub use recorder::Recorder;
 
 /// How simulated time relates to the wall clock.
@@ -69,6 +76,19 @@ pub enum Command {
     Reset,
     /// Write the recorder's history to CSV.
     ExportRecording(PathBuf),
+    /// Record an identification sweep from the stage (refused while a run goes on).
+    RecordSweep(RecordSettings),
+    /// Fit Bouc–Wen to a record on a job thread; progress streams as events.
+    Fit {
+        /// Drive voltage, V.
+        voltage_v: Vec<f64>,
+        /// Measured displacement, µm.
+        displacement_um: Vec<f64>,
+        /// How to fit.
+        settings: FitSettings,
+    },
+    /// Cancel the running fit.
+    CancelFit,
     /// For fault-injection tests: panic inside the worker.
     InjectPanic,
     /// Stop the thread (after ramping the stage to 0 V).
@@ -140,6 +160,36 @@ pub enum Event {
         /// Why.
         message: String,
     },
+    /// A sweep was recorded from the stage.
+    SweepRecorded(Box<Sweep>),
+    /// Recording a sweep failed.
+    RecordFailed(String),
+    /// A fit started.
+    FitStarted {
+        /// Its id.
+        job_id: u64,
+    },
+    /// One generation of a fit.
+    FitProgress(Box<FitProgress>),
+    /// A fit finished.
+    FitCompleted {
+        /// Its id.
+        job_id: u64,
+        /// The result.
+        result: Box<FitResult>,
+    },
+    /// A fit was cancelled.
+    FitCancelled {
+        /// Its id.
+        job_id: u64,
+    },
+    /// A fit could not run.
+    FitFailed {
+        /// Its id.
+        job_id: u64,
+        /// Why.
+        message: String,
+    },
     /// A panic was caught inside the worker; the stage went to 0 V.
     Panicked {
         /// The panic message.
@@ -147,6 +197,70 @@ pub enum Event {
     },
     /// The thread has ended.
     ShutDown,
+}
+
+/// One generation of a running fit, for live plots.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FitProgress {
+    /// The fit.
+    pub job_id: u64,
+    /// Generation.
+    pub generation: usize,
+    /// Evaluations so far.
+    pub evaluations: usize,
+    /// Best RMSE so far, µm.
+    pub best_cost: f64,
+    /// Mean RMSE of the population, µm.
+    pub mean_cost: f64,
+    /// Population diversity.
+    pub diversity: f64,
+    /// The best model so far.
+    pub best: BoucWenParams,
+    /// The population projected on (α, β).
+    pub population_alpha_beta: Vec<[f64; 2]>,
+}
+
+struct FitStream {
+    job_id: u64,
+    free: FreeParams,
+    events: Sender<Event>,
+    wake: Arc<dyn Fn() + Send + Sync>,
+}
+
+impl Observer for FitStream {
+    fn observe(&mut self, p: &Progress<'_>) -> ControlFlow<()> {
+        let population_alpha_beta = p
+            .population
+            .map(|pop| {
+                (0..pop.len())
+                    .map(|i| [pop.get(i)[1], pop.get(i)[2]])
+                    .collect()
+            })
+            .unwrap_or_default();
+        let progress = FitProgress {
+            job_id: self.job_id,
+            generation: p.generation,
+            evaluations: p.evaluations,
+            best_cost: p.best_cost,
+            mean_cost: p.mean_cost,
+            diversity: p.diversity,
+            best: self.free.params(p.best),
+            population_alpha_beta,
+        };
+        if self
+            .events
+            .send(Event::FitProgress(Box::new(progress)))
+            .is_err()
+        {
+            return ControlFlow::Break(());
+        }
+        (self.wake)();
+        ControlFlow::Continue(())
+    }
+
+    fn wants_population(&self) -> bool {
+        true
+    }
 }
 
 /// A batch of control ticks.
@@ -206,7 +320,7 @@ impl Worker {
     pub fn spawn(
         stage: Box<dyn Stage>,
         config: WorkerConfig,
-        wake: Box<dyn Fn() + Send>,
+        wake: Box<dyn Fn() + Send + Sync>,
     ) -> std::io::Result<Self> {
         let (cmd_tx, cmd_rx) = bounded::<Command>(256);
         let (ev_tx, ev_rx) = bounded::<Event>(1024);
@@ -289,7 +403,7 @@ struct State {
     events: Sender<Event>,
     telemetry: Sender<TelemetryBatch>,
     dropped: Arc<AtomicU64>,
-    wake: Box<dyn Fn() + Send>,
+    wake: Arc<dyn Fn() + Send + Sync>,
     batch_ticks: usize,
     pacing: Pacing,
     recorder: Recorder,
@@ -298,6 +412,8 @@ struct State {
     wall_start: Instant,
     sim_start_s: f64,
     hold_um: [f64; 2],
+    fit_cancel: Option<Arc<AtomicBool>>,
+    next_job_id: u64,
 }
 
 impl State {
@@ -307,7 +423,7 @@ impl State {
         events: Sender<Event>,
         telemetry: Sender<TelemetryBatch>,
         dropped: Arc<AtomicU64>,
-        wake: Box<dyn Fn() + Send>,
+        wake: Box<dyn Fn() + Send + Sync>,
     ) -> Result<Self, String> {
         let rate = config.control.control_rate_hz;
         let lp =
@@ -317,7 +433,9 @@ impl State {
             events,
             telemetry,
             dropped,
-            wake,
+            wake: Arc::from(wake),
+            fit_cancel: None,
+            next_job_id: 1,
             batch_ticks: ((config.batch_s * rate).round() as usize).max(1),
             pacing: config.pacing,
             recorder: Recorder::new(config.recorder_s, rate),
@@ -385,6 +503,9 @@ impl State {
                     }
                 }
             }
+        }
+        if let Some(c) = self.fit_cancel.take() {
+            c.store(true, Ordering::Relaxed);
         }
         let _ = self.lp.stage_mut().go_safe();
         let _ = self.emit(Event::ShutDown);
@@ -485,6 +606,77 @@ impl State {
                         message: e.to_string(),
                     }),
                 }
+            }
+            Command::RecordSweep(settings) => {
+                if self.run.is_some() {
+                    return self.emit(Event::RecordFailed(
+                        "a trajectory is running: stop it first".into(),
+                    ));
+                }
+                let result = record_sweep(self.lp.stage_mut(), &settings);
+                self.lp.rearm();
+                self.hold_um = [0.0, 0.0];
+                match result {
+                    Ok(sweep) => self.emit(Event::SweepRecorded(Box::new(sweep))),
+                    Err(e) => self.emit(Event::RecordFailed(e.to_string())),
+                }
+            }
+            Command::Fit {
+                voltage_v,
+                displacement_um,
+                settings,
+            } => {
+                let job_id = self.next_job_id;
+                self.next_job_id += 1;
+                if let Some(old) = self.fit_cancel.take() {
+                    old.store(true, Ordering::Relaxed);
+                }
+                let cancel = Arc::new(AtomicBool::new(false));
+                self.fit_cancel = Some(cancel.clone());
+                let events = self.events.clone();
+                let wake = self.wake.clone();
+                let spawned = std::thread::Builder::new()
+                    .name(format!("piezo-fit-{job_id}"))
+                    .spawn(move || {
+                        let send = |e: Event| {
+                            let _ = events.send(e);
+                            wake();
+                        };
+                        let problem = match problem_for(&voltage_v, &displacement_um, &settings) {
+                            Ok(p) => p,
+                            Err(message) => return send(Event::FitFailed { job_id, message }),
+                        };
+                        send(Event::FitStarted { job_id });
+                        let mut stream = FitStream {
+                            job_id,
+                            free: settings.free,
+                            events: events.clone(),
+                            wake: wake.clone(),
+                        };
+                        match fit(&problem, &settings, &mut [&mut stream], Some(cancel)) {
+                            Ok(r) if r.termination == Termination::Cancelled => {
+                                send(Event::FitCancelled { job_id })
+                            }
+                            Ok(r) => send(Event::FitCompleted {
+                                job_id,
+                                result: Box::new(r),
+                            }),
+                            Err(message) => send(Event::FitFailed { job_id, message }),
+                        }
+                    });
+                match spawned {
+                    Ok(_) => true,
+                    Err(e) => self.emit(Event::FitFailed {
+                        job_id,
+                        message: format!("could not start the fit thread: {e}"),
+                    }),
+                }
+            }
+            Command::CancelFit => {
+                if let Some(c) = self.fit_cancel.take() {
+                    c.store(true, Ordering::Relaxed);
+                }
+                true
             }
             Command::InjectPanic => panic!("fault injection: panic requested by a test"),
             Command::Shutdown => false,
