@@ -36,6 +36,8 @@ pub mod control;
 pub mod drive_file;
 pub mod experiments;
 pub mod filters;
+#[cfg(feature = "gui")]
+pub mod gui;
 pub mod hysteresis;
 pub mod identify;
 pub mod session;

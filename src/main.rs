@@ -209,6 +209,11 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        #[cfg(feature = "gui")]
+        None => {
+            piezo_workbench::gui::run().map_err(|e| anyhow::anyhow!("the workbench window: {e}"))
+        }
+        #[cfg(not(feature = "gui"))]
         None => {
             use clap::CommandFactory;
             let help = Cli::command().render_help();

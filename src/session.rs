@@ -46,6 +46,33 @@ pub struct Session {
     /// The controller: mode, gains, notch, limits, safety thresholds.
     #[serde(default)]
     pub control: ControlConfig,
+    /// The recorded sweep the user loaded, by path and content hash.
+    #[serde(default)]
+    pub sweep: Option<SweepRef>,
+}
+
+/// A sweep file a session refers to.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SweepRef {
+    /// Where it was loaded from.
+    pub path: PathBuf,
+    /// SHA-256 of its bytes, lower-case hex, so a changed file is noticed.
+    pub sha256: String,
+}
+
+impl SweepRef {
+    /// Hashes the file at `path`.
+    pub fn of_file(path: &Path) -> std::io::Result<Self> {
+        use sha2::Digest;
+        let bytes = std::fs::read(path)?;
+        let digest = sha2::Sha256::digest(&bytes);
+        let sha256 = digest.iter().map(|b| format!("{b:02x}")).collect();
+        Ok(Self {
+            path: path.to_owned(),
+            sha256,
+        })
+    }
 }
 
 /// Bouc–Wen models per axis, as identified from recorded sweeps.

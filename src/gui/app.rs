@@ -1,0 +1,362 @@
+//! The shell: session handling, the worker, event routing, and the frame layout (top
+//! bar, panel selector, the active panel, the telemetry strip).
+
+use std::path::{Path, PathBuf};
+
+use eframe::egui;
+
+use super::hysteresis_panel::HysteresisPanel;
+use super::identification_panel::IdentificationPanel;
+use super::telemetry_strip::TelemetryStrip;
+use crate::session::Session;
+use crate::stage::SimStage;
+use crate::worker::{Command, Event, Pacing, Worker, WorkerConfig};
+
+/// The panels the selector offers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PanelKind {
+    /// Recorded sweeps and hysteresis loops.
+    Hysteresis,
+    /// Fitting Bouc–Wen.
+    Identification,
+}
+
+/// The whole app's state.
+pub struct WorkbenchApp {
+    /// The session being edited.
+    pub session: Session,
+    /// Where it was opened from or saved to.
+    pub session_path: Option<PathBuf>,
+    saved_json: String,
+    /// Recently opened or saved sessions, newest first.
+    pub recent: Vec<PathBuf>,
+    /// The last error shown to the user (file problems, refused commands).
+    pub error: Option<String>,
+    /// A one-line status.
+    pub status: String,
+    /// Trip reasons seen this session.
+    pub trips: Vec<String>,
+    /// The active panel.
+    pub panel: PanelKind,
+    /// The hysteresis panel.
+    pub hysteresis: HysteresisPanel,
+    /// The identification panel.
+    pub identification: IdentificationPanel,
+    /// The telemetry strip.
+    pub telemetry: TelemetryStrip,
+    /// Whether a trajectory is running on the worker.
+    pub running: bool,
+    worker: Worker,
+    queued: Vec<Command>,
+    title: String,
+}
+
+impl WorkbenchApp {
+    /// The app on the default session and a simulated stage; `ctx` is woken by the
+    /// worker.
+    pub fn new(ctx: egui::Context) -> Result<Self, String> {
+        let session = Session::paper_platform().map_err(|e| e.to_string())?;
+        let worker = spawn_worker(&session, ctx)?;
+        let saved_json = session.to_json();
+        Ok(Self {
+            session,
+            session_path: None,
+            saved_json,
+            recent: Vec::new(),
+            error: None,
+            status: "simulated stage ready".into(),
+            trips: Vec::new(),
+            panel: PanelKind::Hysteresis,
+            hysteresis: HysteresisPanel::default(),
+            identification: IdentificationPanel::default(),
+            telemetry: TelemetryStrip::new(10.0),
+            running: false,
+            worker,
+            queued: Vec::new(),
+            title: String::new(),
+        })
+    }
+
+    /// Whether the session differs from what was last opened or saved.
+    pub fn dirty(&self) -> bool {
+        self.session.to_json() != self.saved_json
+    }
+
+    /// Queues a command for the end of the frame.
+    pub fn queue(&mut self, command: Command) {
+        self.queued.push(command);
+    }
+
+    /// Telemetry batches the worker had to drop.
+    pub fn dropped_batches(&self) -> u64 {
+        self.worker.dropped_batches()
+    }
+
+    /// Replaces the session with a fresh default one.
+    pub fn new_session(&mut self) {
+        match Session::paper_platform() {
+            Ok(s) => {
+                self.saved_json = s.to_json();
+                self.session = s;
+                self.session_path = None;
+                self.after_session_change();
+            }
+            Err(e) => self.error = Some(e.to_string()),
+        }
+    }
+
+    /// Opens a session file; on any error the current session stays and the error is
+    /// shown.
+    pub fn open_session(&mut self, path: &Path) -> bool {
+        match Session::load(path) {
+            Ok(s) => {
+                self.saved_json = s.to_json();
+                self.session = s;
+                self.session_path = Some(path.to_owned());
+                self.remember(path);
+                self.error = None;
+                self.after_session_change();
+                self.status = format!("opened {}", path.display());
+                true
+            }
+            Err(e) => {
+                self.error = Some(format!("could not open the session: {e}"));
+                false
+            }
+        }
+    }
+
+    /// Saves the session (atomically); on failure the previous file is intact and the
+    /// error is shown.
+    pub fn save_session_to(&mut self, path: &Path) -> bool {
+        match self.session.save(path) {
+            Ok(()) => {
+                self.saved_json = self.session.to_json();
+                self.session_path = Some(path.to_owned());
+                self.remember(path);
+                self.status = format!("saved {}", path.display());
+                true
+            }
+            Err(e) => {
+                self.error = Some(format!("could not save the session: {e}"));
+                false
+            }
+        }
+    }
+
+    fn remember(&mut self, path: &Path) {
+        self.recent.retain(|p| p != path);
+        self.recent.insert(0, path.to_owned());
+        self.recent.truncate(8);
+    }
+
+    fn after_session_change(&mut self) {
+        if let (Some(x), Some(y)) = (self.session.model.x, self.session.model.y) {
+            self.queue(Command::LoadModels([x, y]));
+        }
+        let c = self.session.control.clone();
+        self.queue(Command::SetGains([c.gains_x, c.gains_y]));
+        self.queue(Command::SetMode(c.mode));
+        if let Some(r) = self.session.sweep.clone() {
+            // Reload the session's sweep if it is still there; say so if it changed.
+            if let Err(e) = self.hysteresis.load_sweep(&r.path, None) {
+                self.error = Some(format!("the session's sweep could not be loaded: {e}"));
+            } else if let Ok(now) = crate::session::SweepRef::of_file(&r.path)
+                && now.sha256 != r.sha256
+            {
+                self.error = Some(format!(
+                    "{} changed since the session was saved (SHA-256 differs)",
+                    r.path.display()
+                ));
+            }
+        }
+    }
+
+    /// Drains worker events and routes them; called before drawing.
+    pub fn drain_events(&mut self) {
+        while let Ok(batch) = self.worker.telemetry().try_recv() {
+            self.telemetry.push(&batch);
+        }
+        while let Ok(event) = self.worker.events().try_recv() {
+            match event {
+                Event::Started { run_id } => {
+                    self.running = true;
+                    self.status = format!("run {run_id} started");
+                }
+                Event::Completed { run_id, metrics } => {
+                    self.running = false;
+                    self.status = format!(
+                        "run {run_id} done: max error {:.3} / {:.3} µm{}",
+                        metrics.max_err_x_um,
+                        metrics.max_err_y_um,
+                        metrics
+                            .radial_max_um
+                            .map(|r| format!(", radial {r:.3} µm"))
+                            .unwrap_or_default()
+                    );
+                }
+                Event::Stopped { run_id } => {
+                    self.running = false;
+                    self.status = format!("run {run_id} stopped");
+                }
+                Event::Tripped { reason, at_s, .. } => {
+                    self.running = false;
+                    let text = format!("TRIP at {at_s:.3} s: {reason}");
+                    self.status = text.clone();
+                    self.trips.push(text);
+                }
+                Event::Failed { message, .. } => {
+                    self.running = false;
+                    self.error = Some(message);
+                }
+                Event::Panicked { message } => {
+                    self.error = Some(format!("worker panic (stage at 0 V): {message}"))
+                }
+                Event::SweepRecorded(sweep) => {
+                    self.hysteresis.set_recorded(*sweep);
+                    self.status = "sweep recorded from the stage".into();
+                }
+                Event::RecordFailed(m) => self.error = Some(format!("recording failed: {m}")),
+                Event::FitStarted { .. }
+                | Event::FitProgress(_)
+                | Event::FitCompleted { .. }
+                | Event::FitCancelled { .. }
+                | Event::FitFailed { .. } => {
+                    if let Some(message) = self.identification.on_event(event) {
+                        self.status = message;
+                    }
+                }
+                Event::ResetDone => self.status = "trip cleared; stage at rest".into(),
+                Event::Exported { path, rows } => {
+                    self.status = format!("wrote {rows} rows to {}", path.display())
+                }
+                Event::ExportFailed { path, message } => {
+                    self.error = Some(format!("{}: {message}", path.display()))
+                }
+                Event::GainsApplied { .. }
+                | Event::ModeChanged(_)
+                | Event::ModelsLoaded
+                | Event::Paused(_)
+                | Event::ShutDown => {}
+            }
+        }
+    }
+
+    /// Draws one frame into `ui` (the whole window): what eframe's `ui` calls, and what
+    /// headless tests drive.
+    pub fn show(&mut self, ui: &mut egui::Ui) {
+        self.drain_events();
+        // Drag and drop: a CSV dropped anywhere loads through the same path as the dialog.
+        let dropped: Vec<PathBuf> = ui.ctx().input(|i| {
+            i.raw
+                .dropped_files
+                .iter()
+                .map(|f| f.path().to_path_buf())
+                .filter(|p| !p.as_os_str().is_empty())
+                .collect()
+        });
+        for path in dropped {
+            if let Err(e) = self.hysteresis.load_sweep(&path, None) {
+                self.error = Some(e);
+            } else {
+                self.note_sweep(&path);
+                self.panel = PanelKind::Hysteresis;
+            }
+        }
+        egui::Panel::top("top_bar").show(ui, |ui| super::top_bar::ui(self, ui));
+        egui::Panel::bottom("telemetry")
+            .exact_size(150.0)
+            .show(ui, |ui| self.telemetry.ui(ui));
+        egui::Panel::left("panel_selector")
+            .exact_size(150.0)
+            .show(ui, |ui| {
+                ui.heading("Panels");
+                ui.selectable_value(&mut self.panel, PanelKind::Hysteresis, "Hysteresis");
+                ui.selectable_value(&mut self.panel, PanelKind::Identification, "Identification");
+                ui.separator();
+                ui.label("Geometry, PID tuning and tracking arrive with part 2.");
+            });
+        egui::CentralPanel::default().show(ui, |ui| {
+            if let Some(err) = self.error.clone() {
+                ui.horizontal(|ui| {
+                    ui.colored_label(ui.visuals().error_fg_color, format!("Error: {err}"));
+                    if ui.button("Dismiss").clicked() {
+                        self.error = None;
+                    }
+                });
+                ui.separator();
+            }
+            match self.panel {
+                PanelKind::Hysteresis => {
+                    let loaded = super::hysteresis_panel::ui(self, ui);
+                    if let Some(path) = loaded {
+                        self.note_sweep(&path);
+                    }
+                }
+                PanelKind::Identification => super::identification_panel::ui(self, ui),
+            }
+        });
+        let title = format!(
+            "piezo-workbench — {}{}",
+            self.session_path
+                .as_ref()
+                .map_or_else(|| "default session".to_owned(), |p| p.display().to_string()),
+            if self.dirty() { " *" } else { "" }
+        );
+        if title != self.title {
+            ui.ctx()
+                .send_viewport_cmd(egui::ViewportCommand::Title(title.clone()));
+            self.title = title;
+        }
+        for c in self.queued.drain(..) {
+            if !self.worker.send(c) {
+                self.error = Some("the worker has stopped".into());
+            }
+        }
+        if self.running || self.identification.running() {
+            ui.ctx().request_repaint();
+        }
+    }
+
+    /// Records the loaded sweep's path and hash in the session.
+    fn note_sweep(&mut self, path: &Path) {
+        match crate::session::SweepRef::of_file(path) {
+            Ok(r) => self.session.sweep = Some(r),
+            Err(e) => self.error = Some(format!("{}: {e}", path.display())),
+        }
+    }
+
+    /// Test hook: waits (up to `timeout`) for worker events, draining them as they come.
+    pub fn wait_for_events(&mut self, timeout: std::time::Duration) {
+        std::thread::sleep(timeout);
+        self.drain_events();
+    }
+}
+
+fn spawn_worker(session: &Session, ctx: egui::Context) -> Result<Worker, String> {
+    let stage = SimStage::new(session.stage.clone()).map_err(|e| format!("{e:?}"))?;
+    let models = [
+        session
+            .model
+            .x
+            .ok_or("the default session has no X model")?,
+        session
+            .model
+            .y
+            .ok_or("the default session has no Y model")?,
+    ];
+    let mut config = WorkerConfig::new(session.control.clone(), models);
+    config.pacing = Pacing::RealTime;
+    Worker::spawn(
+        Box::new(stage),
+        config,
+        Box::new(move || ctx.request_repaint()),
+    )
+    .map_err(|e| e.to_string())
+}
+
+impl eframe::App for WorkbenchApp {
+    fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+        self.show(ui);
+    }
+}

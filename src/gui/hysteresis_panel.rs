@@ -1,0 +1,270 @@
+//! The hysteresis panel: load a recorded sweep (dialog, drag-and-drop, or a typed path,
+//! with a column-mapping field when the header does not decide) or record one from the
+//! stage; displacement against voltage with the measured loop, the session model's
+//! loop and the residual; time plots.
+
+use std::path::{Path, PathBuf};
+
+use eframe::egui;
+use egui_plot::{Legend, Line, Plot, PlotPoints};
+
+use super::app::WorkbenchApp;
+use super::plot::{export_csv, min_max_decimate};
+use crate::experiments::record::{RecordSettings, Shape};
+use crate::stage::Axis;
+use crate::sweep::{ColumnMap, ImportOptions, Sweep, import};
+use crate::worker::Command;
+
+/// The panel's state.
+pub struct HysteresisPanel {
+    /// The loaded sweep and where it came from (`None` for a recording).
+    pub sweep: Option<(Option<PathBuf>, Sweep)>,
+    /// The axis shown.
+    pub axis: Axis,
+    /// A path typed by hand.
+    pub path_text: String,
+    /// A column mapping for files the header does not settle.
+    pub mapping_text: String,
+    /// Whether the last load asked for a mapping.
+    pub needs_mapping: bool,
+    /// Recording settings.
+    pub record: RecordSettings,
+}
+
+impl Default for HysteresisPanel {
+    fn default() -> Self {
+        Self {
+            sweep: None,
+            axis: Axis::X,
+            path_text: String::new(),
+            mapping_text: "t=1,u=2,x=3".into(),
+            needs_mapping: false,
+            record: RecordSettings::default(),
+        }
+    }
+}
+
+impl HysteresisPanel {
+    /// Loads a sweep file — the one code path for the dialog, drag-and-drop and typed
+    /// paths. `mapping` is an explicit column map, if any.
+    pub fn load_sweep(&mut self, path: &Path, mapping: Option<&str>) -> Result<(), String> {
+        let columns = mapping
+            .map(ColumnMap::parse)
+            .transpose()
+            .map_err(|e| format!("column mapping: {e}"))?;
+        let options = ImportOptions { columns };
+        match import(path, &options) {
+            Ok(s) => {
+                self.axis = if s.x.is_some() { Axis::X } else { Axis::Y };
+                self.sweep = Some((Some(path.to_owned()), s));
+                self.path_text = path.display().to_string();
+                self.needs_mapping = false;
+                Ok(())
+            }
+            Err(e) => {
+                self.needs_mapping = matches!(
+                    e,
+                    crate::sweep::SweepError::Ambiguous { .. }
+                        | crate::sweep::SweepError::NoHeader { .. }
+                        | crate::sweep::SweepError::Missing { .. }
+                );
+                self.path_text = path.display().to_string();
+                Err(e.to_string())
+            }
+        }
+    }
+
+    /// Takes a sweep recorded on the worker.
+    pub fn set_recorded(&mut self, sweep: Sweep) {
+        self.axis = if sweep.x.is_some() { Axis::X } else { Axis::Y };
+        self.sweep = Some((None, sweep));
+    }
+
+    /// The voltage and displacement of the shown axis, if loaded.
+    pub fn record_of_axis(&self) -> Option<(&[f64], &[f64])> {
+        let (_, s) = self.sweep.as_ref()?;
+        let a = s.axis(self.axis)?;
+        Some((&a.voltage_v, &a.displacement_um))
+    }
+
+    /// Number of samples loaded.
+    pub fn samples(&self) -> usize {
+        self.sweep.as_ref().map_or(0, |(_, s)| s.len())
+    }
+}
+
+/// Draws the panel; returns the path of a sweep loaded this frame.
+pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) -> Option<PathBuf> {
+    let mut loaded = None;
+    ui.heading("Hysteresis");
+    ui.horizontal(|ui| {
+        if ui.button("Load sweep…").clicked()
+            && let Some(path) = rfd::FileDialog::new()
+                .add_filter("CSV", &["csv", "txt", "tsv"])
+                .pick_file()
+        {
+            match app.hysteresis.load_sweep(&path, None) {
+                Ok(()) => loaded = Some(path),
+                Err(e) => app.error = Some(e),
+            }
+        }
+        let label = ui.label("path");
+        ui.add(egui::TextEdit::singleline(&mut app.hysteresis.path_text).desired_width(320.0))
+            .labelled_by(label.id);
+        if ui.button("Load path").clicked() {
+            let path = PathBuf::from(app.hysteresis.path_text.trim());
+            match app.hysteresis.load_sweep(&path, None) {
+                Ok(()) => loaded = Some(path),
+                Err(e) => app.error = Some(e),
+            }
+        }
+        ui.label("(or drop a CSV on the window)");
+    });
+    if app.hysteresis.needs_mapping {
+        ui.horizontal(|ui| {
+            let label = ui.label("column mapping (1-based, e.g. t=1,u=2,x=3:nm)");
+            ui.add(
+                egui::TextEdit::singleline(&mut app.hysteresis.mapping_text).desired_width(200.0),
+            )
+            .labelled_by(label.id);
+            if ui.button("Load with mapping").clicked() {
+                let path = PathBuf::from(app.hysteresis.path_text.trim());
+                let mapping = app.hysteresis.mapping_text.clone();
+                match app.hysteresis.load_sweep(&path, Some(&mapping)) {
+                    Ok(()) => {
+                        loaded = Some(path);
+                        app.error = None;
+                    }
+                    Err(e) => app.error = Some(e),
+                }
+            }
+        });
+    }
+    ui.horizontal(|ui| {
+        ui.label("Record from the stage:");
+        let r = &mut app.hysteresis.record;
+        egui::ComboBox::from_label("axis")
+            .selected_text(r.axis.name().to_uppercase())
+            .show_ui(ui, |ui| {
+                ui.selectable_value(&mut r.axis, Axis::X, "X");
+                ui.selectable_value(&mut r.axis, Axis::Y, "Y");
+            });
+        egui::ComboBox::from_label("shape")
+            .selected_text(format!("{:?}", r.shape))
+            .show_ui(ui, |ui| {
+                ui.selectable_value(&mut r.shape, Shape::Sine, "Sine");
+                ui.selectable_value(&mut r.shape, Shape::Triangle, "Triangle");
+                ui.selectable_value(&mut r.shape, Shape::Nested, "Nested");
+            });
+        let l = ui.label("amplitude");
+        ui.add(
+            egui::DragValue::new(&mut r.amplitude_v)
+                .range(1.0..=150.0)
+                .suffix(" V"),
+        )
+        .labelled_by(l.id);
+        let l = ui.label("frequency");
+        ui.add(
+            egui::DragValue::new(&mut r.freq_hz)
+                .range(0.01..=50.0)
+                .speed(0.01)
+                .suffix(" Hz"),
+        )
+        .labelled_by(l.id);
+        let l = ui.label("cycles");
+        ui.add(
+            egui::DragValue::new(&mut r.cycles)
+                .range(0.5..=20.0)
+                .speed(0.1),
+        )
+        .labelled_by(l.id);
+        if ui
+            .add_enabled(!app.running, egui::Button::new("Record"))
+            .clicked()
+        {
+            let settings = app.hysteresis.record.clone();
+            app.queue(Command::RecordSweep(settings));
+        }
+    });
+    ui.separator();
+    let Some((u, x)) = app.hysteresis.record_of_axis() else {
+        ui.label("No sweep loaded. Load one of the examples in assets/ (sweep-x-nested.csv, sweep-y-sine.csv) or record one.");
+        return loaded;
+    };
+    let n = u.len();
+    let model = match app.hysteresis.axis {
+        Axis::X => app.session.model.x,
+        Axis::Y => app.session.model.y,
+    };
+    let measured = min_max_decimate(u, x, 2000);
+    let model_pts: Option<Vec<[f64; 2]>> = model.map(|p| {
+        let mut xm = vec![0.0; n];
+        p.simulate_into(u, 0.0, &mut xm);
+        min_max_decimate(u, &xm, 2000)
+    });
+    let idx: Vec<f64> = (0..n).map(|i| i as f64).collect();
+    let t: Vec<f64> = app
+        .hysteresis
+        .sweep
+        .as_ref()
+        .and_then(|(_, s)| s.t_s.clone())
+        .unwrap_or(idx);
+    let time_x = min_max_decimate(&t, x, 1500);
+    let time_u = min_max_decimate(&t, u, 1500);
+    ui.horizontal(|ui| {
+        ui.label(format!(
+            "{} samples, axis {}{}",
+            n,
+            app.hysteresis.axis.name().to_uppercase(),
+            model
+                .map(|_| ", with the session's model")
+                .unwrap_or(", no model in the session")
+        ));
+        if ui.button("Export loop CSV…").clicked()
+            && let Some(path) = rfd::FileDialog::new().set_file_name("loop.csv").save_file()
+        {
+            let meta = vec![
+                ("session".to_owned(), app.session.name.clone()),
+                ("model".to_owned(), format!("{model:?}")),
+                (
+                    "gains".to_owned(),
+                    format!("{:?}", app.session.control.gains_x),
+                ),
+                (
+                    "exported".to_owned(),
+                    format!("{:?}", std::time::SystemTime::now()),
+                ),
+            ];
+            let mut series: Vec<(&str, &[[f64; 2]])> = vec![("measured", &measured)];
+            if let Some(m) = &model_pts {
+                series.push(("model", m));
+            }
+            if let Err(e) = export_csv(&path, &meta, &series) {
+                app.error = Some(format!("{}: {e}", path.display()));
+            }
+        }
+    });
+    let height = (ui.available_height() - 10.0).max(200.0);
+    ui.columns(2, |cols| {
+        Plot::new("hysteresis_loop")
+            .height(height)
+            .legend(Legend::default())
+            .x_axis_label("voltage [V]")
+            .y_axis_label("displacement [µm]")
+            .show(&mut cols[0], |p| {
+                p.line(Line::new("measured", PlotPoints::new(measured.clone())));
+                if let Some(m) = &model_pts {
+                    p.line(Line::new("Bouc–Wen model", PlotPoints::new(m.clone())));
+                }
+            });
+        Plot::new("hysteresis_time")
+            .height(height)
+            .legend(Legend::default())
+            .x_axis_label("t [s]")
+            .show(&mut cols[1], |p| {
+                p.line(Line::new("displacement [µm]", PlotPoints::new(time_x)));
+                p.line(Line::new("voltage [V]", PlotPoints::new(time_u)));
+            });
+    });
+    loaded
+}

@@ -1,0 +1,264 @@
+//! The identification panel: method and budget, start and cancel, a progress bar, and
+//! live while the fit runs — best and mean cost per generation on a log axis, diversity,
+//! parameter traces, the population projected on (α, β), and the best model's loop over
+//! the measured one. One click applies the result to the session's feedforward model.
+
+use eframe::egui;
+use egui_plot::{Legend, Line, Plot, PlotPoints, Points};
+
+use super::app::WorkbenchApp;
+use super::plot::min_max_decimate;
+use crate::hysteresis::BoucWenParams;
+use crate::identify::{FitResult, FitSettings, Method};
+use crate::stage::Axis;
+use crate::worker::{Command, Event, FitProgress};
+
+/// The panel's state.
+#[derive(Default)]
+pub struct IdentificationPanel {
+    /// Fit settings (method, seed, population, budget).
+    pub settings: FitSettings,
+    /// The running job, if any.
+    pub job: Option<u64>,
+    /// Progress per generation of the current or last fit.
+    pub history: Vec<FitProgress>,
+    /// The last finished result.
+    pub result: Option<FitResult>,
+    /// How the last fit ended.
+    pub outcome: String,
+}
+
+impl IdentificationPanel {
+    /// Whether a fit is running.
+    pub fn running(&self) -> bool {
+        self.job.is_some()
+    }
+
+    /// Takes a fit event; returns a status line for the shell, if any. Events of stale
+    /// jobs are ignored.
+    pub fn on_event(&mut self, event: Event) -> Option<String> {
+        match event {
+            Event::FitStarted { job_id } => {
+                self.job = Some(job_id);
+                self.history.clear();
+                self.outcome = "running".into();
+                None
+            }
+            Event::FitProgress(p) => {
+                if self.job == Some(p.job_id) {
+                    self.history.push(*p);
+                }
+                None
+            }
+            Event::FitCompleted { job_id, result } => {
+                if self.job != Some(job_id) {
+                    return None;
+                }
+                self.job = None;
+                let line = format!(
+                    "fit done: RMSE {:.2} nm after {} evaluations in {:.0} ms",
+                    result.rmse_um * 1e3,
+                    result.evaluations,
+                    result.wall_s * 1e3
+                );
+                self.outcome = line.clone();
+                self.result = Some(*result);
+                Some(line)
+            }
+            Event::FitCancelled { job_id } => {
+                if self.job == Some(job_id) {
+                    self.job = None;
+                    self.outcome = "cancelled".into();
+                    return Some("fit cancelled".into());
+                }
+                None
+            }
+            Event::FitFailed { job_id, message } => {
+                if self.job == Some(job_id) || self.job.is_none() {
+                    self.job = None;
+                    self.outcome = format!("failed: {message}");
+                    return Some(format!("fit failed: {message}"));
+                }
+                None
+            }
+            _ => None,
+        }
+    }
+}
+
+/// Draws the panel.
+pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
+    ui.heading("Identification");
+    let have_data = app.hysteresis.record_of_axis().is_some();
+    ui.horizontal(|ui| {
+        let s = &mut app.identification.settings;
+        egui::ComboBox::from_label("method")
+            .selected_text(s.method.name())
+            .show_ui(ui, |ui| {
+                for m in Method::ALL {
+                    ui.selectable_value(&mut s.method, m, m.name());
+                }
+            });
+        let l = ui.label("population");
+        ui.add(egui::DragValue::new(&mut s.population).range(4..=1000))
+            .labelled_by(l.id);
+        let l = ui.label("generations");
+        ui.add(egui::DragValue::new(&mut s.stop.max_generations).range(1..=100_000))
+            .labelled_by(l.id);
+        let l = ui.label("seed");
+        ui.add(egui::DragValue::new(&mut s.seed)).labelled_by(l.id);
+        ui.checkbox(&mut s.refine, "refine (Nelder–Mead)");
+        ui.checkbox(&mut s.free.fit_x0, "fit x0");
+        if app.identification.running() {
+            if ui.button("Cancel").clicked() {
+                app.queue(Command::CancelFit);
+            }
+        } else if ui
+            .add_enabled(have_data, egui::Button::new("Start fit"))
+            .clicked()
+            && let Some((u, x)) = app.hysteresis.record_of_axis()
+        {
+            let command = Command::Fit {
+                voltage_v: u.to_vec(),
+                displacement_um: x.to_vec(),
+                settings: app.identification.settings.clone(),
+            };
+            app.identification.history.clear();
+            app.identification.outcome = "starting".into();
+            app.queue(command);
+        }
+        let apply = app.identification.result.as_ref().map(|r| r.params);
+        if ui
+            .add_enabled(apply.is_some(), egui::Button::new("Apply to session"))
+            .clicked()
+            && let Some(p) = apply
+        {
+            match app.hysteresis.axis {
+                Axis::X => app.session.model.x = Some(p),
+                Axis::Y => app.session.model.y = Some(p),
+            }
+            if let (Some(x), Some(y)) = (app.session.model.x, app.session.model.y) {
+                app.queue(Command::LoadModels([x, y]));
+            }
+            app.status = format!(
+                "applied the fit to the {} feedforward model",
+                app.hysteresis.axis.name().to_uppercase()
+            );
+        }
+    });
+    if !have_data {
+        ui.label("Load or record a sweep in the Hysteresis panel first.");
+    }
+    let budget = app.identification.settings.stop.max_generations.max(1);
+    let h = &app.identification.history;
+    let generation = h.last().map_or(0, |p| p.generation);
+    ui.add(
+        egui::ProgressBar::new(generation as f32 / budget as f32).text(format!(
+            "generation {generation} / {budget} · {}",
+            app.identification.outcome
+        )),
+    );
+    if let Some(last) = h.last() {
+        ui.label(format!(
+            "best {:.2} nm · mean {:.2} nm · diversity {:.4} · {} evaluations · k {:.5} α {:.5} β {:.5} γ {:.5}",
+            last.best_cost * 1e3,
+            last.mean_cost * 1e3,
+            last.diversity,
+            last.evaluations,
+            last.best.k_um_per_v,
+            last.best.alpha_um_per_v,
+            last.best.beta_per_v,
+            last.best.gamma_per_v
+        ));
+    }
+    let gens: Vec<f64> = h.iter().map(|p| p.generation as f64).collect();
+    let log = |f: &dyn Fn(&FitProgress) -> f64| -> Vec<[f64; 2]> {
+        h.iter()
+            .zip(&gens)
+            .map(|(p, g)| [*g, f(p).max(1e-12).log10()])
+            .collect()
+    };
+    let best = log(&|p| p.best_cost);
+    let mean = log(&|p| p.mean_cost);
+    let diversity: Vec<[f64; 2]> = h
+        .iter()
+        .zip(&gens)
+        .map(|(p, g)| [*g, p.diversity])
+        .collect();
+    let trace = |f: &dyn Fn(&BoucWenParams) -> f64| -> Vec<[f64; 2]> {
+        let first = h.first().map_or(1.0, |p| f(&p.best).abs().max(1e-12));
+        h.iter()
+            .zip(&gens)
+            .map(|(p, g)| [*g, f(&p.best) / first])
+            .collect()
+    };
+    let population: Vec<[f64; 2]> = h
+        .last()
+        .map(|p| p.population_alpha_beta.clone())
+        .unwrap_or_default();
+    type Loops = (Vec<[f64; 2]>, Vec<[f64; 2]>);
+    let model_loop: Option<Loops> = h
+        .last()
+        .map(|p| p.best)
+        .or(app.identification.result.as_ref().map(|r| r.params))
+        .and_then(|p| {
+            let (u, x) = app.hysteresis.record_of_axis()?;
+            let mut xm = vec![0.0; u.len()];
+            p.simulate_into(u, 0.0, &mut xm);
+            Some((min_max_decimate(u, x, 1500), min_max_decimate(u, &xm, 1500)))
+        });
+    let height = ((ui.available_height() - 20.0) / 2.0).max(150.0);
+    ui.columns(3, |cols| {
+        Plot::new("fit_cost")
+            .height(height)
+            .legend(Legend::default())
+            .x_axis_label("generation")
+            .y_axis_label("RMSE [µm]")
+            .y_axis_formatter(|m, _| format!("{:.0e}", 10f64.powf(m.value)))
+            .show(&mut cols[0], |p| {
+                p.line(Line::new("best", PlotPoints::new(best)));
+                p.line(Line::new("mean", PlotPoints::new(mean)));
+            });
+        Plot::new("fit_params")
+            .height(height)
+            .legend(Legend::default())
+            .x_axis_label("generation")
+            .y_axis_label("best / first")
+            .show(&mut cols[1], |p| {
+                p.line(Line::new("k", PlotPoints::new(trace(&|b| b.k_um_per_v))));
+                p.line(Line::new(
+                    "α",
+                    PlotPoints::new(trace(&|b| b.alpha_um_per_v)),
+                ));
+                p.line(Line::new("β", PlotPoints::new(trace(&|b| b.beta_per_v))));
+                p.line(Line::new("γ", PlotPoints::new(trace(&|b| b.gamma_per_v))));
+            });
+        Plot::new("fit_diversity")
+            .height(height)
+            .x_axis_label("generation")
+            .y_axis_label("diversity")
+            .show(&mut cols[2], |p| {
+                p.line(Line::new("diversity", PlotPoints::new(diversity)))
+            });
+    });
+    ui.columns(2, |cols| {
+        Plot::new("fit_population")
+            .height(height)
+            .x_axis_label("α [µm/V]")
+            .y_axis_label("β [1/V]")
+            .show(&mut cols[0], |p| {
+                p.points(Points::new("population", PlotPoints::new(population)).radius(2.5))
+            });
+        Plot::new("fit_loop")
+            .height(height)
+            .legend(Legend::default())
+            .x_axis_label("voltage [V]")
+            .y_axis_label("displacement [µm]")
+            .show(&mut cols[1], |p| {
+                if let Some((measured, model)) = model_loop {
+                    p.line(Line::new("measured", PlotPoints::new(measured)));
+                    p.line(Line::new("best model", PlotPoints::new(model)));
+                }
+            });
+    });
+}

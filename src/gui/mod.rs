@@ -1,0 +1,49 @@
+//! The desktop workbench: the only module that imports eframe, egui and egui_plot.
+//!
+//! One file per panel. Panels read the app's state and queue [`crate::worker::Command`]s;
+//! the app drains worker events before drawing and sends the queued commands at the end
+//! of the frame. Nothing heavy runs on the GUI thread: recording and fitting run on the
+//! worker, which wakes the GUI through a closure.
+
+mod app;
+mod hysteresis_panel;
+mod identification_panel;
+mod plot;
+mod telemetry_strip;
+mod top_bar;
+
+pub use app::{PanelKind, WorkbenchApp};
+
+use eframe::egui;
+
+/// The app icon, 64 × 64 RGBA from `assets/icon.rgba`.
+pub fn icon() -> egui::IconData {
+    egui::IconData {
+        rgba: include_bytes!("../../assets/icon.rgba").to_vec(),
+        width: 64,
+        height: 64,
+    }
+}
+
+/// Opens the workbench window on the default session and the simulated stage.
+pub fn run() -> Result<(), String> {
+    let options = eframe::NativeOptions {
+        viewport: egui::ViewportBuilder::default()
+            .with_title("piezo-workbench")
+            .with_inner_size([1400.0, 900.0])
+            .with_min_inner_size([900.0, 600.0])
+            .with_icon(icon()),
+        renderer: eframe::Renderer::Glow,
+        ..Default::default()
+    };
+    eframe::run_native(
+        "piezo-workbench",
+        options,
+        Box::new(|cc| {
+            let app = WorkbenchApp::new(cc.egui_ctx.clone())
+                .map_err(|e| -> Box<dyn std::error::Error + Send + Sync> { e.into() })?;
+            Ok(Box::new(app))
+        }),
+    )
+    .map_err(|e| e.to_string())
+}

@@ -1,0 +1,99 @@
+//! The top bar: session (new, open, save, save as, recent), stage, run/stop, status.
+
+use eframe::egui;
+
+use super::app::WorkbenchApp;
+use crate::control::{Shape, Trajectory};
+use crate::worker::Command;
+
+/// Draws the top bar.
+pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
+    ui.horizontal_wrapped(|ui| {
+        ui.strong("Session");
+        if ui.button("New").clicked() {
+            app.new_session();
+        }
+        if ui.button("Open…").clicked()
+            && let Some(path) = rfd::FileDialog::new()
+                .add_filter("session", &["json"])
+                .pick_file()
+        {
+            app.open_session(&path);
+        }
+        if ui.button("Save").clicked() {
+            match app.session_path.clone() {
+                Some(p) => {
+                    app.save_session_to(&p);
+                }
+                None => save_as(app),
+            }
+        }
+        if ui.button("Save as…").clicked() {
+            save_as(app);
+        }
+        ui.menu_button("Recent", |ui| {
+            if app.recent.is_empty() {
+                ui.label("no recent sessions");
+            }
+            for p in app.recent.clone() {
+                if ui.button(p.display().to_string()).clicked() {
+                    app.open_session(&p);
+                    ui.close();
+                }
+            }
+        });
+        if app.dirty() {
+            ui.label("* unsaved changes");
+        }
+        ui.separator();
+        ui.strong("Stage");
+        ui.label("simulated (paper platform)");
+        ui.add_enabled(false, egui::Button::new("Hardware…"))
+            .on_disabled_hover_text("The Red Pitaya driver is not built yet.");
+        ui.separator();
+        if app.running {
+            if ui.button("Stop").clicked() {
+                app.queue(Command::Stop);
+            }
+        } else if ui
+            .button("Run circle")
+            .on_hover_text("A 40 µm circle at 1 Hz with the session's controller")
+            .clicked()
+        {
+            let t = Trajectory::new(
+                Shape::Circle {
+                    diameter_um: 40.0,
+                    center_um: [27.0, 27.0],
+                    freq_hz: 1.0,
+                },
+                5.0,
+            );
+            app.queue(Command::Start {
+                trajectory: t,
+                stroke_um: 40.0,
+            });
+        }
+        if !app.trips.is_empty() && ui.button("Reset trip").clicked() {
+            app.queue(Command::Reset);
+        }
+        ui.separator();
+        ui.label(&app.status);
+        let dropped = app.dropped_batches();
+        if dropped > 0 {
+            ui.label(format!("· {dropped} telemetry batches dropped"));
+        }
+        if let Some(last) = app.trips.last() {
+            ui.colored_label(ui.visuals().warn_fg_color, last);
+        }
+    });
+}
+
+fn save_as(app: &mut WorkbenchApp) {
+    if let Some(path) = rfd::FileDialog::new()
+        .add_filter("session", &["json"])
+        .set_file_name("session.json")
+        .save_file()
+    {
+        app.save_session_to(&path);
+    }
+}

@@ -1,0 +1,183 @@
+//! Headless UI tests of the shell and the hysteresis and identification panels, driven
+//! by label through the AccessKit tree (egui_kittest); no screenshots.
+
+#![cfg(feature = "gui")]
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use egui_kittest::Harness;
+use egui_kittest::kittest::Queryable;
+use piezo_workbench::gui::{PanelKind, WorkbenchApp};
+
+fn harness() -> Harness<'static, WorkbenchApp> {
+    let app = WorkbenchApp::new(eframe::egui::Context::default()).unwrap();
+    Harness::builder()
+        .with_size([1400.0, 900.0])
+        .build_ui_state(|ui, app: &mut WorkbenchApp| app.show(ui), app)
+}
+
+fn asset(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("assets")
+        .join(name)
+}
+
+/// Steps frames until `done` holds or the timeout passes.
+fn step_until(
+    h: &mut Harness<'static, WorkbenchApp>,
+    timeout: Duration,
+    done: impl Fn(&WorkbenchApp) -> bool,
+) -> bool {
+    let end = Instant::now() + timeout;
+    while Instant::now() < end {
+        h.step();
+        if done(h.state()) {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    false
+}
+
+fn load_example(h: &mut Harness<'static, WorkbenchApp>) {
+    h.state_mut().hysteresis.path_text = asset("sweep-x-nested.csv").display().to_string();
+    h.step();
+    h.get_by_label("Load path").click();
+    h.step();
+    h.step();
+}
+
+#[test]
+fn the_shell_opens_with_the_default_session() {
+    let mut h = harness();
+    h.step();
+    assert_eq!(h.state().session.name, "paper platform");
+    assert!(!h.state().dirty());
+    // The selector entry and the active panel's heading.
+    assert_eq!(h.query_all_by_label("Hysteresis").count(), 2);
+    h.get_by_label("Identification");
+    h.get_by_label("Open…");
+    h.get_by_label("Save as…");
+    h.get_by_label("simulated (paper platform)");
+    h.get_by_label("Telemetry");
+}
+
+#[test]
+fn loading_a_csv_through_the_dialog_code_path_fills_the_hysteresis_plot() {
+    let mut h = harness();
+    h.step();
+    load_example(&mut h);
+    let app = h.state();
+    assert_eq!(app.hysteresis.samples(), 20_000, "error: {:?}", app.error);
+    let r = app.session.sweep.as_ref().unwrap();
+    assert_eq!(r.path, asset("sweep-x-nested.csv"));
+    assert_eq!(r.sha256.len(), 64);
+    assert!(app.dirty(), "loading a sweep changes the session");
+    h.get_by_label_contains("20000 samples, axis X");
+}
+
+#[test]
+fn an_identification_run_streams_progress_and_cancel_ends_it() {
+    let mut h = harness();
+    h.step();
+    load_example(&mut h);
+    h.state_mut().panel = PanelKind::Identification;
+    {
+        let s = &mut h.state_mut().identification.settings;
+        s.stop.max_generations = 100_000;
+        s.stop.stall_generations = usize::MAX;
+    }
+    h.step();
+    h.get_by_label("Start fit").click();
+    assert!(
+        step_until(&mut h, Duration::from_secs(20), |a| a
+            .identification
+            .history
+            .len()
+            >= 3),
+        "no progress streamed"
+    );
+    assert!(h.state().identification.running());
+    h.get_by_label("Cancel").click();
+    assert!(
+        step_until(&mut h, Duration::from_secs(20), |a| !a
+            .identification
+            .running()),
+        "cancel did not end the run"
+    );
+    assert_eq!(h.state().identification.outcome, "cancelled");
+    let last = h.state().identification.history.last().unwrap().generation;
+    assert!(last >= 2 && last < 100_000);
+}
+
+#[test]
+fn applying_a_fit_changes_the_session() {
+    let mut h = harness();
+    h.step();
+    load_example(&mut h);
+    let before = h.state().session.model.x;
+    h.state_mut().panel = PanelKind::Identification;
+    h.state_mut().identification.settings.seed = 7;
+    h.step();
+    h.get_by_label("Start fit").click();
+    assert!(
+        step_until(&mut h, Duration::from_secs(30), |a| a
+            .identification
+            .result
+            .is_some()),
+        "the fit did not finish"
+    );
+    h.step();
+    h.get_by_label("Apply to session").click();
+    h.step();
+    let app = h.state();
+    let after = app.session.model.x.unwrap();
+    assert_ne!(Some(after), before);
+    assert_eq!(after, app.identification.result.as_ref().unwrap().params);
+    assert!(app.dirty());
+}
+
+#[test]
+fn opening_a_bad_session_shows_its_error_and_keeps_the_current_session() {
+    let mut h = harness();
+    h.step();
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("broken-session.json");
+    std::fs::write(&bad, "{\"version\": 1, \"name\": 5}").unwrap();
+    let before = h.state().session.clone();
+    assert!(!h.state_mut().open_session(&bad));
+    h.step();
+    let app = h.state();
+    assert_eq!(app.session, before);
+    let err = app.error.clone().unwrap();
+    assert!(
+        err.contains("broken-session.json") && err.contains("`name`"),
+        "{err}"
+    );
+    h.get_by_label("Dismiss");
+}
+
+#[test]
+fn save_then_open_restores_the_session_exactly() {
+    let mut h = harness();
+    h.step();
+    load_example(&mut h);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("s.json");
+    {
+        let app = h.state_mut();
+        app.session.control.gains_x.kp_v_per_um = 0.031;
+        app.session.name = "bench A".into();
+    }
+    let edited = h.state().session.clone();
+    assert!(h.state_mut().save_session_to(&path));
+    assert!(!h.state().dirty());
+    h.state_mut().new_session();
+    assert_ne!(h.state().session, edited);
+    assert!(h.state_mut().open_session(&path));
+    h.step();
+    assert_eq!(h.state().session, edited);
+    assert_eq!(h.state().recent.first(), Some(&path));
+}
