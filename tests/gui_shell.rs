@@ -109,7 +109,7 @@ fn an_identification_run_streams_progress_and_cancel_ends_it() {
     );
     assert_eq!(h.state().identification.outcome, "cancelled");
     let last = h.state().identification.history.last().unwrap().generation;
-    assert!(last >= 2 && last < 100_000);
+    assert!((2..100_000).contains(&last));
 }
 
 #[test]
