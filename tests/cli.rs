@@ -289,6 +289,14 @@ fn bench_quick_reports_every_landed_figure_as_finite_and_positive() {
         );
     }
     assert!(v["bw_population_threads"].as_u64().unwrap() >= 1);
+    if cfg!(feature = "gui") {
+        for panel in ["hysteresis", "identification"] {
+            let f = v["gui_frame_ms"][panel]["median"]
+                .as_f64()
+                .unwrap_or_else(|| panic!("gui_frame_ms.{panel} in {v}"));
+            assert!(f.is_finite() && f > 0.0);
+        }
+    }
     assert!(v["machine"]["cores"].as_u64().unwrap() >= 1);
     assert!(
         v["machine"]["cpu_model"]

@@ -84,6 +84,67 @@ pub struct Report {
     /// Composite control at 10 kHz over the 50 kHz stage, both axes, as fast as possible
     /// on one core: simulated seconds per wall second.
     pub closed_loop_realtime_factor: Figure,
+    /// CPU time to build one frame of each panel with full buffers, headless, ms.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gui_frame_ms: Option<std::collections::BTreeMap<&'static str, Figure>>,
+}
+
+/// Frame time per panel, with 10 s of 50 kHz data on the four telemetry traces, the
+/// 40 000-sample reference sweep loaded and a 200-generation fit history.
+#[cfg(feature = "gui")]
+fn gui_frames(runs: usize) -> Result<std::collections::BTreeMap<&'static str, Figure>> {
+    use eframe::egui;
+    use piezo_workbench::gui::{PanelKind, TelemetryStrip, WorkbenchApp};
+    use piezo_workbench::sweep::{AxisRecord, Sweep};
+    use piezo_workbench::worker::FitProgress;
+    let ctx = egui::Context::default();
+    let mut app = WorkbenchApp::new(ctx.clone()).map_err(|e| anyhow!(e))?;
+    app.telemetry = TelemetryStrip::with_capacity(500_000);
+    app.telemetry.fill_synthetic(10.0, 50_000.0);
+    let (u, x) = reference_sweep();
+    let t: Vec<f64> = (0..u.len()).map(|i| i as f64 * 1e-4).collect();
+    app.hysteresis.set_recorded(Sweep {
+        t_s: Some(t),
+        x: Some(AxisRecord {
+            voltage_v: u,
+            displacement_um: x,
+        }),
+        y: None,
+    });
+    let p = BoucWenParams::REFERENCE;
+    app.identification.history = (0..200)
+        .map(|g| FitProgress {
+            job_id: 1,
+            generation: g,
+            evaluations: 48 + 60 * g,
+            best_cost: 1.0 / (1.0 + g as f64),
+            mean_cost: 2.0 / (1.0 + g as f64),
+            diversity: 0.3 / (1.0 + g as f64),
+            best: p,
+            population_alpha_beta: (0..48).map(|i| [0.06 + 1e-3 * i as f64, 0.008]).collect(),
+        })
+        .collect();
+    let input = || egui::RawInput {
+        screen_rect: Some(egui::Rect::from_min_size(
+            egui::Pos2::ZERO,
+            egui::vec2(1400.0, 900.0),
+        )),
+        ..Default::default()
+    };
+    let mut out = std::collections::BTreeMap::new();
+    for (name, panel) in [
+        ("hysteresis", PanelKind::Hysteresis),
+        ("identification", PanelKind::Identification),
+    ] {
+        app.panel = panel;
+        let frame = measure(runs, || {
+            let t = Instant::now();
+            let _ = ctx.run_ui(input(), |ui| app.show(ui));
+            t.elapsed().as_secs_f64() * 1e3
+        });
+        out.insert(name, frame);
+    }
+    Ok(out)
 }
 
 fn measure(runs: usize, mut f: impl FnMut() -> f64) -> Figure {
@@ -206,6 +267,11 @@ pub fn run(quick: bool) -> Result<Report> {
         return Err(anyhow!("the benchmark's closed loop tripped: {reason}"));
     }
 
+    #[cfg(feature = "gui")]
+    let gui_frame_ms = Some(gui_frames(runs)?);
+    #[cfg(not(feature = "gui"))]
+    let gui_frame_ms = None;
+
     Ok(Report {
         machine: Machine {
             cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
@@ -226,6 +292,7 @@ pub fn run(quick: bool) -> Result<Report> {
         fit_default_rmse_over_sigma: fit_rmse,
         stage_realtime_factor: stage_rt,
         closed_loop_realtime_factor: closed_loop,
+        gui_frame_ms,
     })
 }
 
@@ -290,5 +357,10 @@ pub fn print(report: &Report, json: bool) -> Result<()> {
         "× real time",
         &report.closed_loop_realtime_factor,
     )?;
+    if let Some(frames) = &report.gui_frame_ms {
+        for (panel, f) in frames {
+            line(&format!("GUI frame, {panel} panel, full buffers"), "ms", f)?;
+        }
+    }
     Ok(())
 }

@@ -112,7 +112,25 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) -> Option<PathBuf> {
         ui.add(egui::TextEdit::singleline(&mut app.hysteresis.path_text).desired_width(320.0))
             .labelled_by(label.id);
         if ui.button("Load path").clicked() {
-            let path = PathBuf::from(app.hysteresis.path_text.trim());
+            let typed = app.hysteresis.path_text.trim().to_owned();
+            if typed.is_empty() {
+                app.error = Some("type the path of a sweep CSV first, or use Load sweep…".into());
+            } else {
+                let path = PathBuf::from(typed);
+                match app.hysteresis.load_sweep(&path, None) {
+                    Ok(()) => loaded = Some(path),
+                    Err(e) => app.error = Some(e),
+                }
+            }
+        }
+        if ui
+            .button("Load example")
+            .on_hover_text("assets/sweep-x-nested.csv, recorded from the simulated stage")
+            .clicked()
+        {
+            let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+                .join("assets")
+                .join("sweep-x-nested.csv");
             match app.hysteresis.load_sweep(&path, None) {
                 Ok(()) => loaded = Some(path),
                 Err(e) => app.error = Some(e),

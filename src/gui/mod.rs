@@ -9,10 +9,11 @@ mod app;
 mod hysteresis_panel;
 mod identification_panel;
 mod plot;
-mod telemetry_strip;
+pub mod telemetry_strip;
 mod top_bar;
 
 pub use app::{PanelKind, WorkbenchApp};
+pub use telemetry_strip::TelemetryStrip;
 
 use eframe::egui;
 
