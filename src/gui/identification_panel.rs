@@ -158,7 +158,23 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
             app.identification.outcome
         )),
     );
-    if let Some(last) = h.last() {
+    if let (false, Some(r)) = (
+        app.identification.running(),
+        app.identification.result.as_ref(),
+    ) {
+        let p = r.params;
+        ui.label(format!(
+            "result after refinement: RMSE {:.2} nm (global search {:.2} nm) · k {:.5} µm/V · α {:.5} µm/V · β {:.5} 1/V · γ {:.5} 1/V · n {:.2} · x0 {:.4} µm",
+            r.rmse_um * 1e3,
+            r.global_rmse_um * 1e3,
+            p.k_um_per_v,
+            p.alpha_um_per_v,
+            p.beta_per_v,
+            p.gamma_per_v,
+            p.n,
+            p.x0_um
+        ));
+    } else if let Some(last) = h.last() {
         ui.label(format!(
             "best {:.2} nm · mean {:.2} nm · diversity {:.4} · {} evaluations · k {:.5} α {:.5} β {:.5} γ {:.5}",
             last.best_cost * 1e3,
@@ -214,7 +230,14 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
             .legend(Legend::default())
             .x_axis_label("generation")
             .y_axis_label("RMSE [µm]")
-            .y_axis_formatter(|m, _| format!("{:.0e}", 10f64.powf(m.value)))
+            .y_axis_formatter(|m, _| {
+                let v = 10f64.powf(m.value);
+                if (0.01..1000.0).contains(&v) {
+                    format!("{v:.3}")
+                } else {
+                    format!("{v:.2e}")
+                }
+            })
             .show(&mut cols[0], |p| {
                 p.line(Line::new("best", PlotPoints::new(best)));
                 p.line(Line::new("mean", PlotPoints::new(mean)));
