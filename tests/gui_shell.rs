@@ -181,3 +181,21 @@ fn save_then_open_restores_the_session_exactly() {
     assert_eq!(h.state().session, edited);
     assert_eq!(h.state().recent.first(), Some(&path));
 }
+
+#[test]
+fn recording_a_compensated_sweep_overlays_it_on_the_loop() {
+    let mut h = harness();
+    h.step();
+    load_example(&mut h);
+    h.get_by_label("Record compensated").click();
+    assert!(
+        step_until(&mut h, Duration::from_secs(20), |a| a
+            .hysteresis
+            .compensated
+            .is_some()),
+        "no compensated sweep: {:?}",
+        h.state().error
+    );
+    let c = h.state().hysteresis.compensated.as_ref().unwrap();
+    assert_eq!(c.len(), 20_000);
+}

@@ -263,3 +263,31 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn a_sweep_driven_through_the_inverse_model_has_a_far_narrower_loop() {
+    use piezo_workbench::experiments::hysteresis_loop::loop_width;
+    use piezo_workbench::experiments::record::record_compensated;
+    let s = session();
+    let settings = RecordSettings {
+        shape: SweepShape::Sine,
+        cycles: 2.0,
+        ..RecordSettings::default()
+    };
+    let width = |sweep: &piezo_workbench::sweep::Sweep| {
+        let a = sweep.x.as_ref().unwrap();
+        let half = a.voltage_v.len() / 2;
+        let (u, x) = (&a.voltage_v[half..], &a.displacement_um[half..]);
+        let range =
+            x.iter().cloned().fold(f64::MIN, f64::max) - x.iter().cloned().fold(f64::MAX, f64::min);
+        100.0 * loop_width(u, x, 64).unwrap().0.abs() / range
+    };
+    let mut stage = SimStage::new(s.stage.clone()).unwrap();
+    let plain = record_sweep(&mut stage, &settings).unwrap();
+    let mut stage = SimStage::new(s.stage.clone()).unwrap();
+    let comp = record_compensated(&mut stage, &settings, &s.model.x.unwrap()).unwrap();
+    let (wp, wc) = (width(&plain), width(&comp));
+    println!("loop width plain {wp:.2} %, compensated {wc:.2} %");
+    assert!(wp > 8.0, "plain {wp}");
+    assert!(wc < wp / 3.0, "compensated {wc} vs plain {wp}");
+}

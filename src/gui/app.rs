@@ -216,6 +216,10 @@ impl WorkbenchApp {
                     self.hysteresis.set_recorded(*sweep);
                     self.status = "sweep recorded from the stage".into();
                 }
+                Event::CompensatedRecorded(sweep) => {
+                    self.hysteresis.compensated = Some(*sweep);
+                    self.status = "compensated sweep recorded (inverse Bouc–Wen drive)".into();
+                }
                 Event::RecordFailed(m) => self.error = Some(format!("recording failed: {m}")),
                 Event::FitStarted { .. }
                 | Event::FitProgress(_)
@@ -307,6 +311,9 @@ impl WorkbenchApp {
             ui.ctx()
                 .send_viewport_cmd(egui::ViewportCommand::Title(title.clone()));
             self.title = title;
+        }
+        if let Some(message) = self.hysteresis.take_export_message() {
+            self.status = message;
         }
         for c in self.queued.drain(..) {
             if !self.worker.send(c) {

@@ -29,6 +29,12 @@ pub struct HysteresisPanel {
     pub needs_mapping: bool,
     /// Recording settings.
     pub record: RecordSettings,
+    /// The last compensated sweep (driven through the inverse model).
+    pub compensated: Option<Sweep>,
+    /// Where the loop plot was drawn last frame, for PNG export.
+    loop_rect: Option<egui::Rect>,
+    /// Result of the last PNG export, written by the screenshot callback.
+    export_message: std::sync::Arc<std::sync::Mutex<Option<String>>>,
 }
 
 impl Default for HysteresisPanel {
@@ -40,6 +46,9 @@ impl Default for HysteresisPanel {
             mapping_text: "t=1,u=2,x=3".into(),
             needs_mapping: false,
             record: RecordSettings::default(),
+            compensated: None,
+            loop_rect: None,
+            export_message: Default::default(),
         }
     }
 }
@@ -85,6 +94,11 @@ impl HysteresisPanel {
         let (_, s) = self.sweep.as_ref()?;
         let a = s.axis(self.axis)?;
         Some((&a.voltage_v, &a.displacement_um))
+    }
+
+    /// A finished PNG export's message, once.
+    pub fn take_export_message(&self) -> Option<String> {
+        self.export_message.lock().ok().and_then(|mut m| m.take())
     }
 
     /// Number of samples loaded.
@@ -203,6 +217,24 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) -> Option<PathBuf> {
             let settings = app.hysteresis.record.clone();
             app.queue(Command::RecordSweep(settings));
         }
+        let model = match app.hysteresis.record.axis {
+            Axis::X => app.session.model.x,
+            Axis::Y => app.session.model.y,
+        };
+        if ui
+            .add_enabled(
+                !app.running && model.is_some(),
+                egui::Button::new("Record compensated"),
+            )
+            .on_hover_text(
+                "The same sweep driven through the inverse of the session's Bouc–Wen model",
+            )
+            .clicked()
+            && let Some(model) = model
+        {
+            let settings = app.hysteresis.record.clone();
+            app.queue(Command::RecordCompensated { settings, model });
+        }
     });
     ui.separator();
     let Some((u, x)) = app.hysteresis.record_of_axis() else {
@@ -238,6 +270,26 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) -> Option<PathBuf> {
                 .map(|_| ", with the session's model")
                 .unwrap_or(", no model in the session")
         ));
+        if ui.button("Export loop PNG…").clicked()
+            && let Some(rect) = app.hysteresis.loop_rect
+            && let Some(path) = rfd::FileDialog::new().set_file_name("loop.png").save_file()
+        {
+            let slot = app.hysteresis.export_message.clone();
+            let ppp = ui.ctx().pixels_per_point();
+            ui.ctx()
+                .send_viewport_cmd(egui::ViewportCommand::Screenshot(
+                    egui::ScreenshotCallback::new(move |image| {
+                        let region = image.region(&rect, Some(ppp));
+                        let message = match write_png(&path, &region) {
+                            Ok(()) => format!("wrote {}", path.display()),
+                            Err(e) => format!("could not write {}: {e}", path.display()),
+                        };
+                        if let Ok(mut m) = slot.lock() {
+                            *m = Some(message);
+                        }
+                    }),
+                ));
+        }
         if ui.button("Export loop CSV…").clicked()
             && let Some(path) = rfd::FileDialog::new().set_file_name("loop.csv").save_file()
         {
@@ -262,9 +314,16 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) -> Option<PathBuf> {
             }
         }
     });
+    let compensated: Option<Vec<[f64; 2]>> = app
+        .hysteresis
+        .compensated
+        .as_ref()
+        .and_then(|s| s.axis(app.hysteresis.axis))
+        .map(|a| min_max_decimate(&a.voltage_v, &a.displacement_um, 2000));
     let height = (ui.available_height() - 10.0).max(200.0);
+    let mut loop_rect = None;
     ui.columns(2, |cols| {
-        Plot::new("hysteresis_loop")
+        let response = Plot::new("hysteresis_loop")
             .height(height)
             .legend(Legend::default())
             .x_axis_label("voltage [V]")
@@ -274,7 +333,14 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) -> Option<PathBuf> {
                 if let Some(m) = &model_pts {
                     p.line(Line::new("Bouc–Wen model", PlotPoints::new(m.clone())));
                 }
+                if let Some(c) = &compensated {
+                    p.line(Line::new(
+                        "compensated (inverse Bouc–Wen)",
+                        PlotPoints::new(c.clone()),
+                    ));
+                }
             });
+        loop_rect = Some(response.response.rect);
         Plot::new("hysteresis_time")
             .height(height)
             .legend(Legend::default())
@@ -284,5 +350,24 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) -> Option<PathBuf> {
                 p.line(Line::new("voltage [V]", PlotPoints::new(time_u)));
             });
     });
+    app.hysteresis.loop_rect = loop_rect;
     loaded
+}
+
+/// Encodes an RGBA image as PNG.
+fn write_png(path: &Path, image: &egui::ColorImage) -> Result<(), String> {
+    let [w, h] = image.size;
+    let mut bytes = Vec::with_capacity(w * h * 4);
+    for c in &image.pixels {
+        bytes.extend_from_slice(&c.to_srgba_unmultiplied());
+    }
+    let mut out = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut out, w as u32, h as u32);
+        enc.set_color(png::ColorType::Rgba);
+        enc.set_depth(png::BitDepth::Eight);
+        let mut writer = enc.write_header().map_err(|e| e.to_string())?;
+        writer.write_image_data(&bytes).map_err(|e| e.to_string())?;
+    }
+    crate::atomic_file::write(path, &out).map_err(|e| e.to_string())
 }

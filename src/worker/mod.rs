@@ -31,7 +31,7 @@ use std::sync::atomic::AtomicBool;
 
 use crate::control::metrics::{TrackingMetrics, tracking};
 use crate::control::{ClosedLoop, ControlConfig, Mode, PidGains, Sample, Trajectory, TripReason};
-use crate::experiments::record::{RecordSettings, record_sweep};
+use crate::experiments::record::{RecordSettings, record_compensated, record_sweep};
 use crate::hysteresis::BoucWenParams;
 use crate::identify::problem::FreeParams;
 use crate::identify::{FitResult, FitSettings, Observer, Progress, Termination, fit, problem_for};
@@ -78,6 +78,14 @@ pub enum Command {
     ExportRecording(PathBuf),
     /// Record an identification sweep from the stage (refused while a run goes on).
     RecordSweep(RecordSettings),
+    /// Record the same sweep driven through the inverse of `model` (feedforward), to see
+    /// the compensated loop.
+    RecordCompensated {
+        /// The sweep's shape and rate.
+        settings: RecordSettings,
+        /// The model whose inverse drives the stage.
+        model: BoucWenParams,
+    },
     /// Fit Bouc–Wen to a record on a job thread; progress streams as events.
     Fit {
         /// Drive voltage, V.
@@ -162,6 +170,9 @@ pub enum Event {
     },
     /// A sweep was recorded from the stage.
     SweepRecorded(Box<Sweep>),
+    /// A compensated sweep was recorded (displacement against the equivalent linear
+    /// voltage).
+    CompensatedRecorded(Box<Sweep>),
     /// Recording a sweep failed.
     RecordFailed(String),
     /// A fit started.
@@ -618,6 +629,20 @@ impl State {
                 self.hold_um = [0.0, 0.0];
                 match result {
                     Ok(sweep) => self.emit(Event::SweepRecorded(Box::new(sweep))),
+                    Err(e) => self.emit(Event::RecordFailed(e.to_string())),
+                }
+            }
+            Command::RecordCompensated { settings, model } => {
+                if self.run.is_some() {
+                    return self.emit(Event::RecordFailed(
+                        "a trajectory is running: stop it first".into(),
+                    ));
+                }
+                let result = record_compensated(self.lp.stage_mut(), &settings, &model);
+                self.lp.rearm();
+                self.hold_um = [0.0, 0.0];
+                match result {
+                    Ok(sweep) => self.emit(Event::CompensatedRecorded(Box::new(sweep))),
                     Err(e) => self.emit(Event::RecordFailed(e.to_string())),
                 }
             }
