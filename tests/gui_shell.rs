@@ -199,3 +199,19 @@ fn recording_a_compensated_sweep_overlays_it_on_the_loop() {
     let c = h.state().hysteresis.compensated.as_ref().unwrap();
     assert_eq!(c.len(), 20_000);
 }
+
+#[test]
+fn recent_sessions_persist_across_restarts_when_a_recent_file_is_set() {
+    let dir = tempfile::tempdir().unwrap();
+    let recent = dir.path().join("cfg").join("recent-sessions.txt");
+    let session = dir.path().join("a.json");
+    let mut app = WorkbenchApp::new(eframe::egui::Context::default())
+        .unwrap()
+        .with_recent_file(recent.clone());
+    assert!(app.save_session_to(&session));
+    drop(app);
+    let again = WorkbenchApp::new(eframe::egui::Context::default())
+        .unwrap()
+        .with_recent_file(recent);
+    assert_eq!(again.recent, vec![session]);
+}

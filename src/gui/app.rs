@@ -46,9 +46,12 @@ pub struct WorkbenchApp {
     pub telemetry: TelemetryStrip,
     /// Whether a trajectory is running on the worker.
     pub running: bool,
+    /// Where plot exports report back.
+    pub export: super::plot::ExportSink,
     worker: Worker,
     queued: Vec<Command>,
     title: String,
+    recent_file: Option<PathBuf>,
 }
 
 impl WorkbenchApp {
@@ -71,10 +74,27 @@ impl WorkbenchApp {
             identification: IdentificationPanel::default(),
             telemetry: TelemetryStrip::new(10.0),
             running: false,
+            export: super::plot::ExportSink::default(),
             worker,
             queued: Vec::new(),
             title: String::new(),
+            recent_file: None,
         })
+    }
+
+    /// Keeps the recent-sessions list in `path` across runs (the desktop app uses the
+    /// user's config folder; tests leave it off).
+    pub fn with_recent_file(mut self, path: PathBuf) -> Self {
+        if let Ok(text) = std::fs::read_to_string(&path) {
+            self.recent = text
+                .lines()
+                .filter(|l| !l.trim().is_empty())
+                .map(PathBuf::from)
+                .take(8)
+                .collect();
+        }
+        self.recent_file = Some(path);
+        self
     }
 
     /// Whether the session differs from what was last opened or saved.
@@ -148,6 +168,23 @@ impl WorkbenchApp {
         self.recent.retain(|p| p != path);
         self.recent.insert(0, path.to_owned());
         self.recent.truncate(8);
+        if let Some(file) = &self.recent_file {
+            let text: String = self
+                .recent
+                .iter()
+                .map(|p| format!("{}\n", p.display()))
+                .collect();
+            let written = file
+                .parent()
+                .map_or(Ok(()), std::fs::create_dir_all)
+                .and_then(|()| crate::atomic_file::write(file, text.as_bytes()));
+            if let Err(e) = written {
+                self.status = format!(
+                    "could not remember recent sessions in {}: {e}",
+                    file.display()
+                );
+            }
+        }
     }
 
     fn after_session_change(&mut self) {
@@ -268,9 +305,10 @@ impl WorkbenchApp {
             }
         }
         egui::Panel::top("top_bar").show(ui, |ui| super::top_bar::ui(self, ui));
+        let (meta, sink) = (self.export_metadata(), self.export.clone());
         egui::Panel::bottom("telemetry")
             .exact_size(150.0)
-            .show(ui, |ui| self.telemetry.ui(ui));
+            .show(ui, |ui| self.telemetry.ui(ui, &meta, &sink));
         egui::Panel::left("panel_selector")
             .exact_size(150.0)
             .show(ui, |ui| {
@@ -312,7 +350,7 @@ impl WorkbenchApp {
                 .send_viewport_cmd(egui::ViewportCommand::Title(title.clone()));
             self.title = title;
         }
-        if let Some(message) = self.hysteresis.take_export_message() {
+        if let Some(message) = self.export.take() {
             self.status = message;
         }
         for c in self.queued.drain(..) {
@@ -323,6 +361,36 @@ impl WorkbenchApp {
         if self.running || self.identification.running() {
             ui.ctx().request_repaint();
         }
+    }
+
+    /// The metadata header of exported plot data: session, models, gains, time.
+    pub fn export_metadata(&self) -> Vec<(String, String)> {
+        let unix_s = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        vec![
+            (
+                "session".into(),
+                format!(
+                    "{} ({})",
+                    self.session.name,
+                    self.session_path
+                        .as_ref()
+                        .map_or("unsaved".into(), |p| p.display().to_string())
+                ),
+            ),
+            ("model x".into(), format!("{:?}", self.session.model.x)),
+            ("model y".into(), format!("{:?}", self.session.model.y)),
+            (
+                "gains x".into(),
+                format!("{:?}", self.session.control.gains_x),
+            ),
+            (
+                "gains y".into(),
+                format!("{:?}", self.session.control.gains_y),
+            ),
+            ("exported at (unix s)".into(), unix_s.to_string()),
+        ]
     }
 
     /// Records the loaded sweep's path and hash in the session.

@@ -9,7 +9,7 @@ use eframe::egui;
 use egui_plot::{Legend, Line, Plot, PlotPoints};
 
 use super::app::WorkbenchApp;
-use super::plot::{export_csv, min_max_decimate};
+use super::plot::{export_csv, export_menu, min_max_decimate};
 use crate::experiments::record::{RecordSettings, Shape};
 use crate::stage::Axis;
 use crate::sweep::{ColumnMap, ImportOptions, Sweep, import};
@@ -31,10 +31,6 @@ pub struct HysteresisPanel {
     pub record: RecordSettings,
     /// The last compensated sweep (driven through the inverse model).
     pub compensated: Option<Sweep>,
-    /// Where the loop plot was drawn last frame, for PNG export.
-    loop_rect: Option<egui::Rect>,
-    /// Result of the last PNG export, written by the screenshot callback.
-    export_message: std::sync::Arc<std::sync::Mutex<Option<String>>>,
 }
 
 impl Default for HysteresisPanel {
@@ -47,8 +43,6 @@ impl Default for HysteresisPanel {
             needs_mapping: false,
             record: RecordSettings::default(),
             compensated: None,
-            loop_rect: None,
-            export_message: Default::default(),
         }
     }
 }
@@ -94,11 +88,6 @@ impl HysteresisPanel {
         let (_, s) = self.sweep.as_ref()?;
         let a = s.axis(self.axis)?;
         Some((&a.voltage_v, &a.displacement_um))
-    }
-
-    /// A finished PNG export's message, once.
-    pub fn take_export_message(&self) -> Option<String> {
-        self.export_message.lock().ok().and_then(|mut m| m.take())
     }
 
     /// Number of samples loaded.
@@ -270,26 +259,6 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) -> Option<PathBuf> {
                 .map(|_| ", with the session's model")
                 .unwrap_or(", no model in the session")
         ));
-        if ui.button("Export loop PNG…").clicked()
-            && let Some(rect) = app.hysteresis.loop_rect
-            && let Some(path) = rfd::FileDialog::new().set_file_name("loop.png").save_file()
-        {
-            let slot = app.hysteresis.export_message.clone();
-            let ppp = ui.ctx().pixels_per_point();
-            ui.ctx()
-                .send_viewport_cmd(egui::ViewportCommand::Screenshot(
-                    egui::ScreenshotCallback::new(move |image| {
-                        let region = image.region(&rect, Some(ppp));
-                        let message = match write_png(&path, &region) {
-                            Ok(()) => format!("wrote {}", path.display()),
-                            Err(e) => format!("could not write {}: {e}", path.display()),
-                        };
-                        if let Ok(mut m) = slot.lock() {
-                            *m = Some(message);
-                        }
-                    }),
-                ));
-        }
         if ui.button("Export loop CSV…").clicked()
             && let Some(path) = rfd::FileDialog::new().set_file_name("loop.csv").save_file()
         {
@@ -321,7 +290,17 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) -> Option<PathBuf> {
         .and_then(|s| s.axis(app.hysteresis.axis))
         .map(|a| min_max_decimate(&a.voltage_v, &a.displacement_um, 2000));
     let height = (ui.available_height() - 10.0).max(200.0);
-    let mut loop_rect = None;
+    let meta = app.export_metadata();
+    let sink = app.export.clone();
+    let mut loop_series: Vec<(&str, Vec<[f64; 2]>)> = vec![("measured", measured)];
+    if let Some(m) = model_pts {
+        loop_series.push(("Bouc–Wen model", m));
+    }
+    if let Some(c) = compensated {
+        loop_series.push(("compensated (inverse Bouc–Wen)", c));
+    }
+    let time_series: Vec<(&str, Vec<[f64; 2]>)> =
+        vec![("displacement [µm]", time_x), ("voltage [V]", time_u)];
     ui.columns(2, |cols| {
         let response = Plot::new("hysteresis_loop")
             .height(height)
@@ -329,45 +308,21 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) -> Option<PathBuf> {
             .x_axis_label("voltage [V]")
             .y_axis_label("displacement [µm]")
             .show(&mut cols[0], |p| {
-                p.line(Line::new("measured", PlotPoints::new(measured.clone())));
-                if let Some(m) = &model_pts {
-                    p.line(Line::new("Bouc–Wen model", PlotPoints::new(m.clone())));
-                }
-                if let Some(c) = &compensated {
-                    p.line(Line::new(
-                        "compensated (inverse Bouc–Wen)",
-                        PlotPoints::new(c.clone()),
-                    ));
+                for (name, pts) in &loop_series {
+                    p.line(Line::new(*name, PlotPoints::new(pts.clone())));
                 }
             });
-        loop_rect = Some(response.response.rect);
-        Plot::new("hysteresis_time")
+        export_menu(&response, "hysteresis_loop", &meta, &loop_series, &sink);
+        let response = Plot::new("hysteresis_time")
             .height(height)
             .legend(Legend::default())
             .x_axis_label("t [s]")
             .show(&mut cols[1], |p| {
-                p.line(Line::new("displacement [µm]", PlotPoints::new(time_x)));
-                p.line(Line::new("voltage [V]", PlotPoints::new(time_u)));
+                for (name, pts) in &time_series {
+                    p.line(Line::new(*name, PlotPoints::new(pts.clone())));
+                }
             });
+        export_menu(&response, "hysteresis_time", &meta, &time_series, &sink);
     });
-    app.hysteresis.loop_rect = loop_rect;
     loaded
-}
-
-/// Encodes an RGBA image as PNG.
-fn write_png(path: &Path, image: &egui::ColorImage) -> Result<(), String> {
-    let [w, h] = image.size;
-    let mut bytes = Vec::with_capacity(w * h * 4);
-    for c in &image.pixels {
-        bytes.extend_from_slice(&c.to_srgba_unmultiplied());
-    }
-    let mut out = Vec::new();
-    {
-        let mut enc = png::Encoder::new(&mut out, w as u32, h as u32);
-        enc.set_color(png::ColorType::Rgba);
-        enc.set_depth(png::BitDepth::Eight);
-        let mut writer = enc.write_header().map_err(|e| e.to_string())?;
-        writer.write_image_data(&bytes).map_err(|e| e.to_string())?;
-    }
-    crate::atomic_file::write(path, &out).map_err(|e| e.to_string())
 }

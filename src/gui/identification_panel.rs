@@ -7,7 +7,7 @@ use eframe::egui;
 use egui_plot::{Legend, Line, Plot, PlotPoints, Points};
 
 use super::app::WorkbenchApp;
-use super::plot::min_max_decimate;
+use super::plot::{export_menu, min_max_decimate};
 use crate::hysteresis::BoucWenParams;
 use crate::identify::{FitResult, FitSettings, Method};
 use crate::stage::Axis;
@@ -224,8 +224,31 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
             Some((min_max_decimate(u, x, 1500), min_max_decimate(u, &xm, 1500)))
         });
     let height = ((ui.available_height() - 20.0) / 2.0).max(150.0);
+    let meta = app.export_metadata();
+    let sink = app.export.clone();
+    let lines = |p: &mut egui_plot::PlotUi<'_>, series: &[(&str, Vec<[f64; 2]>)]| {
+        for (name, pts) in series {
+            p.line(Line::new(*name, PlotPoints::new(pts.clone())));
+        }
+    };
+    let cost = vec![
+        ("log10 best RMSE [µm]", best),
+        ("log10 mean RMSE [µm]", mean),
+    ];
+    let params = vec![
+        ("k / k0", trace(&|b| b.k_um_per_v)),
+        ("α / α0", trace(&|b| b.alpha_um_per_v)),
+        ("β / β0", trace(&|b| b.beta_per_v)),
+        ("γ / γ0", trace(&|b| b.gamma_per_v)),
+    ];
+    let div = vec![("diversity", diversity)];
+    let pop = vec![("population (α, β)", population)];
+    let fit_loop: Vec<(&str, Vec<[f64; 2]>)> = match model_loop {
+        Some((measured, model)) => vec![("measured", measured), ("best model", model)],
+        None => Vec::new(),
+    };
     ui.columns(3, |cols| {
-        Plot::new("fit_cost")
+        let r = Plot::new("fit_cost")
             .height(height)
             .legend(Legend::default())
             .x_axis_label("generation")
@@ -238,50 +261,39 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
                     format!("{v:.2e}")
                 }
             })
-            .show(&mut cols[0], |p| {
-                p.line(Line::new("best", PlotPoints::new(best)));
-                p.line(Line::new("mean", PlotPoints::new(mean)));
-            });
-        Plot::new("fit_params")
+            .show(&mut cols[0], |p| lines(p, &cost));
+        export_menu(&r, "fit_cost", &meta, &cost, &sink);
+        let r = Plot::new("fit_params")
             .height(height)
             .legend(Legend::default())
             .x_axis_label("generation")
             .y_axis_label("best / first")
-            .show(&mut cols[1], |p| {
-                p.line(Line::new("k", PlotPoints::new(trace(&|b| b.k_um_per_v))));
-                p.line(Line::new(
-                    "α",
-                    PlotPoints::new(trace(&|b| b.alpha_um_per_v)),
-                ));
-                p.line(Line::new("β", PlotPoints::new(trace(&|b| b.beta_per_v))));
-                p.line(Line::new("γ", PlotPoints::new(trace(&|b| b.gamma_per_v))));
-            });
-        Plot::new("fit_diversity")
+            .show(&mut cols[1], |p| lines(p, &params));
+        export_menu(&r, "fit_params", &meta, &params, &sink);
+        let r = Plot::new("fit_diversity")
             .height(height)
             .x_axis_label("generation")
             .y_axis_label("diversity")
-            .show(&mut cols[2], |p| {
-                p.line(Line::new("diversity", PlotPoints::new(diversity)))
-            });
+            .show(&mut cols[2], |p| lines(p, &div));
+        export_menu(&r, "fit_diversity", &meta, &div, &sink);
     });
     ui.columns(2, |cols| {
-        Plot::new("fit_population")
+        let r = Plot::new("fit_population")
             .height(height)
             .x_axis_label("α [µm/V]")
             .y_axis_label("β [1/V]")
             .show(&mut cols[0], |p| {
-                p.points(Points::new("population", PlotPoints::new(population)).radius(2.5))
+                for (name, pts) in &pop {
+                    p.points(Points::new(*name, PlotPoints::new(pts.clone())).radius(2.5));
+                }
             });
-        Plot::new("fit_loop")
+        export_menu(&r, "fit_population", &meta, &pop, &sink);
+        let r = Plot::new("fit_loop")
             .height(height)
             .legend(Legend::default())
             .x_axis_label("voltage [V]")
             .y_axis_label("displacement [µm]")
-            .show(&mut cols[1], |p| {
-                if let Some((measured, model)) = model_loop {
-                    p.line(Line::new("measured", PlotPoints::new(measured)));
-                    p.line(Line::new("best model", PlotPoints::new(model)));
-                }
-            });
+            .show(&mut cols[1], |p| lines(p, &fit_loop));
+        export_menu(&r, "fit_loop", &meta, &fit_loop, &sink);
     });
 }

@@ -26,6 +26,16 @@ pub fn icon() -> egui::IconData {
     }
 }
 
+/// `$XDG_CONFIG_HOME/piezo-workbench`, else `~/.config/piezo-workbench`.
+fn config_dir() -> Option<std::path::PathBuf> {
+    let base = std::env::var_os("XDG_CONFIG_HOME")
+        .map(std::path::PathBuf::from)
+        .or_else(|| {
+            std::env::var_os("HOME").map(|h| std::path::PathBuf::from(h).join(".config"))
+        })?;
+    Some(base.join("piezo-workbench"))
+}
+
 /// Opens the workbench window on the default session and the simulated stage.
 pub fn run() -> Result<(), String> {
     let options = eframe::NativeOptions {
@@ -41,8 +51,11 @@ pub fn run() -> Result<(), String> {
         "piezo-workbench",
         options,
         Box::new(|cc| {
-            let app = WorkbenchApp::new(cc.egui_ctx.clone())
+            let mut app = WorkbenchApp::new(cc.egui_ctx.clone())
                 .map_err(|e| -> Box<dyn std::error::Error + Send + Sync> { e.into() })?;
+            if let Some(dir) = config_dir() {
+                app = app.with_recent_file(dir.join("recent-sessions.txt"));
+            }
             Ok(Box::new(app))
         }),
     )

@@ -2,6 +2,8 @@
 //! visible data to CSV with a metadata header.
 
 use std::fmt::Write as _;
+
+use eframe::egui;
 use std::path::Path;
 
 /// Reduces `(x, y)` to at most about `2 · buckets` points, keeping each bucket's minimum
@@ -68,4 +70,106 @@ mod tests {
         assert!(d.len() <= 1002);
         assert!(d.iter().any(|p| p[1] == 10.0));
     }
+}
+
+/// Where plot exports report back (the screenshot callback runs after the frame).
+#[derive(Clone, Default)]
+pub struct ExportSink(std::sync::Arc<std::sync::Mutex<Option<String>>>);
+
+impl ExportSink {
+    /// Stores a message for the status line.
+    pub fn set(&self, message: String) {
+        if let Ok(mut m) = self.0.lock() {
+            *m = Some(message);
+        }
+    }
+
+    /// Takes the last message, once.
+    pub fn take(&self) -> Option<String> {
+        self.0.lock().ok().and_then(|mut m| m.take())
+    }
+}
+
+/// Adds "Export visible data as CSV…" and "Export plot as PNG…" to a plot's context
+/// menu (right click). Only the points inside the visible x range are written, with a
+/// metadata header.
+pub fn export_menu(
+    response: &egui_plot::PlotResponse<()>,
+    name: &str,
+    metadata: &[(String, String)],
+    series: &[(&str, Vec<[f64; 2]>)],
+    sink: &ExportSink,
+) {
+    let bounds = response.transform.bounds();
+    let (x_min, x_max) = (bounds.min()[0], bounds.max()[0]);
+    let rect = response.response.rect;
+    response.response.context_menu(|ui| {
+        if ui.button("Export visible data as CSV…").clicked() {
+            ui.close();
+            if let Some(path) = rfd::FileDialog::new()
+                .set_file_name(format!("{name}.csv"))
+                .save_file()
+            {
+                let visible: Vec<(&str, Vec<[f64; 2]>)> = series
+                    .iter()
+                    .map(|(n, pts)| {
+                        (
+                            *n,
+                            pts.iter()
+                                .copied()
+                                .filter(|p| p[0] >= x_min && p[0] <= x_max)
+                                .collect(),
+                        )
+                    })
+                    .collect();
+                let refs: Vec<(&str, &[[f64; 2]])> =
+                    visible.iter().map(|(n, p)| (*n, p.as_slice())).collect();
+                let mut meta = metadata.to_vec();
+                meta.push(("plot".into(), name.to_owned()));
+                meta.push(("visible x range".into(), format!("{x_min} .. {x_max}")));
+                sink.set(match export_csv(&path, &meta, &refs) {
+                    Ok(()) => format!("wrote {}", path.display()),
+                    Err(e) => format!("could not write {}: {e}", path.display()),
+                });
+            }
+        }
+        if ui.button("Export plot as PNG…").clicked() {
+            ui.close();
+            if let Some(path) = rfd::FileDialog::new()
+                .set_file_name(format!("{name}.png"))
+                .save_file()
+            {
+                let sink = sink.clone();
+                let ppp = ui.ctx().pixels_per_point();
+                ui.ctx()
+                    .send_viewport_cmd(egui::ViewportCommand::Screenshot(
+                        egui::ScreenshotCallback::new(move |image| {
+                            let region = image.region(&rect, Some(ppp));
+                            sink.set(match write_png(&path, &region) {
+                                Ok(()) => format!("wrote {}", path.display()),
+                                Err(e) => format!("could not write {}: {e}", path.display()),
+                            });
+                        }),
+                    ));
+            }
+        }
+    });
+}
+
+/// Encodes an RGBA image as PNG, atomically.
+pub fn write_png(path: &Path, image: &egui::ColorImage) -> Result<(), String> {
+    let [w, h] = image.size;
+    let mut bytes = Vec::with_capacity(w * h * 4);
+    for c in &image.pixels {
+        bytes.extend_from_slice(&c.to_srgba_unmultiplied());
+    }
+    let mut out = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut out, w as u32, h as u32);
+        enc.set_color(png::ColorType::Rgba);
+        enc.set_depth(png::BitDepth::Eight);
+        let mut writer = enc.write_header().map_err(|e| e.to_string())?;
+        writer.write_image_data(&bytes).map_err(|e| e.to_string())?;
+    }
+    crate::atomic_file::write(path, &out).map_err(|e| e.to_string())
 }

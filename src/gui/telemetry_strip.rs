@@ -145,8 +145,13 @@ impl TelemetryStrip {
         out
     }
 
-    /// Draws the strip.
-    pub fn ui(&mut self, ui: &mut egui::Ui) {
+    /// Draws the strip; its context menu exports the visible data or the plot.
+    pub fn ui(
+        &mut self,
+        ui: &mut egui::Ui,
+        metadata: &[(String, String)],
+        sink: &super::plot::ExportSink,
+    ) {
         let span = match (self.chunks.front(), self.chunks.back()) {
             (Some(a), Some(b)) => b.t_last - a.t_first,
             _ => 0.0,
@@ -155,16 +160,18 @@ impl TelemetryStrip {
             ui.strong("Telemetry");
             ui.label(format!("{} samples over the last {span:.1} s", self.len));
         });
-        let series: Vec<Vec<[f64; 2]>> = (0..4).map(|i| self.series(i)).collect();
-        Plot::new("telemetry_strip")
+        let series: Vec<(&str, Vec<[f64; 2]>)> =
+            (0..4).map(|i| (TRACES[i], self.series(i))).collect();
+        let response = Plot::new("telemetry_strip")
             .legend(Legend::default())
             .x_axis_label("t [s]")
             .y_axis_label("position [µm]")
             .show(ui, |p| {
-                for (name, s) in TRACES.iter().zip(series) {
-                    p.line(Line::new(*name, PlotPoints::new(s)));
+                for (name, s) in &series {
+                    p.line(Line::new(*name, PlotPoints::new(s.clone())));
                 }
             });
+        super::plot::export_menu(&response, "telemetry", metadata, &series, sink);
     }
 }
 
