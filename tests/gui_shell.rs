@@ -41,12 +41,55 @@ fn step_until(
     false
 }
 
+/// Types the example's path and clicks "Load path", as a user would; the import runs on
+/// the worker, so this steps frames until it arrives.
 fn load_example(h: &mut Harness<'static, WorkbenchApp>) {
     h.state_mut().hysteresis.path_text = asset("sweep-x-nested.csv").display().to_string();
     h.step();
     h.get_by_label("Load path").click();
+    assert!(
+        step_until(h, Duration::from_secs(20), |a| a.hysteresis.samples() > 0
+            || a.error.is_some()),
+        "the sweep did not arrive"
+    );
     h.step();
+}
+
+#[test]
+fn a_file_the_header_cannot_map_asks_for_a_mapping_and_loads_with_it() {
+    let mut h = harness();
     h.step();
+    let dir = tempfile::tempdir().unwrap();
+    let raw = dir.path().join("raw.csv");
+    let mut text = String::new();
+    for i in 0..500 {
+        text.push_str(&format!(
+            "{},{},{}\n",
+            i as f64 * 1e-3,
+            i as f64 * 0.2,
+            i as f64 * 0.07
+        ));
+    }
+    std::fs::write(&raw, text).unwrap();
+    h.state_mut().hysteresis.path_text = raw.display().to_string();
+    h.step();
+    h.get_by_label("Load path").click();
+    assert!(
+        step_until(&mut h, Duration::from_secs(10), |a| a
+            .hysteresis
+            .needs_mapping),
+        "{:?}",
+        h.state().error
+    );
+    assert!(h.state().error.as_ref().unwrap().contains("no header"));
+    h.step();
+    h.get_by_label("Load with mapping").click();
+    assert!(
+        step_until(&mut h, Duration::from_secs(10), |a| a.hysteresis.samples()
+            == 500),
+        "{:?}",
+        h.state().error
+    );
 }
 
 #[test]

@@ -52,6 +52,7 @@ pub struct WorkbenchApp {
     queued: Vec<Command>,
     title: String,
     recent_file: Option<PathBuf>,
+    restoring: Option<crate::session::SweepRef>,
 }
 
 impl WorkbenchApp {
@@ -79,7 +80,15 @@ impl WorkbenchApp {
             queued: Vec::new(),
             title: String::new(),
             recent_file: None,
+            restoring: None,
         })
+    }
+
+    /// Asks the worker to import a sweep file (the one path for the dialog, drag and
+    /// drop, a typed path and the session's own sweep).
+    pub fn request_sweep(&mut self, path: PathBuf, columns: Option<String>) {
+        self.hysteresis.loading = Some(path.clone());
+        self.queue(Command::LoadSweep { path, columns });
     }
 
     /// Keeps the recent-sessions list in `path` across runs (the desktop app uses the
@@ -195,17 +204,9 @@ impl WorkbenchApp {
         self.queue(Command::SetGains([c.gains_x, c.gains_y]));
         self.queue(Command::SetMode(c.mode));
         if let Some(r) = self.session.sweep.clone() {
-            // Reload the session's sweep if it is still there; say so if it changed.
-            if let Err(e) = self.hysteresis.load_sweep(&r.path, None) {
-                self.error = Some(format!("the session's sweep could not be loaded: {e}"));
-            } else if let Ok(now) = crate::session::SweepRef::of_file(&r.path)
-                && now.sha256 != r.sha256
-            {
-                self.error = Some(format!(
-                    "{} changed since the session was saved (SHA-256 differs)",
-                    r.path.display()
-                ));
-            }
+            // Reload the session's sweep; the hash is compared when it arrives.
+            self.restoring = Some(r.clone());
+            self.request_sweep(r.path, None);
         }
     }
 
@@ -253,6 +254,37 @@ impl WorkbenchApp {
                     self.hysteresis.set_recorded(*sweep);
                     self.status = "sweep recorded from the stage".into();
                 }
+                Event::SweepLoaded {
+                    path,
+                    sha256,
+                    sweep,
+                } => {
+                    if let Some(r) = self.restoring.take()
+                        && r.path == path
+                        && r.sha256 != sha256
+                    {
+                        self.error = Some(format!(
+                            "{} changed since the session was saved (SHA-256 differs)",
+                            path.display()
+                        ));
+                    }
+                    self.status = format!("loaded {} ({} rows)", path.display(), sweep.len());
+                    self.session.sweep = Some(crate::session::SweepRef {
+                        path: path.clone(),
+                        sha256,
+                    });
+                    self.hysteresis.set_loaded(path, *sweep);
+                }
+                Event::SweepLoadFailed {
+                    path,
+                    message,
+                    needs_mapping,
+                } => {
+                    self.hysteresis.loading = None;
+                    self.hysteresis.needs_mapping = needs_mapping;
+                    self.hysteresis.path_text = path.display().to_string();
+                    self.error = Some(message);
+                }
                 Event::CompensatedRecorded(sweep) => {
                     self.hysteresis.compensated = Some(*sweep);
                     self.status = "compensated sweep recorded (inverse Bouc–Wen drive)".into();
@@ -297,12 +329,8 @@ impl WorkbenchApp {
                 .collect()
         });
         for path in dropped {
-            if let Err(e) = self.hysteresis.load_sweep(&path, None) {
-                self.error = Some(e);
-            } else {
-                self.note_sweep(&path);
-                self.panel = PanelKind::Hysteresis;
-            }
+            self.request_sweep(path, None);
+            self.panel = PanelKind::Hysteresis;
         }
         egui::Panel::top("top_bar").show(ui, |ui| super::top_bar::ui(self, ui));
         let (meta, sink) = (self.export_metadata(), self.export.clone());
@@ -329,12 +357,7 @@ impl WorkbenchApp {
                 ui.separator();
             }
             match self.panel {
-                PanelKind::Hysteresis => {
-                    let loaded = super::hysteresis_panel::ui(self, ui);
-                    if let Some(path) = loaded {
-                        self.note_sweep(&path);
-                    }
-                }
+                PanelKind::Hysteresis => super::hysteresis_panel::ui(self, ui),
                 PanelKind::Identification => super::identification_panel::ui(self, ui),
             }
         });
@@ -358,7 +381,7 @@ impl WorkbenchApp {
                 self.error = Some("the worker has stopped".into());
             }
         }
-        if self.running || self.identification.running() {
+        if self.running || self.identification.running() || self.hysteresis.loading.is_some() {
             ui.ctx().request_repaint();
         }
     }
@@ -391,20 +414,6 @@ impl WorkbenchApp {
             ),
             ("exported at (unix s)".into(), unix_s.to_string()),
         ]
-    }
-
-    /// Records the loaded sweep's path and hash in the session.
-    fn note_sweep(&mut self, path: &Path) {
-        match crate::session::SweepRef::of_file(path) {
-            Ok(r) => self.session.sweep = Some(r),
-            Err(e) => self.error = Some(format!("{}: {e}", path.display())),
-        }
-    }
-
-    /// Test hook: waits (up to `timeout`) for worker events, draining them as they come.
-    pub fn wait_for_events(&mut self, timeout: std::time::Duration) {
-        std::thread::sleep(timeout);
-        self.drain_events();
     }
 }
 

@@ -3,7 +3,7 @@
 //! stage; displacement against voltage with the measured loop, the session model's
 //! loop and the residual; time plots.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use eframe::egui;
 use egui_plot::{Legend, Line, Plot, PlotPoints};
@@ -12,7 +12,7 @@ use super::app::WorkbenchApp;
 use super::plot::{export_csv, export_menu, min_max_decimate};
 use crate::experiments::record::{RecordSettings, Shape};
 use crate::stage::Axis;
-use crate::sweep::{ColumnMap, ImportOptions, Sweep, import};
+use crate::sweep::Sweep;
 use crate::worker::Command;
 
 /// The panel's state.
@@ -27,6 +27,8 @@ pub struct HysteresisPanel {
     pub mapping_text: String,
     /// Whether the last load asked for a mapping.
     pub needs_mapping: bool,
+    /// The file being imported on the worker, if any.
+    pub loading: Option<PathBuf>,
     /// Recording settings.
     pub record: RecordSettings,
     /// The last compensated sweep (driven through the inverse model).
@@ -41,6 +43,7 @@ impl Default for HysteresisPanel {
             path_text: String::new(),
             mapping_text: "t=1,u=2,x=3".into(),
             needs_mapping: false,
+            loading: None,
             record: RecordSettings::default(),
             compensated: None,
         }
@@ -48,33 +51,13 @@ impl Default for HysteresisPanel {
 }
 
 impl HysteresisPanel {
-    /// Loads a sweep file — the one code path for the dialog, drag-and-drop and typed
-    /// paths. `mapping` is an explicit column map, if any.
-    pub fn load_sweep(&mut self, path: &Path, mapping: Option<&str>) -> Result<(), String> {
-        let columns = mapping
-            .map(ColumnMap::parse)
-            .transpose()
-            .map_err(|e| format!("column mapping: {e}"))?;
-        let options = ImportOptions { columns };
-        match import(path, &options) {
-            Ok(s) => {
-                self.axis = if s.x.is_some() { Axis::X } else { Axis::Y };
-                self.sweep = Some((Some(path.to_owned()), s));
-                self.path_text = path.display().to_string();
-                self.needs_mapping = false;
-                Ok(())
-            }
-            Err(e) => {
-                self.needs_mapping = matches!(
-                    e,
-                    crate::sweep::SweepError::Ambiguous { .. }
-                        | crate::sweep::SweepError::NoHeader { .. }
-                        | crate::sweep::SweepError::Missing { .. }
-                );
-                self.path_text = path.display().to_string();
-                Err(e.to_string())
-            }
-        }
+    /// Takes an imported sweep.
+    pub fn set_loaded(&mut self, path: PathBuf, sweep: Sweep) {
+        self.axis = if sweep.x.is_some() { Axis::X } else { Axis::Y };
+        self.path_text = path.display().to_string();
+        self.sweep = Some((Some(path), sweep));
+        self.needs_mapping = false;
+        self.loading = None;
     }
 
     /// Takes a sweep recorded on the worker.
@@ -96,9 +79,8 @@ impl HysteresisPanel {
     }
 }
 
-/// Draws the panel; returns the path of a sweep loaded this frame.
-pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) -> Option<PathBuf> {
-    let mut loaded = None;
+/// Draws the panel.
+pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
     ui.heading("Hysteresis");
     ui.horizontal(|ui| {
         if ui.button("Load sweep…").clicked()
@@ -106,10 +88,7 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) -> Option<PathBuf> {
                 .add_filter("CSV", &["csv", "txt", "tsv"])
                 .pick_file()
         {
-            match app.hysteresis.load_sweep(&path, None) {
-                Ok(()) => loaded = Some(path),
-                Err(e) => app.error = Some(e),
-            }
+            app.request_sweep(path, None);
         }
         let label = ui.label("path");
         ui.add(egui::TextEdit::singleline(&mut app.hysteresis.path_text).desired_width(320.0))
@@ -119,11 +98,7 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) -> Option<PathBuf> {
             if typed.is_empty() {
                 app.error = Some("type the path of a sweep CSV first, or use Load sweep…".into());
             } else {
-                let path = PathBuf::from(typed);
-                match app.hysteresis.load_sweep(&path, None) {
-                    Ok(()) => loaded = Some(path),
-                    Err(e) => app.error = Some(e),
-                }
+                app.request_sweep(PathBuf::from(typed), None);
             }
         }
         if ui
@@ -134,10 +109,7 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) -> Option<PathBuf> {
             let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
                 .join("assets")
                 .join("sweep-x-nested.csv");
-            match app.hysteresis.load_sweep(&path, None) {
-                Ok(()) => loaded = Some(path),
-                Err(e) => app.error = Some(e),
-            }
+            app.request_sweep(path, None);
         }
         ui.label("(or drop a CSV on the window)");
     });
@@ -151,13 +123,7 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) -> Option<PathBuf> {
             if ui.button("Load with mapping").clicked() {
                 let path = PathBuf::from(app.hysteresis.path_text.trim());
                 let mapping = app.hysteresis.mapping_text.clone();
-                match app.hysteresis.load_sweep(&path, Some(&mapping)) {
-                    Ok(()) => {
-                        loaded = Some(path);
-                        app.error = None;
-                    }
-                    Err(e) => app.error = Some(e),
-                }
+                app.request_sweep(path, Some(mapping));
             }
         });
     }
@@ -225,10 +191,16 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) -> Option<PathBuf> {
             app.queue(Command::RecordCompensated { settings, model });
         }
     });
+    if let Some(p) = &app.hysteresis.loading {
+        ui.horizontal(|ui| {
+            ui.spinner();
+            ui.label(format!("importing {} …", p.display()));
+        });
+    }
     ui.separator();
     let Some((u, x)) = app.hysteresis.record_of_axis() else {
         ui.label("No sweep loaded. Load one of the examples in assets/ (sweep-x-nested.csv, sweep-y-sine.csv) or record one.");
-        return loaded;
+        return;
     };
     let n = u.len();
     let model = match app.hysteresis.axis {
@@ -324,5 +296,4 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) -> Option<PathBuf> {
             });
         export_menu(&response, "hysteresis_time", &meta, &time_series, &sink);
     });
-    loaded
 }

@@ -97,6 +97,13 @@ pub enum Command {
     },
     /// Cancel the running fit.
     CancelFit,
+    /// Import a sweep file on a job thread (a file of millions of rows takes seconds).
+    LoadSweep {
+        /// The file.
+        path: PathBuf,
+        /// An explicit column mapping (`t=1,u=2,x=3`), if any.
+        columns: Option<String>,
+    },
     /// For fault-injection tests: panic inside the worker.
     InjectPanic,
     /// Stop the thread (after ramping the stage to 0 V).
@@ -170,6 +177,24 @@ pub enum Event {
     },
     /// A sweep was recorded from the stage.
     SweepRecorded(Box<Sweep>),
+    /// A sweep file was imported.
+    SweepLoaded {
+        /// The file.
+        path: PathBuf,
+        /// Its SHA-256, lower-case hex.
+        sha256: String,
+        /// The data.
+        sweep: Box<Sweep>,
+    },
+    /// A sweep file could not be imported.
+    SweepLoadFailed {
+        /// The file.
+        path: PathBuf,
+        /// The importer's error.
+        message: String,
+        /// Whether an explicit column mapping would help.
+        needs_mapping: bool,
+    },
     /// A compensated sweep was recorded (displacement against the equivalent linear
     /// voltage).
     CompensatedRecorded(Box<Sweep>),
@@ -697,6 +722,23 @@ impl State {
                     }),
                 }
             }
+            Command::LoadSweep { path, columns } => {
+                let events = self.events.clone();
+                let wake = self.wake.clone();
+                let spawned = std::thread::Builder::new()
+                    .name("piezo-import".into())
+                    .spawn(move || {
+                        let event = load_sweep_job(path, columns);
+                        let _ = events.send(event);
+                        wake();
+                    });
+                match spawned {
+                    Ok(_) => true,
+                    Err(e) => self.emit(Event::RecordFailed(format!(
+                        "could not start the import thread: {e}"
+                    ))),
+                }
+            }
             Command::CancelFit => {
                 if let Some(c) = self.fit_cancel.take() {
                     c.store(true, Ordering::Relaxed);
@@ -782,6 +824,39 @@ impl State {
             Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
                 self.dropped.fetch_add(1, Ordering::Relaxed);
             }
+        }
+    }
+}
+
+/// Imports a sweep file and hashes it (the job behind [`Command::LoadSweep`]).
+fn load_sweep_job(path: PathBuf, columns: Option<String>) -> Event {
+    use crate::sweep::{ColumnMap, ImportOptions, SweepError, import};
+    let failed = |message: String, needs_mapping: bool| Event::SweepLoadFailed {
+        path: path.clone(),
+        message,
+        needs_mapping,
+    };
+    let columns = match columns.as_deref().map(ColumnMap::parse).transpose() {
+        Ok(c) => c,
+        Err(e) => return failed(format!("column mapping: {e}"), true),
+    };
+    match import(&path, &ImportOptions { columns }) {
+        Ok(sweep) => match crate::session::SweepRef::of_file(&path) {
+            Ok(r) => Event::SweepLoaded {
+                path,
+                sha256: r.sha256,
+                sweep: Box::new(sweep),
+            },
+            Err(e) => failed(format!("{}: {e}", path.display()), false),
+        },
+        Err(e) => {
+            let needs = matches!(
+                e,
+                SweepError::Ambiguous { .. }
+                    | SweepError::NoHeader { .. }
+                    | SweepError::Missing { .. }
+            );
+            failed(e.to_string(), needs)
         }
     }
 }
