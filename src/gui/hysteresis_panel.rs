@@ -111,7 +111,7 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
                 .join("sweep-x-nested.csv");
             app.request_sweep(path, None);
         }
-        ui.label("(or drop a CSV on the window)");
+        ui.label("(or drop a CSV on the window; right-click any plot to export it)");
     });
     if app.hysteresis.needs_mapping {
         ui.horizontal(|ui| {
