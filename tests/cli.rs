@@ -326,3 +326,49 @@ fn a_closed_pipe_on_stdout_is_not_a_panic() {
     assert!(!err.contains("panicked"), "{err}");
     assert!(out.status.success(), "{err}");
 }
+
+#[test]
+fn track_json_has_the_documented_keys_and_writes_every_tick() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run.csv");
+    let v = json(&[
+        "track",
+        "--trajectory",
+        "circle",
+        "--cycles",
+        "1",
+        "--controller",
+        "composite",
+        "--json",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    for key in [
+        "max_err_x_um",
+        "max_err_y_um",
+        "rms_err_x_um",
+        "rms_err_y_um",
+        "err_pct_x",
+        "err_pct_y",
+        "radial_max_um",
+    ] {
+        let x = v[key].as_f64().unwrap_or_else(|| panic!("{key} in {v}"));
+        assert!(x.is_finite() && x >= 0.0, "{key} = {x}");
+    }
+    assert_eq!(v["trips"], serde_json::json!([]));
+    assert!(v["radial_max_um"].as_f64().unwrap() < 1.0, "{v}");
+    let text = std::fs::read_to_string(&out).unwrap();
+    // 0.25 s ramp-in + one 1 Hz revolution at 10 kHz, after two header lines.
+    assert_eq!(text.lines().count(), 12_500 + 2);
+    let sine = json(&[
+        "track",
+        "--trajectory",
+        "sine",
+        "--controller",
+        "ff",
+        "--json",
+    ]);
+    assert!(sine.get("radial_max_um").is_none(), "{sine}");
+    let e = sine["max_err_x_um"].as_f64().unwrap();
+    assert!((1.5..=3.0).contains(&e), "ff max error {e}");
+}

@@ -274,23 +274,12 @@ pub fn track(
 }
 
 fn write_run(path: &Path, r: &RunRecord) -> Result<()> {
-    use std::fmt::Write as _;
-    let mut text = String::from("t_s,ref_x_um,ref_y_um,x_um,y_um,x_v,y_v,err_x_um,err_y_um\n");
-    for s in &r.samples {
-        let _ = writeln!(
-            text,
-            "{:.6},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.5},{:.5}",
-            s.t_s,
-            s.reference_um[0],
-            s.reference_um[1],
-            s.measured_um[0],
-            s.measured_um[1],
-            s.voltage_v[0],
-            s.voltage_v[1],
-            s.error_um[0],
-            s.error_um[1]
-        );
-    }
-    piezo_workbench::atomic_file::write(path, text.as_bytes())
+    let header = format!(
+        "piezo-workbench track, controller {}, trips {:?}",
+        r.mode.name(),
+        r.trips
+    );
+    piezo_workbench::worker::recorder::write_samples_csv(path, &header, r.samples.iter())
+        .map(|_| ())
         .map_err(|e| anyhow!("{}: {e}", path.display()))
 }

@@ -92,68 +92,38 @@ pub fn record_compensated(
     model: &crate::hysteresis::BoucWenParams,
 ) -> Result<Sweep, ExperimentError> {
     let caps = stage.capabilities();
-    check_setting(
-        "amplitude_v",
-        s.amplitude_v,
-        0.1,
-        caps.voltage_max_v,
-        "a peak within the amplifier's range",
-    )?;
-    check_setting(
-        "freq_hz",
-        s.freq_hz,
-        1e-3,
-        caps.sample_rate_hz / 100.0,
-        "a frequency below 1 % of the sample rate",
-    )?;
-    check_setting("cycles", s.cycles, 0.5, 1000.0, "0.5 to 1000 cycles")?;
-    check_setting(
-        "record_rate_hz",
-        s.record_rate_hz,
-        1.0,
-        caps.sample_rate_hz,
-        "a rate up to the stage's",
-    )?;
     let k_open = crate::control::controller::open_loop_gain(model, caps.voltage_max_v);
-    let every = ((caps.sample_rate_hz / s.record_rate_hz).round() as usize).max(1);
-    let n = samples(stage, s.cycles / s.freq_hz);
-    let fs = caps.sample_rate_hz;
-    let linear: Vec<f64> = (0..n)
-        .map(|i| shape_voltage(s.shape, s.amplitude_v, s.freq_hz * i as f64 / fs))
-        .collect();
-    let mut inverse = crate::hysteresis::BoucWenInverse::new(*model);
-    let drive: Vec<f64> = linear
-        .iter()
-        .map(|&u| {
-            inverse
-                .step_within(
-                    k_open * u + model.x0_um,
-                    caps.voltage_min_v,
-                    caps.voltage_max_v,
-                )
-                .unwrap_or(u)
-        })
-        .collect();
-    let m = drive_axis(stage, s.axis, &drive, 0.0)?;
-    let own = trace(&m, s.axis);
-    let keep = |v: &[f64]| v.iter().step_by(every).copied().collect::<Vec<f64>>();
-    let record = AxisRecord {
-        voltage_v: keep(&linear),
-        displacement_um: keep(own),
-    };
-    let t0 = m.t_s.first().copied().unwrap_or(0.0);
-    let t: Vec<f64> = m.t_s.iter().step_by(every).map(|t| t - t0).collect();
-    stage.go_safe()?;
-    Ok(Sweep {
-        t_s: Some(t),
-        x: (s.axis == Axis::X).then_some(record.clone()),
-        y: (s.axis == Axis::Y).then_some(record),
+    record_with(stage, s, |linear| {
+        let mut inverse = crate::hysteresis::BoucWenInverse::new(*model);
+        linear
+            .iter()
+            .map(|&u| {
+                inverse
+                    .step_within(
+                        k_open * u + model.x0_um,
+                        caps.voltage_min_v,
+                        caps.voltage_max_v,
+                    )
+                    .unwrap_or(u)
+            })
+            .collect()
     })
 }
 
 /// Drives the stage and records the sweep: the drive is settled from rest, and the
 /// record holds every n-th sample so that it is at `record_rate_hz`.
 pub fn record_sweep(stage: &mut dyn Stage, s: &RecordSettings) -> Result<Sweep, ExperimentError> {
+    record_with(stage, s, <[f64]>::to_vec)
+}
+
+/// The shared recording: checks the settings, builds the shape's voltages, drives the
+/// stage with `drive_of(shape)`, and pairs the shape's voltages with the measured
+/// displacement at the record rate.
+fn record_with(
+    stage: &mut dyn Stage,
+    s: &RecordSettings,
+    drive_of: impl FnOnce(&[f64]) -> Vec<f64>,
+) -> Result<Sweep, ExperimentError> {
     let caps = stage.capabilities();
     check_setting(
         "amplitude_v",
@@ -180,14 +150,15 @@ pub fn record_sweep(stage: &mut dyn Stage, s: &RecordSettings) -> Result<Sweep, 
     let every = ((caps.sample_rate_hz / s.record_rate_hz).round() as usize).max(1);
     let n = samples(stage, s.cycles / s.freq_hz);
     let fs = caps.sample_rate_hz;
-    let drive: Vec<f64> = (0..n)
+    let shape: Vec<f64> = (0..n)
         .map(|i| shape_voltage(s.shape, s.amplitude_v, s.freq_hz * i as f64 / fs))
         .collect();
+    let drive = drive_of(&shape);
     let m = drive_axis(stage, s.axis, &drive, 0.0)?;
     let own = trace(&m, s.axis);
     let keep = |v: &[f64]| v.iter().step_by(every).copied().collect::<Vec<f64>>();
     let record = AxisRecord {
-        voltage_v: keep(&drive),
+        voltage_v: keep(&shape),
         displacement_um: keep(own),
     };
     let t0 = m.t_s.first().copied().unwrap_or(0.0);

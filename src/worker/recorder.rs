@@ -57,28 +57,41 @@ impl Recorder {
 
     /// Writes the history as CSV (atomically), returning the rows written.
     pub fn export_csv(&self, path: &Path, header_comment: &str) -> std::io::Result<usize> {
-        use std::fmt::Write as _;
-        let mut text = String::with_capacity(96 * self.samples.len() + 256);
-        for line in header_comment.lines() {
-            let _ = writeln!(text, "# {line}");
-        }
-        text.push_str("t_s,ref_x_um,ref_y_um,x_um,y_um,x_v,y_v,err_x_um,err_y_um\n");
-        for s in &self.samples {
-            let _ = writeln!(
-                text,
-                "{:.6},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.5},{:.5}",
-                s.t_s,
-                s.reference_um[0],
-                s.reference_um[1],
-                s.measured_um[0],
-                s.measured_um[1],
-                s.voltage_v[0],
-                s.voltage_v[1],
-                s.error_um[0],
-                s.error_um[1]
-            );
-        }
-        crate::atomic_file::write(path, text.as_bytes())?;
-        Ok(self.samples.len())
+        write_samples_csv(path, header_comment, self.samples.iter())
     }
+}
+
+/// Writes control ticks as CSV — `t_s,ref_x_um,ref_y_um,x_um,y_um,x_v,y_v,err_x_um,err_y_um`
+/// after `#` comment lines — atomically; returns the rows written. The one format for
+/// the recorder and for `track --out`.
+pub fn write_samples_csv<'a>(
+    path: &Path,
+    header_comment: &str,
+    samples: impl Iterator<Item = &'a Sample>,
+) -> std::io::Result<usize> {
+    use std::fmt::Write as _;
+    let mut text = String::new();
+    for line in header_comment.lines() {
+        let _ = writeln!(text, "# {line}");
+    }
+    text.push_str("t_s,ref_x_um,ref_y_um,x_um,y_um,x_v,y_v,err_x_um,err_y_um\n");
+    let mut rows = 0;
+    for s in samples {
+        let _ = writeln!(
+            text,
+            "{:.6},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.5},{:.5}",
+            s.t_s,
+            s.reference_um[0],
+            s.reference_um[1],
+            s.measured_um[0],
+            s.measured_um[1],
+            s.voltage_v[0],
+            s.voltage_v[1],
+            s.error_um[0],
+            s.error_um[1]
+        );
+        rows += 1;
+    }
+    crate::atomic_file::write(path, text.as_bytes())?;
+    Ok(rows)
 }
