@@ -6,7 +6,7 @@ use rand::RngExt;
 use rand_distr::{Distribution, StandardNormal};
 
 use super::problem::{BoundaryHandling, Problem};
-use super::solver::{Population, Rng, Solver, State, random_population};
+use super::solver::{Population, Rng, Solver, State, Swarm, initial_state};
 
 /// Real-coded genetic algorithm: binary tournaments, BLX-α crossover, Gaussian mutation,
 /// two elites carried over.
@@ -49,13 +49,7 @@ impl Solver for Ga {
     }
 
     fn init(&mut self, problem: &dyn Problem, rng: &mut Rng) -> State {
-        let population = random_population(problem, self.population, rng);
-        State {
-            evaluations: self.population,
-            best_cost: f64::INFINITY,
-            population,
-            ..State::default()
-        }
+        initial_state(problem, self.population, rng)
     }
 
     fn next_iter(
@@ -115,8 +109,7 @@ pub struct Pso {
     pub c2: f64,
     /// Velocity limit, share of the interval.
     pub v_max: f64,
-    velocities: Vec<f64>,
-    memory: Population,
+    swarm: Swarm,
 }
 
 impl Pso {
@@ -127,8 +120,7 @@ impl Pso {
             c1: 1.6,
             c2: 1.6,
             v_max: 0.2,
-            velocities: Vec::new(),
-            memory: Population::default(),
+            swarm: Swarm::default(),
         }
     }
 }
@@ -139,21 +131,9 @@ impl Solver for Pso {
     }
 
     fn init(&mut self, problem: &dyn Problem, rng: &mut Rng) -> State {
-        let population = random_population(problem, self.population, rng);
-        let dim = population.dim;
-        self.velocities = (0..self.population * dim)
-            .map(|j| {
-                let w = problem.bounds().width(j % dim);
-                rng.random_range(-0.1 * w..0.1 * w)
-            })
-            .collect();
-        self.memory = population.clone();
-        State {
-            evaluations: self.population,
-            best_cost: f64::INFINITY,
-            population,
-            ..State::default()
-        }
+        let state = initial_state(problem, self.population, rng);
+        self.swarm = Swarm::new(problem, &state.population, rng);
+        state
     }
 
     fn next_iter(
@@ -163,34 +143,22 @@ impl Solver for Pso {
         rng: &mut Rng,
         progress: f64,
     ) {
-        let bounds = problem.bounds();
-        let dim = state.population.dim;
         let w = 0.9 - 0.5 * progress.clamp(0.0, 1.0);
         let g = state.best.clone();
-        for i in 0..self.population {
-            for d in 0..dim {
-                let j = i * dim + d;
-                let x = state.population.positions[j];
-                let vmax = self.v_max * bounds.width(d);
-                let (r1, r2): (f64, f64) = (rng.random(), rng.random());
-                let v = &mut self.velocities[j];
-                *v = (w * *v
-                    + self.c1 * r1 * (self.memory.positions[j] - x)
-                    + self.c2 * r2 * (g[d] - x))
-                    .clamp(-vmax, vmax);
-                state.population.positions[j] = x + *v;
-            }
-            bounds.apply(state.population.get_mut(i), BoundaryHandling::Reflect, rng);
-        }
+        let (c, v_max) = ((self.c1, self.c2), self.v_max);
+        self.swarm.step(
+            problem,
+            &mut state.population,
+            &g,
+            w,
+            c,
+            v_max,
+            BoundaryHandling::Reflect,
+            rng,
+        );
         state.population.evaluate(problem);
         state.evaluations += self.population;
-        for i in 0..self.population {
-            if state.population.costs[i] < self.memory.costs[i] {
-                let row = state.population.get(i).to_vec();
-                self.memory.get_mut(i).copy_from_slice(&row);
-                self.memory.costs[i] = state.population.costs[i];
-            }
-        }
+        self.swarm.remember(&state.population);
     }
 }
 
@@ -222,13 +190,7 @@ impl Solver for De {
     }
 
     fn init(&mut self, problem: &dyn Problem, rng: &mut Rng) -> State {
-        let population = random_population(problem, self.population, rng);
-        State {
-            evaluations: self.population,
-            best_cost: f64::INFINITY,
-            population,
-            ..State::default()
-        }
+        initial_state(problem, self.population, rng)
     }
 
     fn next_iter(

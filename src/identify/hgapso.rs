@@ -19,7 +19,7 @@ use rand::RngExt;
 use rand_distr::{Distribution, StandardNormal};
 
 use super::problem::{BoundaryHandling, Problem};
-use super::solver::{Population, Rng, Solver, State, random_population};
+use super::solver::{Population, Rng, Solver, State, Swarm, initial_state};
 
 /// HGAPSO settings.
 #[derive(Debug, Clone, PartialEq)]
@@ -48,8 +48,7 @@ pub struct Hgapso {
     pub mutation_end: f64,
     /// What happens at the bounds.
     pub boundary: BoundaryHandling,
-    velocities: Vec<f64>,
-    memory: Population,
+    swarm: Swarm,
 }
 
 impl Default for Hgapso {
@@ -74,10 +73,17 @@ impl Hgapso {
             mutation_start: 0.05,
             mutation_end: 0.002,
             boundary: BoundaryHandling::Reflect,
-            velocities: Vec::new(),
-            memory: Population::default(),
+            swarm: Swarm::default(),
         }
     }
+}
+
+/// Copies candidate `from` over candidate `to` within one population.
+fn copy_within(pop: &mut Population, from: usize, to: usize) {
+    let dim = pop.dim;
+    pop.positions
+        .copy_within(from * dim..(from + 1) * dim, to * dim);
+    pop.costs[to] = pop.costs[from];
 }
 
 /// Copies candidate `from` of `src` over candidate `to` of `dst` (same dim).
@@ -94,23 +100,9 @@ impl Solver for Hgapso {
     }
 
     fn init(&mut self, problem: &dyn Problem, rng: &mut Rng) -> State {
-        let pop = random_population(problem, self.population, rng);
-        let dim = pop.dim;
-        self.velocities = vec![0.0; self.population * dim];
-        for i in 0..self.population {
-            for d in 0..dim {
-                let w = problem.bounds().width(d);
-                self.velocities[i * dim + d] = rng.random_range(-0.1 * w..0.1 * w);
-            }
-        }
-        self.memory = pop.clone();
-        State {
-            generation: 0,
-            evaluations: self.population,
-            best: Vec::new(),
-            best_cost: f64::INFINITY,
-            population: pop,
-        }
+        let state = initial_state(problem, self.population, rng);
+        self.swarm = Swarm::new(problem, &state.population, rng);
+        state
     }
 
     fn next_iter(
@@ -125,43 +117,35 @@ impl Solver for Hgapso {
         let bounds = problem.bounds();
         let q = n / 4;
 
-        // 1. Quartiles: the worst quarter becomes copies of medium-fitness particles.
+        // 1. Quartiles: the worst quarter becomes copies of medium-fitness particles
+        //    (position, memory and velocity).
         let rank = state.population.ranking();
         for &worst in &rank[n - q..] {
             let donor = rank[q + rng.random_range(0..(n - 2 * q).max(1))];
-            let pop = state.population.clone();
-            copy_row(&mut state.population, worst, &pop, donor);
-            let mem = self.memory.clone();
-            copy_row(&mut self.memory, worst, &mem, donor);
-            let v = self.velocities[donor * dim..(donor + 1) * dim].to_vec();
-            self.velocities[worst * dim..(worst + 1) * dim].copy_from_slice(&v);
+            copy_within(&mut state.population, donor, worst);
+            copy_within(&mut self.swarm.memory, donor, worst);
+            self.swarm
+                .velocities
+                .copy_within(donor * dim..(donor + 1) * dim, worst * dim);
         }
 
         // 2. PSO update with linearly falling inertia.
         let w = self.w_start - (self.w_start - self.w_end) * progress.clamp(0.0, 1.0);
         let g = state.best.clone();
-        for i in 0..n {
-            for d in 0..dim {
-                let x = state.population.positions[i * dim + d];
-                let p = self.memory.positions[i * dim + d];
-                let vmax = self.v_max * bounds.width(d);
-                let r1: f64 = rng.random();
-                let r2: f64 = rng.random();
-                let v = &mut self.velocities[i * dim + d];
-                *v = (w * *v + self.c1 * r1 * (p - x) + self.c2 * r2 * (g[d] - x))
-                    .clamp(-vmax, vmax);
-                state.population.positions[i * dim + d] = x + *v;
-            }
-            bounds.apply(state.population.get_mut(i), self.boundary, rng);
-        }
+        let (c, v_max, boundary) = ((self.c1, self.c2), self.v_max, self.boundary);
+        self.swarm.step(
+            problem,
+            &mut state.population,
+            &g,
+            w,
+            c,
+            v_max,
+            boundary,
+            rng,
+        );
         state.population.evaluate(problem);
         state.evaluations += n;
-        for i in 0..n {
-            if state.population.costs[i] < self.memory.costs[i] {
-                let pop = &state.population;
-                copy_row(&mut self.memory, i, pop, i);
-            }
-        }
+        self.swarm.remember(&state.population);
         state.offer_population();
 
         // 3. Crossover and mutation between the two elite subgroups.
@@ -206,8 +190,8 @@ impl Solver for Hgapso {
             let Some(&slot) = worst.next() else { break };
             if children.costs[c] < state.population.costs[slot] {
                 copy_row(&mut state.population, slot, &children, c);
-                copy_row(&mut self.memory, slot, &children, c);
-                self.velocities[slot * dim..(slot + 1) * dim].fill(0.0);
+                copy_row(&mut self.swarm.memory, slot, &children, c);
+                self.swarm.velocities[slot * dim..(slot + 1) * dim].fill(0.0);
             }
         }
     }

@@ -409,3 +409,89 @@ pub fn random_population(problem: &dyn Problem, size: usize, rng: &mut Rng) -> P
     pop.evaluate(problem);
     pop
 }
+
+/// The first state of a population-based solver: `size` random candidates, evaluated.
+pub fn initial_state(problem: &dyn Problem, size: usize, rng: &mut Rng) -> State {
+    let population = random_population(problem, size, rng);
+    State {
+        evaluations: size,
+        best_cost: f64::INFINITY,
+        population,
+        ..State::default()
+    }
+}
+
+/// The moving parts of a particle swarm — velocities and each particle's best-so-far —
+/// shared by the plain PSO and HGAPSO's PSO step.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Swarm {
+    /// Velocities, row by row like the positions.
+    pub velocities: Vec<f64>,
+    /// Each particle's best position and cost.
+    pub memory: Population,
+}
+
+impl Swarm {
+    /// A swarm over `population` with random velocities of up to a tenth of each
+    /// interval.
+    pub fn new(problem: &dyn Problem, population: &Population, rng: &mut Rng) -> Self {
+        use rand::RngExt;
+        let dim = population.dim;
+        let velocities = (0..population.len() * dim)
+            .map(|j| {
+                let w = problem.bounds().width(j % dim);
+                rng.random_range(-0.1 * w..0.1 * w)
+            })
+            .collect();
+        Self {
+            velocities,
+            memory: population.clone(),
+        }
+    }
+
+    /// One PSO move of every particle, `v ← w v + c1 r1 (P − x) + c2 r2 (G − x)` with
+    /// |v| limited to `v_max` of each interval, then `x ← x + v` and the bounds (SPEC §4).
+    #[allow(clippy::too_many_arguments)]
+    pub fn step(
+        &mut self,
+        problem: &dyn Problem,
+        population: &mut Population,
+        global_best: &[f64],
+        w: f64,
+        (c1, c2): (f64, f64),
+        v_max: f64,
+        boundary: super::problem::BoundaryHandling,
+        rng: &mut Rng,
+    ) {
+        use rand::RngExt;
+        let bounds = problem.bounds();
+        let dim = population.dim;
+        for i in 0..population.len() {
+            for d in 0..dim {
+                let j = i * dim + d;
+                let x = population.positions[j];
+                let vmax = v_max * bounds.width(d);
+                let r1: f64 = rng.random();
+                let r2: f64 = rng.random();
+                let v = &mut self.velocities[j];
+                *v = (w * *v
+                    + c1 * r1 * (self.memory.positions[j] - x)
+                    + c2 * r2 * (global_best[d] - x))
+                    .clamp(-vmax, vmax);
+                population.positions[j] = x + *v;
+            }
+            bounds.apply(population.get_mut(i), boundary, rng);
+        }
+    }
+
+    /// Keeps each particle's better position in its memory.
+    pub fn remember(&mut self, population: &Population) {
+        let dim = population.dim;
+        for i in 0..population.len() {
+            if population.costs[i] < self.memory.costs[i] {
+                self.memory.positions[i * dim..(i + 1) * dim].copy_from_slice(population.get(i));
+                self.memory.costs[i] = population.costs[i];
+            }
+        }
+    }
+}
