@@ -3,7 +3,6 @@
 
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
-use std::time::Duration;
 
 use serde::Serialize;
 
@@ -199,12 +198,4 @@ pub fn fit(
         names: problem.free().names(),
         history: outcome.history,
     })
-}
-
-/// The stop rules with a wall-time budget (for callers that want one).
-pub fn with_wall(stop: StopRules, wall: Duration) -> StopRules {
-    StopRules {
-        max_wall: Some(wall),
-        ..stop
-    }
 }

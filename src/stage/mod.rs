@@ -191,57 +191,33 @@ pub trait Stage: Send {
     fn applied_voltage_v(&self) -> [f64; 2];
 }
 
-impl<S: Stage + ?Sized> Stage for &mut S {
-    fn hold(&mut self, x_v: f64, y_v: f64, samples: usize) -> Result<[f64; 2], StageError> {
-        (**self).hold(x_v, y_v, samples)
-    }
-    fn name(&self) -> String {
-        (**self).name()
-    }
-    fn capabilities(&self) -> Capabilities {
-        (**self).capabilities()
-    }
-    fn run_block(
-        &mut self,
-        x_v: &[f64],
-        y_v: &[f64],
-        out: &mut Measurement,
-    ) -> Result<(), StageError> {
-        (**self).run_block(x_v, y_v, out)
-    }
-    fn go_safe(&mut self) -> Result<(), StageError> {
-        (**self).go_safe()
-    }
-    fn applied_voltage_v(&self) -> [f64; 2] {
-        (**self).applied_voltage_v()
-    }
+/// A borrowed or boxed stage is a stage: every call goes to the stage inside.
+macro_rules! forward_stage {
+    ($($ty:ty),*) => {$(
+        impl<S: Stage + ?Sized> Stage for $ty {
+            fn name(&self) -> String {
+                (**self).name()
+            }
+            fn capabilities(&self) -> Capabilities {
+                (**self).capabilities()
+            }
+            fn run_block(&mut self, x_v: &[f64], y_v: &[f64], out: &mut Measurement) -> Result<(), StageError> {
+                (**self).run_block(x_v, y_v, out)
+            }
+            fn hold(&mut self, x_v: f64, y_v: f64, samples: usize) -> Result<[f64; 2], StageError> {
+                (**self).hold(x_v, y_v, samples)
+            }
+            fn go_safe(&mut self) -> Result<(), StageError> {
+                (**self).go_safe()
+            }
+            fn applied_voltage_v(&self) -> [f64; 2] {
+                (**self).applied_voltage_v()
+            }
+        }
+    )*};
 }
 
-impl<S: Stage + ?Sized> Stage for Box<S> {
-    fn hold(&mut self, x_v: f64, y_v: f64, samples: usize) -> Result<[f64; 2], StageError> {
-        (**self).hold(x_v, y_v, samples)
-    }
-    fn name(&self) -> String {
-        (**self).name()
-    }
-    fn capabilities(&self) -> Capabilities {
-        (**self).capabilities()
-    }
-    fn run_block(
-        &mut self,
-        x_v: &[f64],
-        y_v: &[f64],
-        out: &mut Measurement,
-    ) -> Result<(), StageError> {
-        (**self).run_block(x_v, y_v, out)
-    }
-    fn go_safe(&mut self) -> Result<(), StageError> {
-        (**self).go_safe()
-    }
-    fn applied_voltage_v(&self) -> [f64; 2] {
-        (**self).applied_voltage_v()
-    }
-}
+forward_stage!(&mut S, Box<S>);
 
 /// Plays a whole waveform through `stage`, splitting it into blocks the stage accepts,
 /// and returns the concatenated measurement.
