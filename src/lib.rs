@@ -16,6 +16,7 @@
 //! | [`control`] | PID, feedforward, composite, trajectories, metrics, safety, the loop (SPEC §5) |
 //! | [`worker`] | the thread that owns a stage and the loop; commands in, events and telemetry out |
 //! | [`filters`] | first-order and second-order discrete filters |
+//! | [`geometry`] | the flexure mechanism: closed form (SPEC §2), planar beam FE, targets |
 //! | [`session`] | the versioned session file, strict loading, atomic saving |
 //! | [`drive_file`] | voltage waveforms from CSV, positions to CSV |
 //! | [`validate`] | range checks that name the field |
@@ -36,6 +37,7 @@ pub mod control;
 pub mod drive_file;
 pub mod experiments;
 pub mod filters;
+pub mod geometry;
 #[cfg(feature = "gui")]
 pub mod gui;
 pub mod hysteresis;

@@ -158,6 +158,24 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// The mechanism: closed-form and FE results and the design targets.
+    Geometry {
+        /// Session file (default: the built-in paper platform).
+        #[arg(long)]
+        session: Option<PathBuf>,
+        /// Change a parameter, by field name or paper symbol: `--set t=0.8`.
+        #[arg(long = "set", value_name = "NAME=VALUE")]
+        set: Vec<String>,
+        /// Print JSON instead of tables.
+        #[arg(long)]
+        json: bool,
+        /// Write the session, with the changed geometry, to this file.
+        #[arg(long)]
+        save_session: Option<PathBuf>,
+        /// With --save-session: carry the geometry into the stage (strokes, modes).
+        #[arg(long, requires = "save_session")]
+        apply_to_stage: bool,
+    },
     /// Measure the headline speed figures (median, min, max of repeated runs).
     Bench {
         /// Print JSON instead of a table.
@@ -301,6 +319,19 @@ fn run(cli: Cli) -> Result<()> {
             json,
             out.as_deref(),
         ),
+        Some(Command::Geometry {
+            session,
+            set,
+            json,
+            save_session,
+            apply_to_stage,
+        }) => cli::geometry::run(&cli::geometry::GeometryArgs {
+            session: session.as_deref(),
+            set: &set,
+            json,
+            save_session: save_session.as_deref(),
+            apply_to_stage,
+        }),
         Some(Command::Bench { json, quick }) => cli::bench::print(&cli::bench::run(quick)?, json),
         Some(Command::Synth {
             params,

@@ -49,6 +49,9 @@ pub struct Session {
     /// The recorded sweep the user loaded, by path and content hash.
     #[serde(default)]
     pub sweep: Option<SweepRef>,
+    /// The flexure mechanism's parameters (the geometry editor's values).
+    #[serde(default)]
+    pub geometry: crate::geometry::Geometry,
 }
 
 /// A sweep file a session refers to.
@@ -263,6 +266,24 @@ impl Session {
         Ok(session)
     }
 
+    /// Carries the session's geometry into its simulated stage (strokes and modes scale
+    /// with the models' predictions relative to the default geometry, which the stage was
+    /// calibrated on; see [`crate::geometry::apply_to_stage`]).
+    pub fn apply_geometry_to_stage(&mut self) -> Result<(), crate::geometry::FrameError> {
+        let now = crate::geometry::analyse(&self.geometry)?;
+        let reference = crate::geometry::analyse(&crate::geometry::Geometry::default())?;
+        let defaults = Self::paper_platform()
+            .map(|s| s.stage)
+            .unwrap_or_else(|_| self.stage.clone());
+        self.stage.x.pzt.stroke_um = defaults.x.pzt.stroke_um;
+        self.stage.y.pzt.stroke_um = defaults.y.pzt.stroke_um;
+        self.stage.x.mode.freq_hz = defaults.x.mode.freq_hz;
+        self.stage.y.mode.freq_hz = defaults.y.mode.freq_hz;
+        self.stage.rotation_mode.freq_hz = defaults.rotation_mode.freq_hz;
+        crate::geometry::apply_to_stage(&mut self.stage, &now.report, &reference.report);
+        Ok(())
+    }
+
     /// The session as pretty JSON (fields in declaration order, so saved files diff well).
     pub fn to_json(&self) -> String {
         // Serialising plain structs of numbers and strings cannot fail.
@@ -282,6 +303,8 @@ impl Validate for Session {
     fn validate(&self, path: &str, errors: &mut Vec<FieldError>) {
         self.stage
             .validate(&crate::validate::join(path, "stage"), errors);
+        self.geometry
+            .validate(&crate::validate::join(path, "geometry"), errors);
     }
 }
 

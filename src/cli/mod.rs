@@ -12,6 +12,7 @@ macro_rules! outln {
 pub mod bench;
 pub mod experiment;
 pub mod fit;
+pub mod geometry;
 pub mod table;
 pub mod track;
 
