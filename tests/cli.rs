@@ -274,6 +274,7 @@ fn bench_quick_reports_every_landed_figure_as_finite_and_positive() {
         "fit_default_rmse_over_sigma",
         "stage_realtime_factor",
         "closed_loop_realtime_factor",
+        "geometry_recompute_ms",
     ] {
         let f = &v[key];
         for stat in ["median", "min", "max"] {
@@ -371,4 +372,110 @@ fn track_json_has_the_documented_keys_and_writes_every_tick() {
     assert!(sine.get("radial_max_um").is_none(), "{sine}");
     let e = sine["max_err_x_um"].as_f64().unwrap();
     assert!((1.5..=3.0).contains(&e), "ff max error {e}");
+}
+
+#[test]
+fn geometry_json_has_the_documented_keys() {
+    let v = json(&["geometry", "--json"]);
+    for key in [
+        "amp",
+        "k_in_n_per_um",
+        "k_out_n_per_um",
+        "travel_x_um",
+        "travel_y_um",
+        "f1_hz",
+    ] {
+        let x = v[key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{key} missing in {v}"));
+        assert!(x.is_finite() && x > 0.0, "{key} = {x}");
+    }
+    let fem = &v["fem"];
+    assert_eq!(
+        fem["amp"].as_array().map(Vec::len),
+        Some(2),
+        "fem.amp is [X, Y]: {fem}"
+    );
+    for key in ["travel_x_um", "travel_y_um", "max_stress_mpa"] {
+        assert!(
+            fem[key].as_f64().is_some_and(|x| x > 0.0),
+            "fem.{key} in {fem}"
+        );
+    }
+    let modes = fem["modes_hz"].as_array().unwrap();
+    assert_eq!(modes.len(), 3);
+    assert!(
+        modes.windows(2).all(|w| w[0].as_f64() <= w[1].as_f64()),
+        "ascending: {modes:?}"
+    );
+    let targets = v["targets"].as_array().unwrap();
+    assert!(targets.len() >= 4);
+    for t in targets {
+        assert!(
+            t["name"].is_string()
+                && t["value"].is_f64()
+                && t["limit"].is_f64()
+                && t["pass"].is_boolean(),
+            "{t}"
+        );
+    }
+    assert!((v["travel_x_um"].as_f64().unwrap() - 54.09).abs() < 0.03 * 54.09);
+}
+
+#[test]
+fn geometry_set_changes_the_result_and_bad_names_list_the_valid_ones() {
+    let base = json(&["geometry", "--json"]);
+    let thin = json(&[
+        "geometry",
+        "--set",
+        "t=0.8",
+        "--set",
+        "hinge_l_mm=3.5",
+        "--json",
+    ]);
+    assert!(thin["k_in_n_per_um"].as_f64() < base["k_in_n_per_um"].as_f64());
+    assert_eq!(thin["geometry"]["hinge_t_mm"].as_f64(), Some(0.8));
+
+    let out = workbench(&["geometry", "--set", "hinge_width=3"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("hinge_width")
+            && err.contains("hinge_t_mm (t)")
+            && err.contains("push_rod_ld_mm"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"));
+
+    let out = workbench(&["geometry", "--set", "t=5"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("hinge_t_mm") && err.contains("5") && err.contains("0.5 to 2"),
+        "{err}"
+    );
+}
+
+#[test]
+fn geometry_save_session_applies_to_the_stage() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("long-hinges.json");
+    let p = path.to_str().unwrap();
+    json(&[
+        "geometry",
+        "--set",
+        "l=4",
+        "--save-session",
+        p,
+        "--apply-to-stage",
+        "--json",
+    ]);
+    let saved = piezo_workbench::session::Session::load(&path).unwrap();
+    let default = piezo_workbench::session::Session::paper_platform().unwrap();
+    assert_eq!(saved.geometry.hinge_l_mm, 4.0);
+    assert!(saved.stage.x.pzt.stroke_um != default.stage.x.pzt.stroke_um);
+    assert!(saved.stage.x.mode.freq_hz < default.stage.x.mode.freq_hz);
+    // The saved session runs: its travel follows the new geometry.
+    let travel = json(&["experiment", "travel", "--session", p, "--json"]);
+    assert!(travel["travel_x_um"].as_f64().unwrap() > 0.0);
 }

@@ -84,6 +84,9 @@ pub struct Report {
     /// Composite control at 10 kHz over the 50 kHz stage, both axes, as fast as possible
     /// on one core: simulated seconds per wall second.
     pub closed_loop_realtime_factor: Figure,
+    /// A full geometry recompute — closed form, FE static load cases and the three
+    /// lowest modes — of the default mechanism, ms.
+    pub geometry_recompute_ms: Figure,
     /// CPU time to build one frame of each panel with full buffers, headless, ms.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gui_frame_ms: Option<std::collections::BTreeMap<&'static str, Figure>>,
@@ -270,6 +273,22 @@ pub fn run(quick: bool) -> Result<Report> {
         return Err(anyhow!("the benchmark's closed loop tripped: {reason}"));
     }
 
+    let geometry = piezo_workbench::geometry::Geometry::default();
+    let geo_reps = if quick { 20 } else { 100 };
+    let mut geometry_error = None;
+    let geometry_recompute_ms = measure(runs, || {
+        let t = Instant::now();
+        for _ in 0..geo_reps {
+            if let Err(e) = piezo_workbench::geometry::analyse(std::hint::black_box(&geometry)) {
+                geometry_error = Some(e);
+            }
+        }
+        t.elapsed().as_secs_f64() * 1e3 / geo_reps as f64
+    });
+    if let Some(e) = geometry_error {
+        return Err(anyhow!("the geometry benchmark failed: {e}"));
+    }
+
     #[cfg(feature = "gui")]
     let gui_frame_ms = Some(gui_frames(runs)?);
     #[cfg(not(feature = "gui"))]
@@ -295,6 +314,7 @@ pub fn run(quick: bool) -> Result<Report> {
         fit_default_rmse_over_sigma: fit_rmse,
         stage_realtime_factor: stage_rt,
         closed_loop_realtime_factor: closed_loop,
+        geometry_recompute_ms,
         gui_frame_ms,
     })
 }
@@ -359,6 +379,11 @@ pub fn print(report: &Report, json: bool) -> Result<()> {
         "composite loop, 10 kHz over the 50 kHz stage",
         "× real time",
         &report.closed_loop_realtime_factor,
+    )?;
+    line(
+        "geometry recompute (closed form + FE + 3 modes)",
+        "ms",
+        &report.geometry_recompute_ms,
     )?;
     if let Some(frames) = &report.gui_frame_ms {
         for (panel, f) in frames {
