@@ -13,18 +13,7 @@ use serde::Serialize;
 use super::table::{Row, emit, row};
 use super::{load_session, sim_stage};
 
-/// Which trajectory.
-#[derive(Debug, Clone, Copy, clap::ValueEnum)]
-pub enum Kind {
-    /// 0 → A µm sine on both axes.
-    Sine,
-    /// A circle of diameter A, centred in the travel range.
-    Circle,
-    /// A spiral out to diameter A and back in.
-    Spiral,
-    /// A step of A µm on both axes.
-    Step,
-}
+pub use piezo_workbench::control::trajectory::Kind;
 
 /// Everything `track` takes.
 pub struct TrackArgs {
@@ -55,44 +44,8 @@ pub fn trajectory(args: &TrackArgs, models: &[BoucWenParams; 2]) -> Result<Traje
         .iter()
         .map(|m| open_loop_gain(m, 150.0) * 150.0)
         .fold(f64::INFINITY, f64::min);
-    let c = 0.5 * travel;
-    let (shape, default_cycles) = match args.kind {
-        Kind::Sine => (
-            Shape::Sine {
-                amplitude_um: a,
-                offset_um: 0.0,
-                freq_hz: args.freq_hz.unwrap_or(0.5),
-            },
-            3.0,
-        ),
-        Kind::Circle => (
-            Shape::Circle {
-                diameter_um: a,
-                center_um: [c, c],
-                freq_hz: args.freq_hz.unwrap_or(1.0),
-            },
-            3.0,
-        ),
-        Kind::Spiral => (
-            Shape::Spiral {
-                diameter_um: a,
-                center_um: [c, c],
-                freq_hz: args.freq_hz.unwrap_or(1.0),
-            },
-            4.0,
-        ),
-        Kind::Step => (
-            Shape::Step {
-                from_um: 0.0,
-                to_um: a,
-                at_s: 0.2,
-            },
-            0.5,
-        ),
-    };
-    let t = Trajectory::new(shape, args.cycles.unwrap_or(default_cycles));
-    t.validate().map_err(|e| anyhow!(e))?;
-    Ok(t)
+    piezo_workbench::control::trajectory::standard(args.kind, a, args.freq_hz, args.cycles, travel)
+        .map_err(|e| anyhow!(e))
 }
 
 /// Runs a trajectory under a controller on a session's simulated stage.

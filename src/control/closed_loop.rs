@@ -132,6 +132,14 @@ impl<S: Stage> ClosedLoop<S> {
         self.config.gains_y = gains[1];
     }
 
+    /// Changes the feedback notch of both axes live.
+    pub fn set_notch(&mut self, notch: Option<crate::control::NotchConfig>) {
+        for a in &mut self.axes {
+            a.set_notch(notch, self.dt_s);
+        }
+        self.config.notch = notch;
+    }
+
     /// The gains in use.
     pub fn gains(&self) -> [PidGains; 2] {
         [self.axes[0].gains(), self.axes[1].gains()]

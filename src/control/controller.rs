@@ -189,6 +189,12 @@ impl AxisController {
         self.pid.set_gains(gains);
     }
 
+    /// Replaces the notch on the feedback path (its state starts from rest; `None`
+    /// removes it).
+    pub fn set_notch(&mut self, notch: Option<NotchConfig>, dt_s: f64) {
+        self.notch = notch.map(|n| Biquad::notch(n.freq_hz, n.damping_ratio, dt_s));
+    }
+
     /// The feedforward model.
     pub fn model(&self) -> &BoucWenParams {
         &self.model

@@ -374,3 +374,80 @@ mod tests {
         assert!(r(4.0) < 1e-9);
     }
 }
+
+/// The standard test trajectories the `track` command and the tracking panel run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Kind {
+    /// 0 → A µm sine on both axes.
+    Sine,
+    /// A circle of diameter A, centred in the travel range.
+    Circle,
+    /// A spiral out to diameter A and back in.
+    Spiral,
+    /// A step of A µm on both axes.
+    Step,
+}
+
+impl Kind {
+    /// A name for people.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Sine => "sine",
+            Self::Circle => "circle",
+            Self::Spiral => "spiral",
+            Self::Step => "step",
+        }
+    }
+}
+
+/// A standard trajectory: `amplitude_um` is the stroke (sine, step) or the diameter
+/// (circle, spiral), centred in the travel range `travel_um`; frequency defaults to
+/// 0.5 Hz for the sine and 1 Hz otherwise, cycles to 3 (the spiral 4; the step holds
+/// 0.5 s after stepping at 0.2 s).
+pub fn standard(
+    kind: Kind,
+    amplitude_um: f64,
+    freq_hz: Option<f64>,
+    cycles: Option<f64>,
+    travel_um: f64,
+) -> Result<Trajectory, String> {
+    let c = 0.5 * travel_um;
+    let (shape, default_cycles) = match kind {
+        Kind::Sine => (
+            Shape::Sine {
+                amplitude_um,
+                offset_um: 0.0,
+                freq_hz: freq_hz.unwrap_or(0.5),
+            },
+            3.0,
+        ),
+        Kind::Circle => (
+            Shape::Circle {
+                diameter_um: amplitude_um,
+                center_um: [c, c],
+                freq_hz: freq_hz.unwrap_or(1.0),
+            },
+            3.0,
+        ),
+        Kind::Spiral => (
+            Shape::Spiral {
+                diameter_um: amplitude_um,
+                center_um: [c, c],
+                freq_hz: freq_hz.unwrap_or(1.0),
+            },
+            4.0,
+        ),
+        Kind::Step => (
+            Shape::Step {
+                from_um: 0.0,
+                to_um: amplitude_um,
+                at_s: 0.2,
+            },
+            0.5,
+        ),
+    };
+    let t = Trajectory::new(shape, cycles.unwrap_or(default_cycles));
+    t.validate()?;
+    Ok(t)
+}

@@ -5,9 +5,13 @@ use std::path::{Path, PathBuf};
 
 use eframe::egui;
 
+use super::geometry_panel::GeometryPanel;
 use super::hysteresis_panel::HysteresisPanel;
 use super::identification_panel::IdentificationPanel;
 use super::telemetry_strip::TelemetryStrip;
+use super::tracking_panel::{TrackResult, TrackingPanel};
+use super::tuning_panel::TuningPanel;
+use crate::control::{Mode, Trajectory};
 use crate::session::Session;
 use crate::stage::SimStage;
 use crate::worker::{Command, Event, Pacing, Worker, WorkerConfig};
@@ -19,6 +23,23 @@ pub enum PanelKind {
     Hysteresis,
     /// Fitting Bouc–Wen.
     Identification,
+    /// The flexure mechanism.
+    Geometry,
+    /// PID gains, step test, loop analysis.
+    Tuning,
+    /// Sine, circle and spiral tracking; A/B of the controllers.
+    Tracking,
+}
+
+/// Which panel started the run in progress (the worker runs one at a time).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RunOwner {
+    /// The tuning panel's step test.
+    StepTest,
+    /// A single tracking run.
+    Tracking,
+    /// One run of the A/B sequence.
+    Ab,
 }
 
 /// The whole app's state.
@@ -42,6 +63,14 @@ pub struct WorkbenchApp {
     pub hysteresis: HysteresisPanel,
     /// The identification panel.
     pub identification: IdentificationPanel,
+    /// The geometry panel.
+    pub geometry: GeometryPanel,
+    /// The PID tuning panel.
+    pub tuning: TuningPanel,
+    /// The tracking panel.
+    pub tracking: TrackingPanel,
+    /// Who started the run in progress, and under which controller.
+    pub run_owner: Option<(RunOwner, Mode)>,
     /// The telemetry strip.
     pub telemetry: TelemetryStrip,
     /// Whether a trajectory is running on the worker.
@@ -62,6 +91,7 @@ impl WorkbenchApp {
         let session = Session::paper_platform().map_err(|e| e.to_string())?;
         let worker = spawn_worker(&session, ctx)?;
         let saved_json = session.to_json();
+        let gains = [session.control.gains_x, session.control.gains_y];
         Ok(Self {
             session,
             session_path: None,
@@ -73,6 +103,10 @@ impl WorkbenchApp {
             panel: PanelKind::Hysteresis,
             hysteresis: HysteresisPanel::default(),
             identification: IdentificationPanel::default(),
+            geometry: GeometryPanel::default(),
+            tuning: TuningPanel::new(gains),
+            tracking: TrackingPanel::default(),
+            run_owner: None,
             telemetry: TelemetryStrip::new(10.0),
             running: false,
             export: super::plot::ExportSink::default(),
@@ -89,6 +123,55 @@ impl WorkbenchApp {
     pub fn request_sweep(&mut self, path: PathBuf, columns: Option<String>) {
         self.hysteresis.loading = Some(path.clone());
         self.queue(Command::LoadSweep { path, columns });
+    }
+
+    /// Starts a run for `owner` (the worker runs one at a time; a new one replaces it).
+    pub fn start_run(&mut self, owner: RunOwner, trajectory: Trajectory, stroke_um: f64) {
+        let mode = match owner {
+            RunOwner::Tracking => self.tracking.mode,
+            RunOwner::Ab => self
+                .tracking
+                .ab_queue
+                .front()
+                .copied()
+                .unwrap_or(self.session.control.mode),
+            RunOwner::StepTest => self.session.control.mode,
+        };
+        self.run_owner = Some((owner, mode));
+        self.running = true;
+        self.queue(Command::Start {
+            trajectory,
+            stroke_um,
+        });
+    }
+
+    /// Carries the session's geometry into the simulated stage and restarts the worker
+    /// on the new stage (it is at rest between runs; a run in progress is stopped).
+    pub fn apply_geometry_to_stage(&mut self, ctx: &egui::Context) {
+        if let Err(e) = self.session.apply_geometry_to_stage() {
+            self.error = Some(format!("could not apply the geometry: {e}"));
+            return;
+        }
+        match spawn_worker(&self.session, ctx.clone()) {
+            Ok(w) => {
+                // Dropping the old worker ramps its stage to 0 V and joins its thread.
+                self.worker = w;
+                self.queued.clear();
+                self.running = false;
+                self.run_owner = None;
+                self.after_session_change();
+                let s = &self.session.stage;
+                self.status = format!(
+                    "stage updated from the geometry: strokes {:.2} / {:.2} µm, modes {:.1} / {:.1} / {:.1} Hz",
+                    s.x.pzt.stroke_um,
+                    s.y.pzt.stroke_um,
+                    s.rotation_mode.freq_hz,
+                    s.x.mode.freq_hz,
+                    s.y.mode.freq_hz
+                );
+            }
+            Err(e) => self.error = Some(format!("could not restart the stage: {e}")),
+        }
     }
 
     /// Keeps the recent-sessions list in `path` across runs (the desktop app uses the
@@ -214,6 +297,13 @@ impl WorkbenchApp {
     pub fn drain_events(&mut self) {
         while let Ok(batch) = self.worker.telemetry().try_recv() {
             self.telemetry.push(&batch);
+            self.tuning.push(&batch);
+            if batch.run_id != 0
+                && matches!(self.run_owner, Some((RunOwner::Tracking | RunOwner::Ab, _)))
+                && self.tracking.live.len() < 2_000_000
+            {
+                self.tracking.live.extend_from_slice(&batch.samples);
+            }
         }
         while let Ok(event) = self.worker.events().try_recv() {
             match event {
@@ -221,8 +311,38 @@ impl WorkbenchApp {
                     self.running = true;
                     self.status = format!("run {run_id} started");
                 }
-                Event::Completed { run_id, metrics } => {
+                Event::Completed {
+                    run_id,
+                    metrics,
+                    step,
+                    trace,
+                } => {
                     self.running = false;
+                    // A run that finished without tripping: its gains are stable.
+                    self.tuning.last_stable =
+                        [self.session.control.gains_x, self.session.control.gains_y];
+                    match self.run_owner.take() {
+                        Some((RunOwner::StepTest, _)) => {
+                            self.tuning.step_metrics = step;
+                            self.tuning.step_trace = trace.clone();
+                        }
+                        Some((RunOwner::Tracking, mode)) => {
+                            self.tracking.last = Some(TrackResult {
+                                mode,
+                                metrics: metrics.clone(),
+                                trace: trace.clone(),
+                            });
+                        }
+                        Some((RunOwner::Ab, mode)) => {
+                            let result = TrackResult {
+                                mode,
+                                metrics: metrics.clone(),
+                                trace: trace.clone(),
+                            };
+                            super::tracking_panel::on_ab_done(self, Some(result));
+                        }
+                        None => {}
+                    }
                     self.status = format!(
                         "run {run_id} done: max error {:.3} / {:.3} µm{}",
                         metrics.max_err_x_um,
@@ -235,16 +355,22 @@ impl WorkbenchApp {
                 }
                 Event::Stopped { run_id } => {
                     self.running = false;
+                    self.end_foreign_run();
                     self.status = format!("run {run_id} stopped");
                 }
                 Event::Tripped { reason, at_s, .. } => {
                     self.running = false;
+                    self.tuning.trip = Some(format!("{reason} (at {at_s:.3} s)"));
+                    if let Some((RunOwner::Ab, _)) = self.run_owner.take() {
+                        super::tracking_panel::on_ab_done(self, None);
+                    }
                     let text = format!("TRIP at {at_s:.3} s: {reason}");
                     self.status = text.clone();
                     self.trips.push(text);
                 }
                 Event::Failed { message, .. } => {
                     self.running = false;
+                    self.end_foreign_run();
                     self.error = Some(message);
                 }
                 Event::Panicked { message } => {
@@ -299,6 +425,15 @@ impl WorkbenchApp {
                         self.status = message;
                     }
                 }
+                Event::StepIdentified { axis, id } => {
+                    super::tuning_panel::on_identified(self, axis, id);
+                    self.status =
+                        format!("step response of {axis:?}: ringing {:.1} Hz", id.ringing_hz);
+                }
+                Event::StepIdentifyFailed(m) => {
+                    self.tuning.identifying = false;
+                    self.error = Some(format!("open-loop step test: {m}"));
+                }
                 Event::ResetDone => self.status = "trip cleared; stage at rest".into(),
                 Event::Exported { path, rows } => {
                     self.status = format!("wrote {rows} rows to {}", path.display())
@@ -306,12 +441,21 @@ impl WorkbenchApp {
                 Event::ExportFailed { path, message } => {
                     self.error = Some(format!("{}: {message}", path.display()))
                 }
-                Event::GainsApplied { .. }
-                | Event::ModeChanged(_)
+                Event::GainsApplied { gains, .. } => self.tuning.worker_gains = gains,
+                Event::ModeChanged(_)
+                | Event::NotchApplied(_)
                 | Event::ModelsLoaded
                 | Event::Paused(_)
                 | Event::ShutDown => {}
             }
+        }
+    }
+
+    /// A run ended without finishing (stopped, refused): an A/B sequence ends with it.
+    fn end_foreign_run(&mut self) {
+        if let Some((RunOwner::Ab, _)) = self.run_owner.take() {
+            self.tracking.ab_queue.clear();
+            self.queue(Command::SetPacing(Pacing::RealTime));
         }
     }
 
@@ -343,8 +487,9 @@ impl WorkbenchApp {
                 ui.heading("Panels");
                 ui.selectable_value(&mut self.panel, PanelKind::Hysteresis, "Hysteresis");
                 ui.selectable_value(&mut self.panel, PanelKind::Identification, "Identification");
-                ui.separator();
-                ui.label("Geometry, PID tuning and tracking arrive with part 2.");
+                ui.selectable_value(&mut self.panel, PanelKind::Geometry, "Geometry");
+                ui.selectable_value(&mut self.panel, PanelKind::Tuning, "PID tuning");
+                ui.selectable_value(&mut self.panel, PanelKind::Tracking, "Tracking");
             });
         egui::CentralPanel::default().show(ui, |ui| {
             if let Some(err) = self.error.clone() {
@@ -359,6 +504,9 @@ impl WorkbenchApp {
             match self.panel {
                 PanelKind::Hysteresis => super::hysteresis_panel::ui(self, ui),
                 PanelKind::Identification => super::identification_panel::ui(self, ui),
+                PanelKind::Geometry => super::geometry_panel::ui(self, ui),
+                PanelKind::Tuning => super::tuning_panel::ui(self, ui),
+                PanelKind::Tracking => super::tracking_panel::ui(self, ui),
             }
         });
         let title = format!(

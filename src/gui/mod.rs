@@ -6,13 +6,16 @@
 //! worker, which wakes the GUI through a closure.
 
 mod app;
+pub mod geometry_panel;
 mod hysteresis_panel;
 mod identification_panel;
 mod plot;
 pub mod telemetry_strip;
 mod top_bar;
+pub mod tracking_panel;
+pub mod tuning_panel;
 
-pub use app::{PanelKind, WorkbenchApp};
+pub use app::{PanelKind, RunOwner, WorkbenchApp};
 pub use telemetry_strip::TelemetryStrip;
 
 use eframe::egui;

@@ -29,12 +29,16 @@ use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError, bounde
 use std::ops::ControlFlow;
 use std::sync::atomic::AtomicBool;
 
-use crate::control::metrics::{TrackingMetrics, tracking};
-use crate::control::{ClosedLoop, ControlConfig, Mode, PidGains, Sample, Trajectory, TripReason};
+use crate::control::metrics::{StepMetrics, TrackingMetrics, tracking};
+use crate::control::tuning::{StepIdentification, step_test};
+use crate::control::{
+    ClosedLoop, ControlConfig, Mode, NotchConfig, PidGains, Sample, Shape, Trajectory, TripReason,
+};
 use crate::experiments::record::{RecordSettings, record_compensated, record_sweep};
 use crate::hysteresis::BoucWenParams;
 use crate::identify::problem::FreeParams;
 use crate::identify::{FitResult, FitSettings, Observer, Progress, Termination, fit, problem_for};
+use crate::stage::Axis;
 use crate::stage::Stage;
 use crate::sweep::Sweep;
 pub use recorder::Recorder;
@@ -104,6 +108,18 @@ pub enum Command {
         /// An explicit column mapping (`t=1,u=2,x=3`), if any.
         columns: Option<String>,
     },
+    /// Replace the feedback notch of both axes, live.
+    SetNotch(Option<NotchConfig>),
+    /// An open-loop step test on one axis for the step-response tuning rule (refused
+    /// while a run goes on): bias, settle, step, read gain, ringing and damping.
+    IdentifyStep {
+        /// Which axis.
+        axis: Axis,
+        /// Bias voltage, V.
+        bias_v: f64,
+        /// Step height, V.
+        step_v: f64,
+    },
     /// For fault-injection tests: panic inside the worker.
     InjectPanic,
     /// Stop the thread (after ramping the stage to 0 V).
@@ -124,6 +140,11 @@ pub enum Event {
         run_id: u64,
         /// Its figures (after the ramp-in).
         metrics: TrackingMetrics,
+        /// Step-response figures per axis, for a step trajectory.
+        step: Option<[StepMetrics; 2]>,
+        /// The run's ticks after the ramp-in, thinned to at most [`TRACE_POINTS`] evenly
+        /// spaced ones (for plots of a finished run).
+        trace: Arc<Vec<Sample>>,
     },
     /// A run was stopped by a command.
     Stopped {
@@ -155,6 +176,17 @@ pub enum Event {
     },
     /// The controller changed.
     ModeChanged(Mode),
+    /// The notch changed.
+    NotchApplied(Option<NotchConfig>),
+    /// An open-loop step test finished.
+    StepIdentified {
+        /// Which axis.
+        axis: Axis,
+        /// What it found.
+        id: StepIdentification,
+    },
+    /// An open-loop step test could not run or read nothing.
+    StepIdentifyFailed(String),
     /// New models are in use.
     ModelsLoaded,
     /// Paused or resumed.
@@ -745,6 +777,28 @@ impl State {
                 }
                 true
             }
+            Command::SetNotch(n) => {
+                self.lp.set_notch(n);
+                self.emit(Event::NotchApplied(n))
+            }
+            Command::IdentifyStep {
+                axis,
+                bias_v,
+                step_v,
+            } => {
+                if self.run.is_some() {
+                    return self.emit(Event::StepIdentifyFailed(
+                        "a trajectory is running: stop it first".into(),
+                    ));
+                }
+                let result = step_test(self.lp.stage_mut(), axis, bias_v, step_v);
+                self.lp.rearm();
+                self.hold_um = [0.0, 0.0];
+                match result {
+                    Ok(id) => self.emit(Event::StepIdentified { axis, id }),
+                    Err(e) => self.emit(Event::StepIdentifyFailed(e)),
+                }
+            }
             Command::InjectPanic => panic!("fault injection: panic requested by a test"),
             Command::Shutdown => false,
         }
@@ -796,9 +850,12 @@ impl State {
             && let Some(r) = self.run.take()
         {
             let metrics = run_metrics(&r);
+            let (step, trace) = run_step_and_trace(&r);
             self.emit(Event::Completed {
                 run_id: r.id,
                 metrics,
+                step,
+                trace: Arc::new(trace),
             });
         }
         if self.pacing == Pacing::RealTime {
@@ -859,6 +916,33 @@ fn load_sweep_job(path: PathBuf, columns: Option<String>) -> Event {
             failed(e.to_string(), needs)
         }
     }
+}
+
+/// Most points a finished run's trace carries.
+pub const TRACE_POINTS: usize = 6_000;
+
+/// Step figures (for a step trajectory) and the thinned trace of a finished run.
+fn run_step_and_trace(r: &Run) -> (Option<[StepMetrics; 2]>, Vec<Sample>) {
+    let t0 = r.samples.first().map_or(0.0, |s| s.t_s) + r.trajectory.ramp_in_s;
+    let path: Vec<Sample> = r.samples.iter().filter(|s| s.t_s >= t0).copied().collect();
+    let step = match r.trajectory.shape {
+        Shape::Step {
+            from_um,
+            to_um,
+            at_s,
+        } => {
+            let t: Vec<f64> = path.iter().map(|s| s.t_s - t0).collect();
+            let axis = |k: usize| {
+                let y: Vec<f64> = path.iter().map(|s| s.measured_um[k]).collect();
+                crate::control::metrics::step(&t, &y, from_um, to_um, at_s, 2.0)
+            };
+            axis(0).zip(axis(1)).map(|(x, y)| [x, y])
+        }
+        _ => None,
+    };
+    let stride = path.len().div_ceil(TRACE_POINTS).max(1);
+    let trace = path.iter().step_by(stride).copied().collect();
+    (step, trace)
 }
 
 fn run_metrics(r: &Run) -> TrackingMetrics {

@@ -1,0 +1,467 @@
+//! The geometry panel: the mechanism's parameters as labelled drag values, a drawing of
+//! the planar model with its deformed shape at 150 N and its first three mode shapes
+//! (scaled, optionally animated), closed-form and FE results side by side, the Table 1
+//! targets, and "Apply to stage".
+//!
+//! A full recompute takes about a millisecond, so it runs inline while a value is
+//! dragged; should one ever take longer than [`SLOW_MS`], the following ones go to a job
+//! thread (newest geometry wins) so that frames keep coming.
+
+use std::time::Instant;
+
+use crossbeam_channel::{Receiver, bounded};
+use eframe::egui;
+
+use super::app::WorkbenchApp;
+use crate::geometry::frame::ElementKind;
+use crate::geometry::{Analysis, FrameError, Geometry, PARAMS, Part};
+
+/// Recompute time above which the panel moves recomputes off the GUI thread, ms.
+pub const SLOW_MS: f64 = 8.0;
+
+/// What the drawing shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GeometryView {
+    /// Deformed under 150 N on both PZTs.
+    Load,
+    /// Mode shape 0, 1 or 2.
+    Mode(usize),
+}
+
+type JobResult = (Geometry, Result<Analysis, FrameError>, f64);
+
+/// The panel's state.
+pub struct GeometryPanel {
+    /// The latest analysis.
+    pub analysis: Option<Analysis>,
+    /// The geometry it belongs to.
+    pub computed_for: Option<Geometry>,
+    /// Why the latest recompute failed, if it did.
+    pub error: Option<String>,
+    /// How long the latest recompute took, ms.
+    pub compute_ms: f64,
+    /// Recomputes so far.
+    pub recomputes: usize,
+    /// What the drawing shows.
+    pub view: GeometryView,
+    /// Animate the shape.
+    pub animate: bool,
+    job: Option<(Geometry, Receiver<JobResult>)>,
+}
+
+impl Default for GeometryPanel {
+    fn default() -> Self {
+        Self {
+            analysis: None,
+            computed_for: None,
+            error: None,
+            compute_ms: 0.0,
+            recomputes: 0,
+            view: GeometryView::Load,
+            animate: false,
+            job: None,
+        }
+    }
+}
+
+impl GeometryPanel {
+    fn store(&mut self, g: Geometry, result: Result<Analysis, FrameError>, ms: f64) {
+        self.compute_ms = ms;
+        self.recomputes += 1;
+        self.computed_for = Some(g);
+        match result {
+            Ok(a) => {
+                self.analysis = Some(a);
+                self.error = None;
+            }
+            Err(e) => self.error = Some(format!("the FE model could not be solved: {e}")),
+        }
+    }
+
+    /// Brings the analysis up to date with `g` (inline, or on a job thread when slow).
+    pub fn refresh(&mut self, g: &Geometry, ctx: &egui::Context) {
+        if let Some((_, rx)) = &self.job {
+            match rx.try_recv() {
+                Ok((geometry, result, ms)) => {
+                    self.job = None;
+                    self.store(geometry, result, ms);
+                }
+                Err(crossbeam_channel::TryRecvError::Empty) => {
+                    ctx.request_repaint();
+                    return;
+                }
+                Err(crossbeam_channel::TryRecvError::Disconnected) => self.job = None,
+            }
+        }
+        if self.computed_for.as_ref() == Some(g) {
+            return;
+        }
+        if self.compute_ms > SLOW_MS {
+            let (tx, rx) = bounded(1);
+            let geometry = *g;
+            let wake = ctx.clone();
+            let spawned = std::thread::Builder::new()
+                .name("piezo-geometry".into())
+                .spawn(move || {
+                    let t = Instant::now();
+                    let result = crate::geometry::analyse(&geometry);
+                    let _ = tx.send((geometry, result, t.elapsed().as_secs_f64() * 1e3));
+                    wake.request_repaint();
+                });
+            if spawned.is_ok() {
+                self.job = Some((geometry, rx));
+                return;
+            }
+        }
+        let t = Instant::now();
+        let result = crate::geometry::analyse(g);
+        self.store(*g, result, t.elapsed().as_secs_f64() * 1e3);
+    }
+}
+
+/// Draws the panel.
+pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
+    let geometry = app.session.geometry;
+    app.geometry.refresh(&geometry, ui.ctx());
+    ui.horizontal(|ui| {
+        ui.heading("Geometry");
+        ui.label(format!(
+            "recompute {:.2} ms ({} so far)",
+            app.geometry.compute_ms, app.geometry.recomputes
+        ));
+        if ui
+            .button("Apply to stage")
+            .on_hover_text(
+                "Scale the simulated stage's strokes and modes by this geometry's predictions \
+                 (relative to the default geometry the stage was calibrated on)",
+            )
+            .clicked()
+        {
+            app.apply_geometry_to_stage(ui.ctx());
+        }
+        if ui.button("Reset geometry").clicked() {
+            app.session.geometry = Geometry::default();
+        }
+    });
+    if let Some(e) = &app.geometry.error {
+        ui.colored_label(ui.visuals().error_fg_color, e);
+    }
+    ui.separator();
+    ui.columns(2, |cols| {
+        egui::ScrollArea::vertical()
+            .id_salt("geometry_params")
+            .show(&mut cols[0], |ui| parameters(app, ui));
+        let ui = &mut cols[1];
+        drawing(app, ui);
+        ui.separator();
+        egui::ScrollArea::vertical()
+            .id_salt("geometry_results")
+            .show(ui, |ui| results(app, ui));
+    });
+}
+
+fn parameters(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
+    egui::Grid::new("geometry_grid")
+        .num_columns(2)
+        .striped(true)
+        .show(ui, |ui| {
+            for p in PARAMS {
+                let label = ui.label(format!("{} ({})", p.help, p.symbol));
+                let mut value = (p.get)(&app.session.geometry);
+                let speed = (p.max - p.min) / 400.0;
+                let response = ui
+                    .add(
+                        egui::DragValue::new(&mut value)
+                            .range(p.min..=p.max)
+                            .speed(speed)
+                            .max_decimals(3)
+                            .suffix(format!(" {}", p.unit)),
+                    )
+                    .labelled_by(label.id)
+                    .on_hover_text(format!("{}: {} to {} {}", p.name, p.min, p.max, p.unit));
+                if response.changed() {
+                    (p.set)(&mut app.session.geometry, value);
+                }
+                ui.end_row();
+            }
+        });
+}
+
+fn part_color(part: Part) -> egui::Color32 {
+    match part {
+        Part::Hinge => egui::Color32::from_rgb(230, 90, 60),
+        Part::LimbBlock | Part::InputBlock | Part::OutputBlock => {
+            egui::Color32::from_rgb(120, 150, 200)
+        }
+        Part::PushRod => egui::Color32::from_rgb(200, 170, 60),
+        Part::Guide => egui::Color32::from_rgb(110, 190, 120),
+        Part::Carrier => egui::Color32::from_rgb(170, 170, 190),
+        Part::Pzt => egui::Color32::from_rgb(190, 110, 200),
+    }
+}
+
+fn drawing(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
+    let panel = &mut app.geometry;
+    ui.horizontal(|ui| {
+        ui.selectable_value(&mut panel.view, GeometryView::Load, "150 N load");
+        let names = ["Mode 1", "Mode 2", "Mode 3"];
+        for (i, name) in names.iter().enumerate() {
+            ui.selectable_value(&mut panel.view, GeometryView::Mode(i), *name);
+        }
+        ui.checkbox(&mut panel.animate, "Animate");
+    });
+    let Some(a) = &panel.analysis else {
+        ui.label("no analysis yet");
+        return;
+    };
+    let (mesh, u, caption) = match panel.view {
+        GeometryView::Load => (
+            &a.static_mesh,
+            a.static_displacement.as_slice(),
+            "deformed at 150 N input on both axes".to_owned(),
+        ),
+        GeometryView::Mode(i) => match a.modes.get(i) {
+            Some(m) => (
+                &a.modal_mesh,
+                m.shape.as_slice(),
+                format!(
+                    "mode {} at {:.1} Hz ({:?})",
+                    i + 1,
+                    m.freq_hz,
+                    a.report
+                        .fem
+                        .mode_kinds
+                        .get(i)
+                        .copied()
+                        .unwrap_or(crate::geometry::ModeKind::Local)
+                ),
+            ),
+            None => return,
+        },
+    };
+    let frame = &mesh.frame;
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for p in &frame.nodes {
+        for k in 0..2 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    let span = (hi[0] - lo[0]).max(hi[1] - lo[1]).max(1.0);
+    let max_u = u
+        .chunks(3)
+        .map(|c| c[0].hypot(c[1]))
+        .fold(0.0, f64::max)
+        .max(1e-12);
+    let mut exaggeration = 0.06 * span / max_u;
+    if panel.animate {
+        let t = ui.input(|i| i.time);
+        exaggeration *= (std::f64::consts::TAU * 0.5 * t).sin();
+        ui.ctx().request_repaint();
+    }
+    ui.label(format!(
+        "{caption}; displacements × {:.0}",
+        exaggeration.abs()
+    ));
+    let side = ui
+        .available_width()
+        .min(ui.available_height() * 0.55)
+        .max(200.0);
+    let (response, painter) = ui.allocate_painter(egui::vec2(side, side), egui::Sense::hover());
+    let rect = response.rect.shrink(10.0);
+    let scale = rect.width().min(rect.height()) as f64 / span;
+    let centre = [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0];
+    let to_screen = |p: [f64; 2]| {
+        egui::pos2(
+            rect.center().x + ((p[0] - centre[0]) * scale) as f32,
+            rect.center().y - ((p[1] - centre[1]) * scale) as f32,
+        )
+    };
+    painter.rect_filled(response.rect, 4.0, ui.visuals().extreme_bg_color);
+    for (deformed, alpha) in [(false, 60u8), (true, 255u8)] {
+        for e in &frame.elements {
+            let width = match e.kind {
+                ElementKind::Beam(s) => (2.0 * s.half_depth_mm * scale).clamp(1.0, 14.0) as f32,
+                ElementKind::Bar { .. } => (5.1 * scale).clamp(2.0, 14.0) as f32,
+                ElementKind::Centring { .. } => continue,
+            };
+            let [a_node, b_node] = e.nodes;
+            let at = |n: usize| {
+                let p = frame.nodes[n];
+                if deformed {
+                    [
+                        p[0] + exaggeration * u[3 * n],
+                        p[1] + exaggeration * u[3 * n + 1],
+                    ]
+                } else {
+                    p
+                }
+            };
+            let c = part_color(Part::from_label(e.part));
+            let color = egui::Color32::from_rgba_unmultiplied(c.r(), c.g(), c.b(), alpha);
+            painter.line_segment(
+                [to_screen(at(a_node)), to_screen(at(b_node))],
+                egui::Stroke::new(width, color),
+            );
+        }
+    }
+}
+
+fn results(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
+    let Some(a) = &app.geometry.analysis else {
+        return;
+    };
+    let r = &a.report;
+    let cf = &r.closed_form;
+    let fem = &r.fem;
+    ui.strong(format!(
+        "FE amplification X = {:.3}, Y = {:.3}",
+        fem.amp[0], fem.amp[1]
+    ));
+    egui::Grid::new("geometry_results_grid")
+        .num_columns(4)
+        .striped(true)
+        .show(ui, |ui| {
+            for h in ["quantity", "closed form", "FE", "paper"] {
+                ui.strong(h);
+            }
+            ui.end_row();
+            let mut row =
+                |name: &str, cf: Option<f64>, fe: Option<f64>, decimals: usize, paper: &str| {
+                    ui.label(name);
+                    let f =
+                        |v: Option<f64>| v.map_or("—".to_owned(), |v| format!("{v:.decimals$}"));
+                    ui.label(f(cf));
+                    ui.label(f(fe));
+                    ui.label(paper);
+                    ui.end_row();
+                };
+            row(
+                "amplification X (loaded)",
+                Some(cf.amp_loaded_x),
+                Some(fem.amp[0]),
+                3,
+                "3.22 (FEA)",
+            );
+            row(
+                "amplification Y (loaded)",
+                Some(cf.amp_loaded_y),
+                Some(fem.amp[1]),
+                3,
+                "3.27 (FEA)",
+            );
+            row("amplification, unloaded", Some(cf.amp), None, 3, "");
+            row(
+                "input stiffness X [N/µm]",
+                Some(cf.k_in_loaded_x_n_per_um),
+                Some(fem.k_in_n_per_um[0]),
+                2,
+                "",
+            );
+            row(
+                "input stiffness Y [N/µm]",
+                Some(cf.k_in_loaded_y_n_per_um),
+                Some(fem.k_in_n_per_um[1]),
+                2,
+                "",
+            );
+            row(
+                "output X at 150 N [µm]",
+                Some(cf.output_150n_x_um),
+                Some(fem.output_150n_um[0]),
+                2,
+                "40.70",
+            );
+            row(
+                "output Y at 150 N [µm]",
+                Some(cf.output_150n_y_um),
+                Some(fem.output_150n_um[1]),
+                2,
+                "41.74",
+            );
+            row(
+                "travel X [µm]",
+                Some(cf.travel_x_um),
+                Some(fem.travel_x_um),
+                2,
+                "54.09",
+            );
+            row(
+                "travel Y [µm]",
+                Some(cf.travel_y_um),
+                Some(fem.travel_y_um),
+                2,
+                "54.48",
+            );
+            row(
+                "output stiffness [N/µm]",
+                Some(cf.k_out_n_per_um),
+                None,
+                3,
+                "",
+            );
+            let paper = ["386.45", "458.78", "462.28"];
+            for (i, f) in fem.modes_hz.iter().enumerate() {
+                let cf_f = if i == 0 { Some(cf.f1_hz) } else { None };
+                row(
+                    &format!("mode {} [Hz]", i + 1),
+                    cf_f,
+                    Some(*f),
+                    1,
+                    paper.get(i).copied().unwrap_or(""),
+                );
+            }
+            row(
+                "max stress at 150 N [MPa]",
+                None,
+                Some(fem.max_stress_mpa),
+                1,
+                "82.28",
+            );
+            row(
+                "coupling X->Y [%]",
+                None,
+                Some(fem.coupling_x_to_y_pct),
+                2,
+                "2.28 (meas.)",
+            );
+            row(
+                "coupling Y->X [%]",
+                None,
+                Some(fem.coupling_y_to_x_pct),
+                2,
+                "1.98 (meas.)",
+            );
+        });
+    ui.separator();
+    ui.strong("Design targets (Table 1)");
+    egui::Grid::new("geometry_targets")
+        .num_columns(5)
+        .striped(true)
+        .show(ui, |ui| {
+            for h in ["target", "value", "limit", "", "margin"] {
+                ui.strong(h);
+            }
+            ui.end_row();
+            for t in &r.targets {
+                ui.label(t.name);
+                ui.label(format!("{:.2}", t.value));
+                ui.label(format!(
+                    "{} {:.2}",
+                    if t.kind == "min" { ">=" } else { "<=" },
+                    t.limit
+                ));
+                if t.pass {
+                    ui.colored_label(egui::Color32::from_rgb(90, 180, 90), "pass");
+                } else {
+                    ui.colored_label(ui.visuals().error_fg_color, "FAIL");
+                }
+                ui.label(format!("{:+.1} %", t.margin_pct));
+                ui.end_row();
+            }
+        });
+    ui.label(format!(
+        "FE model: {} nodes, {} elements, {} free DOF; closed form per SPEC §2, FE per §2.5.",
+        fem.nodes, fem.elements, fem.dofs
+    ));
+}

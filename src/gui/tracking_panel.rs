@@ -1,0 +1,344 @@
+//! The tracking panel: sine, circle and spiral settings, the controller, the XY plot at
+//! equal aspect (desired and actual), error against time, the metrics table, and an A/B
+//! view that runs open loop, feedforward, PID and composite on the same trajectory (from
+//! rest each time, as fast as the machine allows) and shows them side by side.
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use eframe::egui;
+use egui_plot::{Legend, Line, Plot, PlotPoints};
+
+use super::app::{RunOwner, WorkbenchApp};
+use super::plot::min_max_decimate;
+use crate::control::controller::open_loop_gain;
+use crate::control::metrics::TrackingMetrics;
+use crate::control::trajectory::{Kind, standard};
+use crate::control::{Mode, Sample, Trajectory};
+use crate::worker::{Command, Pacing};
+
+/// One finished run.
+#[derive(Debug, Clone)]
+pub struct TrackResult {
+    /// The controller.
+    pub mode: Mode,
+    /// Its figures.
+    pub metrics: TrackingMetrics,
+    /// Its ticks after the ramp-in (thinned).
+    pub trace: Arc<Vec<Sample>>,
+}
+
+/// The panel's state.
+pub struct TrackingPanel {
+    /// Which path.
+    pub kind: Kind,
+    /// Stroke (sine) or diameter (circle, spiral), µm.
+    pub amplitude_um: f64,
+    /// Frequency, Hz.
+    pub freq_hz: f64,
+    /// Cycles.
+    pub cycles: f64,
+    /// The controller for a single run.
+    pub mode: Mode,
+    /// The last single run.
+    pub last: Option<TrackResult>,
+    /// Ticks of the run in progress, from telemetry.
+    pub live: Vec<Sample>,
+    /// A/B results in run order.
+    pub ab: Vec<TrackResult>,
+    /// A/B runs still to go.
+    pub ab_queue: VecDeque<Mode>,
+    /// Why the last run did not finish, if it did not.
+    pub failure: Option<String>,
+}
+
+impl Default for TrackingPanel {
+    fn default() -> Self {
+        Self {
+            kind: Kind::Circle,
+            amplitude_um: 40.0,
+            freq_hz: 5.0,
+            cycles: 3.0,
+            mode: Mode::Composite,
+            last: None,
+            live: Vec::new(),
+            ab: Vec::new(),
+            ab_queue: VecDeque::new(),
+            failure: None,
+        }
+    }
+}
+
+/// The four controllers the A/B view compares, in order.
+pub const AB_MODES: [Mode; 4] = Mode::ALL;
+
+impl TrackingPanel {
+    /// Whether an A/B sequence is under way.
+    pub fn ab_running(&self) -> bool {
+        !self.ab_queue.is_empty()
+    }
+}
+
+/// The trajectory the settings describe, centred in the session models' travel.
+pub fn trajectory(app: &WorkbenchApp) -> Result<Trajectory, String> {
+    let p = &app.tracking;
+    let travel = [app.session.model.x, app.session.model.y]
+        .iter()
+        .flatten()
+        .map(|m| open_loop_gain(m, 150.0) * 150.0)
+        .fold(f64::INFINITY, f64::min);
+    let travel = if travel.is_finite() { travel } else { 50.0 };
+    standard(
+        p.kind,
+        p.amplitude_um,
+        Some(p.freq_hz),
+        Some(p.cycles),
+        travel,
+    )
+}
+
+fn start(app: &mut WorkbenchApp, mode: Mode, owner: RunOwner) {
+    match trajectory(app) {
+        Ok(t) => {
+            app.tracking.live.clear();
+            app.tracking.failure = None;
+            app.queue(Command::SetMode(mode));
+            let stroke = app.tracking.amplitude_um;
+            app.start_run(owner, t, stroke);
+        }
+        Err(e) => app.tracking.failure = Some(e),
+    }
+}
+
+/// Starts a single run with the panel's controller.
+pub fn start_single(app: &mut WorkbenchApp) {
+    let mode = app.tracking.mode;
+    app.session.control.mode = mode;
+    start(app, mode, RunOwner::Tracking);
+}
+
+/// Starts the A/B sequence: four runs from rest, as fast as possible.
+pub fn start_ab(app: &mut WorkbenchApp) {
+    app.tracking.ab.clear();
+    app.tracking.ab_queue = AB_MODES.into_iter().collect();
+    app.queue(Command::SetPacing(Pacing::AsFastAsPossible));
+    next_ab(app);
+}
+
+/// Runs the next A/B controller, or ends the sequence.
+pub fn next_ab(app: &mut WorkbenchApp) {
+    match app.tracking.ab_queue.front().copied() {
+        Some(mode) => {
+            app.queue(Command::Reset);
+            start(app, mode, RunOwner::Ab);
+        }
+        None => {
+            app.queue(Command::SetPacing(Pacing::RealTime));
+            let mode = app.session.control.mode;
+            app.queue(Command::SetMode(mode));
+        }
+    }
+}
+
+/// Takes a finished A/B run and moves on.
+pub fn on_ab_done(app: &mut WorkbenchApp, result: Option<TrackResult>) {
+    if let Some(mode) = app.tracking.ab_queue.pop_front() {
+        match result {
+            Some(r) => app.tracking.ab.push(r),
+            None => app.tracking.failure = Some(format!("the {} run did not finish", mode.name())),
+        }
+    }
+    next_ab(app);
+}
+
+/// Draws the panel.
+pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
+    ui.heading("Tracking");
+    ui.horizontal_wrapped(|ui| {
+        let p = &mut app.tracking;
+        for k in [Kind::Sine, Kind::Circle, Kind::Spiral] {
+            ui.selectable_value(&mut p.kind, k, k.name());
+        }
+        let amplitude_name = if p.kind == Kind::Sine {
+            "Stroke"
+        } else {
+            "Diameter"
+        };
+        let label = ui.label(amplitude_name);
+        ui.add(
+            egui::DragValue::new(&mut p.amplitude_um)
+                .range(1.0..=50.0)
+                .suffix(" µm"),
+        )
+        .labelled_by(label.id);
+        let label = ui.label("Frequency");
+        ui.add(
+            egui::DragValue::new(&mut p.freq_hz)
+                .range(0.05..=100.0)
+                .speed(0.05)
+                .suffix(" Hz"),
+        )
+        .labelled_by(label.id);
+        let label = ui.label("Cycles");
+        ui.add(
+            egui::DragValue::new(&mut p.cycles)
+                .range(0.5..=50.0)
+                .speed(0.1),
+        )
+        .labelled_by(label.id);
+        egui::ComboBox::from_label("Controller")
+            .selected_text(p.mode.name())
+            .show_ui(ui, |ui| {
+                for m in AB_MODES {
+                    ui.selectable_value(&mut p.mode, m, m.name());
+                }
+            });
+    });
+    ui.horizontal(|ui| {
+        let busy = app.running || app.tracking.ab_running();
+        if ui.add_enabled(!busy, egui::Button::new("Run")).clicked() {
+            start_single(app);
+        }
+        if ui
+            .add_enabled(!busy, egui::Button::new("Run A/B"))
+            .clicked()
+        {
+            start_ab(app);
+        }
+        if ui.add_enabled(busy, egui::Button::new("Stop")).clicked() {
+            app.tracking.ab_queue.clear();
+            app.queue(Command::Stop);
+            app.queue(Command::SetPacing(Pacing::RealTime));
+        }
+        if let Some(f) = &app.tracking.failure {
+            ui.colored_label(ui.visuals().error_fg_color, f);
+        }
+    });
+    ui.separator();
+    if !app.tracking.ab.is_empty() || app.tracking.ab_running() {
+        ab_view(app, ui);
+        return;
+    }
+    let p = &app.tracking;
+    let trace: &[Sample] = match (&p.last, app.running) {
+        (_, true) => &p.live,
+        (Some(r), false) => &r.trace,
+        (None, false) => &p.live,
+    };
+    ui.columns(2, |cols| {
+        xy_plot(&mut cols[0], "tracking_xy", trace, 520.0);
+        let ui = &mut cols[1];
+        error_plot(ui, trace);
+        ui.separator();
+        match &app.tracking.last {
+            Some(r) => metrics_table(ui, std::slice::from_ref(r)),
+            None => {
+                ui.label("no finished run yet");
+            }
+        }
+    });
+}
+
+fn xy_plot(ui: &mut egui::Ui, id: &str, trace: &[Sample], height: f32) {
+    let desired: Vec<[f64; 2]> = thin(trace).map(|s| s.reference_um).collect();
+    let actual: Vec<[f64; 2]> = thin(trace).map(|s| s.measured_um).collect();
+    Plot::new(id)
+        .data_aspect(1.0)
+        .height(height)
+        .legend(Legend::default())
+        .x_axis_label("x [µm]")
+        .y_axis_label("y [µm]")
+        .show(ui, |p| {
+            p.line(Line::new("desired", PlotPoints::new(desired)));
+            p.line(Line::new("actual", PlotPoints::new(actual)));
+        });
+}
+
+/// At most ~4000 evenly spaced samples of a trace.
+fn thin(trace: &[Sample]) -> impl Iterator<Item = &Sample> {
+    trace.iter().step_by(trace.len().div_ceil(4000).max(1))
+}
+
+fn error_plot(ui: &mut egui::Ui, trace: &[Sample]) {
+    let t: Vec<f64> = trace.iter().map(|s| s.t_s).collect();
+    let ex: Vec<f64> = trace.iter().map(|s| s.error_um[0]).collect();
+    let ey: Vec<f64> = trace.iter().map(|s| s.error_um[1]).collect();
+    Plot::new("tracking_error")
+        .height(220.0)
+        .legend(Legend::default())
+        .x_axis_label("t [s]")
+        .y_axis_label("error [µm]")
+        .show(ui, |p| {
+            p.line(Line::new(
+                "error x",
+                PlotPoints::new(min_max_decimate(&t, &ex, 800)),
+            ));
+            p.line(Line::new(
+                "error y",
+                PlotPoints::new(min_max_decimate(&t, &ey, 800)),
+            ));
+        });
+}
+
+fn metrics_table(ui: &mut egui::Ui, results: &[TrackResult]) {
+    egui::Grid::new("tracking_metrics")
+        .num_columns(7)
+        .striped(true)
+        .show(ui, |ui| {
+            for h in [
+                "controller",
+                "max X [µm]",
+                "max Y [µm]",
+                "RMS X [µm]",
+                "RMS Y [µm]",
+                "% of range",
+                "radial max [µm]",
+            ] {
+                ui.strong(h);
+            }
+            ui.end_row();
+            for r in results {
+                let m = &r.metrics;
+                ui.label(r.mode.name());
+                ui.label(format!("{:.3}", m.max_err_x_um));
+                ui.label(format!("{:.3}", m.max_err_y_um));
+                ui.label(format!("{:.3}", m.rms_err_x_um));
+                ui.label(format!("{:.3}", m.rms_err_y_um));
+                ui.label(format!("{:.2}", m.err_pct_x.max(m.err_pct_y)));
+                ui.label(
+                    m.radial_max_um
+                        .map_or("—".to_owned(), |r| format!("{r:.3}")),
+                );
+                ui.end_row();
+            }
+        });
+}
+
+fn ab_view(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
+    let p = &app.tracking;
+    ui.label(if p.ab_running() {
+        format!(
+            "A/B: {} of 4 done, running {}",
+            p.ab.len(),
+            p.ab_queue.front().map_or("", |m| m.name())
+        )
+    } else {
+        "A/B: the same trajectory under each controller, each from rest".to_owned()
+    });
+    ui.columns(4, |cols| {
+        for (i, col) in cols.iter_mut().enumerate() {
+            col.strong(AB_MODES[i].name());
+            let trace: &[Sample] = match p.ab.get(i) {
+                Some(r) => &r.trace,
+                None if p.ab.len() == i => &p.live,
+                None => &[],
+            };
+            xy_plot(col, &format!("ab_xy_{i}"), trace, 260.0);
+        }
+    });
+    ui.separator();
+    metrics_table(ui, &p.ab);
+    if !p.ab_running() && ui.button("Back to single runs").clicked() {
+        app.tracking.ab.clear();
+    }
+}

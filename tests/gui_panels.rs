@@ -1,0 +1,276 @@
+//! Headless UI tests of the geometry, PID-tuning and tracking panels, by label through
+//! the AccessKit tree (egui_kittest), against the real worker on the simulated stage.
+
+#![cfg(feature = "gui")]
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::time::{Duration, Instant};
+
+use egui_kittest::Harness;
+use egui_kittest::kittest::{NodeT, Queryable};
+use piezo_workbench::gui::{PanelKind, WorkbenchApp};
+
+fn harness(panel: PanelKind) -> Harness<'static, WorkbenchApp> {
+    let mut app = WorkbenchApp::new(eframe::egui::Context::default()).unwrap();
+    app.panel = panel;
+    let mut h = Harness::builder()
+        .with_size([1500.0, 1000.0])
+        .build_ui_state(|ui, app: &mut WorkbenchApp| app.show(ui), app);
+    h.step();
+    h
+}
+
+fn step_until(
+    h: &mut Harness<'static, WorkbenchApp>,
+    timeout: Duration,
+    done: impl Fn(&WorkbenchApp) -> bool,
+) -> bool {
+    let end = Instant::now() + timeout;
+    while Instant::now() < end {
+        h.step();
+        if done(h.state()) {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    false
+}
+
+fn label_text(h: &Harness<'static, WorkbenchApp>, contains: &str) -> String {
+    let node = h.get_by_label_contains(contains);
+    let n = node.accesskit_node();
+    n.label().or_else(|| n.value()).unwrap_or_default()
+}
+
+#[test]
+fn dragging_a_geometry_value_changes_the_fe_result_shown() {
+    let mut h = harness(PanelKind::Geometry);
+    let before = label_text(&h, "FE amplification X =");
+    assert!(before.contains("3.1"), "{before}");
+    h.get_by_label("leaf hinge thickness (t)")
+        .set_value_accesskit(0.8);
+    h.step();
+    h.step();
+    assert_eq!(h.state().session.geometry.hinge_t_mm, 0.8);
+    let after = label_text(&h, "FE amplification X =");
+    assert_ne!(before, after, "the FE result did not follow the drag");
+    // Thinner hinges amplify more (the lever arm wins over the hinges' own stretch).
+    let amp = |s: &str| {
+        s.split('=')
+            .nth(1)
+            .unwrap()
+            .split(',')
+            .next()
+            .unwrap()
+            .trim()
+            .parse::<f64>()
+            .unwrap()
+    };
+    assert!(amp(&after) > amp(&before), "{before} → {after}");
+    // The targets show pass/fail.
+    assert!(
+        h.query_all_by_label("pass").count() >= 4,
+        "the targets show pass/fail"
+    );
+}
+
+#[test]
+fn apply_to_stage_restarts_the_worker_on_the_new_stage() {
+    let mut h = harness(PanelKind::Geometry);
+    let stroke = h.state().session.stage.x.pzt.stroke_um;
+    h.get_by_label("leaf hinge length (l)")
+        .set_value_accesskit(4.0);
+    h.step();
+    h.get_by_label("Apply to stage").click();
+    h.step();
+    let s = h.state();
+    assert_ne!(s.session.stage.x.pzt.stroke_um, stroke);
+    assert!(
+        s.status.contains("stage updated from the geometry"),
+        "{}",
+        s.status
+    );
+    assert!(s.error.is_none(), "{:?}", s.error);
+}
+
+#[test]
+fn a_step_test_reports_its_metrics() {
+    let mut h = harness(PanelKind::Tuning);
+    h.get_by_label("Step test").click();
+    assert!(
+        step_until(&mut h, Duration::from_secs(20), |a| a
+            .tuning
+            .step_metrics
+            .is_some()
+            || a.tuning.trip.is_some()),
+        "no step result"
+    );
+    h.step();
+    let m = h
+        .state()
+        .tuning
+        .step_metrics
+        .clone()
+        .expect("metrics, not a trip");
+    for axis in &m {
+        assert!(
+            axis.rise_time_s > 0.0 && axis.rise_time_s < 0.05,
+            "{axis:?}"
+        );
+        assert!(axis.steady_state_error_um.abs() < 0.1, "{axis:?}");
+    }
+    for row in [
+        "rise time",
+        "overshoot",
+        "settling (2 %)",
+        "steady-state error",
+    ] {
+        assert!(h.query_by_label(row).is_some(), "{row} not shown");
+    }
+}
+
+#[test]
+fn changing_kp_reaches_the_worker_and_changes_the_response() {
+    let mut h = harness(PanelKind::Tuning);
+    let run_step = |h: &mut Harness<'static, WorkbenchApp>| {
+        h.state_mut().tuning.step_metrics = None;
+        h.get_by_label("Step test").click();
+        assert!(
+            step_until(h, Duration::from_secs(20), |a| a
+                .tuning
+                .step_metrics
+                .is_some()),
+            "no step result"
+        );
+        h.state().tuning.step_metrics.clone().unwrap()[0].clone()
+    };
+    let slow = run_step(&mut h);
+    h.get_by_label("Kp").set_value_accesskit(0.06);
+    assert!(
+        step_until(&mut h, Duration::from_secs(5), |a| (a.tuning.worker_gains
+            [0]
+        .kp_v_per_um
+            - 0.06)
+            .abs()
+            < 1e-12),
+        "the worker never reported Kp = 0.06"
+    );
+    assert_eq!(
+        h.state().session.control.gains_y.kp_v_per_um,
+        0.06,
+        "same gains on both axes"
+    );
+    let fast = run_step(&mut h);
+    assert!(
+        (fast.rise_time_s - slow.rise_time_s).abs() > 1e-4
+            || (fast.overshoot_pct - slow.overshoot_pct).abs() > 0.5,
+        "the response did not change: {slow:?} vs {fast:?}"
+    );
+}
+
+#[test]
+fn an_unstable_gain_set_trips_with_its_reason_and_the_last_stable_gains_come_back() {
+    let mut h = harness(PanelKind::Tuning);
+    let stable = [
+        h.state().session.control.gains_x,
+        h.state().session.control.gains_y,
+    ];
+    h.get_by_label("Kp").set_value_accesskit(2.0);
+    h.step();
+    h.get_by_label("Step test").click();
+    assert!(
+        step_until(&mut h, Duration::from_secs(20), |a| a.tuning.trip.is_some()),
+        "no trip"
+    );
+    h.step();
+    let banner = label_text(&h, "Tripped:");
+    assert!(
+        banner.len() > "Tripped: ".len(),
+        "the trip shows its reason: {banner}"
+    );
+    assert_eq!(h.state().tuning.last_stable, stable);
+    h.get_by_label("Back to last stable gains").click();
+    h.step();
+    let s = h.state();
+    assert_eq!(
+        [s.session.control.gains_x, s.session.control.gains_y],
+        stable
+    );
+    assert!(s.tuning.trip.is_none());
+    assert!(
+        step_until(&mut h, Duration::from_secs(5), |a| a.tuning.worker_gains
+            == stable),
+        "the worker did not get the stable gains back"
+    );
+    // And the loop runs again.
+    h.get_by_label("Step test").click();
+    assert!(
+        step_until(&mut h, Duration::from_secs(20), |a| a
+            .tuning
+            .step_metrics
+            .is_some()),
+        "no run after restore"
+    );
+}
+
+#[test]
+fn a_circle_run_produces_telemetry_and_a_radial_error() {
+    let mut h = harness(PanelKind::Tracking);
+    h.get_by_label("Run").click();
+    assert!(step_until(&mut h, Duration::from_secs(30), |a| a
+        .tracking
+        .last
+        .is_some()
+        || a.tuning.trip.is_some()));
+    h.step();
+    let s = h.state();
+    let last = s.tracking.last.as_ref().expect("a finished run");
+    assert!(s.telemetry.len() > 1000, "telemetry: {}", s.telemetry.len());
+    assert!(last.trace.len() > 100);
+    let radial = last
+        .metrics
+        .radial_max_um
+        .expect("a circle has a radial error");
+    assert!(
+        radial > 0.0 && radial < 2.0,
+        "composite circle radial error {radial} µm"
+    );
+    assert!(h.query_by_label("radial max [µm]").is_some());
+    assert!(
+        h.query_by_label(&format!("{radial:.3}")).is_some(),
+        "the radial error is shown"
+    );
+}
+
+#[test]
+fn the_ab_run_fills_four_result_rows() {
+    let mut h = harness(PanelKind::Tracking);
+    h.state_mut().tracking.cycles = 1.0;
+    h.step();
+    h.get_by_label("Run A/B").click();
+    assert!(
+        step_until(&mut h, Duration::from_secs(60), |a| !a
+            .tracking
+            .ab_running()
+            && !a.tracking.ab.is_empty()),
+        "A/B did not finish"
+    );
+    h.step();
+    let s = h.state();
+    let modes: Vec<&str> = s.tracking.ab.iter().map(|r| r.mode.name()).collect();
+    assert_eq!(modes, ["open", "ff", "pid", "composite"]);
+    let radial: Vec<f64> = s
+        .tracking
+        .ab
+        .iter()
+        .map(|r| r.metrics.radial_max_um.unwrap())
+        .collect();
+    // Composite tracks the circle better than open loop.
+    assert!(radial[3] < radial[0], "{radial:?}");
+    for r in &radial {
+        assert!(
+            h.query_by_label(&format!("{r:.3}")).is_some(),
+            "row for {r} not shown"
+        );
+    }
+}
