@@ -188,10 +188,10 @@ params! {
     carrier_gyration_mm, "r_g", "mm", 3.0, 40.0, "carrier radius of gyration";
     frame_wall_mm, "w", "mm", 2.0, 30.0, "frame wall";
     modulus_gpa, "E", "GPa", 40.0, 220.0, "Young's modulus";
-    density_g_per_cm3, "rho", "g/cm3", 1.0, 9.0, "density";
+    density_g_per_cm3, "rho", "g/cm³", 1.0, 9.0, "density";
     yield_mpa, "sigma_y", "MPa", 50.0, 2000.0, "yield strength";
-    pzt_stiffness_n_per_um, "K_pzt", "N/um", 5.0, 500.0, "PZT stiffness";
-    pzt_stroke_um, "u_max", "um", 1.0, 100.0, "PZT free stroke";
+    pzt_stiffness_n_per_um, "K_pzt", "N/µm", 5.0, 500.0, "PZT stiffness";
+    pzt_stroke_um, "u_max", "µm", 1.0, 100.0, "PZT free stroke";
     pzt_length_mm, "L_pzt", "mm", 5.0, 40.0, "PZT length";
     pzt_width_mm, "w_pzt", "mm", 2.0, 10.0, "PZT width";
     pzt_mass_g, "m_pzt", "g", 0.1, 50.0, "PZT mass";

@@ -147,16 +147,27 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
         ui.colored_label(ui.visuals().error_fg_color, e);
     }
     ui.separator();
-    ui.columns(2, |cols| {
-        egui::ScrollArea::vertical()
-            .id_salt("geometry_params")
-            .show(&mut cols[0], |ui| parameters(app, ui));
-        let ui = &mut cols[1];
-        drawing(app, ui);
+    ui.horizontal_top(|ui| {
+        ui.vertical(|ui| {
+            ui.set_width(330.0);
+            egui::ScrollArea::vertical()
+                .id_salt("geometry_params")
+                .show(ui, |ui| parameters(app, ui));
+        });
         ui.separator();
-        egui::ScrollArea::vertical()
-            .id_salt("geometry_results")
-            .show(ui, |ui| results(app, ui));
+        let side = (ui.available_width() * 0.5)
+            .min(ui.available_height() - 40.0)
+            .max(200.0);
+        ui.vertical(|ui| {
+            ui.set_width(side);
+            drawing(app, ui, side);
+        });
+        ui.separator();
+        ui.vertical(|ui| {
+            egui::ScrollArea::vertical()
+                .id_salt("geometry_results")
+                .show(ui, |ui| results(app, ui));
+        });
     });
 }
 
@@ -200,9 +211,9 @@ fn part_color(part: Part) -> egui::Color32 {
     }
 }
 
-fn drawing(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
+fn drawing(app: &mut WorkbenchApp, ui: &mut egui::Ui, side: f32) {
     let panel = &mut app.geometry;
-    ui.horizontal(|ui| {
+    ui.horizontal_wrapped(|ui| {
         ui.selectable_value(&mut panel.view, GeometryView::Load, "150 N load");
         let names = ["Mode 1", "Mode 2", "Mode 3"];
         for (i, name) in names.iter().enumerate() {
@@ -263,12 +274,8 @@ fn drawing(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
         "{caption}; displacements × {:.0}",
         exaggeration.abs()
     ));
-    let side = ui
-        .available_width()
-        .min(ui.available_height() * 0.55)
-        .max(200.0);
     let (response, painter) = ui.allocate_painter(egui::vec2(side, side), egui::Sense::hover());
-    let rect = response.rect.shrink(10.0);
+    let rect = response.rect.shrink(20.0);
     let scale = rect.width().min(rect.height()) as f64 / span;
     let centre = [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0];
     let to_screen = |p: [f64; 2]| {
@@ -278,8 +285,52 @@ fn drawing(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
         )
     };
     painter.rect_filled(response.rect, 4.0, ui.visuals().extreme_bg_color);
+    // The carrier's corner nodes (the far ends of its rigid star that meet the guides).
+    let half = a.report.geometry.carrier_size_mm / 2.0;
+    let corners: Vec<usize> = frame
+        .elements
+        .iter()
+        .filter(|e| Part::from_label(e.part) == Part::Carrier)
+        .map(|e| e.nodes[1])
+        .filter(|&n| {
+            let p = frame.nodes[n];
+            (p[0].abs() - half).abs() < 1e-6 && (p[1].abs() - half).abs() < 1e-6
+        })
+        .collect();
     for (deformed, alpha) in [(false, 60u8), (true, 255u8)] {
+        let at = |n: usize| {
+            let p = frame.nodes[n];
+            if deformed {
+                [
+                    p[0] + exaggeration * u[3 * n],
+                    p[1] + exaggeration * u[3 * n + 1],
+                ]
+            } else {
+                p
+            }
+        };
+        let mut quad: Vec<[f64; 2]> = corners.iter().map(|&n| at(n)).collect();
+        let mid = quad
+            .iter()
+            .fold([0.0, 0.0], |m, p| [m[0] + p[0] / 4.0, m[1] + p[1] / 4.0]);
+        quad.sort_by(|p, q| {
+            (p[1] - mid[1])
+                .atan2(p[0] - mid[0])
+                .total_cmp(&(q[1] - mid[1]).atan2(q[0] - mid[0]))
+        });
+        let c = part_color(Part::Carrier);
+        painter.add(egui::Shape::convex_polygon(
+            quad.into_iter().map(to_screen).collect(),
+            egui::Color32::from_rgba_unmultiplied(c.r(), c.g(), c.b(), alpha / 2),
+            egui::Stroke::new(
+                1.5,
+                egui::Color32::from_rgba_unmultiplied(c.r(), c.g(), c.b(), alpha),
+            ),
+        ));
         for e in &frame.elements {
+            if Part::from_label(e.part) == Part::Carrier {
+                continue;
+            }
             let width = match e.kind {
                 ElementKind::Beam(s) => (2.0 * s.half_depth_mm * scale).clamp(1.0, 14.0) as f32,
                 ElementKind::Bar { .. } => (5.1 * scale).clamp(2.0, 14.0) as f32,

@@ -171,7 +171,19 @@ pub fn start_step_test(app: &mut WorkbenchApp) {
 pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
     ui.horizontal(|ui| {
         ui.heading("PID tuning");
-        ui.label(format!("controller: {}", app.session.control.mode.name()));
+        let mut mode = app.session.control.mode;
+        egui::ComboBox::from_label("Controller")
+            .selected_text(mode.name())
+            .show_ui(ui, |ui| {
+                for m in crate::control::Mode::ALL {
+                    ui.selectable_value(&mut mode, m, m.name());
+                }
+            });
+        if mode != app.session.control.mode {
+            app.session.control.mode = mode;
+            app.queue(Command::SetMode(mode));
+        }
+        ui.label("(step tests run under this controller; a step through feedforward rings the resonance)");
     });
     if let Some(reason) = app.tuning.trip.clone() {
         ui.horizontal(|ui| {
@@ -428,7 +440,12 @@ fn plots(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
     let log_f: Vec<f64> = a.freq_hz.iter().map(|f| f.log10()).collect();
     let height = (ui.available_height() / 5.0).max(80.0);
     let formatter = |mark: egui_plot::GridMark, _range: &std::ops::RangeInclusive<f64>| {
-        format!("{:.0}", 10f64.powf(mark.value))
+        let f = 10f64.powf(mark.value);
+        if f < 1.0 {
+            format!("{f:.1}")
+        } else {
+            format!("{f:.0}")
+        }
     };
     Plot::new("bode_mag")
         .height(height)
