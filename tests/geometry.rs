@@ -1,7 +1,7 @@
 //! The mechanism models against the paper (SPEC §1–2) and against each other.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use piezo_workbench::geometry::{Geometry, ModeKind, analyse, apply_to_stage, closed_form};
+use piezo_workbench::geometry::{Geometry, ModeKind, analyse, closed_form};
 use piezo_workbench::session::Session;
 
 fn within(value: f64, target: f64, tolerance: f64) -> bool {

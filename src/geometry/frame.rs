@@ -17,6 +17,9 @@ use nalgebra::{DMatrix, DVector, SymmetricEigen};
 use nalgebra_sparse::{CooMatrix, CscMatrix, factorization::CscCholesky};
 use thiserror::Error;
 
+/// A 6×6 element matrix (two nodes × three DOF).
+type Matrix6 = [[f64; 6]; 6];
+
 /// Degrees of freedom per node.
 pub const DOF_PER_NODE: usize = 3;
 
@@ -269,14 +272,14 @@ impl Frame {
             self.nodes[b][1] - self.nodes[a][1],
         );
         let length = dx.hypot(dy);
-        if !(length > 1e-12) {
+        if length.is_nan() || length <= 1e-12 {
             return Err(FrameError::ZeroLength { element: e });
         }
         Ok((length, dx / length, dy / length))
     }
 
     /// Global 6×6 stiffness and mass matrices of element `e`.
-    fn element_matrices(&self, e: usize) -> Result<([[f64; 6]; 6], [[f64; 6]; 6]), FrameError> {
+    fn element_matrices(&self, e: usize) -> Result<(Matrix6, Matrix6), FrameError> {
         let (l, c, s) = self.geometry(e)?;
         let (k_local, m_local) = match self.elements[e].kind {
             ElementKind::Beam(sec) => (beam_stiffness(&sec, l), beam_mass(&sec, l)),
