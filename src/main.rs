@@ -50,6 +50,9 @@ enum Command {
         /// Print JSON instead of a table.
         #[arg(long)]
         json: bool,
+        /// `sim` or `redpitaya://HOST:PORT`.
+        #[arg(long, default_value = "sim")]
+        stage: String,
     },
     /// Run a recorded voltage file through the simulated stage.
     Simulate {
@@ -157,6 +160,29 @@ enum Command {
         /// Write every control tick to this CSV.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// `sim` or `redpitaya://HOST:PORT` (open and ff only: the link cannot close a
+        /// loop per sample).
+        #[arg(long, default_value = "sim")]
+        stage: String,
+    },
+    /// Serve the Red Pitaya SCPI subset from the simulated stage (for the driver, tests
+    /// and demos without a board).
+    Emulate {
+        /// Address to listen on (loopback unless told otherwise; port 0 picks one).
+        #[arg(long, default_value = "127.0.0.1:5000")]
+        bind: String,
+        /// Session file: the plant and the wiring (default: the built-in paper platform).
+        #[arg(long)]
+        session: Option<PathBuf>,
+        /// Noise seed of the plant.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Delay before each command, ms.
+        #[arg(long, default_value_t = 0.0)]
+        latency_ms: f64,
+        /// Do not wait out acquisitions in wall-clock time.
+        #[arg(long)]
+        fast: bool,
     },
     /// The mechanism: closed-form and FE results and the design targets.
     Geometry {
@@ -243,7 +269,15 @@ fn run(cli: Cli) -> Result<()> {
             which,
             session,
             json,
-        }) => cli::experiment::experiment(which, session.as_deref(), json),
+            stage,
+        }) => cli::experiment::experiment(which, session.as_deref(), json, &stage),
+        Some(Command::Emulate {
+            bind,
+            session,
+            seed,
+            latency_ms,
+            fast,
+        }) => cli::emulate::run(&bind, session.as_deref(), seed, latency_ms, fast),
         Some(Command::Simulate {
             session,
             input,
@@ -307,6 +341,7 @@ fn run(cli: Cli) -> Result<()> {
             session,
             json,
             out,
+            stage,
         }) => cli::track::track(
             &cli::track::TrackArgs {
                 kind: trajectory,
@@ -318,6 +353,7 @@ fn run(cli: Cli) -> Result<()> {
             session.as_deref(),
             json,
             out.as_deref(),
+            &stage,
         ),
         Some(Command::Geometry {
             session,

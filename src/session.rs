@@ -52,6 +52,9 @@ pub struct Session {
     /// The flexure mechanism's parameters (the geometry editor's values).
     #[serde(default)]
     pub geometry: crate::geometry::Geometry,
+    /// The real rig's wiring and scaling (Red Pitaya board, amplifiers, sensor).
+    #[serde(default)]
+    pub hardware: crate::stage::redpitaya::RedPitayaConfig,
 }
 
 /// A sweep file a session refers to.
@@ -305,6 +308,8 @@ impl Validate for Session {
             .validate(&crate::validate::join(path, "stage"), errors);
         self.geometry
             .validate(&crate::validate::join(path, "geometry"), errors);
+        self.hardware
+            .validate(&crate::validate::join(path, "hardware"), errors);
     }
 }
 

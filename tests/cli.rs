@@ -479,3 +479,108 @@ fn geometry_save_session_applies_to_the_stage() {
     let travel = json(&["experiment", "travel", "--session", p, "--json"]);
     assert!(travel["travel_x_um"].as_f64().unwrap() > 0.0);
 }
+
+/// Kills the emulator process however the test ends.
+struct Killed(std::process::Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Starts `piezo-workbench emulate` on a free loopback port; returns it and its address.
+fn spawn_emulator() -> (Killed, String) {
+    use std::io::BufRead;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_piezo-workbench"))
+        .args(["emulate", "--bind", "127.0.0.1:0", "--fast"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let addr = line
+        .trim()
+        .strip_prefix("listening on ")
+        .unwrap_or_else(|| panic!("{line}"))
+        .to_owned();
+    (Killed(child), addr)
+}
+
+#[test]
+fn experiment_and_track_run_on_the_emulated_red_pitaya_with_the_same_json() {
+    let (_emulator, addr) = spawn_emulator();
+    let url = format!("redpitaya://{addr}");
+    let hw = json(&["experiment", "travel", "--stage", &url, "--json"]);
+    let sim = json(&["experiment", "travel", "--json"]);
+    for key in [
+        "travel_x_um",
+        "travel_y_um",
+        "coupling_x_pct",
+        "coupling_y_pct",
+    ] {
+        let (a, b) = (hw[key].as_f64().unwrap(), sim[key].as_f64().unwrap());
+        assert!((a - b).abs() < 0.1, "{key}: {a} vs {b}");
+    }
+    // A fresh board for tracking: the travel runs left the plant creeping, which a model
+    // fitted from rest does not know about (as on a real stage).
+    let (_fresh, addr) = spawn_emulator();
+    let url = format!("redpitaya://{addr}");
+    let hw = json(&[
+        "track",
+        "--trajectory",
+        "sine",
+        "--controller",
+        "ff",
+        "--cycles",
+        "1",
+        "--stage",
+        &url,
+        "--json",
+    ]);
+    let sim = json(&[
+        "track",
+        "--trajectory",
+        "sine",
+        "--controller",
+        "ff",
+        "--cycles",
+        "1",
+        "--json",
+    ]);
+    let keys: Vec<&String> = sim.as_object().unwrap().keys().collect();
+    assert_eq!(
+        hw.as_object().unwrap().keys().collect::<Vec<_>>(),
+        keys,
+        "same JSON keys either way"
+    );
+    let (a, b) = (
+        hw["max_err_x_um"].as_f64().unwrap(),
+        sim["max_err_x_um"].as_f64().unwrap(),
+    );
+    assert!(
+        a > 0.0 && (a - b).abs() < 0.3 * b.max(0.5),
+        "ff max error {a} via the board vs {b} simulated"
+    );
+    let out = workbench(&[
+        "track",
+        "--trajectory",
+        "sine",
+        "--controller",
+        "pid",
+        "--stage",
+        &url,
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("host closed loop") && err.contains("round trip"),
+        "{err}"
+    );
+    let out = workbench(&["experiment", "travel", "--stage", "redpitaya://127.0.0.1:1"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot connect"));
+}

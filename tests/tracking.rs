@@ -291,3 +291,36 @@ fn a_sweep_driven_through_the_inverse_model_has_a_far_narrower_loop() {
     assert!(wp > 8.0, "plain {wp}");
     assert!(wc < wp / 3.0, "compensated {wc} vs plain {wp}");
 }
+
+#[test]
+fn a_block_run_of_feedforward_gives_the_closed_loop_runs_figures() {
+    use piezo_workbench::control::trajectory::{Kind, standard};
+    use piezo_workbench::control::{ClosedLoop, Mode, run_trajectory, run_trajectory_blocks};
+    use piezo_workbench::session::Session;
+    use piezo_workbench::stage::SimStage;
+    let session = Session::paper_platform().unwrap();
+    let models = [session.model.x.unwrap(), session.model.y.unwrap()];
+    let traj = standard(Kind::Sine, 48.0, None, Some(1.0), 53.0).unwrap();
+    for mode in [Mode::Open, Mode::Feedforward] {
+        let mut config = session.control.clone();
+        config.mode = mode;
+        let mut a = SimStage::new(session.stage.clone()).unwrap();
+        let mut lp = ClosedLoop::new(&mut a, config.clone(), models).unwrap();
+        let looped = run_trajectory(&mut lp, &traj, 48.0);
+        let mut b = SimStage::new(session.stage.clone()).unwrap();
+        let blocks = run_trajectory_blocks(&mut b, &config, models, &traj, 48.0).unwrap();
+        let (x, y) = (looped.metrics.max_err_x_um, blocks.metrics.max_err_x_um);
+        assert!(
+            (x - y).abs() < 1e-6 * x.max(1.0),
+            "{mode:?}: loop {x} vs blocks {y}"
+        );
+    }
+    let mut config = session.control.clone();
+    config.mode = Mode::Pid;
+    let mut c = SimStage::new(session.stage.clone()).unwrap();
+    assert!(
+        run_trajectory_blocks(&mut c, &config, models, &traj, 48.0)
+            .unwrap_err()
+            .contains("host closed loop")
+    );
+}

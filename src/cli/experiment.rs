@@ -9,7 +9,7 @@ use piezo_workbench::experiments::{hysteresis_loop, staircase, sweep, travel};
 use piezo_workbench::stage::{Stage, run_waveform};
 
 use super::table::{Row, emit, row};
-use super::{load_session, sim_stage};
+use super::{load_session, open_stage, sim_stage};
 
 /// Which open-loop test.
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -25,9 +25,22 @@ pub enum Which {
 }
 
 /// Runs one of the paper's open-loop tests.
-pub fn experiment(which: Which, session: Option<&Path>, json: bool) -> Result<()> {
+pub fn experiment(which: Which, session: Option<&Path>, json: bool, stage: &str) -> Result<()> {
     let session = load_session(session)?;
-    let mut stage = sim_stage(&session)?;
+    let mut stage = open_stage(stage, &session)?;
+    let result = run_experiment(which, &mut stage, json);
+    let safe = stage.go_safe();
+    result?;
+    safe.context("returning the stage to 0 V")?;
+    Ok(())
+}
+
+fn run_experiment(
+    which: Which,
+    stage: &mut Box<dyn piezo_workbench::stage::Stage>,
+    json: bool,
+) -> Result<()> {
+    let mut stage = stage;
     match which {
         Which::Travel => {
             let r = travel::run(&mut stage, &travel::TravelSettings::default())

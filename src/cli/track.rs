@@ -5,13 +5,15 @@ use std::path::Path;
 use anyhow::{Result, anyhow};
 use piezo_workbench::control::controller::open_loop_gain;
 use piezo_workbench::control::metrics::{StepMetrics, step};
-use piezo_workbench::control::{ClosedLoop, Mode, RunRecord, Shape, Trajectory, run_trajectory};
+use piezo_workbench::control::{
+    ClosedLoop, Mode, RunRecord, Shape, Trajectory, run_trajectory, run_trajectory_blocks,
+};
 use piezo_workbench::hysteresis::BoucWenParams;
 use piezo_workbench::session::Session;
 use serde::Serialize;
 
 use super::table::{Row, emit, row};
-use super::{load_session, sim_stage};
+use super::{load_session, open_stage};
 
 pub use piezo_workbench::control::trajectory::Kind;
 
@@ -49,14 +51,23 @@ pub fn trajectory(args: &TrackArgs, models: &[BoucWenParams; 2]) -> Result<Traje
 }
 
 /// Runs a trajectory under a controller on a session's simulated stage.
-pub fn run(session: &Session, args: &TrackArgs) -> Result<RunRecord> {
+pub fn run(session: &Session, args: &TrackArgs, stage: &str) -> Result<RunRecord> {
     let models = session_models(session)?;
     let traj = trajectory(args, &models)?;
-    let mut stage = sim_stage(session)?;
+    let mut stage = open_stage(stage, session)?;
     let mut config = session.control.clone();
     config.mode = args.mode;
-    let mut lp = ClosedLoop::new(&mut stage, config, models)?;
-    Ok(run_trajectory(&mut lp, &traj, args.amplitude_um))
+    let record = if stage.capabilities().host_closed_loop {
+        let mut lp = ClosedLoop::new(&mut stage, config, models)?;
+        Ok(run_trajectory(&mut lp, &traj, args.amplitude_um))
+    } else {
+        run_trajectory_blocks(stage.as_mut(), &config, models, &traj, args.amplitude_um)
+            .map_err(|e| anyhow!(e))
+    };
+    let safe = stage.go_safe();
+    let record = record?;
+    safe.map_err(|e| anyhow!("returning the stage to 0 V: {e}"))?;
+    Ok(record)
 }
 
 #[derive(Serialize)]
@@ -88,9 +99,10 @@ pub fn track(
     session: Option<&Path>,
     json: bool,
     out: Option<&Path>,
+    stage: &str,
 ) -> Result<()> {
     let session = load_session(session)?;
-    let r = run(&session, args)?;
+    let r = run(&session, args, stage)?;
     if let Some(out) = out {
         write_run(out, &r)?;
     }

@@ -292,6 +292,21 @@ pub fn run_trajectory<S: Stage>(
         s.t_s -= t0;
         samples.push(s);
     }
+    let trips = lp
+        .tripped()
+        .map(|r| vec![r.to_string()])
+        .unwrap_or_default();
+    record_of(samples, trajectory, stroke_um, trips, lp.mode())
+}
+
+/// The figures of a run's ticks over the path (after the ramp-in).
+fn record_of(
+    samples: Vec<Sample>,
+    trajectory: &Trajectory,
+    stroke_um: f64,
+    trips: Vec<String>,
+    mode: Mode,
+) -> RunRecord {
     let start = samples
         .iter()
         .position(|s| s.t_s > trajectory.ramp_in_s)
@@ -312,10 +327,81 @@ pub fn run_trajectory<S: Stage>(
     RunRecord {
         samples,
         metrics,
-        trips: lp
-            .tripped()
-            .map(|r| vec![r.to_string()])
-            .unwrap_or_default(),
-        mode: lp.mode(),
+        trips,
+        mode,
     }
+}
+
+/// Runs a trajectory open loop or under feedforward on a stage that can only play and
+/// record whole blocks (a hardware link): the controller's voltages are computed ahead at
+/// the control rate (neither mode uses the measurement), held for each control period,
+/// played through [`crate::stage::run_waveform`], and the measurement at the end of each
+/// period becomes that tick's sample — the same figures [`run_trajectory`] gives.
+pub fn run_trajectory_blocks(
+    stage: &mut dyn Stage,
+    config: &ControlConfig,
+    models: [BoucWenParams; 2],
+    trajectory: &Trajectory,
+    stroke_um: f64,
+) -> Result<RunRecord, String> {
+    if !matches!(config.mode, Mode::Open | Mode::Feedforward) {
+        return Err(format!(
+            "the {} controller needs a host closed loop, which this stage cannot run (it plays and records whole segments); use open or ff",
+            config.mode.name()
+        ));
+    }
+    let caps = stage.capabilities();
+    let ratio = caps.sample_rate_hz / config.control_rate_hz;
+    if (ratio - ratio.round()).abs() > 1e-9 || ratio < 1.0 {
+        return Err(format!(
+            "the stage's {} Hz is not a whole multiple of the {} Hz control rate",
+            caps.sample_rate_hz, config.control_rate_hz
+        ));
+    }
+    let per_tick = ratio.round() as usize;
+    let rails = (caps.voltage_min_v, caps.voltage_max_v);
+    let mut axes = [
+        AxisController::new(models[0], config.gains_x, config, rails),
+        AxisController::new(models[1], config.gains_y, config, rails),
+    ];
+    let dt = 1.0 / config.control_rate_hz;
+    let ticks = (trajectory.duration_s() / dt).round() as usize;
+    let mut refs = Vec::with_capacity(ticks);
+    let (mut xv, mut yv) = (
+        Vec::with_capacity(ticks * per_tick),
+        Vec::with_capacity(ticks * per_tick),
+    );
+    for k in 0..ticks {
+        let r = trajectory.reference(k as f64 * dt);
+        let v = [
+            axes[0].step(config.mode, r[0], r[0]),
+            axes[1].step(config.mode, r[1], r[1]),
+        ];
+        xv.extend(std::iter::repeat_n(v[0], per_tick));
+        yv.extend(std::iter::repeat_n(v[1], per_tick));
+        refs.push((r, v));
+    }
+    let m = crate::stage::run_waveform(stage, &xv, &yv).map_err(|e| e.to_string())?;
+    let samples = refs
+        .iter()
+        .enumerate()
+        .map(|(k, (r, v))| {
+            let i = ((k + 1) * per_tick - 1).min(m.len().saturating_sub(1));
+            let y = [m.x_um[i], m.y_um[i]];
+            Sample {
+                t_s: (k + 1) as f64 * dt,
+                reference_um: *r,
+                measured_um: y,
+                voltage_v: *v,
+                error_um: [r[0] - y[0], r[1] - y[1]],
+            }
+        })
+        .collect();
+    Ok(record_of(
+        samples,
+        trajectory,
+        stroke_um,
+        Vec::new(),
+        config.mode,
+    ))
 }

@@ -1,0 +1,801 @@
+//! A Red Pitaya STEMlab running its standard SCPI server as the stage's DAC/ADC: fast
+//! outputs OUT1/OUT2 drive the X/Y voltage amplifiers, fast inputs IN1/IN2 read the
+//! displacement sensor's analog outputs. [`RedPitayaStage`] drives it behind the same
+//! [`Stage`] trait as the simulated stage; [`emulator`] serves the same command subset
+//! from the simulated stage so that the driver is tested end to end over a real socket.
+//!
+//! ## How a block runs
+//!
+//! The SCPI server cannot do per-sample round trips, so the driver is block oriented: a
+//! block of drive voltages is cut into segments of at most [`SEGMENT_LEN`] samples
+//! (the generator's table length; a short last segment is padded with its last value).
+//! Per segment it loads both generator tables (`SOUR<n>:TRAC:DATA:DATA`, ASCII volts at
+//! the DAC), arms the acquisition (`ACQ:START`, `ACQ:TRIG AWG_PE`), fires both generators
+//! (`SOUR:TRIG:INT`, one burst of one cycle), waits for the trigger (`ACQ:TRIG:STAT?` →
+//! `TD`) and the full buffer (`ACQ:TRIG:FILL?` → `1`), and fetches both input buffers in
+//! binary (`ACQ:SOUR<n>:DATA?`, IEEE block of f32 volts). The generator's table rate
+//! equals the acquisition rate, `125 MHz / ACQ:DEC` (2500 → 50 kHz, the simulated
+//! stage's rate), so sample *i* of the table lines up with sample *i* of the buffer.
+//!
+//! ## Safety
+//!
+//! Before anything is sent the driver checks every amplifier voltage of a segment against
+//! the amplifier range and slew limit (including the step from the voltage already
+//! applied) and refuses the block if one is outside. Every read has a timeout. On any
+//! error, timeout or disconnect it drops the link, reconnects, ramps both outputs from
+//! the last applied voltage to 0 V within the slew limit, turns them off, and reports why;
+//! [`RedPitayaStage::reconnect`] brings it back. The default analog mapping (amplifier =
+//! 150 V/V × DAC, no offset) makes "output off" (0 V at the DAC) also 0 V at the stack.
+
+pub mod emulator;
+pub mod scpi;
+
+use std::io::{Read, Write};
+use std::net::{SocketAddr, TcpStream, ToSocketAddrs};
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
+
+use super::{Capabilities, Measurement, Stage, StageError};
+use crate::validate::{FieldError, Validate, check_range};
+pub use scpi::ByteOrder;
+
+/// Samples in one generator table and one acquisition buffer.
+pub const SEGMENT_LEN: usize = 16_384;
+
+/// The ADC and DAC base clock, Hz.
+pub const BASE_CLOCK_HZ: f64 = 125e6;
+
+/// The rig's wiring and analog scaling, as the session records it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RedPitayaConfig {
+    /// Board address, `HOST:PORT` (the SCPI server listens on 5000).
+    pub address: String,
+    /// Amplifier gain, V out per V in.
+    pub amplifier_gain_v_per_v: f64,
+    /// Amplifier output at 0 V in, V.
+    pub amplifier_offset_v: f64,
+    /// Lowest voltage the driver will command, V.
+    pub amplifier_min_v: f64,
+    /// Highest voltage the driver will command, V.
+    pub amplifier_max_v: f64,
+    /// Fastest voltage change the driver will command, V/s.
+    pub slew_v_per_s: f64,
+    /// Sensor scale, µm per V at the ADC.
+    pub sensor_um_per_v: f64,
+    /// Sensor reading at 0 V, µm.
+    pub sensor_offset_um: f64,
+    /// Generator output driving the X amplifier (1 or 2).
+    pub out_x: u8,
+    /// Generator output driving the Y amplifier.
+    pub out_y: u8,
+    /// Input reading the X sensor channel (1 or 2).
+    pub in_x: u8,
+    /// Input reading the Y sensor channel.
+    pub in_y: u8,
+    /// Acquisition decimation (`ACQ:DEC`): rate = 125 MHz / decimation.
+    pub decimation: u32,
+    /// Timeout of every read, ms.
+    pub timeout_ms: u64,
+    /// Byte order of binary sample blocks.
+    pub byte_order: ByteOrder,
+}
+
+impl Default for RedPitayaConfig {
+    fn default() -> Self {
+        Self {
+            address: "127.0.0.1:5000".into(),
+            amplifier_gain_v_per_v: 150.0,
+            amplifier_offset_v: 0.0,
+            amplifier_min_v: 0.0,
+            amplifier_max_v: 150.0,
+            slew_v_per_s: 50_000.0,
+            sensor_um_per_v: 60.0,
+            sensor_offset_um: 0.0,
+            out_x: 1,
+            out_y: 2,
+            in_x: 1,
+            in_y: 2,
+            decimation: 2500,
+            timeout_ms: 2000,
+            byte_order: ByteOrder::Big,
+        }
+    }
+}
+
+impl Validate for RedPitayaConfig {
+    fn validate(&self, path: &str, errors: &mut Vec<FieldError>) {
+        check_range(
+            errors,
+            path,
+            "amplifier_gain_v_per_v",
+            self.amplifier_gain_v_per_v,
+            1.0,
+            1000.0,
+            "V/V",
+        );
+        check_range(
+            errors,
+            path,
+            "amplifier_offset_v",
+            self.amplifier_offset_v,
+            -200.0,
+            200.0,
+            "V",
+        );
+        check_range(
+            errors,
+            path,
+            "amplifier_min_v",
+            self.amplifier_min_v,
+            -200.0,
+            200.0,
+            "V",
+        );
+        check_range(
+            errors,
+            path,
+            "amplifier_max_v",
+            self.amplifier_max_v,
+            self.amplifier_min_v,
+            1000.0,
+            "V",
+        );
+        check_range(
+            errors,
+            path,
+            "slew_v_per_s",
+            self.slew_v_per_s,
+            1.0,
+            1e7,
+            "V/s",
+        );
+        check_range(
+            errors,
+            path,
+            "sensor_um_per_v",
+            self.sensor_um_per_v,
+            1e-3,
+            1e4,
+            "µm/V",
+        );
+        check_range(
+            errors,
+            path,
+            "sensor_offset_um",
+            self.sensor_offset_um,
+            -1e4,
+            1e4,
+            "µm",
+        );
+        for (name, v) in [
+            ("out_x", self.out_x),
+            ("out_y", self.out_y),
+            ("in_x", self.in_x),
+            ("in_y", self.in_y),
+        ] {
+            check_range(errors, path, name, f64::from(v), 1.0, 2.0, "");
+        }
+        if self.out_x == self.out_y {
+            errors.push(FieldError {
+                field: crate::validate::join(path, "out_y"),
+                value: self.out_y.to_string(),
+                expected: "a different output from out_x".into(),
+            });
+        }
+        let dec_ok =
+            matches!(self.decimation, 1 | 2 | 4 | 8) || (16..=65_536).contains(&self.decimation);
+        if !dec_ok {
+            errors.push(FieldError {
+                field: crate::validate::join(path, "decimation"),
+                value: self.decimation.to_string(),
+                expected: "1, 2, 4, 8 or 16 to 65536".into(),
+            });
+        }
+        check_range(
+            errors,
+            path,
+            "timeout_ms",
+            self.timeout_ms as f64,
+            10.0,
+            60_000.0,
+            "ms",
+        );
+    }
+}
+
+impl RedPitayaConfig {
+    /// Sample rate of generator and acquisition, Hz.
+    pub fn sample_rate_hz(&self) -> f64 {
+        BASE_CLOCK_HZ / f64::from(self.decimation)
+    }
+
+    /// DAC volts for an amplifier voltage.
+    pub fn dac_v(&self, amplifier_v: f64) -> f64 {
+        (amplifier_v - self.amplifier_offset_v) / self.amplifier_gain_v_per_v
+    }
+
+    /// Amplifier volts for a DAC voltage.
+    pub fn amplifier_v(&self, dac_v: f64) -> f64 {
+        self.amplifier_offset_v + self.amplifier_gain_v_per_v * dac_v
+    }
+
+    /// Position for an ADC voltage, µm.
+    pub fn position_um(&self, adc_v: f64) -> f64 {
+        self.sensor_offset_um + self.sensor_um_per_v * adc_v
+    }
+
+    /// ADC voltage for a position.
+    pub fn sensor_v(&self, position_um: f64) -> f64 {
+        (position_um - self.sensor_offset_um) / self.sensor_um_per_v
+    }
+
+    /// Checks one axis' amplifier voltages (range, and slew from `from_v`), naming the
+    /// first bad sample.
+    pub fn check_waveform(
+        &self,
+        axis: super::Axis,
+        from_v: f64,
+        v: &[f64],
+    ) -> Result<(), StageError> {
+        let max_step = self.slew_v_per_s / self.sample_rate_hz() * (1.0 + 1e-9) + 1e-12;
+        let mut previous = from_v;
+        for (index, &value) in v.iter().enumerate() {
+            if !value.is_finite() {
+                return Err(StageError::NonFiniteVoltage { axis, index, value });
+            }
+            if value < self.amplifier_min_v - 1e-9 || value > self.amplifier_max_v + 1e-9 {
+                return Err(StageError::Fault(format!(
+                    "refused before sending: {axis:?} sample {index} is {value:.3} V, outside the amplifier range {}–{} V",
+                    self.amplifier_min_v, self.amplifier_max_v
+                )));
+            }
+            if (value - previous).abs() > max_step {
+                return Err(StageError::Fault(format!(
+                    "refused before sending: {axis:?} sample {index} steps {:.3} V in one sample ({:.0} V/s), over the {} V/s slew limit",
+                    value - previous,
+                    (value - previous).abs() * self.sample_rate_hz(),
+                    self.slew_v_per_s
+                )));
+            }
+            previous = value;
+        }
+        Ok(())
+    }
+}
+
+/// Parses `redpitaya://HOST:PORT`.
+pub fn parse_url(url: &str) -> Option<String> {
+    url.strip_prefix("redpitaya://")
+        .map(|a| a.trim_end_matches('/').to_owned())
+        .filter(|a| !a.is_empty())
+}
+
+/// What the link measured.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct LinkStats {
+    /// Median `*IDN?` round trip at connection, ms.
+    pub round_trip_ms: f64,
+    /// Segments played and recorded.
+    pub segments: u64,
+    /// Drive samples sent.
+    pub samples: u64,
+    /// Wall time spent in segments, s.
+    pub segment_wall_s: f64,
+    /// Reconnections after faults.
+    pub reconnects: u64,
+}
+
+impl LinkStats {
+    /// Samples per wall second through the link (play + record), or 0 before any.
+    pub fn throughput_samples_per_s(&self) -> f64 {
+        if self.segment_wall_s > 0.0 {
+            self.samples as f64 / self.segment_wall_s
+        } else {
+            0.0
+        }
+    }
+
+    /// The fastest host closed loop the link allows: one DC set and one read per tick.
+    pub fn host_loop_rate_hz(&self) -> f64 {
+        if self.round_trip_ms > 0.0 {
+            1000.0 / (2.0 * self.round_trip_ms)
+        } else {
+            0.0
+        }
+    }
+}
+
+struct Link {
+    stream: TcpStream,
+    pending: Vec<u8>,
+    timeout: Duration,
+}
+
+impl Link {
+    fn open(address: &str, timeout: Duration) -> Result<Self, StageError> {
+        let addrs: Vec<SocketAddr> = address
+            .to_socket_addrs()
+            .map_err(|e| StageError::Fault(format!("cannot resolve `{address}`: {e}")))?
+            .collect();
+        let mut last = None;
+        for a in addrs {
+            match TcpStream::connect_timeout(&a, timeout) {
+                Ok(stream) => {
+                    let _ = stream.set_nodelay(true);
+                    stream
+                        .set_read_timeout(Some(timeout))
+                        .and_then(|()| stream.set_write_timeout(Some(timeout)))
+                        .map_err(|e| StageError::Fault(format!("socket options: {e}")))?;
+                    return Ok(Self {
+                        stream,
+                        pending: Vec::new(),
+                        timeout,
+                    });
+                }
+                Err(e) => last = Some(e),
+            }
+        }
+        Err(StageError::Fault(format!(
+            "cannot connect to the Red Pitaya at {address}: {}",
+            last.map_or("no address".to_owned(), |e| e.to_string())
+        )))
+    }
+
+    fn send(&mut self, lines: &[String]) -> Result<(), StageError> {
+        let mut bytes = Vec::new();
+        for l in lines {
+            bytes.extend_from_slice(l.as_bytes());
+            bytes.extend_from_slice(scpi::TERMINATOR);
+        }
+        self.stream.write_all(&bytes).map_err(|e| {
+            StageError::Fault(format!(
+                "sending `{}`: {e}",
+                lines.first().map_or("", |s| s.as_str())
+            ))
+        })
+    }
+
+    /// Reads more bytes into `pending`; errors name what was awaited.
+    fn fill(&mut self, what: &str, deadline: Instant) -> Result<(), StageError> {
+        if Instant::now() > deadline {
+            return Err(StageError::Fault(format!(
+                "no reply to `{what}` within {} ms",
+                self.timeout.as_millis()
+            )));
+        }
+        let mut buf = [0u8; 65_536];
+        match self.stream.read(&mut buf) {
+            Ok(0) => Err(StageError::Fault(format!(
+                "the board closed the connection while waiting for `{what}`"
+            ))),
+            Ok(n) => {
+                self.pending.extend_from_slice(&buf[..n]);
+                Ok(())
+            }
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                Err(StageError::Fault(format!(
+                    "no reply to `{what}` within {} ms",
+                    self.timeout.as_millis()
+                )))
+            }
+            Err(e) => Err(StageError::Fault(format!(
+                "reading the reply to `{what}`: {e}"
+            ))),
+        }
+    }
+
+    fn read_line(&mut self, what: &str) -> Result<String, StageError> {
+        let deadline = Instant::now() + self.timeout;
+        loop {
+            if let Some(i) = self.pending.windows(2).position(|w| w == scpi::TERMINATOR) {
+                let line: Vec<u8> = self.pending.drain(..i + 2).take(i).collect();
+                return String::from_utf8(line)
+                    .map_err(|_| StageError::Fault(format!("the reply to `{what}` is not text")));
+            }
+            self.fill(what, deadline)?;
+        }
+    }
+
+    fn query(&mut self, q: &str) -> Result<String, StageError> {
+        self.send(&[q.to_owned()])?;
+        self.read_line(q)
+    }
+
+    fn read_block(&mut self, what: &str) -> Result<Vec<u8>, StageError> {
+        let deadline = Instant::now() + self.timeout;
+        loop {
+            match scpi::block_header(&self.pending)
+                .map_err(|e| StageError::Fault(format!("reply to `{what}`: {e}")))?
+            {
+                Some((h, len)) if self.pending.len() >= h + len => {
+                    let payload = self.pending[h..h + len].to_vec();
+                    self.pending.drain(..h + len);
+                    // The block is followed by the line terminator.
+                    while self.pending.len() < 2 {
+                        self.fill(what, deadline)?;
+                    }
+                    if &self.pending[..2] == scpi::TERMINATOR {
+                        self.pending.drain(..2);
+                    }
+                    return Ok(payload);
+                }
+                _ => self.fill(what, deadline)?,
+            }
+        }
+    }
+}
+
+/// The Red Pitaya behind the [`Stage`] trait.
+pub struct RedPitayaStage {
+    config: RedPitayaConfig,
+    link: Option<Link>,
+    idn: String,
+    applied_v: [f64; 2],
+    t_s: f64,
+    stats: LinkStats,
+    last_fault: Option<String>,
+    outputs_on: bool,
+}
+
+impl RedPitayaStage {
+    /// Connects, identifies the board, measures the round trip and configures generator
+    /// and acquisition; fails with a clear error if the board reports a configuration
+    /// error (`SYST:ERR?`).
+    pub fn connect(config: RedPitayaConfig) -> Result<Self, StageError> {
+        let errors = config.errors("hardware");
+        if !errors.is_empty() {
+            return Err(StageError::Fault(format!(
+                "invalid Red Pitaya configuration: {}",
+                errors
+                    .iter()
+                    .map(ToString::to_string)
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            )));
+        }
+        let mut stage = Self {
+            config,
+            link: None,
+            idn: String::new(),
+            applied_v: [0.0; 2],
+            t_s: 0.0,
+            stats: LinkStats::default(),
+            last_fault: None,
+            outputs_on: false,
+        };
+        stage.open_and_configure([0.0; 2])?;
+        Ok(stage)
+    }
+
+    fn open_and_configure(&mut self, hold_v: [f64; 2]) -> Result<(), StageError> {
+        let timeout = Duration::from_millis(self.config.timeout_ms);
+        let mut link = Link::open(&self.config.address, timeout)?;
+        let mut trips = Vec::new();
+        for _ in 0..5 {
+            let t = Instant::now();
+            self.idn = link.query("*IDN?")?;
+            trips.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        trips.sort_by(f64::total_cmp);
+        self.stats.round_trip_ms = trips[trips.len() / 2];
+        let c = &self.config;
+        let table_hz = c.sample_rate_hz() / SEGMENT_LEN as f64;
+        let mut lines = vec!["ACQ:RST".to_owned()];
+        for (out, v) in [(c.out_x, hold_v[0]), (c.out_y, hold_v[1])] {
+            let level = table_text(&[c.dac_v(v)]);
+            lines.extend([
+                format!("SOUR{out}:FUNC ARBITRARY"),
+                format!("SOUR{out}:VOLT 1"),
+                format!("SOUR{out}:VOLT:OFFS 0"),
+                format!("SOUR{out}:FREQ:FIX {table_hz}"),
+                format!("SOUR{out}:BURS:STAT BURST"),
+                format!("SOUR{out}:BURS:NCYC 1"),
+                // A table at the level already applied, so enabling the output is no step.
+                format!("SOUR{out}:TRAC:DATA:DATA {level}"),
+                format!("OUTPUT{out}:STATE ON"),
+            ]);
+        }
+        lines.extend([
+            format!("ACQ:DEC {}", c.decimation),
+            "ACQ:DATA:FORMAT BIN".to_owned(),
+            "ACQ:DATA:UNITS VOLTS".to_owned(),
+            format!(
+                "ACQ:DATA:BYTE:ORDER {}",
+                if c.byte_order == ByteOrder::Big {
+                    "BEND"
+                } else {
+                    "LEND"
+                }
+            ),
+            format!("ACQ:TRIG:DLY {}", SEGMENT_LEN / 2),
+        ]);
+        link.send(&lines)?;
+        let err = link.query("SYST:ERR?")?;
+        if !err.trim_start().starts_with('0') {
+            return Err(StageError::Fault(format!(
+                "the board reported a configuration error: {err}"
+            )));
+        }
+        self.link = Some(link);
+        self.outputs_on = true;
+        Ok(())
+    }
+
+    /// The board's `*IDN?` reply.
+    pub fn idn(&self) -> &str {
+        &self.idn
+    }
+
+    /// What the link measured.
+    pub fn stats(&self) -> &LinkStats {
+        &self.stats
+    }
+
+    /// Why the last fault happened, if one did.
+    pub fn last_fault(&self) -> Option<&str> {
+        self.last_fault.as_deref()
+    }
+
+    /// Connects again after a fault (outputs start at 0 V).
+    pub fn reconnect(&mut self) -> Result<(), StageError> {
+        self.link = None;
+        self.stats.reconnects += 1;
+        self.open_and_configure(self.applied_v)
+    }
+
+    fn link(&mut self) -> Result<&mut Link, StageError> {
+        self.link.as_mut().ok_or_else(|| {
+            StageError::Fault("not connected to the Red Pitaya (reconnect first)".into())
+        })
+    }
+
+    /// Plays one segment (≤ [`SEGMENT_LEN`] samples, already checked) and records it.
+    fn segment(
+        &mut self,
+        x_v: &[f64],
+        y_v: &[f64],
+        out: &mut Measurement,
+    ) -> Result<(), StageError> {
+        let n = x_v.len();
+        let started = Instant::now();
+        let c = self.config.clone();
+        let pad = |v: &[f64]| -> Vec<f64> {
+            let last = v.last().copied().unwrap_or(0.0);
+            v.iter()
+                .copied()
+                .chain(std::iter::repeat_n(last, SEGMENT_LEN - v.len()))
+                .map(|a| c.dac_v(a))
+                .collect()
+        };
+        let (dx, dy) = (pad(x_v), pad(y_v));
+        let turn_on = !self.outputs_on;
+        let link = self.link()?;
+        let mut lines = vec![
+            format!("SOUR{}:TRAC:DATA:DATA {}", c.out_x, table_text(&dx)),
+            format!("SOUR{}:TRAC:DATA:DATA {}", c.out_y, table_text(&dy)),
+        ];
+        if turn_on {
+            // The table starts where the output rests (0 V), so enabling it is no step.
+            lines.push(format!("OUTPUT{}:STATE ON", c.out_x));
+            lines.push(format!("OUTPUT{}:STATE ON", c.out_y));
+        }
+        link.send(&lines)?;
+        link.send(&[
+            "ACQ:START".to_owned(),
+            "ACQ:TRIG AWG_PE".to_owned(),
+            "SOUR:TRIG:INT".to_owned(),
+        ])?;
+        let deadline = Instant::now() + link.timeout;
+        loop {
+            let s = link.query("ACQ:TRIG:STAT?")?;
+            match s.trim() {
+                "TD" => break,
+                "WAIT" if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(1)),
+                "WAIT" => {
+                    return Err(StageError::Fault(format!(
+                        "the acquisition never triggered (ACQ:TRIG:STAT? still WAIT after {} ms): trigger lost",
+                        c.timeout_ms
+                    )));
+                }
+                other => {
+                    return Err(StageError::Fault(format!(
+                        "unexpected reply `{other}` to ACQ:TRIG:STAT?"
+                    )));
+                }
+            }
+        }
+        let fill_deadline = Instant::now()
+            + link.timeout
+            + Duration::from_secs_f64(SEGMENT_LEN as f64 / c.sample_rate_hz());
+        loop {
+            let s = link.query("ACQ:TRIG:FILL?")?;
+            match s.trim() {
+                "1" => break,
+                "0" if Instant::now() < fill_deadline => {
+                    std::thread::sleep(Duration::from_millis(2))
+                }
+                "0" => {
+                    return Err(StageError::Fault(
+                        "the acquisition buffer never filled".into(),
+                    ));
+                }
+                other => {
+                    return Err(StageError::Fault(format!(
+                        "unexpected reply `{other}` to ACQ:TRIG:FILL?"
+                    )));
+                }
+            }
+        }
+        let mut channels = Vec::with_capacity(2);
+        for input in [c.in_x, c.in_y] {
+            let q = format!("ACQ:SOUR{input}:DATA?");
+            link.send(std::slice::from_ref(&q))?;
+            let payload = link.read_block(&q)?;
+            let samples =
+                scpi::decode_samples(&payload, c.byte_order).map_err(StageError::Fault)?;
+            if samples.len() < n {
+                return Err(StageError::Fault(format!(
+                    "{q} returned {} samples, expected {SEGMENT_LEN}",
+                    samples.len()
+                )));
+            }
+            channels.push(samples);
+        }
+        let dt = 1.0 / c.sample_rate_hz();
+        for i in 0..n {
+            out.t_s.push(self.t_s + i as f64 * dt);
+            out.x_um.push(c.position_um(f64::from(channels[0][i])));
+            out.y_um.push(c.position_um(f64::from(channels[1][i])));
+        }
+        self.t_s += SEGMENT_LEN as f64 * dt;
+        self.applied_v = [x_v[n - 1], y_v[n - 1]];
+        self.outputs_on = true;
+        self.stats.segments += 1;
+        self.stats.samples += n as u64;
+        self.stats.segment_wall_s += started.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    /// After a fault: a fresh link, a ramp to 0 V within the slew limit, outputs off.
+    fn fail_safe(&mut self, cause: StageError) -> StageError {
+        self.last_fault = Some(cause.to_string());
+        self.link = None;
+        match self.reconnect().and_then(|()| self.ramp_to_zero_and_off()) {
+            Ok(()) => cause,
+            Err(e) => StageError::Fault(format!(
+                "{cause}; and the outputs could not be confirmed at 0 V: {e}"
+            )),
+        }
+    }
+
+    fn ramp_to_zero_and_off(&mut self) -> Result<(), StageError> {
+        let c = self.config.clone();
+        let step = 0.5 * c.slew_v_per_s / c.sample_rate_hz();
+        let ramp = |from: f64| -> Vec<f64> {
+            let n = ((from.abs() / step).ceil() as usize).max(1);
+            (1..=n)
+                .map(|i| from * (1.0 - i as f64 / n as f64))
+                .collect()
+        };
+        let (rx, ry) = (ramp(self.applied_v[0]), ramp(self.applied_v[1]));
+        let n = rx.len().max(ry.len());
+        let extend = |mut v: Vec<f64>| {
+            v.resize(n, 0.0);
+            v
+        };
+        let (rx, ry) = (extend(rx), extend(ry));
+        if self.applied_v == [0.0; 2] && !self.outputs_on {
+            return Ok(());
+        }
+        let mut sink = Measurement::default();
+        let needs_ramp = self.applied_v != [0.0; 2];
+        if needs_ramp {
+            for (xs, ys) in rx.chunks(SEGMENT_LEN).zip(ry.chunks(SEGMENT_LEN)) {
+                self.segment(xs, ys, &mut sink)?;
+                sink.clear();
+            }
+        }
+        let (ox, oy) = (c.out_x, c.out_y);
+        let link = self.link()?;
+        link.send(&[
+            format!("OUTPUT{ox}:STATE OFF"),
+            format!("OUTPUT{oy}:STATE OFF"),
+        ])?;
+        let err = link.query("SYST:ERR?")?;
+        if !err.trim_start().starts_with('0') {
+            return Err(StageError::Fault(format!("turning the outputs off: {err}")));
+        }
+        self.applied_v = [0.0; 2];
+        self.outputs_on = false;
+        Ok(())
+    }
+}
+
+/// A generator table as the SCPI server takes it: comma-separated volts.
+fn table_text(dac_v: &[f64]) -> String {
+    let mut s = String::with_capacity(dac_v.len() * 9);
+    for (i, v) in dac_v.iter().enumerate() {
+        if i > 0 {
+            s.push(',');
+        }
+        s.push_str(&format!("{:.5}", v.clamp(-1.0, 1.0)));
+    }
+    s
+}
+
+impl Stage for RedPitayaStage {
+    fn name(&self) -> String {
+        format!("Red Pitaya {} ({})", self.config.address, self.idn.trim())
+    }
+
+    fn capabilities(&self) -> Capabilities {
+        Capabilities {
+            sample_rate_hz: self.config.sample_rate_hz(),
+            host_closed_loop: false,
+            max_block_len: None,
+            voltage_min_v: self.config.amplifier_min_v,
+            voltage_max_v: self.config.amplifier_max_v,
+        }
+    }
+
+    fn run_block(
+        &mut self,
+        x_v: &[f64],
+        y_v: &[f64],
+        out: &mut Measurement,
+    ) -> Result<(), StageError> {
+        out.clear();
+        if x_v.len() != y_v.len() {
+            return Err(StageError::LengthMismatch {
+                x_len: x_v.len(),
+                y_len: y_v.len(),
+            });
+        }
+        if x_v.is_empty() {
+            return Ok(());
+        }
+        // Refuse before sending anything.
+        let c = &self.config;
+        c.check_waveform(super::Axis::X, self.applied_v[0], x_v)?;
+        c.check_waveform(super::Axis::Y, self.applied_v[1], y_v)?;
+        if self.link.is_none() {
+            return Err(StageError::Fault(format!(
+                "not connected to the Red Pitaya{} (reconnect first)",
+                self.last_fault
+                    .as_ref()
+                    .map_or(String::new(), |f| format!("; last fault: {f}"))
+            )));
+        }
+        let mut segment = Measurement::with_capacity(SEGMENT_LEN);
+        for (xs, ys) in x_v.chunks(SEGMENT_LEN).zip(y_v.chunks(SEGMENT_LEN)) {
+            segment.clear();
+            if let Err(e) = self.segment(xs, ys, &mut segment) {
+                out.clear();
+                return Err(self.fail_safe(e));
+            }
+            out.extend_from(&segment);
+        }
+        Ok(())
+    }
+
+    fn go_safe(&mut self) -> Result<(), StageError> {
+        if self.link.is_none() {
+            self.reconnect()?;
+        }
+        match self.ramp_to_zero_and_off() {
+            Ok(()) => Ok(()),
+            Err(e) => Err(self.fail_safe(e)),
+        }
+    }
+
+    fn applied_voltage_v(&self) -> [f64; 2] {
+        self.applied_v
+    }
+}

@@ -1,0 +1,230 @@
+//! The Red Pitaya driver end to end against the emulator over loopback TCP.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::time::{Duration, Instant};
+
+use piezo_workbench::experiments::record::{RecordSettings, record_sweep};
+use piezo_workbench::experiments::travel;
+use piezo_workbench::identify::{FitSettings, fit, problem_for};
+use piezo_workbench::session::Session;
+use piezo_workbench::stage::redpitaya::emulator::{Emulator, EmulatorConfig, Fault};
+use piezo_workbench::stage::redpitaya::{RedPitayaConfig, RedPitayaStage};
+use piezo_workbench::stage::{Axis, Measurement, SimStage, Stage, StageError};
+use proptest::prelude::*;
+
+fn emulator(real_time: bool) -> (Emulator, RedPitayaConfig) {
+    let session = Session::paper_platform().unwrap();
+    let wiring = RedPitayaConfig::default();
+    let emu = Emulator::start(
+        "127.0.0.1:0",
+        EmulatorConfig {
+            stage: session.stage.clone(),
+            wiring: wiring.clone(),
+            latency: Duration::ZERO,
+            real_time,
+        },
+    )
+    .unwrap();
+    let config = RedPitayaConfig {
+        address: emu.addr.to_string(),
+        timeout_ms: 500,
+        ..wiring
+    };
+    (emu, config)
+}
+
+fn sim() -> SimStage {
+    SimStage::new(Session::paper_platform().unwrap().stage).unwrap()
+}
+
+fn assert_safe(emu: &Emulator) {
+    let b = emu.board();
+    let v = b.amplifier_v();
+    assert!(
+        v[0].abs() < 0.05 && v[1].abs() < 0.05,
+        "outputs not at 0 V: {v:?}"
+    );
+    assert_eq!(b.outputs_enabled(), [false, false], "outputs not off");
+    let bad = b.violations(0.0, 150.0, 50_000.0);
+    assert!(bad.is_empty(), "{bad:?}");
+}
+
+#[test]
+fn the_travel_experiment_through_the_driver_matches_the_simulated_stage() {
+    let (emu, config) = emulator(false);
+    let mut rp = RedPitayaStage::connect(config).unwrap();
+    assert!(rp.idn().contains("REDPITAYA"), "{}", rp.idn());
+    let via_rp = travel::run(&mut rp, &travel::TravelSettings::default()).unwrap();
+    let direct = travel::run(&mut sim(), &travel::TravelSettings::default()).unwrap();
+    eprintln!("driver {via_rp:?}\ndirect {direct:?}");
+    assert!(
+        (via_rp.travel_x_um - direct.travel_x_um).abs() < 0.1,
+        "{via_rp:?} vs {direct:?}"
+    );
+    assert!((via_rp.travel_y_um - direct.travel_y_um).abs() < 0.1);
+    assert!((via_rp.coupling_x_pct - direct.coupling_x_pct).abs() < 0.05);
+    assert!((via_rp.coupling_y_pct - direct.coupling_y_pct).abs() < 0.05);
+    rp.go_safe().unwrap();
+    assert_safe(&emu);
+    assert!(rp.stats().segments > 10 && rp.stats().round_trip_ms > 0.0);
+}
+
+#[test]
+fn an_identification_sweep_through_the_driver_fits_the_same_model() {
+    let (emu, config) = emulator(false);
+    let mut rp = RedPitayaStage::connect(config).unwrap();
+    let settings = RecordSettings {
+        axis: Axis::X,
+        ..RecordSettings::default()
+    };
+    let via_rp = record_sweep(&mut rp, &settings).unwrap();
+    let direct = record_sweep(&mut sim(), &settings).unwrap();
+    let fit_of = |s: &piezo_workbench::sweep::Sweep| {
+        let x = s.x.as_ref().unwrap();
+        let fs = FitSettings::default();
+        let p = problem_for(&x.voltage_v, &x.displacement_um, &fs).unwrap();
+        fit(&p, &fs, &mut [], None).unwrap()
+    };
+    let (a, b) = (fit_of(&via_rp), fit_of(&direct));
+    eprintln!(
+        "driver {:?} rmse {}\ndirect {:?} rmse {}",
+        a.params, a.rmse_um, b.params, b.rmse_um
+    );
+    assert!((a.params.k_um_per_v - b.params.k_um_per_v).abs() / b.params.k_um_per_v < 0.01);
+    assert!(
+        (a.params.alpha_um_per_v - b.params.alpha_um_per_v).abs() / b.params.alpha_um_per_v.abs()
+            < 0.02
+    );
+    assert!(
+        (a.rmse_um - b.rmse_um).abs() < 0.02,
+        "RMSE {} vs {}",
+        a.rmse_um,
+        b.rmse_um
+    );
+    rp.go_safe().unwrap();
+    assert_safe(&emu);
+}
+
+fn ramp(from: f64, to: f64, n: usize) -> Vec<f64> {
+    (0..n)
+        .map(|i| from + (to - from) * (i + 1) as f64 / n as f64)
+        .collect()
+}
+
+/// Drives to 60 V, arms `fault`, runs another block and checks the outcome.
+fn fault_case(fault: Fault) -> String {
+    let (emu, config) = emulator(false);
+    let mut rp = RedPitayaStage::connect(config).unwrap();
+    let mut m = Measurement::default();
+    let up = ramp(0.0, 60.0, 20_000);
+    rp.run_block(&up, &up, &mut m).unwrap();
+    assert!((emu.board().amplifier_v()[0] - 60.0).abs() < 0.05);
+    emu.inject(fault);
+    let hold = vec![60.0; 20_000];
+    let err = rp
+        .run_block(&hold, &hold, &mut m)
+        .expect_err("the fault must surface");
+    assert!(matches!(err, StageError::Fault(_)), "{err:?}");
+    assert!(
+        m.is_empty(),
+        "no partial data is returned as if it were whole"
+    );
+    assert_safe(&emu);
+    assert_eq!(rp.applied_voltage_v(), [0.0, 0.0]);
+    // And the driver works again.
+    rp.run_block(&ramp(0.0, 10.0, 2000), &ramp(0.0, 10.0, 2000), &mut m)
+        .unwrap();
+    rp.go_safe().unwrap();
+    assert_safe(&emu);
+    err.to_string()
+}
+
+#[test]
+fn a_dropped_connection_ends_at_0_v_with_a_clear_error() {
+    let e = fault_case(Fault::DropAfter(2));
+    assert!(
+        e.contains("closed the connection") || e.contains("sending"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_reply_later_than_the_timeout_ends_at_0_v_with_a_clear_error() {
+    let e = fault_case(Fault::DelayNextReply(Duration::from_millis(900)));
+    assert!(e.contains("no reply") && e.contains("500 ms"), "{e}");
+}
+
+#[test]
+fn a_garbage_line_ends_at_0_v_with_a_clear_error() {
+    let e = fault_case(Fault::GarbageNextReply);
+    assert!(
+        e.contains("unexpected reply") || e.contains("binary block"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_lost_trigger_ends_at_0_v_with_a_clear_error() {
+    let e = fault_case(Fault::LoseNextTrigger);
+    assert!(e.contains("trigger lost"), "{e}");
+}
+
+#[test]
+fn out_of_range_and_over_slew_waveforms_are_refused_before_sending() {
+    let (emu, config) = emulator(false);
+    let mut rp = RedPitayaStage::connect(config).unwrap();
+    let mut m = Measurement::default();
+    let before = emu.board().commands();
+    let too_high = ramp(0.0, 151.0, 200_000);
+    let e = rp
+        .run_block(&too_high, &too_high, &mut m)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("outside the amplifier range"), "{e}");
+    let jump = vec![5.0; 100];
+    let e = rp.run_block(&jump, &jump, &mut m).unwrap_err().to_string();
+    assert!(e.contains("slew limit"), "{e}");
+    assert_eq!(
+        emu.board().commands(),
+        before,
+        "nothing was sent for a refused block"
+    );
+}
+
+#[test]
+fn acquisitions_take_the_time_they_would_take_on_the_board() {
+    let (emu, config) = emulator(true);
+    let mut rp = RedPitayaStage::connect(config).unwrap();
+    let mut m = Measurement::default();
+    let t = Instant::now();
+    let up = ramp(0.0, 30.0, 16_384);
+    rp.run_block(&up, &up, &mut m).unwrap();
+    let wall = t.elapsed().as_secs_f64();
+    // One full buffer at 50 kHz is 0.328 s.
+    assert!(wall >= 0.32, "a segment took only {wall} s");
+    rp.go_safe().unwrap();
+    drop(emu);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 12, .. ProptestConfig::default() })]
+    #[test]
+    fn random_trajectories_never_put_a_bad_waveform_on_the_wire(
+        targets in proptest::collection::vec((-20.0f64..180.0, -20.0f64..180.0, 10usize..4000), 1..5)
+    ) {
+        let (emu, config) = emulator(false);
+        let mut rp = RedPitayaStage::connect(config).unwrap();
+        let mut m = Measurement::default();
+        let mut at = [0.0, 0.0];
+        for (x, y, n) in targets {
+            let (xs, ys) = (ramp(at[0], x, n), ramp(at[1], y, n));
+            match rp.run_block(&xs, &ys, &mut m) {
+                Ok(()) => at = [x, y],
+                Err(_) => at = rp.applied_voltage_v(),
+            }
+        }
+        rp.go_safe().unwrap();
+        let bad = emu.board().violations(0.0, 150.0, 50_000.0);
+        prop_assert!(bad.is_empty(), "{:?}", bad);
+    }
+}
