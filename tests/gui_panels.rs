@@ -274,3 +274,41 @@ fn the_ab_run_fills_four_result_rows() {
         );
     }
 }
+
+#[test]
+fn the_hardware_window_connects_and_shows_the_idn_and_link_figures() {
+    use piezo_workbench::stage::redpitaya::RedPitayaConfig;
+    use piezo_workbench::stage::redpitaya::emulator::{Emulator, EmulatorConfig};
+    let emu = Emulator::start(
+        "127.0.0.1:0",
+        EmulatorConfig {
+            stage: piezo_workbench::session::Session::paper_platform()
+                .unwrap()
+                .stage,
+            wiring: RedPitayaConfig::default(),
+            latency: Duration::ZERO,
+            real_time: false,
+        },
+    )
+    .unwrap();
+    let mut h = harness(PanelKind::Hysteresis);
+    h.get_by_label("Hardware...").click();
+    h.step();
+    h.state_mut().hardware.address = emu.addr.to_string();
+    h.step();
+    h.get_by_label("Connect").click();
+    assert!(
+        step_until(&mut h, Duration::from_secs(20), |a| a
+            .hardware
+            .last
+            .is_some()),
+        "no link report"
+    );
+    h.step();
+    let idn = label_text(&h, "IDN:");
+    assert!(idn.contains("REDPITAYA"), "{idn}");
+    assert!(h.query_by_label_contains("Round trip:").is_some());
+    assert!(h.query_by_label_contains("samples/s").is_some());
+    // The check left the outputs off at 0 V.
+    assert_eq!(emu.board().outputs_enabled(), [false, false]);
+}

@@ -69,6 +69,8 @@ pub struct WorkbenchApp {
     pub tuning: TuningPanel,
     /// The tracking panel.
     pub tracking: TrackingPanel,
+    /// The hardware (link check) window.
+    pub hardware: super::hardware_window::HardwareWindow,
     /// Who started the run in progress, and under which controller.
     pub run_owner: Option<(RunOwner, Mode)>,
     /// The telemetry strip.
@@ -106,6 +108,7 @@ impl WorkbenchApp {
             geometry: GeometryPanel::default(),
             tuning: TuningPanel::new(gains),
             tracking: TrackingPanel::default(),
+            hardware: super::hardware_window::HardwareWindow::default(),
             run_owner: None,
             telemetry: TelemetryStrip::new(10.0),
             running: false,
@@ -509,6 +512,8 @@ impl WorkbenchApp {
                 PanelKind::Tracking => super::tracking_panel::ui(self, ui),
             }
         });
+        let ctx = ui.ctx().clone();
+        super::hardware_window::ui(self, &ctx);
         let title = format!(
             "piezo-workbench — {}{}",
             self.session_path

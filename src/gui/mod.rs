@@ -7,6 +7,7 @@
 
 mod app;
 pub mod geometry_panel;
+pub mod hardware_window;
 mod hysteresis_panel;
 mod identification_panel;
 mod plot;

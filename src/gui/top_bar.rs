@@ -48,8 +48,15 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
         ui.separator();
         ui.strong("Stage");
         ui.label("simulated (paper platform)");
-        ui.add_enabled(false, egui::Button::new("Hardware…"))
-            .on_disabled_hover_text("The Red Pitaya driver is not built yet.");
+        if ui
+            .button("Hardware...")
+            .on_hover_text(
+                "Connect to a Red Pitaya (or `piezo-workbench emulate`) and check the link",
+            )
+            .clicked()
+        {
+            app.hardware.open = true;
+        }
         ui.separator();
         if app.running {
             if ui.button("Stop").clicked() {
