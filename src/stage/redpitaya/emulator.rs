@@ -125,7 +125,8 @@ pub struct Board {
 }
 
 impl Board {
-    fn new(config: EmulatorConfig) -> Result<Self, String> {
+    /// A board on its own (the emulator wraps one; the fuzzer drives one directly).
+    pub fn new(config: EmulatorConfig) -> Result<Self, String> {
         let stage = SimStage::new(config.stage.clone()).map_err(|e| format!("{e:?}"))?;
         Ok(Self {
             config,
@@ -333,6 +334,14 @@ impl Board {
         });
     }
 
+    /// Handles one received line (`;`-separated commands); returns the replies.
+    pub fn handle_line(&mut self, line: &str) -> Vec<Vec<u8>> {
+        scpi::split_commands(line)
+            .filter_map(scpi::parse)
+            .filter_map(|p| self.handle(&p))
+            .collect()
+    }
+
     /// Handles one command; returns the reply bytes of a query.
     fn handle(&mut self, p: &Parsed) -> Option<Vec<u8>> {
         self.commands += 1;
@@ -365,7 +374,7 @@ impl Board {
                 None
             }
             ("ACQ:DEC", false) => match number() {
-                Some(d) if d >= 1.0 && d <= 65_536.0 && d.fract() == 0.0 => {
+                Some(d) if (1.0..=65_536.0).contains(&d) && d.fract() == 0.0 => {
                     self.decimation = d as u32;
                     None
                 }
@@ -685,10 +694,9 @@ fn serve(mut stream: TcpStream, board: &Mutex<Board>, stop: &AtomicBool) {
                     .faults
                     .iter()
                     .position(|f| matches!(f, Fault::DelayNextReply(_)))
+                    && let Fault::DelayNextReply(d) = b.faults.remove(i)
                 {
-                    if let Fault::DelayNextReply(d) = b.faults.remove(i) {
-                        delay = Some(d);
-                    }
+                    delay = Some(d);
                 }
                 if let Some(i) = b.faults.iter().position(|f| *f == Fault::GarbageNextReply) {
                     b.faults.remove(i);

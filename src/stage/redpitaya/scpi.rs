@@ -159,7 +159,7 @@ pub fn encode_block(values: &[f32], order: ByteOrder) -> Vec<u8> {
 
 /// Decodes the payload of a block into f32 samples.
 pub fn decode_samples(payload: &[u8], order: ByteOrder) -> Result<Vec<f32>, String> {
-    if payload.len() % 4 != 0 {
+    if !payload.len().is_multiple_of(4) {
         return Err(format!(
             "binary block of {} bytes is not a whole number of 4-byte samples",
             payload.len()
