@@ -45,7 +45,7 @@ fn assert_safe(emu: &Emulator) {
         "outputs not at 0 V: {v:?}"
     );
     assert_eq!(b.outputs_enabled(), [false, false], "outputs not off");
-    let bad = b.violations(0.0, 150.0, 50_000.0);
+    let bad = b.violations();
     assert!(bad.is_empty(), "{bad:?}");
 }
 
@@ -224,7 +224,81 @@ proptest! {
             }
         }
         rp.go_safe().unwrap();
-        let bad = emu.board().violations(0.0, 150.0, 50_000.0);
+        let bad = emu.board().violations().to_vec();
         prop_assert!(bad.is_empty(), "{:?}", bad);
     }
+}
+
+/// A raw SCPI client: sends bytes, reads one CRLF line.
+struct Raw(std::net::TcpStream, Vec<u8>);
+
+impl Raw {
+    fn connect(emu: &Emulator) -> Self {
+        let s = std::net::TcpStream::connect(emu.addr).unwrap();
+        s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+        Raw(s, Vec::new())
+    }
+    fn send(&mut self, bytes: &[u8]) {
+        use std::io::Write;
+        self.0.write_all(bytes).unwrap();
+    }
+    fn line(&mut self) -> String {
+        use std::io::Read;
+        loop {
+            if let Some(i) = self.1.windows(2).position(|w| w == b"\r\n") {
+                let l: Vec<u8> = self.1.drain(..i + 2).take(i).collect();
+                return String::from_utf8_lossy(&l).into_owned();
+            }
+            let mut b = [0u8; 65536];
+            let n = self.0.read(&mut b).unwrap();
+            assert!(n > 0, "closed");
+            self.1.extend_from_slice(&b[..n]);
+        }
+    }
+}
+
+#[test]
+fn the_emulator_speaks_the_scpi_dialect_and_records_what_it_was_sent() {
+    let (emu, _) = emulator(false);
+    let mut c = Raw::connect(&emu);
+    // Several commands in one packet, long and short forms, any case.
+    c.send(b"*idn?\r\nSYSTem:ERRor?\r\n");
+    assert!(c.line().starts_with("REDPITAYA"));
+    assert_eq!(c.line(), "0,\"No error\"");
+    // One command split across packets.
+    c.send(b"ACQuire:DECimation 25");
+    std::thread::sleep(Duration::from_millis(30));
+    c.send(b"00\r\nacq:dec?\r\n");
+    assert_eq!(c.line(), "2500");
+    // An unknown header goes on the error queue.
+    c.send(b"SOUR1:FROBNICATE 3\r\nSYST:ERR?\r\nSYST:ERR?\r\n");
+    assert!(c.line().starts_with("-113,"));
+    assert!(c.line().starts_with('0'));
+    // A burst, acquired and read back as ASCII: a 1 V table at 150 V/V is 150 V at once,
+    // which the record flags as over the slew limit.
+    c.send(b"OUTPUT1:STATE ON;SOUR1:BURS:STAT BURST;SOUR1:FREQ:FIX 3.0517578125\r\n");
+    c.send(b"SOUR1:TRAC:DATA:DATA 1.0\r\nACQ:DATA:FORMAT ASCII;ACQ:START;ACQ:TRIG AWG_PE;SOUR:TRIG:INT\r\n");
+    c.send(b"ACQ:TRIG:STAT?\r\nACQ:SOUR1:DATA?\r\n");
+    assert_eq!(c.line(), "TD");
+    let data = c.line();
+    assert!(
+        data.starts_with('{') && data.ends_with('}'),
+        "{}",
+        &data[..40.min(data.len())]
+    );
+    let values: Vec<f32> = data
+        .trim_matches(|ch| ch == '{' || ch == '}')
+        .split(',')
+        .map(|v| v.parse().unwrap())
+        .collect();
+    assert_eq!(values.len(), 16_384);
+    // The sensor saw the stage move towards its 150 V position (~54 µm ≈ 0.9 V).
+    assert!(values[16_000] > 0.5, "{}", values[16_000]);
+    let b = emu.board();
+    assert!(
+        b.violations().iter().any(|v| v.contains("step")),
+        "{:?}",
+        b.violations()
+    );
+    assert!(b.checked_samples() >= 16_384);
 }

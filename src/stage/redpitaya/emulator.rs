@@ -119,10 +119,16 @@ pub struct Board {
     faults: Vec<Fault>,
     started: Instant,
     plant_s: f64,
-    record: Vec<Played>,
+    record: VecDeque<Played>,
     commands: u64,
     last_level_v: [f64; 2],
+    checked_samples: u64,
+    violations: Vec<String>,
+    previous_v: [f64; 2],
 }
+
+/// Played waveforms the board keeps for inspection (the checks cover all of them).
+pub const RECORD_KEEP: usize = 64;
 
 impl Board {
     /// A board on its own (the emulator wraps one; the fuzzer drives one directly).
@@ -144,15 +150,18 @@ impl Board {
             faults: Vec::new(),
             started: Instant::now(),
             plant_s: 0.0,
-            record: Vec::new(),
+            record: VecDeque::new(),
             commands: 0,
             last_level_v: [0.0; 2],
+            checked_samples: 0,
+            violations: Vec::new(),
+            previous_v: [0.0; 2],
         })
     }
 
-    /// Every burst and level change played, as amplifier volts.
-    pub fn record(&self) -> &[Played] {
-        &self.record
+    /// The last [`RECORD_KEEP`] bursts and level changes played, as amplifier volts.
+    pub fn record(&self) -> impl Iterator<Item = &Played> {
+        self.record.iter()
     }
 
     /// The amplifier voltages the outputs hold now.
@@ -179,33 +188,50 @@ impl Board {
         self.commands
     }
 
-    /// Checks the whole record against a range and slew limit (one DAC step of slack for
-    /// quantisation): every violation, described.
-    pub fn violations(&self, min_v: f64, max_v: f64, slew_v_per_s: f64) -> Vec<String> {
+    /// Amplifier samples checked so far (every one ever played or held).
+    pub fn checked_samples(&self) -> u64 {
+        self.checked_samples
+    }
+
+    /// Every sample played that left the wiring's amplifier range or stepped faster than
+    /// its slew limit (one DAC step of slack for quantisation), described; the first 100.
+    pub fn violations(&self) -> &[String] {
+        &self.violations
+    }
+
+    /// Checks and keeps one played waveform.
+    fn push_played(&mut self, p: Played) {
         let w = &self.config.wiring;
         let lsb = w.amplifier_gain_v_per_v * 2.0 / 16_384.0;
-        let max_step = slew_v_per_s / w.sample_rate_hz() + 1.5 * lsb;
-        let mut out = Vec::new();
+        let max_step = w.slew_v_per_s / w.sample_rate_hz() + 1.5 * lsb;
         for axis in 0..2 {
-            let mut previous = 0.0;
-            for (k, p) in self.record.iter().enumerate() {
-                for (i, &v) in p.amplifier_v[axis].iter().enumerate() {
-                    if v < min_v - lsb || v > max_v + lsb {
-                        out.push(format!(
-                            "axis {axis} record {k} sample {i}: {v:.3} V out of range"
-                        ));
-                    }
-                    if (v - previous).abs() > max_step {
-                        out.push(format!(
-                            "axis {axis} record {k} sample {i}: step {:.3} V",
-                            v - previous
-                        ));
-                    }
-                    previous = v;
+            for (i, &v) in p.amplifier_v[axis].iter().enumerate() {
+                let problem = if v < w.amplifier_min_v - lsb || v > w.amplifier_max_v + lsb {
+                    Some(format!("{v:.3} V out of range"))
+                } else if (v - self.previous_v[axis]).abs() > max_step {
+                    Some(format!(
+                        "step of {:.3} V in one sample",
+                        v - self.previous_v[axis]
+                    ))
+                } else {
+                    None
+                };
+                if let Some(what) = problem
+                    && self.violations.len() < 100
+                {
+                    self.violations.push(format!(
+                        "axis {axis}, sample {} of waveform {}: {what}",
+                        i, self.checked_samples
+                    ));
                 }
+                self.previous_v[axis] = v;
             }
         }
-        out
+        self.checked_samples += p.amplifier_v[0].len() as u64;
+        if self.record.len() == RECORD_KEEP {
+            self.record.pop_front();
+        }
+        self.record.push_back(p);
     }
 
     fn push_error(&mut self, code: i32, text: impl Into<String>) {
@@ -217,7 +243,7 @@ impl Board {
     fn note_levels(&mut self) {
         let now = self.amplifier_v();
         if now != self.last_level_v {
-            self.record.push(Played {
+            self.push_played(Played {
                 amplifier_v: [vec![now[0]], vec![now[1]]],
             });
             self.last_level_v = now;
@@ -321,7 +347,7 @@ impl Board {
         self.buffers[ix] = xs;
         self.buffers[iy] = ys;
         if play {
-            self.record.push(Played { amplifier_v: amp });
+            self.push_played(Played { amplifier_v: amp });
             self.last_level_v = self.amplifier_v();
         }
         self.triggered = true;
