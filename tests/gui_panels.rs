@@ -10,6 +10,9 @@ use egui_kittest::Harness;
 use egui_kittest::kittest::{NodeT, Queryable};
 use piezo_workbench::gui::{PanelKind, WorkbenchApp};
 
+mod support;
+use support::step_until;
+
 fn harness(panel: PanelKind) -> Harness<'static, WorkbenchApp> {
     let mut app = WorkbenchApp::new(eframe::egui::Context::default()).unwrap();
     app.panel = panel;
@@ -18,22 +21,6 @@ fn harness(panel: PanelKind) -> Harness<'static, WorkbenchApp> {
         .build_ui_state(|ui, app: &mut WorkbenchApp| app.show(ui), app);
     h.step();
     h
-}
-
-fn step_until(
-    h: &mut Harness<'static, WorkbenchApp>,
-    timeout: Duration,
-    done: impl Fn(&WorkbenchApp) -> bool,
-) -> bool {
-    let end = Instant::now() + timeout;
-    while Instant::now() < end {
-        h.step();
-        if done(h.state()) {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    false
 }
 
 fn label_text(h: &Harness<'static, WorkbenchApp>, contains: &str) -> String {

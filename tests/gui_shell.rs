@@ -11,6 +11,9 @@ use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
 use piezo_workbench::gui::{PanelKind, WorkbenchApp};
 
+mod support;
+use support::step_until;
+
 fn harness() -> Harness<'static, WorkbenchApp> {
     let app = WorkbenchApp::new(eframe::egui::Context::default()).unwrap();
     Harness::builder()
@@ -22,23 +25,6 @@ fn asset(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("assets")
         .join(name)
-}
-
-/// Steps frames until `done` holds or the timeout passes.
-fn step_until(
-    h: &mut Harness<'static, WorkbenchApp>,
-    timeout: Duration,
-    done: impl Fn(&WorkbenchApp) -> bool,
-) -> bool {
-    let end = Instant::now() + timeout;
-    while Instant::now() < end {
-        h.step();
-        if done(h.state()) {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    false
 }
 
 /// Types the example's path and clicks "Load path", as a user would; the import runs on

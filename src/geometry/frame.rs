@@ -181,23 +181,9 @@ impl Frame {
         section: Section,
         part: u16,
     ) -> usize {
-        let from = self.nodes[a];
-        let divisions = divisions.max(1);
-        let mut previous = a;
-        for i in 1..=divisions {
-            let f = i as f64 / divisions as f64;
-            let node = self.add_node(
-                from[0] + f * (to[0] - from[0]),
-                from[1] + f * (to[1] - from[1]),
-            );
-            self.elements.push(Element {
-                nodes: [previous, node],
-                kind: ElementKind::Beam(section),
-                part,
-            });
-            previous = node;
-        }
-        previous
+        let end = self.add_node(to[0], to[1]);
+        self.connect_beam(a, end, divisions, section, part);
+        end
     }
 
     /// Joins two existing nodes with a beam split into `divisions` elements.
@@ -785,9 +771,10 @@ mod tests {
         let u = solver.solve(&[(ta, [-10.0, 0.0, 0.0]), (tb, [10.0, 0.0, 0.0])]);
         let free = 10.0 * 8.0 / (E * section.area_mm2);
         assert!((u[3 * ta] + free).abs() / free < 1e-6);
-        // A common pull: the tie holds the mean.
+        // A common pull: the tie holds the mean (a penalty: what is left is the load over
+        // the tie's stiffness, 2e-5 of the free motion here).
         let u = solver.solve(&[(ta, [10.0, 0.0, 0.0]), (tb, [10.0, 0.0, 0.0])]);
-        assert!((u[3 * ta] + u[3 * tb]).abs() < 1e-9 * free);
+        assert!((u[3 * ta] + u[3 * tb]).abs() / 2.0 < 1e-4 * free, "{} vs {free}", u[3 * ta] + u[3 * tb]);
     }
 
     #[test]

@@ -192,6 +192,18 @@ pub trait Stage: Send {
     fn applied_voltage_v(&self) -> [f64; 2];
 }
 
+/// The X and Y blocks of one call must be equally long.
+pub fn check_lengths(x_v: &[f64], y_v: &[f64]) -> Result<(), StageError> {
+    if x_v.len() == y_v.len() {
+        Ok(())
+    } else {
+        Err(StageError::LengthMismatch {
+            x_len: x_v.len(),
+            y_len: y_v.len(),
+        })
+    }
+}
+
 /// A borrowed or boxed stage is a stage: every call goes to the stage inside.
 macro_rules! forward_stage {
     ($($ty:ty),*) => {$(
@@ -240,12 +252,7 @@ pub fn run_waveform(
     x_v: &[f64],
     y_v: &[f64],
 ) -> Result<Measurement, StageError> {
-    if x_v.len() != y_v.len() {
-        return Err(StageError::LengthMismatch {
-            x_len: x_v.len(),
-            y_len: y_v.len(),
-        });
-    }
+    check_lengths(x_v, y_v)?;
     let block = stage
         .capabilities()
         .max_block_len

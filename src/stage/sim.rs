@@ -749,12 +749,7 @@ impl Stage for SimStage {
         out: &mut Measurement,
     ) -> Result<(), StageError> {
         out.clear();
-        if x_v.len() != y_v.len() {
-            return Err(StageError::LengthMismatch {
-                x_len: x_v.len(),
-                y_len: y_v.len(),
-            });
-        }
+        super::check_lengths(x_v, y_v)?;
         for (axis, block) in [(Axis::X, x_v), (Axis::Y, y_v)] {
             if let Some((index, &value)) = block.iter().enumerate().find(|(_, v)| !v.is_finite()) {
                 return Err(self.fault_to_safe(StageError::NonFiniteVoltage {

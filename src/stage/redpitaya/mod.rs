@@ -752,12 +752,7 @@ impl Stage for RedPitayaStage {
         out: &mut Measurement,
     ) -> Result<(), StageError> {
         out.clear();
-        if x_v.len() != y_v.len() {
-            return Err(StageError::LengthMismatch {
-                x_len: x_v.len(),
-                y_len: y_v.len(),
-            });
-        }
+        super::check_lengths(x_v, y_v)?;
         if x_v.is_empty() {
             return Ok(());
         }
