@@ -774,7 +774,11 @@ mod tests {
         // A common pull: the tie holds the mean (a penalty: what is left is the load over
         // the tie's stiffness, 2e-5 of the free motion here).
         let u = solver.solve(&[(ta, [10.0, 0.0, 0.0]), (tb, [10.0, 0.0, 0.0])]);
-        assert!((u[3 * ta] + u[3 * tb]).abs() / 2.0 < 1e-4 * free, "{} vs {free}", u[3 * ta] + u[3 * tb]);
+        assert!(
+            (u[3 * ta] + u[3 * tb]).abs() / 2.0 < 1e-4 * free,
+            "{} vs {free}",
+            u[3 * ta] + u[3 * tb]
+        );
     }
 
     #[test]
