@@ -68,7 +68,7 @@ fn apply_to_stage_restarts_the_worker_on_the_new_stage() {
     h.get_by_label("leaf hinge length (l)")
         .set_value_accesskit(4.0);
     h.step();
-    h.get_by_label("Apply to stage").click();
+    h.get_by_label("Apply to stage").click_accesskit();
     h.step();
     let s = h.state();
     assert_ne!(s.session.stage.x.pzt.stroke_um, stroke);
@@ -83,7 +83,7 @@ fn apply_to_stage_restarts_the_worker_on_the_new_stage() {
 #[test]
 fn a_step_test_reports_its_metrics() {
     let mut h = harness(PanelKind::Tuning);
-    h.get_by_label("Step test").click();
+    h.get_by_label("Step test").click_accesskit();
     assert!(
         step_until(&mut h, Duration::from_secs(20), |a| a
             .tuning
@@ -121,7 +121,7 @@ fn changing_kp_reaches_the_worker_and_changes_the_response() {
     let mut h = harness(PanelKind::Tuning);
     let run_step = |h: &mut Harness<'static, WorkbenchApp>| {
         h.state_mut().tuning.step_metrics = None;
-        h.get_by_label("Step test").click();
+        h.get_by_label("Step test").click_accesskit();
         assert!(
             step_until(h, Duration::from_secs(20), |a| a
                 .tuning
@@ -164,7 +164,7 @@ fn an_unstable_gain_set_trips_with_its_reason_and_the_last_stable_gains_come_bac
     ];
     h.get_by_label("Kp").set_value_accesskit(2.0);
     h.step();
-    h.get_by_label("Step test").click();
+    h.get_by_label("Step test").click_accesskit();
     assert!(
         step_until(&mut h, Duration::from_secs(20), |a| a.tuning.trip.is_some()),
         "no trip"
@@ -176,7 +176,8 @@ fn an_unstable_gain_set_trips_with_its_reason_and_the_last_stable_gains_come_bac
         "the trip shows its reason: {banner}"
     );
     assert_eq!(h.state().tuning.last_stable, stable);
-    h.get_by_label("Back to last stable gains").click();
+    h.get_by_label("Back to last stable gains")
+        .click_accesskit();
     h.step();
     let s = h.state();
     assert_eq!(
@@ -190,20 +191,25 @@ fn an_unstable_gain_set_trips_with_its_reason_and_the_last_stable_gains_come_bac
         "the worker did not get the stable gains back"
     );
     // And the loop runs again.
-    h.get_by_label("Step test").click();
+    h.get_by_label("Step test").click_accesskit();
+    step_until(&mut h, Duration::from_secs(20), |a| {
+        a.tuning.step_metrics.is_some() || a.tuning.trip.is_some() || a.error.is_some()
+    });
+    let s = h.state();
     assert!(
-        step_until(&mut h, Duration::from_secs(20), |a| a
-            .tuning
-            .step_metrics
-            .is_some()),
-        "no run after restore"
+        s.tuning.step_metrics.is_some(),
+        "no run after restore: trip {:?}, error {:?}, status {:?}, running {}",
+        s.tuning.trip,
+        s.error,
+        s.status,
+        s.running
     );
 }
 
 #[test]
 fn a_circle_run_produces_telemetry_and_a_radial_error() {
     let mut h = harness(PanelKind::Tracking);
-    h.get_by_label("Run").click();
+    h.get_by_label("Run").click_accesskit();
     assert!(step_until(&mut h, Duration::from_secs(30), |a| a
         .tracking
         .last
@@ -234,7 +240,7 @@ fn the_ab_run_fills_four_result_rows() {
     let mut h = harness(PanelKind::Tracking);
     h.state_mut().tracking.cycles = 1.0;
     h.step();
-    h.get_by_label("Run A/B").click();
+    h.get_by_label("Run A/B").click_accesskit();
     assert!(
         step_until(&mut h, Duration::from_secs(60), |a| !a
             .tracking
@@ -279,11 +285,11 @@ fn the_hardware_window_connects_and_shows_the_idn_and_link_figures() {
     )
     .unwrap();
     let mut h = harness(PanelKind::Hysteresis);
-    h.get_by_label("Hardware...").click();
+    h.get_by_label("Hardware...").click_accesskit();
     h.step();
     h.state_mut().hardware.address = emu.addr.to_string();
     h.step();
-    h.get_by_label("Connect").click();
+    h.get_by_label("Connect").click_accesskit();
     assert!(
         step_until(&mut h, Duration::from_secs(20), |a| a
             .hardware
