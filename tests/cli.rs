@@ -565,21 +565,29 @@ fn experiment_and_track_run_on_the_emulated_red_pitaya_with_the_same_json() {
         a > 0.0 && (a - b).abs() < 0.3 * b.max(0.5),
         "ff max error {a} via the board vs {b} simulated"
     );
+    // PID over the link: the loop runs at the rate the link keeps, and says so.
     let out = workbench(&[
         "track",
         "--trajectory",
         "sine",
         "--controller",
         "pid",
+        "--cycles",
+        "1",
         "--stage",
         &url,
+        "--json",
     ]);
-    assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
     assert!(
-        err.contains("host closed loop") && err.contains("round trip"),
+        err.contains("host loop over the link at") && err.contains("phase margin"),
         "{err}"
     );
+    let pid: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(pid.as_object().unwrap().keys().collect::<Vec<_>>(), keys);
+    let e = pid["max_err_x_um"].as_f64().unwrap();
+    assert!(e > 0.0 && e < 10.0, "PID over the link: max error {e} µm");
     let out = workbench(&["experiment", "travel", "--stage", "redpitaya://127.0.0.1:1"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("cannot connect"));

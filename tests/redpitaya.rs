@@ -302,3 +302,89 @@ fn the_emulator_speaks_the_scpi_dialect_and_records_what_it_was_sent() {
     );
     assert!(b.checked_samples() >= 16_384);
 }
+
+#[test]
+fn a_host_closed_loop_runs_over_the_link_at_the_rate_it_allows() {
+    use piezo_workbench::control::{
+        ClosedLoop, ControlConfig, Mode, PidGains, Shape, Trajectory, run_trajectory,
+    };
+    let (emu, config) = emulator(true);
+    let mut rp = RedPitayaStage::connect(config).unwrap();
+    let caps = rp.capabilities();
+    let max_hz = caps
+        .host_loop_max_rate_hz
+        .expect("the link reports its loop rate");
+    eprintln!(
+        "round trip {:.3} ms, host loop up to {max_hz:.0} Hz",
+        rp.stats().round_trip_ms
+    );
+    let session = Session::paper_platform().unwrap();
+    let models = [session.model.x.unwrap(), session.model.y.unwrap()];
+    // 10 kHz is refused with the reason.
+    let fast = ControlConfig {
+        mode: Mode::Pid,
+        ..session.control.clone()
+    };
+    let e = ClosedLoop::new(&mut rp, fast, models)
+        .err()
+        .expect("10 kHz is too fast for the link")
+        .to_string();
+    assert!(e.contains("faster than this link allows"), "{e}");
+    // 250 Hz (well inside what loopback allows), one sample's step per tick.
+    let rate = 250.0;
+    assert!(
+        rate < max_hz,
+        "loopback should allow {rate} Hz, measured {max_hz}"
+    );
+    let config = ControlConfig {
+        mode: Mode::Pid,
+        control_rate_hz: rate,
+        slew_v_per_s: 0.9 * rate,
+        gains_x: PidGains {
+            kp_v_per_um: 0.02,
+            ki_v_per_um_s: 30.0,
+            ..PidGains::default()
+        },
+        gains_y: PidGains {
+            kp_v_per_um: 0.02,
+            ki_v_per_um_s: 30.0,
+            ..PidGains::default()
+        },
+        ..session.control.clone()
+    };
+    let step = Trajectory::new(
+        Shape::Step {
+            from_um: 0.0,
+            to_um: 5.0,
+            at_s: 0.05,
+        },
+        0.9,
+    );
+    let record = {
+        let mut lp = ClosedLoop::new(&mut rp, config, models).unwrap();
+        run_trajectory(&mut lp, &step, 5.0)
+    };
+    assert!(record.trips.is_empty(), "{:?}", record.trips);
+    let last = record.samples.last().unwrap();
+    eprintln!(
+        "final {:?}, achieved {:.0} Hz over {} ticks",
+        last.measured_um,
+        rp.stats().host_loop_achieved_hz(),
+        rp.stats().host_ticks
+    );
+    assert!(
+        (last.measured_um[0] - 5.0).abs() < 0.3 && (last.measured_um[1] - 5.0).abs() < 0.3,
+        "{last:?}"
+    );
+    assert!(rp.stats().host_ticks > 200);
+    // Blocks are refused while the loop holds a level; go_safe walks it down and turns off.
+    let mut m = Measurement::default();
+    assert!(
+        rp.run_block(&[1.0], &[1.0], &mut m)
+            .unwrap_err()
+            .to_string()
+            .contains("host loop is holding")
+    );
+    rp.go_safe().unwrap();
+    assert_safe(&emu);
+}

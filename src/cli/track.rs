@@ -57,7 +57,25 @@ pub fn run(session: &Session, args: &TrackArgs, stage: &str) -> Result<RunRecord
     let mut stage = open_stage(stage, session)?;
     let mut config = session.control.clone();
     config.mode = args.mode;
-    let record = if stage.capabilities().host_closed_loop {
+    let caps = stage.capabilities();
+    let feedback = matches!(args.mode, Mode::Pid | Mode::Composite);
+    let record = if caps.host_closed_loop
+        && feedback
+        && caps
+            .host_loop_max_rate_hz
+            .is_some_and(|m| m < config.control_rate_hz)
+    {
+        let max_hz = caps.host_loop_max_rate_hz.unwrap_or(0.0);
+        link_rate_loop(
+            session,
+            &mut stage,
+            config,
+            models,
+            &traj,
+            args.amplitude_um,
+            max_hz,
+        )
+    } else if caps.host_closed_loop && feedback {
         let mut lp = ClosedLoop::new(&mut stage, config, models)?;
         Ok(run_trajectory(&mut lp, &traj, args.amplitude_um))
     } else {
@@ -68,6 +86,51 @@ pub fn run(session: &Session, args: &TrackArgs, stage: &str) -> Result<RunRecord
     let record = record?;
     safe.map_err(|e| anyhow!("returning the stage to 0 V: {e}"))?;
     Ok(record)
+}
+
+/// A host loop over a slow link: the control rate drops to what the link keeps (a whole
+/// divisor of the stage's rate), each tick's voltage step to one sample's slew, and the
+/// user is told what the session's gains do at that rate (the linear model's margins);
+/// an unstable prediction is refused.
+fn link_rate_loop(
+    session: &Session,
+    stage: &mut Box<dyn piezo_workbench::stage::Stage>,
+    mut config: piezo_workbench::control::ControlConfig,
+    models: [BoucWenParams; 2],
+    traj: &Trajectory,
+    stroke_um: f64,
+    max_hz: f64,
+) -> Result<RunRecord> {
+    use piezo_workbench::control::tuning::{LinearPlant, analyse};
+    let caps = stage.capabilities();
+    if max_hz.is_nan() || max_hz < 1.0 {
+        return Err(anyhow!(
+            "the link allows no host loop (measured rate {max_hz:.1} Hz)"
+        ));
+    }
+    let divisor = (caps.sample_rate_hz / max_hz).ceil();
+    let rate = caps.sample_rate_hz / divisor;
+    let per_sample_v = session.hardware.slew_v_per_s / caps.sample_rate_hz;
+    config.control_rate_hz = rate;
+    config.slew_v_per_s = config.slew_v_per_s.min(0.9 * per_sample_v * rate);
+    let plant = LinearPlant::from_sim(&session.stage.x, &session.stage.rotation_mode);
+    let a = analyse(&plant, &config.gains_x, &config, 300);
+    eprintln!(
+        "host loop over the link at {rate:.1} Hz (the session's gains were set for {:.0} Hz): predicted gain margin {:.1} dB, phase margin {:.1}°, bandwidth {:.1} Hz; voltage slew held to {:.0} V/s so each tick is one sample's step",
+        session.control.control_rate_hz,
+        a.gain_margin_db,
+        a.phase_margin_deg,
+        a.bandwidth_hz,
+        config.slew_v_per_s
+    );
+    if !a.stable {
+        return Err(anyhow!(
+            "at {rate:.1} Hz the session's gains are predicted unstable (gain margin {:.1} dB): lower Kp and Ki for this link, or run open/ff",
+            a.gain_margin_db
+        ));
+    }
+    let mut lp = ClosedLoop::new(stage, config, models)?;
+    Ok(run_trajectory(&mut lp, traj, stroke_um))
 }
 
 #[derive(Serialize)]

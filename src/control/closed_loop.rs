@@ -48,6 +48,16 @@ pub enum LoopError {
     /// The stage cannot close a loop on the host.
     #[error("this stage cannot close a loop sample by sample on the host")]
     NoHostLoop,
+    /// The link cannot keep the requested control rate.
+    #[error(
+        "a {control_hz} Hz host loop is faster than this link allows (about {max_hz:.0} Hz: one set and one read per tick)"
+    )]
+    LinkTooSlow {
+        /// Requested control rate, Hz.
+        control_hz: f64,
+        /// What the link allows, Hz.
+        max_hz: f64,
+    },
 }
 
 /// A running control loop over a stage it owns (or borrows: `&mut S` is a stage too).
@@ -76,6 +86,14 @@ impl<S: Stage> ClosedLoop<S> {
         let caps = stage.capabilities();
         if !caps.host_closed_loop {
             return Err(LoopError::NoHostLoop);
+        }
+        if let Some(max_hz) = caps.host_loop_max_rate_hz
+            && config.control_rate_hz > max_hz
+        {
+            return Err(LoopError::LinkTooSlow {
+                control_hz: config.control_rate_hz,
+                max_hz,
+            });
         }
         let ratio = caps.sample_rate_hz / config.control_rate_hz;
         if (ratio - ratio.round()).abs() > 1e-9 || ratio < 1.0 {

@@ -10,7 +10,9 @@
 //!   through a band-pass around the stage's first modes staying above a threshold
 //!   without decaying for several windows (an oscillating loop rings there and keeps
 //!   ringing; the ringing after a reference step decays, and normal tracking content is
-//!   orders of magnitude lower in frequency).
+//!   orders of magnitude lower in frequency). A loop too slow to see the band (its
+//!   Nyquist frequency below 1.5 × the band centre, as over a slow hardware link) cannot
+//!   watch it, so that check is off there; the other three still run.
 
 use std::fmt;
 
@@ -302,7 +304,9 @@ impl Detector {
                 // window); an unstable or limit-cycling loop does not. Trip when the band
                 // holds above the threshold without decaying for `growth_windows − 1`
                 // windows in a row. The band filter needs a few windows to settle.
-                if self.ticks > 2 * self.window_ticks
+                let band_visible = 0.5 / self.dt_s >= 1.5 * c.resonance_hz;
+                if band_visible
+                    && self.ticks > 2 * self.window_ticks
                     && band_rms > c.resonance_rms_um
                     && band_rms >= 0.95 * w.last_band_rms
                 {

@@ -134,8 +134,9 @@ pub fn ui(app: &mut WorkbenchApp, ctx: &egui::Context) {
                     100.0 * r.throughput_samples_per_s / r.sample_rate_hz
                 ));
                 ui.label(format!(
-                    "A host closed loop over this link could run at about {:.0} Hz: open-loop, feedforward and \
-                     identification run segment by segment; PID on this link would need gains retuned for that rate.",
+                    "A host closed loop over this link can run at about {:.0} Hz (each tick one level set and two \
+                     reads); open loop, feedforward and identification run segment by segment at the full rate. \
+                     Gains tuned for 10 kHz must be checked at the link rate: `track --stage` prints the margins.",
                     r.host_loop_rate_hz
                 ));
             }

@@ -24,6 +24,9 @@ pub struct Capabilities {
     /// Whether the host can close a loop sample by sample (true for the simulated
     /// stage; false for a link that can only play and record whole segments).
     pub host_closed_loop: bool,
+    /// The fastest control rate a host loop over [`Stage::hold`] can keep, Hz, if the
+    /// link limits it (a networked board: one set and one read per tick).
+    pub host_loop_max_rate_hz: Option<f64>,
     /// The longest block one call accepts, if limited.
     pub max_block_len: Option<usize>,
     /// The amplifier's output range, V: commands outside it are clamped.

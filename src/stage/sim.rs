@@ -726,6 +726,7 @@ impl Stage for SimStage {
         Capabilities {
             sample_rate_hz: self.config.sample_rate_hz,
             host_closed_loop: true,
+            host_loop_max_rate_hz: None,
             max_block_len: None,
             voltage_min_v: self
                 .config

@@ -125,6 +125,10 @@ pub struct Board {
     checked_samples: u64,
     violations: Vec<String>,
     previous_v: [f64; 2],
+    /// The newest ADC samples of each input (for `DATA:LAT:N?`).
+    recent: [VecDeque<f32>; 2],
+    /// When the plant last moved on a host-loop read (fast mode).
+    last_read: Option<Instant>,
 }
 
 /// Played waveforms the board keeps for inspection (the checks cover all of them).
@@ -156,6 +160,8 @@ impl Board {
             checked_samples: 0,
             violations: Vec::new(),
             previous_v: [0.0; 2],
+            recent: [VecDeque::new(), VecDeque::new()],
+            last_read: None,
         })
     }
 
@@ -266,9 +272,27 @@ impl Board {
         while left > 0 {
             let k = left.min(1 << 16);
             let _ = self.stage.run_block(&vec![v[0]; k], &vec![v[1]; k], &mut m);
+            self.remember(&m.x_um, &m.y_um);
             left -= k;
         }
         self.plant_s += n as f64 / self.config.stage.sample_rate_hz;
+    }
+
+    /// Keeps the newest ADC samples of what the sensor saw.
+    fn remember(&mut self, x_um: &[f64], y_um: &[f64]) {
+        let w = &self.config.wiring;
+        let q = 2.0 / 16_384.0;
+        let adc = |um: f64| ((w.sensor_v(um).clamp(-1.0, 1.0) / q).round() * q) as f32;
+        let (ix, iy) = (usize::from(w.in_x - 1), usize::from(w.in_y - 1));
+        for (input, values) in [(ix, x_um), (iy, y_um)] {
+            let keep = &mut self.recent[input];
+            for &v in values.iter().rev().take(SEGMENT_LEN).rev() {
+                if keep.len() == SEGMENT_LEN {
+                    keep.pop_front();
+                }
+                keep.push_back(adc(v));
+            }
+        }
     }
 
     /// In real time, brings the plant up to the wall clock (at most 1 s at a time).
@@ -333,6 +357,8 @@ impl Board {
         let (dx, dy) = (drive(0), drive(1));
         let mut m = Measurement::with_capacity(plant_n);
         let _ = self.stage.run_block(&dx, &dy, &mut m);
+        self.remember(&m.x_um, &m.y_um);
+        self.last_read = Some(Instant::now());
         self.plant_s += plant_n as f64 / plant_fs;
         let adc = |um: f64| -> f32 {
             let q = 2.0 / 16_384.0;
@@ -487,6 +513,48 @@ impl Board {
                     Some(b)
                 } else {
                     text(scpi::format_list(data))
+                }
+            }
+            ("SOUR:VOLT:OFFS", true) => {
+                let Some(c) = ch else {
+                    bad!(-113, "SOUR<n>:VOLT:OFFS? needs a channel")
+                };
+                text(format!("{}", self.outputs[c].offset))
+            }
+            ("ACQ:SOUR:DATA:LAT:N", true) => {
+                let Some(c) = ch else {
+                    bad!(-113, "ACQ:SOUR<n>:DATA:LAT:N? needs a channel")
+                };
+                let Some(n) = number().filter(|n| *n >= 1.0 && *n <= SEGMENT_LEN as f64) else {
+                    bad!(
+                        -222,
+                        format!(
+                            "ACQ:SOUR<n>:DATA:LAT:N? {}: expected 1 to {SEGMENT_LEN}",
+                            p.args
+                        )
+                    )
+                };
+                if !self.config.real_time {
+                    // As fast as possible, the plant moves only while a host loop holds a
+                    // level: by the wall time since the last read (at most 1 s).
+                    let since = self
+                        .last_read
+                        .map_or(0.0, |t| t.elapsed().as_secs_f64().min(1.0));
+                    self.hold(since);
+                }
+                self.last_read = Some(Instant::now());
+                let keep = &self.recent[c];
+                if keep.is_empty() {
+                    bad!(-200, "no samples acquired yet");
+                }
+                let n = (n as usize).min(keep.len());
+                let data: Vec<f32> = keep.iter().skip(keep.len() - n).copied().collect();
+                if self.binary {
+                    let mut b = scpi::encode_block(&data, self.order);
+                    b.extend_from_slice(scpi::TERMINATOR);
+                    Some(b)
+                } else {
+                    text(scpi::format_list(&data))
                 }
             }
             ("SOUR:FUNC", false) => {

@@ -43,6 +43,13 @@ pub use scpi::ByteOrder;
 /// Samples in one generator table and one acquisition buffer.
 pub const SEGMENT_LEN: usize = 16_384;
 
+/// The fastest host loop the driver offers, Hz, whatever the round trip.
+pub const HOST_LOOP_MAX_HZ: f64 = 2000.0;
+
+/// Consecutive host-loop ticks over twice their period after which the driver stops the
+/// loop: a loop whose period stretches is not the loop its gains were tuned for.
+const OVERRUN_TICKS: u32 = 5;
+
 /// The ADC and DAC base clock, Hz.
 pub const BASE_CLOCK_HZ: f64 = 125e6;
 
@@ -285,6 +292,10 @@ pub struct LinkStats {
     pub segment_wall_s: f64,
     /// Reconnections after faults.
     pub reconnects: u64,
+    /// Host-loop ticks (one level set and one read each).
+    pub host_ticks: u64,
+    /// Wall time over those ticks, s.
+    pub host_wall_s: f64,
 }
 
 impl LinkStats {
@@ -297,10 +308,21 @@ impl LinkStats {
         }
     }
 
-    /// The fastest host closed loop the link allows: one DC set and one read per tick.
+    /// The fastest host closed loop the link allows: one level set and two reads per
+    /// tick with half the period spare, and never above [`HOST_LOOP_MAX_HZ`] (a loopback
+    /// emulator answers in microseconds; a board over Ethernet in about a millisecond).
     pub fn host_loop_rate_hz(&self) -> f64 {
         if self.round_trip_ms > 0.0 {
-            1000.0 / (2.0 * self.round_trip_ms)
+            (1000.0 / (4.0 * self.round_trip_ms)).min(HOST_LOOP_MAX_HZ)
+        } else {
+            0.0
+        }
+    }
+
+    /// The host loop's achieved rate, Hz (0 before any tick).
+    pub fn host_loop_achieved_hz(&self) -> f64 {
+        if self.host_wall_s > 0.0 {
+            self.host_ticks as f64 / self.host_wall_s
         } else {
             0.0
         }
@@ -442,6 +464,11 @@ pub struct RedPitayaStage {
     stats: LinkStats,
     last_fault: Option<String>,
     outputs_on: bool,
+    /// Holding levels through the generator offset (host loop), over a played zero table.
+    offset_mode: bool,
+    last_tick: Option<Instant>,
+    next_due: Option<Instant>,
+    overruns: u32,
 }
 
 impl RedPitayaStage {
@@ -469,6 +496,10 @@ impl RedPitayaStage {
             stats: LinkStats::default(),
             last_fault: None,
             outputs_on: false,
+            offset_mode: false,
+            last_tick: None,
+            next_due: None,
+            overruns: 0,
         };
         stage.open_and_configure([0.0; 2])?;
         Ok(stage)
@@ -485,6 +516,38 @@ impl RedPitayaStage {
         }
         trips.sort_by(f64::total_cmp);
         self.stats.round_trip_ms = trips[trips.len() / 2];
+        // A host loop may have left a level on the generator offset: walk it to 0 within
+        // the slew limit before anything else touches the outputs.
+        let mut hold_v = hold_v;
+        let step_dac = 0.5 * self.config.slew_v_per_s
+            / self.config.sample_rate_hz()
+            / self.config.amplifier_gain_v_per_v;
+        for (k, out) in [self.config.out_x, self.config.out_y]
+            .into_iter()
+            .enumerate()
+        {
+            let reply = link.query(&format!("SOUR{out}:VOLT:OFFS?"))?;
+            let mut offs: f64 = reply.trim().parse().map_err(|_| {
+                StageError::Fault(format!(
+                    "unexpected reply `{}` to SOUR{out}:VOLT:OFFS?",
+                    reply.trim()
+                ))
+            })?;
+            if offs != 0.0 {
+                while offs.abs() > 0.0 {
+                    offs = if offs.abs() <= step_dac {
+                        0.0
+                    } else {
+                        offs - step_dac * offs.signum()
+                    };
+                    link.send(&[format!("SOUR{out}:VOLT:OFFS {offs:.6}")])?;
+                    std::thread::sleep(Duration::from_micros(50));
+                }
+                hold_v[k] = 0.0;
+            }
+        }
+        self.offset_mode = false;
+        self.applied_v = hold_v;
         let c = &self.config;
         let table_hz = c.sample_rate_hz() / SEGMENT_LEN as f64;
         let mut lines = vec!["ACQ:RST".to_owned()];
@@ -663,6 +726,90 @@ impl RedPitayaStage {
         Ok(())
     }
 
+    /// One host-loop tick: the level goes on the generator offset (over a zero table played
+    /// from rest, so the output is offset alone), the tick is paced to `samples` at the
+    /// stage's rate, then the newest sample of each input is read.
+    fn offset_tick(
+        &mut self,
+        x_v: f64,
+        y_v: f64,
+        samples: usize,
+        paced: bool,
+    ) -> Result<[f64; 2], StageError> {
+        let c = self.config.clone();
+        if !self.offset_mode && self.applied_v != [0.0; 2] {
+            return Err(StageError::Fault(format!(
+                "a host loop starts from rest, but the outputs hold {:.2} / {:.2} V: go_safe first",
+                self.applied_v[0], self.applied_v[1]
+            )));
+        }
+        if !self.offset_mode {
+            // Enter from rest: play one zero table so the held sample is 0 and the output
+            // is the offset alone.
+            let mut sink = Measurement::default();
+            let zeros = vec![0.0; 1];
+            self.segment(&zeros, &zeros, &mut sink)?;
+            self.offset_mode = true;
+        }
+        let link = self
+            .link
+            .as_mut()
+            .ok_or_else(|| StageError::Fault("not connected to the Red Pitaya".into()))?;
+        link.send(&[
+            format!("SOUR{}:VOLT:OFFS {:.6}", c.out_x, c.dac_v(x_v)),
+            format!("SOUR{}:VOLT:OFFS {:.6}", c.out_y, c.dac_v(y_v)),
+        ])?;
+        let period = Duration::from_secs_f64(samples as f64 / c.sample_rate_hz());
+        if paced {
+            // A fixed schedule: each tick is due one period after the last one was, so
+            // sleep jitter does not accumulate into a slower loop.
+            let now = Instant::now();
+            let due = match self.next_due {
+                Some(d) if d + period > now => d,
+                _ => now,
+            };
+            if due > now {
+                std::thread::sleep(due - now);
+            }
+            self.next_due = Some(due + period);
+        }
+        let mut position = [0.0; 2];
+        for (k, input) in [c.in_x, c.in_y].into_iter().enumerate() {
+            let q = format!("ACQ:SOUR{input}:DATA:LAT:N? 1");
+            link.send(std::slice::from_ref(&q))?;
+            let payload = link.read_block(&q)?;
+            let v = scpi::decode_samples(&payload, c.byte_order).map_err(StageError::Fault)?;
+            let last = v
+                .last()
+                .ok_or_else(|| StageError::Fault(format!("{q} returned no sample")))?;
+            position[k] = c.position_um(f64::from(*last));
+        }
+        let end = Instant::now();
+        if let Some(t) = self.last_tick.filter(|_| paced) {
+            let took = end - t;
+            self.stats.host_ticks += 1;
+            self.stats.host_wall_s += took.as_secs_f64();
+            self.overruns = if took > 2 * period {
+                self.overruns + 1
+            } else {
+                0
+            };
+            if self.overruns >= OVERRUN_TICKS {
+                self.overruns = 0;
+                return Err(StageError::Fault(format!(
+                    "the link cannot keep the {:.0} Hz host loop: {OVERRUN_TICKS} ticks in a row took over twice their {:.2} ms (last {:.2} ms)",
+                    1.0 / period.as_secs_f64(),
+                    period.as_secs_f64() * 1e3,
+                    took.as_secs_f64() * 1e3
+                )));
+            }
+        }
+        self.last_tick = paced.then_some(end);
+        self.applied_v = [x_v, y_v];
+        self.t_s += samples as f64 / c.sample_rate_hz();
+        Ok(position)
+    }
+
     /// After a fault: a fresh link, a ramp to 0 V within the slew limit, outputs off.
     fn fail_safe(&mut self, cause: StageError) -> StageError {
         self.last_fault = Some(cause.to_string());
@@ -677,6 +824,23 @@ impl RedPitayaStage {
 
     fn ramp_to_zero_and_off(&mut self) -> Result<(), StageError> {
         let c = self.config.clone();
+        if self.offset_mode {
+            // Walk the offset level down within the slew limit, one tick at a time.
+            let step = 0.5 * c.slew_v_per_s / c.sample_rate_hz();
+            while self.applied_v != [0.0; 2] {
+                let next = self.applied_v.map(|v| {
+                    if v.abs() <= step {
+                        0.0
+                    } else {
+                        v - step * v.signum()
+                    }
+                });
+                self.offset_tick(next[0], next[1], 1, false)?;
+            }
+            self.offset_mode = false;
+            self.last_tick = None;
+            self.next_due = None;
+        }
         let step = 0.5 * c.slew_v_per_s / c.sample_rate_hz();
         let ramp = |from: f64| -> Vec<f64> {
             let n = ((from.abs() / step).ceil() as usize).max(1);
@@ -738,7 +902,8 @@ impl Stage for RedPitayaStage {
     fn capabilities(&self) -> Capabilities {
         Capabilities {
             sample_rate_hz: self.config.sample_rate_hz(),
-            host_closed_loop: false,
+            host_closed_loop: true,
+            host_loop_max_rate_hz: Some(self.stats.host_loop_rate_hz()),
             max_block_len: None,
             voltage_min_v: self.config.amplifier_min_v,
             voltage_max_v: self.config.amplifier_max_v,
@@ -755,6 +920,17 @@ impl Stage for RedPitayaStage {
         super::check_lengths(x_v, y_v)?;
         if x_v.is_empty() {
             return Ok(());
+        }
+        if self.offset_mode && self.applied_v != [0.0; 2] {
+            return Err(StageError::Fault(format!(
+                "a host loop is holding {:.2} / {:.2} V: bring it to rest (go_safe) before playing blocks",
+                self.applied_v[0], self.applied_v[1]
+            )));
+        }
+        if self.offset_mode {
+            self.offset_mode = false;
+            self.last_tick = None;
+            self.next_due = None;
         }
         // Refuse before sending anything.
         let c = &self.config;
@@ -778,6 +954,23 @@ impl Stage for RedPitayaStage {
             out.extend_from(&segment);
         }
         Ok(())
+    }
+
+    fn hold(&mut self, x_v: f64, y_v: f64, samples: usize) -> Result<[f64; 2], StageError> {
+        // A level change is a step at the DAC: it must fit one sample's slew.
+        self.config
+            .check_waveform(super::Axis::X, self.applied_v[0], &[x_v])?;
+        self.config
+            .check_waveform(super::Axis::Y, self.applied_v[1], &[y_v])?;
+        if self.link.is_none() {
+            return Err(StageError::Fault(
+                "not connected to the Red Pitaya (reconnect first)".into(),
+            ));
+        }
+        match self.offset_tick(x_v, y_v, samples.max(1), true) {
+            Ok(p) => Ok(p),
+            Err(e) => Err(self.fail_safe(e)),
+        }
     }
 
     fn go_safe(&mut self) -> Result<(), StageError> {
