@@ -388,3 +388,36 @@ fn a_host_closed_loop_runs_over_the_link_at_the_rate_it_allows() {
     rp.go_safe().unwrap();
     assert_safe(&emu);
 }
+
+#[test]
+fn per_command_latency_shows_in_the_round_trip_and_the_loop_rate() {
+    let session = Session::paper_platform().unwrap();
+    let wiring = RedPitayaConfig::default();
+    let emu = Emulator::start(
+        "127.0.0.1:0",
+        EmulatorConfig {
+            stage: session.stage,
+            wiring: wiring.clone(),
+            latency: Duration::from_millis(2),
+            real_time: false,
+        },
+    )
+    .unwrap();
+    let rp = RedPitayaStage::connect(RedPitayaConfig {
+        address: emu.addr.to_string(),
+        ..wiring
+    })
+    .unwrap();
+    let s = rp.stats();
+    assert!(
+        s.round_trip_ms >= 2.0,
+        "round trip {} ms with 2 ms latency",
+        s.round_trip_ms
+    );
+    // One set and two reads per tick, half the period spare: at most 1/(4 × 2 ms).
+    assert!(s.host_loop_rate_hz() <= 125.0, "{}", s.host_loop_rate_hz());
+    assert_eq!(
+        rp.capabilities().host_loop_max_rate_hz,
+        Some(s.host_loop_rate_hz())
+    );
+}
