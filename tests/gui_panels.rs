@@ -280,7 +280,7 @@ fn the_hardware_window_connects_and_shows_the_idn_and_link_figures() {
                 .stage,
             wiring: RedPitayaConfig::default(),
             latency: Duration::ZERO,
-            real_time: false,
+            real_time: true,
         },
     )
     .unwrap();
@@ -304,4 +304,44 @@ fn the_hardware_window_connects_and_shows_the_idn_and_link_figures() {
     assert!(h.query_by_label_contains("samples/s").is_some());
     // The check left the outputs off at 0 V.
     assert_eq!(emu.board().outputs_enabled(), [false, false]);
+
+    // Runs go to the board: a step test under the session's controller, with the loop at
+    // the link's rate.
+    h.get_by_label("Use this board").click_accesskit();
+    h.step();
+    assert!(
+        h.state().stage_label.starts_with("Red Pitaya"),
+        "{}",
+        h.state().stage_label
+    );
+    assert!(
+        h.state().status.contains("host loop at"),
+        "{}",
+        h.state().status
+    );
+    h.state_mut().panel = PanelKind::Tuning;
+    h.step();
+    h.get_by_label("Step test").click_accesskit();
+    step_until(&mut h, Duration::from_secs(30), |a| {
+        a.tuning.step_metrics.is_some() || a.tuning.trip.is_some() || a.error.is_some()
+    });
+    let s = h.state();
+    let m = s.tuning.step_metrics.clone().unwrap_or_else(|| {
+        panic!(
+            "no step on the board: trip {:?}, error {:?}",
+            s.tuning.trip, s.error
+        )
+    });
+    assert!(m[0].steady_state_error_um.abs() < 0.3, "{m:?}");
+    assert!(emu.board().checked_samples() > 1000);
+    assert!(
+        emu.board().violations().is_empty(),
+        "{:?}",
+        emu.board().violations()
+    );
+    // And back.
+    h.get_by_label("Back to the simulated stage")
+        .click_accesskit();
+    h.step();
+    assert!(h.state().stage_label.starts_with("simulated"));
 }

@@ -108,20 +108,15 @@ fn link_rate_loop(
             "the link allows no host loop (measured rate {max_hz:.1} Hz)"
         ));
     }
-    let divisor = (caps.sample_rate_hz / max_hz).ceil();
-    let rate = caps.sample_rate_hz / divisor;
-    let per_sample_v = session.hardware.slew_v_per_s / caps.sample_rate_hz;
-    config.control_rate_hz = rate;
-    config.slew_v_per_s = config.slew_v_per_s.min(0.9 * per_sample_v * rate);
+    let session_rate = config.control_rate_hz;
+    config =
+        piezo_workbench::control::link_rate_config(config, &caps, session.hardware.slew_v_per_s);
+    let rate = config.control_rate_hz;
     let plant = LinearPlant::from_sim(&session.stage.x, &session.stage.rotation_mode);
     let a = analyse(&plant, &config.gains_x, &config, 300);
     eprintln!(
-        "host loop over the link at {rate:.1} Hz (the session's gains were set for {:.0} Hz): predicted gain margin {:.1} dB, phase margin {:.1}°, bandwidth {:.1} Hz; voltage slew held to {:.0} V/s so each tick is one sample's step",
-        session.control.control_rate_hz,
-        a.gain_margin_db,
-        a.phase_margin_deg,
-        a.bandwidth_hz,
-        config.slew_v_per_s
+        "host loop over the link at {rate:.1} Hz (the session's gains were set for {session_rate:.0} Hz): predicted gain margin {:.1} dB, phase margin {:.1}°, bandwidth {:.1} Hz; voltage slew held to {:.0} V/s so each tick is one sample's step",
+        a.gain_margin_db, a.phase_margin_deg, a.bandwidth_hz, config.slew_v_per_s
     );
     if !a.stable {
         return Err(anyhow!(

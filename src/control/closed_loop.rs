@@ -317,6 +317,29 @@ pub fn run_trajectory<S: Stage>(
     record_of(samples, trajectory, stroke_um, trips, lp.mode())
 }
 
+/// The controller configuration for a host loop over a stage whose link limits the loop
+/// rate (`caps.host_loop_max_rate_hz`): the control rate drops to the fastest whole
+/// divisor of the stage's rate under that limit, and the voltage slew to what keeps each
+/// tick's step within one sample of `link_slew_v_per_s` (a level change is a step at the
+/// DAC). Unchanged when the stage keeps any rate.
+pub fn link_rate_config(
+    mut config: ControlConfig,
+    caps: &crate::stage::Capabilities,
+    link_slew_v_per_s: f64,
+) -> ControlConfig {
+    if let Some(max_hz) = caps.host_loop_max_rate_hz
+        && max_hz >= 1.0
+        && config.control_rate_hz > max_hz
+    {
+        let rate = caps.sample_rate_hz / (caps.sample_rate_hz / max_hz).ceil();
+        config.control_rate_hz = rate;
+        config.slew_v_per_s = config
+            .slew_v_per_s
+            .min(0.9 * link_slew_v_per_s / caps.sample_rate_hz * rate);
+    }
+    config
+}
+
 /// The figures of a run's ticks over the path (after the ramp-in).
 fn record_of(
     samples: Vec<Sample>,

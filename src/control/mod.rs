@@ -12,7 +12,9 @@ pub mod safety;
 pub mod trajectory;
 pub mod tuning;
 
-pub use closed_loop::{ClosedLoop, RunRecord, Sample, run_trajectory, run_trajectory_blocks};
+pub use closed_loop::{
+    ClosedLoop, RunRecord, Sample, link_rate_config, run_trajectory, run_trajectory_blocks,
+};
 pub use controller::{ControlConfig, Mode, NotchConfig};
 pub use pid::PidGains;
 pub use safety::{SafetyConfig, TripReason};

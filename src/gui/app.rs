@@ -79,6 +79,8 @@ pub struct WorkbenchApp {
     pub running: bool,
     /// Where plot exports report back.
     pub export: super::plot::ExportSink,
+    /// What the runs go to ("simulated (paper platform)" or a board's name).
+    pub stage_label: String,
     worker: Worker,
     queued: Vec<Command>,
     title: String,
@@ -113,6 +115,7 @@ impl WorkbenchApp {
             telemetry: TelemetryStrip::new(10.0),
             running: false,
             export: super::plot::ExportSink::default(),
+            stage_label: "simulated (paper platform)".into(),
             worker,
             queued: Vec::new(),
             title: String::new(),
@@ -148,6 +151,60 @@ impl WorkbenchApp {
         });
     }
 
+    /// Whether runs go to the simulated stage.
+    pub fn on_simulated_stage(&self) -> bool {
+        self.stage_label.starts_with("simulated")
+    }
+
+    /// Hands the runs to another stage (a connected board): the worker restarts on it,
+    /// its loop at the rate the link keeps.
+    pub fn use_stage(&mut self, stage: Box<dyn crate::stage::Stage>, ctx: &egui::Context) {
+        let name = stage.name();
+        let caps = stage.capabilities();
+        match spawn_worker_on(
+            stage,
+            self.session.control.clone(),
+            &self.session,
+            ctx.clone(),
+        ) {
+            Ok(w) => {
+                self.worker = w;
+                self.queued.clear();
+                self.running = false;
+                self.run_owner = None;
+                self.after_session_change();
+                let rate = crate::control::link_rate_config(
+                    self.session.control.clone(),
+                    &caps,
+                    self.session.hardware.slew_v_per_s,
+                )
+                .control_rate_hz;
+                self.stage_label = name;
+                self.status = format!(
+                    "runs now go to {} — host loop at {rate:.0} Hz",
+                    self.stage_label
+                );
+            }
+            Err(e) => self.error = Some(format!("could not start the loop on the board: {e}")),
+        }
+    }
+
+    /// Back to the simulated stage of the session.
+    pub fn use_simulated_stage(&mut self, ctx: &egui::Context) {
+        match spawn_worker(&self.session, ctx.clone()) {
+            Ok(w) => {
+                self.worker = w;
+                self.queued.clear();
+                self.running = false;
+                self.run_owner = None;
+                self.after_session_change();
+                self.stage_label = "simulated (paper platform)".into();
+                self.status = "runs go to the simulated stage".into();
+            }
+            Err(e) => self.error = Some(format!("could not restart the simulated stage: {e}")),
+        }
+    }
+
     /// Carries the session's geometry into the simulated stage and restarts the worker
     /// on the new stage (it is at rest between runs; a run in progress is stopped).
     pub fn apply_geometry_to_stage(&mut self, ctx: &egui::Context) {
@@ -159,6 +216,7 @@ impl WorkbenchApp {
             Ok(w) => {
                 // Dropping the old worker ramps its stage to 0 V and joins its thread.
                 self.worker = w;
+                self.stage_label = "simulated (paper platform)".into();
                 self.queued.clear();
                 self.running = false;
                 self.run_owner = None;
@@ -572,6 +630,16 @@ impl WorkbenchApp {
 
 fn spawn_worker(session: &Session, ctx: egui::Context) -> Result<Worker, String> {
     let stage = SimStage::new(session.stage.clone()).map_err(|e| format!("{e:?}"))?;
+    spawn_worker_on(Box::new(stage), session.control.clone(), session, ctx)
+}
+
+/// A worker over any stage, with the loop at the rate the stage's link keeps.
+fn spawn_worker_on(
+    stage: Box<dyn crate::stage::Stage>,
+    control: crate::control::ControlConfig,
+    session: &Session,
+    ctx: egui::Context,
+) -> Result<Worker, String> {
     let models = [
         session
             .model
@@ -582,7 +650,12 @@ fn spawn_worker(session: &Session, ctx: egui::Context) -> Result<Worker, String>
             .y
             .ok_or("the default session has no Y model")?,
     ];
-    let mut config = WorkerConfig::new(session.control.clone(), models);
+    let control = crate::control::link_rate_config(
+        control,
+        &stage.capabilities(),
+        session.hardware.slew_v_per_s,
+    );
+    let mut config = WorkerConfig::new(control, models);
     config.pacing = Pacing::RealTime;
     Worker::spawn(
         Box::new(stage),

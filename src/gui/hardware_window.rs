@@ -27,6 +27,9 @@ pub struct LinkReport {
     pub host_loop_rate_hz: f64,
 }
 
+/// What a check hands back: the figures and the connected board.
+type CheckResult = Result<(LinkReport, Box<dyn Stage>), String>;
+
 /// The window's state.
 pub struct HardwareWindow {
     /// Shown.
@@ -35,7 +38,9 @@ pub struct HardwareWindow {
     pub address: String,
     /// The last check's outcome.
     pub last: Option<Result<LinkReport, String>>,
-    job: Option<Receiver<Result<LinkReport, String>>>,
+    /// The board the last check connected to, ready to take over the runs.
+    pub board: Option<Box<dyn Stage>>,
+    job: Option<Receiver<CheckResult>>,
 }
 
 impl Default for HardwareWindow {
@@ -44,6 +49,7 @@ impl Default for HardwareWindow {
             open: false,
             address: RedPitayaConfig::default().address,
             last: None,
+            board: None,
             job: None,
         }
     }
@@ -79,13 +85,22 @@ impl HardwareWindow {
         if let Some(rx) = &self.job
             && let Ok(r) = rx.try_recv()
         {
-            self.last = Some(r);
             self.job = None;
+            match r {
+                Ok((report, board)) => {
+                    self.last = Some(Ok(report));
+                    self.board = Some(board);
+                }
+                Err(e) => {
+                    self.last = Some(Err(e));
+                    self.board = None;
+                }
+            }
         }
     }
 }
 
-fn check_link(config: RedPitayaConfig) -> Result<LinkReport, String> {
+fn check_link(config: RedPitayaConfig) -> CheckResult {
     let mut stage = RedPitayaStage::connect(config).map_err(|e| e.to_string())?;
     let zeros = vec![0.0; SEGMENT_LEN];
     let mut m = Measurement::default();
@@ -96,13 +111,14 @@ fn check_link(config: RedPitayaConfig) -> Result<LinkReport, String> {
     let wall = t.elapsed().as_secs_f64();
     stage.go_safe().map_err(|e| e.to_string())?;
     let s = stage.stats().clone();
-    Ok(LinkReport {
+    let report = LinkReport {
         idn: stage.idn().trim().to_owned(),
         round_trip_ms: s.round_trip_ms,
         throughput_samples_per_s: SEGMENT_LEN as f64 / wall,
         sample_rate_hz: stage.capabilities().sample_rate_hz,
         host_loop_rate_hz: s.host_loop_rate_hz(),
-    })
+    };
+    Ok((report, Box::new(stage)))
 }
 
 /// Draws the window if open.
@@ -147,6 +163,23 @@ pub fn ui(app: &mut WorkbenchApp, ctx: &egui::Context) {
                 ui.label("Not checked yet.");
             }
         }
+        ui.separator();
+        ui.horizontal(|ui| {
+            if ui
+                .add_enabled(app.hardware.board.is_some() && !app.running, egui::Button::new("Use this board"))
+                .on_hover_text("Runs, step tests and recordings go to the board; the loop runs at the link's rate")
+                .clicked()
+                && let Some(board) = app.hardware.board.take()
+            {
+                app.use_stage(board, ctx);
+            }
+            if ui
+                .add_enabled(!app.on_simulated_stage() && !app.running, egui::Button::new("Back to the simulated stage"))
+                .clicked()
+            {
+                app.use_simulated_stage(ctx);
+            }
+        });
     });
     app.hardware.open = open;
 }

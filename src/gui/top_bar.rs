@@ -47,7 +47,7 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
         }
         ui.separator();
         ui.strong("Stage");
-        ui.label("simulated (paper platform)");
+        ui.label(app.stage_label.clone());
         if ui
             .button("Hardware...")
             .on_hover_text(

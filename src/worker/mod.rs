@@ -681,6 +681,8 @@ impl State {
                         "a trajectory is running: stop it first".into(),
                     ));
                 }
+                // Records start from rest (a hardware host loop may still hold a level).
+                let _ = self.lp.stage_mut().go_safe();
                 let result = record_sweep(self.lp.stage_mut(), &settings);
                 self.lp.rearm();
                 self.hold_um = [0.0, 0.0];
@@ -695,6 +697,7 @@ impl State {
                         "a trajectory is running: stop it first".into(),
                     ));
                 }
+                let _ = self.lp.stage_mut().go_safe();
                 let result = record_compensated(self.lp.stage_mut(), &settings, &model);
                 self.lp.rearm();
                 self.hold_um = [0.0, 0.0];
@@ -791,6 +794,7 @@ impl State {
                         "a trajectory is running: stop it first".into(),
                     ));
                 }
+                let _ = self.lp.stage_mut().go_safe();
                 let result = step_test(self.lp.stage_mut(), axis, bias_v, step_v);
                 self.lp.rearm();
                 self.hold_um = [0.0, 0.0];

@@ -44,7 +44,7 @@ pub use scpi::ByteOrder;
 pub const SEGMENT_LEN: usize = 16_384;
 
 /// The fastest host loop the driver offers, Hz, whatever the round trip.
-pub const HOST_LOOP_MAX_HZ: f64 = 2000.0;
+pub const HOST_LOOP_MAX_HZ: f64 = 1000.0;
 
 /// Consecutive host-loop ticks over twice their period after which the driver stops the
 /// loop: a loop whose period stretches is not the loop its gains were tuned for.
