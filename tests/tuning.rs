@@ -85,3 +85,29 @@ fn margins_predict_which_gains_the_simulation_finds_unstable() {
     let a = analyse(&plant, &hot, &s.control, 800);
     assert!(!a.stable && a.gain_margin_db < 0.0, "{a:?}");
 }
+
+#[test]
+fn a_slow_sampled_loop_sees_the_resonance_folded_below_nyquist() {
+    use piezo_workbench::control::tuning::sampled_plant;
+    // Sampled at 600 Hz the 422 Hz mode folds to 600 − 422 = 178 Hz: the plant as the
+    // loop sees it peaks there, where the continuous plant is flat. At 10 kHz the same
+    // frequency is the continuous plant behind a hold (within 2 %).
+    let s = Session::paper_platform().unwrap();
+    let plant = LinearPlant::from_sim(&s.stage.x, &s.stage.rotation_mode);
+    let mag = |v: (f64, f64)| v.0.hypot(v.1);
+    let f = 600.0 - s.stage.x.mode.freq_hz;
+    let continuous = mag(plant.response(f));
+    let slow = mag(sampled_plant(&plant, f, 1.0 / 600.0));
+    let fast = mag(sampled_plant(&plant, f, 1e-4));
+    eprintln!(
+        "|G({f:.0} Hz)| {continuous:.3}, sampled at 600 Hz {slow:.3}, at 10 kHz {fast:.3} µm/V"
+    );
+    assert!(
+        slow > 3.0 * continuous,
+        "the folded resonance is missing: {slow} vs {continuous}"
+    );
+    assert!(
+        (fast / continuous - 1.0).abs() < 0.02,
+        "{fast} vs {continuous}"
+    );
+}

@@ -175,6 +175,31 @@ impl LinearPlant {
     }
 }
 
+/// Aliases summed on each side in [`analyse`].
+pub const ALIASES: i32 = 12;
+
+/// The plant behind a zero-order hold, as seen at the sampler (period `t`):
+/// Σ_k G(f + k/T) · ZOH(f + k/T), as (re, im).
+pub fn sampled_plant(plant: &LinearPlant, f: f64, t: f64) -> (f64, f64) {
+    let mut sum = (0.0, 0.0);
+    for k in -ALIASES..=ALIASES {
+        let fk = f + f64::from(k) / t;
+        if fk == 0.0 {
+            continue;
+        }
+        // G at negative frequency is the conjugate of G at the positive one.
+        let g = plant.response(fk.abs());
+        let g = if fk < 0.0 { (g.0, -g.1) } else { g };
+        // ZOH(jω) = e^{−jωT/2} · sin(ωT/2)/(ωT/2).
+        let x = PI * fk * t;
+        let sinc = x.sin() / x;
+        let zoh = (sinc * (-x).cos(), sinc * (-x).sin());
+        let v = cmul(g, zoh);
+        sum = (sum.0 + v.0, sum.1 + v.1);
+    }
+    sum
+}
+
 fn cmul(a: (f64, f64), b: (f64, f64)) -> (f64, f64) {
     (a.0 * b.0 - a.1 * b.1, a.0 * b.1 + a.1 * b.0)
 }
@@ -200,9 +225,12 @@ pub struct LoopAnalysis {
     pub stable: bool,
 }
 
-/// L(jω) = C(e^{jωT}) · G(jω) · e^{−jωτ} with τ = 1.5 control periods (one period of
-/// measurement delay plus the zero-order hold), over `points` log-spaced frequencies up
-/// to the control Nyquist frequency.
+/// L(e^{jωT}) = C(e^{jωT}) · e^{−jωT} · G_zoh(e^{jωT}): the controller, one period of
+/// measurement delay, and the plant as the sampled loop sees it — the zero-order hold
+/// `(1 − e^{−sT})/(sT)` times the continuous plant, summed over its aliases
+/// `G(j(ω + kω_s))`, |k| ≤ [`ALIASES`] (at 10 kHz the aliases of a 422 Hz mode are
+/// negligible; over a 1 kHz link they are not). Over `points` log-spaced frequencies up
+/// to 0.45 × the control rate.
 pub fn analyse(
     plant: &LinearPlant,
     gains: &PidGains,
@@ -247,8 +275,8 @@ pub fn analyse(
             let (m, p) = n.response(f, t);
             c = cmul(c, (m * p.cos(), m * p.sin()));
         }
-        let g = plant.response(f);
-        let delay = -2.0 * PI * f * 1.5 * t;
+        let g = sampled_plant(plant, f, t);
+        let delay = -2.0 * PI * f * t;
         let lv = cmul(cmul(c, g), (delay.cos(), delay.sin()));
         freq_hz.push(f);
         l.push(lv);
