@@ -345,3 +345,61 @@ fn the_hardware_window_connects_and_shows_the_idn_and_link_figures() {
     h.step();
     assert!(h.state().stage_label.starts_with("simulated"));
 }
+
+#[test]
+fn a_slow_recompute_moves_to_a_job_thread_and_still_arrives() {
+    let mut h = harness(PanelKind::Geometry);
+    // Pretend the last recompute took longer than a frame: the next goes off the GUI
+    // thread, frames keep coming, and the result lands.
+    h.state_mut().geometry.compute_ms = 50.0;
+    h.get_by_label("leaf hinge length (l)")
+        .set_value_accesskit(4.0);
+    h.step();
+    assert_ne!(
+        h.state().geometry.computed_for.map(|g| g.hinge_l_mm),
+        Some(4.0),
+        "computed inline"
+    );
+    assert!(
+        step_until(&mut h, Duration::from_secs(10), |a| a
+            .geometry
+            .computed_for
+            .map(|g| g.hinge_l_mm)
+            == Some(4.0)),
+        "the job's result never arrived"
+    );
+    let shown = label_text(&h, "FE amplification X =");
+    let a = h.state().geometry.analysis.as_ref().unwrap().report.fem.amp[0];
+    assert!(shown.contains(&format!("{a:.3}")), "{shown} vs {a}");
+}
+
+#[test]
+fn the_step_response_rule_proposes_gains_that_can_be_applied() {
+    let mut h = harness(PanelKind::Tuning);
+    h.get_by_label("Tune from step response").click_accesskit();
+    assert!(
+        step_until(&mut h, Duration::from_secs(30), |a| a
+            .tuning
+            .identified
+            .is_some()
+            || a.error.is_some()),
+        "no identification"
+    );
+    h.step();
+    let (_, id, gains) = h
+        .state()
+        .tuning
+        .identified
+        .expect("identified, not an error");
+    assert!((id.ringing_hz - 422.37).abs() < 0.03 * 422.37, "{id:?}");
+    assert!(
+        gains.kp_v_per_um > 0.0 && gains.ki_v_per_um_s > 0.0,
+        "{gains:?}"
+    );
+    h.get_by_label("Use these gains").click_accesskit();
+    assert!(
+        step_until(&mut h, Duration::from_secs(5), |a| a.tuning.worker_gains
+            == [gains, gains]),
+        "the rule's gains did not reach the worker"
+    );
+}
