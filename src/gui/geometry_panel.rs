@@ -452,10 +452,24 @@ fn results(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
                 "",
             );
             let paper = ["386.45", "458.78", "462.28"];
+            // Eq. 10's f1 is a translation mode: it sits next to the first FE mode that
+            // translates the carrier (the FE's first mode may be the rotation).
+            let first_translation = fem.mode_kinds.iter().position(|k| {
+                matches!(
+                    k,
+                    crate::geometry::ModeKind::X | crate::geometry::ModeKind::Y
+                )
+            });
             for (i, f) in fem.modes_hz.iter().enumerate() {
-                let cf_f = if i == 0 { Some(cf.f1_hz) } else { None };
+                let cf_f = (Some(i) == first_translation).then_some(cf.f1_hz);
+                let kind = fem.mode_kinds.get(i).map_or("", |k| match k {
+                    crate::geometry::ModeKind::X => "X",
+                    crate::geometry::ModeKind::Y => "Y",
+                    crate::geometry::ModeKind::Rotation => "rotation",
+                    crate::geometry::ModeKind::Local => "local",
+                });
                 row(
-                    &format!("mode {} [Hz]", i + 1),
+                    &format!("mode {} ({kind}) [Hz]", i + 1),
                     cf_f,
                     Some(*f),
                     1,
