@@ -301,6 +301,13 @@ fn the_emulator_speaks_the_scpi_dialect_and_records_what_it_was_sent() {
         b.violations()
     );
     assert!(b.checked_samples() >= 16_384);
+    // The record keeps what was played, as amplifier volts: the 1 V table at 150 V/V.
+    let last = b.record().last().expect("the burst is recorded");
+    assert!(
+        (last.amplifier_v[0][0] - 150.0).abs() < 0.05,
+        "{}",
+        last.amplifier_v[0][0]
+    );
 }
 
 #[test]

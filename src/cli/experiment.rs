@@ -28,23 +28,18 @@ pub enum Which {
 pub fn experiment(which: Which, session: Option<&Path>, json: bool, stage: &str) -> Result<()> {
     let session = load_session(session)?;
     let mut stage = open_stage(stage, &session)?;
-    let result = run_experiment(which, &mut stage, json);
+    let result = run_experiment(which, stage.as_mut(), json);
     let safe = stage.go_safe();
     result?;
     safe.context("returning the stage to 0 V")?;
     Ok(())
 }
 
-fn run_experiment(
-    which: Which,
-    stage: &mut Box<dyn piezo_workbench::stage::Stage>,
-    json: bool,
-) -> Result<()> {
-    let mut stage = stage;
+fn run_experiment(which: Which, stage: &mut dyn Stage, json: bool) -> Result<()> {
     match which {
         Which::Travel => {
-            let r = travel::run(&mut stage, &travel::TravelSettings::default())
-                .context("travel test")?;
+            let r =
+                travel::run(stage, &travel::TravelSettings::default()).context("travel test")?;
             emit(
                 json,
                 &r,
@@ -58,8 +53,8 @@ fn run_experiment(
             )
         }
         Which::Sweep => {
-            let r = sweep::run(&mut stage, &sweep::SweepSettings::default())
-                .context("frequency sweep")?;
+            let r =
+                sweep::run(stage, &sweep::SweepSettings::default()).context("frequency sweep")?;
             let paper = ["356.96", "422.37", "424.00"];
             let rows: Vec<Row> = r
                 .modes_hz
@@ -83,7 +78,7 @@ fn run_experiment(
             )
         }
         Which::Staircase => {
-            let r = staircase::run(&mut stage, &staircase::StaircaseSettings::default())
+            let r = staircase::run(stage, &staircase::StaircaseSettings::default())
                 .context("staircase test")?;
             emit(
                 json,
@@ -100,7 +95,7 @@ fn run_experiment(
             )
         }
         Which::Loop => {
-            let r = hysteresis_loop::run(&mut stage, &hysteresis_loop::LoopSettings::default())
+            let r = hysteresis_loop::run(stage, &hysteresis_loop::LoopSettings::default())
                 .context("loop test")?;
             emit(
                 json,

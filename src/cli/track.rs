@@ -3,7 +3,7 @@
 use std::path::Path;
 
 use anyhow::{Result, anyhow};
-use piezo_workbench::control::controller::open_loop_gain;
+use piezo_workbench::control::controller::common_travel_um;
 use piezo_workbench::control::metrics::{StepMetrics, step};
 use piezo_workbench::control::{
     ClosedLoop, Mode, RunRecord, Shape, Trajectory, run_trajectory, run_trajectory_blocks,
@@ -42,10 +42,7 @@ pub fn session_models(session: &Session) -> Result<[BoucWenParams; 2]> {
 /// The trajectory `track` runs, centred in the models' travel range.
 pub fn trajectory(args: &TrackArgs, models: &[BoucWenParams; 2]) -> Result<Trajectory> {
     let a = args.amplitude_um;
-    let travel = models
-        .iter()
-        .map(|m| open_loop_gain(m, 150.0) * 150.0)
-        .fold(f64::INFINITY, f64::min);
+    let travel = common_travel_um(models, 150.0).unwrap_or(f64::INFINITY);
     piezo_workbench::control::trajectory::standard(args.kind, a, args.freq_hz, args.cycles, travel)
         .map_err(|e| anyhow!(e))
 }

@@ -145,6 +145,18 @@ pub fn open_loop_gain(model: &BoucWenParams, max_v: f64) -> f64 {
     ((x[1500] - x[0]) / max_v).max(1e-9)
 }
 
+/// The travel both axes' models reach at `max_v` (the smaller), µm; `None` without a
+/// model. Standard trajectories are centred in it.
+pub fn common_travel_um<'a>(
+    models: impl IntoIterator<Item = &'a BoucWenParams>,
+    max_v: f64,
+) -> Option<f64> {
+    models
+        .into_iter()
+        .map(|m| open_loop_gain(m, max_v) * max_v)
+        .reduce(f64::min)
+}
+
 /// One axis's controller.
 #[derive(Debug, Clone)]
 pub struct AxisController {

@@ -54,7 +54,7 @@
 //! bending with 13/35 of its mass. This neglects the carrier's rotation (the FE model has
 //! it).
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Matrix3;
 use serde::Serialize;
 
 use super::Geometry;
@@ -292,12 +292,6 @@ pub fn closed_form(g: &Geometry) -> ClosedForm {
     }
 }
 
-/// The three-component compliance vector of a hinge under a unit end force along its
-/// axis — a helper for tests of Eq. 2.
-pub fn hinge_axial_compliance(l_mm: f64, t_mm: f64, h_mm: f64, e_mpa: f64) -> Vector3<f64> {
-    hinge_compliance(l_mm, t_mm, h_mm, e_mpa) * Vector3::new(1.0, 0.0, 0.0)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -381,7 +375,7 @@ mod tests {
         let c = hinge_compliance(3.0, 1.0, 6.25, 71_000.0);
         assert!((c[(1, 1)] - 4.0 * 27.0 / (71_000.0 * 6.25)).abs() < 1e-15);
         assert!((c[(1, 2)] - c[(2, 1)]).abs() < 1e-18);
-        let axial = hinge_axial_compliance(3.0, 1.0, 6.25, 71_000.0);
+        let axial = c * nalgebra::Vector3::new(1.0, 0.0, 0.0);
         assert!((axial[0] - 3.0 / (71_000.0 * 6.25)).abs() < 1e-18);
     }
 }

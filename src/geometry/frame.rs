@@ -354,9 +354,8 @@ impl Frame {
     }
 
     /// Prepares the frame for solving: assembles and factorises once.
-    pub fn solver(&self) -> Result<FrameSolver<'_>, FrameError> {
+    pub fn solver(&self) -> Result<FrameSolver, FrameError> {
         Ok(FrameSolver {
-            frame: self,
             assembled: self.assemble()?,
         })
     }
@@ -504,12 +503,11 @@ struct Assembled {
 }
 
 /// A frame assembled and factorised, ready for load cases and modes.
-pub struct FrameSolver<'a> {
-    frame: &'a Frame,
+pub struct FrameSolver {
     assembled: Assembled,
 }
 
-impl FrameSolver<'_> {
+impl FrameSolver {
     /// Number of free degrees of freedom.
     pub fn free_dofs(&self) -> usize {
         self.assembled.free
@@ -614,16 +612,6 @@ impl FrameSolver<'_> {
         Err(FrameError::NoConvergence {
             iterations: MAX_ITERATIONS,
         })
-    }
-
-    /// The frame this solver was built from.
-    pub fn frame(&self) -> &Frame {
-        self.frame
-    }
-
-    /// The assembled free-DOF stiffness matrix (for checks).
-    pub fn stiffness(&self) -> &CscMatrix<f64> {
-        &self.assembled.stiffness
     }
 }
 

@@ -72,20 +72,6 @@ impl Part {
             _ => Self::Pzt,
         }
     }
-
-    /// A name for people.
-    pub fn label(self) -> &'static str {
-        match self {
-            Self::Hinge => "bridge hinge",
-            Self::LimbBlock => "limb block",
-            Self::InputBlock => "input block",
-            Self::OutputBlock => "output block",
-            Self::PushRod => "push rod",
-            Self::Guide => "guide beam",
-            Self::Carrier => "carrier",
-            Self::Pzt => "PZT",
-        }
-    }
 }
 
 /// The nodes of one bridge that loads and results refer to.

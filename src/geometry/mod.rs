@@ -448,12 +448,7 @@ pub struct Analysis {
     pub modes: Vec<Mode>,
 }
 
-fn pair_forces(
-    mesh: &StageMesh,
-    bridge: &mesh::BridgeNodes,
-    force_n: f64,
-) -> [(usize, [f64; 3]); 2] {
-    let _ = mesh;
+fn pair_forces(bridge: &mesh::BridgeNodes, force_n: f64) -> [(usize, [f64; 3]); 2] {
     let d = bridge.pzt_dir;
     [
         (bridge.seats[0], [force_n * d[0], force_n * d[1], 0.0]),
@@ -509,8 +504,8 @@ pub fn analyse(g: &Geometry) -> Result<Analysis, FrameError> {
     let static_mesh = mesh::build(g, false);
     let solver = static_mesh.frame.solver()?;
     let mut loads = Vec::with_capacity(4);
-    loads.extend(pair_forces(&static_mesh, &static_mesh.x, REFERENCE_FORCE_N));
-    loads.extend(pair_forces(&static_mesh, &static_mesh.y, REFERENCE_FORCE_N));
+    loads.extend(pair_forces(&static_mesh.x, REFERENCE_FORCE_N));
+    loads.extend(pair_forces(&static_mesh.y, REFERENCE_FORCE_N));
     let u = solver.solve(&loads);
     let c = static_mesh.carrier;
     let out = [
@@ -528,8 +523,8 @@ pub fn analyse(g: &Geometry) -> Result<Analysis, FrameError> {
     let modal_mesh = mesh::build(g, true);
     let modal = modal_mesh.frame.solver()?;
     let block_force = g.pzt_stiffness_n_per_um * g.pzt_stroke_um;
-    let ux_drive = modal.solve(&pair_forces(&modal_mesh, &modal_mesh.x, block_force));
-    let uy_drive = modal.solve(&pair_forces(&modal_mesh, &modal_mesh.y, block_force));
+    let ux_drive = modal.solve(&pair_forces(&modal_mesh.x, block_force));
+    let uy_drive = modal.solve(&pair_forces(&modal_mesh.y, block_force));
     let cm = modal_mesh.carrier;
     let travel_x = along(&ux_drive, cm, modal_mesh.x.out_dir) * 1000.0;
     let travel_y = along(&uy_drive, cm, modal_mesh.y.out_dir) * 1000.0;

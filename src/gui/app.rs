@@ -385,7 +385,6 @@ impl WorkbenchApp {
                     match self.run_owner.take() {
                         Some((RunOwner::StepTest, _)) => {
                             self.tuning.step_metrics = step;
-                            self.tuning.step_trace = trace.clone();
                         }
                         Some((RunOwner::Tracking, mode)) => {
                             self.tracking.last = Some(TrackResult {

@@ -287,6 +287,7 @@ fn drawing(app: &mut WorkbenchApp, ui: &mut egui::Ui, side: f32) {
     painter.rect_filled(response.rect, 4.0, ui.visuals().extreme_bg_color);
     // The carrier's corner nodes (the far ends of its rigid star that meet the guides).
     let half = a.report.geometry.carrier_size_mm / 2.0;
+    let pzt_width_mm = a.report.geometry.pzt_width_mm;
     let corners: Vec<usize> = frame
         .elements
         .iter()
@@ -333,21 +334,10 @@ fn drawing(app: &mut WorkbenchApp, ui: &mut egui::Ui, side: f32) {
             }
             let width = match e.kind {
                 ElementKind::Beam(s) => (2.0 * s.half_depth_mm * scale).clamp(1.0, 14.0) as f32,
-                ElementKind::Bar { .. } => (5.1 * scale).clamp(2.0, 14.0) as f32,
+                ElementKind::Bar { .. } => (pzt_width_mm * scale).clamp(2.0, 14.0) as f32,
                 ElementKind::Centring { .. } => continue,
             };
             let [a_node, b_node] = e.nodes;
-            let at = |n: usize| {
-                let p = frame.nodes[n];
-                if deformed {
-                    [
-                        p[0] + exaggeration * u[3 * n],
-                        p[1] + exaggeration * u[3 * n + 1],
-                    ]
-                } else {
-                    p
-                }
-            };
             let c = part_color(Part::from_label(e.part));
             let color = egui::Color32::from_rgba_unmultiplied(c.r(), c.g(), c.b(), alpha);
             painter.line_segment(

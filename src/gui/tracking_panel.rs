@@ -11,7 +11,7 @@ use egui_plot::{Legend, Line, Plot, PlotPoints};
 
 use super::app::{RunOwner, WorkbenchApp};
 use super::plot::min_max_decimate;
-use crate::control::controller::open_loop_gain;
+use crate::control::controller::common_travel_um;
 use crate::control::metrics::TrackingMetrics;
 use crate::control::trajectory::{Kind, standard};
 use crate::control::{Mode, Sample, Trajectory};
@@ -82,12 +82,8 @@ impl TrackingPanel {
 /// The trajectory the settings describe, centred in the session models' travel.
 pub fn trajectory(app: &WorkbenchApp) -> Result<Trajectory, String> {
     let p = &app.tracking;
-    let travel = [app.session.model.x, app.session.model.y]
-        .iter()
-        .flatten()
-        .map(|m| open_loop_gain(m, 150.0) * 150.0)
-        .fold(f64::INFINITY, f64::min);
-    let travel = if travel.is_finite() { travel } else { 50.0 };
+    let models = [app.session.model.x, app.session.model.y];
+    let travel = common_travel_um(models.iter().flatten(), 150.0).unwrap_or(50.0);
     standard(
         p.kind,
         p.amplitude_um,

@@ -6,7 +6,6 @@
 //! stable gains, one click away after a trip.
 
 use std::collections::VecDeque;
-use std::sync::Arc;
 
 use eframe::egui;
 use egui_plot::{Legend, Line, Plot, PlotPoints};
@@ -34,8 +33,6 @@ pub struct TuningPanel {
     pub step_um: [f64; 2],
     /// The last step test's figures (X, Y).
     pub step_metrics: Option<[StepMetrics; 2]>,
-    /// The last step test's trace.
-    pub step_trace: Arc<Vec<Sample>>,
     /// Gain margin the tuning rule aims for.
     pub gain_margin: f64,
     /// What the last open-loop step test found, and the rule's gains.
@@ -61,7 +58,6 @@ impl TuningPanel {
             both_axes: true,
             step_um: [20.0, 25.0],
             step_metrics: None,
-            step_trace: Arc::new(Vec::new()),
             gain_margin: 2.5,
             identified: None,
             identifying: false,
@@ -100,11 +96,6 @@ impl TuningPanel {
                 error_um: [r[0] - m[0], r[1] - m[1]],
             });
         }
-    }
-
-    /// Samples in the live buffer.
-    pub fn live_len(&self) -> usize {
-        self.live.len()
     }
 
     /// The loop analysis for the edited axis, recomputed only when gains or notch change.
