@@ -13,6 +13,7 @@
 //! | [`experiments`] | the paper's open-loop tests on any stage (SPEC §6) |
 //! | [`identify`] | fitting Bouc–Wen to a sweep: HGAPSO, GA, PSO, DE, Nelder–Mead refinement (SPEC §4) |
 //! | [`sweep`] | recorded-sweep CSV import: column detection by name and unit, strict errors |
+//! | [`plant`] | the identified linear plant (modal model per axis) and its fit from measured points |
 //! | [`control`] | PID, feedforward, composite, trajectories, metrics, safety, the loop (SPEC §5) |
 //! | [`worker`] | the thread that owns a stage and the loop; commands in, events and telemetry out |
 //! | [`filters`] | first-order and second-order discrete filters |
@@ -42,6 +43,7 @@ pub mod geometry;
 pub mod gui;
 pub mod hysteresis;
 pub mod identify;
+pub mod plant;
 pub mod session;
 pub mod stage;
 pub mod sweep;

@@ -53,6 +53,10 @@ enum Command {
         /// `sim` or `redpitaya://HOST:PORT`.
         #[arg(long, default_value = "sim")]
         stage: String,
+        /// `sweep` only: store the measured plant model in this session file (updated
+        /// if it exists).
+        #[arg(long)]
+        save_session: Option<PathBuf>,
     },
     /// Run a recorded voltage file through the simulated stage.
     Simulate {
@@ -115,9 +119,13 @@ enum Command {
         /// Population size.
         #[arg(long)]
         population: Option<usize>,
-        /// Fit the offset x0 too.
-        #[arg(long)]
+        /// Fit the offset x0 (the default: a conditioned rig is zeroed at rest, where the
+        /// model's h is not 0); kept for scripts that pass it.
+        #[arg(long, conflicts_with = "fix_x0")]
         fit_x0: bool,
+        /// Hold x0 at 0 instead of fitting it.
+        #[arg(long)]
+        fix_x0: bool,
         /// Fit the exponent n too.
         #[arg(long)]
         fit_n: bool,
@@ -270,7 +278,14 @@ fn run(cli: Cli) -> Result<()> {
             session,
             json,
             stage,
-        }) => cli::experiment::experiment(which, session.as_deref(), json, &stage),
+            save_session,
+        }) => cli::experiment::experiment(
+            which,
+            session.as_deref(),
+            json,
+            &stage,
+            save_session.as_deref(),
+        ),
         Some(Command::Emulate {
             bind,
             session,
@@ -311,7 +326,8 @@ fn run(cli: Cli) -> Result<()> {
             seed,
             generations,
             population,
-            fit_x0,
+            fit_x0: _,
+            fix_x0,
             fit_n,
             bounds,
             json,
@@ -325,7 +341,7 @@ fn run(cli: Cli) -> Result<()> {
             seed,
             generations,
             population,
-            fit_x0,
+            fit_x0: !fix_x0,
             fit_n,
             bounds,
             json,

@@ -55,6 +55,10 @@ pub struct Session {
     /// The real rig's wiring and scaling (Red Pitaya board, amplifiers, sensor).
     #[serde(default)]
     pub hardware: crate::stage::redpitaya::RedPitayaConfig,
+    /// The plant as measured on the stage (`experiment sweep --save-session`): what the
+    /// loop analysis, tuning and the detector use. `None` until measured.
+    #[serde(default)]
+    pub plant: Option<crate::plant::PlantModel>,
 }
 
 /// A sweep file a session refers to.
@@ -310,6 +314,9 @@ impl Validate for Session {
             .validate(&crate::validate::join(path, "geometry"), errors);
         self.hardware
             .validate(&crate::validate::join(path, "hardware"), errors);
+        if let Some(plant) = &self.plant {
+            plant.validate(&crate::validate::join(path, "plant"), errors);
+        }
     }
 }
 

@@ -81,12 +81,12 @@ fn rmse_is_zero_on_the_model_own_output_and_grows_with_a_wrong_k() {
         .collect();
     let mut x = vec![0.0; u.len()];
     p.simulate_into(&u, 0.0, &mut x);
-    assert!(p.rmse_um(&u, &x) < 1e-12);
+    assert!(p.rmse_um(&u, 0.0, &x) < 1e-12);
     let wrong = BoucWenParams {
         k_um_per_v: 0.37,
         ..p
     };
-    let e = wrong.rmse_um(&u, &x);
+    let e = wrong.rmse_um(&u, 0.0, &x);
     // 0.01 µm/V on a signal averaging 65 V with rms about 80 V: about 0.8 µm.
     assert!(e > 0.5 && e < 1.0, "rmse {e}");
 }

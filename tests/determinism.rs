@@ -5,6 +5,11 @@
 use piezo_workbench::stage::{Measurement, SimStage, SimStageConfig, Stage};
 
 fn record(seed: u64) -> Measurement {
+    record_cut(seed, &[1, 5, 7, 1000, 48_987])
+}
+
+/// The test waveform through a fresh stage, cut into blocks of the given lengths.
+fn record_cut(seed: u64, cuts: &[usize]) -> Measurement {
     let config = SimStageConfig {
         seed,
         ..SimStageConfig::default()
@@ -21,7 +26,7 @@ fn record(seed: u64) -> Measurement {
     let mut part = Measurement::default();
     // Uneven blocks: the result must not depend on how the waveform was cut.
     let mut start = 0;
-    for len in [1usize, 5, 7, 1000, 48_987] {
+    for &len in cuts {
         stage
             .run_block(&x[start..start + len], &y[start..start + len], &mut part)
             .unwrap();
@@ -29,6 +34,29 @@ fn record(seed: u64) -> Measurement {
         start += len;
     }
     all
+}
+
+/// One block of 50 000 samples and the same waveform in many uneven blocks give the
+/// same output bit for bit: nothing in the stage depends on where a block starts.
+#[test]
+fn one_block_and_many_blocks_give_the_same_output_bit_for_bit() {
+    let one = record_cut(7, &[50_000]);
+    let mut cuts = Vec::new();
+    let mut left = 50_000usize;
+    let mut len = 1usize;
+    while left > 0 {
+        let l = len.min(left);
+        cuts.push(l);
+        left -= l;
+        len = len * 3 % 997 + 1;
+    }
+    assert!(cuts.len() > 100, "{} blocks", cuts.len());
+    let many = record_cut(7, &cuts);
+    assert_eq!(one.len(), many.len());
+    for i in 0..one.len() {
+        assert_eq!(one.x_um[i].to_bits(), many.x_um[i].to_bits(), "x at {i}");
+        assert_eq!(one.y_um[i].to_bits(), many.y_um[i].to_bits(), "y at {i}");
+    }
 }
 
 #[test]

@@ -24,18 +24,84 @@ pub enum Which {
     Loop,
 }
 
-/// Runs one of the paper's open-loop tests.
-pub fn experiment(which: Which, session: Option<&Path>, json: bool, stage: &str) -> Result<()> {
-    let session = load_session(session)?;
+/// Runs one of the paper's open-loop tests. `save_session` (sweep only) stores the
+/// identified plant in that session file (updating it if it exists, else writing the
+/// session the test ran with).
+pub fn experiment(
+    which: Which,
+    session_path: Option<&Path>,
+    json: bool,
+    stage: &str,
+    save_session: Option<&Path>,
+) -> Result<()> {
+    if save_session.is_some() && !matches!(which, Which::Sweep) {
+        anyhow::bail!(
+            "--save-session stores a measured plant: it only goes with `experiment sweep`"
+        );
+    }
+    let session = load_session(session_path)?;
     let mut stage = open_stage(stage, &session)?;
     let result = run_experiment(which, stage.as_mut(), json);
     let safe = stage.go_safe();
-    result?;
+    let plant = result?;
     safe.context("returning the stage to 0 V")?;
+    if let (Some(path), Some(plant)) = (save_session, plant) {
+        let mut target = if path.exists() {
+            piezo_workbench::session::Session::load(path)?
+        } else {
+            session
+        };
+        target.plant = Some(plant);
+        target.save(path)?;
+        eprintln!("saved the measured plant to {}", path.display());
+    }
     Ok(())
 }
 
-fn run_experiment(which: Which, stage: &mut dyn Stage, json: bool) -> Result<()> {
+/// The plant model JSON prints: the fitted figures without the measured points.
+#[derive(serde::Serialize)]
+struct SweepJson<'a> {
+    modes_hz: &'a [f64],
+    peaks: &'a [sweep::Peak],
+    plant: PlantJson<'a>,
+    coupling: sweep::Coupling,
+}
+
+#[derive(serde::Serialize)]
+struct PlantJson<'a> {
+    x: AxisJson<'a>,
+    y: AxisJson<'a>,
+    provenance: &'a piezo_workbench::plant::Provenance,
+}
+
+#[derive(serde::Serialize)]
+struct AxisJson<'a> {
+    dc_gain_um_per_v: f64,
+    feedthrough_um_per_v: f64,
+    modes: &'a [piezo_workbench::plant::PlantMode],
+    delay_s: f64,
+    fit_rms_db: f64,
+    points: usize,
+}
+
+impl<'a> AxisJson<'a> {
+    fn of(p: &'a piezo_workbench::plant::AxisPlant) -> Self {
+        Self {
+            dc_gain_um_per_v: p.dc_gain_um_per_v,
+            feedthrough_um_per_v: p.feedthrough_um_per_v,
+            modes: &p.modes,
+            delay_s: p.delay_s,
+            fit_rms_db: p.fit_rms_db,
+            points: p.measured.len(),
+        }
+    }
+}
+
+fn run_experiment(
+    which: Which,
+    stage: &mut dyn Stage,
+    json: bool,
+) -> Result<Option<piezo_workbench::plant::PlantModel>> {
     match which {
         Which::Travel => {
             let r =
@@ -50,13 +116,14 @@ fn run_experiment(which: Which, stage: &mut dyn Stage, json: bool) -> Result<()>
                     row("coupling X→Y", r.coupling_x_pct, 2, "%", "2.28"),
                     row("coupling Y→X", r.coupling_y_pct, 2, "%", "1.98"),
                 ],
-            )
+            )?;
         }
         Which::Sweep => {
-            let r =
+            let mut r =
                 sweep::run(stage, &sweep::SweepSettings::default()).context("frequency sweep")?;
+            r.plant.provenance.measured_at_utc = piezo_workbench::plant::utc_now_rfc3339();
             let paper = ["356.96", "422.37", "424.00"];
-            let rows: Vec<Row> = r
+            let mut rows: Vec<Row> = r
                 .modes_hz
                 .iter()
                 .enumerate()
@@ -70,12 +137,51 @@ fn run_experiment(which: Which, stage: &mut dyn Stage, json: bool) -> Result<()>
                     )
                 })
                 .collect();
+            for (name, p) in [("X", &r.plant.x), ("Y", &r.plant.y)] {
+                rows.push(row(
+                    format!("{name} DC gain"),
+                    p.dc_gain_um_per_v,
+                    4,
+                    "µm/V",
+                    "",
+                ));
+                for m in &p.modes {
+                    rows.push(row(
+                        format!("{name} mode {:.1} Hz: ζ", m.freq_hz),
+                        m.damping_ratio,
+                        4,
+                        "",
+                        "",
+                    ));
+                }
+                rows.push(row(format!("{name} delay"), p.delay_s * 1e6, 1, "µs", ""));
+                rows.push(row(
+                    format!("{name} fit error"),
+                    p.fit_rms_db,
+                    3,
+                    "dB rms",
+                    "",
+                ));
+            }
+            rows.push(row("coupling X→Y", r.coupling.x_to_y_pct, 2, "%", "2.28"));
+            rows.push(row("coupling Y→X", r.coupling.y_to_x_pct, 2, "%", "1.98"));
+            let view = SweepJson {
+                modes_hz: &r.modes_hz,
+                peaks: &r.peaks,
+                plant: PlantJson {
+                    x: AxisJson::of(&r.plant.x),
+                    y: AxisJson::of(&r.plant.y),
+                    provenance: &r.plant.provenance,
+                },
+                coupling: r.coupling,
+            };
             emit(
                 json,
-                &r,
-                "Resonances found in a 2 V stepped-sine sweep, 0.1–500 Hz",
+                &view,
+                "Measured plant: 2 V stepped-sine sweep, 0.1–500 Hz, modal fit",
                 &rows,
-            )
+            )?;
+            return Ok(Some(r.plant));
         }
         Which::Staircase => {
             let r = staircase::run(stage, &staircase::StaircaseSettings::default())
@@ -92,7 +198,7 @@ fn run_experiment(which: Which, stage: &mut dyn Stage, json: bool) -> Result<()>
                     row("step X", r.step_x_nm, 1, "nm", ""),
                     row("step Y", r.step_y_nm, 1, "nm", ""),
                 ],
-            )
+            )?;
         }
         Which::Loop => {
             let r = hysteresis_loop::run(stage, &hysteresis_loop::LoopSettings::default())
@@ -108,9 +214,10 @@ fn run_experiment(which: Which, stage: &mut dyn Stage, json: bool) -> Result<()>
                     row("range X", r.x.range_um, 2, "µm", ""),
                     row("range Y", r.y.range_um, 2, "µm", ""),
                 ],
-            )
+            )?;
         }
     }
+    Ok(None)
 }
 
 /// Runs a voltage file through the simulated stage.

@@ -255,7 +255,8 @@ fn write_model_vs_measured(
 ) -> Result<()> {
     use std::fmt::Write as _;
     let mut model = vec![0.0; record.voltage_v.len()];
-    p.simulate_into(&record.voltage_v, 0.0, &mut model);
+    let h0 = piezo_workbench::identify::synth::conditioned_start(p, &record.voltage_v);
+    p.simulate_into(&record.voltage_v, h0, &mut model);
     let mut text = String::from("t_s,u_v,measured_um,model_um,residual_um\n");
     for i in 0..model.len() {
         let t = t_s.map_or(i as f64, |t| t[i]);

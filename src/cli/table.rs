@@ -6,7 +6,7 @@ use serde::Serialize;
 /// One row of a result table.
 pub struct Row {
     /// What it is.
-    pub quantity: &'static str,
+    pub quantity: std::borrow::Cow<'static, str>,
     /// The value, formatted.
     pub value: String,
     /// Its unit.
@@ -17,14 +17,14 @@ pub struct Row {
 
 /// A row with `decimals` digits after the point.
 pub fn row(
-    quantity: &'static str,
+    quantity: impl Into<std::borrow::Cow<'static, str>>,
     value: f64,
     decimals: usize,
     unit: &'static str,
     paper: &'static str,
 ) -> Row {
     Row {
-        quantity,
+        quantity: quantity.into(),
         value: format!("{value:.decimals$}"),
         unit,
         paper,

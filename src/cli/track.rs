@@ -73,7 +73,17 @@ pub fn run(session: &Session, args: &TrackArgs, stage: &str) -> Result<RunRecord
             max_hz,
         )
     } else if caps.host_closed_loop && feedback {
+        // Both axes' gains are gated on the measured plant; without one, the run goes
+        // ahead on the simulated stage with a warning (the detector still watches it).
+        match piezo_workbench::control::tuning::gate(session.plant.as_ref(), &config) {
+            Ok(_) => {}
+            Err(e @ piezo_workbench::control::tuning::GateError::NoPlant) => {
+                eprintln!("warning: {e}")
+            }
+            Err(e) => return Err(e.into()),
+        }
         let mut lp = ClosedLoop::new(&mut stage, config, models)?;
+        lp.set_plant(session.plant.clone());
         Ok(run_trajectory(&mut lp, &traj, args.amplitude_um))
     } else {
         run_trajectory_blocks(stage.as_mut(), &config, models, &traj, args.amplitude_um)
@@ -98,7 +108,6 @@ fn link_rate_loop(
     stroke_um: f64,
     max_hz: f64,
 ) -> Result<RunRecord> {
-    use piezo_workbench::control::tuning::{LinearPlant, analyse};
     let caps = stage.capabilities();
     if max_hz.is_nan() || max_hz < 1.0 {
         return Err(anyhow!(
@@ -109,19 +118,19 @@ fn link_rate_loop(
     config =
         piezo_workbench::control::link_rate_config(config, &caps, session.hardware.slew_v_per_s);
     let rate = config.control_rate_hz;
-    let plant = LinearPlant::from_sim(&session.stage.x, &session.stage.rotation_mode);
-    let a = analyse(&plant, &config.gains_x, &config, 300);
+    let [ax, ay] = piezo_workbench::control::tuning::gate(session.plant.as_ref(), &config)?;
     eprintln!(
-        "host loop over the link at {rate:.1} Hz (the session's gains were set for {session_rate:.0} Hz): predicted gain margin {:.1} dB, phase margin {:.1}°, bandwidth {:.1} Hz; voltage slew held to {:.0} V/s so each tick is one sample's step",
-        a.gain_margin_db, a.phase_margin_deg, a.bandwidth_hz, config.slew_v_per_s
+        "host loop over the link at {rate:.1} Hz (the session's gains were set for {session_rate:.0} Hz), on the measured plant: predicted gain margin X {:.1} / Y {:.1} dB, phase margin X {:.1} / Y {:.1}°, bandwidth X {:.1} / Y {:.1} Hz; voltage slew held to {:.0} V/s so each tick is one sample's step",
+        ax.gain_margin_db,
+        ay.gain_margin_db,
+        ax.phase_margin_deg,
+        ay.phase_margin_deg,
+        ax.bandwidth_hz,
+        ay.bandwidth_hz,
+        config.slew_v_per_s
     );
-    if !a.stable {
-        return Err(anyhow!(
-            "at {rate:.1} Hz the session's gains are predicted unstable (gain margin {:.1} dB): lower Kp and Ki for this link, or run open/ff",
-            a.gain_margin_db
-        ));
-    }
     let mut lp = ClosedLoop::new(stage, config, models)?;
+    lp.set_plant(session.plant.clone());
     Ok(run_trajectory(&mut lp, traj, stroke_um))
 }
 

@@ -74,6 +74,7 @@ pub struct ClosedLoop<S: Stage> {
     tripped_at_s: Option<f64>,
     plant_per_tick: usize,
     rails_v: (f64, f64),
+    plant: Option<crate::plant::PlantModel>,
 }
 
 impl<S: Stage> ClosedLoop<S> {
@@ -122,7 +123,16 @@ impl<S: Stage> ClosedLoop<S> {
             tripped_at_s: None,
             plant_per_tick,
             rails_v,
+            plant: None,
         })
+    }
+
+    /// Gives the detector the measured plant: its bands move to the plant's modes (folded
+    /// into this loop's band) and its decay expectations follow their damping.
+    pub fn set_plant(&mut self, plant: Option<crate::plant::PlantModel>) {
+        self.detector =
+            super::safety::Detector::with_plant(self.config.safety, self.dt_s, plant.as_ref());
+        self.plant = plant;
     }
 
     /// The controller in use.
@@ -180,7 +190,7 @@ impl<S: Stage> ClosedLoop<S> {
         for a in &mut self.axes {
             a.reset(&self.config, self.rails_v, 0.0);
         }
-        self.detector = Detector::new(self.config.safety, self.dt_s);
+        self.detector = Detector::with_plant(self.config.safety, self.dt_s, self.plant.as_ref());
     }
 
     /// Replaces the feedforward models (the controllers restart from the present

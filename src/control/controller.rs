@@ -136,13 +136,12 @@ impl Validate for ControlConfig {
     }
 }
 
-/// The static gain the open-loop controller divides by: the model's displacement after
-/// a slow 0 → `max_v` ramp, per volt, µm/V.
+/// The static gain the open-loop controller divides by: the model's rise over a
+/// 0 → `max_v` ramp from the conditioned rest state, per volt, µm/V.
 pub fn open_loop_gain(model: &BoucWenParams, max_v: f64) -> f64 {
-    let u: Vec<f64> = (0..=1500).map(|i| max_v * i as f64 / 1500.0).collect();
-    let mut x = vec![0.0; u.len()];
-    model.simulate_into(&u, 0.0, &mut x);
-    ((x[1500] - x[0]) / max_v).max(1e-9)
+    let h0 = model.conditioned_h_um(0.0, max_v, 0.0);
+    let rise = model.k_um_per_v * max_v + model.h_next(h0, max_v) - h0;
+    (rise / max_v).max(1e-9)
 }
 
 /// The travel both axes' models reach at `max_v` (the smaller), µm; `None` without a
@@ -163,6 +162,7 @@ pub struct AxisController {
     model: BoucWenParams,
     inverse: BoucWenInverse,
     open_gain_um_per_v: f64,
+    rest_um: f64,
     pid: Pid,
     notch: Option<Biquad>,
     limiter: VoltageLimiter,
@@ -180,8 +180,9 @@ impl AxisController {
         let dt_s = 1.0 / config.control_rate_hz;
         Self {
             model,
-            inverse: BoucWenInverse::new(model),
+            inverse: BoucWenInverse::conditioned(model, rails_v.0, rails_v.1, rails_v.0),
             open_gain_um_per_v: open_loop_gain(&model, rails_v.1),
+            rest_um: model.rest_um(rails_v.0, rails_v.1),
             pid: Pid::new(gains, dt_s),
             notch: config
                 .notch
@@ -226,9 +227,14 @@ impl AxisController {
     pub fn step(&mut self, mode: Mode, reference_um: f64, measured_um: f64) -> f64 {
         let (lo, hi) = self.limiter.range_v();
         let ff_v = match mode {
-            Mode::Open => (reference_um - self.model.x0_um) / self.open_gain_um_per_v,
+            Mode::Open => (reference_um - self.rest_um) / self.open_gain_um_per_v,
             Mode::Feedforward | Mode::Composite => {
-                match self.inverse.step_within(reference_um, lo, hi) {
+                // The sensor reads 0 at the conditioned rest; the model reads `rest_um`
+                // there, so references are taken relative to it.
+                match self
+                    .inverse
+                    .step_within(reference_um + self.rest_um, lo, hi)
+                {
                     Ok(u) => u,
                     // A locally non-invertible model: hold the last feedforward voltage.
                     Err(_) => self.last_ff_v,

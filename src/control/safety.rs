@@ -3,16 +3,29 @@
 //!
 //! - **non-finite values** anywhere (reference, measurement, output);
 //! - **sustained growth of the error**: the RMS error over consecutive short windows
-//!   rising by a factor in each of several windows in a row, above a floor;
+//!   rising by a factor in each of several windows in a row, above a floor plus the
+//!   reference's span so far (a slow loop on a fast reference legitimately misses by up
+//!   to the span; beyond it the loop diverges);
 //! - **a saturated output**: the voltage on a rail for longer than a limit while the
 //!   error is large (the loop has lost authority);
-//! - **sustained energy near the first resonance**: the RMS of the measured position
-//!   through a band-pass around the stage's first modes staying above a threshold
-//!   without decaying for several windows (an oscillating loop rings there and keeps
-//!   ringing; the ringing after a reference step decays, and normal tracking content is
-//!   orders of magnitude lower in frequency). A loop too slow to see the band (its
-//!   Nyquist frequency below 1.5 × the band centre, as over a slow hardware link) cannot
-//!   watch it, so that check is off there; the other three still run.
+//! - **rail-to-rail cycling**: the output hitting one rail, then the other, and back,
+//!   three swings in a row each within a few saturation times of the last (an
+//!   oscillation big enough to saturate; each rail visit alone is too short for the
+//!   saturation check);
+//! - **sustained oscillation at the plant's modes**, in the *error* (reference minus
+//!   measurement), never in the position: a healthy run's position carries the
+//!   trajectory's own content, its error carries only what the loop leaves. Per axis a
+//!   bank of band-passes sits at each identified mode of the session's measured plant,
+//!   folded into the loop's band (a 250 Hz host loop sees a 357 Hz mode at 107 Hz), with
+//!   a width from its damping. The same filters run on the reference; a window trips
+//!   the check when the error's band RMS is above the floor plus what the reference
+//!   itself puts in the band, and it has not decayed as fast as the mode's own damping
+//!   makes ringing decay (`e^{−ζωT}` per window): ringing after a step dies away at that
+//!   rate; an unstable loop grows and a limit cycle holds its amplitude. Without a
+//!   measured plant the band sits at `resonance_hz`.
+//!
+//! The oscillation, growth and saturation checks run only under feedback: without it the
+//! loop cannot be unstable, and a large error is a tracking error.
 
 use std::fmt;
 
@@ -113,6 +126,28 @@ impl Validate for SafetyConfig {
     }
 }
 
+/// The damping ratio `resonance_rms_um` is stated for; lighter modes scale it up.
+pub const REFERENCE_DAMPING: f64 = 0.015;
+
+/// One band of the oscillation check.
+#[derive(Debug, Clone)]
+struct Band {
+    /// The mode's frequency as the loop sees it (folded below Nyquist), Hz.
+    freq_hz: f64,
+    /// RMS in the band that counts, µm: `resonance_rms_um` scaled by the mode's
+    /// quality factor relative to ζ = 0.015 (a forced response at a resonance grows with
+    /// 1/ζ, so a lighter mode rings more in a healthy run).
+    floor_um: f64,
+    /// Expected amplitude ratio of free ringing from one window to the next.
+    decay_per_window: f64,
+    error: Biquad,
+    reference: Biquad,
+    error_sse: f64,
+    reference_sse: f64,
+    last_rms: f64,
+    sustained: u32,
+}
+
 /// Why the loop tripped.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
@@ -148,6 +183,13 @@ pub enum TripReason {
         rms_um: f64,
         /// The band's centre, Hz.
         freq_hz: f64,
+    },
+    /// The output swung from rail to rail.
+    RailToRail {
+        /// The axis.
+        axis: Axis,
+        /// Rail-to-rail swings seen.
+        swings: u32,
     },
     /// The stage or its driver faulted.
     StageFault {
@@ -190,6 +232,11 @@ impl fmt::Display for TripReason {
                 "{} oscillating near its resonance (~{freq_hz:.0} Hz band, RMS {rms_um:.3} µm)",
                 axis.name().to_uppercase()
             ),
+            TripReason::RailToRail { axis, swings } => write!(
+                f,
+                "{} output swinging from rail to rail ({swings} swings): the loop is oscillating",
+                axis.name().to_uppercase()
+            ),
             TripReason::StageFault { message } => write!(f, "stage fault: {message}"),
         }
     }
@@ -197,14 +244,15 @@ impl fmt::Display for TripReason {
 
 #[derive(Debug, Clone)]
 struct AxisWatch {
-    band: Biquad,
+    bands: Vec<Band>,
     window_sse: f64,
-    band_sse: f64,
-    last_band_rms: f64,
-    band_sustained: u32,
     last_rms: f64,
     growing: u32,
     saturated_ticks: usize,
+    last_rail: Option<(bool, usize)>,
+    swings: u32,
+    ref_min: f64,
+    ref_max: f64,
 }
 
 /// Watches both axes at the control rate.
@@ -217,35 +265,103 @@ pub struct Detector {
     axes: [AxisWatch; 2],
 }
 
+/// A mode at `f` Hz as a loop sampled at `fs` Hz sees it: folded into [0, fs/2].
+pub fn folded_hz(f: f64, fs: f64) -> f64 {
+    let r = f.rem_euclid(fs);
+    if r > fs / 2.0 { fs - r } else { r }
+}
+
 impl Detector {
-    /// A detector for a loop running at period `dt_s`.
+    /// A detector for a loop running at period `dt_s`, with its band at the configured
+    /// `resonance_hz` (no measured plant).
     pub fn new(config: SafetyConfig, dt_s: f64) -> Self {
-        let watch = || {
-            // Band-pass (ωn/Q) s / (s² + (ωn/Q) s + ωn²) = 1 − notch with the same poles.
-            AxisWatch {
-                band: Biquad::notch(config.resonance_hz, 1.0 / (2.0 * config.resonance_q), dt_s),
-                window_sse: 0.0,
-                band_sse: 0.0,
-                last_band_rms: 0.0,
-                band_sustained: 0,
-                last_rms: 0.0,
-                growing: 0,
-                saturated_ticks: 0,
+        Self::with_plant(config, dt_s, None)
+    }
+
+    /// A detector whose bands sit at the measured plant's modes (folded into the loop's
+    /// band) with widths and expected decay from their damping.
+    pub fn with_plant(
+        config: SafetyConfig,
+        dt_s: f64,
+        plant: Option<&crate::plant::PlantModel>,
+    ) -> Self {
+        let fs = 1.0 / dt_s;
+        // At least three ticks a window, so a slow host loop still averages something.
+        let window_ticks = ((config.window_s / dt_s).round() as usize).max(3);
+        let window_s = window_ticks as f64 * dt_s;
+        let bands_for = |axis: Axis| -> Vec<Band> {
+            let modes: Vec<(f64, f64)> = match plant {
+                Some(p) if !p.axis(axis).modes.is_empty() => p
+                    .axis(axis)
+                    .modes
+                    .iter()
+                    .map(|m| (m.freq_hz, m.damping_ratio))
+                    .collect(),
+                _ => vec![(config.resonance_hz, 0.5 / config.resonance_q)],
+            };
+            let mut bands: Vec<Band> = Vec::new();
+            for (f, zeta) in modes {
+                let fa = folded_hz(f, fs);
+                // A band at DC or at Nyquist cannot be told from drift or aliasing.
+                if fa < 0.02 * fs || fa > 0.48 * fs {
+                    continue;
+                }
+                if bands.iter().any(|b| (b.freq_hz / fa - 1.0).abs() < 0.05) {
+                    continue;
+                }
+                // Width: a Q of 2 (±25 %) covers the mode moving with payload; ringing
+                // decays at the mode's own rate e^{−ζωt} (ω the true, not the folded,
+                // frequency).
+                let band_zeta = 0.5 / config.resonance_q;
+                let decay = (-zeta.max(1e-4) * 2.0 * std::f64::consts::PI * f * window_s).exp();
+                bands.push(Band {
+                    freq_hz: fa,
+                    floor_um: config.resonance_rms_um
+                        * (REFERENCE_DAMPING / zeta.max(1e-4)).max(1.0),
+                    decay_per_window: decay,
+                    error: Biquad::notch(fa, band_zeta, dt_s),
+                    reference: Biquad::notch(fa, band_zeta, dt_s),
+                    error_sse: 0.0,
+                    reference_sse: 0.0,
+                    last_rms: 0.0,
+                    sustained: 0,
+                });
             }
+            bands
+        };
+        let watch = |axis: Axis| AxisWatch {
+            bands: bands_for(axis),
+            window_sse: 0.0,
+            last_rms: 0.0,
+            growing: 0,
+            saturated_ticks: 0,
+            last_rail: None,
+            swings: 0,
+            ref_min: f64::INFINITY,
+            ref_max: f64::NEG_INFINITY,
         };
         Self {
             config,
             dt_s,
-            window_ticks: ((config.window_s / dt_s).round() as usize).max(1),
+            window_ticks,
             ticks: 0,
-            axes: [watch(), watch()],
+            axes: [watch(Axis::X), watch(Axis::Y)],
         }
     }
 
+    /// The bands watched on an axis: (folded frequency Hz, expected decay per window).
+    pub fn bands(&self, axis: Axis) -> Vec<(f64, f64)> {
+        let i = usize::from(axis == Axis::Y);
+        self.axes[i]
+            .bands
+            .iter()
+            .map(|b| (b.freq_hz, b.decay_per_window))
+            .collect()
+    }
+
     /// Checks one control tick; returns the first reason to trip, if any. With
-    /// `feedback` false (open loop, feedforward) only non-finite values and resonant
-    /// ringing trip: a growing or saturated error is then a tracking error, not an
-    /// unstable loop.
+    /// `feedback` false (open loop, feedforward) only non-finite values trip: without
+    /// feedback the loop cannot oscillate, and a large error is a tracking error.
     pub fn check(
         &mut self,
         reference_um: [f64; 2],
@@ -255,6 +371,7 @@ impl Detector {
         feedback: bool,
     ) -> Option<TripReason> {
         let c = self.config;
+        let swing_ticks = ((4.0 * c.saturation_s / self.dt_s).ceil() as usize).max(4);
         for (i, axis) in Axis::BOTH.into_iter().enumerate() {
             for (what, v) in [
                 ("reference", reference_um[i]),
@@ -265,22 +382,54 @@ impl Detector {
                     return Some(TripReason::NonFinite { axis, what });
                 }
             }
+            if !feedback {
+                continue;
+            }
             let w = &mut self.axes[i];
             let e = reference_um[i] - measured_um[i];
             w.window_sse += e * e;
-            // Band-pass = input − notch(input).
-            let band = measured_um[i] - w.band.step(measured_um[i]);
-            w.band_sse += band * band;
-            let on_rail = output_v[i] <= rails_v.0 || output_v[i] >= rails_v.1;
-            if feedback && on_rail && e.abs() > c.saturation_error_um {
+            w.ref_min = w.ref_min.min(reference_um[i]);
+            w.ref_max = w.ref_max.max(reference_um[i]);
+            for b in &mut w.bands {
+                // Band-pass = input − notch(input).
+                let be = e - b.error.step(e);
+                let br = reference_um[i] - b.reference.step(reference_um[i]);
+                b.error_sse += be * be;
+                b.reference_sse += br * br;
+            }
+            let at_lo = output_v[i] <= rails_v.0;
+            let at_hi = output_v[i] >= rails_v.1;
+            if at_lo || at_hi {
+                match w.last_rail {
+                    Some((hi, at)) if hi != at_hi => {
+                        if self.ticks.saturating_sub(at) <= swing_ticks {
+                            w.swings += 1;
+                        } else {
+                            w.swings = 1;
+                        }
+                        w.last_rail = Some((at_hi, self.ticks));
+                    }
+                    Some((_, _)) => {
+                        w.last_rail = Some((at_hi, self.ticks));
+                    }
+                    None => w.last_rail = Some((at_hi, self.ticks)),
+                }
+                if w.swings >= 3 {
+                    return Some(TripReason::RailToRail {
+                        axis,
+                        swings: w.swings,
+                    });
+                }
+            } else if let Some((_, at)) = w.last_rail
+                && self.ticks.saturating_sub(at) > swing_ticks
+            {
+                w.swings = 0;
+            }
+            if (at_lo || at_hi) && e.abs() > c.saturation_error_um {
                 w.saturated_ticks += 1;
                 let duration_s = w.saturated_ticks as f64 * self.dt_s;
                 if duration_s >= c.saturation_s {
-                    let rail_v = if output_v[i] <= rails_v.0 {
-                        rails_v.0
-                    } else {
-                        rails_v.1
-                    };
+                    let rail_v = if at_lo { rails_v.0 } else { rails_v.1 };
                     return Some(TripReason::Saturated {
                         axis,
                         rail_v,
@@ -292,37 +441,43 @@ impl Detector {
             }
         }
         self.ticks += 1;
-        if self.ticks.is_multiple_of(self.window_ticks) {
+        if feedback && self.ticks.is_multiple_of(self.window_ticks) {
             let n = self.window_ticks as f64;
             for (i, axis) in Axis::BOTH.into_iter().enumerate() {
                 let w = &mut self.axes[i];
                 let rms = (w.window_sse / n).sqrt();
-                let band_rms = (w.band_sse / n).sqrt();
                 w.window_sse = 0.0;
-                w.band_sse = 0.0;
-                // Ringing after a step decays (ζ ≈ 0.015 loses about a fifth per 5 ms
-                // window); an unstable or limit-cycling loop does not. Trip when the band
-                // holds above the threshold without decaying for `growth_windows − 1`
-                // windows in a row. The band filter needs a few windows to settle.
-                let band_visible = 0.5 / self.dt_s >= 1.5 * c.resonance_hz;
-                if band_visible
-                    && self.ticks > 2 * self.window_ticks
-                    && band_rms > c.resonance_rms_um
-                    && band_rms >= 0.95 * w.last_band_rms
-                {
-                    w.band_sustained += 1;
-                } else {
-                    w.band_sustained = 0;
+                for b in &mut w.bands {
+                    let band_rms = (b.error_sse / n).sqrt();
+                    let ref_rms = (b.reference_sse / n).sqrt();
+                    b.error_sse = 0.0;
+                    b.reference_sse = 0.0;
+                    // Free ringing decays by `decay_per_window`; anything holding above
+                    // halfway between that and 1 is being sustained by the loop.
+                    let hold = 0.5 * (1.0 + b.decay_per_window);
+                    let floor = b.floor_um + 2.0 * ref_rms;
+                    // The band filters need a few windows to settle.
+                    if self.ticks > 2 * self.window_ticks
+                        && band_rms > floor
+                        && band_rms >= hold * b.last_rms
+                    {
+                        b.sustained += 1;
+                    } else {
+                        b.sustained = 0;
+                    }
+                    b.last_rms = band_rms;
+                    if b.sustained + 1 >= c.growth_windows {
+                        return Some(TripReason::Resonance {
+                            axis,
+                            rms_um: band_rms,
+                            freq_hz: b.freq_hz,
+                        });
+                    }
                 }
-                w.last_band_rms = band_rms;
-                if w.band_sustained + 1 >= c.growth_windows {
-                    return Some(TripReason::Resonance {
-                        axis,
-                        rms_um: band_rms,
-                        freq_hz: c.resonance_hz,
-                    });
-                }
-                if feedback && rms > c.growth_floor_um && rms > c.growth_factor * w.last_rms {
+                // A tracking error can be as large as the trajectory's span (a slow loop
+                // on a fast reference); growth only means divergence above that.
+                let span = (w.ref_max - w.ref_min).max(0.0);
+                if rms > c.growth_floor_um + span && rms > c.growth_factor * w.last_rms {
                     w.growing += 1;
                 } else {
                     w.growing = 0;

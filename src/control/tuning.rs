@@ -27,7 +27,7 @@ use serde::Serialize;
 use super::controller::ControlConfig;
 use super::pid::PidGains;
 use crate::filters::Biquad;
-use crate::stage::sim::{AxisConfig, ModeConfig};
+use crate::plant::AxisPlant;
 use crate::stage::{Axis, Stage, StageError, run_waveform};
 
 /// What an open-loop step test found.
@@ -75,9 +75,11 @@ pub fn step_test(
     let tail = &after[after.len() - (0.05 * fs) as usize..];
     let y1 = tail.iter().sum::<f64>() / tail.len() as f64;
     let gain_um_per_v = (y1 - y0) / step_v;
-    // Ringing about the final value in the first 60 ms: zero crossings give the
-    // period, successive positive peaks the decrement.
-    let ring: Vec<f64> = after[..(0.06 * fs) as usize]
+    // Ringing about the final value in the first 30 ms: zero crossings give the
+    // period, successive positive peaks the decrement. Later the slower-decaying share
+    // of a second mode (the carrier's rotation) beats with the first and the decrement
+    // stops meaning one mode's damping.
+    let ring: Vec<f64> = after[..(0.03 * fs) as usize]
         .iter()
         .map(|v| v - y1)
         .collect();
@@ -125,54 +127,28 @@ pub fn gains_from_step(id: &StepIdentification, gm: f64) -> PidGains {
     }
 }
 
-/// A linear model of one axis for loop analysis: small-signal gain, amplifier, modes
-/// and the loop's delay.
-#[derive(Debug, Clone, PartialEq)]
-pub struct LinearPlant {
-    /// Small-signal gain, µm/V.
-    pub gain_um_per_v: f64,
-    /// Amplifier bandwidth, Hz.
-    pub amplifier_hz: f64,
-    /// The axis's own mode.
-    pub mode: ModeConfig,
-    /// The rotational mode and its share.
-    pub rotation: (ModeConfig, f64),
-}
-
-impl LinearPlant {
-    /// The simulated stage's linear part for one axis (gain k + α/2: the mean slope
-    /// of the hysteresis loop).
-    pub fn from_sim(axis: &AxisConfig, rotation: &ModeConfig) -> Self {
-        let k = axis.pzt.derived_k_um_per_v(axis.amplifier.max_v);
-        Self {
-            gain_um_per_v: k + 0.5 * axis.pzt.alpha_um_per_v,
-            amplifier_hz: axis.amplifier.bandwidth_hz,
-            mode: axis.mode.clone(),
-            rotation: (rotation.clone(), axis.rotation_participation),
-        }
-    }
-
-    /// The plant's complex gain at `f` Hz (continuous-time model).
-    pub fn response(&self, f: f64) -> (f64, f64) {
-        let s = |f: f64| (0.0, 2.0 * PI * f);
-        let mode = |m: &ModeConfig| {
-            let wn = 2.0 * PI * m.freq_hz;
-            let (_, w) = s(f);
-            // wn² / (wn² − w² + j 2ζ wn w)
-            let (re, im) = (wn * wn - w * w, 2.0 * m.damping_ratio * wn * w);
-            let d = re * re + im * im;
-            (wn * wn * re / d, -wn * wn * im / d)
-        };
-        let a = mode(&self.mode);
-        let b = mode(&self.rotation.0);
-        let r = self.rotation.1;
-        let mech = ((1.0 - r) * a.0 + r * b.0, (1.0 - r) * a.1 + r * b.1);
-        let wc = 2.0 * PI * self.amplifier_hz;
-        let w = 2.0 * PI * f;
-        let amp = (wc * wc / (wc * wc + w * w), -wc * w / (wc * wc + w * w));
-        let p = cmul(mech, amp);
-        (self.gain_um_per_v * p.0, self.gain_um_per_v * p.1)
-    }
+/// The resonance-limited rule for a measured multi-mode plant: at each mode the plant's
+/// gain is |G(jωᵢ)| (the measured model's, not a guess from K/2ζ); Kp and Ki share the
+/// budget in quadrature there, `Kp = 1/(√2·GM·|G(jωᵢ)|)`, `Ki = ωᵢ·Kp`, and the mode that
+/// allows the least wins. For one mode, |G(jω_r)| ≈ K/(2ζ) and this is the step rule.
+/// `None` without modes.
+pub fn gains_from_plant(plant: &AxisPlant, gm: f64) -> Option<PidGains> {
+    plant
+        .modes
+        .iter()
+        .map(|m| {
+            let g = plant.response(m.freq_hz);
+            let mag = g.0.hypot(g.1).max(1e-12);
+            let kp = 1.0 / (std::f64::consts::SQRT_2 * gm * mag);
+            (kp, 2.0 * PI * m.freq_hz * kp)
+        })
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(kp, ki)| PidGains {
+            kp_v_per_um: kp,
+            ki_v_per_um_s: ki,
+            kd_v_s_per_um: 0.0,
+            tf_s: PidGains::default().tf_s,
+        })
 }
 
 /// Aliases summed on each side in [`analyse`].
@@ -180,7 +156,7 @@ pub const ALIASES: i32 = 12;
 
 /// The plant behind a zero-order hold, as seen at the sampler (period `t`):
 /// Σ_k G(f + k/T) · ZOH(f + k/T), as (re, im).
-pub fn sampled_plant(plant: &LinearPlant, f: f64, t: f64) -> (f64, f64) {
+pub fn sampled_plant(plant: &AxisPlant, f: f64, t: f64) -> (f64, f64) {
     let mut sum = (0.0, 0.0);
     for k in -ALIASES..=ALIASES {
         let fk = f + f64::from(k) / t;
@@ -225,14 +201,16 @@ pub struct LoopAnalysis {
     pub stable: bool,
 }
 
-/// L(e^{jωT}) = C(e^{jωT}) · e^{−jωT} · G_zoh(e^{jωT}): the controller, one period of
-/// measurement delay, and the plant as the sampled loop sees it — the zero-order hold
-/// `(1 − e^{−sT})/(sT)` times the continuous plant, summed over its aliases
-/// `G(j(ω + kω_s))`, |k| ≤ [`ALIASES`] (at 10 kHz the aliases of a 422 Hz mode are
-/// negligible; over a 1 kHz link they are not). Over `points` log-spaced frequencies up
-/// to 0.45 × the control rate.
+/// L(e^{jωT}) = C(e^{jωT}) · G_zoh(e^{jωT}): the controller and the *measured* plant
+/// (the session's identified model, its own delay included) as the sampled loop sees it
+/// — the zero-order hold `(1 − e^{−sT})/(sT)` times the continuous plant, summed over its
+/// aliases `G(j(ω + kω_s))`, |k| ≤ [`ALIASES`] (at 10 kHz the aliases of a 422 Hz mode
+/// are negligible; over a 1 kHz link they are not). The loop measures at the end of a
+/// period and holds the new voltage for the next, so the hold is the whole loop delay
+/// (its e^{−jωT/2} and the sampler together give one period; no further e^{−jωT}).
+/// Over `points` log-spaced frequencies up to 0.45 × the control rate.
 pub fn analyse(
-    plant: &LinearPlant,
+    plant: &AxisPlant,
     gains: &PidGains,
     config: &ControlConfig,
     points: usize,
@@ -276,8 +254,7 @@ pub fn analyse(
             c = cmul(c, (m * p.cos(), m * p.sin()));
         }
         let g = sampled_plant(plant, f, t);
-        let delay = -2.0 * PI * f * t;
-        let lv = cmul(cmul(c, g), (delay.cos(), delay.sin()));
+        let lv = cmul(c, g);
         freq_hz.push(f);
         l.push(lv);
     }
@@ -337,4 +314,50 @@ pub fn analyse(
         bandwidth_hz,
         stable,
     }
+}
+
+/// Why the loop gate refused a controller.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GateError {
+    /// No identified plant to predict from.
+    #[error(
+        "the session has no measured plant, so the loop's margins cannot be predicted: measure it first (`piezo-workbench experiment sweep --save-session FILE`, or \"Measure plant\" in the PID-tuning panel)"
+    )]
+    NoPlant,
+    /// An axis's gains are predicted unstable.
+    #[error(
+        "{axis} gains are predicted unstable at {rate_hz:.1} Hz on the measured plant (gain margin {gain_margin_db:.1} dB, phase margin {phase_margin_deg:.1}°): lower Kp and Ki, or run open/ff"
+    )]
+    Unstable {
+        /// The axis (upper-case name).
+        axis: &'static str,
+        /// The control rate, Hz.
+        rate_hz: f64,
+        /// Predicted gain margin, dB.
+        gain_margin_db: f64,
+        /// Predicted phase margin, degrees.
+        phase_margin_deg: f64,
+    },
+}
+
+/// The gate every feedback run on a rig passes: both axes' gains, at the loop's rate, on
+/// the session's measured plant, must be predicted stable. Returns both analyses.
+pub fn gate(
+    plant: Option<&crate::plant::PlantModel>,
+    config: &ControlConfig,
+) -> Result<[LoopAnalysis; 2], GateError> {
+    let plant = plant.ok_or(GateError::NoPlant)?;
+    let ax = analyse(&plant.x, &config.gains_x, config, 300);
+    let ay = analyse(&plant.y, &config.gains_y, config, 300);
+    for (axis, a) in [("X", &ax), ("Y", &ay)] {
+        if !a.stable {
+            return Err(GateError::Unstable {
+                axis,
+                rate_hz: config.control_rate_hz,
+                gain_margin_db: a.gain_margin_db,
+                phase_margin_deg: a.phase_margin_deg,
+            });
+        }
+    }
+    Ok([ax, ay])
 }

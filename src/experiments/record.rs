@@ -93,14 +93,16 @@ pub fn record_compensated(
 ) -> Result<Sweep, ExperimentError> {
     let caps = stage.capabilities();
     let k_open = crate::control::controller::open_loop_gain(model, caps.voltage_max_v);
+    let (lo, hi) = (caps.voltage_min_v, caps.voltage_max_v);
+    let rest_um = model.rest_um(lo, hi);
     record_with(stage, s, |linear| {
-        let mut inverse = crate::hysteresis::BoucWenInverse::new(*model);
+        let mut inverse = crate::hysteresis::BoucWenInverse::conditioned(*model, lo, hi, lo);
         linear
             .iter()
             .map(|&u| {
                 inverse
                     .step_within(
-                        k_open * u + model.x0_um,
+                        rest_um + k_open * (u - lo),
                         caps.voltage_min_v,
                         caps.voltage_max_v,
                     )

@@ -10,12 +10,23 @@
 //! grid around it (a "zoom", as a network analyser does) and located by parabolic
 //! interpolation in dB. The modes are found in the data, never read from the plant's
 //! configuration. A mode seen by both axes (the carrier's rotation) is reported once.
+//!
+//! The same lock-in also reads the *other* axis's position at every point, so one sweep
+//! gives the complex response of all four paths (X→X, X→Y, Y→Y, Y→X). Each axis's own
+//! response is then fitted with the modal model of [`crate::plant`] (DC gain, every
+//! mode's frequency, damping and residue, a pure delay, the fit error), starting from
+//! the peaks found; the cross paths give the low-frequency coupling. That
+//! [`PlantModel`] is what the loop analysis, tuning and the detector use, and
+//! `experiment sweep --save-session` stores it in the session.
 
 use std::f64::consts::PI;
 
 use serde::Serialize;
 
 use super::{ExperimentError, check_setting, drive_axis, raised_cosine, samples, trace};
+use crate::plant::{
+    AxisPlant, FrequencyPoints, ModalFitSettings, PlantModel, Provenance, fit_modal,
+};
 use crate::stage::{Axis, Stage};
 
 /// How the sweep drives the stage and finds peaks.
@@ -45,6 +56,8 @@ pub struct SweepSettings {
     pub zoom_points: usize,
     /// Peaks of the two axes closer than this fraction are one mode.
     pub merge_tolerance: f64,
+    /// The modal fit (its lowest fitted frequency).
+    pub fit: ModalFitSettings,
 }
 
 impl Default for SweepSettings {
@@ -62,11 +75,13 @@ impl Default for SweepSettings {
             zoom_span: 0.04,
             zoom_points: 81,
             merge_tolerance: 0.002,
+            fit: ModalFitSettings::default(),
         }
     }
 }
 
-/// A measured frequency response of one axis (drive voltage → own measured position).
+/// A measured frequency response of one driven axis: drive voltage → its own measured
+/// position, and → the other axis's (the cross path), on the same frequencies.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct FrequencyResponse {
     /// Frequencies, Hz, ascending.
@@ -75,13 +90,30 @@ pub struct FrequencyResponse {
     pub magnitude_um_per_v: Vec<f64>,
     /// Phase, degrees.
     pub phase_deg: Vec<f64>,
+    /// Cross-path gain (the other axis's position), µm/V.
+    pub cross_magnitude_um_per_v: Vec<f64>,
+    /// Cross-path phase, degrees.
+    pub cross_phase_deg: Vec<f64>,
 }
 
 impl FrequencyResponse {
-    fn push(&mut self, f: f64, gain: (f64, f64)) {
+    fn push(&mut self, f: f64, gain: Gain) {
         self.freq_hz.push(f);
-        self.magnitude_um_per_v.push(gain.0);
-        self.phase_deg.push(gain.1.to_degrees());
+        self.magnitude_um_per_v.push(gain.own.0);
+        self.phase_deg.push(gain.own.1.to_degrees());
+        self.cross_magnitude_um_per_v.push(gain.cross.0);
+        self.cross_phase_deg.push(gain.cross.1.to_degrees());
+    }
+
+    fn extend(&mut self, other: &FrequencyResponse) {
+        self.freq_hz.extend_from_slice(&other.freq_hz);
+        self.magnitude_um_per_v
+            .extend_from_slice(&other.magnitude_um_per_v);
+        self.phase_deg.extend_from_slice(&other.phase_deg);
+        self.cross_magnitude_um_per_v
+            .extend_from_slice(&other.cross_magnitude_um_per_v);
+        self.cross_phase_deg
+            .extend_from_slice(&other.cross_phase_deg);
     }
 
     fn sorted(mut self) -> Self {
@@ -90,9 +122,36 @@ impl FrequencyResponse {
         let pick = |v: &[f64]| idx.iter().map(|&i| v[i]).collect::<Vec<_>>();
         self.magnitude_um_per_v = pick(&self.magnitude_um_per_v);
         self.phase_deg = pick(&self.phase_deg);
+        self.cross_magnitude_um_per_v = pick(&self.cross_magnitude_um_per_v);
+        self.cross_phase_deg = pick(&self.cross_phase_deg);
         self.freq_hz = pick(&self.freq_hz);
         self
     }
+
+    /// The own path as plant-model points.
+    pub fn own_points(&self) -> FrequencyPoints {
+        FrequencyPoints {
+            freq_hz: self.freq_hz.clone(),
+            magnitude_um_per_v: self.magnitude_um_per_v.clone(),
+            phase_deg: self.phase_deg.clone(),
+        }
+    }
+}
+
+/// Own and cross gains at one frequency, each as (|H|, ∠H rad).
+#[derive(Debug, Clone, Copy)]
+struct Gain {
+    own: (f64, f64),
+    cross: (f64, f64),
+}
+
+/// Low-frequency coupling between the axes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Coupling {
+    /// X drive seen on Y, % of X's own response.
+    pub x_to_y_pct: f64,
+    /// Y drive seen on X, % of Y's own response.
+    pub y_to_x_pct: f64,
 }
 
 /// One resonance found in the data.
@@ -109,10 +168,16 @@ pub struct Peak {
 /// The sweep's outcome.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SweepResult {
-    /// The first three resonances, Hz, ascending (modes seen on both axes counted once).
+    /// The first three resonances, Hz, ascending (modes seen on both axes counted once):
+    /// the fitted modal frequencies.
     pub modes_hz: Vec<f64>,
-    /// Every peak found, per axis.
+    /// Every peak found, per axis (peak picking on the magnitude, before the fit).
     pub peaks: Vec<Peak>,
+    /// The identified plant, as the session stores it.
+    #[serde(skip)]
+    pub plant: PlantModel,
+    /// The low-frequency coupling.
+    pub coupling: Coupling,
     /// X's response (coarse grid and zooms merged).
     #[serde(skip)]
     pub x: FrequencyResponse,
@@ -134,13 +199,13 @@ struct SineDriver<'a> {
 }
 
 impl SineDriver<'_> {
-    /// Drives at `f_hz` for the settle time then measures; returns (|H|, ∠H).
+    /// Drives at `f_hz` for the settle time then measures the own and cross gains.
     fn measure(
         &mut self,
         f_hz: f64,
         settle_s: f64,
         measure_s: f64,
-    ) -> Result<(f64, f64), ExperimentError> {
+    ) -> Result<Gain, ExperimentError> {
         let n_settle = ((settle_s * f_hz).ceil().max(1.0) / f_hz * self.fs_hz).round() as usize;
         let cycles = (measure_s * f_hz).ceil().max(1.0);
         let n_meas = ((cycles / f_hz) * self.fs_hz).round() as usize;
@@ -154,21 +219,26 @@ impl SineDriver<'_> {
                 .push(self.offset_v + self.amplitude_v * self.phase_rad.sin());
         }
         let m = drive_axis(self.stage, self.axis, &self.drive, 0.0)?;
-        let y = &trace(&m, self.axis)[n_settle..];
         let u = &self.drive[n_settle..];
         let ph = &self.phase[n_settle..];
-        let (yr, yi) = lock_in(y, ph);
         let (ur, ui) = lock_in(u, ph);
-        // H = Y / U
         let den = ur * ur + ui * ui;
         if den <= 0.0 {
             return Err(ExperimentError::Analysis(format!(
                 "no drive signal at {f_hz} Hz"
             )));
         }
-        let hr = (yr * ur + yi * ui) / den;
-        let hi = (yi * ur - yr * ui) / den;
-        Ok((hr.hypot(hi), hi.atan2(hr)))
+        // H = Y / U, for the driven axis and the other one.
+        let ratio = |axis: Axis| {
+            let (yr, yi) = lock_in(&trace(&m, axis)[n_settle..], ph);
+            let hr = (yr * ur + yi * ui) / den;
+            let hi = (yi * ur - yr * ui) / den;
+            (hr.hypot(hi), hi.atan2(hr))
+        };
+        Ok(Gain {
+            own: ratio(self.axis),
+            cross: ratio(self.axis.other()),
+        })
     }
 }
 
@@ -330,6 +400,7 @@ pub fn run(stage: &mut dyn Stage, s: &SweepSettings) -> Result<SweepResult, Expe
                 zoom.push(f, g);
             }
             let zdb = to_db(&zoom.magnitude_um_per_v);
+            let before = peaks.len();
             // The zoom may split one coarse candidate into several close modes.
             for i in find_peaks(&zdb, s.prominence_db / 4.0) {
                 let (f, peak_db) = parabolic_vertex(
@@ -342,10 +413,16 @@ pub fn run(stage: &mut dyn Stage, s: &SweepSettings) -> Result<SweepResult, Expe
                     magnitude_um_per_v: 10f64.powf(peak_db / 20.0),
                 });
             }
-            frf.freq_hz.extend_from_slice(&zoom.freq_hz);
-            frf.magnitude_um_per_v
-                .extend_from_slice(&zoom.magnitude_um_per_v);
-            frf.phase_deg.extend_from_slice(&zoom.phase_deg);
+            if peaks.len() == before {
+                // The zoom kept the candidate but found no interior maximum (it sits at
+                // an edge): keep the coarse estimate as a starting point for the fit.
+                peaks.push(Peak {
+                    axis,
+                    freq_hz: fc,
+                    magnitude_um_per_v: f64::NAN,
+                });
+            }
+            frf.extend(&zoom);
         }
         // Back to 0 V from wherever the sine ended.
         let [ux, uy] = stage.applied_voltage_v();
@@ -357,13 +434,63 @@ pub fn run(stage: &mut dyn Stage, s: &SweepSettings) -> Result<SweepResult, Expe
         drive_axis(stage, axis, &down, 0.0)?;
         responses.push(frf.sorted());
     }
-    let modes_hz = merge_modes(&peaks, s.merge_tolerance);
     let mut it = responses.into_iter();
     let x = it.next().unwrap_or_default();
     let y = it.next().unwrap_or_default();
+    let fit_axis = |axis: Axis, frf: &FrequencyResponse| -> Result<AxisPlant, ExperimentError> {
+        let mut starts: Vec<f64> = peaks
+            .iter()
+            .filter(|p| p.axis == axis)
+            .map(|p| p.freq_hz)
+            .collect();
+        starts.sort_by(f64::total_cmp);
+        fit_modal(&frf.own_points(), &starts, &s.fit)
+            .map_err(|e| ExperimentError::Analysis(format!("{} axis: {e}", axis.name())))
+    };
+    let px = fit_axis(Axis::X, &x)?;
+    let py = fit_axis(Axis::Y, &y)?;
+    let coupling_of = |frf: &FrequencyResponse, first_mode_hz: f64| {
+        let mut ratios: Vec<f64> = (0..frf.freq_hz.len())
+            .filter(|&i| frf.freq_hz[i] >= s.fit.f_min_hz && frf.freq_hz[i] <= first_mode_hz / 4.0)
+            .map(|i| 100.0 * frf.cross_magnitude_um_per_v[i] / frf.magnitude_um_per_v[i])
+            .collect();
+        ratios.sort_by(f64::total_cmp);
+        ratios.get(ratios.len() / 2).copied().unwrap_or(f64::NAN)
+    };
+    let coupling = Coupling {
+        x_to_y_pct: coupling_of(&x, px.first_mode_hz().unwrap_or(s.f_stop_hz)),
+        y_to_x_pct: coupling_of(&y, py.first_mode_hz().unwrap_or(s.f_stop_hz)),
+    };
+    let fitted: Vec<Peak> = [(Axis::X, &px), (Axis::Y, &py)]
+        .into_iter()
+        .flat_map(|(axis, p)| {
+            p.modes.iter().map(move |m| Peak {
+                axis,
+                freq_hz: m.freq_hz,
+                magnitude_um_per_v: m.residue_um_per_v,
+            })
+        })
+        .collect();
+    let modes_hz = merge_modes(&fitted, s.merge_tolerance);
+    let plant = PlantModel {
+        provenance: Provenance {
+            measured_at_utc: String::new(),
+            stage: stage.name(),
+            method: format!(
+                "stepped sine, {} V about {} V, {}–{} Hz ({} points + zooms), modal fit above {} Hz",
+                s.amplitude_v, s.offset_v, s.f_start_hz, s.f_stop_hz, s.points, s.fit.f_min_hz
+            ),
+        },
+        x: px,
+        y: py,
+        coupling_x_to_y_pct: coupling.x_to_y_pct,
+        coupling_y_to_x_pct: coupling.y_to_x_pct,
+    };
     Ok(SweepResult {
         modes_hz: modes_hz.into_iter().take(3).collect(),
         peaks,
+        plant,
+        coupling,
         x,
         y,
     })

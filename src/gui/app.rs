@@ -656,6 +656,7 @@ fn spawn_worker_on(
     );
     let mut config = WorkerConfig::new(control, models);
     config.pacing = Pacing::RealTime;
+    config.plant = session.plant.clone();
     Worker::spawn(
         Box::new(stage),
         config,

@@ -169,9 +169,23 @@ pub fn ui(app: &mut WorkbenchApp, ctx: &egui::Context) {
                 .add_enabled(app.hardware.board.is_some() && !app.running, egui::Button::new("Use this board"))
                 .on_hover_text("Runs, step tests and recordings go to the board; the loop runs at the link's rate")
                 .clicked()
-                && let Some(board) = app.hardware.board.take()
+                && let Some(caps) = app.hardware.board.as_ref().map(|b| b.capabilities())
             {
-                app.use_stage(board, ctx);
+                // The hand-over gate: both axes' gains, at the rate the link keeps, must be
+                // predicted stable on the session's measured plant.
+                let config = crate::control::link_rate_config(
+                    app.session.control.clone(),
+                    &caps,
+                    app.session.hardware.slew_v_per_s,
+                );
+                match crate::control::tuning::gate(app.session.plant.as_ref(), &config) {
+                    Ok(_) => {
+                        if let Some(board) = app.hardware.board.take() {
+                            app.use_stage(board, ctx);
+                        }
+                    }
+                    Err(e) => app.status = format!("not handed to the board: {e}"),
+                }
             }
             if ui
                 .add_enabled(!app.on_simulated_stage() && !app.running, egui::Button::new("Back to the simulated stage"))

@@ -210,7 +210,7 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
     let measured = min_max_decimate(u, x, 2000);
     let model_pts: Option<Vec<[f64; 2]>> = model.map(|p| {
         let mut xm = vec![0.0; n];
-        p.simulate_into(u, 0.0, &mut xm);
+        p.simulate_into(u, crate::identify::synth::conditioned_start(&p, u), &mut xm);
         min_max_decimate(u, &xm, 2000)
     });
     let idx: Vec<f64> = (0..n).map(|i| i as f64).collect();

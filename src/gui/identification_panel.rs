@@ -220,7 +220,7 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
         .and_then(|p| {
             let (u, x) = app.hysteresis.record_of_axis()?;
             let mut xm = vec![0.0; u.len()];
-            p.simulate_into(u, 0.0, &mut xm);
+            p.simulate_into(u, crate::identify::synth::conditioned_start(&p, u), &mut xm);
             Some((min_max_decimate(u, x, 1500), min_max_decimate(u, &xm, 1500)))
         });
     let height = ((ui.available_height() - 20.0) / 2.0).max(150.0);

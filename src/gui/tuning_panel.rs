@@ -13,10 +13,9 @@ use egui_plot::{Legend, Line, Plot, PlotPoints};
 use super::app::{RunOwner, WorkbenchApp};
 use super::plot::min_max_decimate;
 use crate::control::metrics::StepMetrics;
-use crate::control::tuning::{
-    LinearPlant, LoopAnalysis, StepIdentification, analyse, gains_from_step,
-};
+use crate::control::tuning::{LoopAnalysis, StepIdentification, analyse, gains_from_step};
 use crate::control::{ControlConfig, NotchConfig, PidGains, Sample, Shape, Trajectory};
+use crate::plant::AxisPlant;
 use crate::stage::Axis;
 use crate::worker::{Command, TelemetryBatch};
 
@@ -47,7 +46,7 @@ pub struct TuningPanel {
     pub worker_gains: [PidGains; 2],
     live: VecDeque<Sample>,
     live_capacity: usize,
-    bode: Option<(PidGains, Option<NotchConfig>, LoopAnalysis)>,
+    bode: Option<(PidGains, Option<NotchConfig>, AxisPlant, LoopAnalysis)>,
 }
 
 impl TuningPanel {
@@ -102,17 +101,18 @@ impl TuningPanel {
     pub fn analysis(
         &mut self,
         control: &ControlConfig,
-        plant: &LinearPlant,
+        plant: &AxisPlant,
         gains: PidGains,
     ) -> LoopAnalysis {
-        if let Some((g, n, a)) = &self.bode
+        if let Some((g, n, p, a)) = &self.bode
             && *g == gains
             && *n == control.notch
+            && p == plant
         {
             return a.clone();
         }
         let a = analyse(plant, &gains, control, 300);
-        self.bode = Some((gains, control.notch, a.clone()));
+        self.bode = Some((gains, control.notch, plant.clone(), a.clone()));
         a
     }
 }
@@ -413,13 +413,66 @@ pub fn on_identified(app: &mut WorkbenchApp, axis: Axis, id: StepIdentification)
 fn plots(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
     let axis = app.tuning.axis;
     let gains = gains_of(app, axis);
-    let axis_config = match axis {
-        Axis::X => &app.session.stage.x,
-        Axis::Y => &app.session.stage.y,
+    // The loop analysis reads the plant measured on the stage (the session's `plant`),
+    // never the simulated stage's configuration.
+    let Some(plant) = app.session.plant.as_ref().map(|p| p.axis(axis).clone()) else {
+        ui.label(
+            "No measured plant in this session, so there are no margins or Bode plot to show. \
+             Measure it on the stage: `piezo-workbench experiment sweep --save-session FILE`, \
+             then open that session.",
+        );
+        return;
     };
-    let plant = LinearPlant::from_sim(axis_config, &app.session.stage.rotation_mode);
     let control = app.session.control.clone();
     let a = app.tuning.analysis(&control, &plant, gains);
+    let measured = &plant.measured;
+    let meas_db: Vec<[f64; 2]> = (0..measured.len())
+        .filter(|&i| measured.freq_hz[i] > 0.0)
+        .map(|i| {
+            [
+                measured.freq_hz[i].log10(),
+                20.0 * measured.magnitude_um_per_v[i].max(1e-12).log10(),
+            ]
+        })
+        .collect();
+    let meas_phase: Vec<[f64; 2]> = (0..measured.len())
+        .filter(|&i| measured.freq_hz[i] > 0.0)
+        .map(|i| [measured.freq_hz[i].log10(), measured.phase_deg[i]])
+        .collect();
+    let model_resp: Vec<(f64, (f64, f64))> =
+        a.freq_hz.iter().map(|&f| (f, plant.response(f))).collect();
+    let model_db: Vec<[f64; 2]> = model_resp
+        .iter()
+        .map(|(f, g)| [f.log10(), 20.0 * g.0.hypot(g.1).max(1e-12).log10()])
+        .collect();
+    let mut prev = 0.0;
+    let model_phase: Vec<[f64; 2]> = model_resp
+        .iter()
+        .map(|(f, g)| {
+            let mut p = g.1.atan2(g.0).to_degrees();
+            while p - prev > 180.0 {
+                p -= 360.0;
+            }
+            while p - prev < -180.0 {
+                p += 360.0;
+            }
+            prev = p;
+            [f.log10(), p]
+        })
+        .collect();
+    ui.label(format!(
+        "Plant measured {} on {}: {} modes, fit error {:.2} dB rms",
+        app.session
+            .plant
+            .as_ref()
+            .map_or("", |p| p.provenance.measured_at_utc.as_str()),
+        app.session
+            .plant
+            .as_ref()
+            .map_or("", |p| p.provenance.stage.as_str()),
+        plant.modes.len(),
+        plant.fit_rms_db
+    ));
     ui.label(format!(
         "Gain margin {:.1} dB, phase margin {:.1}°, crossover {:.1} Hz, bandwidth {:.1} Hz{}",
         a.gain_margin_db,
@@ -441,10 +494,15 @@ fn plots(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
     Plot::new("bode_mag")
         .height(height)
         .x_axis_formatter(formatter)
-        .y_axis_label("|L| [dB]")
+        .y_axis_label("dB")
+        .legend(Legend::default())
         .show(ui, |p| {
+            p.points(
+                egui_plot::Points::new("plant measured [dB µm/V]", meas_db.clone()).radius(1.5),
+            );
+            p.line(Line::new("plant model", PlotPoints::new(model_db.clone())));
             p.line(Line::new(
-                "loop gain",
+                "loop gain |L| (model)",
                 PlotPoints::new(
                     log_f
                         .iter()
@@ -459,9 +517,15 @@ fn plots(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
         .x_axis_formatter(formatter)
         .x_axis_label("f [Hz]")
         .y_axis_label("phase [deg]")
+        .legend(Legend::default())
         .show(ui, |p| {
+            p.points(egui_plot::Points::new("plant measured", meas_phase.clone()).radius(1.5));
             p.line(Line::new(
-                "phase",
+                "plant model",
+                PlotPoints::new(model_phase.clone()),
+            ));
+            p.line(Line::new(
+                "loop phase (model)",
                 PlotPoints::new(
                     log_f
                         .iter()

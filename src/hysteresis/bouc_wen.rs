@@ -8,18 +8,35 @@
 //! ```
 //!
 //! The model is rate independent (time only enters through u̇), so it is discretised in
-//! input increments rather than in time. With `Δu_i = u_i − u_{i−1}` the workbench uses
-//! the explicit update
+//! input increments rather than in time: a sample moves u by `Δu_i = u_i − u_{i−1}`, along
+//! a straight line, and the update says where h ends up.
 //!
-//! ```text
-//! h_i = h_{i−1} + α Δu_i − β |Δu_i| |h_{i−1}|^(n−1) h_{i−1} − γ Δu_i |h_{i−1}|^n
-//! x_i = k u_i + h_i + x0
-//! ```
+//! ## Two discretisations
 //!
-//! which is the "discrete Bouc–Wen" every part of the workbench (the simulated PZT,
-//! the fitter's cost, feedforward, synthetic sweeps) shares, so that a model fitted on
-//! one is exact on the others. Because `h_i` is piecewise linear in `Δu_i` for a fixed
-//! `h_{i−1}`, the inverse can be solved exactly per sample (see [`BoucWenInverse`]).
+//! - [`Discretisation::Exact`] (the default everywhere): for n = 1 the ODE in u is linear
+//!   on each side of h = 0, so a step has a closed-form solution. Writing `v = |Δu|`,
+//!   `s = sign Δu`, `a = s α` and `c± = β ± s γ` (the sign of h picks the side),
+//!   `dh/dv = a − c± h` gives `h(v) = h₀ + (a − c h₀) (1 − e^{−c v}) / c`; when the path
+//!   reaches h = 0 inside the step it continues from 0 on the other side with the other
+//!   c (it can cross at most once). The result does not depend on how a record is
+//!   sampled: a 1 kHz and a 50 kHz record of the same excitation give the same loop, so a
+//!   fit at one rate holds at another.
+//! - [`Discretisation::Paper`]: SPEC §3 taken literally as an explicit step,
+//!   `h_i = h_{i−1} + α Δu − β |Δu| h_{i−1} − γ Δu |h_{i−1}|`, kept for comparison with the
+//!   paper's numbers. Its loop shrinks as the step grows (first-order error in c·|Δu|).
+//!
+//! For n ≠ 1 both use the explicit step (there is no closed form).
+//!
+//! ## Loop direction and the conditioned state
+//!
+//! With α, β, γ > 0 the loop runs clockwise in the u–x plane; a voltage-driven stack
+//! lags and runs counter-clockwise, which is the same model with α < 0 and γ < 0 (SPEC
+//! §3, "Direction"). Everything here accepts both signs. A rig is cycled before use and
+//! its sensor zeroed at rest; [`BoucWenParams::conditioned_h_um`] gives the state after
+//! that conditioning, and models of the rig start from it.
+//!
+//! Because the step is a monotone function of Δu for a fixed `h_{i−1}`, the inverse is
+//! solved per sample (see [`BoucWenInverse`]).
 
 use serde::{Deserialize, Serialize};
 
@@ -38,8 +55,9 @@ use serde::{Deserialize, Serialize};
 /// let u: Vec<f64> = (0..=1300).map(|i| i as f64 * 0.1).collect();
 /// let mut x = vec![0.0; u.len()];
 /// let h_end = p.simulate_into(&u, 0.0, &mut x);
-/// // The continuous model's h = α/(β+γ) (1 − e^{−(β+γ)u}); 0.1 V steps are close to it.
-/// assert!((h_end - 5.0 * (1.0 - (-0.012f64 * 130.0).exp())).abs() < 0.01);
+/// // The continuous model's h = α/(β+γ) (1 − e^{−(β+γ)u}); the exact step gives it to
+/// // rounding, whatever the step size.
+/// assert!((h_end - 5.0 * (1.0 - (-0.012f64 * 130.0).exp())).abs() < 1e-12);
 /// assert!((x[1300] - (0.36 * 130.0 + h_end)).abs() < 1e-9);
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -97,26 +115,85 @@ impl BoucWenParams {
             && self.n >= 1.0
     }
 
-    /// One discrete update of the hysteretic state: `h_{i−1}` and `Δu_i` → `h_i`.
+    /// One update of the hysteretic state, `h_{i−1}` and `Δu_i` → `h_i`, in the default
+    /// [`Discretisation::Exact`] form.
     #[inline(always)]
     pub fn h_next(&self, h: f64, du_v: f64) -> f64 {
         if self.n == 1.0 {
             self.h_next_n1(h, du_v)
         } else {
-            let ah = h.abs();
-            let ahn1 = ah.powf(self.n - 1.0);
-            h + self.alpha_um_per_v * du_v
-                - self.beta_per_v * du_v.abs() * ahn1 * h
-                - self.gamma_per_v * du_v * ahn1 * ah
+            self.h_next_explicit(h, du_v)
         }
     }
 
-    /// [`Self::h_next`] for n = 1 (the exponent is not read).
+    /// One update in the chosen discretisation.
+    #[inline(always)]
+    pub fn h_next_in(&self, form: Discretisation, h: f64, du_v: f64) -> f64 {
+        match form {
+            Discretisation::Exact => self.h_next(h, du_v),
+            Discretisation::Paper => self.h_next_explicit(h, du_v),
+        }
+    }
+
+    /// SPEC §3's explicit step, any n.
+    #[inline(always)]
+    pub fn h_next_explicit(&self, h: f64, du_v: f64) -> f64 {
+        if self.n == 1.0 {
+            return h + self.alpha_um_per_v * du_v
+                - self.beta_per_v * du_v.abs() * h
+                - self.gamma_per_v * du_v * h.abs();
+        }
+        let ah = h.abs();
+        let ahn1 = ah.powf(self.n - 1.0);
+        h + self.alpha_um_per_v * du_v
+            - self.beta_per_v * du_v.abs() * ahn1 * h
+            - self.gamma_per_v * du_v * ahn1 * ah
+    }
+
+    /// [`Self::h_next`] for n = 1 (the exponent is not read): the exact step.
     #[inline(always)]
     pub fn h_next_n1(&self, h: f64, du_v: f64) -> f64 {
-        h + self.alpha_um_per_v * du_v
-            - self.beta_per_v * du_v.abs() * h
-            - self.gamma_per_v * du_v * h.abs()
+        exact_step_n1(
+            self.alpha_um_per_v,
+            self.beta_per_v,
+            self.gamma_per_v,
+            h,
+            du_v,
+        )
+    }
+
+    /// The model's displacement at rest at `u_lo_v` after conditioning over
+    /// `[u_lo_v, u_hi_v]`, µm: what a rig's sensor reads (≈ 0 after zeroing) when the model
+    /// fits it.
+    pub fn rest_um(&self, u_lo_v: f64, u_hi_v: f64) -> f64 {
+        self.k_um_per_v * u_lo_v + self.conditioned_h_um(u_lo_v, u_hi_v, u_lo_v) + self.x0_um
+    }
+
+    /// The hysteretic state of a conditioned actuator: cycled between `u_lo_v` and
+    /// `u_hi_v` until the loop closes, then brought down from `u_hi_v` to `u_at_v` and
+    /// left there. A rig is conditioned like this before use (SPEC §3); models of it
+    /// start here. Exact for n = 1 (each ramp is one exact step); for n ≠ 1 the ramps
+    /// are taken in 1000 explicit steps.
+    pub fn conditioned_h_um(&self, u_lo_v: f64, u_hi_v: f64, u_at_v: f64) -> f64 {
+        let span = u_hi_v - u_lo_v;
+        if !(span.is_finite() && span > 0.0) {
+            return 0.0;
+        }
+        let ramp = |h: f64, du: f64| {
+            if self.n == 1.0 {
+                self.h_next_n1(h, du)
+            } else {
+                (0..1000).fold(h, |h, _| self.h_next_explicit(h, du / 1000.0))
+            }
+        };
+        let mut h = 0.0;
+        for _ in 0..CONDITIONING_CYCLES {
+            h = ramp(h, span);
+            h = ramp(h, -span);
+        }
+        h = ramp(h, span);
+        let down = u_at_v.clamp(u_lo_v, u_hi_v) - u_hi_v;
+        if down < 0.0 { ramp(h, down) } else { h }
     }
 
     /// Slope `dh_i/dΔu_i` for an increment of the given sign, at state `h_{i−1}`.
@@ -171,14 +248,14 @@ impl BoucWenParams {
         h
     }
 
-    /// Root-mean-square difference between the model's output for `u_v` (from h = 0)
-    /// and `x_um`, without storing the model output: SPEC §4's objective J.
-    pub fn rmse_um(&self, u_v: &[f64], x_um: &[f64]) -> f64 {
+    /// Root-mean-square difference between the model's output for `u_v` (from state
+    /// `h0_um`) and `x_um`, without storing the model output: SPEC §4's objective J.
+    pub fn rmse_um(&self, u_v: &[f64], h0_um: f64, x_um: &[f64]) -> f64 {
         let n = u_v.len().min(x_um.len());
         if n == 0 {
             return f64::NAN;
         }
-        let mut h = 0.0;
+        let mut h = h0_um;
         let mut u_prev = u_v[0];
         let mut sum_sq = 0.0;
         for (&u, &x) in u_v[..n].iter().zip(&x_um[..n]) {
@@ -189,6 +266,95 @@ impl BoucWenParams {
         }
         (sum_sq / n as f64).sqrt()
     }
+}
+
+/// Full cycles [`BoucWenParams::conditioned_h_um`] runs: the memory of the virgin state
+/// decays by `e^{−c·span}` per ramp, so eight cycles close the loop to rounding for any
+/// loop that is visibly saturating.
+pub const CONDITIONING_CYCLES: usize = 8;
+
+/// How the model's ODE is stepped over one input increment (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Discretisation {
+    /// The closed-form solution over each increment (n = 1): independent of the rate.
+    #[default]
+    Exact,
+    /// SPEC §3's explicit step, as the paper writes it.
+    Paper,
+}
+
+impl Discretisation {
+    /// The name used on the command line and in files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Discretisation::Exact => "exact",
+            Discretisation::Paper => "paper",
+        }
+    }
+}
+
+impl std::str::FromStr for Discretisation {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.to_ascii_lowercase().as_str() {
+            "exact" => Ok(Discretisation::Exact),
+            "paper" => Ok(Discretisation::Paper),
+            _ => Err(format!(
+                "unknown discretisation `{s}`: expected exact or paper"
+            )),
+        }
+    }
+}
+
+/// `(1 − e^{−c v}) / c` (→ v as c → 0) without cancellation: a fifth-order series where
+/// |c v| is small (error below 2e-13 relative), `expm1` elsewhere.
+#[inline(always)]
+fn relax(c: f64, v: f64) -> f64 {
+    let x = c * v;
+    if x.abs() < 1e-2 {
+        v * (1.0 - 0.5 * x * (1.0 - x / 3.0 * (1.0 - 0.25 * x * (1.0 - 0.2 * x))))
+    } else {
+        -(-x).exp_m1() / c
+    }
+}
+
+/// The exact n = 1 Bouc–Wen step: the state after u moves by `du` from state `h0`.
+///
+/// On the side of h = 0 where the path runs, `dh/dv = a − c h` with `v = |du|`,
+/// `a = sign(du) α` and `c = β + sign(du) sign(h) γ`; if the path reaches 0 within the
+/// step it carries on from 0 on the other side (once at most: from h = 0 it moves
+/// in the direction of a and cannot come back).
+#[inline(always)]
+pub fn exact_step_n1(alpha: f64, beta: f64, gamma: f64, h0: f64, du: f64) -> f64 {
+    if du == 0.0 {
+        return h0;
+    }
+    let (s, v) = if du > 0.0 { (1.0, du) } else { (-1.0, -du) };
+    let a = s * alpha;
+    let pos = h0 > 0.0 || (h0 == 0.0 && a >= 0.0);
+    let sg = s * gamma;
+    let c = if pos { beta + sg } else { beta - sg };
+    let slope0 = a - c * h0;
+    let h1 = h0 + slope0 * relax(c, v);
+    let crossed = if pos { h1 < 0.0 } else { h1 > 0.0 };
+    if !crossed || !h1.is_finite() {
+        return h1;
+    }
+    // Where the path meets h = 0: relax(c, v*) = q = −h0 / slope0.
+    let q = -h0 / slope0;
+    let cq = c * q;
+    let v_star = if cq.abs() < 1e-12 {
+        q
+    } else if cq < 1.0 {
+        -(-cq).ln_1p() / c
+    } else {
+        // Cannot happen for a crossing path (relax(c, ·) < 1/c for c > 0); be safe.
+        v
+    };
+    let w = (v - v_star).max(0.0);
+    let c_other = if pos { beta - sg } else { beta + sg };
+    a * relax(c_other, w)
 }
 
 /// The stateful forward model: one voltage sample in, one displacement out.
@@ -206,6 +372,16 @@ impl BoucWen {
             params,
             h_um: 0.0,
             u_prev_v: None,
+        }
+    }
+
+    /// A model of a conditioned actuator resting at `u_at_v` (see
+    /// [`BoucWenParams::conditioned_h_um`]), with that voltage as the previous input.
+    pub fn conditioned(params: BoucWenParams, u_lo_v: f64, u_hi_v: f64, u_at_v: f64) -> Self {
+        Self {
+            params,
+            h_um: params.conditioned_h_um(u_lo_v, u_hi_v, u_at_v),
+            u_prev_v: Some(u_at_v),
         }
     }
 
@@ -234,6 +410,9 @@ impl BoucWen {
         self.u_prev_v = None;
     }
 }
+
+/// Newton iterations the inverse allows per sample (it converges in two or three).
+const INVERSE_NEWTON_ITERATIONS: usize = 8;
 
 /// Why the inverse could not produce a voltage.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
@@ -268,9 +447,10 @@ pub enum InverseError {
 /// ```
 ///
 /// It carries the same state ĥ as a forward model driven by the voltages it commands.
-/// For each wanted `x_ref` it solves `k u_i + h_i(u_i) + x0 = x_ref` exactly: since
-/// `h_i = ĥ + Δu · s±(ĥ)` is linear in `Δu` on each side of zero, `Δu = r / (k + s±)`
-/// with `r = x_ref − x0 − k u_{i−1} − ĥ`, taking the side that matches the sign of r.
+/// For each wanted `x_ref` it solves `k u_i + h_i(u_i) + x0 = x_ref`: with
+/// `r = x_ref − x0 − k u_{i−1} − ĥ` the step goes the way of r's sign; on that side
+/// `k Δu + h(Δu) − ĥ` is monotone (the model is invertible where `k + dh/du > 0`), so
+/// the explicit step's `Δu = r / (k + s±)` refined by Newton on the exact step solves it.
 /// Feeding the commanded voltages to [`BoucWen`] with the same parameters returns
 /// `x_ref` to rounding error.
 #[derive(Debug, Clone)]
@@ -287,6 +467,16 @@ impl BoucWenInverse {
             params,
             h_um: 0.0,
             u_prev_v: None,
+        }
+    }
+
+    /// An inverse of a conditioned actuator resting at `u_at_v` (the state the rig is in
+    /// after conditioning; see [`BoucWenParams::conditioned_h_um`]).
+    pub fn conditioned(params: BoucWenParams, u_lo_v: f64, u_hi_v: f64, u_at_v: f64) -> Self {
+        Self {
+            params,
+            h_um: params.conditioned_h_um(u_lo_v, u_hi_v, u_at_v),
+            u_prev_v: Some(u_at_v),
         }
     }
 
@@ -331,11 +521,32 @@ impl BoucWenInverse {
         let du = if r == 0.0 {
             0.0
         } else {
-            let slope = p.k_um_per_v + p.h_slope(self.h_um, r > 0.0);
+            let rising = r > 0.0;
+            let slope = p.k_um_per_v + p.h_slope(self.h_um, rising);
             if slope <= 0.0 || !slope.is_finite() {
                 return Err(InverseError::NotMonotone { slope });
             }
-            r / slope
+            // The explicit step's answer, then Newton on the exact step: the residual
+            // k Δu + h(Δu) − ĥ − r is monotone on this side, so a few iterations
+            // reach rounding.
+            let mut du = r / slope;
+            for _ in 0..INVERSE_NEWTON_ITERATIONS {
+                let h1 = p.h_next(self.h_um, du);
+                let f = p.k_um_per_v * du + h1 - self.h_um - r;
+                let d = p.k_um_per_v + p.h_slope(h1, rising);
+                if !(d > 0.0 && d.is_finite()) {
+                    return Err(InverseError::NotMonotone { slope: d });
+                }
+                let next = du - f / d;
+                // Stay on the side the residual asked for.
+                let next = if rising { next.max(0.0) } else { next.min(0.0) };
+                let done = (next - du).abs() <= 1e-15 * (1.0 + du.abs());
+                du = next;
+                if done {
+                    break;
+                }
+            }
+            du
         };
         let u = (u_prev + du).clamp(u_min_v, u_max_v);
         self.h_um = p.h_next(self.h_um, u - u_prev);
@@ -353,6 +564,47 @@ impl BoucWenInverse {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A long ramp in one step equals the same ramp in ten thousand: the exact step does
+    /// not depend on the step size; the paper's explicit step does.
+    #[test]
+    fn exact_step_is_independent_of_the_step_size() {
+        for p in [
+            BoucWenParams::REFERENCE,
+            BoucWenParams {
+                alpha_um_per_v: -0.15,
+                gamma_per_v: -0.005,
+                beta_per_v: 0.015,
+                ..BoucWenParams::REFERENCE
+            },
+        ] {
+            for (h0, du) in [(0.0, 130.0), (3.0, -130.0), (-2.0, 40.0), (4.0, -0.3)] {
+                let one = p.h_next(h0, du);
+                let many = (0..10_000).fold(h0, |h, _| p.h_next(h, du / 10_000.0));
+                assert!(
+                    (one - many).abs() < 1e-9,
+                    "{p:?} h0 {h0} du {du}: {one} vs {many}"
+                );
+                let coarse = (0..10).fold(h0, |h, _| p.h_next_explicit(h, du / 10.0));
+                assert!(
+                    (coarse - one).abs() > 1e-4,
+                    "the explicit step should differ"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn exact_step_matches_the_closed_form_on_a_ramp() {
+        let p = BoucWenParams::REFERENCE;
+        // From h = 0 rising: h = α/(β+γ) (1 − e^{−(β+γ)u}).
+        let h = p.h_next(0.0, 50.0);
+        assert!((h - 5.0 * (1.0 - (-0.012f64 * 50.0).exp())).abs() < 1e-13);
+        // From h = 4 falling by 100 V: first towards 0 with c = β − γ... no: falling
+        // with h > 0 gives c = β − γ = 0.004, a = −α; check against fine explicit steps.
+        let fine = (0..2_000_000).fold(4.0, |h, _| p.h_next_explicit(h, -100.0 / 2e6));
+        assert!((p.h_next(4.0, -100.0) - fine).abs() < 1e-5);
+    }
 
     #[test]
     fn batch_and_stepper_agree_bit_for_bit() {

@@ -7,4 +7,7 @@
 
 pub mod bouc_wen;
 
-pub use bouc_wen::{BoucWen, BoucWenInverse, BoucWenParams, InverseError};
+pub use bouc_wen::{
+    BoucWen, BoucWenInverse, BoucWenParams, CONDITIONING_CYCLES, Discretisation, InverseError,
+    exact_step_n1,
+};

@@ -11,7 +11,7 @@ use super::hgapso::Hgapso;
 use super::problem::{BoucWenProblem, Bounds, FreeParams, Problem, default_bounds};
 use super::refine::{NelderMead, refine};
 use super::solver::{Executor, Observer, Solver, StopRules, Termination};
-use crate::hysteresis::BoucWenParams;
+use crate::hysteresis::{BoucWenParams, Discretisation};
 
 /// The global optimiser.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default)]
@@ -80,6 +80,9 @@ pub struct FitSettings {
     pub free: FreeParams,
     /// Search box; `None` derives it from the data.
     pub bounds: Option<Bounds>,
+    /// How the model is stepped (exact by default; the paper's explicit form for
+    /// comparison).
+    pub discretisation: Discretisation,
 }
 
 impl Default for FitSettings {
@@ -101,6 +104,7 @@ impl Default for FitSettings {
             refine: true,
             free: FreeParams::default(),
             bounds: None,
+            discretisation: Discretisation::Exact,
         }
     }
 }
@@ -146,7 +150,10 @@ pub fn problem_for(
         Some(b) => b.clone(),
         None => default_bounds(u_v, x_um, &settings.free)?,
     };
-    BoucWenProblem::new(u_v.to_vec(), x_um.to_vec(), settings.free, bounds)
+    Ok(
+        BoucWenProblem::new(u_v.to_vec(), x_um.to_vec(), settings.free, bounds)?
+            .with_discretisation(settings.discretisation),
+    )
 }
 
 /// Fits a problem. Observers see every generation of the global search; the cancel flag

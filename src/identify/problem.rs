@@ -4,7 +4,7 @@
 use rand::RngExt;
 use rayon::prelude::*;
 
-use crate::hysteresis::BoucWenParams;
+use crate::hysteresis::{BoucWenParams, Discretisation, exact_step_n1};
 
 /// How a candidate that leaves the box is brought back.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -136,9 +136,11 @@ pub struct FreeParams {
 }
 
 impl Default for FreeParams {
+    /// k, α, β, γ and x0 searched, n = 1. x0 is searched because a conditioned rig's
+    /// sensor is zeroed at rest, where the model's h is not 0 (SPEC §3).
     fn default() -> Self {
         Self {
-            fit_x0: false,
+            fit_x0: true,
             fit_n: false,
             x0_um: 0.0,
             n: 1.0,
@@ -201,12 +203,18 @@ impl FreeParams {
 pub const LANES: usize = 8;
 
 /// The identification problem of SPEC §4: J = RMSE between a measured displacement
-/// record and the discrete Bouc–Wen model's response to the same voltage record.
+/// record and the Bouc–Wen model's response to the same voltage record.
+///
+/// The model starts where a conditioned rig starts (SPEC §3): cycled over the record's
+/// voltage range and brought down to its first voltage
+/// ([`BoucWenParams::conditioned_h_um`]), so the first rise is not the virgin curve.
 #[derive(Debug)]
 pub struct BoucWenProblem {
     u_v: Vec<f64>,
     du_v: Vec<f64>,
     x_um: Vec<f64>,
+    form: Discretisation,
+    u_range_v: (f64, f64),
     free: FreeParams,
     bounds: Bounds,
     sums: std::sync::Mutex<Option<(f64, [f64; 5])>>,
@@ -301,14 +309,39 @@ impl BoucWenProblem {
             du_v.push(u - prev);
             prev = u;
         }
+        let u_range_v = u_v
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                (a.min(x), b.max(x))
+            });
         Ok(Self {
             u_v,
             du_v,
             x_um,
+            form: Discretisation::Exact,
+            u_range_v,
             free,
             bounds,
             sums: std::sync::Mutex::new(None),
         })
+    }
+
+    /// The same problem with the model stepped in `form` (exact by default).
+    pub fn with_discretisation(mut self, form: Discretisation) -> Self {
+        self.form = form;
+        self
+    }
+
+    /// How the model is stepped.
+    pub fn discretisation(&self) -> Discretisation {
+        self.form
+    }
+
+    /// The model's state at the record's first sample: conditioned over the record's
+    /// voltage range and resting at its first voltage.
+    pub fn initial_h_um(&self, p: &BoucWenParams) -> f64 {
+        let first = self.u_v.first().copied().unwrap_or(0.0);
+        p.conditioned_h_um(self.u_range_v.0, self.u_range_v.1, first)
     }
 
     /// Which parameters are searched.
@@ -363,29 +396,36 @@ impl BoucWenProblem {
 
     /// RMSE of `L` parameter sets in one pass over the data (n = 1 for all of them).
     ///
-    /// Each lane runs exactly the arithmetic of [`BoucWenParams::h_next_n1`], so a
-    /// candidate's cost is the same bit for bit whichever lane or batch it is in.
+    /// Each lane runs exactly the arithmetic of [`BoucWenParams::h_next_n1`] (or of the
+    /// explicit step, for [`Discretisation::Paper`]), so a candidate's cost is the same bit
+    /// for bit whichever lane or batch it is in.
     pub fn rmse_lanes_n1<const L: usize>(&self, p: &[BoucWenParams; L]) -> [f64; L] {
-        let mut h = [0.0f64; L];
+        let mut h: [f64; L] = std::array::from_fn(|j| self.initial_h_um(&p[j]));
         let mut sse = [0.0f64; L];
         let k: [f64; L] = std::array::from_fn(|j| p[j].k_um_per_v);
         let a: [f64; L] = std::array::from_fn(|j| p[j].alpha_um_per_v);
         let b: [f64; L] = std::array::from_fn(|j| p[j].beta_per_v);
         let g: [f64; L] = std::array::from_fn(|j| p[j].gamma_per_v);
         let x0: [f64; L] = std::array::from_fn(|j| p[j].x0_um);
-        for ((&u, &du), &x) in self.u_v.iter().zip(&self.du_v).zip(&self.x_um) {
-            let adu = du.abs();
-            for j in 0..L {
-                let c_h = 1.0 - b[j] * adu;
-                let c_abs = g[j] * du;
-                let c = if h[j] >= 0.0 {
-                    c_h - c_abs
-                } else {
-                    c_h + c_abs
-                };
-                h[j] = c * h[j] + a[j] * du;
-                let e = k[j] * u + h[j] + x0[j] - x;
-                sse[j] += e * e;
+        match self.form {
+            Discretisation::Exact => {
+                for ((&u, &du), &x) in self.u_v.iter().zip(&self.du_v).zip(&self.x_um) {
+                    for j in 0..L {
+                        h[j] = exact_step_n1(a[j], b[j], g[j], h[j], du);
+                        let e = k[j] * u + h[j] + x0[j] - x;
+                        sse[j] += e * e;
+                    }
+                }
+            }
+            Discretisation::Paper => {
+                for ((&u, &du), &x) in self.u_v.iter().zip(&self.du_v).zip(&self.x_um) {
+                    let adu = du.abs();
+                    for j in 0..L {
+                        h[j] = h[j] + a[j] * du - b[j] * adu * h[j] - g[j] * du * h[j].abs();
+                        let e = k[j] * u + h[j] + x0[j] - x;
+                        sse[j] += e * e;
+                    }
+                }
             }
         }
         let n = self.u_v.len().max(1) as f64;
@@ -397,7 +437,7 @@ impl BoucWenProblem {
         if p.n == 1.0 {
             self.rmse_lanes_n1(&[*p])[0]
         } else {
-            sanitize(p.rmse_um(&self.u_v, &self.x_um))
+            sanitize(p.rmse_um(&self.u_v, self.initial_h_um(p), &self.x_um))
         }
     }
 }

@@ -205,10 +205,11 @@ pub fn profile_n1(
     // The sums that do not involve g are the same for every (β, γ): computed once.
     let [suu, su, sux, sx, sxx] = problem.data_sums(x0_fixed);
     let (mut sug, mut sgg, mut sg, mut sgx) = (0.0, 0.0, 0.0, 0.0);
-    let mut h = 0.0;
+    let mut h = problem.initial_h_um(&basis);
     let mut u_prev = u.first().copied()?;
+    let form = problem.discretisation();
     for (&ui, &xi) in u.iter().zip(x) {
-        h = basis.h_next_n1(h, ui - u_prev);
+        h = basis.h_next_in(form, h, ui - u_prev);
         u_prev = ui;
         let g = sign * h;
         sug += ui * g;

@@ -8,16 +8,20 @@
 //!    disturbance (see 4).
 //! 2. **PZT** (output expressed in stage-output µm: the bridge's amplification and the
 //!    guides' load are folded into the gains):
-//!    - Bouc–Wen hysteresis, SPEC §3, in the discrete form of [`crate::hysteresis`].
-//!      The defaults (α = 0.15 µm/V, β = 0.015 /V, γ = 0.005 /V, n = 1, with the
-//!      level asymmetry below) give a loop about 12.5 % of the range wide at 0–130 V,
-//!      typical of an open-loop soft-PZT stack. They keep the paper's convention and signs (x = k u + h, all
-//!      parameters positive), so fitted parameters compare directly with the paper's.
-//!      In that convention the loop runs clockwise in the voltage–displacement plane
-//!      and, in cyclic operation, the stage at 0 V sits slightly *below* its virgin
-//!      zero, so a trajectory from 0 µm is reachable without negative voltage, as the
-//!      paper's tracking results require. A stack whose loop runs the other way is
-//!      the same model with α < 0 (and γ negated); validation accepts both.
+//!    - Bouc–Wen hysteresis, SPEC §3, stepped exactly ([`crate::hysteresis`]). A
+//!      voltage-driven stack lags its drive, so its loop runs **counter-clockwise** in
+//!      the voltage–displacement plane: the rising branch lies below the falling one
+//!      (SPEC §3, "Direction"; Fleming & Leang, *Design, Modeling and Control of
+//!      Nanopositioning Systems*, ch. 11, show the same for every stack they measure).
+//!      That is the model with α < 0 and γ < 0: the defaults (α = −0.15 µm/V,
+//!      β = 0.015 /V, γ = −0.005 /V, n = 1, with the level asymmetry below) give a loop
+//!      about 12 % of the range wide at 0–130 V, typical of an open-loop soft-PZT stack.
+//!      Validation accepts either direction.
+//!    - **conditioning and zero**: at start-up the stack is taken through
+//!      [`CONDITIONING_CYCLES`] slow full cycles and left at 0 V until creep has settled,
+//!      and the sensor is zeroed there, as on a rig: 0 µm is the 0 V rest position, which
+//!      lies on the falling branch (so a trajectory from 0 µm starts where 0 V leaves
+//!      the stage).
 //!    - **effects the classical model does not capture**, each physically motivated:
 //!      * *convexity*: a small quadratic term `q u²` (the piezo coefficient of soft PZT
 //!        rises with field strength, so the stroke curve bends upward);
@@ -62,7 +66,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{Axis, Capabilities, Measurement, Stage, StageError};
 use crate::filters::{Biquad, FirstOrderLowPass};
-use crate::hysteresis::BoucWenParams;
+use crate::hysteresis::{BoucWenParams, CONDITIONING_CYCLES};
 use crate::validate::{FieldError, Validate, check_positive, check_range, join};
 
 /// Configuration of the whole simulated stage (the `stage` section of a session).
@@ -184,9 +188,9 @@ impl Default for SimStageConfig {
             },
             pzt: PztConfig {
                 stroke_um,
-                alpha_um_per_v: 0.15,
+                alpha_um_per_v: -0.15,
                 beta_per_v: 0.015,
-                gamma_per_v: 0.005,
+                gamma_per_v: -0.005,
                 n: 1.0,
                 quadratic_um_per_v2: 2.0e-5,
                 creep_pct_per_decade: 0.6,
@@ -210,8 +214,8 @@ impl Default for SimStageConfig {
         Self {
             sample_rate_hz: 50_000.0,
             seed: 1,
-            x: axis(52.99, 422.37),
-            y: axis(53.14, 424.00),
+            x: axis(53.335, 422.37),
+            y: axis(53.493, 424.00),
             rotation_mode: ModeConfig {
                 freq_hz: 356.96,
                 damping_ratio: 0.012,
@@ -448,23 +452,45 @@ impl PztConfig {
         }
     }
 
-    /// The linear gain k that makes a slow 0 → `max_v` ramp from rest give `stroke_um`
-    /// of instantaneous displacement (hysteresis and convexity included, creep not).
-    pub fn derived_k_um_per_v(&self, max_v: f64) -> f64 {
-        // h after the ramp does not depend on k (the BW state is driven by u alone).
-        const STEPS: usize = 15_000;
+    /// The hysteretic state, quasi-static, after the conditioning a rig gets before use:
+    /// [`CONDITIONING_CYCLES`] slow full cycles 0 → `max_v` → 0, ending at rest at 0 V.
+    /// Returns (h at rest, h at the top of the following 0 → `max_v` ramp).
+    fn conditioned_states(&self, max_v: f64) -> (f64, f64) {
+        // h does not depend on k (the BW state is driven by u alone); the level factor
+        // varies along the ramp, so it is stepped finely (each step is exact).
+        const STEPS: usize = 3_000;
         let p = self.bouc_wen(1.0);
         let du = max_v / STEPS as f64;
+        let ramp = |mut h: f64, up: bool| {
+            for i in 1..=STEPS {
+                let u = if up {
+                    (i as f64 - 0.5) * du
+                } else {
+                    max_v - (i as f64 - 0.5) * du
+                };
+                let level = 1.0 + self.alpha_level_slope * (2.0 * u / max_v - 1.0);
+                let scaled = BoucWenParams {
+                    alpha_um_per_v: p.alpha_um_per_v * level,
+                    ..p
+                };
+                h = scaled.h_next(h, if up { du } else { -du });
+            }
+            h
+        };
         let mut h = 0.0;
-        for i in 1..=STEPS {
-            let level = 1.0 + self.alpha_level_slope * (2.0 * (i as f64 * du) / max_v - 1.0);
-            let scaled = BoucWenParams {
-                alpha_um_per_v: p.alpha_um_per_v * level,
-                ..p
-            };
-            h = scaled.h_next(h, du);
+        for _ in 0..CONDITIONING_CYCLES {
+            h = ramp(h, true);
+            h = ramp(h, false);
         }
-        (self.stroke_um - self.quadratic_um_per_v2 * max_v * max_v - h) / max_v
+        (h, ramp(h, true))
+    }
+
+    /// The linear gain k that makes a slow 0 → `max_v` ramp from the conditioned rest
+    /// state rise by `stroke_um` of instantaneous displacement (hysteresis and convexity
+    /// included, creep not).
+    pub fn derived_k_um_per_v(&self, max_v: f64) -> f64 {
+        let (h_rest, h_top) = self.conditioned_states(max_v);
+        (self.stroke_um - self.quadratic_um_per_v2 * max_v * max_v - (h_top - h_rest)) / max_v
     }
 }
 
@@ -488,6 +514,7 @@ struct AxisModel {
     h_um: f64,
     creep_weight: f64,
     creep: Vec<FirstOrderLowPass>,
+    x_rest_um: f64,
     small_signal_um_per_v: f64,
     own_mode: Biquad,
     rot_mode: Biquad,
@@ -499,12 +526,19 @@ impl AxisModel {
     fn new(cfg: &AxisConfig, rotation: &ModeConfig, sample_rate_hz: f64) -> Self {
         let dt_s = 1.0 / sample_rate_hz;
         let k = cfg.pzt.derived_k_um_per_v(cfg.amplifier.max_v);
+        // Conditioned and left at 0 V long enough for creep to settle: the stack's
+        // state is h_rest, every creep term at its equilibrium, and the sensor is zeroed
+        // there (the mechanism sees displacement relative to that rest).
+        let (h_rest, _) = cfg.pzt.conditioned_states(cfg.amplifier.max_v);
+        let creep_weight = cfg.pzt.creep_pct_per_decade / 100.0;
+        let creep_rest = creep_weight * h_rest;
         let creep = (0..cfg.pzt.creep_decades)
             .map(|j| {
                 let tau_s = cfg.pzt.creep_tau_min_s * 10f64.powi(j as i32);
-                FirstOrderLowPass::with_time_constant(tau_s, dt_s, 0.0)
+                FirstOrderLowPass::with_time_constant(tau_s, dt_s, creep_rest)
             })
             .collect();
+        let x_rest_um = h_rest + creep_rest * f64::from(cfg.pzt.creep_decades);
         Self {
             min_v: cfg.amplifier.min_v,
             max_v: cfg.amplifier.max_v,
@@ -520,9 +554,10 @@ impl AxisModel {
             inv_max_v: 1.0 / cfg.amplifier.max_v,
             rate: FirstOrderLowPass::with_time_constant(cfg.pzt.rate_tau_s, dt_s, 0.0),
             u_prev_v: 0.0,
-            h_um: 0.0,
-            creep_weight: cfg.pzt.creep_pct_per_decade / 100.0,
+            h_um: h_rest,
+            creep_weight,
             creep,
+            x_rest_um,
             small_signal_um_per_v: k + cfg.pzt.alpha_um_per_v,
             own_mode: Biquad::resonant_low_pass(cfg.mode.freq_hz, cfg.mode.damping_ratio, dt_s),
             rot_mode: Biquad::resonant_low_pass(rotation.freq_hz, rotation.damping_ratio, dt_s),
@@ -554,7 +589,7 @@ impl AxisModel {
         self.h_um = scaled.h_next(self.h_um, du);
         let x_inst = p.k_um_per_v * u + self.quadratic_um_per_v2 * u * u + self.h_um;
         let creep_in = self.creep_weight * x_inst;
-        let mut x_qs = x_inst;
+        let mut x_qs = x_inst - self.x_rest_um;
         for c in &mut self.creep {
             x_qs += c.step(creep_in);
         }
@@ -763,8 +798,10 @@ impl Stage for SimStage {
         out.t_s.reserve(x_v.len());
         out.x_um.reserve(x_v.len());
         out.y_um.reserve(x_v.len());
-        for (i, (&ux, &uy)) in x_v.iter().zip(y_v).enumerate() {
-            if i % 64 == 63 {
+        for (&ux, &uy) in x_v.iter().zip(y_v) {
+            // Flushing follows the stage's own clock, not the position in the block, so
+            // the output does not depend on how a waveform is cut into blocks.
+            if self.sample % 64 == 63 {
                 self.x.flush();
                 self.y.flush();
             }
@@ -794,16 +831,14 @@ impl Stage for SimStage {
             }
         }
         let mut last = [0.0, 0.0];
-        for i in 0..samples {
-            if i % 64 == 63 {
+        for _ in 0..samples {
+            if self.sample % 64 == 63 {
                 self.x.flush();
                 self.y.flush();
             }
             let (x, y) = self.step(x_v, y_v);
             last = [x, y];
         }
-        self.x.flush();
-        self.y.flush();
         for (axis, ok) in [(Axis::X, self.x.is_finite()), (Axis::Y, self.y.is_finite())] {
             if !ok {
                 return Err(self.fault_to_safe(StageError::Diverged { axis }));

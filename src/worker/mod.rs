@@ -358,6 +358,8 @@ pub struct WorkerConfig {
     pub recorder_s: f64,
     /// The pacing at start.
     pub pacing: Pacing,
+    /// The session's measured plant, for the detector's bands (None: configured band).
+    pub plant: Option<crate::plant::PlantModel>,
 }
 
 impl WorkerConfig {
@@ -370,6 +372,7 @@ impl WorkerConfig {
             telemetry_capacity: 16,
             recorder_s: 10.0,
             pacing: Pacing::RealTime,
+            plant: None,
         }
     }
 }
@@ -494,8 +497,9 @@ impl State {
         wake: Box<dyn Fn() + Send + Sync>,
     ) -> Result<Self, String> {
         let rate = config.control.control_rate_hz;
-        let lp =
+        let mut lp =
             ClosedLoop::new(stage, config.control, config.models).map_err(|e| e.to_string())?;
+        lp.set_plant(config.plant);
         Ok(Self {
             lp,
             events,
