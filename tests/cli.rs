@@ -207,8 +207,8 @@ fn fit_reads_a_headerless_file_with_columns_and_refuses_bad_options() {
     let u: Vec<f64> = (0..4000)
         .map(|i| 65.0 * (1.0 - (i as f64 * 3e-3).cos()))
         .collect();
-    let mut x = vec![0.0; u.len()];
-    p.simulate_into(&u, 0.0, &mut x);
+    // The model from its conditioned start, as the fitter assumes (SPEC §3).
+    let x = piezo_workbench::identify::synth::synthetic_displacement(&p, &u, 0.0, 0);
     for i in 0..u.len() {
         // Columns: junk, time, displacement in nm, voltage.
         text.push_str(&format!("7,{},{},{}\n", i as f64 * 1e-4, x[i] * 1e3, u[i]));
@@ -257,7 +257,7 @@ fn the_shipped_example_sweeps_load_and_fit() {
         let rmse = v["rmse_um"].as_f64().unwrap();
         assert!(rmse > 0.2 && rmse < 0.7, "{file}: {v}");
         assert!(
-            (v["params"]["alpha"].as_f64().unwrap() - 0.15).abs() < 0.03,
+            (v["params"]["alpha"].as_f64().unwrap() + 0.15).abs() < 0.03,
             "{file}: {v}"
         );
     }

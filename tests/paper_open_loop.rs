@@ -61,7 +61,8 @@ fn sweep_finds_the_first_three_resonances_within_2_percent() {
     // more than ten times above it.
     let low = r.x.magnitude_um_per_v[0];
     let peak = r.x.magnitude_um_per_v.iter().cloned().fold(0.0, f64::max);
-    assert!(low > 0.25 && low < 0.6, "low-frequency gain {low} µm/V");
+    // (a 2 V minor loop of the counter-clockwise stack sits below the major loop's slope)
+    assert!(low > 0.2 && low < 0.6, "low-frequency gain {low} µm/V");
     assert!(peak > 10.0 * low, "peak gain {peak} vs quasi-static {low}");
 }
 

@@ -3,7 +3,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use piezo_workbench::control::tuning::{LinearPlant, analyse, gains_from_step, step_test};
+use piezo_workbench::control::tuning::{analyse, gains_from_plant, gains_from_step, step_test};
 use piezo_workbench::control::{
     ClosedLoop, ControlConfig, Mode, PidGains, Shape, Trajectory, run_trajectory,
 };
@@ -32,7 +32,8 @@ fn rule_gains_have_the_margins_they_were_designed_for_and_track_well() {
     let mut stage = SimStage::new(s.stage.clone()).unwrap();
     let id = step_test(&mut stage, Axis::X, 60.0, 3.0).unwrap();
     let gains = gains_from_step(&id, 2.5);
-    let plant = LinearPlant::from_sim(&s.stage.x, &s.stage.rotation_mode);
+    // The session's measured plant (experiment sweep --save-session), not the stage.
+    let plant = s.plant.clone().unwrap().x;
     let a = analyse(&plant, &gains, &s.control, 800);
     println!(
         "gains {gains:?}: GM {:.1} dB, PM {:.0}°, crossover {:.1} Hz, bandwidth {:.1} Hz",
@@ -74,7 +75,8 @@ fn rule_gains_have_the_margins_they_were_designed_for_and_track_well() {
 #[test]
 fn margins_predict_which_gains_the_simulation_finds_unstable() {
     let s = Session::paper_platform().unwrap();
-    let plant = LinearPlant::from_sim(&s.stage.x, &s.stage.rotation_mode);
+    // The session's measured plant (experiment sweep --save-session), not the stage.
+    let plant = s.plant.clone().unwrap().x;
     let default = analyse(&plant, &s.control.gains_x, &s.control, 800);
     assert!(default.stable, "{default:?}");
     let hot = PidGains {
@@ -93,9 +95,10 @@ fn a_slow_sampled_loop_sees_the_resonance_folded_below_nyquist() {
     // loop sees it peaks there, where the continuous plant is flat. At 10 kHz the same
     // frequency is the continuous plant behind a hold (within 2 %).
     let s = Session::paper_platform().unwrap();
-    let plant = LinearPlant::from_sim(&s.stage.x, &s.stage.rotation_mode);
+    // The session's measured plant (experiment sweep --save-session), not the stage.
+    let plant = s.plant.clone().unwrap().x;
     let mag = |v: (f64, f64)| v.0.hypot(v.1);
-    let f = 600.0 - s.stage.x.mode.freq_hz;
+    let f = 600.0 - plant.modes.last().unwrap().freq_hz;
     let continuous = mag(plant.response(f));
     let slow = mag(sampled_plant(&plant, f, 1.0 / 600.0));
     let fast = mag(sampled_plant(&plant, f, 1e-4));
@@ -109,5 +112,22 @@ fn a_slow_sampled_loop_sees_the_resonance_folded_below_nyquist() {
     assert!(
         (fast / continuous - 1.0).abs() < 0.02,
         "{fast} vs {continuous}"
+    );
+}
+
+#[test]
+fn the_plant_rule_gives_its_margin_on_the_measured_plant() {
+    let s = Session::paper_platform().unwrap();
+    let plant = s.plant.clone().unwrap().x;
+    let gains = gains_from_plant(&plant, 2.5).unwrap();
+    let a = analyse(&plant, &gains, &s.control, 800);
+    eprintln!(
+        "{gains:?}: GM {:.1} dB, PM {:.0}°",
+        a.gain_margin_db, a.phase_margin_deg
+    );
+    // Designed for |L| = 1/2.5 (8 dB) at the worst mode; the hold's phase moves it a little.
+    assert!(
+        a.stable && a.gain_margin_db > 5.0 && a.gain_margin_db < 11.0,
+        "{a:?}"
     );
 }
