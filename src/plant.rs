@@ -346,12 +346,13 @@ pub fn fit_modal(
             .filter(|m| m.residue_um_per_v.abs() >= 0.005 * dc && m.damping_ratio < 0.5)
             .map(|m| m.freq_hz)
             .collect();
-        if kept.len() < best.modes.len() && !kept.is_empty() {
-            if let Ok(p) = fit_modal_with(points, &kept, settings) {
-                best = p;
-                starts = kept;
-                continue;
-            }
+        if kept.len() < best.modes.len()
+            && !kept.is_empty()
+            && let Ok(p) = fit_modal_with(points, &kept, settings)
+        {
+            best = p;
+            starts = kept;
+            continue;
         }
         // Add a mode where the relative error is largest.
         let worst = (0..points.len())

@@ -129,6 +129,7 @@ fn the_analysis_follows_the_measured_plant_not_the_stage_configuration() {
     assert!(gate(None, &s.control).is_err());
 }
 
+#[allow(clippy::too_many_arguments)]
 fn run(
     config: &SimStageConfig,
     session: &Session,
