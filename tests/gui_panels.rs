@@ -403,3 +403,52 @@ fn the_step_response_rule_proposes_gains_that_can_be_applied() {
         "the rule's gains did not reach the worker"
     );
 }
+
+/// "Measure plant" runs the sweep on the worker (the window keeps drawing, progress
+/// arrives), the measured modes become the session's plant and the Bode plot reads them;
+/// a second measurement is cancelled part-way and leaves the plant as it was.
+#[test]
+fn measure_plant_runs_on_the_worker_with_progress_and_cancel() {
+    let mut h = harness(PanelKind::Tuning);
+    h.state_mut().session.plant = None;
+    h.step();
+    assert!(h.query_by_label_contains("No measured plant").is_some());
+    h.get_by_label("Measure plant").click_accesskit();
+    assert!(
+        step_until(&mut h, Duration::from_secs(30), |a| a
+            .tuning
+            .measuring
+            .is_some_and(|p| p.fraction > 0.1)),
+        "no progress"
+    );
+    assert!(
+        step_until(&mut h, Duration::from_secs(120), |a| a.session.plant.is_some()),
+        "no plant: {}",
+        h.state().status
+    );
+    h.step();
+    let plant = h.state().session.plant.clone().unwrap();
+    let stage = &h.state().session.stage;
+    for (axis, own) in [(&plant.x, &stage.x.mode), (&plant.y, &stage.y.mode)] {
+        assert!(
+            axis.modes
+                .iter()
+                .any(|m| (m.freq_hz / own.freq_hz - 1.0).abs() < 0.01),
+            "{axis:?}"
+        );
+    }
+    assert!(h.query_by_label_contains("Plant measured").is_some());
+    // Again, then Cancel: the worker stops at the next point, the plant stays.
+    h.get_by_label("Measure plant").click_accesskit();
+    assert!(step_until(&mut h, Duration::from_secs(30), |a| a
+        .tuning
+        .measuring
+        .is_some_and(|p| p.fraction > 0.05)));
+    h.get_by_label("Cancel").click_accesskit();
+    assert!(
+        step_until(&mut h, Duration::from_secs(10), |a| a.tuning.measuring.is_none()),
+        "the cancel was not heard"
+    );
+    assert!(h.state().status.contains("cancelled"), "{}", h.state().status);
+    assert_eq!(h.state().session.plant.as_ref(), Some(&plant));
+}

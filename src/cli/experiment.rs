@@ -119,9 +119,8 @@ fn run_experiment(
             )?;
         }
         Which::Sweep => {
-            let mut r =
+            let r =
                 sweep::run(stage, &sweep::SweepSettings::default()).context("frequency sweep")?;
-            r.plant.provenance.measured_at_utc = piezo_workbench::plant::utc_now_rfc3339();
             let paper = ["356.96", "422.37", "424.00"];
             let mut rows: Vec<Row> = r
                 .modes_hz

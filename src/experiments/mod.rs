@@ -38,6 +38,10 @@ pub enum ExperimentError {
     /// The data did not allow the figure to be computed.
     #[error("{0}")]
     Analysis(String),
+    /// The caller's observer asked to stop (the stage is left where the experiment was;
+    /// callers send it to 0 V).
+    #[error("cancelled")]
+    Cancelled,
 }
 
 /// Checks an experiment setting, `min ≤ value ≤ max`.

@@ -303,8 +303,29 @@ fn to_db(mag: &[f64]) -> Vec<f64> {
     mag.iter().map(|m| 20.0 * m.max(1e-300).log10()).collect()
 }
 
+/// Where a sweep is, for a progress bar.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SweepProgress {
+    /// The axis being driven.
+    pub axis: Axis,
+    /// The frequency just measured, Hz.
+    pub freq_hz: f64,
+    /// Share of the whole sweep done, 0–1 (the zooms are counted with their axis).
+    pub fraction: f64,
+}
+
 /// Runs the sweep on both axes, X first, and picks the resonances.
 pub fn run(stage: &mut dyn Stage, s: &SweepSettings) -> Result<SweepResult, ExperimentError> {
+    run_observed(stage, s, &mut |_| std::ops::ControlFlow::Continue(()))
+}
+
+/// [`run`], showing each measured point to `observe`; a `Break` stops the sweep with
+/// [`ExperimentError::Cancelled`] at the next point.
+pub fn run_observed(
+    stage: &mut dyn Stage,
+    s: &SweepSettings,
+    observe: &mut dyn FnMut(SweepProgress) -> std::ops::ControlFlow<()>,
+) -> Result<SweepResult, ExperimentError> {
     let caps = stage.capabilities();
     check_setting(
         "amplitude_v",
@@ -380,9 +401,23 @@ pub fn run(stage: &mut dyn Stage, s: &SweepSettings) -> Result<SweepResult, Expe
             phase: Vec::new(),
         };
         let mut frf = FrequencyResponse::default();
-        for &f in &coarse {
+        let axis_start = if axis == Axis::X { 0.0 } else { 0.5 };
+        let mut report = |f: f64, done: f64| {
+            let progress = SweepProgress {
+                axis,
+                freq_hz: f,
+                fraction: axis_start + 0.5 * done,
+            };
+            match observe(progress) {
+                std::ops::ControlFlow::Continue(()) => Ok(()),
+                std::ops::ControlFlow::Break(()) => Err(ExperimentError::Cancelled),
+            }
+        };
+        for (i, &f) in coarse.iter().enumerate() {
             let g = driver.measure(f, s.settle_s, s.measure_s)?;
             frf.push(f, g);
+            // The coarse grid is about four fifths of an axis's time.
+            report(f, 0.8 * (i + 1) as f64 / coarse.len() as f64)?;
         }
         let db = to_db(&frf.magnitude_um_per_v);
         let candidates: Vec<f64> = find_peaks(&db, s.prominence_db)
@@ -390,7 +425,8 @@ pub fn run(stage: &mut dyn Stage, s: &SweepSettings) -> Result<SweepResult, Expe
             .map(|i| frf.freq_hz[i])
             .filter(|&f| f >= s.peak_min_hz)
             .collect();
-        for fc in candidates {
+        let zoom_total = (candidates.len() * s.zoom_points).max(1) as f64;
+        for (c, fc) in candidates.into_iter().enumerate() {
             let lo = fc * (1.0 - s.zoom_span);
             let hi = (fc * (1.0 + s.zoom_span)).min(caps.sample_rate_hz / 10.0);
             let mut zoom = FrequencyResponse::default();
@@ -398,6 +434,8 @@ pub fn run(stage: &mut dyn Stage, s: &SweepSettings) -> Result<SweepResult, Expe
                 let f = lo + (hi - lo) * i as f64 / (s.zoom_points - 1) as f64;
                 let g = driver.measure(f, s.settle_s, s.measure_s)?;
                 zoom.push(f, g);
+                let done = (c * s.zoom_points + i + 1) as f64 / zoom_total;
+                report(f, 0.8 + 0.2 * done)?;
             }
             let zdb = to_db(&zoom.magnitude_um_per_v);
             let before = peaks.len();
@@ -474,7 +512,7 @@ pub fn run(stage: &mut dyn Stage, s: &SweepSettings) -> Result<SweepResult, Expe
     let modes_hz = merge_modes(&fitted, s.merge_tolerance);
     let plant = PlantModel {
         provenance: Provenance {
-            measured_at_utc: String::new(),
+            measured_at_utc: crate::plant::utc_now_rfc3339(),
             stage: stage.name(),
             method: format!(
                 "stepped sine, {} V about {} V, {}–{} Hz ({} points + zooms), modal fit above {} Hz",

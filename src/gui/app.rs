@@ -223,12 +223,17 @@ impl WorkbenchApp {
                 self.after_session_change();
                 let s = &self.session.stage;
                 self.status = format!(
-                    "stage updated from the geometry: strokes {:.2} / {:.2} µm, modes {:.1} / {:.1} / {:.1} Hz",
+                    "stage updated from the geometry: strokes {:.2} / {:.2} µm, modes {:.1} / {:.1} / {:.1} Hz{}",
                     s.x.pzt.stroke_um,
                     s.y.pzt.stroke_um,
                     s.rotation_mode.freq_hz,
                     s.x.mode.freq_hz,
-                    s.y.mode.freq_hz
+                    s.y.mode.freq_hz,
+                    if self.session.plant.is_some() {
+                        " — the session's plant was measured on the stage before: measure it again (PID tuning, \"Measure plant\")"
+                    } else {
+                        ""
+                    }
                 );
             }
             Err(e) => self.error = Some(format!("could not restart the stage: {e}")),
@@ -432,6 +437,14 @@ impl WorkbenchApp {
                     self.running = false;
                     self.end_foreign_run();
                     self.error = Some(message);
+                }
+                Event::PlantProgress(p) => self.tuning.measuring = Some(p),
+                Event::PlantMeasured(plant) => {
+                    super::tuning_panel::on_plant_measured(self, *plant);
+                }
+                Event::PlantFailed(message) => {
+                    self.tuning.measuring = None;
+                    self.status = format!("plant not measured: {message}");
                 }
                 Event::Panicked { message } => {
                     self.error = Some(format!("worker panic (stage at 0 V): {message}"))

@@ -15,6 +15,7 @@ use super::plot::min_max_decimate;
 use crate::control::metrics::StepMetrics;
 use crate::control::tuning::{LoopAnalysis, StepIdentification, analyse, gains_from_step};
 use crate::control::{ControlConfig, NotchConfig, PidGains, Sample, Shape, Trajectory};
+use crate::experiments::sweep::SweepProgress;
 use crate::plant::AxisPlant;
 use crate::stage::Axis;
 use crate::worker::{Command, TelemetryBatch};
@@ -44,6 +45,8 @@ pub struct TuningPanel {
     pub trip: Option<String>,
     /// The gains the worker last reported in effect (X, Y).
     pub worker_gains: [PidGains; 2],
+    /// A plant measurement on the worker: where it is (share done, axis, frequency).
+    pub measuring: Option<SweepProgress>,
     live: VecDeque<Sample>,
     live_capacity: usize,
     bode: Option<(PidGains, Option<NotchConfig>, AxisPlant, LoopAnalysis)>,
@@ -63,6 +66,7 @@ impl TuningPanel {
             last_stable: gains,
             trip: None,
             worker_gains: gains,
+            measuring: None,
             live: VecDeque::new(),
             live_capacity: (LIVE_S * 10_000.0) as usize,
             bode: None,
@@ -410,7 +414,62 @@ pub fn on_identified(app: &mut WorkbenchApp, axis: Axis, id: StepIdentification)
     app.tuning.identified = Some((axis, id, gains));
 }
 
+/// "Measure plant": the frequency-response sweep on the worker, with progress and
+/// Cancel. The result becomes the session's `plant` (see [`on_plant_measured`]).
+fn plant_controls(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
+    ui.horizontal(|ui| {
+        match app.tuning.measuring {
+            Some(p) => {
+                ui.add(
+                    egui::ProgressBar::new(p.fraction as f32)
+                        .desired_width(240.0)
+                        .text(format!("{} axis, {:.1} Hz", p.axis.name().to_uppercase(), p.freq_hz)),
+                );
+                if ui.button("Cancel").clicked() {
+                    app.queue(Command::CancelPlant);
+                }
+            }
+            None => {
+                if ui
+                    .add_enabled(!app.running, egui::Button::new("Measure plant"))
+                    .on_hover_text(
+                        "2 V stepped sine 0.1–500 Hz on each axis, on the stage in use; the fitted modal model becomes the session's plant",
+                    )
+                    .clicked()
+                {
+                    app.tuning.measuring = Some(SweepProgress {
+                        axis: Axis::X,
+                        freq_hz: 0.0,
+                        fraction: 0.0,
+                    });
+                    app.queue(Command::MeasurePlant(Box::default()));
+                }
+            }
+        }
+    });
+}
+
+/// A plant measurement arrived: it becomes the session's plant.
+pub fn on_plant_measured(app: &mut WorkbenchApp, plant: crate::plant::PlantModel) {
+    app.tuning.measuring = None;
+    app.status = format!(
+        "plant measured on {}: modes {} Hz",
+        plant.provenance.stage,
+        plant
+            .x
+            .modes
+            .iter()
+            .chain(&plant.y.modes)
+            .map(|m| format!("{:.1}", m.freq_hz))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    app.session.plant = Some(plant);
+    app.tuning.bode = None;
+}
+
 fn plots(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
+    plant_controls(app, ui);
     let axis = app.tuning.axis;
     let gains = gains_of(app, axis);
     // The loop analysis reads the plant measured on the stage (the session's `plant`),
@@ -418,8 +477,8 @@ fn plots(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
     let Some(plant) = app.session.plant.as_ref().map(|p| p.axis(axis).clone()) else {
         ui.label(
             "No measured plant in this session, so there are no margins or Bode plot to show. \
-             Measure it on the stage: `piezo-workbench experiment sweep --save-session FILE`, \
-             then open that session.",
+             Measure it on the stage with \"Measure plant\" above (or \
+             `piezo-workbench experiment sweep --save-session FILE`).",
         );
         return;
     };

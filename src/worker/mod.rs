@@ -120,6 +120,12 @@ pub enum Command {
         /// Step height, V.
         step_v: f64,
     },
+    /// Measure the plant on the stage (the frequency-response sweep and its modal fit;
+    /// refused while a run goes on). Progress streams as [`Event::PlantProgress`];
+    /// [`Command::CancelPlant`] or [`Command::Stop`] stops it at the next point.
+    MeasurePlant(Box<crate::experiments::sweep::SweepSettings>),
+    /// Cancel a running plant measurement.
+    CancelPlant,
     /// For fault-injection tests: panic inside the worker.
     InjectPanic,
     /// Stop the thread (after ramping the stage to 0 V).
@@ -258,6 +264,12 @@ pub enum Event {
         /// Why.
         message: String,
     },
+    /// A plant measurement moved on.
+    PlantProgress(crate::experiments::sweep::SweepProgress),
+    /// A plant measurement finished; the worker's detector uses it from now on.
+    PlantMeasured(Box<crate::plant::PlantModel>),
+    /// A plant measurement was cancelled or failed (the stage is at 0 V).
+    PlantFailed(String),
     /// A panic was caught inside the worker; the stage went to 0 V.
     Panicked {
         /// The panic message.
@@ -402,7 +414,15 @@ impl Worker {
             .name("piezo-worker".into())
             .spawn(move || {
                 let mut state =
-                    match State::new(stage, config, ev_tx.clone(), tel_tx, dropped_w, wake) {
+                    match State::new(
+                        stage,
+                        config,
+                        ev_tx.clone(),
+                        tel_tx,
+                        dropped_w,
+                        wake,
+                        cmd_rx.clone(),
+                    ) {
                         Ok(s) => s,
                         Err(message) => {
                             let _ = ev_tx.send(Event::Failed { run_id: 0, message });
@@ -485,6 +505,10 @@ struct State {
     hold_um: [f64; 2],
     fit_cancel: Option<Arc<AtomicBool>>,
     next_job_id: u64,
+    /// The command channel, read by long jobs on this thread for Stop and Cancel.
+    commands: Receiver<Command>,
+    /// Commands a long job read but did not act on; served before the channel.
+    deferred: std::collections::VecDeque<Command>,
 }
 
 impl State {
@@ -495,6 +519,7 @@ impl State {
         telemetry: Sender<TelemetryBatch>,
         dropped: Arc<AtomicU64>,
         wake: Box<dyn Fn() + Send + Sync>,
+        commands: Receiver<Command>,
     ) -> Result<Self, String> {
         let rate = config.control.control_rate_hz;
         let mut lp =
@@ -516,6 +541,8 @@ impl State {
             wall_start: Instant::now(),
             sim_start_s: 0.0,
             hold_um: [0.0, 0.0],
+            commands,
+            deferred: std::collections::VecDeque::new(),
         })
     }
 
@@ -529,7 +556,9 @@ impl State {
     fn serve(&mut self, commands: &Receiver<Command>) {
         loop {
             let idle = self.run.is_none();
-            let command = if idle {
+            let command = if let Some(c) = self.deferred.pop_front() {
+                Some(c)
+            } else if idle {
                 match commands.recv_timeout(Duration::from_millis(50)) {
                     Ok(c) => Some(c),
                     Err(RecvTimeoutError::Timeout) => None,
@@ -807,9 +836,66 @@ impl State {
                     Err(e) => self.emit(Event::StepIdentifyFailed(e)),
                 }
             }
+            Command::MeasurePlant(settings) => {
+                if self.run.is_some() {
+                    return self.emit(Event::PlantFailed(
+                        "a trajectory is running: stop it first".into(),
+                    ));
+                }
+                let result = self.measure_plant(&settings);
+                self.lp.rearm();
+                self.hold_um = [0.0, 0.0];
+                match result {
+                    Ok(plant) => {
+                        self.lp.set_plant(Some(plant.clone()));
+                        self.emit(Event::PlantMeasured(Box::new(plant)))
+                    }
+                    Err(e) => self.emit(Event::PlantFailed(e)),
+                }
+            }
+            // Only heard inside a measurement; otherwise there is nothing to cancel.
+            Command::CancelPlant => true,
             Command::InjectPanic => panic!("fault injection: panic requested by a test"),
             Command::Shutdown => false,
         }
+    }
+
+    /// The plant sweep from rest, streaming progress and listening for Stop, Cancel and
+    /// Shutdown between points; other commands wait in `deferred`. Ends at 0 V.
+    fn measure_plant(
+        &mut self,
+        settings: &crate::experiments::sweep::SweepSettings,
+    ) -> Result<crate::plant::PlantModel, String> {
+        let _ = self.lp.stage_mut().go_safe();
+        let events = self.events.clone();
+        let wake = Arc::clone(&self.wake);
+        let commands = self.commands.clone();
+        let mut deferred = Vec::new();
+        let mut observe = |p: crate::experiments::sweep::SweepProgress| {
+            let _ = events.send(Event::PlantProgress(p));
+            wake();
+            let mut stop = false;
+            while let Ok(c) = commands.try_recv() {
+                match c {
+                    Command::CancelPlant | Command::Stop => stop = true,
+                    Command::Shutdown => {
+                        stop = true;
+                        deferred.push(Command::Shutdown);
+                    }
+                    other => deferred.push(other),
+                }
+            }
+            if stop {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        };
+        let result =
+            crate::experiments::sweep::run_observed(self.lp.stage_mut(), settings, &mut observe);
+        self.deferred.extend(deferred);
+        let _ = self.lp.stage_mut().go_safe();
+        Ok(result.map_err(|e| e.to_string())?.plant)
     }
 
     fn reset_pacing(&mut self) {
