@@ -336,24 +336,9 @@ pub fn fit_modal(
     settings: &ModalFitSettings,
 ) -> Result<AxisPlant, PlantFitError> {
     let mut starts: Vec<f64> = peak_hz.to_vec();
-    let mut best = fit_modal_with(points, &starts, settings)?;
+    let mut best = prune(points, fit_modal_with(points, &starts, settings)?, settings);
+    starts = best.modes.iter().map(|m| m.freq_hz).collect();
     for _ in 0..3 {
-        // Prune spurious modes.
-        let dc = best.dc_gain_um_per_v.abs().max(1e-12);
-        let kept: Vec<f64> = best
-            .modes
-            .iter()
-            .filter(|m| m.residue_um_per_v.abs() >= 0.005 * dc && m.damping_ratio < 0.5)
-            .map(|m| m.freq_hz)
-            .collect();
-        if kept.len() < best.modes.len()
-            && !kept.is_empty()
-            && let Ok(p) = fit_modal_with(points, &kept, settings)
-        {
-            best = p;
-            starts = kept;
-            continue;
-        }
         // Add a mode where the relative error is largest.
         let worst = (0..points.len())
             .filter(|&i| points.freq_hz[i] >= settings.f_min_hz)
@@ -372,13 +357,29 @@ pub fn fit_modal(
         trial.push(f_add);
         match fit_modal_with(points, &trial, settings) {
             Ok(p) if p.fit_rms_db < 0.67 * best.fit_rms_db => {
-                best = p;
-                starts = trial;
+                best = prune(points, p, settings);
+                starts = best.modes.iter().map(|m| m.freq_hz).collect();
             }
             _ => break,
         }
     }
     Ok(best)
+}
+
+/// Drops modes with a residue below 0.5 % of the DC gain or a damping ratio above 0.5
+/// (spurious: the fit parked them where they do nothing) and refits without them.
+fn prune(points: &FrequencyPoints, fit: AxisPlant, settings: &ModalFitSettings) -> AxisPlant {
+    let dc = fit.dc_gain_um_per_v.abs().max(1e-12);
+    let kept: Vec<f64> = fit
+        .modes
+        .iter()
+        .filter(|m| m.residue_um_per_v.abs() >= 0.005 * dc && m.damping_ratio < 0.5)
+        .map(|m| m.freq_hz)
+        .collect();
+    if kept.len() == fit.modes.len() || kept.is_empty() {
+        return fit;
+    }
+    fit_modal_with(points, &kept, settings).unwrap_or(fit)
 }
 
 fn fit_modal_with(

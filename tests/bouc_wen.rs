@@ -160,3 +160,113 @@ fn inverse_refuses_non_finite_references() {
     assert!(inv.step(f64::NAN).is_err());
     assert!(inv.step(f64::INFINITY).is_err());
 }
+
+/// Parameters anywhere in the fitter's default box for a 0–130 V sweep of a stage with a
+/// 0.4 µm/V mean slope (`identify::problem::default_bounds`: k ∈ [0.2 s, 2 s],
+/// α ∈ [−s, s], β ∈ [0, 20/U], γ ∈ [−20/U, 20/U]), both loop directions, kept where the
+/// hysteresis stays bounded (β > 0, β + sign(α)·γ > 0; SPEC §3).
+fn box_params() -> impl Strategy<Value = BoucWenParams> {
+    let s = 0.4;
+    let b = 20.0 / 130.0;
+    (
+        0.2 * s..2.0 * s,
+        -s..s,
+        1e-4..b,
+        -b..b,
+        -10.0f64..10.0,
+    )
+        .prop_filter(
+            "bounded hysteresis",
+            |&(_, a, beta, g, _): &(f64, f64, f64, f64, f64)| beta + a.signum() * g > 1e-4,
+        )
+        .prop_map(|(k, alpha, beta, gamma, x0)| BoucWenParams {
+            k_um_per_v: k,
+            alpha_um_per_v: alpha,
+            beta_per_v: beta,
+            gamma_per_v: gamma,
+            n: 1.0,
+            x0_um: x0,
+        })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 256, failure_persistence: None, ..ProptestConfig::default() })]
+
+    /// Over the whole default box, both signs of α and γ, from the conditioned state: the
+    /// inverse either refuses (the model is not monotone there, and it says so with the
+    /// slope) or its voltages, fed to the forward model, give the reference to 1e-9 µm.
+    #[test]
+    fn the_inverse_is_exact_over_the_whole_fitting_box(
+        p in box_params(),
+        amp in 1.0f64..25.0,
+        f1 in 1e-4f64..5e-3,
+        ripple in 0.0f64..0.3,
+        len in 100usize..2000,
+    ) {
+        let mut inv = BoucWenInverse::conditioned(p, 0.0, 150.0, 0.0);
+        let mut fwd = BoucWen::conditioned(p, 0.0, 150.0, 0.0);
+        let rest = p.rest_um(0.0, 150.0);
+        for i in 0..len {
+            let t = i as f64;
+            let x_ref = rest + amp * (1.0 - (f1 * t).cos()) + ripple * amp * (7.0 * f1 * t).sin();
+            match inv.step(x_ref) {
+                Ok(u) => {
+                    let x = fwd.step(u);
+                    prop_assert!((x - x_ref).abs() <= 1e-9, "sample {}: x_ref {} got {} (u = {})", i, x_ref, x, u);
+                }
+                // A model that is not monotone along this path cannot be inverted; the
+                // inverse says so (how often, is counted in the test below).
+                Err(piezo_workbench::hysteresis::InverseError::NotMonotone { .. }) => break,
+                Err(e) => prop_assert!(false, "{}", e),
+            }
+        }
+    }
+}
+
+/// 2 000 seeded draws from the same box: no inverse that answers is off by more than
+/// 1e-9 µm, and most models in the box (all that are monotone along the path) invert.
+#[test]
+fn most_of_the_fitting_box_inverts_and_every_answer_is_exact() {
+    use rand::{RngExt, SeedableRng};
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(13);
+    let (s, b) = (0.4, 20.0 / 130.0);
+    let (mut exact, mut refused, mut n) = (0, 0, 0);
+    let mut worst = 0.0f64;
+    while n < 2000 {
+        let p = BoucWenParams {
+            k_um_per_v: rng.random_range(0.2 * s..2.0 * s),
+            alpha_um_per_v: rng.random_range(-s..s),
+            beta_per_v: rng.random_range(1e-4..b),
+            gamma_per_v: rng.random_range(-b..b),
+            n: 1.0,
+            x0_um: rng.random_range(-10.0..10.0),
+        };
+        if p.beta_per_v + p.alpha_um_per_v.signum() * p.gamma_per_v <= 1e-4 {
+            continue;
+        }
+        n += 1;
+        let mut inv = BoucWenInverse::conditioned(p, 0.0, 150.0, 0.0);
+        let mut fwd = BoucWen::conditioned(p, 0.0, 150.0, 0.0);
+        let rest = p.rest_um(0.0, 150.0);
+        let mut ok = true;
+        for i in 0..1000 {
+            let t = i as f64;
+            let x_ref = rest + 20.0 * (1.0 - (0.003 * t).cos()) + 2.0 * (0.05 * t).sin();
+            match inv.step(x_ref) {
+                Ok(u) => worst = worst.max((fwd.step(u) - x_ref).abs()),
+                Err(_) => {
+                    ok = false;
+                    break;
+                }
+            }
+        }
+        if ok {
+            exact += 1;
+        } else {
+            refused += 1;
+        }
+    }
+    eprintln!("{exact} inverted, {refused} refused, worst error {worst:e} µm");
+    assert!(worst <= 1e-9, "worst error {worst} µm");
+    assert!(exact >= 1500, "{exact} of 2000 inverted");
+}

@@ -4,7 +4,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use piezo_workbench::control::safety::{Detector, SafetyConfig, TripReason};
+use piezo_workbench::control::safety::{Detector, SafetyConfig, TripReason, folded_hz};
 use piezo_workbench::control::tuning::{analyse, gate};
 use piezo_workbench::control::{
     ClosedLoop, Mode, PidGains, Shape, Trajectory, run_trajectory, trajectory,
@@ -139,7 +139,7 @@ fn run(
     rate_hz: f64,
     traj: &Trajectory,
     stroke: f64,
-) -> (Vec<String>, Option<f64>) {
+) -> (piezo_workbench::control::RunRecord, Option<f64>) {
     let mut control = session.control.clone();
     control.mode = mode;
     control.control_rate_hz = rate_hz;
@@ -152,7 +152,7 @@ fn run(
     let mut lp = ClosedLoop::new(&mut stage, control, models).unwrap();
     lp.set_plant(Some(plant.clone()));
     let r = run_trajectory(&mut lp, traj, stroke);
-    (r.trips, lp.tripped_at_s())
+    (r, lp.tripped_at_s())
 }
 
 #[test]
@@ -186,17 +186,10 @@ fn healthy_runs_never_trip() {
     let mut runs = 0;
     for (config, plant) in &stages {
         for &(kind, a, f) in &cases {
-            // Known gap (issue 13 stays open): at ζ = 0.005 the ringing after a step under
-            // the composite controller beats between the modes, and the detector's
-            // window-to-window decay test reads the beat as sustained. Steps there are
-            // left out until the decay test spans a beat period.
-            if kind == Kind::Step && config.x.mode.damping_ratio < 0.01 {
-                continue;
-            }
             let cycles = (f * 0.6).clamp(1.0, 20.0);
             let traj = trajectory::standard(kind, a, Some(f), Some(cycles), travel).unwrap();
             for mode in Mode::ALL {
-                let (trips, _) = run(config, &s, plant, mode, None, 10_000.0, &traj, a);
+                let trips = run(config, &s, plant, mode, None, 10_000.0, &traj, a).0.trips;
                 assert!(
                     trips.is_empty(),
                     "{mode:?} on {kind:?} {a} µm {f} Hz (ζ {}): {trips:?}",
@@ -254,20 +247,71 @@ fn unstable_and_marginal_gains_trip_within_50_ms_at_10_khz_and_250_hz() {
             ("just past the margin", 1.25 * crit),
         ] {
             let gains = scaled(base, k);
-            let (trips, at) = run(
-                &s.stage,
-                &s,
-                &plant,
-                Mode::Pid,
-                Some(gains),
-                rate,
-                &traj,
-                5.0,
+            let (record, at) =
+                run(&s.stage, &s, &plant, Mode::Pid, Some(gains), rate, &traj, 5.0);
+            assert!(!record.trips.is_empty(), "{what} at {rate} Hz did not trip");
+            let at = at.unwrap();
+            // Onset: the first tick from which the X error, band-passed at the folded
+            // mode the loop oscillates at (an independent filter, Q = 5), keeps exceeding
+            // 0.2 µm (fifty times the sensor noise) every half period for 10 ms.
+            let f_osc = plant
+                .x
+                .modes
+                .iter()
+                .map(|m| folded_hz(m.freq_hz, rate))
+                .max_by(|a, b| {
+                    let e = |f: f64| band_energy(&record.samples, f, rate);
+                    e(*a).total_cmp(&e(*b))
+                })
+                .unwrap();
+            let onset = onset_s(&record.samples, f_osc, rate, 0.2, 0.01).unwrap_or(0.0);
+            eprintln!(
+                "{what} at {rate} Hz: {:?} at {at:.3} s, oscillation visible from {onset:.3} s ({f_osc:.0} Hz)",
+                record.trips
             );
-            assert!(!trips.is_empty(), "{what} at {rate} Hz did not trip");
-            eprintln!("{what} at {rate} Hz: {trips:?} at {at:?} s");
+            assert!(
+                at - onset < 0.05,
+                "{what} at {rate} Hz: tripped {:.1} ms after the oscillation showed",
+                (at - onset) * 1e3
+            );
         }
     }
+}
+
+fn band_pass(samples: &[piezo_workbench::control::Sample], f: f64, rate: f64) -> Vec<f64> {
+    let mut notch = piezo_workbench::filters::Biquad::notch(f, 0.1, 1.0 / rate);
+    samples
+        .iter()
+        .map(|s| s.error_um[0] - notch.step(s.error_um[0]))
+        .collect()
+}
+
+fn band_energy(samples: &[piezo_workbench::control::Sample], f: f64, rate: f64) -> f64 {
+    band_pass(samples, f, rate).iter().map(|v| v * v).sum()
+}
+
+/// The first time from which |band-passed error| exceeds `level` at least once every
+/// half period (plus a tick) for `hold_s`.
+fn onset_s(
+    samples: &[piezo_workbench::control::Sample],
+    f: f64,
+    rate: f64,
+    level: f64,
+    hold_s: f64,
+) -> Option<f64> {
+    let b = band_pass(samples, f, rate);
+    let gap = (0.5 * rate / f).ceil() as usize + 1;
+    let need = (hold_s * rate).ceil() as usize;
+    let above: Vec<usize> = (0..b.len()).filter(|&i| b[i].abs() > level).collect();
+    let mut start = *above.first()?;
+    for w in above.windows(2) {
+        if w[1] - w[0] > gap {
+            start = w[1];
+        } else if w[1] - start >= need {
+            return Some(samples[start].t_s);
+        }
+    }
+    None
 }
 
 /// Feeds the detector a synthetic record and returns when it tripped, s.
@@ -320,9 +364,12 @@ fn the_detector_catches_a_limit_cycle_and_rail_to_rail_cycling_within_50_ms() {
             } else {
                 0.0
             };
-            ([20.0, 20.0], [20.0 + (u - 75.0) / 20.0, 20.0], [u, 60.0])
+            // The error stays small, so neither the saturation check (which needs a large
+            // error) nor the band check sees it: only the rail-to-rail check can.
+            ([20.0, 20.0], [20.0, 20.0], [u, 60.0])
         };
         let (latency, reason) = detector_trip(rate, &plant, rails, start).expect("no trip");
+        assert!(matches!(reason, TripReason::RailToRail { .. }), "{reason}");
         eprintln!(
             "rail to rail at {rate} Hz: {reason} after {:.1} ms",
             latency * 1e3

@@ -76,7 +76,16 @@ pub fn run(session: &Session, args: &TrackArgs, stage: &str) -> Result<RunRecord
         // Both axes' gains are gated on the measured plant; without one, the run goes
         // ahead on the simulated stage with a warning (the detector still watches it).
         match piezo_workbench::control::tuning::gate(session.plant.as_ref(), &config) {
-            Ok(_) => {}
+            Ok([ax, ay]) => eprintln!(
+                "predicted on the measured plant at {:.0} Hz: gain margin X {:.1} / Y {:.1} dB, phase margin X {:.1} / Y {:.1}°, bandwidth X {:.1} / Y {:.1} Hz",
+                config.control_rate_hz,
+                ax.gain_margin_db,
+                ay.gain_margin_db,
+                ax.phase_margin_deg,
+                ay.phase_margin_deg,
+                ax.bandwidth_hz,
+                ay.bandwidth_hz
+            ),
             Err(e @ piezo_workbench::control::tuning::GateError::NoPlant) => {
                 eprintln!("warning: {e}")
             }

@@ -130,8 +130,7 @@ impl<S: Stage> ClosedLoop<S> {
     /// Gives the detector the measured plant: its bands move to the plant's modes (folded
     /// into this loop's band) and its decay expectations follow their damping.
     pub fn set_plant(&mut self, plant: Option<crate::plant::PlantModel>) {
-        self.detector =
-            super::safety::Detector::with_plant(self.config.safety, self.dt_s, plant.as_ref());
+        self.detector = Detector::for_loop(&self.config, plant.as_ref());
         self.plant = plant;
     }
 
@@ -158,6 +157,8 @@ impl<S: Stage> ClosedLoop<S> {
         self.axes[1].set_gains(gains[1]);
         self.config.gains_x = gains[0];
         self.config.gains_y = gains[1];
+        // New gains, new expectations of how the loop rings.
+        self.detector = Detector::for_loop(&self.config, self.plant.as_ref());
     }
 
     /// Changes the feedback notch of both axes live.
@@ -166,6 +167,7 @@ impl<S: Stage> ClosedLoop<S> {
             a.set_notch(notch, self.dt_s);
         }
         self.config.notch = notch;
+        self.detector = Detector::for_loop(&self.config, self.plant.as_ref());
     }
 
     /// The gains in use.
@@ -190,7 +192,7 @@ impl<S: Stage> ClosedLoop<S> {
         for a in &mut self.axes {
             a.reset(&self.config, self.rails_v, 0.0);
         }
-        self.detector = Detector::with_plant(self.config.safety, self.dt_s, self.plant.as_ref());
+        self.detector = Detector::for_loop(&self.config, self.plant.as_ref());
     }
 
     /// Replaces the feedforward models (the controllers restart from the present

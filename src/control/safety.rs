@@ -20,8 +20,10 @@
 //!   a width from its damping. The same filters run on the reference; a window trips
 //!   the check when the error's band RMS is above the floor plus what the reference
 //!   itself puts in the band, and it has not decayed as fast as the mode's own damping
-//!   makes ringing decay (`e^{−ζωT}` per window): ringing after a step dies away at that
-//!   rate; an unstable loop grows and a limit cycle holds its amplitude. Without a
+//!   makes ringing decay (`e^{−ζωT}` per window) against the largest window of the last
+//!   beat period (two modes ringing together beat, so one window may exceed the one
+//!   before while the envelope decays): ringing after a step dies away at that rate; an
+//!   unstable loop grows and a limit cycle holds its amplitude. Without a
 //!   measured plant the band sits at `resonance_hz`.
 //!
 //! The oscillation, growth and saturation checks run only under feedback: without it the
@@ -129,6 +131,9 @@ impl Validate for SafetyConfig {
 /// The damping ratio `resonance_rms_um` is stated for; lighter modes scale it up.
 pub const REFERENCE_DAMPING: f64 = 0.015;
 
+/// The most windows one beat may span in the decay test.
+pub const MAX_BEAT_WINDOWS: usize = 8;
+
 /// One band of the oscillation check.
 #[derive(Debug, Clone)]
 struct Band {
@@ -138,13 +143,22 @@ struct Band {
     /// quality factor relative to ζ = 0.015 (a forced response at a resonance grows with
     /// 1/ζ, so a lighter mode rings more in a healthy run).
     floor_um: f64,
-    /// Expected amplitude ratio of free ringing from one window to the next.
+    /// Expected amplitude ratio of free ringing from one window to the next (the
+    /// predicted closed loop's, or the open-loop mode's without a controller to predict).
     decay_per_window: f64,
     error: Biquad,
     reference: Biquad,
     error_sse: f64,
     reference_sse: f64,
-    last_rms: f64,
+    /// The band's RMS in the last `span` windows, newest last.
+    history: std::collections::VecDeque<f64>,
+    /// Windows decay is judged over: enough for free ringing to fall by a fifth (so a
+    /// slowly ringing healthy loop is told from a held one), and at least one beat with
+    /// the nearest other mode (two modes ringing together beat), at most
+    /// [`MAX_BEAT_WINDOWS`].
+    span: usize,
+    /// Reference RMS in the band in the last window (a jump is a reference transient).
+    last_ref_rms: f64,
     sustained: u32,
 }
 
@@ -261,6 +275,10 @@ pub struct Detector {
     config: SafetyConfig,
     dt_s: f64,
     window_ticks: usize,
+    /// Consecutive sustained windows that trip the oscillation check: as many as make
+    /// `growth_windows` of the configured window's time (a slow loop's longer windows
+    /// need fewer), two at least.
+    sustain_windows: u32,
     ticks: usize,
     axes: [AxisWatch; 2],
 }
@@ -279,11 +297,32 @@ impl Detector {
     }
 
     /// A detector whose bands sit at the measured plant's modes (folded into the loop's
-    /// band) with widths and expected decay from their damping.
+    /// band) with widths and expected decay from their open-loop damping.
     pub fn with_plant(
         config: SafetyConfig,
         dt_s: f64,
         plant: Option<&crate::plant::PlantModel>,
+    ) -> Self {
+        Self::build(config, dt_s, plant, None)
+    }
+
+    /// The detector of a running loop: bands at the measured plant's modes, and the
+    /// decay each band expects predicted from the plant and the loop's own controller
+    /// ([`crate::control::tuning::predicted_band_decay`]).
+    pub fn for_loop(control: &super::ControlConfig, plant: Option<&crate::plant::PlantModel>) -> Self {
+        Self::build(
+            control.safety,
+            1.0 / control.control_rate_hz,
+            plant,
+            Some(control),
+        )
+    }
+
+    fn build(
+        config: SafetyConfig,
+        dt_s: f64,
+        plant: Option<&crate::plant::PlantModel>,
+        control: Option<&super::ControlConfig>,
     ) -> Self {
         let fs = 1.0 / dt_s;
         // At least three ticks a window, so a slow host loop still averages something.
@@ -299,9 +338,44 @@ impl Detector {
                     .collect(),
                 _ => vec![(config.resonance_hz, 0.5 / config.resonance_q)],
             };
+            let folded: Vec<f64> = modes.iter().map(|&(f, _)| folded_hz(f, fs)).collect();
             let mut bands: Vec<Band> = Vec::new();
             for (f, zeta) in modes {
                 let fa = folded_hz(f, fs);
+                let band_zeta = 0.5 / config.resonance_q;
+                let open_loop =
+                    (-zeta.max(1e-4) * 2.0 * std::f64::consts::PI * f * window_s).exp();
+                let predicted = match (plant, control) {
+                    (Some(p), Some(c)) => {
+                        let gains = if axis == Axis::X { c.gains_x } else { c.gains_y };
+                        crate::control::tuning::predicted_band_decay(
+                            p.axis(axis),
+                            &gains,
+                            c,
+                            fa,
+                            band_zeta,
+                            window_ticks,
+                        )
+                    }
+                    _ => None,
+                };
+                let decay = predicted.unwrap_or(open_loop);
+                let spacing_hz = folded
+                    .iter()
+                    .map(|&fb| (fb - fa).abs())
+                    .filter(|&d| d > 1e-6)
+                    .fold(f64::INFINITY, f64::min);
+                let beat = if spacing_hz.is_finite() {
+                    (1.0 / spacing_hz / window_s).ceil() as usize
+                } else {
+                    1
+                };
+                let fall = if decay < 1.0 {
+                    (0.8f64.ln() / decay.ln()).ceil() as usize
+                } else {
+                    MAX_BEAT_WINDOWS
+                };
+                let span = beat.max(fall).clamp(1, MAX_BEAT_WINDOWS);
                 // A band at DC or at Nyquist cannot be told from drift or aliasing.
                 if fa < 0.02 * fs || fa > 0.48 * fs {
                     continue;
@@ -309,11 +383,9 @@ impl Detector {
                 if bands.iter().any(|b| (b.freq_hz / fa - 1.0).abs() < 0.05) {
                     continue;
                 }
-                // Width: a Q of 2 (±25 %) covers the mode moving with payload; ringing
-                // decays at the mode's own rate e^{−ζωt} (ω the true, not the folded,
-                // frequency).
-                let band_zeta = 0.5 / config.resonance_q;
-                let decay = (-zeta.max(1e-4) * 2.0 * std::f64::consts::PI * f * window_s).exp();
+                // Width: a Q of 2 (±25 %) covers the mode moving with payload. Open loop,
+                // ringing decays at the mode's own rate e^{−ζωt} (ω the true, not the
+                // folded, frequency); in the loop, at the predicted rate.
                 bands.push(Band {
                     freq_hz: fa,
                     floor_um: config.resonance_rms_um
@@ -323,7 +395,9 @@ impl Detector {
                     reference: Biquad::notch(fa, band_zeta, dt_s),
                     error_sse: 0.0,
                     reference_sse: 0.0,
-                    last_rms: 0.0,
+                    history: std::collections::VecDeque::with_capacity(span + 1),
+                    span,
+                    last_ref_rms: 0.0,
                     sustained: 0,
                 });
             }
@@ -340,10 +414,13 @@ impl Detector {
             ref_min: f64::INFINITY,
             ref_max: f64::NEG_INFINITY,
         };
+        let sustain_s = f64::from(config.growth_windows) * config.window_s;
+        let sustain_windows = ((sustain_s / window_s).ceil() as u32).max(2);
         Self {
             config,
             dt_s,
             window_ticks,
+            sustain_windows,
             ticks: 0,
             axes: [watch(Axis::X), watch(Axis::Y)],
         }
@@ -454,19 +531,34 @@ impl Detector {
                     b.reference_sse = 0.0;
                     // Free ringing decays by `decay_per_window`; anything holding above
                     // halfway between that and 1 is being sustained by the loop.
-                    let hold = 0.5 * (1.0 + b.decay_per_window);
+                    // Over the span free ringing falls to decay^span; anything holding
+                    // above halfway between that and 1 is being sustained by the loop.
+                    let hold = 0.5 * (1.0 + b.decay_per_window.powi(b.span as i32));
+                    let before = b.history.iter().copied().fold(0.0, f64::max);
+                    // A reference transient puts fresh energy in the band: judge its
+                    // ringing only once a whole span has been seen since.
+                    if ref_rms > 2.0 * b.last_ref_rms + 0.05 * b.floor_um {
+                        b.history.clear();
+                        b.sustained = 0;
+                    }
+                    b.last_ref_rms = ref_rms;
+                    let judged = b.history.len() >= b.span;
                     let floor = b.floor_um + 2.0 * ref_rms;
                     // The band filters need a few windows to settle.
-                    if self.ticks > 2 * self.window_ticks
+                    if judged
+                        && self.ticks > 2 * self.window_ticks
                         && band_rms > floor
-                        && band_rms >= hold * b.last_rms
+                        && band_rms >= hold * before
                     {
                         b.sustained += 1;
                     } else {
                         b.sustained = 0;
                     }
-                    b.last_rms = band_rms;
-                    if b.sustained + 1 >= c.growth_windows {
+                    b.history.push_back(band_rms);
+                    if b.history.len() > b.span {
+                        b.history.pop_front();
+                    }
+                    if b.sustained + 1 >= self.sustain_windows {
                         return Some(TripReason::Resonance {
                             axis,
                             rms_um: band_rms,

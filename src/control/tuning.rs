@@ -361,3 +361,89 @@ pub fn gate(
     }
     Ok([ax, ay])
 }
+
+/// How fast ringing near `band_hz` dies away in the closed loop the measured plant and
+/// `config`'s controller for one axis (`gains`) predict: the linear loop is simulated (the
+/// plant's modes, feed-through and delay, held for each control period; the PID and
+/// notch as they run), the reference steps by 1 µm, and the error through a band-pass at
+/// `band_hz` (damping `band_zeta`, as the detector filters it) is read in windows of
+/// `window_ticks`. Returns the fitted ratio of one window's RMS to the last's (1 if it does
+/// not decay), or `None` if the simulation gives nothing to read.
+///
+/// Integral action at a lightly damped mode takes damping away (its phase is −90° there
+/// on top of the mode's −90°), so the closed loop may ring far longer than the open-loop
+/// ζ says; this is what the detector expects of a healthy loop.
+pub fn predicted_band_decay(
+    plant: &AxisPlant,
+    gains: &PidGains,
+    config: &ControlConfig,
+    band_hz: f64,
+    band_zeta: f64,
+    window_ticks: usize,
+) -> Option<f64> {
+    let dt = 1.0 / config.control_rate_hz;
+    let f_max = plant.modes.iter().map(|m| m.freq_hz).fold(0.0, f64::max);
+    let sub = ((8.0 * f_max * dt).ceil() as usize).max(1);
+    let ds = dt / sub as f64;
+    let mut modes: Vec<(f64, Biquad)> = plant
+        .modes
+        .iter()
+        .map(|m| {
+            (
+                m.residue_um_per_v,
+                Biquad::resonant_low_pass(m.freq_hz, m.damping_ratio, ds),
+            )
+        })
+        .collect();
+    let delay = (plant.delay_s.max(0.0) / ds).round() as usize;
+    let mut line = std::collections::VecDeque::from(vec![0.0; delay + 1]);
+    let mut pid = super::pid::Pid::new(*gains, dt);
+    let mut notch = config
+        .notch
+        .map(|n| Biquad::notch(n.freq_hz, n.damping_ratio, dt));
+    let mut band = Biquad::notch(band_hz, band_zeta, dt);
+    let ticks = (0.3 / dt).ceil() as usize;
+    let window_ticks = window_ticks.max(1);
+    let mut rms = Vec::with_capacity(ticks / window_ticks + 1);
+    let (mut y, mut sse) = (0.0, 0.0);
+    for k in 0..ticks {
+        let mut u = pid.step(1.0, y, false, false);
+        if let Some(n) = &mut notch {
+            u = n.step(u);
+        }
+        for _ in 0..sub {
+            line.push_back(u);
+            let ud = line.pop_front().unwrap_or(u);
+            y = plant.feedthrough_um_per_v * ud
+                + modes.iter_mut().map(|(r, m)| *r * m.step(ud)).sum::<f64>();
+        }
+        let e = 1.0 - y;
+        let b = e - band.step(e);
+        sse += b * b;
+        if (k + 1) % window_ticks == 0 {
+            rms.push((sse / window_ticks as f64).sqrt());
+            sse = 0.0;
+        }
+    }
+    // A log-linear fit over the ringing: from the third window while it stays above a
+    // thousandth of its peak.
+    let peak = rms.iter().copied().fold(0.0, f64::max);
+    let pts: Vec<(f64, f64)> = rms
+        .iter()
+        .enumerate()
+        .skip(2)
+        .take_while(|(_, r)| **r > 1e-3 * peak)
+        .map(|(i, r)| (i as f64, r.ln()))
+        .collect();
+    if pts.len() < 3 || !peak.is_finite() {
+        return None;
+    }
+    let n = pts.len() as f64;
+    let (sx, sy) = pts.iter().fold((0.0, 0.0), |a, p| (a.0 + p.0, a.1 + p.1));
+    let (mx, my) = (sx / n, sy / n);
+    let (num, den) = pts.iter().fold((0.0, 0.0), |a, p| {
+        (a.0 + (p.0 - mx) * (p.1 - my), a.1 + (p.0 - mx) * (p.0 - mx))
+    });
+    let d = (num / den).exp();
+    d.is_finite().then_some(d.min(1.0))
+}

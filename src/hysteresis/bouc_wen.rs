@@ -411,8 +411,9 @@ impl BoucWen {
     }
 }
 
-/// Newton iterations the inverse allows per sample (it converges in two or three).
-const INVERSE_NEWTON_ITERATIONS: usize = 8;
+/// Iterations the inverse allows per sample: Newton converges in two or three; the
+/// bisection fallback (where h crosses zero inside the step) needs at most about sixty.
+const INVERSE_NEWTON_ITERATIONS: usize = 100;
 
 /// Why the inverse could not produce a voltage.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
@@ -526,26 +527,50 @@ impl BoucWenInverse {
             if slope <= 0.0 || !slope.is_finite() {
                 return Err(InverseError::NotMonotone { slope });
             }
-            // The explicit step's answer, then Newton on the exact step: the residual
-            // k Δu + h(Δu) − ĥ − r is monotone on this side, so a few iterations
-            // reach rounding.
-            let mut du = r / slope;
-            for _ in 0..INVERSE_NEWTON_ITERATIONS {
-                let h1 = p.h_next(self.h_um, du);
-                let f = p.k_um_per_v * du + h1 - self.h_um - r;
-                let d = p.k_um_per_v + p.h_slope(h1, rising);
-                if !(d > 0.0 && d.is_finite()) {
-                    return Err(InverseError::NotMonotone { slope: d });
+            // Solve k Δu + h(Δu) − ĥ = r on the side r asks for: in v = |Δu| the
+            // residual F(v) rises from −|r| (the model is monotone there), so Newton
+            // from the explicit step's answer, kept inside a bracket and falling back to
+            // bisection where h's slope jumps (h crossing zero), reaches rounding.
+            let s = if rising { 1.0 } else { -1.0 };
+            let residual = |v: f64| {
+                let h1 = p.h_next(self.h_um, s * v);
+                (s * (p.k_um_per_v * s * v + h1 - self.h_um - r), h1)
+            };
+            let (mut lo, mut hi) = (0.0, (r / slope).abs().max(f64::MIN_POSITIVE));
+            let mut grow = 0;
+            while residual(hi).0 < 0.0 {
+                lo = hi;
+                hi *= 2.0;
+                grow += 1;
+                if grow > 200 || !hi.is_finite() {
+                    return Err(InverseError::NotMonotone { slope });
                 }
-                let next = du - f / d;
-                // Stay on the side the residual asked for.
-                let next = if rising { next.max(0.0) } else { next.min(0.0) };
-                let done = (next - du).abs() <= 1e-15 * (1.0 + du.abs());
-                du = next;
+            }
+            let mut v = (r / slope).abs().clamp(lo, hi);
+            for _ in 0..INVERSE_NEWTON_ITERATIONS {
+                let (f, h1) = residual(v);
+                if f == 0.0 {
+                    break;
+                }
+                if f < 0.0 {
+                    lo = v;
+                } else {
+                    hi = v;
+                }
+                let d = p.k_um_per_v + p.h_slope(h1, rising);
+                let newton = v - f / d;
+                let next = if d > 0.0 && newton > lo && newton < hi {
+                    newton
+                } else {
+                    0.5 * (lo + hi)
+                };
+                let done = (next - v).abs() <= 1e-16 * (1.0 + v) || hi - lo <= 1e-16 * (1.0 + v);
+                v = next;
                 if done {
                     break;
                 }
             }
+            let du = s * v;
             du
         };
         let u = (u_prev + du).clamp(u_min_v, u_max_v);
