@@ -129,6 +129,10 @@ enum Command {
         /// Fit the exponent n too.
         #[arg(long)]
         fit_n: bool,
+        /// How the model is stepped: `exact` (rate independent) or `paper` (SPEC §3's
+        /// explicit step, for comparison with the paper).
+        #[arg(long, default_value = "exact")]
+        discretisation: piezo_workbench::hysteresis::Discretisation,
         /// Override the search box, e.g. k=0.1:1,alpha=-0.5:0.5.
         #[arg(long)]
         bounds: Option<String>,
@@ -233,6 +237,9 @@ enum Command {
         /// Seed of the noise.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// How the model is stepped: `exact` or `paper` (SPEC §3's explicit step).
+        #[arg(long, default_value = "exact")]
+        discretisation: piezo_workbench::hysteresis::Discretisation,
         /// Where to write `t_s,x_v,x_um`.
         #[arg(long)]
         out: PathBuf,
@@ -329,6 +336,7 @@ fn run(cli: Cli) -> Result<()> {
             fit_x0: _,
             fix_x0,
             fit_n,
+            discretisation,
             bounds,
             json,
             save_session,
@@ -343,6 +351,7 @@ fn run(cli: Cli) -> Result<()> {
             population,
             fit_x0: !fix_x0,
             fit_n,
+            discretisation,
             bounds,
             json,
             save_session,
@@ -390,7 +399,8 @@ fn run(cli: Cli) -> Result<()> {
             input,
             noise_um,
             seed,
+            discretisation,
             out,
-        }) => cli::fit::synth(&params, &input, noise_um, seed, &out),
+        }) => cli::fit::synth(&params, &input, noise_um, seed, discretisation, &out),
     }
 }

@@ -88,8 +88,9 @@ pub struct AxisPlant {
     pub delay_s: f64,
     /// RMS of the model's magnitude error over the fitted points, dB.
     pub fit_rms_db: f64,
-    /// The points the model was fitted to.
-    #[serde(default)]
+    /// The points the model was fitted to (kept in the session for the Bode plot's
+    /// measured-over-model view; left out of output when empty).
+    #[serde(default, skip_serializing_if = "FrequencyPoints::is_empty")]
     pub measured: FrequencyPoints,
 }
 

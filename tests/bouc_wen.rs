@@ -168,13 +168,7 @@ fn inverse_refuses_non_finite_references() {
 fn box_params() -> impl Strategy<Value = BoucWenParams> {
     let s = 0.4;
     let b = 20.0 / 130.0;
-    (
-        0.2 * s..2.0 * s,
-        -s..s,
-        1e-4..b,
-        -b..b,
-        -10.0f64..10.0,
-    )
+    (0.2 * s..2.0 * s, -s..s, 1e-4..b, -b..b, -10.0f64..10.0)
         .prop_filter(
             "bounded hysteresis",
             |&(_, a, beta, g, _): &(f64, f64, f64, f64, f64)| beta + a.signum() * g > 1e-4,

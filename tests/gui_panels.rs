@@ -422,7 +422,10 @@ fn measure_plant_runs_on_the_worker_with_progress_and_cancel() {
         "no progress"
     );
     assert!(
-        step_until(&mut h, Duration::from_secs(120), |a| a.session.plant.is_some()),
+        step_until(&mut h, Duration::from_secs(120), |a| a
+            .session
+            .plant
+            .is_some()),
         "no plant: {}",
         h.state().status
     );
@@ -446,9 +449,16 @@ fn measure_plant_runs_on_the_worker_with_progress_and_cancel() {
         .is_some_and(|p| p.fraction > 0.05)));
     h.get_by_label("Cancel").click_accesskit();
     assert!(
-        step_until(&mut h, Duration::from_secs(10), |a| a.tuning.measuring.is_none()),
+        step_until(&mut h, Duration::from_secs(10), |a| a
+            .tuning
+            .measuring
+            .is_none()),
         "the cancel was not heard"
     );
-    assert!(h.state().status.contains("cancelled"), "{}", h.state().status);
+    assert!(
+        h.state().status.contains("cancelled"),
+        "{}",
+        h.state().status
+    );
     assert_eq!(h.state().session.plant.as_ref(), Some(&plant));
 }

@@ -189,7 +189,9 @@ fn healthy_runs_never_trip() {
             let cycles = (f * 0.6).clamp(1.0, 20.0);
             let traj = trajectory::standard(kind, a, Some(f), Some(cycles), travel).unwrap();
             for mode in Mode::ALL {
-                let trips = run(config, &s, plant, mode, None, 10_000.0, &traj, a).0.trips;
+                let trips = run(config, &s, plant, mode, None, 10_000.0, &traj, a)
+                    .0
+                    .trips;
                 assert!(
                     trips.is_empty(),
                     "{mode:?} on {kind:?} {a} µm {f} Hz (ζ {}): {trips:?}",
@@ -197,6 +199,23 @@ fn healthy_runs_never_trip() {
                 );
                 runs += 1;
             }
+        }
+    }
+    // A host loop over a link runs at 1 kHz (the workbench's cap): the modes sit near
+    // its Nyquist frequency there. The session's gains, the default stage.
+    let (config, plant) = &stages[0];
+    for &(kind, a, f) in cases.iter().filter(|c| c.2 <= 10.0) {
+        let cycles = (f * 0.6).clamp(1.0, 20.0);
+        let traj = trajectory::standard(kind, a, Some(f), Some(cycles), travel).unwrap();
+        for mode in [Mode::Pid, Mode::Composite] {
+            let trips = run(config, &s, plant, mode, None, 1_000.0, &traj, a)
+                .0
+                .trips;
+            assert!(
+                trips.is_empty(),
+                "1 kHz loop, {mode:?} on {kind:?} {a} µm {f} Hz: {trips:?}"
+            );
+            runs += 1;
         }
     }
     eprintln!("{runs} healthy runs, none tripped");
@@ -247,8 +266,16 @@ fn unstable_and_marginal_gains_trip_within_50_ms_at_10_khz_and_250_hz() {
             ("just past the margin", 1.25 * crit),
         ] {
             let gains = scaled(base, k);
-            let (record, at) =
-                run(&s.stage, &s, &plant, Mode::Pid, Some(gains), rate, &traj, 5.0);
+            let (record, at) = run(
+                &s.stage,
+                &s,
+                &plant,
+                Mode::Pid,
+                Some(gains),
+                rate,
+                &traj,
+                5.0,
+            );
             assert!(!record.trips.is_empty(), "{what} at {rate} Hz did not trip");
             let at = at.unwrap();
             // Onset: the first tick from which the X error, band-passed at the folded

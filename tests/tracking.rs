@@ -102,13 +102,13 @@ fn fig_8_feedforward_composite_and_open_loop_on_a_48_um_sine() {
     }
     // Open loop (the model's static gain only) is several times worse than feedforward.
     assert!(
-        open.metrics.max_err_x_um >= 1.5 * ff.metrics.max_err_x_um,
+        open.metrics.max_err_x_um >= 2.0 * ff.metrics.max_err_x_um,
         "open {} vs ff {}",
         open.metrics.max_err_x_um,
         ff.metrics.max_err_x_um
     );
-    // (3.5 vs 1.9 µm on the recalibrated counter-clockwise twin)
-    assert!(open.metrics.max_err_y_um >= 1.4 * ff.metrics.max_err_y_um);
+    // (4.3 vs 1.9 µm on the recalibrated counter-clockwise twin)
+    assert!(open.metrics.max_err_y_um >= 2.0 * ff.metrics.max_err_y_um);
 }
 
 #[test]

@@ -58,43 +58,14 @@ pub fn experiment(
     Ok(())
 }
 
-/// The plant model JSON prints: the fitted figures without the measured points.
+/// What `experiment sweep --json` prints: the fitted plant without its measured points
+/// (those go to the session with `--save-session`).
 #[derive(serde::Serialize)]
 struct SweepJson<'a> {
     modes_hz: &'a [f64],
     peaks: &'a [sweep::Peak],
-    plant: PlantJson<'a>,
+    plant: piezo_workbench::plant::PlantModel,
     coupling: sweep::Coupling,
-}
-
-#[derive(serde::Serialize)]
-struct PlantJson<'a> {
-    x: AxisJson<'a>,
-    y: AxisJson<'a>,
-    provenance: &'a piezo_workbench::plant::Provenance,
-}
-
-#[derive(serde::Serialize)]
-struct AxisJson<'a> {
-    dc_gain_um_per_v: f64,
-    feedthrough_um_per_v: f64,
-    modes: &'a [piezo_workbench::plant::PlantMode],
-    delay_s: f64,
-    fit_rms_db: f64,
-    points: usize,
-}
-
-impl<'a> AxisJson<'a> {
-    fn of(p: &'a piezo_workbench::plant::AxisPlant) -> Self {
-        Self {
-            dc_gain_um_per_v: p.dc_gain_um_per_v,
-            feedthrough_um_per_v: p.feedthrough_um_per_v,
-            modes: &p.modes,
-            delay_s: p.delay_s,
-            fit_rms_db: p.fit_rms_db,
-            points: p.measured.len(),
-        }
-    }
 }
 
 fn run_experiment(
@@ -164,14 +135,13 @@ fn run_experiment(
             }
             rows.push(row("coupling X→Y", r.coupling.x_to_y_pct, 2, "%", "2.28"));
             rows.push(row("coupling Y→X", r.coupling.y_to_x_pct, 2, "%", "1.98"));
+            let mut plant = r.plant.clone();
+            plant.x.measured = Default::default();
+            plant.y.measured = Default::default();
             let view = SweepJson {
                 modes_hz: &r.modes_hz,
                 peaks: &r.peaks,
-                plant: PlantJson {
-                    x: AxisJson::of(&r.plant.x),
-                    y: AxisJson::of(&r.plant.y),
-                    provenance: &r.plant.provenance,
-                },
+                plant,
                 coupling: r.coupling,
             };
             emit(

@@ -7,7 +7,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use piezo_workbench::drive_file::Drive;
 use piezo_workbench::hysteresis::BoucWenParams;
-use piezo_workbench::identify::synth::synthetic_displacement;
+use piezo_workbench::identify::synth::synthetic_displacement_in;
 use piezo_workbench::identify::{
     Bounds, FitResult, FitSettings, FreeParams, Method, Observer, Progress, fit, problem_for,
 };
@@ -38,6 +38,8 @@ pub struct FitArgs {
     pub fit_x0: bool,
     /// Fit n too.
     pub fit_n: bool,
+    /// How the model is stepped.
+    pub discretisation: piezo_workbench::hysteresis::Discretisation,
     /// Search-box override, `k=LO:HI,alpha=LO:HI,…`.
     pub bounds: Option<String>,
     /// JSON output.
@@ -80,6 +82,8 @@ struct FitJson<'a> {
     generations: usize,
     wall_s: f64,
     method: &'static str,
+    /// How the model was stepped (`exact` or `paper`).
+    discretisation: &'static str,
     seed: u64,
     axis: &'static str,
     samples: usize,
@@ -148,6 +152,7 @@ pub fn run_fit(args: &FitArgs) -> Result<()> {
             fit_n: args.fit_n,
             ..FreeParams::default()
         },
+        discretisation: args.discretisation,
         ..FitSettings::default()
     };
     if let Some(g) = args.generations {
@@ -209,6 +214,7 @@ fn print_fit(args: &FitArgs, r: &FitResult, samples: usize) -> Result<()> {
         generations: r.generations,
         wall_s: r.wall_s,
         method: r.method.name(),
+        discretisation: args.discretisation.name(),
         seed: r.seed,
         axis: args.axis.name(),
         samples,
@@ -363,13 +369,20 @@ pub fn parse_params(spec: &str) -> Result<BoucWenParams> {
 }
 
 /// Makes a synthetic sweep with the discrete model.
-pub fn synth(params: &str, input: &Path, noise_um: f64, seed: u64, out: &Path) -> Result<()> {
+pub fn synth(
+    params: &str,
+    input: &Path,
+    noise_um: f64,
+    seed: u64,
+    form: piezo_workbench::hysteresis::Discretisation,
+    out: &Path,
+) -> Result<()> {
     let p = parse_params(params)?;
     if !(noise_um.is_finite() && noise_um >= 0.0) {
         bail!("--noise-um must be a non-negative number, got {noise_um}");
     }
     let drive = Drive::read(input)?;
-    let x = synthetic_displacement(&p, &drive.x_v, noise_um, seed);
+    let x = synthetic_displacement_in(form, &p, &drive.x_v, noise_um, seed);
     let sweep = Sweep {
         t_s: drive.t_s.clone(),
         x: Some(AxisRecord {

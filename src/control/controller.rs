@@ -162,7 +162,6 @@ pub struct AxisController {
     model: BoucWenParams,
     inverse: BoucWenInverse,
     open_gain_um_per_v: f64,
-    rest_um: f64,
     pid: Pid,
     notch: Option<Biquad>,
     limiter: VoltageLimiter,
@@ -180,9 +179,15 @@ impl AxisController {
         let dt_s = 1.0 / config.control_rate_hz;
         Self {
             model,
-            inverse: BoucWenInverse::conditioned(model, rails_v.0, rails_v.1, rails_v.0),
+            // The stage's sensor reads 0 at the conditioned rest: invert the model in
+            // that convention.
+            inverse: BoucWenInverse::conditioned(
+                model.zeroed_at_rest(rails_v.0, rails_v.1),
+                rails_v.0,
+                rails_v.1,
+                rails_v.0,
+            ),
             open_gain_um_per_v: open_loop_gain(&model, rails_v.1),
-            rest_um: model.rest_um(rails_v.0, rails_v.1),
             pid: Pid::new(gains, dt_s),
             notch: config
                 .notch
@@ -227,14 +232,9 @@ impl AxisController {
     pub fn step(&mut self, mode: Mode, reference_um: f64, measured_um: f64) -> f64 {
         let (lo, hi) = self.limiter.range_v();
         let ff_v = match mode {
-            Mode::Open => (reference_um - self.rest_um) / self.open_gain_um_per_v,
+            Mode::Open => reference_um / self.open_gain_um_per_v,
             Mode::Feedforward | Mode::Composite => {
-                // The sensor reads 0 at the conditioned rest; the model reads `rest_um`
-                // there, so references are taken relative to it.
-                match self
-                    .inverse
-                    .step_within(reference_um + self.rest_um, lo, hi)
-                {
+                match self.inverse.step_within(reference_um, lo, hi) {
                     Ok(u) => u,
                     // A locally non-invertible model: hold the last feedforward voltage.
                     Err(_) => self.last_ff_v,

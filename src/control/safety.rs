@@ -309,7 +309,10 @@ impl Detector {
     /// The detector of a running loop: bands at the measured plant's modes, and the
     /// decay each band expects predicted from the plant and the loop's own controller
     /// ([`crate::control::tuning::predicted_band_decay`]).
-    pub fn for_loop(control: &super::ControlConfig, plant: Option<&crate::plant::PlantModel>) -> Self {
+    pub fn for_loop(
+        control: &super::ControlConfig,
+        plant: Option<&crate::plant::PlantModel>,
+    ) -> Self {
         Self::build(
             control.safety,
             1.0 / control.control_rate_hz,
@@ -343,11 +346,14 @@ impl Detector {
             for (f, zeta) in modes {
                 let fa = folded_hz(f, fs);
                 let band_zeta = 0.5 / config.resonance_q;
-                let open_loop =
-                    (-zeta.max(1e-4) * 2.0 * std::f64::consts::PI * f * window_s).exp();
+                let open_loop = (-zeta.max(1e-4) * 2.0 * std::f64::consts::PI * f * window_s).exp();
                 let predicted = match (plant, control) {
                     (Some(p), Some(c)) => {
-                        let gains = if axis == Axis::X { c.gains_x } else { c.gains_y };
+                        let gains = if axis == Axis::X {
+                            c.gains_x
+                        } else {
+                            c.gains_y
+                        };
                         crate::control::tuning::predicted_band_decay(
                             p.axis(axis),
                             &gains,
@@ -360,9 +366,13 @@ impl Detector {
                     _ => None,
                 };
                 let decay = predicted.unwrap_or(open_loop);
+                // The nearest other frequency the band's samples beat with: another mode,
+                // or the band's own mirror images about Nyquist and DC (a tone near
+                // Nyquist, sampled, looks like one beating with its alias).
                 let spacing_hz = folded
                     .iter()
                     .map(|&fb| (fb - fa).abs())
+                    .chain([fs - 2.0 * fa, 2.0 * fa])
                     .filter(|&d| d > 1e-6)
                     .fold(f64::INFINITY, f64::min);
                 let beat = if spacing_hz.is_finite() {

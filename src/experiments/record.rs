@@ -94,18 +94,14 @@ pub fn record_compensated(
     let caps = stage.capabilities();
     let k_open = crate::control::controller::open_loop_gain(model, caps.voltage_max_v);
     let (lo, hi) = (caps.voltage_min_v, caps.voltage_max_v);
-    let rest_um = model.rest_um(lo, hi);
+    let zeroed = model.zeroed_at_rest(lo, hi);
     record_with(stage, s, |linear| {
-        let mut inverse = crate::hysteresis::BoucWenInverse::conditioned(*model, lo, hi, lo);
+        let mut inverse = crate::hysteresis::BoucWenInverse::conditioned(zeroed, lo, hi, lo);
         linear
             .iter()
             .map(|&u| {
                 inverse
-                    .step_within(
-                        rest_um + k_open * (u - lo),
-                        caps.voltage_min_v,
-                        caps.voltage_max_v,
-                    )
+                    .step_within(k_open * (u - lo), caps.voltage_min_v, caps.voltage_max_v)
                     .unwrap_or(u)
             })
             .collect()

@@ -169,6 +169,17 @@ impl BoucWenParams {
         self.k_um_per_v * u_lo_v + self.conditioned_h_um(u_lo_v, u_hi_v, u_lo_v) + self.x0_um
     }
 
+    /// The same model with x0 moved so that it reads 0 at rest at `u_lo_v` after
+    /// conditioning over `[u_lo_v, u_hi_v]`: the convention of a rig whose sensor is
+    /// zeroed there. Feedforward inverts this form, so a reference of 0 µm means the
+    /// rest position whatever offset the fit left.
+    pub fn zeroed_at_rest(&self, u_lo_v: f64, u_hi_v: f64) -> Self {
+        Self {
+            x0_um: self.x0_um - self.rest_um(u_lo_v, u_hi_v),
+            ..*self
+        }
+    }
+
     /// The hysteretic state of a conditioned actuator: cycled between `u_lo_v` and
     /// `u_hi_v` until the loop closes, then brought down from `u_hi_v` to `u_at_v` and
     /// left there. A rig is conditioned like this before use (SPEC §3); models of it
@@ -570,8 +581,7 @@ impl BoucWenInverse {
                     break;
                 }
             }
-            let du = s * v;
-            du
+            s * v
         };
         let u = (u_prev + du).clamp(u_min_v, u_max_v);
         self.h_um = p.h_next(self.h_um, u - u_prev);

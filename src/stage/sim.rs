@@ -489,7 +489,11 @@ impl PztConfig {
     /// state rise by `stroke_um` of instantaneous displacement (hysteresis and convexity
     /// included, creep not).
     pub fn derived_k_um_per_v(&self, max_v: f64) -> f64 {
-        let (h_rest, h_top) = self.conditioned_states(max_v);
+        self.k_from_states(max_v, self.conditioned_states(max_v))
+    }
+
+    /// [`Self::derived_k_um_per_v`] from already computed conditioned states.
+    fn k_from_states(&self, max_v: f64, (h_rest, h_top): (f64, f64)) -> f64 {
         (self.stroke_um - self.quadratic_um_per_v2 * max_v * max_v - (h_top - h_rest)) / max_v
     }
 }
@@ -525,11 +529,13 @@ struct AxisModel {
 impl AxisModel {
     fn new(cfg: &AxisConfig, rotation: &ModeConfig, sample_rate_hz: f64) -> Self {
         let dt_s = 1.0 / sample_rate_hz;
-        let k = cfg.pzt.derived_k_um_per_v(cfg.amplifier.max_v);
+        // One quasi-static conditioning pass gives both the gain and the rest state.
+        let states = cfg.pzt.conditioned_states(cfg.amplifier.max_v);
+        let k = cfg.pzt.k_from_states(cfg.amplifier.max_v, states);
+        let h_rest = states.0;
         // Conditioned and left at 0 V long enough for creep to settle: the stack's
         // state is h_rest, every creep term at its equilibrium, and the sensor is zeroed
         // there (the mechanism sees displacement relative to that rest).
-        let (h_rest, _) = cfg.pzt.conditioned_states(cfg.amplifier.max_v);
         let creep_weight = cfg.pzt.creep_pct_per_decade / 100.0;
         let creep_rest = creep_weight * h_rest;
         let creep = (0..cfg.pzt.creep_decades)

@@ -413,23 +413,22 @@ impl Worker {
         let handle = std::thread::Builder::new()
             .name("piezo-worker".into())
             .spawn(move || {
-                let mut state =
-                    match State::new(
-                        stage,
-                        config,
-                        ev_tx.clone(),
-                        tel_tx,
-                        dropped_w,
-                        wake,
-                        cmd_rx.clone(),
-                    ) {
-                        Ok(s) => s,
-                        Err(message) => {
-                            let _ = ev_tx.send(Event::Failed { run_id: 0, message });
-                            let _ = ev_tx.send(Event::ShutDown);
-                            return;
-                        }
-                    };
+                let mut state = match State::new(
+                    stage,
+                    config,
+                    ev_tx.clone(),
+                    tel_tx,
+                    dropped_w,
+                    wake,
+                    cmd_rx.clone(),
+                ) {
+                    Ok(s) => s,
+                    Err(message) => {
+                        let _ = ev_tx.send(Event::Failed { run_id: 0, message });
+                        let _ = ev_tx.send(Event::ShutDown);
+                        return;
+                    }
+                };
                 state.serve(&cmd_rx);
             })?;
         Ok(Self {
