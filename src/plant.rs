@@ -240,6 +240,60 @@ impl AxisPlant {
     }
 }
 
+/// The measured model of one axis run in time behind a zero-order hold, for predicting
+/// what a control loop's voltages do: each mode a resonant biquad at a sub-rate of at
+/// least eight samples per period of the highest mode, the feed-through, and the delay
+/// rounded to sub-samples.
+#[derive(Debug, Clone)]
+pub struct DiscretePlant {
+    modes: Vec<(f64, crate::filters::Biquad)>,
+    feedthrough: f64,
+    line: std::collections::VecDeque<f64>,
+    sub: usize,
+    y: f64,
+}
+
+impl DiscretePlant {
+    /// The model of `plant` for a loop of period `dt_s`, at rest.
+    pub fn new(plant: &AxisPlant, dt_s: f64) -> Self {
+        let f_max = plant.modes.iter().map(|m| m.freq_hz).fold(0.0, f64::max);
+        let sub = ((8.0 * f_max * dt_s).ceil() as usize).max(1);
+        let ds = dt_s / sub as f64;
+        let delay = (plant.delay_s.max(0.0) / ds).round() as usize;
+        Self {
+            modes: plant
+                .modes
+                .iter()
+                .map(|m| {
+                    (
+                        m.residue_um_per_v,
+                        crate::filters::Biquad::resonant_low_pass(m.freq_hz, m.damping_ratio, ds),
+                    )
+                })
+                .collect(),
+            feedthrough: plant.feedthrough_um_per_v,
+            line: std::collections::VecDeque::from(vec![0.0; delay + 1]),
+            sub,
+            y: 0.0,
+        }
+    }
+
+    /// Holds `u_v` for one loop period; returns the predicted position at its end, µm.
+    pub fn hold(&mut self, u_v: f64) -> f64 {
+        for _ in 0..self.sub {
+            self.line.push_back(u_v);
+            let ud = self.line.pop_front().unwrap_or(u_v);
+            self.y = self.feedthrough * ud
+                + self
+                    .modes
+                    .iter_mut()
+                    .map(|(r, m)| *r * m.step(ud))
+                    .sum::<f64>();
+        }
+        self.y
+    }
+}
+
 /// Why a modal fit failed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlantFitError {

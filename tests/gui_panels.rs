@@ -462,3 +462,35 @@ fn measure_plant_runs_on_the_worker_with_progress_and_cancel() {
     );
     assert_eq!(h.state().session.plant.as_ref(), Some(&plant));
 }
+
+/// "Tune from measured plant" applies the resonance-limited rule to the session's measured
+/// plant (not the stage's configuration): the gains shown give the chosen margin on that
+/// plant, and "Use the plant rule's gains" puts them on the running loop.
+#[test]
+fn the_plant_rule_tunes_from_the_measured_plant() {
+    let mut h = harness(PanelKind::Tuning);
+    h.get_by_label("Tune from measured plant").click_accesskit();
+    h.step();
+    let (axis, gains) = h.state().tuning.from_plant.expect("gains from the plant");
+    let plant = h.state().session.plant.clone().unwrap();
+    let want = piezo_workbench::control::tuning::gains_from_plant(plant.axis(axis), 2.5).unwrap();
+    assert_eq!(gains, want);
+    let a = piezo_workbench::control::tuning::analyse(
+        plant.axis(axis),
+        &gains,
+        &h.state().session.control,
+        300,
+    );
+    assert!(a.stable && a.gain_margin_db > 5.0, "{a:?}");
+    assert!(
+        h.query_by_label_contains("from the measured plant")
+            .is_some()
+    );
+    h.get_by_label("Use the plant rule's gains")
+        .click_accesskit();
+    assert!(
+        step_until(&mut h, Duration::from_secs(5), |a| a.tuning.worker_gains
+            == [gains, gains]),
+        "the rule's gains did not reach the worker"
+    );
+}

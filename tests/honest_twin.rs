@@ -170,6 +170,10 @@ fn healthy_runs_never_trip() {
     }
     let light_plant = measure(&light).plant;
     stages.push((light, light_plant));
+    // Modes moved by ±10 % and damping halved, re-measured.
+    let moved = perturbed(&s.stage);
+    let moved_plant = measure(&moved).plant;
+    stages.push((moved, moved_plant));
     use trajectory::Kind;
     let mut cases: Vec<(Kind, f64, f64)> = Vec::new();
     for f in [0.5, 2.0, 5.0, 10.0, 16.0, 25.0, 36.0, 50.0, 100.0] {
@@ -194,7 +198,8 @@ fn healthy_runs_never_trip() {
                     .trips;
                 assert!(
                     trips.is_empty(),
-                    "{mode:?} on {kind:?} {a} µm {f} Hz (ζ {}): {trips:?}",
+                    "{mode:?} on {kind:?} {a} µm {f} Hz (X mode {} Hz, ζ {}): {trips:?}",
+                    config.x.mode.freq_hz,
                     config.x.mode.damping_ratio
                 );
                 runs += 1;
@@ -345,15 +350,15 @@ fn onset_s(
 fn detector_trip(
     rate_hz: f64,
     plant: &PlantModel,
-    record: impl Fn(f64) -> ([f64; 2], [f64; 2], [f64; 2]),
+    record: impl Fn(f64) -> ([f64; 2], [f64; 2], [f64; 2], [f64; 2]),
     start_s: f64,
 ) -> Option<(f64, TripReason)> {
     let dt = 1.0 / rate_hz;
     let mut d = Detector::with_plant(SafetyConfig::default(), dt, Some(plant));
     for k in 0..(2.0 * rate_hz) as usize {
         let t = k as f64 * dt;
-        let (r, y, u) = record(t);
-        if let Some(reason) = d.check(r, y, u, (0.0, 150.0), true) {
+        let (r, y, u, u_fb) = record(t);
+        if let Some(reason) = d.check(r, y, u, u_fb, (0.0, 150.0), true) {
             return Some((t - start_s, reason));
         }
     }
@@ -366,15 +371,27 @@ fn the_detector_catches_a_limit_cycle_and_rail_to_rail_cycling_within_50_ms() {
     let plant = s.plant.clone().unwrap();
     let f_mode = plant.x.modes.last().unwrap().freq_hz;
     for rate in [10_000.0, 250.0] {
-        // A constant-amplitude oscillation at the mode (as the loop samples it) from 0.5 s.
+        // A constant-amplitude oscillation at the mode (as the loop samples it) from 0.5 s,
+        // closed by the loop: the feedback voltage is what drives the plant there (its
+        // size is 1 µm over the sampled plant's gain at the mode).
         let start = 0.5;
+        let g = {
+            let v = piezo_workbench::control::tuning::sampled_plant(&plant.x, f_mode, 1.0 / rate);
+            v.0.hypot(v.1)
+        };
         let cycle = |t: f64| {
-            let osc = if t >= start {
-                1.0 * (2.0 * std::f64::consts::PI * f_mode * t).sin()
+            let (osc, drive) = if t >= start {
+                let w = 2.0 * std::f64::consts::PI * f_mode * t;
+                (w.sin(), -w.sin() / g)
             } else {
-                0.0
+                (0.0, 0.0)
             };
-            ([20.0, 20.0], [20.0 + osc, 20.0], [60.0 + 3.0 * osc, 60.0])
+            (
+                [20.0, 20.0],
+                [20.0 + osc, 20.0],
+                [60.0 + drive, 60.0],
+                [drive, 0.0],
+            )
         };
         let (latency, reason) = detector_trip(rate, &plant, cycle, start).expect("no trip");
         eprintln!(
@@ -393,7 +410,7 @@ fn the_detector_catches_a_limit_cycle_and_rail_to_rail_cycling_within_50_ms() {
             };
             // The error stays small, so neither the saturation check (which needs a large
             // error) nor the band check sees it: only the rail-to-rail check can.
-            ([20.0, 20.0], [20.0, 20.0], [u, 60.0])
+            ([20.0, 20.0], [20.0, 20.0], [u, 60.0], [u - 60.0, 0.0])
         };
         let (latency, reason) = detector_trip(rate, &plant, rails, start).expect("no trip");
         assert!(matches!(reason, TripReason::RailToRail { .. }), "{reason}");
@@ -405,9 +422,27 @@ fn the_detector_catches_a_limit_cycle_and_rail_to_rail_cycling_within_50_ms() {
         // A healthy forced response, the same amplitude in the reference: no trip.
         let forced = |t: f64| {
             let r = 20.0 + 1.0 * (2.0 * std::f64::consts::PI * f_mode * t).sin();
-            ([r, 20.0], [20.0 + 0.5 * (r - 20.0), 20.0], [60.0, 60.0])
+            (
+                [r, 20.0],
+                [20.0 + 0.5 * (r - 20.0), 20.0],
+                [60.0, 60.0],
+                [0.0, 0.0],
+            )
         };
         assert!(detector_trip(rate, &plant, forced, 0.0).is_none());
+        // Ringing at the mode that the loop did not make (the drive's or the stack's own
+        // harmonics), answered by the feedback with |L| = 0.3 of it: no trip, however
+        // long it lasts.
+        let ring = |t: f64| {
+            let w = 2.0 * std::f64::consts::PI * f_mode * t;
+            (
+                [20.0, 20.0],
+                [20.0 + w.sin(), 20.0],
+                [60.0, 60.0],
+                [0.3 * w.sin() / g, 0.0],
+            )
+        };
+        assert!(detector_trip(rate, &plant, ring, 0.0).is_none());
     }
 }
 

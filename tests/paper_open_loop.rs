@@ -1,5 +1,10 @@
-//! The paper's open-loop tests (SPEC §6) run on the default simulated stage and compared
-//! with the paper's measurements (SPEC §1), each with its tolerance.
+//! The paper's open-loop tests (SPEC §6) run on the default simulated stage, each with
+//! its tolerance. Travel, coupling, modes and sensor noise are *inputs* of the stage's
+//! calibration (the default session's `notes`), so these are calibration round-trips:
+//! they check that each experiment reads back what the twin was set to from the paper,
+//! through every effect the stage adds, not that a model predicts the paper. Agreement
+//! proper is the geometry's FE (`tests/geometry.rs`) and the tracking errors
+//! (`tests/tracking.rs`), which the model produces from other inputs.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -13,7 +18,7 @@ fn paper_stage() -> SimStage {
 }
 
 #[test]
-fn travel_and_coupling_at_150_v_match_the_paper() {
+fn travel_and_coupling_at_150_v_round_trip_the_calibration() {
     let r = travel::run(&mut paper_stage(), &travel::TravelSettings::default()).unwrap();
     println!("{r:?}");
     // Paper: 53.76 × 53.92 µm travel, ±1 µm; coupling 2.28 % / 1.98 %, ±0.3 points.
@@ -40,7 +45,7 @@ fn travel_and_coupling_at_150_v_match_the_paper() {
 }
 
 #[test]
-fn sweep_finds_the_first_three_resonances_within_2_percent() {
+fn sweep_reads_back_the_calibrated_resonances_within_2_percent() {
     let r = sweep::run(&mut paper_stage(), &sweep::SweepSettings::default()).unwrap();
     println!("modes {:?}\npeaks {:?}", r.modes_hz, r.peaks);
     let paper = [356.96, 422.37, 424.00];
@@ -67,7 +72,7 @@ fn sweep_finds_the_first_three_resonances_within_2_percent() {
 }
 
 #[test]
-fn staircase_resolution_is_30_nm_within_10() {
+fn staircase_resolution_round_trips_the_calibrated_noise_30_nm_within_10() {
     let r = staircase::run(&mut paper_stage(), &staircase::StaircaseSettings::default()).unwrap();
     println!("{r:?}");
     assert!(
@@ -83,11 +88,11 @@ fn staircase_resolution_is_30_nm_within_10() {
 }
 
 #[test]
-fn open_loop_hysteresis_loop_is_about_ten_percent_wide() {
+fn open_loop_hysteresis_loop_is_10_to_15_percent_wide() {
     // A soft-PZT stack driven open loop over most of its range shows a loop 10–15 % of
-    // its stroke wide (the figure stack makers quote); the default stage is calibrated
-    // to about 10 %, which together with creep, convexity and coupling makes plain
-    // open-loop tracking several times worse than Bouc–Wen feedforward.
+    // its stroke wide (the figure stack makers quote); the default stage's loop is about
+    // 15 % at 0–130 V, which together with creep, convexity and coupling makes plain
+    // open-loop tracking a few times worse than Bouc–Wen feedforward.
     let r = hysteresis_loop::run(
         &mut paper_stage(),
         &hysteresis_loop::LoopSettings::default(),

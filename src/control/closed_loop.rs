@@ -259,6 +259,7 @@ impl<S: Stage> ClosedLoop<S> {
                     reference_um,
                     self.measured_um,
                     voltage_v,
+                    [self.axes[0].feedback_v(), self.axes[1].feedback_v()],
                     self.rails_v,
                     matches!(self.mode, Mode::Pid | Mode::Composite),
                 )

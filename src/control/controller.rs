@@ -166,6 +166,7 @@ pub struct AxisController {
     notch: Option<Biquad>,
     limiter: VoltageLimiter,
     last_ff_v: f64,
+    last_fb_v: f64,
 }
 
 impl AxisController {
@@ -194,6 +195,7 @@ impl AxisController {
                 .map(|n| Biquad::notch(n.freq_hz, n.damping_ratio, dt_s)),
             limiter: VoltageLimiter::new(rails_v.0, rails_v.1, config.slew_v_per_s, dt_s, 0.0),
             last_ff_v: 0.0,
+            last_fb_v: 0.0,
         }
     }
 
@@ -253,7 +255,14 @@ impl AxisController {
                 fb_v = n.step(fb_v);
             }
         }
+        self.last_fb_v = fb_v;
         self.limiter.apply(ff_v + fb_v)
+    }
+
+    /// The feedback part of the last output (before the limiter), V: what the loop
+    /// itself contributed, for the detector.
+    pub fn feedback_v(&self) -> f64 {
+        self.last_fb_v
     }
 
     /// Forgets all state (feedforward memory, PID) and the output returns to `at_v`.

@@ -131,6 +131,12 @@ impl Validate for SafetyConfig {
 /// The damping ratio `resonance_rms_um` is stated for; lighter modes scale it up.
 pub const REFERENCE_DAMPING: f64 = 0.015;
 
+/// The least share of the error's band RMS that the feedback voltage, through the
+/// measured plant, must account for before an oscillation counts as the loop's own.
+/// A loop with a 6 dB gain margin answers forced ringing with |L| ≤ 0.5 of it; a loop that
+/// sustains an oscillation, with about 1.
+pub const LOOP_SHARE_MIN: f64 = 0.7;
+
 /// The most windows one beat may span in the decay test.
 pub const MAX_BEAT_WINDOWS: usize = 8;
 
@@ -159,6 +165,9 @@ struct Band {
     span: usize,
     /// Reference RMS in the band in the last window (a jump is a reference transient).
     last_ref_rms: f64,
+    /// The band-pass on the position the feedback voltage alone predicts.
+    loop_part: Biquad,
+    loop_sse: f64,
     sustained: u32,
 }
 
@@ -259,6 +268,8 @@ impl fmt::Display for TripReason {
 #[derive(Debug, Clone)]
 struct AxisWatch {
     bands: Vec<Band>,
+    /// The measured plant, driven by the loop's feedback voltage (None without a plant).
+    loop_model: Option<crate::plant::DiscretePlant>,
     window_sse: f64,
     last_rms: f64,
     growing: u32,
@@ -408,6 +419,8 @@ impl Detector {
                     history: std::collections::VecDeque::with_capacity(span + 1),
                     span,
                     last_ref_rms: 0.0,
+                    loop_part: Biquad::notch(fa, band_zeta, dt_s),
+                    loop_sse: 0.0,
                     sustained: 0,
                 });
             }
@@ -415,6 +428,7 @@ impl Detector {
         };
         let watch = |axis: Axis| AxisWatch {
             bands: bands_for(axis),
+            loop_model: plant.map(|p| crate::plant::DiscretePlant::new(p.axis(axis), dt_s)),
             window_sse: 0.0,
             last_rms: 0.0,
             growing: 0,
@@ -449,11 +463,19 @@ impl Detector {
     /// Checks one control tick; returns the first reason to trip, if any. With
     /// `feedback` false (open loop, feedforward) only non-finite values trip: without
     /// feedback the loop cannot oscillate, and a large error is a tracking error.
+    ///
+    /// `feedback_v` is the feedback part of each output (what the loop itself added):
+    /// with a measured plant, the oscillation check trips only where the position that
+    /// voltage predicts carries at least [`LOOP_SHARE_MIN`] of the error's band RMS. A
+    /// loop that sustains an oscillation closes it through its own feedback (|L| ≈ 1);
+    /// ringing forced by the drive or by the stack's hysteresis harmonics is answered by
+    /// the feedback only with |L| of it, well below 1 in a loop with a gain margin.
     pub fn check(
         &mut self,
         reference_um: [f64; 2],
         measured_um: [f64; 2],
         output_v: [f64; 2],
+        feedback_v: [f64; 2],
         rails_v: (f64, f64),
         feedback: bool,
     ) -> Option<TripReason> {
@@ -477,12 +499,17 @@ impl Detector {
             w.window_sse += e * e;
             w.ref_min = w.ref_min.min(reference_um[i]);
             w.ref_max = w.ref_max.max(reference_um[i]);
+            let y_loop = w.loop_model.as_mut().map(|m| m.hold(feedback_v[i]));
             for b in &mut w.bands {
                 // Band-pass = input − notch(input).
                 let be = e - b.error.step(e);
                 let br = reference_um[i] - b.reference.step(reference_um[i]);
                 b.error_sse += be * be;
                 b.reference_sse += br * br;
+                if let Some(y) = y_loop {
+                    let bl = y - b.loop_part.step(y);
+                    b.loop_sse += bl * bl;
+                }
             }
             let at_lo = output_v[i] <= rails_v.0;
             let at_hi = output_v[i] >= rails_v.1;
@@ -537,8 +564,15 @@ impl Detector {
                 for b in &mut w.bands {
                     let band_rms = (b.error_sse / n).sqrt();
                     let ref_rms = (b.reference_sse / n).sqrt();
+                    // Without a plant model the loop's share cannot be told: assume 1.
+                    let loop_share = if w.loop_model.is_some() {
+                        (b.loop_sse / n).sqrt() / band_rms.max(1e-12)
+                    } else {
+                        1.0
+                    };
                     b.error_sse = 0.0;
                     b.reference_sse = 0.0;
+                    b.loop_sse = 0.0;
                     // Free ringing decays by `decay_per_window`; anything holding above
                     // halfway between that and 1 is being sustained by the loop.
                     // Over the span free ringing falls to decay^span; anything holding
@@ -557,6 +591,7 @@ impl Detector {
                     // The band filters need a few windows to settle.
                     if judged
                         && self.ticks > 2 * self.window_ticks
+                        && loop_share >= LOOP_SHARE_MIN
                         && band_rms > floor
                         && band_rms >= hold * before
                     {

@@ -382,21 +382,7 @@ pub fn predicted_band_decay(
     window_ticks: usize,
 ) -> Option<f64> {
     let dt = 1.0 / config.control_rate_hz;
-    let f_max = plant.modes.iter().map(|m| m.freq_hz).fold(0.0, f64::max);
-    let sub = ((8.0 * f_max * dt).ceil() as usize).max(1);
-    let ds = dt / sub as f64;
-    let mut modes: Vec<(f64, Biquad)> = plant
-        .modes
-        .iter()
-        .map(|m| {
-            (
-                m.residue_um_per_v,
-                Biquad::resonant_low_pass(m.freq_hz, m.damping_ratio, ds),
-            )
-        })
-        .collect();
-    let delay = (plant.delay_s.max(0.0) / ds).round() as usize;
-    let mut line = std::collections::VecDeque::from(vec![0.0; delay + 1]);
+    let mut model = crate::plant::DiscretePlant::new(plant, dt);
     let mut pid = super::pid::Pid::new(*gains, dt);
     let mut notch = config
         .notch
@@ -411,12 +397,7 @@ pub fn predicted_band_decay(
         if let Some(n) = &mut notch {
             u = n.step(u);
         }
-        for _ in 0..sub {
-            line.push_back(u);
-            let ud = line.pop_front().unwrap_or(u);
-            y = plant.feedthrough_um_per_v * ud
-                + modes.iter_mut().map(|(r, m)| *r * m.step(ud)).sum::<f64>();
-        }
+        y = model.hold(u);
         let e = 1.0 - y;
         let b = e - band.step(e);
         sse += b * b;

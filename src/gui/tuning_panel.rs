@@ -39,6 +39,8 @@ pub struct TuningPanel {
     pub identified: Option<(Axis, StepIdentification, PidGains)>,
     /// An open-loop step test is running on the worker.
     pub identifying: bool,
+    /// What the resonance-limited rule gives on the measured plant (axis, gains).
+    pub from_plant: Option<(Axis, PidGains)>,
     /// Gains that last ran without tripping.
     pub last_stable: [PidGains; 2],
     /// The last trip's reason, until cleared.
@@ -63,6 +65,7 @@ impl TuningPanel {
             gain_margin: 2.5,
             identified: None,
             identifying: false,
+            from_plant: None,
             last_stable: gains,
             trip: None,
             worker_gains: gains,
@@ -356,7 +359,7 @@ fn controls(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
         }
     }
     ui.separator();
-    ui.strong("Tuning rule (open-loop step response)");
+    ui.strong("Tuning rule (resonance-limited PI at a gain margin)");
     ui.horizontal(|ui| {
         let label = ui.label("Gain margin");
         ui.add(
@@ -365,6 +368,21 @@ fn controls(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
                 .speed(0.05),
         )
         .labelled_by(label.id);
+        // From the measured plant: |G| at each of its modes, as the model reads it.
+        let plant_rule = app.session.plant.as_ref().and_then(|p| {
+            crate::control::tuning::gains_from_plant(p.axis(axis), app.tuning.gain_margin)
+        });
+        if ui
+            .add_enabled(
+                plant_rule.is_some(),
+                egui::Button::new("Tune from measured plant"),
+            )
+            .on_disabled_hover_text("measure the plant first")
+            .clicked()
+            && let Some(g) = plant_rule
+        {
+            app.tuning.from_plant = Some((axis, g));
+        }
         let label = if app.tuning.identifying {
             "Identifying..."
         } else {
@@ -385,6 +403,22 @@ fn controls(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
             });
         }
     });
+    if let Some((a, gains)) = app.tuning.from_plant {
+        let analysis =
+            app.session.plant.as_ref().map(|p| {
+                crate::control::tuning::analyse(p.axis(a), &gains, &app.session.control, 300)
+            });
+        ui.label(format!(
+            "{a:?}, from the measured plant: Kp {:.4}, Ki {:.1} -> predicted GM {:.1} dB, bandwidth {:.1} Hz",
+            gains.kp_v_per_um,
+            gains.ki_v_per_um_s,
+            analysis.as_ref().map_or(f64::NAN, |x| x.gain_margin_db),
+            analysis.as_ref().map_or(f64::NAN, |x| x.bandwidth_hz)
+        ));
+        if ui.button("Use the plant rule's gains").clicked() {
+            apply_rule_gains(app, a, gains);
+        }
+    }
     if let Some((a, id, gains)) = app.tuning.identified {
         ui.label(format!(
             "{a:?}: gain {:.3} µm/V, ringing {:.1} Hz, ζ {:.4} -> Kp {:.4}, Ki {:.1}",
@@ -395,16 +429,21 @@ fn controls(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
             gains.ki_v_per_um_s
         ));
         if ui.button("Use these gains").clicked() {
-            let both = if app.tuning.both_axes {
-                [gains, gains]
-            } else {
-                let mut b = [app.session.control.gains_x, app.session.control.gains_y];
-                b[if a == Axis::X { 0 } else { 1 }] = gains;
-                b
-            };
-            apply_gains(app, both);
+            apply_rule_gains(app, a, gains);
         }
     }
+}
+
+/// Puts a tuning rule's gains for `axis` on the loop (on both axes if they share gains).
+fn apply_rule_gains(app: &mut WorkbenchApp, axis: Axis, gains: PidGains) {
+    let both = if app.tuning.both_axes {
+        [gains, gains]
+    } else {
+        let mut b = [app.session.control.gains_x, app.session.control.gains_y];
+        b[if axis == Axis::X { 0 } else { 1 }] = gains;
+        b
+    };
+    apply_gains(app, both);
 }
 
 /// Recomputes the rule's gains when a step identification arrives.
@@ -494,9 +533,21 @@ fn plots(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
             ]
         })
         .collect();
+    // Unwrapped like the model's phase, so the two lie on each other past −180°.
+    let mut prev_deg = 0.0;
     let meas_phase: Vec<[f64; 2]> = (0..measured.len())
         .filter(|&i| measured.freq_hz[i] > 0.0)
-        .map(|i| [measured.freq_hz[i].log10(), measured.phase_deg[i]])
+        .map(|i| {
+            let mut p = measured.phase_deg[i];
+            while p - prev_deg > 180.0 {
+                p -= 360.0;
+            }
+            while p - prev_deg < -180.0 {
+                p += 360.0;
+            }
+            prev_deg = p;
+            [measured.freq_hz[i].log10(), p]
+        })
         .collect();
     let model_resp: Vec<(f64, (f64, f64))> =
         a.freq_hz.iter().map(|&f| (f, plant.response(f))).collect();
@@ -520,7 +571,7 @@ fn plots(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
         })
         .collect();
     ui.label(format!(
-        "Plant measured {} on {}: {} modes, fit error {:.2} dB rms",
+        "Plant measured {} on {}: {} modes, fit error {:.2} dB rms, points {:.1}–{:.0} Hz (the model beyond is extrapolated)",
         app.session
             .plant
             .as_ref()
@@ -530,7 +581,9 @@ fn plots(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
             .as_ref()
             .map_or("", |p| p.provenance.stage.as_str()),
         plant.modes.len(),
-        plant.fit_rms_db
+        plant.fit_rms_db,
+        measured.freq_hz.first().copied().unwrap_or(0.0),
+        measured.freq_hz.last().copied().unwrap_or(0.0)
     ));
     ui.label(format!(
         "Gain margin {:.1} dB, phase margin {:.1}°, crossover {:.1} Hz, bandwidth {:.1} Hz{}",
@@ -554,11 +607,10 @@ fn plots(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
         .height(height)
         .x_axis_formatter(formatter)
         .y_axis_label("dB")
-        .legend(Legend::default())
+        // The resonance is on the right, the low-frequency plateau high: the bottom
+        // left is free for the legend.
+        .legend(Legend::default().position(egui_plot::Corner::LeftBottom))
         .show(ui, |p| {
-            p.points(
-                egui_plot::Points::new("plant measured [dB µm/V]", meas_db.clone()).radius(1.5),
-            );
             p.line(Line::new("plant model", PlotPoints::new(model_db.clone())));
             p.line(Line::new(
                 "loop gain |L| (model)",
@@ -570,15 +622,20 @@ fn plots(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
                         .collect(),
                 ),
             ));
+            // Measured over predicted: the points on top.
+            p.points(
+                egui_plot::Points::new("plant measured [dB µm/V]", meas_db.clone()).radius(2.0),
+            );
         });
     Plot::new("bode_phase")
         .height(height)
         .x_axis_formatter(formatter)
         .x_axis_label("f [Hz]")
         .y_axis_label("phase [deg]")
-        .legend(Legend::default())
+        // The resonance is on the right, the low-frequency plateau high: the bottom
+        // left is free for the legend.
+        .legend(Legend::default().position(egui_plot::Corner::LeftBottom))
         .show(ui, |p| {
-            p.points(egui_plot::Points::new("plant measured", meas_phase.clone()).radius(1.5));
             p.line(Line::new(
                 "plant model",
                 PlotPoints::new(model_phase.clone()),
@@ -593,6 +650,7 @@ fn plots(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
                         .collect(),
                 ),
             ));
+            p.points(egui_plot::Points::new("plant measured", meas_phase.clone()).radius(2.0));
         });
     // Live plots.
     let k = if axis == Axis::X { 0 } else { 1 };
