@@ -319,12 +319,15 @@ impl std::str::FromStr for Discretisation {
 }
 
 /// `(1 − e^{−c v}) / c` (→ v as c → 0) without cancellation: a fifth-order series where
-/// |c v| is small (error below 2e-13 relative), `expm1` elsewhere.
+/// |c v| < 0.02 (error below 5e-12 relative), `expm1` elsewhere.
 #[inline(always)]
 fn relax(c: f64, v: f64) -> f64 {
+    const THIRD: f64 = 1.0 / 3.0;
     let x = c * v;
-    if x.abs() < 1e-2 {
-        v * (1.0 - 0.5 * x * (1.0 - x / 3.0 * (1.0 - 0.25 * x * (1.0 - 0.2 * x))))
+    if x.abs() < 0.02 {
+        // Horner in multiplications only (a division would sit on the h → h chain);
+        // to x⁴, so the error is below x⁵/720 < 5e-12 relative.
+        v * (1.0 - 0.5 * x * (1.0 - THIRD * x * (1.0 - 0.25 * x * (1.0 - 0.2 * x))))
     } else {
         -(-x).exp_m1() / c
     }
@@ -348,8 +351,8 @@ pub fn exact_step_n1(alpha: f64, beta: f64, gamma: f64, h0: f64, du: f64) -> f64
     let c = if pos { beta + sg } else { beta - sg };
     let slope0 = a - c * h0;
     let h1 = h0 + slope0 * relax(c, v);
-    let crossed = if pos { h1 < 0.0 } else { h1 > 0.0 };
-    if !crossed || !h1.is_finite() {
+    // Crossed h = 0 inside the step (from h0 = 0 the path cannot cross; NaN returns).
+    if !(h0 * h1 < 0.0) {
         return h1;
     }
     // Where the path meets h = 0: relax(c, v*) = q = −h0 / slope0.
@@ -422,8 +425,9 @@ impl BoucWen {
     }
 }
 
-/// Iterations the inverse allows per sample: Newton converges in two or three; the
-/// bisection fallback (where h crosses zero inside the step) needs at most about sixty.
+/// Iterations the inverse allows per sample: Newton from the explicit step's answer
+/// converges in two; the bisection fallback (where h crosses zero inside the step) needs
+/// at most about sixty.
 const INVERSE_NEWTON_ITERATIONS: usize = 100;
 
 /// Why the inverse could not produce a voltage.
@@ -547,20 +551,16 @@ impl BoucWenInverse {
                 let h1 = p.h_next(self.h_um, s * v);
                 (s * (p.k_um_per_v * s * v + h1 - self.h_um - r), h1)
             };
-            let (mut lo, mut hi) = (0.0, (r / slope).abs().max(f64::MIN_POSITIVE));
-            let mut grow = 0;
-            while residual(hi).0 < 0.0 {
-                lo = hi;
-                hi *= 2.0;
-                grow += 1;
-                if grow > 200 || !hi.is_finite() {
-                    return Err(InverseError::NotMonotone { slope });
-                }
-            }
-            let mut v = (r / slope).abs().clamp(lo, hi);
+            // The bracket starts open above; Newton steps that leave it are replaced by
+            // bisection (or, while no upper bound is known, by doubling).
+            let (mut lo, mut hi) = (0.0, f64::INFINITY);
+            let mut v = (r / slope).abs();
+            let tolerance = 1e-14 * (r.abs() + p.k_um_per_v * v + self.h_um.abs() + 1e-300);
+            let mut converged = false;
             for _ in 0..INVERSE_NEWTON_ITERATIONS {
                 let (f, h1) = residual(v);
-                if f == 0.0 {
+                if f.abs() <= tolerance {
+                    converged = true;
                     break;
                 }
                 if f < 0.0 {
@@ -570,16 +570,23 @@ impl BoucWenInverse {
                 }
                 let d = p.k_um_per_v + p.h_slope(h1, rising);
                 let newton = v - f / d;
-                let next = if d > 0.0 && newton > lo && newton < hi {
+                v = if d > 0.0 && newton > lo && newton < hi {
                     newton
-                } else {
+                } else if hi.is_finite() {
                     0.5 * (lo + hi)
+                } else {
+                    2.0 * v.max(f64::MIN_POSITIVE)
                 };
-                let done = (next - v).abs() <= 1e-16 * (1.0 + v) || hi - lo <= 1e-16 * (1.0 + v);
-                v = next;
-                if done {
+                if !v.is_finite() {
+                    return Err(InverseError::NotMonotone { slope: d });
+                }
+                if hi - lo <= 1e-16 * (1.0 + v) {
+                    converged = true;
                     break;
                 }
+            }
+            if !converged {
+                return Err(InverseError::NotMonotone { slope });
             }
             s * v
         };
