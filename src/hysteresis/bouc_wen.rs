@@ -352,7 +352,7 @@ pub fn exact_step_n1(alpha: f64, beta: f64, gamma: f64, h0: f64, du: f64) -> f64
     let slope0 = a - c * h0;
     let h1 = h0 + slope0 * relax(c, v);
     // Crossed h = 0 inside the step (from h0 = 0 the path cannot cross; NaN returns).
-    if !(h0 * h1 < 0.0) {
+    if h0 * h1 >= 0.0 || !h1.is_finite() {
         return h1;
     }
     // Where the path meets h = 0: relax(c, v*) = q = −h0 / slope0.
