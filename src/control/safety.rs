@@ -356,6 +356,14 @@ impl Detector {
             let mut bands: Vec<Band> = Vec::new();
             for (f, zeta) in modes {
                 let fa = folded_hz(f, fs);
+                // A band at DC or at Nyquist cannot be told from drift or aliasing; a mode
+                // folded onto another's band is watched there already.
+                if fa < 0.02 * fs
+                    || fa > 0.48 * fs
+                    || bands.iter().any(|b| (b.freq_hz / fa - 1.0).abs() < 0.05)
+                {
+                    continue;
+                }
                 let band_zeta = 0.5 / config.resonance_q;
                 let open_loop = (-zeta.max(1e-4) * 2.0 * std::f64::consts::PI * f * window_s).exp();
                 let predicted = match (plant, control) {
@@ -397,13 +405,6 @@ impl Detector {
                     MAX_BEAT_WINDOWS
                 };
                 let span = beat.max(fall).clamp(1, MAX_BEAT_WINDOWS);
-                // A band at DC or at Nyquist cannot be told from drift or aliasing.
-                if fa < 0.02 * fs || fa > 0.48 * fs {
-                    continue;
-                }
-                if bands.iter().any(|b| (b.freq_hz / fa - 1.0).abs() < 0.05) {
-                    continue;
-                }
                 // Width: a Q of 2 (±25 %) covers the mode moving with payload. Open loop,
                 // ringing decays at the mode's own rate e^{−ζωt} (ω the true, not the
                 // folded, frequency); in the loop, at the predicted rate.
@@ -448,16 +449,6 @@ impl Detector {
             ticks: 0,
             axes: [watch(Axis::X), watch(Axis::Y)],
         }
-    }
-
-    /// The bands watched on an axis: (folded frequency Hz, expected decay per window).
-    pub fn bands(&self, axis: Axis) -> Vec<(f64, f64)> {
-        let i = usize::from(axis == Axis::Y);
-        self.axes[i]
-            .bands
-            .iter()
-            .map(|b| (b.freq_hz, b.decay_per_window))
-            .collect()
     }
 
     /// Checks one control tick; returns the first reason to trip, if any. With
@@ -514,20 +505,17 @@ impl Detector {
             let at_lo = output_v[i] <= rails_v.0;
             let at_hi = output_v[i] >= rails_v.1;
             if at_lo || at_hi {
-                match w.last_rail {
-                    Some((hi, at)) if hi != at_hi => {
-                        if self.ticks.saturating_sub(at) <= swing_ticks {
-                            w.swings += 1;
-                        } else {
-                            w.swings = 1;
-                        }
-                        w.last_rail = Some((at_hi, self.ticks));
-                    }
-                    Some((_, _)) => {
-                        w.last_rail = Some((at_hi, self.ticks));
-                    }
-                    None => w.last_rail = Some((at_hi, self.ticks)),
+                // A visit to the other rail soon after the last one is a swing.
+                if let Some((hi, at)) = w.last_rail
+                    && hi != at_hi
+                {
+                    w.swings = if self.ticks.saturating_sub(at) <= swing_ticks {
+                        w.swings + 1
+                    } else {
+                        1
+                    };
                 }
+                w.last_rail = Some((at_hi, self.ticks));
                 if w.swings >= 3 {
                     return Some(TripReason::RailToRail {
                         axis,
