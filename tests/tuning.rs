@@ -131,3 +131,24 @@ fn the_plant_rule_gives_its_margin_on_the_measured_plant() {
         "{a:?}"
     );
 }
+
+/// The margins do not depend on how finely the caller asks for the response: the grid is
+/// refined across each mode, so 150 and 2 000 log points give the same gain margin.
+#[test]
+fn margins_do_not_depend_on_the_grid() {
+    let s = Session::paper_platform().unwrap();
+    let plant = s.plant.clone().unwrap().x;
+    for gains in [s.control.gains_x, gains_from_plant(&plant, 2.5).unwrap()] {
+        let coarse = analyse(&plant, &gains, &s.control, 150);
+        let fine = analyse(&plant, &gains, &s.control, 2000);
+        eprintln!(
+            "GM {:.2} vs {:.2} dB, PM {:.2} vs {:.2}°",
+            coarse.gain_margin_db,
+            fine.gain_margin_db,
+            coarse.phase_margin_deg,
+            fine.phase_margin_deg
+        );
+        assert!((coarse.gain_margin_db - fine.gain_margin_db).abs() < 0.2);
+        assert!((coarse.phase_margin_deg - fine.phase_margin_deg).abs() < 0.5);
+    }
+}

@@ -151,6 +151,9 @@ pub fn gains_from_plant(plant: &AxisPlant, gm: f64) -> Option<PidGains> {
         })
 }
 
+/// Points of the fine grid [`analyse`] lays across each mode (±6 ζ of its frequency).
+pub const MODE_GRID_POINTS: usize = 120;
+
 /// Aliases summed on each side in [`analyse`].
 pub const ALIASES: i32 = 12;
 
@@ -208,7 +211,8 @@ pub struct LoopAnalysis {
 /// are negligible; over a 1 kHz link they are not). The loop measures at the end of a
 /// period and holds the new voltage for the next, so the hold is the whole loop delay
 /// (its e^{−jωT/2} and the sampler together give one period; no further e^{−jωT}).
-/// Over `points` log-spaced frequencies up to 0.45 × the control rate.
+/// Over `points` log-spaced frequencies up to 0.45 × the control rate, and
+/// [`MODE_GRID_POINTS`] more across each mode.
 pub fn analyse(
     plant: &AxisPlant,
     gains: &PidGains,
@@ -221,10 +225,28 @@ pub fn analyse(
         .notch
         .map(|n| Biquad::notch(n.freq_hz, n.damping_ratio, t));
     let a = gains.tf_s / (gains.tf_s + t);
+    // A log grid, plus a fine linear one across each mode as the loop sees it (folded
+    // below Nyquist): a lightly damped peak is a few per cent wide, and a log grid of a
+    // few hundred points steps over it, which moves the gain margin by decibels.
+    let mut grid: Vec<f64> = (0..points)
+        .map(|i| 0.1 * (f_max / 0.1).powf(i as f64 / (points.max(2) - 1) as f64))
+        .collect();
+    for m in &plant.modes {
+        let fa = super::safety::folded_hz(m.freq_hz, 1.0 / t);
+        let half = (6.0 * m.damping_ratio).clamp(0.02, 0.2) * fa;
+        for j in 0..=MODE_GRID_POINTS {
+            let f = fa - half + 2.0 * half * j as f64 / MODE_GRID_POINTS as f64;
+            if f > 0.1 && f < f_max {
+                grid.push(f);
+            }
+        }
+    }
+    grid.sort_by(f64::total_cmp);
+    grid.dedup();
+    let points = grid.len();
     let mut freq_hz = Vec::with_capacity(points);
     let mut l = Vec::with_capacity(points);
-    for i in 0..points {
-        let f = 0.1 * (f_max / 0.1).powf(i as f64 / (points - 1) as f64);
+    for &f in &grid {
         let w = 2.0 * PI * f * t;
         let zinv = (w.cos(), -w.sin());
         let one_minus_zinv = (1.0 - zinv.0, -zinv.1);
