@@ -18,7 +18,7 @@ use crate::atomic_file;
 use crate::control::ControlConfig;
 use crate::hysteresis::BoucWenParams;
 use crate::stage::SimStageConfig;
-use crate::validate::{FieldError, Validate};
+use crate::validate::{ConfigErrors, FieldError, Validate};
 
 /// The session format this build writes, and the newest it reads.
 pub const SESSION_VERSION: u32 = 1;
@@ -174,21 +174,13 @@ pub enum SessionError {
         message: String,
     },
     /// Values are out of range.
-    #[error("{path}: {}", list(.errors))]
+    #[error("{path}: {errors}")]
     Invalid {
         /// The file.
         path: PathBuf,
         /// Every bad value.
-        errors: Vec<FieldError>,
+        errors: ConfigErrors,
     },
-}
-
-fn list(errors: &[FieldError]) -> String {
-    errors
-        .iter()
-        .map(ToString::to_string)
-        .collect::<Vec<_>>()
-        .join("; ")
 }
 
 impl Session {
@@ -263,13 +255,10 @@ impl Session {
                 message,
             }
         })?;
-        let errors = session.errors("");
-        if !errors.is_empty() {
-            return Err(SessionError::Invalid {
-                path: path_buf(),
-                errors,
-            });
-        }
+        ConfigErrors::check(session.errors("")).map_err(|errors| SessionError::Invalid {
+            path: path_buf(),
+            errors,
+        })?;
         Ok(session)
     }
 

@@ -92,119 +92,14 @@ pub struct Report {
     pub gui_frame_ms: Option<std::collections::BTreeMap<&'static str, Figure>>,
 }
 
-/// Frame time per panel, with 10 s of 50 kHz data on the four telemetry traces, the
-/// 40 000-sample reference sweep loaded, a 200-generation fit history, 2 s of live
-/// tuning telemetry, a finished run's 6 000-point trace (four of them in the A/B view),
-/// and for `geometry_drag` a geometry change — a full recompute — in every frame.
+/// Frame time per panel from the GUI's own bench hook ([`piezo_workbench::gui::bench`]).
 #[cfg(feature = "gui")]
 fn gui_frames(runs: usize) -> Result<std::collections::BTreeMap<&'static str, Figure>> {
-    use eframe::egui;
-    use piezo_workbench::gui::{PanelKind, TelemetryStrip, WorkbenchApp};
-    use piezo_workbench::sweep::{AxisRecord, Sweep};
-    use piezo_workbench::worker::FitProgress;
-    let ctx = egui::Context::default();
-    let mut app = WorkbenchApp::new(ctx.clone()).map_err(|e| anyhow!(e))?;
-    app.telemetry = TelemetryStrip::with_capacity(500_000);
-    app.telemetry.fill_synthetic(10.0, 50_000.0);
-    let (u, x) = reference_sweep();
-    let t: Vec<f64> = (0..u.len()).map(|i| i as f64 * 1e-4).collect();
-    app.hysteresis.set_recorded(Sweep {
-        t_s: Some(t),
-        x: Some(AxisRecord {
-            voltage_v: u,
-            displacement_um: x,
-        }),
-        y: None,
-    });
-    let p = BoucWenParams::REFERENCE;
-    app.identification.history = (0..200)
-        .map(|g| FitProgress {
-            job_id: 1,
-            generation: g,
-            evaluations: 48 + 60 * g,
-            best_cost: 1.0 / (1.0 + g as f64),
-            mean_cost: 2.0 / (1.0 + g as f64),
-            diversity: 0.3 / (1.0 + g as f64),
-            best: p,
-            population_alpha_beta: (0..48).map(|i| [0.06 + 1e-3 * i as f64, 0.008]).collect(),
-        })
-        .collect();
-    app.tuning.fill_synthetic();
-    let trace: Vec<piezo_workbench::control::Sample> = (0..piezo_workbench::worker::TRACE_POINTS)
-        .map(|i| {
-            let t = i as f64 * 1e-4;
-            let a = std::f64::consts::TAU * 5.0 * t;
-            let r = [27.0 + 20.0 * a.cos(), 27.0 + 20.0 * a.sin()];
-            let m = [r[0] + 0.2 * (3.0 * a).sin(), r[1] + 0.2 * (2.0 * a).cos()];
-            piezo_workbench::control::Sample {
-                t_s: t,
-                reference_um: r,
-                measured_um: m,
-                voltage_v: [2.7 * r[0], 2.7 * r[1]],
-                error_um: [r[0] - m[0], r[1] - m[1]],
-            }
-        })
-        .collect();
-    let metrics = piezo_workbench::control::metrics::TrackingMetrics {
-        max_err_x_um: 0.2,
-        max_err_y_um: 0.2,
-        rms_err_x_um: 0.14,
-        rms_err_y_um: 0.14,
-        err_pct_x: 0.5,
-        err_pct_y: 0.5,
-        phase_lag_x_deg: None,
-        phase_lag_y_deg: None,
-        radial_max_um: Some(0.3),
-        radial_rms_um: Some(0.2),
-        samples: trace.len(),
-    };
-    let result = |mode| piezo_workbench::gui::tracking_panel::TrackResult {
-        mode,
-        metrics: metrics.clone(),
-        trace: std::sync::Arc::new(trace.clone()),
-    };
-    app.tracking.last = Some(result(piezo_workbench::control::Mode::Composite));
-    let input = || egui::RawInput {
-        screen_rect: Some(egui::Rect::from_min_size(
-            egui::Pos2::ZERO,
-            egui::vec2(1400.0, 900.0),
-        )),
-        ..Default::default()
-    };
-    let mut out = std::collections::BTreeMap::new();
-    for (name, panel) in [
-        ("hysteresis", PanelKind::Hysteresis),
-        ("identification", PanelKind::Identification),
-        ("geometry", PanelKind::Geometry),
-        ("geometry_drag", PanelKind::Geometry),
-        ("tuning", PanelKind::Tuning),
-        ("tracking", PanelKind::Tracking),
-        ("tracking_ab", PanelKind::Tracking),
-    ] {
-        app.panel = panel;
-        if name == "tracking_ab" {
-            app.tracking.ab = piezo_workbench::control::Mode::ALL
-                .into_iter()
-                .map(result)
-                .collect();
-        }
-        let mut drag = 0usize;
-        let frame = measure(runs, || {
-            if name == "geometry_drag" {
-                // A value dragged: every frame recomputes the mechanism.
-                drag += 1;
-                app.session.geometry.hinge_t_mm = 1.0 + 1e-3 * (drag % 50) as f64;
-            }
-            let t = Instant::now();
-            let mut out = ctx.run_ui(input(), |ui| app.show(ui));
-            let ms = t.elapsed().as_secs_f64() * 1e3;
-            // No renderer here: the font atlas updates are not needed.
-            out.textures_delta.clear();
-            ms
-        });
-        out.insert(name, frame);
-    }
-    Ok(out)
+    let frames = piezo_workbench::gui::bench::frame_times(runs).map_err(|e| anyhow!(e))?;
+    Ok(frames
+        .into_iter()
+        .map(|(name, ms)| (name, Figure::of(ms)))
+        .collect())
 }
 
 fn measure(runs: usize, mut f: impl FnMut() -> f64) -> Figure {

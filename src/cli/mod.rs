@@ -59,14 +59,6 @@ pub fn open_stage(spec: &str, session: &Session) -> Result<Box<dyn piezo_workben
 
 /// The simulated stage of a session.
 pub fn sim_stage(session: &Session) -> Result<SimStage> {
-    SimStage::new(session.stage.clone()).map_err(|errors| {
-        anyhow!(
-            "invalid stage configuration: {}",
-            errors
-                .iter()
-                .map(ToString::to_string)
-                .collect::<Vec<_>>()
-                .join("; ")
-        )
-    })
+    SimStage::new(session.stage.clone())
+        .map_err(|errors| anyhow!("invalid stage configuration: {errors}"))
 }

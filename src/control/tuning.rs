@@ -41,6 +41,11 @@ pub struct StepIdentification {
     pub damping_ratio: f64,
 }
 
+/// Samples a step test plays at `fs`: 0.5 s bias ramp, 0.3 s hold, 0.2 s step.
+pub fn step_test_samples(fs: f64) -> usize {
+    (0.5 * fs) as usize + (0.3 * fs) as usize + (0.2 * fs) as usize
+}
+
 /// Runs a small open-loop step on one axis (bias, settle, step, record) and reads K,
 /// f_r and ζ from the response.
 pub fn step_test(

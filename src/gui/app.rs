@@ -9,12 +9,15 @@ use super::geometry_panel::GeometryPanel;
 use super::hysteresis_panel::HysteresisPanel;
 use super::identification_panel::IdentificationPanel;
 use super::telemetry_strip::TelemetryStrip;
-use super::tracking_panel::{TrackResult, TrackingPanel};
+use super::state::{JobOwner, Jobs, RunOwner};
+use super::tracking_panel::TrackingPanel;
 use super::tuning_panel::TuningPanel;
-use crate::control::{Mode, Trajectory};
+use crate::control::Trajectory;
 use crate::session::Session;
-use crate::stage::SimStage;
-use crate::worker::{Command, Event, Pacing, Worker, WorkerConfig};
+use crate::stage::{SimStage, Stage};
+use crate::worker::{
+    Command, Job, JobId, LoopSetup, Pacing, StageChoice, Worker, WorkerConfig,
+};
 
 /// The panels the selector offers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -29,17 +32,6 @@ pub enum PanelKind {
     Tuning,
     /// Sine, circle and spiral tracking; A/B of the controllers.
     Tracking,
-}
-
-/// Which panel started the run in progress (the worker runs one at a time).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum RunOwner {
-    /// The tuning panel's step test.
-    StepTest,
-    /// A single tracking run.
-    Tracking,
-    /// One run of the A/B sequence.
-    Ab,
 }
 
 /// The whole app's state.
@@ -71,8 +63,8 @@ pub struct WorkbenchApp {
     pub tracking: TrackingPanel,
     /// The hardware (link check) window.
     pub hardware: super::hardware_window::HardwareWindow,
-    /// Who started the run in progress, and under which controller.
-    pub run_owner: Option<(RunOwner, Mode)>,
+    /// The jobs in flight and what each is for.
+    pub jobs: Jobs,
     /// The telemetry strip.
     pub telemetry: TelemetryStrip,
     /// Whether a trajectory is running on the worker.
@@ -81,11 +73,14 @@ pub struct WorkbenchApp {
     pub export: super::plot::ExportSink,
     /// What the runs go to ("simulated (paper platform)" or a board's name).
     pub stage_label: String,
-    worker: Worker,
+    /// Whether the runs go to the simulated stage.
+    pub on_simulated: bool,
+    /// The status line to show once a stage change arrives.
+    stage_note: Option<String>,
+    pub(super) worker: Worker,
     queued: Vec<Command>,
     title: String,
     recent_file: Option<PathBuf>,
-    restoring: Option<crate::session::SweepRef>,
 }
 
 impl WorkbenchApp {
@@ -93,7 +88,24 @@ impl WorkbenchApp {
     /// worker.
     pub fn new(ctx: egui::Context) -> Result<Self, String> {
         let session = Session::paper_platform().map_err(|e| e.to_string())?;
-        let worker = spawn_worker(&session, ctx)?;
+        let stage = SimStage::new(session.stage.clone()).map_err(|e| e.to_string())?;
+        Self::on_stage(ctx, session, Box::new(stage))
+    }
+
+    /// The app on `session` with the runs going to `stage` (tests hand in a stage that
+    /// stands in for a rig).
+    pub fn on_stage(
+        ctx: egui::Context,
+        session: Session,
+        stage: Box<dyn Stage>,
+    ) -> Result<Self, String> {
+        let simulated = stage.name().starts_with("simulated");
+        let label = if simulated {
+            "simulated (paper platform)".to_owned()
+        } else {
+            stage.name()
+        };
+        let worker = spawn_worker(stage, &session, ctx)?;
         let saved_json = session.to_json();
         let gains = [session.control.gains_x, session.control.gains_y];
         Ok(Self {
@@ -111,24 +123,76 @@ impl WorkbenchApp {
             tuning: TuningPanel::new(gains),
             tracking: TrackingPanel::default(),
             hardware: super::hardware_window::HardwareWindow::default(),
-            run_owner: None,
+            jobs: Jobs::default(),
             telemetry: TelemetryStrip::new(10.0),
             running: false,
             export: super::plot::ExportSink::default(),
-            stage_label: "simulated (paper platform)".into(),
+            stage_label: label,
+            on_simulated: simulated,
+            stage_note: None,
             worker,
             queued: Vec::new(),
             title: String::new(),
             recent_file: None,
-            restoring: None,
         })
+    }
+
+    /// Starts `job` for `owner`: the id is recorded so that the outcome comes back to
+    /// the owner and stale events are dropped.
+    pub fn begin(&mut self, owner: JobOwner, job: Job) -> JobId {
+        let id = self.worker.new_job_id();
+        self.jobs.insert(id, owner);
+        self.queue(Command::Begin { id, job });
+        id
+    }
+
+    /// Queues a command for the end of the frame.
+    pub fn send(&mut self, command: Command) {
+        self.queue(command);
+    }
+
+    /// Whether a job that drives the stage is in flight (a run, record, step test or
+    /// plant sweep): the stage has one owner at a time.
+    pub fn stage_busy(&self) -> bool {
+        self.running
+            || self.jobs.any(|o| {
+                matches!(
+                    o,
+                    JobOwner::Run(..)
+                        | JobOwner::Record
+                        | JobOwner::Compensated
+                        | JobOwner::StepTest(_)
+                        | JobOwner::Plant
+                        | JobOwner::UseStage
+                )
+            })
     }
 
     /// Asks the worker to import a sweep file (the one path for the dialog, drag and
     /// drop, a typed path and the session's own sweep).
     pub fn request_sweep(&mut self, path: PathBuf, columns: Option<String>) {
+        self.import(path, columns, None);
+    }
+
+    fn import(
+        &mut self,
+        path: PathBuf,
+        columns: Option<String>,
+        restoring: Option<crate::session::SweepRef>,
+    ) {
         self.hysteresis.loading = Some(path.clone());
-        self.queue(Command::LoadSweep { path, columns });
+        self.begin(
+            JobOwner::Import { restoring },
+            Job::ImportSweep { path, columns },
+        );
+    }
+
+    /// Loads the example sweep (what the first screen shows).
+    pub fn load_example(&mut self) {
+        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("assets")
+            .join("sweep-x-nested.csv");
+        self.request_sweep(path, None);
     }
 
     /// Starts a run for `owner` (the worker runs one at a time; a new one replaces it).
@@ -141,103 +205,111 @@ impl WorkbenchApp {
                 .front()
                 .copied()
                 .unwrap_or(self.session.control.mode),
-            RunOwner::StepTest => self.session.control.mode,
+            RunOwner::StepTest | RunOwner::TopBar => self.session.control.mode,
         };
-        self.run_owner = Some((owner, mode));
+        // The worker stops the run it replaces; its events no longer matter here.
+        if let Some((old, ..)) = self.jobs.run() {
+            self.jobs.remove(old);
+        }
         self.running = true;
-        self.queue(Command::Start {
-            trajectory,
-            stroke_um,
-        });
+        self.begin(
+            JobOwner::Run(owner, mode),
+            Job::Track {
+                trajectory,
+                stroke_um,
+            },
+        );
     }
 
     /// Whether runs go to the simulated stage.
     pub fn on_simulated_stage(&self) -> bool {
-        self.stage_label.starts_with("simulated")
+        self.on_simulated
     }
 
-    /// Hands the runs to another stage (a connected board): the worker restarts on it,
-    /// its loop at the rate the link keeps.
-    pub fn use_stage(&mut self, stage: Box<dyn crate::stage::Stage>, ctx: &egui::Context) {
-        let name = stage.name();
-        let caps = stage.capabilities();
-        match spawn_worker_on(
-            stage,
-            self.session.control.clone(),
-            &self.session,
-            ctx.clone(),
-        ) {
-            Ok(w) => {
-                self.worker = w;
-                self.queued.clear();
-                self.running = false;
-                self.run_owner = None;
-                self.after_session_change();
-                let rate = crate::control::link_rate_config(
-                    self.session.control.clone(),
-                    &caps,
-                    self.session.hardware.slew_v_per_s,
-                )
-                .control_rate_hz;
-                self.stage_label = name;
-                self.status = format!(
-                    "runs now go to {} — host loop at {rate:.0} Hz",
-                    self.stage_label
+    /// The loop the session describes, for a change of stage.
+    fn loop_setup(&self) -> Result<LoopSetup, String> {
+        let models = [
+            self.session.model.x.ok_or("the session has no X model")?,
+            self.session.model.y.ok_or("the session has no Y model")?,
+        ];
+        Ok(LoopSetup {
+            control: self.session.control.clone(),
+            models,
+            plant: self.session.plant.clone(),
+            link_slew_v_per_s: self.session.hardware.slew_v_per_s,
+        })
+    }
+
+    fn use_stage(&mut self, stage: StageChoice) {
+        match self.loop_setup() {
+            Ok(setup) => {
+                self.begin(
+                    JobOwner::UseStage,
+                    Job::UseStage {
+                        stage,
+                        setup: Box::new(setup),
+                    },
                 );
             }
-            Err(e) => self.error = Some(format!("could not start the loop on the board: {e}")),
+            Err(e) => self.error = Some(format!("could not change the stage: {e}")),
         }
+    }
+
+    /// Hands the runs to the board the last link check connected to: the worker moves the
+    /// loop onto it, at the rate the link keeps.
+    pub fn use_checked_board(&mut self) {
+        self.use_stage(StageChoice::CheckedBoard);
     }
 
     /// Back to the simulated stage of the session.
-    pub fn use_simulated_stage(&mut self, ctx: &egui::Context) {
-        match spawn_worker(&self.session, ctx.clone()) {
-            Ok(w) => {
-                self.worker = w;
-                self.queued.clear();
-                self.running = false;
-                self.run_owner = None;
-                self.after_session_change();
-                self.stage_label = "simulated (paper platform)".into();
-                self.status = "runs go to the simulated stage".into();
-            }
-            Err(e) => self.error = Some(format!("could not restart the simulated stage: {e}")),
+    pub fn use_simulated_stage(&mut self) {
+        self.stage_note = Some("runs go to the simulated stage".into());
+        self.use_stage(StageChoice::Simulated(Box::new(self.session.stage.clone())));
+    }
+
+    /// The worker moved the loop to another stage.
+    pub(super) fn stage_in_use(&mut self, name: String, simulated: bool, rate_hz: f64) {
+        self.on_simulated = simulated;
+        self.running = false;
+        if simulated {
+            self.stage_label = "simulated (paper platform)".into();
+            self.status = self
+                .stage_note
+                .take()
+                .unwrap_or_else(|| "runs go to the simulated stage".into());
+        } else {
+            self.stage_label = name;
+            self.status = format!(
+                "runs now go to {} — host loop at {rate_hz:.0} Hz",
+                self.stage_label
+            );
         }
     }
 
-    /// Carries the session's geometry into the simulated stage and restarts the worker
-    /// on the new stage (it is at rest between runs; a run in progress is stopped).
-    pub fn apply_geometry_to_stage(&mut self, ctx: &egui::Context) {
+    /// Carries the session's geometry into the simulated stage and moves the loop onto
+    /// the new stage (a run in progress is stopped).
+    pub fn apply_geometry_to_stage(&mut self) {
         if let Err(e) = self.session.apply_geometry_to_stage() {
             self.error = Some(format!("could not apply the geometry: {e}"));
             return;
         }
-        match spawn_worker(&self.session, ctx.clone()) {
-            Ok(w) => {
-                // Dropping the old worker ramps its stage to 0 V and joins its thread.
-                self.worker = w;
-                self.stage_label = "simulated (paper platform)".into();
-                self.queued.clear();
-                self.running = false;
-                self.run_owner = None;
-                self.after_session_change();
-                let s = &self.session.stage;
-                self.status = format!(
-                    "stage updated from the geometry: strokes {:.2} / {:.2} µm, modes {:.1} / {:.1} / {:.1} Hz{}",
-                    s.x.pzt.stroke_um,
-                    s.y.pzt.stroke_um,
-                    s.rotation_mode.freq_hz,
-                    s.x.mode.freq_hz,
-                    s.y.mode.freq_hz,
-                    if self.session.plant.is_some() {
-                        " — the session's plant was measured on the stage before: measure it again (PID tuning, \"Measure plant\")"
-                    } else {
-                        ""
-                    }
-                );
+        let s = &self.session.stage;
+        let note = format!(
+            "stage updated from the geometry: strokes {:.2} / {:.2} µm, modes {:.1} / {:.1} / {:.1} Hz{}",
+            s.x.pzt.stroke_um,
+            s.y.pzt.stroke_um,
+            s.rotation_mode.freq_hz,
+            s.x.mode.freq_hz,
+            s.y.mode.freq_hz,
+            if self.session.plant.is_some() {
+                " — the session's plant was measured on the stage before: measure it again (PID tuning, \"Measure plant\")"
+            } else {
+                ""
             }
-            Err(e) => self.error = Some(format!("could not restart the stage: {e}")),
-        }
+        );
+        self.status = note.clone();
+        self.use_simulated_stage();
+        self.stage_note = Some(note);
     }
 
     /// Keeps the recent-sessions list in `path` across runs (the desktop app uses the
@@ -354,181 +426,7 @@ impl WorkbenchApp {
         self.queue(Command::SetMode(c.mode));
         if let Some(r) = self.session.sweep.clone() {
             // Reload the session's sweep; the hash is compared when it arrives.
-            self.restoring = Some(r.clone());
-            self.request_sweep(r.path, None);
-        }
-    }
-
-    /// Drains worker events and routes them; called before drawing.
-    pub fn drain_events(&mut self) {
-        while let Ok(batch) = self.worker.telemetry().try_recv() {
-            self.telemetry.push(&batch);
-            self.tuning.push(&batch);
-            if batch.run_id != 0
-                && matches!(self.run_owner, Some((RunOwner::Tracking | RunOwner::Ab, _)))
-                && self.tracking.live.len() < 2_000_000
-            {
-                self.tracking.live.extend_from_slice(&batch.samples);
-            }
-        }
-        while let Ok(event) = self.worker.events().try_recv() {
-            match event {
-                Event::Started { run_id } => {
-                    self.running = true;
-                    self.status = format!("run {run_id} started");
-                }
-                Event::Completed {
-                    run_id,
-                    metrics,
-                    step,
-                    trace,
-                } => {
-                    self.running = false;
-                    // A run that finished without tripping: its gains are stable.
-                    self.tuning.last_stable =
-                        [self.session.control.gains_x, self.session.control.gains_y];
-                    match self.run_owner.take() {
-                        Some((RunOwner::StepTest, _)) => {
-                            self.tuning.step_metrics = step;
-                        }
-                        Some((RunOwner::Tracking, mode)) => {
-                            self.tracking.last = Some(TrackResult {
-                                mode,
-                                metrics: metrics.clone(),
-                                trace: trace.clone(),
-                            });
-                        }
-                        Some((RunOwner::Ab, mode)) => {
-                            let result = TrackResult {
-                                mode,
-                                metrics: metrics.clone(),
-                                trace: trace.clone(),
-                            };
-                            super::tracking_panel::on_ab_done(self, Some(result));
-                        }
-                        None => {}
-                    }
-                    self.status = format!(
-                        "run {run_id} done: max error {:.3} / {:.3} µm{}",
-                        metrics.max_err_x_um,
-                        metrics.max_err_y_um,
-                        metrics
-                            .radial_max_um
-                            .map(|r| format!(", radial {r:.3} µm"))
-                            .unwrap_or_default()
-                    );
-                }
-                Event::Stopped { run_id } => {
-                    self.running = false;
-                    self.end_foreign_run();
-                    self.status = format!("run {run_id} stopped");
-                }
-                Event::Tripped { reason, at_s, .. } => {
-                    self.running = false;
-                    self.tuning.trip = Some(format!("{reason} (at {at_s:.3} s)"));
-                    if let Some((RunOwner::Ab, _)) = self.run_owner.take() {
-                        super::tracking_panel::on_ab_done(self, None);
-                    }
-                    let text = format!("TRIP at {at_s:.3} s: {reason}");
-                    self.status = text.clone();
-                    self.trips.push(text);
-                }
-                Event::Failed { message, .. } => {
-                    self.running = false;
-                    self.end_foreign_run();
-                    self.error = Some(message);
-                }
-                Event::PlantProgress(p) => self.tuning.measuring = Some(p),
-                Event::PlantMeasured(plant) => {
-                    super::tuning_panel::on_plant_measured(self, *plant);
-                }
-                Event::PlantFailed(message) => {
-                    self.tuning.measuring = None;
-                    self.status = format!("plant not measured: {message}");
-                }
-                Event::Panicked { message } => {
-                    self.error = Some(format!("worker panic (stage at 0 V): {message}"))
-                }
-                Event::SweepRecorded(sweep) => {
-                    self.hysteresis.set_recorded(*sweep);
-                    self.status = "sweep recorded from the stage".into();
-                }
-                Event::SweepLoaded {
-                    path,
-                    sha256,
-                    sweep,
-                } => {
-                    if let Some(r) = self.restoring.take()
-                        && r.path == path
-                        && r.sha256 != sha256
-                    {
-                        self.error = Some(format!(
-                            "{} changed since the session was saved (SHA-256 differs)",
-                            path.display()
-                        ));
-                    }
-                    self.status = format!("loaded {} ({} rows)", path.display(), sweep.len());
-                    self.session.sweep = Some(crate::session::SweepRef {
-                        path: path.clone(),
-                        sha256,
-                    });
-                    self.hysteresis.set_loaded(path, *sweep);
-                }
-                Event::SweepLoadFailed {
-                    path,
-                    message,
-                    needs_mapping,
-                } => {
-                    self.hysteresis.loading = None;
-                    self.hysteresis.needs_mapping = needs_mapping;
-                    self.hysteresis.path_text = path.display().to_string();
-                    self.error = Some(message);
-                }
-                Event::CompensatedRecorded(sweep) => {
-                    self.hysteresis.compensated = Some(*sweep);
-                    self.status = "compensated sweep recorded (inverse Bouc–Wen drive)".into();
-                }
-                Event::RecordFailed(m) => self.error = Some(format!("recording failed: {m}")),
-                Event::FitStarted { .. }
-                | Event::FitProgress(_)
-                | Event::FitCompleted { .. }
-                | Event::FitCancelled { .. }
-                | Event::FitFailed { .. } => {
-                    if let Some(message) = self.identification.on_event(event) {
-                        self.status = message;
-                    }
-                }
-                Event::StepIdentified { axis, id } => {
-                    super::tuning_panel::on_identified(self, axis, id);
-                    self.status =
-                        format!("step response of {axis:?}: ringing {:.1} Hz", id.ringing_hz);
-                }
-                Event::StepIdentifyFailed(m) => {
-                    self.tuning.identifying = false;
-                    self.error = Some(format!("open-loop step test: {m}"));
-                }
-                Event::ResetDone => self.status = "trip cleared; stage at rest".into(),
-                Event::Exported { path, rows } => {
-                    self.status = format!("wrote {rows} rows to {}", path.display())
-                }
-                Event::ExportFailed { path, message } => {
-                    self.error = Some(format!("{}: {message}", path.display()))
-                }
-                Event::GainsApplied { gains, .. } => self.tuning.worker_gains = gains,
-                Event::ModeChanged(_)
-                | Event::NotchApplied(_)
-                | Event::ModelsLoaded
-                | Event::Paused(_)
-                | Event::ShutDown => {}
-            }
-        }
-    }
-
-    /// A run ended without finishing (stopped, refused): an A/B sequence ends with it.
-    fn end_foreign_run(&mut self) {
-        if let Some((RunOwner::Ab, _)) = self.run_owner.take() {
-            self.tracking.ab_queue.clear();
-            self.queue(Command::SetPacing(Pacing::RealTime));
+            self.import(r.path.clone(), None, Some(r));
         }
     }
 
@@ -604,7 +502,7 @@ impl WorkbenchApp {
                 self.error = Some("the worker has stopped".into());
             }
         }
-        if self.running || self.identification.running() || self.hysteresis.loading.is_some() {
+        if self.running || self.jobs.any(|_| true) {
             ui.ctx().request_repaint();
         }
     }
@@ -640,42 +538,25 @@ impl WorkbenchApp {
     }
 }
 
-fn spawn_worker(session: &Session, ctx: egui::Context) -> Result<Worker, String> {
-    let stage = SimStage::new(session.stage.clone()).map_err(|e| format!("{e:?}"))?;
-    spawn_worker_on(Box::new(stage), session.control.clone(), session, ctx)
-}
-
-/// A worker over any stage, with the loop at the rate the stage's link keeps.
-fn spawn_worker_on(
-    stage: Box<dyn crate::stage::Stage>,
-    control: crate::control::ControlConfig,
+/// A worker over `stage`, with the loop at the rate the stage's link keeps.
+fn spawn_worker(
+    stage: Box<dyn Stage>,
     session: &Session,
     ctx: egui::Context,
 ) -> Result<Worker, String> {
     let models = [
-        session
-            .model
-            .x
-            .ok_or("the default session has no X model")?,
-        session
-            .model
-            .y
-            .ok_or("the default session has no Y model")?,
+        session.model.x.ok_or("the session has no X model")?,
+        session.model.y.ok_or("the session has no Y model")?,
     ];
     let control = crate::control::link_rate_config(
-        control,
+        session.control.clone(),
         &stage.capabilities(),
         session.hardware.slew_v_per_s,
     );
     let mut config = WorkerConfig::new(control, models);
     config.pacing = Pacing::RealTime;
     config.plant = session.plant.clone();
-    Worker::spawn(
-        Box::new(stage),
-        config,
-        Box::new(move || ctx.request_repaint()),
-    )
-    .map_err(|e| e.to_string())
+    Worker::spawn(stage, config, Box::new(move || ctx.request_repaint())).map_err(|e| e.to_string())
 }
 
 impl eframe::App for WorkbenchApp {

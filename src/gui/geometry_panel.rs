@@ -4,15 +4,17 @@
 //! targets, and "Apply to stage".
 //!
 //! A full recompute takes about a millisecond, so it runs inline while a value is
-//! dragged; should one ever take longer than [`SLOW_MS`], the following ones go to a job
-//! thread (newest geometry wins) so that frames keep coming.
+//! dragged; should one ever take longer than [`SLOW_MS`], the following ones go to the
+//! worker as [`Job::AnalyseGeometry`] (newest geometry wins: one in flight at a time, the
+//! latest asked for next) so that frames keep coming.
 
 use std::time::Instant;
 
-use crossbeam_channel::{Receiver, bounded};
 use eframe::egui;
 
 use super::app::WorkbenchApp;
+use super::state::JobOwner;
+use crate::worker::{Job, JobId};
 use crate::geometry::frame::ElementKind;
 use crate::geometry::{Analysis, FrameError, Geometry, PARAMS, Part};
 
@@ -27,8 +29,6 @@ pub enum GeometryView {
     /// Mode shape 0, 1 or 2.
     Mode(usize),
 }
-
-type JobResult = (Geometry, Result<Analysis, FrameError>, f64);
 
 /// The panel's state.
 pub struct GeometryPanel {
@@ -46,7 +46,8 @@ pub struct GeometryPanel {
     pub view: GeometryView,
     /// Animate the shape.
     pub animate: bool,
-    job: Option<(Geometry, Receiver<JobResult>)>,
+    /// The off-thread recompute in flight, and the geometry it is for.
+    pub job: Option<(JobId, Geometry)>,
 }
 
 impl Default for GeometryPanel {
@@ -65,7 +66,8 @@ impl Default for GeometryPanel {
 }
 
 impl GeometryPanel {
-    fn store(&mut self, g: Geometry, result: Result<Analysis, FrameError>, ms: f64) {
+    /// Takes a finished analysis of `g`.
+    pub fn store(&mut self, g: Geometry, result: Result<Analysis, FrameError>, ms: f64) {
         self.compute_ms = ms;
         self.recomputes += 1;
         self.computed_for = Some(g);
@@ -78,51 +80,47 @@ impl GeometryPanel {
         }
     }
 
-    /// Brings the analysis up to date with `g` (inline, or on a job thread when slow).
-    pub fn refresh(&mut self, g: &Geometry, ctx: &egui::Context) {
-        if let Some((_, rx)) = &self.job {
-            match rx.try_recv() {
-                Ok((geometry, result, ms)) => {
-                    self.job = None;
-                    self.store(geometry, result, ms);
-                }
-                Err(crossbeam_channel::TryRecvError::Empty) => {
-                    ctx.request_repaint();
-                    return;
-                }
-                Err(crossbeam_channel::TryRecvError::Disconnected) => self.job = None,
-            }
+    /// What to do to bring the analysis up to date with `g`: nothing, analyse inline,
+    /// or ask the worker (when recomputes are slow and none is in flight).
+    fn plan(&self, g: &Geometry) -> Refresh {
+        if self.computed_for.as_ref() == Some(g) || self.job.is_some() {
+            Refresh::Wait
+        } else if self.compute_ms > SLOW_MS {
+            Refresh::Worker
+        } else {
+            Refresh::Inline
         }
-        if self.computed_for.as_ref() == Some(g) {
-            return;
+    }
+}
+
+enum Refresh {
+    Wait,
+    Inline,
+    Worker,
+}
+
+/// Brings the analysis up to date with the session's geometry (inline, or on the worker
+/// when slow).
+fn refresh(app: &mut WorkbenchApp) {
+    let g = app.session.geometry;
+    match app.geometry.plan(&g) {
+        Refresh::Wait => {}
+        Refresh::Inline => {
+            let t = Instant::now();
+            let result = crate::geometry::analyse(&g);
+            app.geometry
+                .store(g, result, t.elapsed().as_secs_f64() * 1e3);
         }
-        if self.compute_ms > SLOW_MS {
-            let (tx, rx) = bounded(1);
-            let geometry = *g;
-            let wake = ctx.clone();
-            let spawned = std::thread::Builder::new()
-                .name("piezo-geometry".into())
-                .spawn(move || {
-                    let t = Instant::now();
-                    let result = crate::geometry::analyse(&geometry);
-                    let _ = tx.send((geometry, result, t.elapsed().as_secs_f64() * 1e3));
-                    wake.request_repaint();
-                });
-            if spawned.is_ok() {
-                self.job = Some((geometry, rx));
-                return;
-            }
+        Refresh::Worker => {
+            let id = app.begin(JobOwner::Geometry, Job::AnalyseGeometry(Box::new(g)));
+            app.geometry.job = Some((id, g));
         }
-        let t = Instant::now();
-        let result = crate::geometry::analyse(g);
-        self.store(*g, result, t.elapsed().as_secs_f64() * 1e3);
     }
 }
 
 /// Draws the panel.
 pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
-    let geometry = app.session.geometry;
-    app.geometry.refresh(&geometry, ui.ctx());
+    refresh(app);
     ui.horizontal(|ui| {
         ui.heading("Geometry");
         ui.label(format!(
@@ -137,7 +135,7 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
             )
             .clicked()
         {
-            app.apply_geometry_to_stage(ui.ctx());
+            app.apply_geometry_to_stage();
         }
         if ui.button("Reset geometry").clicked() {
             app.session.geometry = Geometry::default();

@@ -1,34 +1,15 @@
 //! The stage selector's hardware window: connect to a Red Pitaya (or the emulator) at an
 //! address, and show its `*IDN?` reply, the link's measured round trip and throughput,
-//! and what that means for control. The check runs on a job thread (connecting can take
-//! the whole timeout), plays one segment at 0 V and leaves the outputs off.
+//! and what that means for control. The worker runs the check ([`Job::CheckLink`]: it
+//! plays one segment at 0 V and leaves the outputs off) and keeps the connected board
+//! for "Use this board".
 
-use std::time::Instant;
-
-use crossbeam_channel::{Receiver, bounded};
 use eframe::egui;
 
 use super::app::WorkbenchApp;
-use crate::stage::redpitaya::{RedPitayaConfig, RedPitayaStage, SEGMENT_LEN};
-use crate::stage::{Measurement, Stage};
-
-/// What a link check found.
-#[derive(Debug, Clone, PartialEq)]
-pub struct LinkReport {
-    /// The board's identity.
-    pub idn: String,
-    /// Median `*IDN?` round trip, ms.
-    pub round_trip_ms: f64,
-    /// Samples per second through play + record.
-    pub throughput_samples_per_s: f64,
-    /// Sample rate of the segments, Hz.
-    pub sample_rate_hz: f64,
-    /// The fastest host loop the round trip allows, Hz.
-    pub host_loop_rate_hz: f64,
-}
-
-/// What a check hands back: the figures and the connected board.
-type CheckResult = Result<(LinkReport, Box<dyn Stage>), String>;
+use super::state::JobOwner;
+use crate::stage::redpitaya::{LinkReport, RedPitayaConfig};
+use crate::worker::{Job, JobId};
 
 /// The window's state.
 pub struct HardwareWindow {
@@ -36,11 +17,10 @@ pub struct HardwareWindow {
     pub open: bool,
     /// `HOST:PORT`.
     pub address: String,
-    /// The last check's outcome.
+    /// The last check's outcome (the worker holds the board it connected to).
     pub last: Option<Result<LinkReport, String>>,
-    /// The board the last check connected to, ready to take over the runs.
-    pub board: Option<Box<dyn Stage>>,
-    job: Option<Receiver<CheckResult>>,
+    /// The check in flight.
+    pub checking: Option<JobId>,
 }
 
 impl Default for HardwareWindow {
@@ -49,8 +29,7 @@ impl Default for HardwareWindow {
             open: false,
             address: RedPitayaConfig::default().address,
             last: None,
-            board: None,
-            job: None,
+            checking: None,
         }
     }
 }
@@ -58,75 +37,23 @@ impl Default for HardwareWindow {
 impl HardwareWindow {
     /// Whether a check is under way.
     pub fn checking(&self) -> bool {
-        self.job.is_some()
-    }
-
-    /// Starts a check of the board at `address` with the session's wiring.
-    pub fn check(&mut self, wiring: &RedPitayaConfig, ctx: &egui::Context) {
-        let config = RedPitayaConfig {
-            address: self.address.trim().to_owned(),
-            ..wiring.clone()
-        };
-        let (tx, rx) = bounded(1);
-        let wake = ctx.clone();
-        let spawned = std::thread::Builder::new()
-            .name("piezo-link-check".into())
-            .spawn(move || {
-                let _ = tx.send(check_link(config));
-                wake.request_repaint();
-            });
-        match spawned {
-            Ok(_) => self.job = Some(rx),
-            Err(e) => self.last = Some(Err(format!("could not start the check: {e}"))),
-        }
-    }
-
-    fn poll(&mut self) {
-        if let Some(rx) = &self.job
-            && let Ok(r) = rx.try_recv()
-        {
-            self.job = None;
-            match r {
-                Ok((report, board)) => {
-                    self.last = Some(Ok(report));
-                    self.board = Some(board);
-                }
-                Err(e) => {
-                    self.last = Some(Err(e));
-                    self.board = None;
-                }
-            }
-        }
+        self.checking.is_some()
     }
 }
 
-fn check_link(config: RedPitayaConfig) -> CheckResult {
-    let mut stage = RedPitayaStage::connect(config).map_err(|e| e.to_string())?;
-    let zeros = vec![0.0; SEGMENT_LEN];
-    let mut m = Measurement::default();
-    let t = Instant::now();
-    stage
-        .run_block(&zeros, &zeros, &mut m)
-        .map_err(|e| e.to_string())?;
-    let wall = t.elapsed().as_secs_f64();
-    stage.go_safe().map_err(|e| e.to_string())?;
-    let s = stage.stats().clone();
-    let report = LinkReport {
-        idn: stage.idn().trim().to_owned(),
-        round_trip_ms: s.round_trip_ms,
-        throughput_samples_per_s: SEGMENT_LEN as f64 / wall,
-        sample_rate_hz: stage.capabilities().sample_rate_hz,
-        host_loop_rate_hz: s.host_loop_rate_hz(),
+/// Starts a check of the board at the window's address with the session's wiring.
+fn check(app: &mut WorkbenchApp) {
+    let config = RedPitayaConfig {
+        address: app.hardware.address.trim().to_owned(),
+        ..app.session.hardware.clone()
     };
-    Ok((report, Box::new(stage)))
+    app.hardware.last = None;
+    let id = app.begin(JobOwner::Link, Job::CheckLink(Box::new(config)));
+    app.hardware.checking = Some(id);
 }
 
 /// Draws the window if open.
 pub fn ui(app: &mut WorkbenchApp, ctx: &egui::Context) {
-    app.hardware.poll();
-    if app.hardware.checking() {
-        ctx.request_repaint();
-    }
     let mut open = app.hardware.open;
     egui::Window::new("Hardware: Red Pitaya").open(&mut open).show(ctx, |ui| {
         ui.horizontal(|ui| {
@@ -134,8 +61,7 @@ pub fn ui(app: &mut WorkbenchApp, ctx: &egui::Context) {
             ui.text_edit_singleline(&mut app.hardware.address).labelled_by(label.id);
             let busy = app.hardware.checking();
             if ui.add_enabled(!busy, egui::Button::new(if busy { "Connecting..." } else { "Connect" })).clicked() {
-                let wiring = app.session.hardware.clone();
-                app.hardware.check(&wiring, ctx);
+                check(app);
             }
         });
         ui.label("Wiring and scaling come from the session's `hardware` section.");
@@ -166,11 +92,15 @@ pub fn ui(app: &mut WorkbenchApp, ctx: &egui::Context) {
         ui.separator();
         ui.horizontal(|ui| {
             if ui
-                .add_enabled(app.hardware.board.is_some() && !app.running, egui::Button::new("Use this board"))
+                .add_enabled(
+                    matches!(app.hardware.last, Some(Ok(_))) && !app.stage_busy(),
+                    egui::Button::new("Use this board"),
+                )
                 .on_hover_text("Runs, step tests and recordings go to the board; the loop runs at the link's rate")
                 .clicked()
-                && let Some(caps) = app.hardware.board.as_ref().map(|b| b.capabilities())
+                && let Some(Ok(report)) = &app.hardware.last
             {
+                let caps = report.capabilities.clone();
                 // The hand-over gate: both axes' gains, at the rate the link keeps, must be
                 // predicted stable on the session's measured plant.
                 let config = crate::control::link_rate_config(
@@ -180,18 +110,18 @@ pub fn ui(app: &mut WorkbenchApp, ctx: &egui::Context) {
                 );
                 match crate::control::tuning::gate(app.session.plant.as_ref(), &config) {
                     Ok(_) => {
-                        if let Some(board) = app.hardware.board.take() {
-                            app.use_stage(board, ctx);
-                        }
+                        app.use_checked_board();
+                        // The board is the worker's now; a new check connects again.
+                        app.hardware.last = None;
                     }
                     Err(e) => app.status = format!("not handed to the board: {e}"),
                 }
             }
             if ui
-                .add_enabled(!app.on_simulated_stage() && !app.running, egui::Button::new("Back to the simulated stage"))
+                .add_enabled(!app.on_simulated_stage() && !app.stage_busy(), egui::Button::new("Back to the simulated stage"))
                 .clicked()
             {
-                app.use_simulated_stage(ctx);
+                app.use_simulated_stage();
             }
         });
     });

@@ -13,7 +13,8 @@ use super::plot::{export_csv, export_menu, min_max_decimate};
 use crate::experiments::record::{RecordSettings, Shape};
 use crate::stage::Axis;
 use crate::sweep::Sweep;
-use crate::worker::Command;
+use super::state::JobOwner;
+use crate::worker::{Command, Job, JobId};
 
 /// The panel's state.
 pub struct HysteresisPanel {
@@ -29,6 +30,10 @@ pub struct HysteresisPanel {
     pub needs_mapping: bool,
     /// The file being imported on the worker, if any.
     pub loading: Option<PathBuf>,
+    /// The record in flight.
+    pub recording: Option<JobId>,
+    /// Its progress: stage seconds played and in all.
+    pub progress: Option<(f64, f64)>,
     /// Recording settings.
     pub record: RecordSettings,
     /// The last compensated sweep (driven through the inverse model).
@@ -38,6 +43,8 @@ pub struct HysteresisPanel {
 impl Default for HysteresisPanel {
     fn default() -> Self {
         Self {
+            recording: None,
+            progress: None,
             sweep: None,
             axis: Axis::X,
             path_text: String::new(),
@@ -165,12 +172,23 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
                 .speed(0.1),
         )
         .labelled_by(l.id);
-        if ui
-            .add_enabled(!app.running, egui::Button::new("Record"))
+        if let Some(id) = app.hysteresis.recording {
+            let (done_s, total_s) = app.hysteresis.progress.unwrap_or((0.0, 1.0));
+            ui.add(
+                egui::ProgressBar::new((done_s / total_s.max(1e-9)) as f32)
+                    .desired_width(160.0)
+                    .text(format!("{done_s:.1} / {total_s:.1} s")),
+            );
+            if ui.button("Stop recording").clicked() {
+                app.queue(Command::Cancel(id));
+            }
+        } else if ui
+            .add_enabled(!app.stage_busy(), egui::Button::new("Record"))
             .clicked()
         {
             let settings = app.hysteresis.record.clone();
-            app.queue(Command::RecordSweep(settings));
+            let id = app.begin(JobOwner::Record, Job::RecordSweep(settings));
+            app.hysteresis.recording = Some(id);
         }
         let model = match app.hysteresis.record.axis {
             Axis::X => app.session.model.x,
@@ -178,7 +196,7 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
         };
         if ui
             .add_enabled(
-                !app.running && model.is_some(),
+                !app.stage_busy() && model.is_some(),
                 egui::Button::new("Record compensated"),
             )
             .on_hover_text(
@@ -188,7 +206,11 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
             && let Some(model) = model
         {
             let settings = app.hysteresis.record.clone();
-            app.queue(Command::RecordCompensated { settings, model });
+            let id = app.begin(
+                JobOwner::Compensated,
+                Job::RecordCompensated { settings, model },
+            );
+            app.hysteresis.recording = Some(id);
         }
     });
     if let Some(p) = &app.hysteresis.loading {

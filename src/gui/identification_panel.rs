@@ -11,7 +11,8 @@ use super::plot::{export_menu, min_max_decimate};
 use crate::hysteresis::BoucWenParams;
 use crate::identify::{FitResult, FitSettings, Method};
 use crate::stage::Axis;
-use crate::worker::{Command, Event, FitProgress};
+use super::state::JobOwner;
+use crate::worker::{Command, FitProgress, Job, JobId};
 
 /// The panel's state.
 #[derive(Default)]
@@ -19,7 +20,7 @@ pub struct IdentificationPanel {
     /// Fit settings (method, seed, population, budget).
     pub settings: FitSettings,
     /// The running job, if any.
-    pub job: Option<u64>,
+    pub job: Option<JobId>,
     /// Progress per generation of the current or last fit.
     pub history: Vec<FitProgress>,
     /// The last finished result.
@@ -32,57 +33,6 @@ impl IdentificationPanel {
     /// Whether a fit is running.
     pub fn running(&self) -> bool {
         self.job.is_some()
-    }
-
-    /// Takes a fit event; returns a status line for the shell, if any. Events of stale
-    /// jobs are ignored.
-    pub fn on_event(&mut self, event: Event) -> Option<String> {
-        match event {
-            Event::FitStarted { job_id } => {
-                self.job = Some(job_id);
-                self.history.clear();
-                self.outcome = "running".into();
-                None
-            }
-            Event::FitProgress(p) => {
-                if self.job == Some(p.job_id) {
-                    self.history.push(*p);
-                }
-                None
-            }
-            Event::FitCompleted { job_id, result } => {
-                if self.job != Some(job_id) {
-                    return None;
-                }
-                self.job = None;
-                let line = format!(
-                    "fit done: RMSE {:.2} nm after {} evaluations in {:.0} ms",
-                    result.rmse_um * 1e3,
-                    result.evaluations,
-                    result.wall_s * 1e3
-                );
-                self.outcome = line.clone();
-                self.result = Some(*result);
-                Some(line)
-            }
-            Event::FitCancelled { job_id } => {
-                if self.job == Some(job_id) {
-                    self.job = None;
-                    self.outcome = "cancelled".into();
-                    return Some("fit cancelled".into());
-                }
-                None
-            }
-            Event::FitFailed { job_id, message } => {
-                if self.job == Some(job_id) || self.job.is_none() {
-                    self.job = None;
-                    self.outcome = format!("failed: {message}");
-                    return Some(format!("fit failed: {message}"));
-                }
-                None
-            }
-            _ => None,
-        }
     }
 }
 
@@ -111,21 +61,28 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
         ui.checkbox(&mut s.free.fit_x0, "fit x0");
         if app.identification.running() {
             if ui.button("Cancel").clicked() {
-                app.queue(Command::CancelFit);
+                if let Some(id) = app.identification.job {
+                    app.queue(Command::Cancel(id));
+                }
             }
         } else if ui
             .add_enabled(have_data, egui::Button::new("Start fit"))
             .clicked()
             && let Some((u, x)) = app.hysteresis.record_of_axis()
         {
-            let command = Command::Fit {
+            let job = Job::Fit {
                 voltage_v: u.to_vec(),
                 displacement_um: x.to_vec(),
                 settings: app.identification.settings.clone(),
             };
             app.identification.history.clear();
-            app.identification.outcome = "starting".into();
-            app.queue(command);
+            app.identification.outcome = "running".into();
+            // A new fit supersedes the one running: its events are dropped from now on.
+            if let Some(old) = app.identification.job.take() {
+                app.jobs.remove(old);
+            }
+            let id = app.begin(JobOwner::Fit, job);
+            app.identification.job = Some(id);
         }
         let apply = app.identification.result.as_ref().map(|r| r.params);
         if ui

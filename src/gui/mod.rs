@@ -1,13 +1,18 @@
 //! The desktop workbench: the only module that imports eframe, egui and egui_plot.
 //!
 //! One file per panel. Panels read the app's state and queue [`crate::worker::Command`]s;
-//! the app drains worker events before drawing and sends the queued commands at the end
-//! of the frame. Nothing heavy runs on the GUI thread: recording and fitting run on the
-//! worker, which wakes the GUI through a closure.
+//! every long piece of work is a worker [`crate::worker::Job`] whose id the app records
+//! with its owner ([`state`]), so its outcome returns to the panel that asked and stale
+//! events are dropped. The app drains worker events before drawing and sends the queued
+//! commands at the end of the frame. The GUI starts no thread and opens no link: the
+//! worker owns the stage, the board's link and every job, and wakes the GUI through a
+//! closure.
 
 mod app;
+pub mod bench;
 pub mod geometry_panel;
 pub mod hardware_window;
+pub mod state;
 mod hysteresis_panel;
 mod identification_panel;
 mod plot;
@@ -16,7 +21,8 @@ mod top_bar;
 pub mod tracking_panel;
 pub mod tuning_panel;
 
-pub use app::{PanelKind, RunOwner, WorkbenchApp};
+pub use app::{PanelKind, WorkbenchApp};
+pub use state::{JobOwner, RunOwner};
 pub use telemetry_strip::TelemetryStrip;
 
 use eframe::egui;
@@ -46,6 +52,7 @@ pub fn run() -> Result<(), String> {
         viewport: egui::ViewportBuilder::default()
             .with_title("piezo-workbench")
             .with_inner_size([1400.0, 900.0])
+            .with_maximized(true)
             .with_min_inner_size([900.0, 600.0])
             .with_icon(icon()),
         renderer: eframe::Renderer::Glow,
@@ -60,6 +67,9 @@ pub fn run() -> Result<(), String> {
             if let Some(dir) = config_dir() {
                 app = app.with_recent_file(dir.join("recent-sessions.txt"));
             }
+            // The first screen shows something real: the example sweep and the loop the
+            // session's model draws over it.
+            app.load_example();
             Ok(Box::new(app))
         }),
     )

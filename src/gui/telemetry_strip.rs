@@ -62,7 +62,7 @@ impl TelemetryStrip {
         self.len == 0
     }
 
-    fn push_sample(&mut self, t: f64, v: [f64; 4]) {
+    pub(super) fn push_sample(&mut self, t: f64, v: [f64; 4]) {
         let c = &mut self.open;
         if c.n == 0 {
             c.t_first = t;
@@ -103,25 +103,6 @@ impl TelemetryStrip {
                     s.measured_um[1],
                     s.reference_um[0],
                     s.voltage_v[0] / 3.0,
-                ],
-            );
-        }
-    }
-
-    /// Fills the strip with `seconds` of a synthetic circle at `rate_hz` (for the
-    /// frame-time benchmark: full buffers).
-    pub fn fill_synthetic(&mut self, seconds: f64, rate_hz: f64) {
-        let n = (seconds * rate_hz) as usize;
-        for i in 0..n {
-            let t = i as f64 / rate_hz;
-            let a = std::f64::consts::TAU * t;
-            self.push_sample(
-                t,
-                [
-                    27.0 + 20.0 * a.cos(),
-                    27.0 + 20.0 * a.sin(),
-                    27.0 + 20.0 * a.cos(),
-                    30.0 + 20.0 * a.cos(),
                 ],
             );
         }
@@ -182,7 +163,7 @@ mod tests {
     #[test]
     fn the_strip_stays_bounded_and_keeps_the_extremes() {
         let mut s = TelemetryStrip::with_capacity(100_000);
-        s.fill_synthetic(10.0, 50_000.0);
+        crate::gui::bench::fill_strip(&mut s, 10.0, 50_000.0);
         assert!(s.len() <= 100_000 + CHUNK);
         let x = s.series(0);
         assert!(x.len() <= 2 * (100_000 / CHUNK + 2));

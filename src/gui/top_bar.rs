@@ -58,7 +58,7 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
             app.hardware.open = true;
         }
         ui.separator();
-        if app.running {
+        if app.stage_busy() {
             if ui.button("Stop").clicked() {
                 app.queue(Command::Stop);
             }
@@ -75,10 +75,7 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
                 },
                 5.0,
             );
-            app.queue(Command::Start {
-                trajectory: t,
-                stroke_um: 40.0,
-            });
+            app.start_run(super::state::RunOwner::TopBar, t, 40.0);
         }
         if !app.trips.is_empty() && ui.button("Reset trip").clicked() {
             app.queue(Command::Reset);

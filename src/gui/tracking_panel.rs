@@ -9,7 +9,8 @@ use std::sync::Arc;
 use eframe::egui;
 use egui_plot::{Legend, Line, Plot, PlotPoints};
 
-use super::app::{RunOwner, WorkbenchApp};
+use super::app::WorkbenchApp;
+use super::state::RunOwner;
 use super::plot::min_max_decimate;
 use crate::control::controller::common_travel_um;
 use crate::control::metrics::TrackingMetrics;

@@ -10,7 +10,8 @@ use std::collections::VecDeque;
 use eframe::egui;
 use egui_plot::{Legend, Line, Plot, PlotPoints};
 
-use super::app::{RunOwner, WorkbenchApp};
+use super::app::WorkbenchApp;
+use super::state::{JobOwner, RunOwner};
 use super::plot::min_max_decimate;
 use crate::control::metrics::StepMetrics;
 use crate::control::tuning::{LoopAnalysis, StepIdentification, analyse, gains_from_step};
@@ -18,7 +19,7 @@ use crate::control::{ControlConfig, NotchConfig, PidGains, Sample, Shape, Trajec
 use crate::experiments::sweep::SweepProgress;
 use crate::plant::AxisPlant;
 use crate::stage::Axis;
-use crate::worker::{Command, TelemetryBatch};
+use crate::worker::{Command, Job, TelemetryBatch};
 
 /// Seconds of live telemetry the panel keeps.
 const LIVE_S: f64 = 2.0;
@@ -49,8 +50,10 @@ pub struct TuningPanel {
     pub worker_gains: [PidGains; 2],
     /// A plant measurement on the worker: where it is (share done, axis, frequency).
     pub measuring: Option<SweepProgress>,
-    live: VecDeque<Sample>,
-    live_capacity: usize,
+    /// The open-loop step test's progress: stage seconds played and in all.
+    pub step_progress: Option<(f64, f64)>,
+    pub(super) live: VecDeque<Sample>,
+    pub(super) live_capacity: usize,
     bode: Option<(PidGains, Option<NotchConfig>, AxisPlant, LoopAnalysis)>,
 }
 
@@ -70,6 +73,7 @@ impl TuningPanel {
             trip: None,
             worker_gains: gains,
             measuring: None,
+            step_progress: None,
             live: VecDeque::new(),
             live_capacity: (LIVE_S * 10_000.0) as usize,
             bode: None,
@@ -84,23 +88,6 @@ impl TuningPanel {
                 self.live.pop_front();
             }
             self.live.push_back(*s);
-        }
-    }
-
-    /// Fills the live buffer with a synthetic circle (frame-time benchmark).
-    pub fn fill_synthetic(&mut self) {
-        for i in 0..self.live_capacity {
-            let t = i as f64 * 1e-4;
-            let a = std::f64::consts::TAU * t;
-            let r = [27.0 + 20.0 * a.cos(), 27.0 + 20.0 * a.sin()];
-            let m = [r[0] + 0.1 * (7.0 * a).sin(), r[1] + 0.1 * (5.0 * a).cos()];
-            self.live.push_back(Sample {
-                t_s: t,
-                reference_um: r,
-                measured_um: m,
-                voltage_v: [r[0] * 2.7, r[1] * 2.7],
-                error_um: [r[0] - m[0], r[1] - m[1]],
-            });
         }
     }
 
@@ -311,7 +298,7 @@ fn controls(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
         )
         .labelled_by(label.id);
         if ui
-            .add_enabled(!app.running, egui::Button::new("Step test"))
+            .add_enabled(!app.stage_busy(), egui::Button::new("Step test"))
             .clicked()
         {
             start_step_test(app);
@@ -383,24 +370,29 @@ fn controls(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
         {
             app.tuning.from_plant = Some((axis, g));
         }
-        let label = if app.tuning.identifying {
-            "Identifying..."
-        } else {
-            "Tune from step response"
-        };
-        if ui
-            .add_enabled(
-                !app.running && !app.tuning.identifying,
-                egui::Button::new(label),
-            )
+        if app.tuning.identifying {
+            let (done_s, total_s) = app.tuning.step_progress.unwrap_or((0.0, 1.0));
+            ui.add(
+                egui::ProgressBar::new((done_s / total_s.max(1e-9)) as f32)
+                    .desired_width(120.0)
+                    .text("Identifying..."),
+            );
+            if ui.button("Stop step test").clicked() {
+                app.queue(Command::Stop);
+            }
+        } else if ui
+            .add_enabled(!app.stage_busy(), egui::Button::new("Tune from step response"))
             .clicked()
         {
             app.tuning.identifying = true;
-            app.queue(Command::IdentifyStep {
-                axis,
-                bias_v: 60.0,
-                step_v: 3.0,
-            });
+            app.begin(
+                JobOwner::StepTest(axis),
+                Job::StepTest {
+                    axis,
+                    bias_v: 60.0,
+                    step_v: 3.0,
+                },
+            );
         }
     });
     if let Some((a, gains)) = app.tuning.from_plant {
@@ -465,12 +457,12 @@ fn plant_controls(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
                         .text(format!("{} axis, {:.1} Hz", p.axis.name().to_uppercase(), p.freq_hz)),
                 );
                 if ui.button("Cancel").clicked() {
-                    app.queue(Command::CancelPlant);
+                    app.queue(Command::Stop);
                 }
             }
             None => {
                 if ui
-                    .add_enabled(!app.running, egui::Button::new("Measure plant"))
+                    .add_enabled(!app.stage_busy(), egui::Button::new("Measure plant"))
                     .on_hover_text(
                         "2 V stepped sine 0.1–500 Hz on each axis, on the stage in use; the fitted modal model becomes the session's plant",
                     )
@@ -481,7 +473,7 @@ fn plant_controls(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
                         freq_hz: 0.0,
                         fraction: 0.0,
                     });
-                    app.queue(Command::MeasurePlant(Box::default()));
+                    app.begin(JobOwner::Plant, Job::MeasurePlant(Box::default()));
                 }
             }
         }

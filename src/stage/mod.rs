@@ -153,6 +153,10 @@ pub enum StageError {
     /// A fault of the hardware or its link.
     #[error("stage fault: {0}")]
     Fault(String),
+    /// The caller asked to stop part-way through a block (Stop or Cancel); outputs set
+    /// to 0 V.
+    #[error("stopped on request; outputs set to 0 V")]
+    Interrupted,
 }
 
 /// Anything that turns drive voltages into measured positions.

@@ -67,7 +67,7 @@ use serde::{Deserialize, Serialize};
 use super::{Axis, Capabilities, Measurement, Stage, StageError};
 use crate::filters::{Biquad, FirstOrderLowPass};
 use crate::hysteresis::{BoucWenParams, CONDITIONING_CYCLES};
-use crate::validate::{FieldError, Validate, check_positive, check_range, join};
+use crate::validate::{ConfigErrors, FieldError, Validate, check_positive, check_range, join};
 
 /// Configuration of the whole simulated stage (the `stage` section of a session).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -657,11 +657,8 @@ impl SimStage {
     /// A stage at rest at 0 V, with the noise generator seeded from `config.seed`.
     ///
     /// Returns every configuration error at once if `config` is invalid.
-    pub fn new(config: SimStageConfig) -> Result<Self, Vec<FieldError>> {
-        let errors = config.errors("stage");
-        if !errors.is_empty() {
-            return Err(errors);
-        }
+    pub fn new(config: SimStageConfig) -> Result<Self, ConfigErrors> {
+        ConfigErrors::check(config.errors("stage"))?;
         let fs = config.sample_rate_hz;
         Ok(Self {
             x: AxisModel::new(&config.x, &config.rotation_mode, fs),

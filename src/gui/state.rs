@@ -1,0 +1,381 @@
+//! The GUI's side of the worker protocol: which panel owns each job it asked for, and
+//! how each [`Event`] changes the view. Events of a job the GUI no longer waits for
+//! (an older fit, a superseded geometry, a run that was replaced) are dropped by id.
+
+use std::collections::BTreeMap;
+
+use super::app::WorkbenchApp;
+use super::tracking_panel::TrackResult;
+use crate::control::Mode;
+use crate::session::SweepRef;
+use crate::stage::Axis;
+use crate::worker::{Event, JobId, Outcome, Output, Pacing, Progress};
+
+/// Which panel started the run in progress (the worker runs one at a time).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RunOwner {
+    /// The tuning panel's step test.
+    StepTest,
+    /// A single tracking run.
+    Tracking,
+    /// One run of the A/B sequence.
+    Ab,
+    /// The top bar's quick circle.
+    TopBar,
+}
+
+/// What a job the GUI started is for.
+#[derive(Debug, Clone, PartialEq)]
+pub enum JobOwner {
+    /// A trajectory run, for `owner`, under controller `mode`.
+    Run(RunOwner, Mode),
+    /// The hysteresis panel's record.
+    Record,
+    /// The hysteresis panel's compensated record.
+    Compensated,
+    /// The tuning panel's open-loop step test.
+    StepTest(Axis),
+    /// The tuning panel's plant measurement.
+    Plant,
+    /// The identification panel's fit.
+    Fit,
+    /// A sweep import; `restoring` is the session's reference when it reloads its own.
+    Import {
+        /// The session's reference, for the hash check.
+        restoring: Option<SweepRef>,
+    },
+    /// The recorder export.
+    Export,
+    /// The hardware window's link check.
+    Link,
+    /// A change of stage.
+    UseStage,
+    /// The geometry panel's off-thread recompute.
+    Geometry,
+}
+
+/// The jobs in flight, by id.
+#[derive(Debug, Default)]
+pub struct Jobs {
+    owners: BTreeMap<JobId, JobOwner>,
+}
+
+impl Jobs {
+    /// Records that `id` is for `owner`.
+    pub fn insert(&mut self, id: JobId, owner: JobOwner) {
+        self.owners.insert(id, owner);
+    }
+
+    /// Whether a job for `pred` is in flight.
+    pub fn any(&self, pred: impl Fn(&JobOwner) -> bool) -> bool {
+        self.owners.values().any(pred)
+    }
+
+    /// The run in flight, if any.
+    pub fn run(&self) -> Option<(JobId, RunOwner, Mode)> {
+        self.owners.iter().find_map(|(id, o)| match o {
+            JobOwner::Run(r, m) => Some((*id, *r, *m)),
+            _ => None,
+        })
+    }
+
+    /// Forgets every job (the worker was replaced).
+    pub fn clear(&mut self) {
+        self.owners.clear();
+    }
+
+    fn get(&self, id: JobId) -> Option<&JobOwner> {
+        self.owners.get(&id)
+    }
+
+    /// Forgets `id` (its events are dropped from now on).
+    pub fn remove(&mut self, id: JobId) -> Option<JobOwner> {
+        self.owners.remove(&id)
+    }
+}
+
+impl WorkbenchApp {
+    /// Drains worker events and routes them; called before drawing.
+    pub fn drain_events(&mut self) {
+        while let Ok(batch) = self.worker.telemetry().try_recv() {
+            self.telemetry.push(&batch);
+            self.tuning.push(&batch);
+            let tracking = matches!(
+                self.jobs.run(),
+                Some((id, RunOwner::Tracking | RunOwner::Ab, _)) if batch.run == Some(id)
+            );
+            if tracking && self.tracking.live.len() < 2_000_000 {
+                self.tracking.live.extend_from_slice(&batch.samples);
+            }
+        }
+        while let Ok(event) = self.worker.events().try_recv() {
+            self.apply(event);
+        }
+        self.running = self.jobs.run().is_some();
+    }
+
+    fn apply(&mut self, event: Event) {
+        match event {
+            Event::Started { id } => {
+                if let Some(JobOwner::Run(..)) = self.jobs.get(id) {
+                    self.running = true;
+                    self.status = format!("run {id} started");
+                }
+            }
+            Event::Progress { id, progress } => match (self.jobs.get(id), progress) {
+                (Some(JobOwner::Plant), Progress::Plant(p)) => self.tuning.measuring = Some(p),
+                (Some(JobOwner::Fit), Progress::Fit(p)) => self.identification.history.push(*p),
+                (Some(JobOwner::Record | JobOwner::Compensated), Progress::Stage { done_s, total_s }) => {
+                    self.hysteresis.progress = Some((done_s, total_s));
+                }
+                (Some(JobOwner::StepTest(_)), Progress::Stage { done_s, total_s }) => {
+                    self.tuning.step_progress = Some((done_s, total_s));
+                }
+                _ => {}
+            },
+            Event::Finished { id, outcome } => {
+                if let Some(owner) = self.jobs.remove(id) {
+                    self.finished(id, owner, outcome);
+                }
+            }
+            Event::GainsApplied { gains, .. } => self.tuning.worker_gains = gains,
+            Event::Panicked { message } => {
+                self.error = Some(format!("worker panic (stage at 0 V): {message}"))
+            }
+            Event::StartFailed(message) => {
+                self.error = Some(format!("the worker could not start: {message}"))
+            }
+            Event::ResetDone => self.status = "trip cleared; stage at rest".into(),
+            Event::ModeChanged(_)
+            | Event::NotchApplied(_)
+            | Event::ModelsLoaded
+            | Event::Paused(_)
+            | Event::ShutDown => {}
+        }
+    }
+
+    /// A job ended: its owner takes the outcome.
+    fn finished(&mut self, id: JobId, owner: JobOwner, outcome: Outcome) {
+        match (owner, outcome) {
+            (JobOwner::Run(run, mode), outcome) => self.run_finished(id, run, mode, outcome),
+            (owner, Outcome::Done(output)) => self.output(owner, output),
+            (owner, Outcome::Stopped { played_s }) => {
+                self.clear_busy(&owner);
+                self.status = format!("{} stopped after {played_s:.2} s", owner_name(&owner));
+                if owner == JobOwner::Plant {
+                    self.status = "plant measurement cancelled (stage at 0 V)".into();
+                }
+                if owner == JobOwner::Fit {
+                    self.identification.outcome = "cancelled".into();
+                    self.status = "fit cancelled".into();
+                }
+            }
+            (owner, Outcome::Tripped { reason, at_s }) => {
+                self.clear_busy(&owner);
+                self.trip(format!("{reason} (at {at_s:.3} s)"), at_s, &reason.to_string());
+            }
+            (owner, Outcome::Failed {
+                message,
+                needs_mapping,
+            }) => {
+                self.clear_busy(&owner);
+                match owner {
+                    JobOwner::Import { .. } => {
+                        self.hysteresis.needs_mapping = needs_mapping;
+                        if let Some(p) = self.hysteresis.loading.take() {
+                            self.hysteresis.path_text = p.display().to_string();
+                        }
+                        self.error = Some(message);
+                    }
+                    JobOwner::Fit => {
+                        self.identification.outcome = format!("failed: {message}");
+                        self.status = format!("fit failed: {message}");
+                    }
+                    JobOwner::Plant => self.status = format!("plant not measured: {message}"),
+                    JobOwner::Link => self.hardware.last = Some(Err(message)),
+                    JobOwner::Geometry => self.geometry.error = Some(message),
+                    JobOwner::StepTest(_) => {
+                        self.error = Some(format!("open-loop step test: {message}"))
+                    }
+                    JobOwner::Record | JobOwner::Compensated => {
+                        self.error = Some(format!("recording failed: {message}"))
+                    }
+                    other => self.error = Some(format!("{}: {message}", owner_name(&other))),
+                }
+            }
+        }
+    }
+
+    /// Clears the "busy" marks a panel keeps for its job.
+    fn clear_busy(&mut self, owner: &JobOwner) {
+        match owner {
+            JobOwner::Plant => self.tuning.measuring = None,
+            JobOwner::StepTest(_) => {
+                self.tuning.identifying = false;
+                self.tuning.step_progress = None;
+            }
+            JobOwner::Record | JobOwner::Compensated => {
+                self.hysteresis.progress = None;
+                self.hysteresis.recording = None;
+            }
+            JobOwner::Import { .. } => self.hysteresis.loading = None,
+            JobOwner::Fit => self.identification.job = None,
+            JobOwner::Link => self.hardware.checking = None,
+            JobOwner::Geometry => {
+                if let Some((_, g)) = self.geometry.job.take() {
+                    self.geometry.computed_for = Some(g);
+                }
+            }
+            JobOwner::Run(..) | JobOwner::Export | JobOwner::UseStage => {}
+        }
+    }
+
+    fn trip(&mut self, text: String, at_s: f64, reason: &str) {
+        self.tuning.trip = Some(text);
+        let line = format!("TRIP at {at_s:.3} s: {reason}");
+        self.status = line.clone();
+        self.trips.push(line);
+    }
+
+    fn run_finished(&mut self, id: JobId, run: RunOwner, mode: Mode, outcome: Outcome) {
+        self.running = false;
+        match outcome {
+            Outcome::Done(Output::Run {
+                metrics,
+                step,
+                trace,
+            }) => {
+                // A run that finished without tripping: its gains are stable.
+                self.tuning.last_stable =
+                    [self.session.control.gains_x, self.session.control.gains_y];
+                let result = TrackResult {
+                    mode,
+                    metrics: metrics.clone(),
+                    trace,
+                };
+                match run {
+                    RunOwner::StepTest => self.tuning.step_metrics = step,
+                    RunOwner::Tracking => self.tracking.last = Some(result),
+                    RunOwner::Ab => super::tracking_panel::on_ab_done(self, Some(result)),
+                    RunOwner::TopBar => {}
+                }
+                self.status = format!(
+                    "run {id} done: max error {:.3} / {:.3} µm{}",
+                    metrics.max_err_x_um,
+                    metrics.max_err_y_um,
+                    metrics
+                        .radial_max_um
+                        .map(|r| format!(", radial {r:.3} µm"))
+                        .unwrap_or_default()
+                );
+            }
+            Outcome::Done(_) => {}
+            Outcome::Tripped { reason, at_s } => {
+                self.trip(format!("{reason} (at {at_s:.3} s)"), at_s, &reason.to_string());
+                if run == RunOwner::Ab {
+                    super::tracking_panel::on_ab_done(self, None);
+                }
+            }
+            Outcome::Stopped { .. } => {
+                self.end_ab();
+                self.status = format!("run {id} stopped");
+            }
+            Outcome::Failed { message, .. } => {
+                self.end_ab();
+                self.error = Some(message);
+            }
+        }
+    }
+
+    /// A run ended without finishing (stopped, refused): an A/B sequence ends with it.
+    fn end_ab(&mut self) {
+        if !self.tracking.ab_queue.is_empty() {
+            self.tracking.ab_queue.clear();
+            self.send(crate::worker::Command::SetPacing(Pacing::RealTime));
+        }
+    }
+
+    fn output(&mut self, owner: JobOwner, output: Output) {
+        self.clear_busy(&owner);
+        match output {
+            Output::Recorded(sweep) => {
+                self.hysteresis.set_recorded(*sweep);
+                self.status = "sweep recorded from the stage".into();
+            }
+            Output::Compensated(sweep) => {
+                self.hysteresis.compensated = Some(*sweep);
+                self.status = "compensated sweep recorded (inverse Bouc–Wen drive)".into();
+            }
+            Output::Imported {
+                path,
+                sha256,
+                sweep,
+            } => {
+                if let JobOwner::Import {
+                    restoring: Some(r),
+                } = &owner
+                    && r.path == path
+                    && r.sha256 != sha256
+                {
+                    self.error = Some(format!(
+                        "{} changed since the session was saved (SHA-256 differs)",
+                        path.display()
+                    ));
+                }
+                self.status = format!("loaded {} ({} rows)", path.display(), sweep.len());
+                self.session.sweep = Some(SweepRef {
+                    path: path.clone(),
+                    sha256,
+                });
+                self.hysteresis.set_loaded(path, *sweep);
+            }
+            Output::StepIdentified { axis, id } => {
+                super::tuning_panel::on_identified(self, axis, id);
+                self.status = format!("step response of {axis:?}: ringing {:.1} Hz", id.ringing_hz);
+            }
+            Output::Plant(plant) => super::tuning_panel::on_plant_measured(self, *plant),
+            Output::Fitted(result) => {
+                let line = format!(
+                    "fit done: RMSE {:.2} nm after {} evaluations in {:.0} ms",
+                    result.rmse_um * 1e3,
+                    result.evaluations,
+                    result.wall_s * 1e3
+                );
+                self.identification.outcome = line.clone();
+                self.identification.result = Some(*result);
+                self.status = line;
+            }
+            Output::Exported { path, rows } => {
+                self.status = format!("wrote {rows} rows to {}", path.display())
+            }
+            Output::Link(report) => self.hardware.last = Some(Ok(*report)),
+            Output::StageInUse {
+                name,
+                simulated,
+                control_rate_hz,
+            } => self.stage_in_use(name, simulated, control_rate_hz),
+            Output::Geometry {
+                geometry,
+                analysis,
+                compute_ms,
+            } => self.geometry.store(*geometry, Ok(*analysis), compute_ms),
+            Output::Run { .. } => {}
+        }
+    }
+}
+
+fn owner_name(owner: &JobOwner) -> &'static str {
+    match owner {
+        JobOwner::Run(..) => "run",
+        JobOwner::Record => "record",
+        JobOwner::Compensated => "compensated record",
+        JobOwner::StepTest(_) => "step test",
+        JobOwner::Plant => "plant measurement",
+        JobOwner::Fit => "fit",
+        JobOwner::Import { .. } => "import",
+        JobOwner::Export => "export",
+        JobOwner::Link => "link check",
+        JobOwner::UseStage => "stage change",
+        JobOwner::Geometry => "geometry analysis",
+    }
+}

@@ -1,0 +1,349 @@
+//! The jobs' bodies.
+//!
+//! - **Stage jobs** (records, step tests, plant sweeps) run on the worker thread, the
+//!   stage's one owner, through [`Watched`]: a stage wrapper that plays each block in
+//!   chunks of one GUI frame of stage time (1/60 s) — or the link's own segment where the
+//!   link caps the block — and reads the command channel before every chunk. Stop,
+//!   Cancel of this job and Shutdown end the job before the next chunk, so a job hears
+//!   Stop within one frame's worth of stage time; any other command waits until the job
+//!   is over.
+//! - **Compute jobs** (fits, imports, link checks, geometry analyses) run on job threads
+//!   that the worker spawns; each sends its own terminal event.
+
+use std::ops::ControlFlow;
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use crossbeam_channel::{Receiver, Sender};
+
+use super::messages::{Command, Event, FitProgress, JobId, Outcome, Output, Progress};
+use crate::identify::problem::FreeParams;
+use crate::identify::{Observer, Termination, fit, problem_for};
+use crate::stage::{Capabilities, Measurement, Stage, StageError};
+
+/// Frames per second the chunking of stage jobs is sized for.
+pub const FRAME_RATE_HZ: f64 = 60.0;
+
+/// Fewest wall seconds between two progress events of a stage job.
+const PROGRESS_EVERY: Duration = Duration::from_millis(50);
+
+/// Where a job's events go.
+#[derive(Clone)]
+pub(super) struct Reporter {
+    pub events: Sender<Event>,
+    pub wake: Arc<dyn Fn() + Send + Sync>,
+}
+
+impl Reporter {
+    /// Sends an event and wakes the GUI; false once nobody listens.
+    pub fn emit(&self, e: Event) -> bool {
+        let ok = self.events.send(e).is_ok();
+        (self.wake)();
+        ok
+    }
+}
+
+/// What a stage job hears between chunks.
+pub(super) struct Watch<'a> {
+    id: JobId,
+    commands: &'a Receiver<Command>,
+    reporter: &'a Reporter,
+    /// Commands read but not for this job: served after it.
+    pub deferred: Vec<Command>,
+    /// Whether Stop, Cancel or Shutdown ended the job.
+    pub stopped: bool,
+    /// Samples played so far.
+    pub played: usize,
+    total: usize,
+    last_progress: Option<Instant>,
+}
+
+impl<'a> Watch<'a> {
+    /// A watch for job `id`, expecting `total` samples (0: unknown, no stage progress).
+    pub fn new(
+        id: JobId,
+        commands: &'a Receiver<Command>,
+        reporter: &'a Reporter,
+        total: usize,
+    ) -> Self {
+        Self {
+            id,
+            commands,
+            reporter,
+            deferred: Vec::new(),
+            stopped: false,
+            played: 0,
+            total,
+            last_progress: None,
+        }
+    }
+
+    /// Reads what is queued: Break on Stop, Cancel of this job or Shutdown.
+    fn poll(&mut self, fs: f64) -> ControlFlow<()> {
+        while let Ok(c) = self.commands.try_recv() {
+            match c {
+                Command::Stop => self.stopped = true,
+                Command::Cancel(id) if id == self.id => self.stopped = true,
+                Command::Shutdown => {
+                    self.stopped = true;
+                    self.deferred.push(Command::Shutdown);
+                }
+                other => self.deferred.push(other),
+            }
+        }
+        if self.stopped {
+            return ControlFlow::Break(());
+        }
+        let due = self
+            .last_progress
+            .is_none_or(|t| t.elapsed() >= PROGRESS_EVERY);
+        if self.total > 0 && due {
+            self.last_progress = Some(Instant::now());
+            self.reporter.emit(Event::Progress {
+                id: self.id,
+                progress: Progress::Stage {
+                    done_s: self.played as f64 / fs,
+                    total_s: self.total as f64 / fs,
+                },
+            });
+        }
+        ControlFlow::Continue(())
+    }
+}
+
+/// Samples per chunk: one frame of stage time, or the link's own block where it caps
+/// the block length (a networked board plays whole segments; cutting them smaller would
+/// add round trips and seams).
+pub fn chunk_len(caps: &Capabilities) -> usize {
+    caps.max_block_len
+        .unwrap_or_else(|| (caps.sample_rate_hz / FRAME_RATE_HZ).round() as usize)
+        .max(1)
+}
+
+/// A stage that plays every block in chunks and stops between them when its [`Watch`]
+/// says so (with [`StageError::Interrupted`], the stage at 0 V).
+pub(super) struct Watched<'s, 'w> {
+    stage: &'s mut dyn Stage,
+    watch: &'s mut Watch<'w>,
+    part: Measurement,
+}
+
+impl<'s, 'w> Watched<'s, 'w> {
+    /// Wraps `stage`.
+    pub fn new(stage: &'s mut dyn Stage, watch: &'s mut Watch<'w>) -> Self {
+        Self {
+            stage,
+            watch,
+            part: Measurement::default(),
+        }
+    }
+}
+
+impl Stage for Watched<'_, '_> {
+    fn name(&self) -> String {
+        self.stage.name()
+    }
+
+    fn capabilities(&self) -> Capabilities {
+        self.stage.capabilities()
+    }
+
+    fn run_block(
+        &mut self,
+        x_v: &[f64],
+        y_v: &[f64],
+        out: &mut Measurement,
+    ) -> Result<(), StageError> {
+        crate::stage::check_lengths(x_v, y_v)?;
+        let caps = self.stage.capabilities();
+        let chunk = chunk_len(&caps);
+        out.clear();
+        for (xs, ys) in x_v.chunks(chunk).zip(y_v.chunks(chunk)) {
+            if self.watch.poll(caps.sample_rate_hz).is_break() {
+                let _ = self.stage.go_safe();
+                return Err(StageError::Interrupted);
+            }
+            self.stage.run_block(xs, ys, &mut self.part)?;
+            out.extend_from(&self.part);
+            self.watch.played += xs.len();
+        }
+        Ok(())
+    }
+
+    fn go_safe(&mut self) -> Result<(), StageError> {
+        self.stage.go_safe()
+    }
+
+    fn applied_voltage_v(&self) -> [f64; 2] {
+        self.stage.applied_voltage_v()
+    }
+}
+
+/// Streams a fit's generations as progress events.
+struct FitStream {
+    id: JobId,
+    free: FreeParams,
+    reporter: Reporter,
+}
+
+impl Observer for FitStream {
+    fn observe(&mut self, p: &crate::identify::Progress<'_>) -> ControlFlow<()> {
+        let population_alpha_beta = p
+            .population
+            .map(|pop| {
+                (0..pop.len())
+                    .map(|i| [pop.get(i)[1], pop.get(i)[2]])
+                    .collect()
+            })
+            .unwrap_or_default();
+        let progress = FitProgress {
+            generation: p.generation,
+            evaluations: p.evaluations,
+            best_cost: p.best_cost,
+            mean_cost: p.mean_cost,
+            diversity: p.diversity,
+            best: self.free.params(p.best),
+            population_alpha_beta,
+        };
+        let sent = self.reporter.emit(Event::Progress {
+            id: self.id,
+            progress: Progress::Fit(Box::new(progress)),
+        });
+        if sent {
+            ControlFlow::Continue(())
+        } else {
+            ControlFlow::Break(())
+        }
+    }
+
+    fn wants_population(&self) -> bool {
+        true
+    }
+}
+
+/// Runs `body` on a job thread named `name`: one Started, then exactly one Finished
+/// (a panic in `body` is a failure, not a lost job).
+pub(super) fn spawn(
+    reporter: &Reporter,
+    id: JobId,
+    name: &str,
+    body: impl FnOnce(&Reporter) -> Outcome + Send + 'static,
+) {
+    let r = reporter.clone();
+    let spawned = std::thread::Builder::new()
+        .name(format!("piezo-{name}-{}", id.0))
+        .spawn(move || {
+            r.emit(Event::Started { id });
+            let outcome = catch_unwind(AssertUnwindSafe(|| body(&r))).unwrap_or_else(|p| {
+                Outcome::failed(format!("job panic: {}", super::panic_message(p.as_ref())))
+            });
+            r.emit(Event::Finished { id, outcome });
+        });
+    if let Err(e) = spawned {
+        reporter.emit(Event::Finished {
+            id,
+            outcome: Outcome::failed(format!("could not start the {name} thread: {e}")),
+        });
+    }
+}
+
+/// The fit job: bounds from the data, the solver, progress per generation.
+pub(super) fn fit_job(
+    id: JobId,
+    voltage_v: Vec<f64>,
+    displacement_um: Vec<f64>,
+    settings: crate::identify::FitSettings,
+    cancel: Arc<AtomicBool>,
+    reporter: &Reporter,
+) -> Outcome {
+    let problem = match problem_for(&voltage_v, &displacement_um, &settings) {
+        Ok(p) => p,
+        Err(e) => return Outcome::failed(e.to_string()),
+    };
+    let mut stream = FitStream {
+        id,
+        free: settings.free,
+        reporter: reporter.clone(),
+    };
+    match fit(&problem, &settings, &mut [&mut stream], Some(cancel)) {
+        Ok(r) if r.termination == Termination::Cancelled => Outcome::Stopped { played_s: 0.0 },
+        Ok(r) => Outcome::Done(Output::Fitted(Box::new(r))),
+        Err(e) => Outcome::failed(e.to_string()),
+    }
+}
+
+/// Imports a sweep file and hashes it.
+pub(super) fn import_job(path: PathBuf, columns: Option<String>) -> Outcome {
+    use crate::sweep::{ColumnMap, ImportOptions, SweepError, import};
+    let failed = |message: String, needs_mapping: bool| Outcome::Failed {
+        message,
+        needs_mapping,
+    };
+    let columns = match columns.as_deref().map(ColumnMap::parse).transpose() {
+        Ok(c) => c,
+        Err(e) => return failed(format!("column mapping: {e}"), true),
+    };
+    match import(&path, &ImportOptions { columns }) {
+        Ok(sweep) => match crate::session::SweepRef::of_file(&path) {
+            Ok(r) => Outcome::Done(Output::Imported {
+                path,
+                sha256: r.sha256,
+                sweep: Box::new(sweep),
+            }),
+            Err(e) => failed(format!("{}: {e}", path.display()), false),
+        },
+        Err(e) => {
+            let needs = matches!(
+                e,
+                SweepError::Ambiguous { .. }
+                    | SweepError::NoHeader { .. }
+                    | SweepError::Missing { .. }
+            );
+            failed(e.to_string(), needs)
+        }
+    }
+}
+
+/// Connects to a board, measures the link, and leaves the board in `slot`.
+pub(super) fn link_job(
+    config: crate::stage::redpitaya::RedPitayaConfig,
+    slot: &Mutex<Option<Box<dyn Stage>>>,
+) -> Outcome {
+    match crate::stage::redpitaya::check_link(config) {
+        Ok((report, board)) => {
+            match slot.lock() {
+                Ok(mut s) => *s = Some(Box::new(board)),
+                Err(_) => return Outcome::failed("the board slot is poisoned"),
+            }
+            Outcome::Done(Output::Link(Box::new(report)))
+        }
+        Err(e) => Outcome::failed(e.to_string()),
+    }
+}
+
+/// Analyses a mechanism.
+pub(super) fn geometry_job(geometry: crate::geometry::Geometry) -> Outcome {
+    let t = Instant::now();
+    match crate::geometry::analyse(&geometry) {
+        Ok(a) => Outcome::Done(Output::Geometry {
+            geometry: Box::new(geometry),
+            analysis: Box::new(a),
+            compute_ms: t.elapsed().as_secs_f64() * 1e3,
+        }),
+        Err(e) => Outcome::failed(format!("the FE model could not be solved: {e}")),
+    }
+}
+
+/// Marks every cancel flag in `fits` (all, or only `id`'s) and drops them.
+pub(super) fn cancel_fits(fits: &mut Vec<(JobId, Arc<AtomicBool>)>, id: Option<JobId>) {
+    fits.retain(|(job, flag)| {
+        let hit = id.is_none_or(|i| i == *job);
+        if hit {
+            flag.store(true, Ordering::Relaxed);
+        }
+        !hit
+    });
+}

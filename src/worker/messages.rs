@@ -1,0 +1,387 @@
+//! What crosses between the GUI (or a test) and the worker: one [`Command`] enum in, one
+//! [`Event`] enum out, and telemetry batches on their own channel.
+//!
+//! Every piece of work the worker does for the GUI is a [`Job`] with a [`JobId`] that the
+//! caller picks ([`super::Worker::new_job_id`]), so the caller can match every event to
+//! what it asked for and ignore the stale ones. A job gets one [`Event::Started`], any
+//! number of [`Event::Progress`], and exactly one terminal [`Event::Finished`].
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use crate::control::metrics::{StepMetrics, TrackingMetrics};
+use crate::control::tuning::StepIdentification;
+use crate::control::{ControlConfig, Mode, NotchConfig, PidGains, Sample, Trajectory, TripReason};
+use crate::experiments::record::RecordSettings;
+use crate::experiments::sweep::{SweepProgress, SweepSettings};
+use crate::geometry::{Analysis, Geometry};
+use crate::hysteresis::BoucWenParams;
+use crate::identify::{FitResult, FitSettings};
+use crate::plant::PlantModel;
+use crate::stage::redpitaya::{LinkReport, RedPitayaConfig};
+use crate::stage::{Axis, SimStageConfig};
+use crate::sweep::Sweep;
+
+/// Which job an event is about. The caller allocates it, so it knows the id before the
+/// worker answers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct JobId(pub u64);
+
+impl std::fmt::Display for JobId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "#{}", self.0)
+    }
+}
+
+/// How simulated time relates to the wall clock.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pacing {
+    /// Simulated time follows the wall clock (live tuning).
+    RealTime,
+    /// As fast as the machine allows (batch runs).
+    AsFastAsPossible,
+}
+
+/// Which stage the loop and every stage job run on.
+#[derive(Debug, Clone)]
+pub enum StageChoice {
+    /// A simulated stage with this configuration.
+    Simulated(Box<SimStageConfig>),
+    /// The board the last successful [`Job::CheckLink`] connected to.
+    CheckedBoard,
+}
+
+/// What the loop needs besides its stage when the stage changes.
+#[derive(Debug, Clone)]
+pub struct LoopSetup {
+    /// The controller, at the session's rate (the worker lowers it to what the link keeps).
+    pub control: ControlConfig,
+    /// Feedforward models.
+    pub models: [BoucWenParams; 2],
+    /// The measured plant for the detector, if any.
+    pub plant: Option<PlantModel>,
+    /// The link's slew limit, V/s (for a networked board's host loop).
+    pub link_slew_v_per_s: f64,
+}
+
+/// Work the worker does and reports on by id.
+#[derive(Debug, Clone)]
+pub enum Job {
+    /// Track a trajectory; `stroke_um` is what error percentages refer to. A new one
+    /// stops the one running.
+    Track {
+        /// The path.
+        trajectory: Trajectory,
+        /// Stroke for the error percentage, µm.
+        stroke_um: f64,
+    },
+    /// Record an identification sweep from the stage.
+    RecordSweep(RecordSettings),
+    /// Record the same sweep driven through the inverse of `model` (feedforward).
+    RecordCompensated {
+        /// The sweep's shape and rate.
+        settings: RecordSettings,
+        /// The model whose inverse drives the stage.
+        model: BoucWenParams,
+    },
+    /// An open-loop step test on one axis for the step-response tuning rule.
+    StepTest {
+        /// Which axis.
+        axis: Axis,
+        /// Bias voltage, V.
+        bias_v: f64,
+        /// Step height, V.
+        step_v: f64,
+    },
+    /// Measure the plant (frequency-response sweep and modal fit). On success the
+    /// worker's detector uses it from then on.
+    MeasurePlant(Box<SweepSettings>),
+    /// Fit Bouc–Wen to a record (on a job thread; a new fit cancels the running one).
+    Fit {
+        /// Drive voltage, V.
+        voltage_v: Vec<f64>,
+        /// Measured displacement, µm.
+        displacement_um: Vec<f64>,
+        /// How to fit.
+        settings: FitSettings,
+    },
+    /// Import a sweep file (on a job thread: a file of millions of rows takes seconds).
+    ImportSweep {
+        /// The file.
+        path: PathBuf,
+        /// An explicit column mapping (`t=1,u=2,x=3`), if any.
+        columns: Option<String>,
+    },
+    /// Write the recorder's history to CSV.
+    ExportRecording(PathBuf),
+    /// Connect to a Red Pitaya, measure the link, and keep the board ready for
+    /// [`StageChoice::CheckedBoard`] (on a job thread: connecting can take the timeout).
+    CheckLink(Box<RedPitayaConfig>),
+    /// Move the loop and every later stage job to another stage (at rest; a run in
+    /// progress is stopped first).
+    UseStage {
+        /// The stage.
+        stage: StageChoice,
+        /// The loop on it.
+        setup: Box<LoopSetup>,
+    },
+    /// Analyse a mechanism (closed form, FE statics and modes) on a job thread.
+    AnalyseGeometry(Box<Geometry>),
+}
+
+impl Job {
+    /// A short name for status lines.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Job::Track { .. } => "run",
+            Job::RecordSweep(_) => "record",
+            Job::RecordCompensated { .. } => "compensated record",
+            Job::StepTest { .. } => "step test",
+            Job::MeasurePlant(_) => "plant measurement",
+            Job::Fit { .. } => "fit",
+            Job::ImportSweep { .. } => "import",
+            Job::ExportRecording(_) => "export",
+            Job::CheckLink(_) => "link check",
+            Job::UseStage { .. } => "stage change",
+            Job::AnalyseGeometry(_) => "geometry analysis",
+        }
+    }
+}
+
+/// What the GUI asks of the worker.
+#[derive(Debug, Clone)]
+pub enum Command {
+    /// Start a job under the caller's id.
+    Begin {
+        /// Its id (from [`super::Worker::new_job_id`]).
+        id: JobId,
+        /// The job.
+        job: Job,
+    },
+    /// Cancel one job (it ends with [`Outcome::Stopped`]); unknown or finished ids are
+    /// ignored.
+    Cancel(JobId),
+    /// Stop whatever drives the stage (a run or a stage job) and ramp it to 0 V.
+    Stop,
+    /// Pause the running trajectory (the loop keeps holding the present reference).
+    Pause,
+    /// Resume a paused trajectory.
+    Resume,
+    /// Change the PID gains of X and Y, live and without a bump.
+    SetGains([PidGains; 2]),
+    /// Choose the controller.
+    SetMode(Mode),
+    /// Replace the feedforward models.
+    LoadModels([BoucWenParams; 2]),
+    /// Replace the feedback notch of both axes, live.
+    SetNotch(Option<NotchConfig>),
+    /// Choose the pacing.
+    SetPacing(Pacing),
+    /// Clear a trip and return the stage to rest at 0 V.
+    Reset,
+    /// For fault-injection tests: panic inside the worker.
+    #[cfg(test)]
+    InjectPanic,
+    /// Stop the thread (after ramping the stage to 0 V).
+    Shutdown,
+}
+
+/// How far a job has got.
+#[derive(Debug, Clone)]
+pub enum Progress {
+    /// A stage job played `done_s` of its `total_s` (stage seconds).
+    Stage {
+        /// Played so far, s.
+        done_s: f64,
+        /// The whole job, s.
+        total_s: f64,
+    },
+    /// A plant measurement moved on a frequency point.
+    Plant(SweepProgress),
+    /// One generation of a fit.
+    Fit(Box<FitProgress>),
+}
+
+/// What a job that completed produced.
+#[derive(Debug, Clone)]
+pub enum Output {
+    /// A run finished its trajectory.
+    Run {
+        /// Its figures (after the ramp-in).
+        metrics: TrackingMetrics,
+        /// Step-response figures per axis, for a step trajectory.
+        step: Option<[StepMetrics; 2]>,
+        /// The run's ticks after the ramp-in, thinned to at most
+        /// [`super::TRACE_POINTS`] evenly spaced ones.
+        trace: Arc<Vec<Sample>>,
+    },
+    /// A sweep recorded from the stage.
+    Recorded(Box<Sweep>),
+    /// A compensated sweep (displacement against the equivalent linear voltage).
+    Compensated(Box<Sweep>),
+    /// An open-loop step test's reading.
+    StepIdentified {
+        /// Which axis.
+        axis: Axis,
+        /// What it found.
+        id: StepIdentification,
+    },
+    /// A measured plant.
+    Plant(Box<PlantModel>),
+    /// A fit's result.
+    Fitted(Box<FitResult>),
+    /// An imported sweep file.
+    Imported {
+        /// The file.
+        path: PathBuf,
+        /// Its SHA-256, lower-case hex.
+        sha256: String,
+        /// The data.
+        sweep: Box<Sweep>,
+    },
+    /// The recording was written.
+    Exported {
+        /// Where.
+        path: PathBuf,
+        /// Rows.
+        rows: usize,
+    },
+    /// A link check's figures (the board is kept for [`StageChoice::CheckedBoard`]).
+    Link(Box<LinkReport>),
+    /// The stage in use now.
+    StageInUse {
+        /// Its name ("simulated", a board's identity).
+        name: String,
+        /// Whether it is the simulated stage.
+        simulated: bool,
+        /// The loop's rate on it, Hz.
+        control_rate_hz: f64,
+    },
+    /// A geometry analysis.
+    Geometry {
+        /// What was analysed.
+        geometry: Box<Geometry>,
+        /// The result.
+        analysis: Box<Analysis>,
+        /// How long it took, ms.
+        compute_ms: f64,
+    },
+}
+
+/// How a job ended.
+#[derive(Debug, Clone)]
+pub enum Outcome {
+    /// It did what it was asked.
+    Done(Output),
+    /// Stop or Cancel ended it; the stage is at 0 V.
+    Stopped {
+        /// Stage seconds it played before stopping (0 for jobs off the stage).
+        played_s: f64,
+    },
+    /// The loop tripped to the safe state.
+    Tripped {
+        /// Why.
+        reason: TripReason,
+        /// Loop time of the trip, s.
+        at_s: f64,
+    },
+    /// It could not start or failed; the stage is at 0 V.
+    Failed {
+        /// Why.
+        message: String,
+        /// For an import: whether an explicit column mapping would help.
+        needs_mapping: bool,
+    },
+}
+
+impl Outcome {
+    /// A failure with a message.
+    pub fn failed(message: impl Into<String>) -> Self {
+        Outcome::Failed {
+            message: message.into(),
+            needs_mapping: false,
+        }
+    }
+}
+
+/// What the worker tells the GUI.
+#[derive(Debug, Clone)]
+pub enum Event {
+    /// A job started.
+    Started {
+        /// Its id.
+        id: JobId,
+    },
+    /// A job moved on.
+    Progress {
+        /// Its id.
+        id: JobId,
+        /// How far.
+        progress: Progress,
+    },
+    /// A job ended: exactly one per job.
+    Finished {
+        /// Its id.
+        id: JobId,
+        /// How.
+        outcome: Outcome,
+    },
+    /// New gains are in effect from `at_s`.
+    GainsApplied {
+        /// The gains.
+        gains: [PidGains; 2],
+        /// Loop time, s.
+        at_s: f64,
+    },
+    /// The controller changed.
+    ModeChanged(Mode),
+    /// The notch changed.
+    NotchApplied(Option<NotchConfig>),
+    /// New models are in use.
+    ModelsLoaded,
+    /// Paused or resumed.
+    Paused(bool),
+    /// The trip is cleared.
+    ResetDone,
+    /// A panic was caught inside the worker; the stage went to 0 V.
+    Panicked {
+        /// The panic message.
+        message: String,
+    },
+    /// The worker could not start on its stage (it has ended).
+    StartFailed(String),
+    /// The thread has ended.
+    ShutDown,
+}
+
+/// One generation of a running fit, for live plots.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FitProgress {
+    /// Generation.
+    pub generation: usize,
+    /// Evaluations so far.
+    pub evaluations: usize,
+    /// Best RMSE so far, µm.
+    pub best_cost: f64,
+    /// Mean RMSE of the population, µm.
+    pub mean_cost: f64,
+    /// Population diversity.
+    pub diversity: f64,
+    /// The best model so far.
+    pub best: BoucWenParams,
+    /// The population projected on (α, β).
+    pub population_alpha_beta: Vec<[f64; 2]>,
+}
+
+/// A batch of control ticks.
+#[derive(Debug, Clone)]
+pub struct TelemetryBatch {
+    /// The run (None when idle).
+    pub run: Option<JobId>,
+    /// The ticks.
+    pub samples: Vec<Sample>,
+    /// Gains in effect at the end of the batch.
+    pub gains: [PidGains; 2],
+    /// Batches dropped so far because nobody read them.
+    pub dropped_total: u64,
+}

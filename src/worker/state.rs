@@ -1,0 +1,563 @@
+//! The worker thread's state: the loop on the present stage, the run in progress, the
+//! pacing, the recorder, and the command dispatch.
+
+use std::collections::VecDeque;
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TryRecvError, TrySendError};
+
+use super::jobs::{self, Reporter, Watch, Watched};
+use super::messages::{
+    Command, Event, Job, JobId, LoopSetup, Outcome, Output, Pacing, Progress, StageChoice,
+    TelemetryBatch,
+};
+use super::{Recorder, TRACE_POINTS, WorkerConfig};
+use crate::control::metrics::{StepMetrics, TrackingMetrics, tracking};
+use crate::control::{ClosedLoop, Sample, Shape, Trajectory};
+use crate::stage::{SimStage, Stage};
+
+/// A trajectory in progress.
+struct Run {
+    id: JobId,
+    trajectory: Trajectory,
+    stroke_um: f64,
+    tick: usize,
+    ticks: usize,
+    paused: bool,
+    samples: Vec<Sample>,
+}
+
+/// Everything the worker thread owns.
+pub(super) struct State {
+    lp: ClosedLoop<Box<dyn Stage>>,
+    reporter: Reporter,
+    telemetry: Sender<TelemetryBatch>,
+    dropped: Arc<AtomicU64>,
+    batch_s: f64,
+    batch_ticks: usize,
+    recorder_s: f64,
+    pacing: Pacing,
+    recorder: Recorder,
+    run: Option<Run>,
+    /// The stage job in progress (for the panic path's terminal event).
+    stage_job: Option<JobId>,
+    wall_start: Instant,
+    sim_start_s: f64,
+    hold_um: [f64; 2],
+    fits: Vec<(JobId, Arc<AtomicBool>)>,
+    /// The board the last link check connected to.
+    checked_board: Arc<Mutex<Option<Box<dyn Stage>>>>,
+    /// The command channel, read by stage jobs between chunks.
+    commands: Receiver<Command>,
+    /// Commands a stage job read but did not act on; served before the channel.
+    deferred: VecDeque<Command>,
+}
+
+/// A panic payload as text.
+pub(crate) fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| (*s).to_owned())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "unknown panic".into())
+}
+
+impl State {
+    pub fn new(
+        stage: Box<dyn Stage>,
+        config: WorkerConfig,
+        reporter: Reporter,
+        telemetry: Sender<TelemetryBatch>,
+        dropped: Arc<AtomicU64>,
+        commands: Receiver<Command>,
+    ) -> Result<Self, String> {
+        let rate = config.control.control_rate_hz;
+        let mut lp =
+            ClosedLoop::new(stage, config.control, config.models).map_err(|e| e.to_string())?;
+        lp.set_plant(config.plant);
+        Ok(Self {
+            lp,
+            reporter,
+            telemetry,
+            dropped,
+            batch_s: config.batch_s,
+            batch_ticks: ((config.batch_s * rate).round() as usize).max(1),
+            recorder_s: config.recorder_s,
+            pacing: config.pacing,
+            recorder: Recorder::new(config.recorder_s, rate),
+            run: None,
+            stage_job: None,
+            wall_start: Instant::now(),
+            sim_start_s: 0.0,
+            hold_um: [0.0, 0.0],
+            fits: Vec::new(),
+            checked_board: Arc::new(Mutex::new(None)),
+            commands,
+            deferred: VecDeque::new(),
+        })
+    }
+
+    fn emit(&self, e: Event) -> bool {
+        self.reporter.emit(e)
+    }
+
+    fn finish(&self, id: JobId, outcome: Outcome) -> bool {
+        self.emit(Event::Finished { id, outcome })
+    }
+
+    /// Serves commands until shutdown or until the GUI goes away.
+    pub fn serve(&mut self) {
+        let commands = self.commands.clone();
+        loop {
+            let command = if let Some(c) = self.deferred.pop_front() {
+                Some(c)
+            } else if self.run.is_none() {
+                match commands.recv_timeout(Duration::from_millis(50)) {
+                    Ok(c) => Some(c),
+                    Err(RecvTimeoutError::Timeout) => None,
+                    Err(RecvTimeoutError::Disconnected) => Some(Command::Shutdown),
+                }
+            } else {
+                match commands.try_recv() {
+                    Ok(c) => Some(c),
+                    Err(TryRecvError::Empty) => None,
+                    Err(TryRecvError::Disconnected) => Some(Command::Shutdown),
+                }
+            };
+            let outcome = catch_unwind(AssertUnwindSafe(|| {
+                if let Some(c) = command
+                    && !self.handle(c)
+                {
+                    return false;
+                }
+                if self.run.is_some() {
+                    self.step_batch();
+                }
+                true
+            }));
+            match outcome {
+                Ok(true) => {}
+                Ok(false) => break,
+                Err(payload) => {
+                    let message = panic_message(payload.as_ref());
+                    let _ = self.lp.stage_mut().go_safe();
+                    self.lp.rearm();
+                    let ended = self.run.take().map(|r| r.id).or(self.stage_job.take());
+                    if let Some(id) = ended {
+                        self.finish(id, Outcome::failed(format!("worker panic: {message}")));
+                    }
+                    if !self.emit(Event::Panicked { message }) {
+                        break;
+                    }
+                }
+            }
+        }
+        jobs::cancel_fits(&mut self.fits, None);
+        if let Some(r) = self.run.take() {
+            let played_s = r.tick as f64 * self.lp.dt_s();
+            self.finish(r.id, Outcome::Stopped { played_s });
+        }
+        let _ = self.lp.stage_mut().go_safe();
+        let _ = self.emit(Event::ShutDown);
+    }
+
+    /// Ends the run in progress, if any, with Stopped and the stage at 0 V.
+    fn stop_run(&mut self) -> bool {
+        if let Some(r) = self.run.take() {
+            let _ = self.lp.stage_mut().go_safe();
+            self.lp.rearm();
+            self.hold_um = [0.0, 0.0];
+            let played_s = r.tick as f64 * self.lp.dt_s();
+            return self.finish(r.id, Outcome::Stopped { played_s });
+        }
+        true
+    }
+
+    /// Handles one command; false to shut down.
+    fn handle(&mut self, command: Command) -> bool {
+        match command {
+            Command::Begin { id, job } => self.begin(id, job),
+            Command::Cancel(id) => {
+                if self.run.as_ref().is_some_and(|r| r.id == id) {
+                    return self.stop_run();
+                }
+                jobs::cancel_fits(&mut self.fits, Some(id));
+                true
+            }
+            Command::Stop => self.stop_run(),
+            Command::Pause | Command::Resume => {
+                let pause = matches!(command, Command::Pause);
+                if let Some(r) = self.run.as_mut() {
+                    r.paused = pause;
+                }
+                self.reset_pacing();
+                self.emit(Event::Paused(pause))
+            }
+            Command::SetGains(g) => {
+                self.lp.set_gains(g);
+                self.emit(Event::GainsApplied {
+                    gains: g,
+                    at_s: self.lp.time_s(),
+                })
+            }
+            Command::SetMode(m) => {
+                self.lp.set_mode(m);
+                self.emit(Event::ModeChanged(m))
+            }
+            Command::LoadModels(m) => {
+                self.lp.set_models(m);
+                self.emit(Event::ModelsLoaded)
+            }
+            Command::SetNotch(n) => {
+                self.lp.set_notch(n);
+                self.emit(Event::NotchApplied(n))
+            }
+            Command::SetPacing(p) => {
+                self.pacing = p;
+                self.reset_pacing();
+                true
+            }
+            Command::Reset => {
+                let _ = self.lp.stage_mut().go_safe();
+                self.lp.rearm();
+                self.hold_um = [0.0, 0.0];
+                self.emit(Event::ResetDone)
+            }
+            #[cfg(test)]
+            Command::InjectPanic => panic!("fault injection: panic requested by a test"),
+            Command::Shutdown => false,
+        }
+    }
+
+    /// Starts job `id`.
+    fn begin(&mut self, id: JobId, job: Job) -> bool {
+        match job {
+            Job::Track {
+                trajectory,
+                stroke_um,
+            } => self.start_run(id, trajectory, stroke_um),
+            Job::RecordSweep(_)
+            | Job::RecordCompensated { .. }
+            | Job::StepTest { .. }
+            | Job::MeasurePlant(_) => {
+                if self.run.is_some() {
+                    return self.finish(
+                        id,
+                        Outcome::failed("a trajectory is running: stop it first"),
+                    );
+                }
+                self.emit(Event::Started { id });
+                self.stage_job = Some(id);
+                let outcome = self.stage_job(id, job);
+                self.stage_job = None;
+                self.lp.rearm();
+                self.hold_um = [0.0, 0.0];
+                if let Outcome::Done(Output::Plant(plant)) = &outcome {
+                    self.lp.set_plant(Some((**plant).clone()));
+                }
+                self.finish(id, outcome)
+            }
+            Job::Fit {
+                voltage_v,
+                displacement_um,
+                settings,
+            } => {
+                // One fit at a time: a new one cancels the one running.
+                jobs::cancel_fits(&mut self.fits, None);
+                let cancel = Arc::new(AtomicBool::new(false));
+                self.fits.push((id, cancel.clone()));
+                jobs::spawn(&self.reporter, id, "fit", move |r| {
+                    jobs::fit_job(id, voltage_v, displacement_um, settings, cancel, r)
+                });
+                true
+            }
+            Job::ImportSweep { path, columns } => {
+                jobs::spawn(&self.reporter, id, "import", move |_| {
+                    jobs::import_job(path, columns)
+                });
+                true
+            }
+            Job::ExportRecording(path) => {
+                self.emit(Event::Started { id });
+                let header = format!(
+                    "piezo-workbench recording, {} ticks, gains {:?}",
+                    self.recorder.len(),
+                    self.lp.gains()
+                );
+                let outcome = match self.recorder.export_csv(&path, &header) {
+                    Ok(rows) => Outcome::Done(Output::Exported { path, rows }),
+                    Err(e) => Outcome::failed(format!("{}: {e}", path.display())),
+                };
+                self.finish(id, outcome)
+            }
+            Job::CheckLink(config) => {
+                let slot = Arc::clone(&self.checked_board);
+                jobs::spawn(&self.reporter, id, "link", move |_| {
+                    jobs::link_job(*config, &slot)
+                });
+                true
+            }
+            Job::UseStage { stage, setup } => {
+                self.stop_run();
+                self.emit(Event::Started { id });
+                let outcome = self.use_stage(stage, *setup);
+                self.finish(id, outcome)
+            }
+            Job::AnalyseGeometry(geometry) => {
+                jobs::spawn(&self.reporter, id, "geometry", move |_| {
+                    jobs::geometry_job(*geometry)
+                });
+                true
+            }
+        }
+    }
+
+    fn start_run(&mut self, id: JobId, trajectory: Trajectory, stroke_um: f64) -> bool {
+        self.stop_run();
+        if let Err(e) = trajectory.validate() {
+            return self.finish(id, Outcome::failed(e.to_string()));
+        }
+        if self.lp.tripped().is_some() {
+            return self.finish(id, Outcome::failed("the loop is tripped: reset it first"));
+        }
+        let ticks = (trajectory.duration_s() / self.lp.dt_s()).round() as usize;
+        let mut trajectory = trajectory;
+        trajectory.start_um = self.hold_um;
+        self.run = Some(Run {
+            id,
+            trajectory,
+            stroke_um,
+            tick: 0,
+            ticks,
+            paused: false,
+            samples: Vec::with_capacity(ticks.min(2_000_000)),
+        });
+        self.reset_pacing();
+        self.emit(Event::Started { id })
+    }
+
+    /// Runs a stage job from rest through [`Watched`]; ends at 0 V.
+    fn stage_job(&mut self, id: JobId, job: Job) -> Outcome {
+        let _ = self.lp.stage_mut().go_safe();
+        let fs = self.lp.stage_mut().capabilities().sample_rate_hz;
+        let total = match &job {
+            Job::RecordSweep(s) | Job::RecordCompensated { settings: s, .. } => {
+                (s.cycles / s.freq_hz * fs).round() as usize
+            }
+            Job::StepTest { .. } => crate::control::tuning::step_test_samples(fs),
+            _ => 0,
+        };
+        let commands = self.commands.clone();
+        let reporter = self.reporter.clone();
+        let mut watch = Watch::new(id, &commands, &reporter, total);
+        let result: Result<Output, String> = {
+            let mut stage = Watched::new(self.lp.stage_mut(), &mut watch);
+            match job {
+                Job::RecordSweep(s) => crate::experiments::record::record_sweep(&mut stage, &s)
+                    .map(|w| Output::Recorded(Box::new(w)))
+                    .map_err(|e| e.to_string()),
+                Job::RecordCompensated { settings, model } => {
+                    crate::experiments::record::record_compensated(&mut stage, &settings, &model)
+                        .map(|w| Output::Compensated(Box::new(w)))
+                        .map_err(|e| e.to_string())
+                }
+                Job::StepTest {
+                    axis,
+                    bias_v,
+                    step_v,
+                } => crate::control::tuning::step_test(&mut stage, axis, bias_v, step_v)
+                    .map(|s| Output::StepIdentified { axis, id: s })
+                    .map_err(|e| e.to_string()),
+                Job::MeasurePlant(settings) => {
+                    let mut observe = |p| {
+                        reporter.emit(Event::Progress {
+                            id,
+                            progress: Progress::Plant(p),
+                        });
+                        std::ops::ControlFlow::Continue(())
+                    };
+                    crate::experiments::sweep::run_observed(&mut stage, &settings, &mut observe)
+                        .map(|m| Output::Plant(Box::new(m.plant)))
+                        .map_err(|e| e.to_string())
+                }
+                other => Err(format!("{} is not a stage job", other.name())),
+            }
+        };
+        let _ = self.lp.stage_mut().go_safe();
+        self.deferred.extend(watch.deferred.drain(..));
+        let played_s = watch.played as f64 / fs;
+        match result {
+            _ if watch.stopped => Outcome::Stopped { played_s },
+            Ok(output) => Outcome::Done(output),
+            Err(message) => Outcome::failed(message),
+        }
+    }
+
+    /// Rebuilds the loop on another stage, at the rate its link keeps.
+    fn use_stage(&mut self, choice: StageChoice, setup: LoopSetup) -> Outcome {
+        let (stage, simulated): (Box<dyn Stage>, bool) = match choice {
+            StageChoice::Simulated(config) => match SimStage::new(*config) {
+                Ok(s) => (Box::new(s), true),
+                Err(e) => return Outcome::failed(format!("the simulated stage: {e}")),
+            },
+            StageChoice::CheckedBoard => {
+                let board = self.checked_board.lock().ok().and_then(|mut b| b.take());
+                match board {
+                    Some(b) => (b, false),
+                    None => return Outcome::failed("no board is connected: check the link first"),
+                }
+            }
+        };
+        let caps = stage.capabilities();
+        let control =
+            crate::control::link_rate_config(setup.control, &caps, setup.link_slew_v_per_s);
+        let rate = control.control_rate_hz;
+        let name = stage.name();
+        match ClosedLoop::new(stage, control, setup.models) {
+            Ok(mut lp) => {
+                lp.set_plant(setup.plant);
+                let _ = self.lp.stage_mut().go_safe();
+                self.lp = lp;
+                self.batch_ticks = ((self.batch_s * rate).round() as usize).max(1);
+                self.recorder = Recorder::new(self.recorder_s, rate);
+                self.hold_um = [0.0, 0.0];
+                self.reset_pacing();
+                Outcome::Done(Output::StageInUse {
+                    name,
+                    simulated,
+                    control_rate_hz: rate,
+                })
+            }
+            Err(e) => Outcome::failed(format!("the loop on {name}: {e}")),
+        }
+    }
+
+    fn reset_pacing(&mut self) {
+        self.wall_start = Instant::now();
+        self.sim_start_s = self.lp.time_s();
+    }
+
+    /// Runs one telemetry batch of ticks and publishes it.
+    fn step_batch(&mut self) {
+        let mut batch = Vec::with_capacity(self.batch_ticks);
+        let run = self.run.as_ref().map(|r| r.id);
+        for _ in 0..self.batch_ticks {
+            let reference = match self.run.as_mut() {
+                Some(r) if !r.paused => {
+                    let t = r.tick as f64 * self.lp.dt_s();
+                    r.tick += 1;
+                    r.trajectory.reference(t)
+                }
+                _ => self.hold_um,
+            };
+            self.hold_um = reference;
+            let sample = self.lp.tick(reference);
+            self.recorder.push(sample);
+            if let Some(r) = self.run.as_mut() {
+                r.samples.push(sample);
+            }
+            batch.push(sample);
+            if let Some(reason) = self.lp.tripped().cloned() {
+                let at_s = self.lp.tripped_at_s().unwrap_or(0.0);
+                self.publish(run, batch);
+                self.run = None;
+                self.hold_um = [0.0, 0.0];
+                if let Some(id) = run {
+                    self.finish(id, Outcome::Tripped { reason, at_s });
+                }
+                return;
+            }
+            if self.run.as_ref().is_some_and(|r| r.tick >= r.ticks) {
+                break;
+            }
+        }
+        self.publish(run, batch);
+        if self.run.as_ref().is_some_and(|r| r.tick >= r.ticks)
+            && let Some(r) = self.run.take()
+        {
+            let metrics = run_metrics(&r);
+            let (step, trace) = run_step_and_trace(&r);
+            self.finish(
+                r.id,
+                Outcome::Done(Output::Run {
+                    metrics,
+                    step,
+                    trace: Arc::new(trace),
+                }),
+            );
+        }
+        if self.pacing == Pacing::RealTime {
+            let sim_elapsed = self.lp.time_s() - self.sim_start_s;
+            let wall_elapsed = self.wall_start.elapsed().as_secs_f64();
+            if sim_elapsed > wall_elapsed {
+                std::thread::sleep(Duration::from_secs_f64(
+                    (sim_elapsed - wall_elapsed).min(0.1),
+                ));
+            }
+        }
+    }
+
+    fn publish(&self, run: Option<JobId>, samples: Vec<Sample>) {
+        let batch = TelemetryBatch {
+            run,
+            samples,
+            gains: self.lp.gains(),
+            dropped_total: self.dropped.load(Ordering::Relaxed),
+        };
+        match self.telemetry.try_send(batch) {
+            Ok(()) => (self.reporter.wake)(),
+            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
+                self.dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+}
+
+/// Step figures (for a step trajectory) and the thinned trace of a finished run.
+fn run_step_and_trace(r: &Run) -> (Option<[StepMetrics; 2]>, Vec<Sample>) {
+    let t0 = r.samples.first().map_or(0.0, |s| s.t_s) + r.trajectory.ramp_in_s;
+    let path: Vec<Sample> = r.samples.iter().filter(|s| s.t_s >= t0).copied().collect();
+    let step = match r.trajectory.shape {
+        Shape::Step {
+            from_um,
+            to_um,
+            at_s,
+        } => {
+            let t: Vec<f64> = path.iter().map(|s| s.t_s - t0).collect();
+            let axis = |k: usize| {
+                let y: Vec<f64> = path.iter().map(|s| s.measured_um[k]).collect();
+                crate::control::metrics::step(&t, &y, from_um, to_um, at_s, 2.0)
+            };
+            axis(0).zip(axis(1)).map(|(x, y)| [x, y])
+        }
+        _ => None,
+    };
+    let stride = path.len().div_ceil(TRACE_POINTS).max(1);
+    let trace = path.iter().step_by(stride).copied().collect();
+    (step, trace)
+}
+
+fn run_metrics(r: &Run) -> TrackingMetrics {
+    let ramp = r.trajectory.ramp_in_s;
+    let path: Vec<&Sample> = r
+        .samples
+        .iter()
+        .filter(|s| s.t_s - r.samples[0].t_s >= ramp)
+        .collect();
+    let t0 = r.samples.first().map_or(0.0, |s| s.t_s);
+    let t: Vec<f64> = path.iter().map(|s| s.t_s - t0 - ramp).collect();
+    let col = |f: &dyn Fn(&Sample) -> f64| path.iter().map(|s| f(s)).collect::<Vec<f64>>();
+    let (rx, ry) = (col(&|s| s.reference_um[0]), col(&|s| s.reference_um[1]));
+    let (mx, my) = (col(&|s| s.measured_um[0]), col(&|s| s.measured_um[1]));
+    tracking(
+        &t,
+        [&rx, &ry],
+        [&mx, &my],
+        r.stroke_um,
+        r.trajectory.center_um(),
+        r.trajectory.freq_hz(),
+    )
+}
