@@ -308,7 +308,7 @@ fn the_hardware_window_connects_and_shows_the_idn_and_link_figures() {
     // Runs go to the board: a step test under the session's controller, with the loop at
     // the link's rate.
     h.get_by_label("Use this board").click_accesskit();
-    h.step();
+    step_until(&mut h, Duration::from_secs(20), |a| !a.stage_busy());
     assert!(
         h.state().stage_label.starts_with("Red Pitaya"),
         "{}",
@@ -342,7 +342,7 @@ fn the_hardware_window_connects_and_shows_the_idn_and_link_figures() {
     // And back.
     h.get_by_label("Back to the simulated stage")
         .click_accesskit();
-    h.step();
+    step_until(&mut h, Duration::from_secs(20), |a| !a.stage_busy());
     assert!(h.state().stage_label.starts_with("simulated"));
 }
 
@@ -493,4 +493,121 @@ fn the_plant_rule_tunes_from_the_measured_plant() {
             == [gains, gains]),
         "the rule's gains did not reach the worker"
     );
+}
+
+/// A stage whose blocks take the wall time they cover, as a rig's do: the simulated
+/// stage underneath, paced so that played time never runs ahead of the wall clock.
+struct RigPaced {
+    inner: piezo_workbench::stage::SimStage,
+    start: Option<std::time::Instant>,
+    played: usize,
+}
+
+impl piezo_workbench::stage::Stage for RigPaced {
+    fn name(&self) -> String {
+        "rig stand-in (paced simulated stage)".into()
+    }
+    fn capabilities(&self) -> piezo_workbench::stage::Capabilities {
+        self.inner.capabilities()
+    }
+    fn run_block(
+        &mut self,
+        x_v: &[f64],
+        y_v: &[f64],
+        out: &mut piezo_workbench::stage::Measurement,
+    ) -> Result<(), piezo_workbench::stage::StageError> {
+        let start = *self.start.get_or_insert_with(std::time::Instant::now);
+        self.inner.run_block(x_v, y_v, out)?;
+        self.played += x_v.len();
+        let due = Duration::from_secs_f64(self.played as f64 / self.capabilities().sample_rate_hz);
+        if let Some(wait) = due.checked_sub(start.elapsed()) {
+            std::thread::sleep(wait);
+        }
+        Ok(())
+    }
+    fn go_safe(&mut self) -> Result<(), piezo_workbench::stage::StageError> {
+        self.inner.go_safe()
+    }
+    fn applied_voltage_v(&self) -> [f64; 2] {
+        self.inner.applied_voltage_v()
+    }
+}
+
+/// The "stopped after X s" figure of the status line.
+fn stopped_after_s(status: &str) -> f64 {
+    status
+        .split("stopped after ")
+        .nth(1)
+        .and_then(|r| r.trim_end_matches(" s").parse().ok())
+        .unwrap_or_else(|| panic!("no stop figure in {status:?}"))
+}
+
+#[test]
+fn stop_interrupts_a_record_and_a_step_test_within_one_frame_of_stage_time() {
+    let session = piezo_workbench::session::Session::paper_platform().unwrap();
+    let stage = RigPaced {
+        inner: piezo_workbench::stage::SimStage::new(session.stage.clone()).unwrap(),
+        start: None,
+        played: 0,
+    };
+    let app =
+        WorkbenchApp::on_stage(eframe::egui::Context::default(), session, Box::new(stage)).unwrap();
+    let mut h = Harness::builder()
+        .with_size([1500.0, 1000.0])
+        .build_ui_state(|ui, app: &mut WorkbenchApp| app.show(ui), app);
+    h.step();
+    // One frame of stage time, and the slack for the frame that carries the click and
+    // the progress throttle of the first reading (both wall time, not stage time).
+    let frame_s = 1.0 / 60.0;
+
+    // A 40 s record (20 cycles at 0.5 Hz), stopped from its own button after ~0.3 s.
+    h.state_mut().hysteresis.record.cycles = 20.0;
+    h.step();
+    h.get_by_label("Record").click_accesskit();
+    let t_start = std::time::Instant::now();
+    assert!(step_until(&mut h, Duration::from_secs(10), |a| a
+        .hysteresis
+        .progress
+        .is_some_and(|(done, _)| done > 0.3)));
+    h.get_by_label("Stop recording").click_accesskit();
+    let t_click = t_start.elapsed().as_secs_f64();
+    assert!(step_until(&mut h, Duration::from_secs(5), |a| a
+        .hysteresis
+        .recording
+        .is_none()));
+    let played = stopped_after_s(&h.state().status);
+    println!("record: Stop clicked at {t_click:.3} s wall, the job played {played:.3} s");
+    assert!(played > 0.3 && played < 40.0, "{played}");
+    assert!(
+        played <= t_click + 2.0 * frame_s + 0.05,
+        "played {played} s, Stop at {t_click} s"
+    );
+    assert!(
+        h.state().hysteresis.sweep.is_none(),
+        "a stopped record is not shown"
+    );
+
+    // The open-loop step test (1 s), stopped with the top bar's Stop.
+    h.state_mut().panel = PanelKind::Tuning;
+    h.step();
+    h.get_by_label("Tune from step response").click_accesskit();
+    let t_start = std::time::Instant::now();
+    assert!(step_until(&mut h, Duration::from_secs(10), |a| a
+        .tuning
+        .step_progress
+        .is_some_and(|(done, _)| done > 0.2)));
+    h.get_by_label("Stop").click_accesskit();
+    let t_click = t_start.elapsed().as_secs_f64();
+    assert!(step_until(&mut h, Duration::from_secs(5), |a| !a
+        .tuning
+        .identifying));
+    let played = stopped_after_s(&h.state().status);
+    println!("step test: Stop clicked at {t_click:.3} s wall, the job played {played:.3} s");
+    assert!(played > 0.2 && played < 1.0, "{played}");
+    assert!(
+        played <= t_click + 2.0 * frame_s + 0.05,
+        "played {played} s, Stop at {t_click} s"
+    );
+    assert!(h.state().tuning.identified.is_none());
+    assert!(h.state().error.is_none(), "{:?}", h.state().error);
 }

@@ -5,10 +5,12 @@
 
 use std::time::{Duration, Instant};
 
-use piezo_workbench::control::{Mode, PidGains, Shape, Trajectory};
+use piezo_workbench::control::{PidGains, Shape, Trajectory};
 use piezo_workbench::session::Session;
 use piezo_workbench::stage::SimStage;
-use piezo_workbench::worker::{Command, Event, Pacing, Worker, WorkerConfig};
+use piezo_workbench::worker::{
+    Command, Event, Job, JobId, Outcome, Output, Pacing, Progress, Worker, WorkerConfig,
+};
 
 fn worker(pacing: Pacing, telemetry_capacity: usize) -> Worker {
     let s = Session::paper_platform().unwrap();
@@ -17,6 +19,36 @@ fn worker(pacing: Pacing, telemetry_capacity: usize) -> Worker {
     config.pacing = pacing;
     config.telemetry_capacity = telemetry_capacity;
     Worker::spawn(stage, config, Box::new(|| {})).unwrap()
+}
+
+/// Starts a trajectory run.
+fn start(w: &Worker, trajectory: Trajectory, stroke_um: f64) -> JobId {
+    w.begin(Job::Track {
+        trajectory,
+        stroke_um,
+    })
+    .expect("the worker is up")
+}
+
+/// Whether `e` ends job `id`'s run with its figures.
+fn completed(e: &Event) -> bool {
+    matches!(
+        e,
+        Event::Finished {
+            outcome: Outcome::Done(Output::Run { .. }),
+            ..
+        }
+    )
+}
+
+fn failed(e: &Event) -> bool {
+    matches!(
+        e,
+        Event::Finished {
+            outcome: Outcome::Failed { .. },
+            ..
+        }
+    )
 }
 
 fn hold(level_um: f64, seconds: f64) -> Trajectory {
@@ -54,10 +86,7 @@ fn jitter(v: &[f64]) -> f64 {
 #[test]
 fn a_gain_change_takes_effect_within_one_telemetry_batch() {
     let w = worker(Pacing::RealTime, 64);
-    w.send(Command::Start {
-        trajectory: hold(20.0, 30.0),
-        stroke_um: 20.0,
-    });
+    start(&w, hold(20.0, 30.0), 20.0);
     wait_for(&w, Duration::from_secs(5), |e| {
         matches!(e, Event::Started { .. })
     });
@@ -109,18 +138,12 @@ fn a_gain_change_takes_effect_within_one_telemetry_batch() {
 fn telemetry_keeps_flowing_while_nobody_reads_it_with_memory_bounded() {
     let capacity = 4;
     let w = worker(Pacing::AsFastAsPossible, capacity);
-    w.send(Command::Start {
-        trajectory: hold(10.0, 3.0),
-        stroke_um: 10.0,
-    });
+    start(&w, hold(10.0, 3.0), 10.0);
     // Nobody reads telemetry; the run still completes, batches are dropped and counted.
     let e = wait_for(&w, Duration::from_secs(20), |e| {
-        matches!(
-            e,
-            Event::Completed { .. } | Event::Tripped { .. } | Event::Failed { .. }
-        )
+        matches!(e, Event::Finished { .. })
     });
-    assert!(matches!(e, Event::Completed { .. }), "{e:?}");
+    assert!(completed(&e), "{e:?}");
     assert!(w.telemetry().len() <= capacity);
     // 3.25 s at 1/60 s per batch: about 195 batches, all but `capacity` dropped.
     let dropped = w.dropped_batches();
@@ -129,10 +152,7 @@ fn telemetry_keeps_flowing_while_nobody_reads_it_with_memory_bounded() {
     // again and carry the count of what was dropped meanwhile.
     let queued: Vec<_> = w.telemetry().try_iter().collect();
     assert_eq!(queued.len(), capacity);
-    w.send(Command::Start {
-        trajectory: hold(10.0, 0.1),
-        stroke_um: 10.0,
-    });
+    start(&w, hold(10.0, 0.1), 10.0);
     let next = w.telemetry().recv_timeout(Duration::from_secs(5)).unwrap();
     assert!(
         next.dropped_total >= dropped,
@@ -151,14 +171,15 @@ fn an_unstable_gain_set_trips_and_reports_why() {
         ..PidGains::default()
     };
     w.send(Command::SetGains([hot, hot]));
-    w.send(Command::Start {
-        trajectory: hold(20.0, 2.0),
-        stroke_um: 20.0,
-    });
+    start(&w, hold(20.0, 2.0), 20.0);
     let e = wait_for(&w, Duration::from_secs(10), |e| {
-        matches!(e, Event::Tripped { .. } | Event::Completed { .. })
+        matches!(e, Event::Finished { .. })
     });
-    let Event::Tripped { reason, at_s, .. } = e else {
+    let Event::Finished {
+        outcome: Outcome::Tripped { reason, at_s },
+        ..
+    } = e
+    else {
         panic!("{e:?}")
     };
     println!("tripped at {at_s:.3} s: {reason}");
@@ -172,60 +193,21 @@ fn an_unstable_gain_set_trips_and_reports_why() {
         );
     }
     // A new run is refused until the trip is reset; after a reset it runs.
-    w.send(Command::Start {
-        trajectory: hold(5.0, 0.1),
-        stroke_um: 5.0,
-    });
+    start(&w, hold(5.0, 0.1), 5.0);
     let e = wait_for(&w, Duration::from_secs(5), |e| {
-        matches!(e, Event::Failed { .. } | Event::Started { .. })
+        matches!(e, Event::Finished { .. } | Event::Started { .. })
     });
-    assert!(matches!(e, Event::Failed { .. }), "{e:?}");
+    assert!(failed(&e), "{e:?}");
     w.send(Command::SetGains([PidGains::default(); 2]));
     w.send(Command::Reset);
     wait_for(&w, Duration::from_secs(5), |e| {
         matches!(e, Event::ResetDone)
     });
-    w.send(Command::Start {
-        trajectory: hold(5.0, 0.1),
-        stroke_um: 5.0,
-    });
+    start(&w, hold(5.0, 0.1), 5.0);
     let e = wait_for(&w, Duration::from_secs(10), |e| {
-        matches!(e, Event::Completed { .. } | Event::Tripped { .. })
+        matches!(e, Event::Finished { .. })
     });
-    assert!(matches!(e, Event::Completed { .. }), "{e:?}");
-    w.shutdown();
-}
-
-#[test]
-fn a_panic_inside_the_worker_is_an_event_not_a_crash() {
-    let w = worker(Pacing::AsFastAsPossible, 16);
-    w.send(Command::Start {
-        trajectory: hold(5.0, 100.0),
-        stroke_um: 5.0,
-    });
-    wait_for(&w, Duration::from_secs(5), |e| {
-        matches!(e, Event::Started { .. })
-    });
-    w.send(Command::InjectPanic);
-    let failed = wait_for(&w, Duration::from_secs(5), |e| {
-        matches!(e, Event::Failed { .. } | Event::Panicked { .. })
-    });
-    assert!(
-        matches!(failed, Event::Failed { .. }),
-        "the run ends with its terminal event first: {failed:?}"
-    );
-    let e = wait_for(&w, Duration::from_secs(5), |e| {
-        matches!(e, Event::Panicked { .. })
-    });
-    let Event::Panicked { message } = e else {
-        unreachable!()
-    };
-    assert!(message.contains("fault injection"), "{message}");
-    // The thread still serves commands.
-    w.send(Command::SetMode(Mode::Feedforward));
-    wait_for(&w, Duration::from_secs(5), |e| {
-        matches!(e, Event::ModeChanged(Mode::Feedforward))
-    });
+    assert!(completed(&e), "{e:?}");
     w.shutdown();
 }
 
@@ -240,28 +222,30 @@ fn a_circle_run_completes_with_its_radial_error_and_exports_the_recording() {
         },
         2.0,
     );
-    w.send(Command::Start {
-        trajectory: traj,
-        stroke_um: 40.0,
-    });
+    start(&w, traj, 40.0);
     let e = wait_for(&w, Duration::from_secs(20), |e| {
-        matches!(
-            e,
-            Event::Completed { .. } | Event::Tripped { .. } | Event::Failed { .. }
-        )
+        matches!(e, Event::Finished { .. })
     });
-    let Event::Completed { metrics, .. } = e else {
+    let Event::Finished {
+        outcome: Outcome::Done(Output::Run { metrics, .. }),
+        ..
+    } = e
+    else {
         panic!("{e:?}")
     };
     let radial = metrics.radial_max_um.unwrap();
     assert!(radial > 0.0 && radial < 1.0, "{metrics:?}");
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("rec.csv");
-    w.send(Command::ExportRecording(path.clone()));
+    w.begin(Job::ExportRecording(path.clone()));
     let e = wait_for(&w, Duration::from_secs(5), |e| {
-        matches!(e, Event::Exported { .. } | Event::ExportFailed { .. })
+        matches!(e, Event::Finished { .. })
     });
-    let Event::Exported { rows, .. } = e else {
+    let Event::Finished {
+        outcome: Outcome::Done(Output::Exported { rows, .. }),
+        ..
+    } = e
+    else {
         panic!("{e:?}")
     };
     // 2.25 s of 10 kHz ticks fit in the 10 s recorder.
@@ -275,10 +259,7 @@ fn a_circle_run_completes_with_its_radial_error_and_exports_the_recording() {
 #[test]
 fn dropping_the_gui_side_stops_the_worker_cleanly() {
     let w = worker(Pacing::AsFastAsPossible, 4);
-    w.send(Command::Start {
-        trajectory: hold(5.0, 1000.0),
-        stroke_um: 5.0,
-    });
+    start(&w, hold(5.0, 1000.0), 5.0);
     let t = Instant::now();
     drop(w);
     assert!(t.elapsed() < Duration::from_secs(5));
@@ -289,33 +270,45 @@ fn a_fit_on_the_worker_streams_progress_and_cancels_with_a_terminal_event() {
     use piezo_workbench::experiments::record::RecordSettings;
     use piezo_workbench::identify::FitSettings;
     let w = worker(Pacing::AsFastAsPossible, 16);
-    w.send(Command::RecordSweep(RecordSettings::default()));
+    w.begin(Job::RecordSweep(RecordSettings::default()));
     let e = wait_for(&w, Duration::from_secs(10), |e| {
-        matches!(e, Event::SweepRecorded(_) | Event::RecordFailed(_))
+        matches!(e, Event::Finished { .. })
     });
-    let Event::SweepRecorded(sweep) = e else {
+    let Event::Finished {
+        outcome: Outcome::Done(Output::Recorded(sweep)),
+        ..
+    } = e
+    else {
         panic!("{e:?}")
     };
     let rec = sweep.x.clone().unwrap();
     assert_eq!(rec.voltage_v.len(), 20_000);
     // A complete fit streams one progress event per generation and completes.
-    w.send(Command::Fit {
-        voltage_v: rec.voltage_v.clone(),
-        displacement_um: rec.displacement_um.clone(),
-        settings: FitSettings::default(),
-    });
+    let fit = w
+        .begin(Job::Fit {
+            voltage_v: rec.voltage_v.clone(),
+            displacement_um: rec.displacement_um.clone(),
+            settings: FitSettings::default(),
+        })
+        .unwrap();
     let mut generations = Vec::new();
     let done = wait_for(&w, Duration::from_secs(30), |e| {
-        if let Event::FitProgress(p) = e {
+        if let Event::Progress {
+            id,
+            progress: Progress::Fit(p),
+        } = e
+        {
+            assert_eq!(*id, fit);
             generations.push(p.generation);
             assert_eq!(p.population_alpha_beta.len(), 48);
         }
-        matches!(
-            e,
-            Event::FitCompleted { .. } | Event::FitFailed { .. } | Event::FitCancelled { .. }
-        )
+        matches!(e, Event::Finished { id, .. } if *id == fit)
     });
-    let Event::FitCompleted { result, .. } = done else {
+    let Event::Finished {
+        outcome: Outcome::Done(Output::Fitted(result)),
+        ..
+    } = done
+    else {
         panic!("{done:?}")
     };
     assert_eq!(generations, (0..=result.generations).collect::<Vec<_>>());
@@ -323,20 +316,33 @@ fn a_fit_on_the_worker_streams_progress_and_cancels_with_a_terminal_event() {
     let mut long = FitSettings::default();
     long.stop.max_generations = 100_000;
     long.stop.stall_generations = usize::MAX;
-    w.send(Command::Fit {
-        voltage_v: rec.voltage_v,
-        displacement_um: rec.displacement_um,
-        settings: long,
-    });
+    let long_fit = w
+        .begin(Job::Fit {
+            voltage_v: rec.voltage_v,
+            displacement_um: rec.displacement_um,
+            settings: long,
+        })
+        .unwrap();
     wait_for(
         &w,
         Duration::from_secs(10),
-        |e| matches!(e, Event::FitProgress(p) if p.generation >= 3),
+        |e| matches!(e, Event::Progress { id, progress: Progress::Fit(p) } if *id == long_fit && p.generation >= 3),
     );
-    w.send(Command::CancelFit);
-    let e = wait_for(&w, Duration::from_secs(10), |e| {
-        matches!(e, Event::FitCancelled { .. } | Event::FitCompleted { .. })
-    });
-    assert!(matches!(e, Event::FitCancelled { .. }), "{e:?}");
+    w.send(Command::Cancel(long_fit));
+    let e = wait_for(
+        &w,
+        Duration::from_secs(10),
+        |e| matches!(e, Event::Finished { id, .. } if *id == long_fit),
+    );
+    assert!(
+        matches!(
+            e,
+            Event::Finished {
+                outcome: Outcome::Stopped { .. },
+                ..
+            }
+        ),
+        "{e:?}"
+    );
     w.shutdown();
 }

@@ -8,16 +8,14 @@ use eframe::egui;
 use super::geometry_panel::GeometryPanel;
 use super::hysteresis_panel::HysteresisPanel;
 use super::identification_panel::IdentificationPanel;
-use super::telemetry_strip::TelemetryStrip;
 use super::state::{JobOwner, Jobs, RunOwner};
+use super::telemetry_strip::TelemetryStrip;
 use super::tracking_panel::TrackingPanel;
 use super::tuning_panel::TuningPanel;
 use crate::control::Trajectory;
 use crate::session::Session;
 use crate::stage::{SimStage, Stage};
-use crate::worker::{
-    Command, Job, JobId, LoopSetup, Pacing, StageChoice, Worker, WorkerConfig,
-};
+use crate::worker::{Command, Job, JobId, LoopSetup, Pacing, StageChoice, Worker, WorkerConfig};
 
 /// The panels the selector offers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

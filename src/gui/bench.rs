@@ -141,10 +141,7 @@ pub fn frame_times(runs: usize) -> Result<BTreeMap<&'static str, Vec<f64>>, Stri
     ] {
         app.panel = panel;
         if name == "tracking_ab" {
-            app.tracking.ab = crate::control::Mode::ALL
-                .into_iter()
-                .map(result)
-                .collect();
+            app.tracking.ab = crate::control::Mode::ALL.into_iter().map(result).collect();
         }
         let mut drag = 0usize;
         let frame = measure(runs, &mut || {
@@ -164,4 +161,3 @@ pub fn frame_times(runs: usize) -> Result<BTreeMap<&'static str, Vec<f64>>, Stri
     }
     Ok(out)
 }
-

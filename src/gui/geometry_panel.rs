@@ -14,9 +14,9 @@ use eframe::egui;
 
 use super::app::WorkbenchApp;
 use super::state::JobOwner;
-use crate::worker::{Job, JobId};
 use crate::geometry::frame::ElementKind;
 use crate::geometry::{Analysis, FrameError, Geometry, PARAMS, Part};
+use crate::worker::{Job, JobId};
 
 /// Recompute time above which the panel moves recomputes off the GUI thread, ms.
 pub const SLOW_MS: f64 = 8.0;

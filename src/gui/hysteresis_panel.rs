@@ -10,10 +10,10 @@ use egui_plot::{Legend, Line, Plot, PlotPoints};
 
 use super::app::WorkbenchApp;
 use super::plot::{export_csv, export_menu, min_max_decimate};
+use super::state::JobOwner;
 use crate::experiments::record::{RecordSettings, Shape};
 use crate::stage::Axis;
 use crate::sweep::Sweep;
-use super::state::JobOwner;
 use crate::worker::{Command, Job, JobId};
 
 /// The panel's state.

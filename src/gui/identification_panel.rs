@@ -8,10 +8,10 @@ use egui_plot::{Legend, Line, Plot, PlotPoints, Points};
 
 use super::app::WorkbenchApp;
 use super::plot::{export_menu, min_max_decimate};
+use super::state::JobOwner;
 use crate::hysteresis::BoucWenParams;
 use crate::identify::{FitResult, FitSettings, Method};
 use crate::stage::Axis;
-use super::state::JobOwner;
 use crate::worker::{Command, FitProgress, Job, JobId};
 
 /// The panel's state.
@@ -60,10 +60,10 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
         ui.checkbox(&mut s.refine, "refine (Nelder–Mead)");
         ui.checkbox(&mut s.free.fit_x0, "fit x0");
         if app.identification.running() {
-            if ui.button("Cancel").clicked() {
-                if let Some(id) = app.identification.job {
-                    app.queue(Command::Cancel(id));
-                }
+            if ui.button("Cancel").clicked()
+                && let Some(id) = app.identification.job
+            {
+                app.queue(Command::Cancel(id));
             }
         } else if ui
             .add_enabled(have_data, egui::Button::new("Start fit"))

@@ -125,7 +125,10 @@ impl WorkbenchApp {
             Event::Progress { id, progress } => match (self.jobs.get(id), progress) {
                 (Some(JobOwner::Plant), Progress::Plant(p)) => self.tuning.measuring = Some(p),
                 (Some(JobOwner::Fit), Progress::Fit(p)) => self.identification.history.push(*p),
-                (Some(JobOwner::Record | JobOwner::Compensated), Progress::Stage { done_s, total_s }) => {
+                (
+                    Some(JobOwner::Record | JobOwner::Compensated),
+                    Progress::Stage { done_s, total_s },
+                ) => {
                     self.hysteresis.progress = Some((done_s, total_s));
                 }
                 (Some(JobOwner::StepTest(_)), Progress::Stage { done_s, total_s }) => {
@@ -172,12 +175,19 @@ impl WorkbenchApp {
             }
             (owner, Outcome::Tripped { reason, at_s }) => {
                 self.clear_busy(&owner);
-                self.trip(format!("{reason} (at {at_s:.3} s)"), at_s, &reason.to_string());
+                self.trip(
+                    format!("{reason} (at {at_s:.3} s)"),
+                    at_s,
+                    &reason.to_string(),
+                );
             }
-            (owner, Outcome::Failed {
-                message,
-                needs_mapping,
-            }) => {
+            (
+                owner,
+                Outcome::Failed {
+                    message,
+                    needs_mapping,
+                },
+            ) => {
                 self.clear_busy(&owner);
                 match owner {
                     JobOwner::Import { .. } => {
@@ -271,7 +281,11 @@ impl WorkbenchApp {
             }
             Outcome::Done(_) => {}
             Outcome::Tripped { reason, at_s } => {
-                self.trip(format!("{reason} (at {at_s:.3} s)"), at_s, &reason.to_string());
+                self.trip(
+                    format!("{reason} (at {at_s:.3} s)"),
+                    at_s,
+                    &reason.to_string(),
+                );
                 if run == RunOwner::Ab {
                     super::tracking_panel::on_ab_done(self, None);
                 }
@@ -311,9 +325,7 @@ impl WorkbenchApp {
                 sha256,
                 sweep,
             } => {
-                if let JobOwner::Import {
-                    restoring: Some(r),
-                } = &owner
+                if let JobOwner::Import { restoring: Some(r) } = &owner
                     && r.path == path
                     && r.sha256 != sha256
                 {

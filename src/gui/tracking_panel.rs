@@ -10,8 +10,8 @@ use eframe::egui;
 use egui_plot::{Legend, Line, Plot, PlotPoints};
 
 use super::app::WorkbenchApp;
-use super::state::RunOwner;
 use super::plot::min_max_decimate;
+use super::state::RunOwner;
 use crate::control::controller::common_travel_um;
 use crate::control::metrics::TrackingMetrics;
 use crate::control::trajectory::{Kind, standard};

@@ -11,8 +11,8 @@ use eframe::egui;
 use egui_plot::{Legend, Line, Plot, PlotPoints};
 
 use super::app::WorkbenchApp;
-use super::state::{JobOwner, RunOwner};
 use super::plot::min_max_decimate;
+use super::state::{JobOwner, RunOwner};
 use crate::control::metrics::StepMetrics;
 use crate::control::tuning::{LoopAnalysis, StepIdentification, analyse, gains_from_step};
 use crate::control::{ControlConfig, NotchConfig, PidGains, Sample, Shape, Trajectory};
@@ -381,7 +381,10 @@ fn controls(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
                 app.queue(Command::Stop);
             }
         } else if ui
-            .add_enabled(!app.stage_busy(), egui::Button::new("Tune from step response"))
+            .add_enabled(
+                !app.stage_busy(),
+                egui::Button::new("Tune from step response"),
+            )
             .clicked()
         {
             app.tuning.identifying = true;

@@ -207,12 +207,7 @@ impl RedPitayaConfig {
 
     /// Checks one axis' amplifier voltages (range, and slew from `from_v`), naming the
     /// first bad sample.
-    pub fn check_waveform(
-        &self,
-        axis: Axis,
-        from_v: f64,
-        v: &[f64],
-    ) -> Result<(), StageError> {
+    pub fn check_waveform(&self, axis: Axis, from_v: f64, v: &[f64]) -> Result<(), StageError> {
         let max_step = self.slew_v_per_s / self.sample_rate_hz() * (1.0 + 1e-9) + 1e-12;
         let mut previous = from_v;
         for (index, &value) in v.iter().enumerate() {

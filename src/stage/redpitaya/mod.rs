@@ -35,14 +35,11 @@ pub mod scpi;
 use std::time::{Duration, Instant};
 
 use super::{Capabilities, Measurement, Stage, StageError};
-pub use config::{
-    BASE_CLOCK_HZ, HOST_LOOP_MAX_HZ, RedPitayaConfig, SEGMENT_LEN, parse_url,
-};
 use config::OVERRUN_TICKS;
+pub use config::{BASE_CLOCK_HZ, HOST_LOOP_MAX_HZ, RedPitayaConfig, SEGMENT_LEN, parse_url};
 use link::Link;
 pub use link::{LinkReport, LinkStats, check_link};
 pub use scpi::ByteOrder;
-
 
 /// The Red Pitaya behind the [`Stage`] trait.
 pub struct RedPitayaStage {
@@ -66,7 +63,10 @@ impl RedPitayaStage {
     /// and acquisition; fails with a clear error if the board reports a configuration
     /// error (`SYST:ERR?`).
     pub fn connect(config: RedPitayaConfig) -> Result<Self, StageError> {
-        crate::validate::ConfigErrors::check(crate::validate::Validate::errors(&config, "hardware")).map_err(|errors| {
+        crate::validate::ConfigErrors::check(crate::validate::Validate::errors(
+            &config, "hardware",
+        ))
+        .map_err(|errors| {
             StageError::Fault(format!("invalid Red Pitaya configuration: {errors}"))
         })?;
         let mut stage = Self {
