@@ -73,11 +73,11 @@ fn apply_to_stage_restarts_the_worker_on_the_new_stage() {
     let s = h.state();
     assert_ne!(s.session.stage.x.pzt.stroke_um, stroke);
     assert!(
-        s.status.contains("stage updated from the geometry"),
+        s.view.status.contains("stage updated from the geometry"),
         "{}",
-        s.status
+        s.view.status
     );
-    assert!(s.error.is_none(), "{:?}", s.error);
+    assert!(s.view.error.is_none(), "{:?}", s.view.error);
 }
 
 #[test]
@@ -193,16 +193,16 @@ fn an_unstable_gain_set_trips_with_its_reason_and_the_last_stable_gains_come_bac
     // And the loop runs again.
     h.get_by_label("Step test").click_accesskit();
     step_until(&mut h, Duration::from_secs(20), |a| {
-        a.tuning.step_metrics.is_some() || a.tuning.trip.is_some() || a.error.is_some()
+        a.tuning.step_metrics.is_some() || a.tuning.trip.is_some() || a.view.error.is_some()
     });
     let s = h.state();
     assert!(
         s.tuning.step_metrics.is_some(),
         "no run after restore: trip {:?}, error {:?}, status {:?}, running {}",
         s.tuning.trip,
-        s.error,
-        s.status,
-        s.running
+        s.view.error,
+        s.view.status,
+        s.view.running
     );
 }
 
@@ -310,26 +310,26 @@ fn the_hardware_window_connects_and_shows_the_idn_and_link_figures() {
     h.get_by_label("Use this board").click_accesskit();
     step_until(&mut h, Duration::from_secs(20), |a| !a.stage_busy());
     assert!(
-        h.state().stage_label.starts_with("Red Pitaya"),
+        h.state().view.stage_label.starts_with("Red Pitaya"),
         "{}",
-        h.state().stage_label
+        h.state().view.stage_label
     );
     assert!(
-        h.state().status.contains("host loop at"),
+        h.state().view.status.contains("host loop at"),
         "{}",
-        h.state().status
+        h.state().view.status
     );
     h.state_mut().panel = PanelKind::Tuning;
     h.step();
     h.get_by_label("Step test").click_accesskit();
     step_until(&mut h, Duration::from_secs(30), |a| {
-        a.tuning.step_metrics.is_some() || a.tuning.trip.is_some() || a.error.is_some()
+        a.tuning.step_metrics.is_some() || a.tuning.trip.is_some() || a.view.error.is_some()
     });
     let s = h.state();
     let m = s.tuning.step_metrics.clone().unwrap_or_else(|| {
         panic!(
             "no step on the board: trip {:?}, error {:?}",
-            s.tuning.trip, s.error
+            s.tuning.trip, s.view.error
         )
     });
     assert!(m[0].steady_state_error_um.abs() < 0.3, "{m:?}");
@@ -343,7 +343,7 @@ fn the_hardware_window_connects_and_shows_the_idn_and_link_figures() {
     h.get_by_label("Back to the simulated stage")
         .click_accesskit();
     step_until(&mut h, Duration::from_secs(20), |a| !a.stage_busy());
-    assert!(h.state().stage_label.starts_with("simulated"));
+    assert!(h.state().view.stage_label.starts_with("simulated"));
 }
 
 #[test]
@@ -382,7 +382,7 @@ fn the_step_response_rule_proposes_gains_that_can_be_applied() {
             .tuning
             .identified
             .is_some()
-            || a.error.is_some()),
+            || a.view.error.is_some()),
         "no identification"
     );
     h.step();
@@ -427,7 +427,7 @@ fn measure_plant_runs_on_the_worker_with_progress_and_cancel() {
             .plant
             .is_some()),
         "no plant: {}",
-        h.state().status
+        h.state().view.status
     );
     h.step();
     let plant = h.state().session.plant.clone().unwrap();
@@ -456,9 +456,9 @@ fn measure_plant_runs_on_the_worker_with_progress_and_cancel() {
         "the cancel was not heard"
     );
     assert!(
-        h.state().status.contains("cancelled"),
+        h.state().view.status.contains("cancelled"),
         "{}",
-        h.state().status
+        h.state().view.status
     );
     assert_eq!(h.state().session.plant.as_ref(), Some(&plant));
 }
@@ -575,7 +575,7 @@ fn stop_interrupts_a_record_and_a_step_test_within_one_frame_of_stage_time() {
         .hysteresis
         .recording
         .is_none()));
-    let played = stopped_after_s(&h.state().status);
+    let played = stopped_after_s(&h.state().view.status);
     println!("record: Stop clicked at {t_click:.3} s wall, the job played {played:.3} s");
     assert!(played > 0.3 && played < 40.0, "{played}");
     assert!(
@@ -583,7 +583,7 @@ fn stop_interrupts_a_record_and_a_step_test_within_one_frame_of_stage_time() {
         "played {played} s, Stop at {t_click} s"
     );
     assert!(
-        h.state().hysteresis.sweep.is_none(),
+        h.state().view.sweep.data.is_none(),
         "a stopped record is not shown"
     );
 
@@ -601,7 +601,7 @@ fn stop_interrupts_a_record_and_a_step_test_within_one_frame_of_stage_time() {
     assert!(step_until(&mut h, Duration::from_secs(5), |a| !a
         .tuning
         .identifying));
-    let played = stopped_after_s(&h.state().status);
+    let played = stopped_after_s(&h.state().view.status);
     println!("step test: Stop clicked at {t_click:.3} s wall, the job played {played:.3} s");
     assert!(played > 0.2 && played < 1.0, "{played}");
     assert!(
@@ -609,5 +609,5 @@ fn stop_interrupts_a_record_and_a_step_test_within_one_frame_of_stage_time() {
         "played {played} s, Stop at {t_click} s"
     );
     assert!(h.state().tuning.identified.is_none());
-    assert!(h.state().error.is_none(), "{:?}", h.state().error);
+    assert!(h.state().view.error.is_none(), "{:?}", h.state().view.error);
 }

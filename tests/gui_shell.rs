@@ -34,8 +34,8 @@ fn load_example(h: &mut Harness<'static, WorkbenchApp>) {
     h.step();
     h.get_by_label("Load path").click();
     assert!(
-        step_until(h, Duration::from_secs(20), |a| a.hysteresis.samples() > 0
-            || a.error.is_some()),
+        step_until(h, Duration::from_secs(20), |a| a.view.sweep.samples() > 0
+            || a.view.error.is_some()),
         "the sweep did not arrive"
     );
     h.step();
@@ -65,16 +65,16 @@ fn a_file_the_header_cannot_map_asks_for_a_mapping_and_loads_with_it() {
             .hysteresis
             .needs_mapping),
         "{:?}",
-        h.state().error
+        h.state().view.error
     );
-    assert!(h.state().error.as_ref().unwrap().contains("no header"));
+    assert!(h.state().view.error.as_ref().unwrap().contains("no header"));
     h.step();
     h.get_by_label("Load with mapping").click();
     assert!(
-        step_until(&mut h, Duration::from_secs(10), |a| a.hysteresis.samples()
+        step_until(&mut h, Duration::from_secs(10), |a| a.view.sweep.samples()
             == 500),
         "{:?}",
-        h.state().error
+        h.state().view.error
     );
 }
 
@@ -99,7 +99,12 @@ fn loading_a_csv_through_the_dialog_code_path_fills_the_hysteresis_plot() {
     h.step();
     load_example(&mut h);
     let app = h.state();
-    assert_eq!(app.hysteresis.samples(), 20_000, "error: {:?}", app.error);
+    assert_eq!(
+        app.view.sweep.samples(),
+        20_000,
+        "error: {:?}",
+        app.view.error
+    );
     let r = app.session.sweep.as_ref().unwrap();
     assert_eq!(r.path, asset("sweep-x-nested.csv"));
     assert_eq!(r.sha256.len(), 64);
@@ -180,7 +185,7 @@ fn opening_a_bad_session_shows_its_error_and_keeps_the_current_session() {
     h.step();
     let app = h.state();
     assert_eq!(app.session, before);
-    let err = app.error.clone().unwrap();
+    let err = app.view.error.clone().unwrap();
     assert!(
         err.contains("broken-session.json") && err.contains("`name`"),
         "{err}"
@@ -223,7 +228,7 @@ fn recording_a_compensated_sweep_overlays_it_on_the_loop() {
             .compensated
             .is_some()),
         "no compensated sweep: {:?}",
-        h.state().error
+        h.state().view.error
     );
     let c = h.state().hysteresis.compensated.as_ref().unwrap();
     assert_eq!(c.len(), 20_000);

@@ -67,14 +67,17 @@ pub fn frame_times(runs: usize) -> Result<BTreeMap<&'static str, Vec<f64>>, Stri
     fill_strip(&mut app.telemetry, 10.0, 50_000.0);
     let (u, x) = reference_sweep();
     let t: Vec<f64> = (0..u.len()).map(|i| i as f64 * 1e-4).collect();
-    app.hysteresis.set_recorded(Sweep {
-        t_s: Some(t),
-        x: Some(AxisRecord {
-            voltage_v: u,
-            displacement_um: x,
-        }),
-        y: None,
-    });
+    app.view.sweep.set(
+        None,
+        Sweep {
+            t_s: Some(t),
+            x: Some(AxisRecord {
+                voltage_v: u,
+                displacement_um: x,
+            }),
+            y: None,
+        },
+    );
     let p = BoucWenParams::REFERENCE;
     app.identification.history = (0..200)
         .map(|g| FitProgress {

@@ -12,7 +12,7 @@ use std::time::Instant;
 
 use eframe::egui;
 
-use super::app::WorkbenchApp;
+use super::panel::{Panel, PanelCx};
 use super::state::JobOwner;
 use crate::geometry::frame::ElementKind;
 use crate::geometry::{Analysis, FrameError, Geometry, PARAMS, Part};
@@ -101,31 +101,36 @@ enum Refresh {
 
 /// Brings the analysis up to date with the session's geometry (inline, or on the worker
 /// when slow).
-fn refresh(app: &mut WorkbenchApp) {
-    let g = app.session.geometry;
-    match app.geometry.plan(&g) {
+fn refresh(p: &mut GeometryPanel, cx: &mut PanelCx<'_>) {
+    let g = cx.session.geometry;
+    match p.plan(&g) {
         Refresh::Wait => {}
         Refresh::Inline => {
             let t = Instant::now();
             let result = crate::geometry::analyse(&g);
-            app.geometry
-                .store(g, result, t.elapsed().as_secs_f64() * 1e3);
+            p.store(g, result, t.elapsed().as_secs_f64() * 1e3);
         }
         Refresh::Worker => {
-            let id = app.begin(JobOwner::Geometry, Job::AnalyseGeometry(Box::new(g)));
-            app.geometry.job = Some((id, g));
+            let id = cx.begin(JobOwner::Geometry, Job::AnalyseGeometry(Box::new(g)));
+            p.job = Some((id, g));
         }
     }
 }
 
+impl Panel for GeometryPanel {
+    fn ui(&mut self, ui: &mut egui::Ui, cx: &mut PanelCx<'_>) {
+        draw(self, cx, ui);
+    }
+}
+
 /// Draws the panel.
-pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
-    refresh(app);
+fn draw(p: &mut GeometryPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
+    refresh(p, cx);
     ui.horizontal(|ui| {
         ui.heading("Geometry");
         ui.label(format!(
             "recompute {:.2} ms ({} so far)",
-            app.geometry.compute_ms, app.geometry.recomputes
+            p.compute_ms, p.recomputes
         ));
         if ui
             .button("Apply to stage")
@@ -135,13 +140,13 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
             )
             .clicked()
         {
-            app.apply_geometry_to_stage();
+            cx.apply_geometry_to_stage();
         }
         if ui.button("Reset geometry").clicked() {
-            app.session.geometry = Geometry::default();
+            cx.session.geometry = Geometry::default();
         }
     });
-    if let Some(e) = &app.geometry.error {
+    if let Some(e) = &p.error {
         ui.colored_label(ui.visuals().error_fg_color, e);
     }
     ui.separator();
@@ -150,7 +155,7 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
             ui.set_width(330.0);
             egui::ScrollArea::vertical()
                 .id_salt("geometry_params")
-                .show(ui, |ui| parameters(app, ui));
+                .show(ui, |ui| parameters(cx, ui));
         });
         ui.separator();
         let side = (ui.available_width() * 0.5)
@@ -158,25 +163,25 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
             .max(200.0);
         ui.vertical(|ui| {
             ui.set_width(side);
-            drawing(app, ui, side);
+            drawing(p, ui, side);
         });
         ui.separator();
         ui.vertical(|ui| {
             egui::ScrollArea::vertical()
                 .id_salt("geometry_results")
-                .show(ui, |ui| results(app, ui));
+                .show(ui, |ui| results(p, ui));
         });
     });
 }
 
-fn parameters(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
+fn parameters(cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
     egui::Grid::new("geometry_grid")
         .num_columns(2)
         .striped(true)
         .show(ui, |ui| {
             for p in PARAMS {
                 let label = ui.label(format!("{} ({})", p.help, p.symbol));
-                let mut value = (p.get)(&app.session.geometry);
+                let mut value = (p.get)(&cx.session.geometry);
                 let speed = (p.max - p.min) / 400.0;
                 let response = ui
                     .add(
@@ -189,7 +194,7 @@ fn parameters(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
                     .labelled_by(label.id)
                     .on_hover_text(format!("{}: {} to {} {}", p.name, p.min, p.max, p.unit));
                 if response.changed() {
-                    (p.set)(&mut app.session.geometry, value);
+                    (p.set)(&mut cx.session.geometry, value);
                 }
                 ui.end_row();
             }
@@ -209,8 +214,8 @@ fn part_color(part: Part) -> egui::Color32 {
     }
 }
 
-fn drawing(app: &mut WorkbenchApp, ui: &mut egui::Ui, side: f32) {
-    let panel = &mut app.geometry;
+fn drawing(p: &mut GeometryPanel, ui: &mut egui::Ui, side: f32) {
+    let panel = &mut *p;
     ui.horizontal_wrapped(|ui| {
         ui.selectable_value(&mut panel.view, GeometryView::Load, "150 N load");
         let names = ["Mode 1", "Mode 2", "Mode 3"];
@@ -346,8 +351,8 @@ fn drawing(app: &mut WorkbenchApp, ui: &mut egui::Ui, side: f32) {
     }
 }
 
-fn results(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
-    let Some(a) = &app.geometry.analysis else {
+fn results(p: &mut GeometryPanel, ui: &mut egui::Ui) {
+    let Some(a) = &p.analysis else {
         return;
     };
     let r = &a.report;

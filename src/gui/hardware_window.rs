@@ -6,7 +6,7 @@
 
 use eframe::egui;
 
-use super::app::WorkbenchApp;
+use super::panel::PanelCx;
 use super::state::JobOwner;
 use crate::stage::redpitaya::{LinkReport, RedPitayaConfig};
 use crate::worker::{Job, JobId};
@@ -42,30 +42,36 @@ impl HardwareWindow {
 }
 
 /// Starts a check of the board at the window's address with the session's wiring.
-fn check(app: &mut WorkbenchApp) {
+fn check(p: &mut HardwareWindow, cx: &mut PanelCx<'_>) {
     let config = RedPitayaConfig {
-        address: app.hardware.address.trim().to_owned(),
-        ..app.session.hardware.clone()
+        address: p.address.trim().to_owned(),
+        ..cx.session.hardware.clone()
     };
-    app.hardware.last = None;
-    let id = app.begin(JobOwner::Link, Job::CheckLink(Box::new(config)));
-    app.hardware.checking = Some(id);
+    p.last = None;
+    let id = cx.begin(JobOwner::Link, Job::CheckLink(Box::new(config)));
+    p.checking = Some(id);
 }
 
-/// Draws the window if open.
-pub fn ui(app: &mut WorkbenchApp, ctx: &egui::Context) {
-    let mut open = app.hardware.open;
+impl HardwareWindow {
+    /// Draws the window if open.
+    pub fn window(&mut self, ctx: &egui::Context, cx: &mut PanelCx<'_>) {
+        window(self, cx, ctx);
+    }
+}
+
+fn window(p: &mut HardwareWindow, cx: &mut PanelCx<'_>, ctx: &egui::Context) {
+    let mut open = p.open;
     egui::Window::new("Hardware: Red Pitaya").open(&mut open).show(ctx, |ui| {
         ui.horizontal(|ui| {
             let label = ui.label("Address");
-            ui.text_edit_singleline(&mut app.hardware.address).labelled_by(label.id);
-            let busy = app.hardware.checking();
+            ui.text_edit_singleline(&mut p.address).labelled_by(label.id);
+            let busy = p.checking();
             if ui.add_enabled(!busy, egui::Button::new(if busy { "Connecting..." } else { "Connect" })).clicked() {
-                check(app);
+                check(p, cx);
             }
         });
         ui.label("Wiring and scaling come from the session's `hardware` section.");
-        match &app.hardware.last {
+        match &p.last {
             Some(Ok(r)) => {
                 ui.label(format!("IDN: {}", r.idn));
                 ui.label(format!("Round trip: {:.2} ms", r.round_trip_ms));
@@ -93,37 +99,37 @@ pub fn ui(app: &mut WorkbenchApp, ctx: &egui::Context) {
         ui.horizontal(|ui| {
             if ui
                 .add_enabled(
-                    matches!(app.hardware.last, Some(Ok(_))) && !app.stage_busy(),
+                    matches!(p.last, Some(Ok(_))) && !cx.view.stage_busy(),
                     egui::Button::new("Use this board"),
                 )
                 .on_hover_text("Runs, step tests and recordings go to the board; the loop runs at the link's rate")
                 .clicked()
-                && let Some(Ok(report)) = &app.hardware.last
+                && let Some(Ok(report)) = &p.last
             {
                 let caps = report.capabilities.clone();
                 // The hand-over gate: both axes' gains, at the rate the link keeps, must be
                 // predicted stable on the session's measured plant.
                 let config = crate::control::link_rate_config(
-                    app.session.control.clone(),
+                    cx.session.control.clone(),
                     &caps,
-                    app.session.hardware.slew_v_per_s,
+                    cx.session.hardware.slew_v_per_s,
                 );
-                match crate::control::tuning::gate(app.session.plant.as_ref(), &config) {
+                match crate::control::tuning::gate(cx.session.plant.as_ref(), &config) {
                     Ok(_) => {
-                        app.use_checked_board();
+                        cx.use_checked_board();
                         // The board is the worker's now; a new check connects again.
-                        app.hardware.last = None;
+                        p.last = None;
                     }
-                    Err(e) => app.status = format!("not handed to the board: {e}"),
+                    Err(e) => cx.view.status = format!("not handed to the board: {e}"),
                 }
             }
             if ui
-                .add_enabled(!app.on_simulated_stage() && !app.stage_busy(), egui::Button::new("Back to the simulated stage"))
+                .add_enabled(!cx.view.on_simulated && !cx.view.stage_busy(), egui::Button::new("Back to the simulated stage"))
                 .clicked()
             {
-                app.use_simulated_stage();
+                cx.use_simulated_stage();
             }
         });
     });
-    app.hardware.open = open;
+    p.open = open;
 }

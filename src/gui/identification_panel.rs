@@ -6,7 +6,7 @@
 use eframe::egui;
 use egui_plot::{Legend, Line, Plot, PlotPoints, Points};
 
-use super::app::WorkbenchApp;
+use super::panel::{Panel, PanelCx};
 use super::plot::{export_menu, min_max_decimate};
 use super::state::JobOwner;
 use crate::hysteresis::BoucWenParams;
@@ -36,12 +36,18 @@ impl IdentificationPanel {
     }
 }
 
+impl Panel for IdentificationPanel {
+    fn ui(&mut self, ui: &mut egui::Ui, cx: &mut PanelCx<'_>) {
+        draw(self, cx, ui);
+    }
+}
+
 /// Draws the panel.
-pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
+fn draw(p: &mut IdentificationPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
     ui.heading("Identification");
-    let have_data = app.hysteresis.record_of_axis().is_some();
+    let have_data = cx.view.sweep.record_of_axis().is_some();
     ui.horizontal(|ui| {
-        let s = &mut app.identification.settings;
+        let s = &mut p.settings;
         egui::ComboBox::from_label("method")
             .selected_text(s.method.name())
             .show_ui(ui, |ui| {
@@ -59,66 +65,63 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
         ui.add(egui::DragValue::new(&mut s.seed)).labelled_by(l.id);
         ui.checkbox(&mut s.refine, "refine (Nelder–Mead)");
         ui.checkbox(&mut s.free.fit_x0, "fit x0");
-        if app.identification.running() {
+        if p.running() {
             if ui.button("Cancel").clicked()
-                && let Some(id) = app.identification.job
+                && let Some(id) = p.job
             {
-                app.queue(Command::Cancel(id));
+                cx.send(Command::Cancel(id));
             }
         } else if ui
             .add_enabled(have_data, egui::Button::new("Start fit"))
             .clicked()
-            && let Some((u, x)) = app.hysteresis.record_of_axis()
+            && let Some((u, x)) = cx.view.sweep.record_of_axis()
         {
             let job = Job::Fit {
                 voltage_v: u.to_vec(),
                 displacement_um: x.to_vec(),
-                settings: app.identification.settings.clone(),
+                settings: p.settings.clone(),
             };
-            app.identification.history.clear();
-            app.identification.outcome = "running".into();
+            p.history.clear();
+            p.outcome = "running".into();
             // A new fit supersedes the one running: its events are dropped from now on.
-            if let Some(old) = app.identification.job.take() {
-                app.jobs.remove(old);
+            if let Some(old) = p.job.take() {
+                cx.view.jobs.remove(old);
             }
-            let id = app.begin(JobOwner::Fit, job);
-            app.identification.job = Some(id);
+            let id = cx.begin(JobOwner::Fit, job);
+            p.job = Some(id);
         }
-        let apply = app.identification.result.as_ref().map(|r| r.params);
+        let apply = p.result.as_ref().map(|r| r.params);
         if ui
             .add_enabled(apply.is_some(), egui::Button::new("Apply to session"))
             .clicked()
             && let Some(p) = apply
         {
-            match app.hysteresis.axis {
-                Axis::X => app.session.model.x = Some(p),
-                Axis::Y => app.session.model.y = Some(p),
+            match cx.view.sweep.axis {
+                Axis::X => cx.session.model.x = Some(p),
+                Axis::Y => cx.session.model.y = Some(p),
             }
-            if let (Some(x), Some(y)) = (app.session.model.x, app.session.model.y) {
-                app.queue(Command::LoadModels([x, y]));
+            if let (Some(x), Some(y)) = (cx.session.model.x, cx.session.model.y) {
+                cx.send(Command::LoadModels([x, y]));
             }
-            app.status = format!(
+            cx.view.status = format!(
                 "applied the fit to the {} feedforward model",
-                app.hysteresis.axis.name().to_uppercase()
+                cx.view.sweep.axis.name().to_uppercase()
             );
         }
     });
     if !have_data {
         ui.label("Load or record a sweep in the Hysteresis panel first.");
     }
-    let budget = app.identification.settings.stop.max_generations.max(1);
-    let h = &app.identification.history;
+    let budget = p.settings.stop.max_generations.max(1);
+    let h = &p.history;
     let generation = h.last().map_or(0, |p| p.generation);
     ui.add(
         egui::ProgressBar::new(generation as f32 / budget as f32).text(format!(
             "generation {generation} / {budget} · {}",
-            app.identification.outcome
+            p.outcome
         )),
     );
-    if let (false, Some(r)) = (
-        app.identification.running(),
-        app.identification.result.as_ref(),
-    ) {
+    if let (false, Some(r)) = (p.running(), p.result.as_ref()) {
         let p = r.params;
         ui.label(format!(
             "result after refinement: RMSE {:.2} nm (global search {:.2} nm) · k {:.5} µm/V · α {:.5} µm/V · β {:.5} 1/V · γ {:.5} 1/V · n {:.2} · x0 {:.4} µm",
@@ -173,16 +176,16 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
     let model_loop: Option<Loops> = h
         .last()
         .map(|p| p.best)
-        .or(app.identification.result.as_ref().map(|r| r.params))
+        .or(p.result.as_ref().map(|r| r.params))
         .and_then(|p| {
-            let (u, x) = app.hysteresis.record_of_axis()?;
+            let (u, x) = cx.view.sweep.record_of_axis()?;
             let mut xm = vec![0.0; u.len()];
             p.simulate_into(u, crate::identify::synth::conditioned_start(&p, u), &mut xm);
             Some((min_max_decimate(u, x, 1500), min_max_decimate(u, &xm, 1500)))
         });
     let height = ((ui.available_height() - 20.0) / 2.0).max(150.0);
-    let meta = app.export_metadata();
-    let sink = app.export.clone();
+    let meta = cx.export_metadata();
+    let sink = cx.view.export.clone();
     let lines = |p: &mut egui_plot::PlotUi<'_>, series: &[(&str, Vec<[f64; 2]>)]| {
         for (name, pts) in series {
             p.line(Line::new(*name, PlotPoints::new(pts.clone())));

@@ -14,6 +14,7 @@ pub mod geometry_panel;
 pub mod hardware_window;
 mod hysteresis_panel;
 mod identification_panel;
+pub mod panel;
 mod plot;
 pub mod state;
 pub mod telemetry_strip;
@@ -22,7 +23,8 @@ pub mod tracking_panel;
 pub mod tuning_panel;
 
 pub use app::{PanelKind, WorkbenchApp};
-pub use state::{JobOwner, RunOwner};
+pub use panel::{Panel, PanelCx};
+pub use state::{JobOwner, RunOwner, ViewState};
 pub use telemetry_strip::TelemetryStrip;
 
 use eframe::egui;

@@ -57,6 +57,64 @@ pub fn export_csv(
     crate::atomic_file::write(path, text.as_bytes())
 }
 
+/// Named plot series kept between frames: rebuilt only when their key (data versions,
+/// the axis, the model) changes, and drawn borrowed, so a frame that changes nothing
+/// decimates and copies nothing.
+pub struct SeriesCache<K> {
+    key: Option<K>,
+    series: Vec<(&'static str, Vec<[f64; 2]>)>,
+    points: Vec<Vec<egui_plot::PlotPoint>>,
+}
+
+impl<K> Default for SeriesCache<K> {
+    fn default() -> Self {
+        Self {
+            key: None,
+            series: Vec::new(),
+            points: Vec::new(),
+        }
+    }
+}
+
+impl<K: PartialEq> SeriesCache<K> {
+    /// Brings the series up to date with `key`, calling `build` only if it changed.
+    pub fn update(
+        &mut self,
+        key: K,
+        build: impl FnOnce() -> Vec<(&'static str, Vec<[f64; 2]>)>,
+    ) -> &Self {
+        if self.key.as_ref() != Some(&key) {
+            self.series = build();
+            self.points = self
+                .series
+                .iter()
+                .map(|(_, pts)| {
+                    pts.iter()
+                        .map(|p| egui_plot::PlotPoint::new(p[0], p[1]))
+                        .collect()
+                })
+                .collect();
+            self.key = Some(key);
+        }
+        self
+    }
+
+    /// The series, for export.
+    pub fn series(&self) -> &[(&'static str, Vec<[f64; 2]>)] {
+        &self.series
+    }
+
+    /// Draws every series as a line, borrowing the cached points.
+    pub fn draw<'a>(&'a self, plot: &mut egui_plot::PlotUi<'a>) {
+        for ((name, _), points) in self.series.iter().zip(&self.points) {
+            plot.line(egui_plot::Line::new(
+                *name,
+                egui_plot::PlotPoints::Borrowed(points),
+            ));
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -97,7 +155,7 @@ pub fn export_menu(
     response: &egui_plot::PlotResponse<()>,
     name: &str,
     metadata: &[(String, String)],
-    series: &[(&str, Vec<[f64; 2]>)],
+    series: &[(&'static str, Vec<[f64; 2]>)],
     sink: &ExportSink,
 ) {
     let bounds = response.transform.bounds();

@@ -1,15 +1,219 @@
-//! The GUI's side of the worker protocol: which panel owns each job it asked for, and
-//! how each [`Event`] changes the view. Events of a job the GUI no longer waits for
-//! (an older fit, a superseded geometry, a run that was replaced) are dropped by id.
+//! The view state the panels share ([`ViewState`]: the status line, the sweep on
+//! screen, the stage in use, the jobs in flight and the command queue), and the GUI's
+//! side of the worker protocol: which panel owns each job it asked for, and how each
+//! [`Event`] changes the view. Events of a job the GUI no longer waits for (an older
+//! fit, a superseded geometry, a run that was replaced) are dropped by id.
 
 use std::collections::BTreeMap;
+use std::path::PathBuf;
 
 use super::app::WorkbenchApp;
+use super::plot::ExportSink;
 use super::tracking_panel::TrackResult;
-use crate::control::Mode;
+use crate::control::{Mode, Trajectory};
 use crate::session::SweepRef;
 use crate::stage::Axis;
-use crate::worker::{Event, JobId, Outcome, Output, Pacing, Progress};
+use crate::sweep::Sweep;
+use crate::worker::{Command, Event, Job, JobId, JobIds, Outcome, Output, Pacing, Progress};
+
+/// The sweep on screen: shown by the hysteresis panel, fitted by the identification
+/// panel.
+#[derive(Debug)]
+pub struct SweepView {
+    /// The sweep and where it came from (`None` for a recording).
+    pub data: Option<(Option<PathBuf>, Sweep)>,
+    /// The axis shown and fitted.
+    pub axis: Axis,
+    /// Bumped whenever the data or the axis changes (plot caches key on it).
+    pub version: u64,
+}
+
+impl Default for SweepView {
+    fn default() -> Self {
+        Self {
+            data: None,
+            axis: Axis::X,
+            version: 0,
+        }
+    }
+}
+
+impl SweepView {
+    /// Shows `sweep` (from `path`, or recorded when `None`).
+    pub fn set(&mut self, path: Option<PathBuf>, sweep: Sweep) {
+        self.axis = if sweep.x.is_some() { Axis::X } else { Axis::Y };
+        self.data = Some((path, sweep));
+        self.version += 1;
+    }
+
+    /// The voltage and displacement of the shown axis, if loaded.
+    pub fn record_of_axis(&self) -> Option<(&[f64], &[f64])> {
+        let (_, s) = self.data.as_ref()?;
+        let a = s.axis(self.axis)?;
+        Some((&a.voltage_v, &a.displacement_um))
+    }
+
+    /// Number of samples loaded.
+    pub fn samples(&self) -> usize {
+        self.data.as_ref().map_or(0, |(_, s)| s.len())
+    }
+}
+
+/// What the panels share.
+pub struct ViewState {
+    /// A one-line status.
+    pub status: String,
+    /// The last error shown to the user (file problems, refused commands).
+    pub error: Option<String>,
+    /// Trip reasons seen this session.
+    pub trips: Vec<String>,
+    /// Whether a trajectory is running on the worker.
+    pub running: bool,
+    /// What the runs go to ("simulated (paper platform)" or a board's name).
+    pub stage_label: String,
+    /// Whether the runs go to the simulated stage.
+    pub on_simulated: bool,
+    /// The status line to show once a stage change arrives.
+    pub stage_note: Option<String>,
+    /// The jobs in flight and what each is for.
+    pub jobs: Jobs,
+    /// The sweep on screen.
+    pub sweep: SweepView,
+    /// Where the session was opened from or saved to.
+    pub session_path: Option<PathBuf>,
+    /// Where plot exports report back.
+    pub export: ExportSink,
+    queued: Vec<Command>,
+    ids: JobIds,
+}
+
+impl ViewState {
+    /// A fresh view over a worker whose ids come from `ids`.
+    pub fn new(ids: JobIds, stage_label: String, on_simulated: bool) -> Self {
+        Self {
+            status: "simulated stage ready".into(),
+            error: None,
+            trips: Vec::new(),
+            running: false,
+            stage_label,
+            on_simulated,
+            stage_note: None,
+            jobs: Jobs::default(),
+            sweep: SweepView::default(),
+            session_path: None,
+            export: ExportSink::default(),
+            queued: Vec::new(),
+            ids,
+        }
+    }
+
+    /// Starts `job` for `owner` (queued for the end of the frame).
+    pub fn begin(&mut self, owner: JobOwner, job: Job) -> JobId {
+        let id = self.ids.next_id();
+        self.jobs.insert(id, owner);
+        self.queued.push(Command::Begin { id, job });
+        id
+    }
+
+    /// Queues a command for the end of the frame.
+    pub fn send(&mut self, command: Command) {
+        self.queued.push(command);
+    }
+
+    /// The commands queued this frame, in order.
+    pub fn take_queued(&mut self) -> Vec<Command> {
+        std::mem::take(&mut self.queued)
+    }
+
+    /// Starts a run (a new one replaces the one running; its events no longer matter).
+    pub fn start_run(
+        &mut self,
+        owner: RunOwner,
+        mode: Mode,
+        trajectory: Trajectory,
+        stroke_um: f64,
+    ) -> JobId {
+        if let Some((old, ..)) = self.jobs.run() {
+            self.jobs.remove(old);
+        }
+        self.running = true;
+        self.begin(
+            JobOwner::Run(owner, mode),
+            Job::Track {
+                trajectory,
+                stroke_um,
+            },
+        )
+    }
+
+    /// Imports a sweep file; `restoring` is the session's reference when it reloads its
+    /// own (the hash is compared when it arrives).
+    pub fn import(&mut self, path: PathBuf, columns: Option<String>, restoring: Option<SweepRef>) {
+        self.begin(
+            JobOwner::Import {
+                path: path.clone(),
+                restoring,
+            },
+            Job::ImportSweep { path, columns },
+        );
+    }
+
+    /// The file being imported, if any.
+    pub fn importing(&self) -> Option<&PathBuf> {
+        self.jobs.owners.values().find_map(|o| match o {
+            JobOwner::Import { path, .. } => Some(path),
+            _ => None,
+        })
+    }
+
+    /// Whether a job that drives the stage is in flight (a run, record, step test or
+    /// plant sweep, or a change of stage): the stage has one owner at a time.
+    pub fn stage_busy(&self) -> bool {
+        self.running
+            || self.jobs.any(|o| {
+                matches!(
+                    o,
+                    JobOwner::Run(..)
+                        | JobOwner::Record
+                        | JobOwner::Compensated
+                        | JobOwner::StepTest(_)
+                        | JobOwner::Plant
+                        | JobOwner::UseStage
+                )
+            })
+    }
+
+    /// The worker moved the loop to another stage.
+    fn stage_in_use(&mut self, name: String, simulated: bool, rate_hz: f64) {
+        self.on_simulated = simulated;
+        self.running = false;
+        if simulated {
+            self.stage_label = "simulated (paper platform)".into();
+            self.status = self
+                .stage_note
+                .take()
+                .unwrap_or_else(|| "runs go to the simulated stage".into());
+        } else {
+            self.stage_label = name;
+            self.status = format!(
+                "runs now go to {} — host loop at {rate_hz:.0} Hz",
+                self.stage_label
+            );
+        }
+    }
+}
+
+/// A context over the app's session and view, next to a panel borrowed from the same
+/// app.
+macro_rules! cx {
+    ($app:ident) => {
+        $crate::gui::panel::PanelCx {
+            session: &mut $app.session,
+            view: &mut $app.view,
+        }
+    };
+}
+pub(super) use cx;
 
 /// Which panel started the run in progress (the worker runs one at a time).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -41,6 +245,8 @@ pub enum JobOwner {
     Fit,
     /// A sweep import; `restoring` is the session's reference when it reloads its own.
     Import {
+        /// The file.
+        path: PathBuf,
         /// The session's reference, for the hash check.
         restoring: Option<SweepRef>,
     },
@@ -101,7 +307,7 @@ impl WorkbenchApp {
             self.telemetry.push(&batch);
             self.tuning.push(&batch);
             let tracking = matches!(
-                self.jobs.run(),
+                self.view.jobs.run(),
                 Some((id, RunOwner::Tracking | RunOwner::Ab, _)) if batch.run == Some(id)
             );
             if tracking && self.tracking.live.len() < 2_000_000 {
@@ -111,18 +317,18 @@ impl WorkbenchApp {
         while let Ok(event) = self.worker.events().try_recv() {
             self.apply(event);
         }
-        self.running = self.jobs.run().is_some();
+        self.view.running = self.view.jobs.run().is_some();
     }
 
     fn apply(&mut self, event: Event) {
         match event {
             Event::Started { id } => {
-                if let Some(JobOwner::Run(..)) = self.jobs.get(id) {
-                    self.running = true;
-                    self.status = format!("run {id} started");
+                if let Some(JobOwner::Run(..)) = self.view.jobs.get(id) {
+                    self.view.running = true;
+                    self.view.status = format!("run {id} started");
                 }
             }
-            Event::Progress { id, progress } => match (self.jobs.get(id), progress) {
+            Event::Progress { id, progress } => match (self.view.jobs.get(id), progress) {
                 (Some(JobOwner::Plant), Progress::Plant(p)) => self.tuning.measuring = Some(p),
                 (Some(JobOwner::Fit), Progress::Fit(p)) => self.identification.history.push(*p),
                 (
@@ -137,18 +343,18 @@ impl WorkbenchApp {
                 _ => {}
             },
             Event::Finished { id, outcome } => {
-                if let Some(owner) = self.jobs.remove(id) {
+                if let Some(owner) = self.view.jobs.remove(id) {
                     self.finished(id, owner, outcome);
                 }
             }
             Event::GainsApplied { gains, .. } => self.tuning.worker_gains = gains,
             Event::Panicked { message } => {
-                self.error = Some(format!("worker panic (stage at 0 V): {message}"))
+                self.view.error = Some(format!("worker panic (stage at 0 V): {message}"))
             }
             Event::StartFailed(message) => {
-                self.error = Some(format!("the worker could not start: {message}"))
+                self.view.error = Some(format!("the worker could not start: {message}"))
             }
-            Event::ResetDone => self.status = "trip cleared; stage at rest".into(),
+            Event::ResetDone => self.view.status = "trip cleared; stage at rest".into(),
             Event::ModeChanged(_)
             | Event::NotchApplied(_)
             | Event::ModelsLoaded
@@ -164,13 +370,13 @@ impl WorkbenchApp {
             (owner, Outcome::Done(output)) => self.output(owner, output),
             (owner, Outcome::Stopped { played_s }) => {
                 self.clear_busy(&owner);
-                self.status = format!("{} stopped after {played_s:.2} s", owner_name(&owner));
+                self.view.status = format!("{} stopped after {played_s:.2} s", owner_name(&owner));
                 if owner == JobOwner::Plant {
-                    self.status = "plant measurement cancelled (stage at 0 V)".into();
+                    self.view.status = "plant measurement cancelled (stage at 0 V)".into();
                 }
                 if owner == JobOwner::Fit {
                     self.identification.outcome = "cancelled".into();
-                    self.status = "fit cancelled".into();
+                    self.view.status = "fit cancelled".into();
                 }
             }
             (owner, Outcome::Tripped { reason, at_s }) => {
@@ -190,27 +396,25 @@ impl WorkbenchApp {
             ) => {
                 self.clear_busy(&owner);
                 match owner {
-                    JobOwner::Import { .. } => {
+                    JobOwner::Import { path, .. } => {
                         self.hysteresis.needs_mapping = needs_mapping;
-                        if let Some(p) = self.hysteresis.loading.take() {
-                            self.hysteresis.path_text = p.display().to_string();
-                        }
-                        self.error = Some(message);
+                        self.hysteresis.path_text = path.display().to_string();
+                        self.view.error = Some(message);
                     }
                     JobOwner::Fit => {
                         self.identification.outcome = format!("failed: {message}");
-                        self.status = format!("fit failed: {message}");
+                        self.view.status = format!("fit failed: {message}");
                     }
-                    JobOwner::Plant => self.status = format!("plant not measured: {message}"),
+                    JobOwner::Plant => self.view.status = format!("plant not measured: {message}"),
                     JobOwner::Link => self.hardware.last = Some(Err(message)),
                     JobOwner::Geometry => self.geometry.error = Some(message),
                     JobOwner::StepTest(_) => {
-                        self.error = Some(format!("open-loop step test: {message}"))
+                        self.view.error = Some(format!("open-loop step test: {message}"))
                     }
                     JobOwner::Record | JobOwner::Compensated => {
-                        self.error = Some(format!("recording failed: {message}"))
+                        self.view.error = Some(format!("recording failed: {message}"))
                     }
-                    other => self.error = Some(format!("{}: {message}", owner_name(&other))),
+                    other => self.view.error = Some(format!("{}: {message}", owner_name(&other))),
                 }
             }
         }
@@ -228,7 +432,7 @@ impl WorkbenchApp {
                 self.hysteresis.progress = None;
                 self.hysteresis.recording = None;
             }
-            JobOwner::Import { .. } => self.hysteresis.loading = None,
+            JobOwner::Import { .. } => {}
             JobOwner::Fit => self.identification.job = None,
             JobOwner::Link => self.hardware.checking = None,
             JobOwner::Geometry => {
@@ -243,12 +447,12 @@ impl WorkbenchApp {
     fn trip(&mut self, text: String, at_s: f64, reason: &str) {
         self.tuning.trip = Some(text);
         let line = format!("TRIP at {at_s:.3} s: {reason}");
-        self.status = line.clone();
-        self.trips.push(line);
+        self.view.status = line.clone();
+        self.view.trips.push(line);
     }
 
     fn run_finished(&mut self, id: JobId, run: RunOwner, mode: Mode, outcome: Outcome) {
-        self.running = false;
+        self.view.running = false;
         match outcome {
             Outcome::Done(Output::Run {
                 metrics,
@@ -266,10 +470,10 @@ impl WorkbenchApp {
                 match run {
                     RunOwner::StepTest => self.tuning.step_metrics = step,
                     RunOwner::Tracking => self.tracking.last = Some(result),
-                    RunOwner::Ab => super::tracking_panel::on_ab_done(self, Some(result)),
+                    RunOwner::Ab => self.tracking.on_ab_done(&mut cx!(self), Some(result)),
                     RunOwner::TopBar => {}
                 }
-                self.status = format!(
+                self.view.status = format!(
                     "run {id} done: max error {:.3} / {:.3} µm{}",
                     metrics.max_err_x_um,
                     metrics.max_err_y_um,
@@ -287,16 +491,16 @@ impl WorkbenchApp {
                     &reason.to_string(),
                 );
                 if run == RunOwner::Ab {
-                    super::tracking_panel::on_ab_done(self, None);
+                    self.tracking.on_ab_done(&mut cx!(self), None);
                 }
             }
             Outcome::Stopped { .. } => {
                 self.end_ab();
-                self.status = format!("run {id} stopped");
+                self.view.status = format!("run {id} stopped");
             }
             Outcome::Failed { message, .. } => {
                 self.end_ab();
-                self.error = Some(message);
+                self.view.error = Some(message);
             }
         }
     }
@@ -305,7 +509,7 @@ impl WorkbenchApp {
     fn end_ab(&mut self) {
         if !self.tracking.ab_queue.is_empty() {
             self.tracking.ab_queue.clear();
-            self.send(crate::worker::Command::SetPacing(Pacing::RealTime));
+            self.view.send(Command::SetPacing(Pacing::RealTime));
         }
     }
 
@@ -313,39 +517,45 @@ impl WorkbenchApp {
         self.clear_busy(&owner);
         match output {
             Output::Recorded(sweep) => {
-                self.hysteresis.set_recorded(*sweep);
-                self.status = "sweep recorded from the stage".into();
+                self.view.sweep.set(None, *sweep);
+                self.view.status = "sweep recorded from the stage".into();
             }
             Output::Compensated(sweep) => {
                 self.hysteresis.compensated = Some(*sweep);
-                self.status = "compensated sweep recorded (inverse Bouc–Wen drive)".into();
+                self.hysteresis.compensated_version += 1;
+                self.view.status = "compensated sweep recorded (inverse Bouc–Wen drive)".into();
             }
             Output::Imported {
                 path,
                 sha256,
                 sweep,
             } => {
-                if let JobOwner::Import { restoring: Some(r) } = &owner
+                if let JobOwner::Import {
+                    restoring: Some(r), ..
+                } = &owner
                     && r.path == path
                     && r.sha256 != sha256
                 {
-                    self.error = Some(format!(
+                    self.view.error = Some(format!(
                         "{} changed since the session was saved (SHA-256 differs)",
                         path.display()
                     ));
                 }
-                self.status = format!("loaded {} ({} rows)", path.display(), sweep.len());
+                self.view.status = format!("loaded {} ({} rows)", path.display(), sweep.len());
                 self.session.sweep = Some(SweepRef {
                     path: path.clone(),
                     sha256,
                 });
-                self.hysteresis.set_loaded(path, *sweep);
+                self.hysteresis.path_text = path.display().to_string();
+                self.hysteresis.needs_mapping = false;
+                self.view.sweep.set(Some(path), *sweep);
             }
             Output::StepIdentified { axis, id } => {
-                super::tuning_panel::on_identified(self, axis, id);
-                self.status = format!("step response of {axis:?}: ringing {:.1} Hz", id.ringing_hz);
+                self.tuning.on_identified(axis, id);
+                self.view.status =
+                    format!("step response of {axis:?}: ringing {:.1} Hz", id.ringing_hz);
             }
-            Output::Plant(plant) => super::tuning_panel::on_plant_measured(self, *plant),
+            Output::Plant(plant) => self.tuning.on_plant_measured(&mut cx!(self), *plant),
             Output::Fitted(result) => {
                 let line = format!(
                     "fit done: RMSE {:.2} nm after {} evaluations in {:.0} ms",
@@ -355,17 +565,17 @@ impl WorkbenchApp {
                 );
                 self.identification.outcome = line.clone();
                 self.identification.result = Some(*result);
-                self.status = line;
+                self.view.status = line;
             }
             Output::Exported { path, rows } => {
-                self.status = format!("wrote {rows} rows to {}", path.display())
+                self.view.status = format!("wrote {rows} rows to {}", path.display())
             }
             Output::Link(report) => self.hardware.last = Some(Ok(*report)),
             Output::StageInUse {
                 name,
                 simulated,
                 control_rate_hz,
-            } => self.stage_in_use(name, simulated, control_rate_hz),
+            } => self.view.stage_in_use(name, simulated, control_rate_hz),
             Output::Geometry {
                 geometry,
                 analysis,

@@ -21,7 +21,7 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
             app.open_session(&path);
         }
         if ui.button("Save").clicked() {
-            match app.session_path.clone() {
+            match app.view.session_path.clone() {
                 Some(p) => {
                     app.save_session_to(&p);
                 }
@@ -47,7 +47,7 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
         }
         ui.separator();
         ui.strong("Stage");
-        ui.label(app.stage_label.clone());
+        ui.label(app.view.stage_label.clone());
         if ui
             .button("Hardware...")
             .on_hover_text(
@@ -60,7 +60,7 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
         ui.separator();
         if app.stage_busy() {
             if ui.button("Stop").clicked() {
-                app.queue(Command::Stop);
+                app.view.send(Command::Stop);
             }
         } else if ui
             .button("Run circle")
@@ -75,18 +75,20 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
                 },
                 5.0,
             );
-            app.start_run(super::state::RunOwner::TopBar, t, 40.0);
+            let mode = app.session.control.mode;
+            app.view
+                .start_run(super::state::RunOwner::TopBar, mode, t, 40.0);
         }
-        if !app.trips.is_empty() && ui.button("Reset trip").clicked() {
-            app.queue(Command::Reset);
+        if !app.view.trips.is_empty() && ui.button("Reset trip").clicked() {
+            app.view.send(Command::Reset);
         }
         ui.separator();
-        ui.label(&app.status);
+        ui.label(&app.view.status);
         let dropped = app.dropped_batches();
         if dropped > 0 {
             ui.label(format!("· {dropped} telemetry batches dropped"));
         }
-        if let Some(last) = app.trips.last() {
+        if let Some(last) = app.view.trips.last() {
             ui.colored_label(ui.visuals().warn_fg_color, last);
         }
     });

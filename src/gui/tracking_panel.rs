@@ -9,7 +9,7 @@ use std::sync::Arc;
 use eframe::egui;
 use egui_plot::{Legend, Line, Plot, PlotPoints};
 
-use super::app::WorkbenchApp;
+use super::panel::{Panel, PanelCx};
 use super::plot::min_max_decimate;
 use super::state::RunOwner;
 use crate::control::controller::common_travel_um;
@@ -81,9 +81,8 @@ impl TrackingPanel {
 }
 
 /// The trajectory the settings describe, centred in the session models' travel.
-pub fn trajectory(app: &WorkbenchApp) -> Result<Trajectory, String> {
-    let p = &app.tracking;
-    let models = [app.session.model.x, app.session.model.y];
+pub fn trajectory(p: &TrackingPanel, cx: &PanelCx<'_>) -> Result<Trajectory, String> {
+    let models = [cx.session.model.x, cx.session.model.y];
     let travel = common_travel_um(models.iter().flatten(), 150.0).unwrap_or(50.0);
     standard(
         p.kind,
@@ -94,65 +93,78 @@ pub fn trajectory(app: &WorkbenchApp) -> Result<Trajectory, String> {
     )
 }
 
-fn start(app: &mut WorkbenchApp, mode: Mode, owner: RunOwner) {
-    match trajectory(app) {
+fn start(p: &mut TrackingPanel, cx: &mut PanelCx<'_>, mode: Mode, owner: RunOwner) {
+    match trajectory(p, cx) {
         Ok(t) => {
-            app.tracking.live.clear();
-            app.tracking.failure = None;
-            app.queue(Command::SetMode(mode));
-            let stroke = app.tracking.amplitude_um;
-            app.start_run(owner, t, stroke);
+            p.live.clear();
+            p.failure = None;
+            cx.send(Command::SetMode(mode));
+            let stroke = p.amplitude_um;
+            cx.start_run(owner, mode, t, stroke);
         }
-        Err(e) => app.tracking.failure = Some(e),
+        Err(e) => p.failure = Some(e),
     }
 }
 
 /// Starts a single run with the panel's controller.
-pub fn start_single(app: &mut WorkbenchApp) {
-    let mode = app.tracking.mode;
-    app.session.control.mode = mode;
-    start(app, mode, RunOwner::Tracking);
+pub fn start_single(p: &mut TrackingPanel, cx: &mut PanelCx<'_>) {
+    let mode = p.mode;
+    cx.session.control.mode = mode;
+    start(p, cx, mode, RunOwner::Tracking);
 }
 
 /// Starts the A/B sequence: four runs from rest, as fast as possible.
-pub fn start_ab(app: &mut WorkbenchApp) {
-    app.tracking.ab.clear();
-    app.tracking.ab_queue = AB_MODES.into_iter().collect();
-    app.queue(Command::SetPacing(Pacing::AsFastAsPossible));
-    next_ab(app);
+pub fn start_ab(p: &mut TrackingPanel, cx: &mut PanelCx<'_>) {
+    p.ab.clear();
+    p.ab_queue = AB_MODES.into_iter().collect();
+    cx.send(Command::SetPacing(Pacing::AsFastAsPossible));
+    next_ab(p, cx);
 }
 
 /// Runs the next A/B controller, or ends the sequence.
-pub fn next_ab(app: &mut WorkbenchApp) {
-    match app.tracking.ab_queue.front().copied() {
+pub fn next_ab(p: &mut TrackingPanel, cx: &mut PanelCx<'_>) {
+    match p.ab_queue.front().copied() {
         Some(mode) => {
-            app.queue(Command::Reset);
-            start(app, mode, RunOwner::Ab);
+            cx.send(Command::Reset);
+            start(p, cx, mode, RunOwner::Ab);
         }
         None => {
-            app.queue(Command::SetPacing(Pacing::RealTime));
-            let mode = app.session.control.mode;
-            app.queue(Command::SetMode(mode));
+            cx.send(Command::SetPacing(Pacing::RealTime));
+            let mode = cx.session.control.mode;
+            cx.send(Command::SetMode(mode));
         }
     }
 }
 
 /// Takes a finished A/B run and moves on.
-pub fn on_ab_done(app: &mut WorkbenchApp, result: Option<TrackResult>) {
-    if let Some(mode) = app.tracking.ab_queue.pop_front() {
+impl TrackingPanel {
+    /// Takes a finished A/B run and moves on.
+    pub fn on_ab_done(&mut self, cx: &mut PanelCx<'_>, result: Option<TrackResult>) {
+        on_ab_done(self, cx, result);
+    }
+}
+
+fn on_ab_done(p: &mut TrackingPanel, cx: &mut PanelCx<'_>, result: Option<TrackResult>) {
+    if let Some(mode) = p.ab_queue.pop_front() {
         match result {
-            Some(r) => app.tracking.ab.push(r),
-            None => app.tracking.failure = Some(format!("the {} run did not finish", mode.name())),
+            Some(r) => p.ab.push(r),
+            None => p.failure = Some(format!("the {} run did not finish", mode.name())),
         }
     }
-    next_ab(app);
+    next_ab(p, cx);
+}
+
+impl Panel for TrackingPanel {
+    fn ui(&mut self, ui: &mut egui::Ui, cx: &mut PanelCx<'_>) {
+        draw(self, cx, ui);
+    }
 }
 
 /// Draws the panel.
-pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
+fn draw(p: &mut TrackingPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
     ui.heading("Tracking");
     ui.horizontal_wrapped(|ui| {
-        let p = &mut app.tracking;
+        let p = &mut *p;
         for k in [Kind::Sine, Kind::Circle, Kind::Spiral] {
             ui.selectable_value(&mut p.kind, k, k.name());
         }
@@ -192,32 +204,32 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
             });
     });
     ui.horizontal(|ui| {
-        let busy = app.running || app.tracking.ab_running();
+        let busy = cx.view.running || p.ab_running();
         if ui.add_enabled(!busy, egui::Button::new("Run")).clicked() {
-            start_single(app);
+            start_single(p, cx);
         }
         if ui
             .add_enabled(!busy, egui::Button::new("Run A/B"))
             .clicked()
         {
-            start_ab(app);
+            start_ab(p, cx);
         }
         if ui.add_enabled(busy, egui::Button::new("Stop")).clicked() {
-            app.tracking.ab_queue.clear();
-            app.queue(Command::Stop);
-            app.queue(Command::SetPacing(Pacing::RealTime));
+            p.ab_queue.clear();
+            cx.send(Command::Stop);
+            cx.send(Command::SetPacing(Pacing::RealTime));
         }
-        if let Some(f) = &app.tracking.failure {
+        if let Some(f) = &p.failure {
             ui.colored_label(ui.visuals().error_fg_color, f);
         }
     });
     ui.separator();
-    if !app.tracking.ab.is_empty() || app.tracking.ab_running() {
-        ab_view(app, ui);
+    if !p.ab.is_empty() || p.ab_running() {
+        ab_view(p, ui);
         return;
     }
-    let p = &app.tracking;
-    let trace: &[Sample] = match (&p.last, app.running) {
+    let p = &*p;
+    let trace: &[Sample] = match (&p.last, cx.view.running) {
         (_, true) => &p.live,
         (Some(r), false) => &r.trace,
         (None, false) => &p.live,
@@ -227,7 +239,7 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
         let ui = &mut cols[1];
         error_plot(ui, trace);
         ui.separator();
-        match &app.tracking.last {
+        match &p.last {
             Some(r) => metrics_table(ui, std::slice::from_ref(r)),
             None => {
                 ui.label("no finished run yet");
@@ -311,8 +323,7 @@ fn metrics_table(ui: &mut egui::Ui, results: &[TrackResult]) {
         });
 }
 
-fn ab_view(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
-    let p = &app.tracking;
+fn ab_view(p: &mut TrackingPanel, ui: &mut egui::Ui) {
     ui.label(if p.ab_running() {
         format!(
             "A/B: {} of 4 done, running {}",
@@ -336,6 +347,6 @@ fn ab_view(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
     ui.separator();
     metrics_table(ui, &p.ab);
     if !p.ab_running() && ui.button("Back to single runs").clicked() {
-        app.tracking.ab.clear();
+        p.ab.clear();
     }
 }

@@ -84,8 +84,19 @@ pub struct Worker {
     events: Receiver<Event>,
     telemetry: Receiver<TelemetryBatch>,
     dropped: Arc<AtomicU64>,
-    next_id: AtomicU64,
+    ids: JobIds,
     handle: Option<JoinHandle<()>>,
+}
+
+/// Hands out job ids for one worker (clones share the counter; ids are never reused).
+#[derive(Debug, Clone)]
+pub struct JobIds(Arc<AtomicU64>);
+
+impl JobIds {
+    /// The next id.
+    pub fn next_id(&self) -> JobId {
+        JobId(self.0.fetch_add(1, Ordering::Relaxed))
+    }
 }
 
 impl Worker {
@@ -120,14 +131,20 @@ impl Worker {
             events: ev_rx,
             telemetry: tel_rx,
             dropped,
-            next_id: AtomicU64::new(1),
+            ids: JobIds(Arc::new(AtomicU64::new(1))),
             handle: Some(handle),
         })
     }
 
     /// A fresh job id (ids are never reused by one worker).
     pub fn new_job_id(&self) -> JobId {
-        JobId(self.next_id.fetch_add(1, Ordering::Relaxed))
+        self.ids.next_id()
+    }
+
+    /// A handle that hands out this worker's job ids (for a caller that queues commands
+    /// before sending them).
+    pub fn job_ids(&self) -> JobIds {
+        self.ids.clone()
     }
 
     /// Starts `job` under a fresh id and returns it (None if the worker has gone).

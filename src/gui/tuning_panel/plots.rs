@@ -1,0 +1,187 @@
+//! The tuning panel's plots: live step and error traces, the loop's Bode plot (measured
+//! points over the plant model, with the controller and the open loop), and the predicted
+//! margins.
+
+use super::*;
+
+pub(super) fn plots(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
+    plant_controls(p, cx, ui);
+    let axis = p.axis;
+    let gains = gains_of(cx, axis);
+    // The loop analysis reads the plant measured on the stage (the session's `plant`),
+    // never the simulated stage's configuration.
+    let Some(plant) = cx.session.plant.as_ref().map(|p| p.axis(axis).clone()) else {
+        ui.label(
+            "No measured plant in this session, so there are no margins or Bode plot to show. \
+             Measure it on the stage with \"Measure plant\" above (or \
+             `piezo-workbench experiment sweep --save-session FILE`).",
+        );
+        return;
+    };
+    let control = cx.session.control.clone();
+    let a = p.analysis(&control, &plant, gains);
+    let measured = &plant.measured;
+    let meas_db: Vec<[f64; 2]> = (0..measured.len())
+        .filter(|&i| measured.freq_hz[i] > 0.0)
+        .map(|i| {
+            [
+                measured.freq_hz[i].log10(),
+                20.0 * measured.magnitude_um_per_v[i].max(1e-12).log10(),
+            ]
+        })
+        .collect();
+    // Unwrapped like the model's phase, so the two lie on each other past −180°.
+    let mut prev_deg = 0.0;
+    let meas_phase: Vec<[f64; 2]> = (0..measured.len())
+        .filter(|&i| measured.freq_hz[i] > 0.0)
+        .map(|i| {
+            let mut p = measured.phase_deg[i];
+            while p - prev_deg > 180.0 {
+                p -= 360.0;
+            }
+            while p - prev_deg < -180.0 {
+                p += 360.0;
+            }
+            prev_deg = p;
+            [measured.freq_hz[i].log10(), p]
+        })
+        .collect();
+    let model_resp: Vec<(f64, (f64, f64))> =
+        a.freq_hz.iter().map(|&f| (f, plant.response(f))).collect();
+    let model_db: Vec<[f64; 2]> = model_resp
+        .iter()
+        .map(|(f, g)| [f.log10(), 20.0 * g.0.hypot(g.1).max(1e-12).log10()])
+        .collect();
+    let mut prev = 0.0;
+    let model_phase: Vec<[f64; 2]> = model_resp
+        .iter()
+        .map(|(f, g)| {
+            let mut p = g.1.atan2(g.0).to_degrees();
+            while p - prev > 180.0 {
+                p -= 360.0;
+            }
+            while p - prev < -180.0 {
+                p += 360.0;
+            }
+            prev = p;
+            [f.log10(), p]
+        })
+        .collect();
+    ui.label(format!(
+        "Plant measured {} on {}: {} modes, fit error {:.2} dB rms, points {:.1}–{:.0} Hz (the model beyond is extrapolated)",
+        cx.session
+            .plant
+            .as_ref()
+            .map_or("", |p| p.provenance.measured_at_utc.as_str()),
+        cx.session
+            .plant
+            .as_ref()
+            .map_or("", |p| p.provenance.stage.as_str()),
+        plant.modes.len(),
+        plant.fit_rms_db,
+        measured.freq_hz.first().copied().unwrap_or(0.0),
+        measured.freq_hz.last().copied().unwrap_or(0.0)
+    ));
+    ui.label(format!(
+        "Gain margin {:.1} dB, phase margin {:.1}°, crossover {:.1} Hz, bandwidth {:.1} Hz{}",
+        a.gain_margin_db,
+        a.phase_margin_deg,
+        a.crossover_hz,
+        a.bandwidth_hz,
+        if a.stable { "" } else { " — UNSTABLE" }
+    ));
+    let log_f: Vec<f64> = a.freq_hz.iter().map(|f| f.log10()).collect();
+    let height = (ui.available_height() / 5.0).max(80.0);
+    let formatter = |mark: egui_plot::GridMark, _range: &std::ops::RangeInclusive<f64>| {
+        let f = 10f64.powf(mark.value);
+        if f < 1.0 {
+            format!("{f:.1}")
+        } else {
+            format!("{f:.0}")
+        }
+    };
+    Plot::new("bode_mag")
+        .height(height)
+        .x_axis_formatter(formatter)
+        .y_axis_label("dB")
+        // The resonance is on the right, the low-frequency plateau high: the bottom
+        // left is free for the legend.
+        .legend(Legend::default().position(egui_plot::Corner::LeftBottom))
+        .show(ui, |p| {
+            p.line(Line::new("plant model", PlotPoints::new(model_db.clone())));
+            p.line(Line::new(
+                "loop gain |L| (model)",
+                PlotPoints::new(
+                    log_f
+                        .iter()
+                        .zip(&a.magnitude_db)
+                        .map(|(x, y)| [*x, *y])
+                        .collect(),
+                ),
+            ));
+            // Measured over predicted: the points on top.
+            p.points(
+                egui_plot::Points::new("plant measured [dB µm/V]", meas_db.clone()).radius(2.0),
+            );
+        });
+    Plot::new("bode_phase")
+        .height(height)
+        .x_axis_formatter(formatter)
+        .x_axis_label("f [Hz]")
+        .y_axis_label("phase [deg]")
+        // The resonance is on the right, the low-frequency plateau high: the bottom
+        // left is free for the legend.
+        .legend(Legend::default().position(egui_plot::Corner::LeftBottom))
+        .show(ui, |p| {
+            p.line(Line::new(
+                "plant model",
+                PlotPoints::new(model_phase.clone()),
+            ));
+            p.line(Line::new(
+                "loop phase (model)",
+                PlotPoints::new(
+                    log_f
+                        .iter()
+                        .zip(&a.phase_deg)
+                        .map(|(x, y)| [*x, *y])
+                        .collect(),
+                ),
+            ));
+            p.points(egui_plot::Points::new("plant measured", meas_phase.clone()).radius(2.0));
+        });
+    // Live plots.
+    let k = if axis == Axis::X { 0 } else { 1 };
+    let live = &p.live;
+    let t: Vec<f64> = live.iter().map(|s| s.t_s).collect();
+    let col = |f: &dyn Fn(&Sample) -> f64| live.iter().map(f).collect::<Vec<f64>>();
+    let buckets = 800;
+    let reference = min_max_decimate(&t, &col(&|s| s.reference_um[k]), buckets);
+    let position = min_max_decimate(&t, &col(&|s| s.measured_um[k]), buckets);
+    let error = min_max_decimate(&t, &col(&|s| s.error_um[k]), buckets);
+    let voltage = min_max_decimate(&t, &col(&|s| s.voltage_v[k]), buckets);
+    Plot::new("tuning_live_position")
+        .height(height)
+        .legend(Legend::default())
+        .y_axis_label("µm")
+        .show(ui, |p| {
+            p.line(Line::new("reference", PlotPoints::new(reference)));
+            p.line(Line::new("position", PlotPoints::new(position)));
+        });
+    Plot::new("tuning_live_error")
+        .height(height)
+        .legend(Legend::default())
+        .y_axis_label("µm / V")
+        .x_axis_label("t [s]")
+        .show(ui, |p| {
+            p.line(Line::new("error [µm]", PlotPoints::new(error)));
+            p.line(Line::new(
+                "voltage / 10 [V]",
+                PlotPoints::new(
+                    voltage
+                        .iter()
+                        .map(|v| [v[0], v[1] / 10.0])
+                        .collect::<Vec<_>>(),
+                ),
+            ));
+        });
+}
