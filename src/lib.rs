@@ -34,6 +34,7 @@
 //! here imports a GUI toolkit.
 
 pub mod atomic_file;
+pub mod choice;
 pub mod control;
 pub mod drive_file;
 pub mod experiments;

@@ -322,6 +322,7 @@ fn a_block_run_of_feedforward_gives_the_closed_loop_runs_figures() {
     assert!(
         run_trajectory_blocks(&mut c, &config, models, &traj, 48.0)
             .unwrap_err()
+            .to_string()
             .contains("host closed loop")
     );
 }

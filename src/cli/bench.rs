@@ -119,6 +119,23 @@ fn cpu_model() -> String {
         .unwrap_or_else(|| std::env::consts::ARCH.to_owned())
 }
 
+/// `bench`: the headline speed figures.
+#[derive(Debug, clap::Args)]
+pub struct BenchArgs {
+    #[command(flatten)]
+    pub json: super::JsonOpt,
+    /// Fewer, shorter runs (under ten seconds).
+    #[arg(long)]
+    pub quick: bool,
+}
+
+impl BenchArgs {
+    /// Measures and prints.
+    pub fn run(&self) -> Result<()> {
+        print(&run(self.quick)?, self.json.json)
+    }
+}
+
 /// Measures everything.
 pub fn run(quick: bool) -> Result<Report> {
     let runs = if quick { 3 } else { 9 };
@@ -136,7 +153,7 @@ pub fn run(quick: bool) -> Result<Report> {
     });
 
     let settings = FitSettings::default();
-    let problem = problem_for(&u, &x, &settings).map_err(|e| anyhow!(e))?;
+    let problem = problem_for(&u, &x, &settings)?;
     let dim = problem.bounds().dim();
     let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(7);
     let mut population = vec![0.0; 48 * dim];
@@ -159,7 +176,7 @@ pub fn run(quick: bool) -> Result<Report> {
             seed: seed + 1,
             ..settings.clone()
         };
-        let r = fit(&problem, &s, &mut [], None).map_err(|e| anyhow!(e))?;
+        let r = fit(&problem, &s, &mut [], None)?;
         fits.push(r);
     }
     fits.remove(0); // warm-up

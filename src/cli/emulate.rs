@@ -1,22 +1,36 @@
 //! `emulate`: the Red Pitaya SCPI emulator on a socket, until interrupted.
 
-use std::path::Path;
 use std::time::Duration;
 
 use anyhow::{Result, anyhow};
 use piezo_workbench::stage::redpitaya::emulator::{Emulator, EmulatorConfig};
 
-use super::load_session;
+use super::SessionOpt;
+
+/// `emulate`: the Red Pitaya SCPI subset served from the simulated stage.
+#[derive(Debug, clap::Args)]
+pub struct EmulateArgs {
+    /// Address to listen on (loopback unless told otherwise; port 0 picks one).
+    #[arg(long, default_value = "127.0.0.1:5000")]
+    pub bind: String,
+    /// The plant and the wiring.
+    #[command(flatten)]
+    pub session: SessionOpt,
+    /// Noise seed of the plant.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Delay before each command, ms.
+    #[arg(long, default_value_t = 0.0)]
+    pub latency_ms: f64,
+    /// Do not wait out acquisitions in wall-clock time.
+    #[arg(long)]
+    pub fast: bool,
+}
 
 /// Serves until the process is stopped.
-pub fn run(
-    bind: &str,
-    session: Option<&Path>,
-    seed: Option<u64>,
-    latency_ms: f64,
-    fast: bool,
-) -> Result<()> {
-    let session = load_session(session)?;
+pub fn run(args: &EmulateArgs) -> Result<()> {
+    let (bind, seed, latency_ms, fast) = (&args.bind, args.seed, args.latency_ms, args.fast);
+    let session = args.session.load()?;
     let mut stage = session.stage.clone();
     if let Some(seed) = seed {
         stage.seed = seed;
@@ -32,8 +46,7 @@ pub fn run(
             latency: Duration::from_secs_f64(latency_ms / 1000.0),
             real_time: !fast,
         },
-    )
-    .map_err(|e| anyhow!(e))?;
+    )?;
     outln!("listening on {}", emulator.addr)?;
     if !emulator.addr.ip().is_loopback() {
         eprintln!(

@@ -1,6 +1,6 @@
 //! `experiment`, `simulate` and `record`: open-loop work on the simulated stage.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use piezo_workbench::drive_file::{Drive, write_positions};
@@ -9,10 +9,107 @@ use piezo_workbench::experiments::{hysteresis_loop, staircase, sweep, travel};
 use piezo_workbench::stage::{Stage, run_waveform};
 
 use super::table::{Row, emit, row};
-use super::{load_session, open_stage, sim_stage};
+use super::{JsonOpt, SessionOpt, StageOpt, choice, load_session, open_stage, sim_stage};
+use piezo_workbench::choice::Choice;
+use piezo_workbench::experiments::record::Shape;
+use piezo_workbench::stage::Axis;
+
+/// `experiment`: one of the paper's open-loop tests.
+#[derive(Debug, clap::Args)]
+pub struct ExperimentArgs {
+    /// Which test.
+    #[arg(value_parser = choice::<Which>())]
+    pub which: Which,
+    #[command(flatten)]
+    pub session: SessionOpt,
+    #[command(flatten)]
+    pub json: JsonOpt,
+    #[command(flatten)]
+    pub stage: StageOpt,
+    /// `sweep` only: store the measured plant model in this session file (updated if it
+    /// exists).
+    #[arg(long)]
+    pub save_session: Option<PathBuf>,
+}
+
+impl ExperimentArgs {
+    /// Runs the test.
+    pub fn run(&self) -> Result<()> {
+        experiment(
+            self.which,
+            self.session.session.as_deref(),
+            self.json.json,
+            &self.stage.stage,
+            self.save_session.as_deref(),
+        )
+    }
+}
+
+/// `simulate`: a recorded voltage file through the simulated stage.
+#[derive(Debug, clap::Args)]
+pub struct SimulateArgs {
+    #[command(flatten)]
+    pub session: SessionOpt,
+    /// CSV with `x_v`, `y_v` and optionally `t_s` columns.
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Where to write `t_s,x_v,y_v,x_um,y_um`.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+impl SimulateArgs {
+    /// Runs the file through the stage.
+    pub fn run(&self) -> Result<()> {
+        simulate(self.session.session.as_deref(), &self.input, &self.out)
+    }
+}
+
+/// `record`: an identification sweep from the simulated stage.
+#[derive(Debug, clap::Args)]
+pub struct RecordArgs {
+    #[command(flatten)]
+    pub session: SessionOpt,
+    /// The axis driven.
+    #[arg(long, value_parser = choice::<Axis>(), default_value = "x")]
+    pub axis: Axis,
+    /// Drive shape: sine, triangle or nested (minor loops on a major cycle).
+    #[arg(long, value_parser = choice::<Shape>(), default_value = "sine")]
+    pub shape: Shape,
+    /// Peak voltage, V.
+    #[arg(long, default_value_t = 130.0)]
+    pub amplitude_v: f64,
+    /// Frequency of the major cycle, Hz.
+    #[arg(long, default_value_t = 0.5)]
+    pub freq_hz: f64,
+    /// Major cycles.
+    #[arg(long, default_value_t = 2.0)]
+    pub cycles: f64,
+    /// Rate of the saved record, Hz.
+    #[arg(long, default_value_t = 5000.0)]
+    pub record_rate_hz: f64,
+    /// Where to write `t_s,x_v,x_um` (or `y_…`).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+impl RecordArgs {
+    /// Records the sweep.
+    pub fn run(&self) -> Result<()> {
+        let settings = RecordSettings {
+            axis: self.axis,
+            shape: self.shape,
+            amplitude_v: self.amplitude_v,
+            freq_hz: self.freq_hz,
+            cycles: self.cycles,
+            record_rate_hz: self.record_rate_hz,
+        };
+        record(self.session.session.as_deref(), &settings, &self.out)
+    }
+}
 
 /// Which open-loop test.
-#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy)]
 pub enum Which {
     /// 150 V on one axis: travel and cross-axis coupling.
     Travel,
@@ -22,6 +119,27 @@ pub enum Which {
     Staircase,
     /// 0–130 V sine at 0.5 Hz: hysteresis loop width.
     Loop,
+}
+
+impl Choice for Which {
+    const WHAT: &'static str = "experiment";
+    const ALL: &'static [Self] = &[Which::Travel, Which::Sweep, Which::Staircase, Which::Loop];
+    fn name(self) -> &'static str {
+        match self {
+            Which::Travel => "travel",
+            Which::Sweep => "sweep",
+            Which::Staircase => "staircase",
+            Which::Loop => "loop",
+        }
+    }
+    fn help(self) -> &'static str {
+        match self {
+            Which::Travel => "150 V on one axis: travel and cross-axis coupling",
+            Which::Sweep => "2 V stepped-sine sweep 0.1–500 Hz: resonances",
+            Which::Staircase => "0–3 V staircase: resolution",
+            Which::Loop => "0–130 V sine at 0.5 Hz: hysteresis loop width",
+        }
+    }
 }
 
 /// Runs one of the paper's open-loop tests. `save_session` (sweep only) stores the

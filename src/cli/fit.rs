@@ -17,37 +17,94 @@ use piezo_workbench::sweep::{AxisRecord, ColumnMap, ImportOptions, Sweep};
 use serde::Serialize;
 
 use super::table::{emit, row};
+use super::{JsonOpt, choice};
+use piezo_workbench::hysteresis::Discretisation;
 
-/// Everything `fit` takes.
+/// `fit`: the Bouc–Wen model fitted to a recorded sweep.
+#[derive(Debug, clap::Args)]
 pub struct FitArgs {
-    /// The sweep file.
+    /// The sweep (CSV; columns found by header name and unit).
     pub sweep: PathBuf,
     /// The axis to fit.
+    #[arg(long, value_parser = choice::<Axis>(), default_value = "x")]
     pub axis: Axis,
-    /// Explicit column mapping.
+    /// Explicit 1-based columns for files without a header, e.g. t=2,u=4,x=3 (or x=3:nm).
+    #[arg(long)]
     pub columns: Option<String>,
-    /// Global method.
+    /// Global optimiser.
+    #[arg(long, value_parser = choice::<Method>(), default_value = "hgapso")]
     pub method: Method,
     /// Seed.
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Generation budget.
+    /// Most generations of the global search.
+    #[arg(long)]
     pub generations: Option<usize>,
     /// Population size.
+    #[arg(long)]
     pub population: Option<usize>,
-    /// Fit x0 too.
+    /// Fit the offset x0 (the default: a conditioned rig is zeroed at rest, where the
+    /// model's h is not 0); kept for scripts that pass it.
+    #[arg(long, conflicts_with = "fix_x0")]
     pub fit_x0: bool,
-    /// Fit n too.
+    /// Hold x0 at 0 instead of fitting it.
+    #[arg(long)]
+    pub fix_x0: bool,
+    /// Fit the exponent n too.
+    #[arg(long)]
     pub fit_n: bool,
-    /// How the model is stepped.
-    pub discretisation: piezo_workbench::hysteresis::Discretisation,
-    /// Search-box override, `k=LO:HI,alpha=LO:HI,…`.
+    /// How the model is stepped: `exact` (rate independent) or `paper` (SPEC §3's
+    /// explicit step, for comparison with the paper).
+    #[arg(long, value_parser = choice::<Discretisation>(), default_value = "exact")]
+    pub discretisation: Discretisation,
+    /// Override the search box, e.g. k=0.1:1,alpha=-0.5:0.5.
+    #[arg(long)]
     pub bounds: Option<String>,
-    /// JSON output.
-    pub json: bool,
-    /// Save the model into this session file.
+    #[command(flatten)]
+    pub json: JsonOpt,
+    /// Store the fitted model in this session file (created from the default if absent).
+    #[arg(long)]
     pub save_session: Option<PathBuf>,
-    /// Write model vs measured here.
+    /// Write t, u, measured, model and residual to this CSV.
+    #[arg(long)]
     pub out: Option<PathBuf>,
+}
+
+/// `synth`: a synthetic sweep from the discrete Bouc–Wen model.
+#[derive(Debug, clap::Args)]
+pub struct SynthArgs {
+    /// Model, e.g. k=0.36,alpha=0.06,beta=0.008,gamma=0.004 (n, x0 optional).
+    #[arg(long)]
+    pub params: String,
+    /// Voltage CSV (`u_v` or `x_v`, optionally `t_s`).
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Gaussian noise, µm rms.
+    #[arg(long, default_value_t = 0.0)]
+    pub noise_um: f64,
+    /// Seed of the noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// How the model is stepped: `exact` or `paper` (SPEC §3's explicit step).
+    #[arg(long, value_parser = choice::<Discretisation>(), default_value = "exact")]
+    pub discretisation: Discretisation,
+    /// Where to write `t_s,x_v,x_um`.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+impl SynthArgs {
+    /// Writes the sweep.
+    pub fn run(&self) -> Result<()> {
+        synth(
+            &self.params,
+            &self.input,
+            self.noise_um,
+            self.seed,
+            self.discretisation,
+            &self.out,
+        )
+    }
 }
 
 /// The progress bar: one tick per generation, the best cost in the message.
@@ -148,7 +205,7 @@ pub fn run_fit(args: &FitArgs) -> Result<()> {
         method: args.method,
         seed: args.seed,
         free: FreeParams {
-            fit_x0: args.fit_x0,
+            fit_x0: !args.fix_x0,
             fit_n: args.fit_n,
             ..FreeParams::default()
         },
@@ -186,7 +243,7 @@ pub fn run_fit(args: &FitArgs) -> Result<()> {
     );
     bar.set_prefix(args.method.name());
     let mut observer = Bar(bar.clone());
-    let result = fit(&problem, &settings, &mut [&mut observer], None).map_err(|e| anyhow!(e))?;
+    let result = fit(&problem, &settings, &mut [&mut observer], None)?;
     bar.finish_and_clear();
 
     if let Some(out) = &args.out {
@@ -230,7 +287,7 @@ fn print_fit(args: &FitArgs, r: &FitResult, samples: usize) -> Result<()> {
         sweep: args.sweep.to_str().unwrap_or(""),
     };
     emit(
-        args.json,
+        args.json.json,
         &json,
         &format!(
             "Bouc–Wen fit of {} ({} axis, {} samples)",

@@ -1,37 +1,41 @@
 //! `geometry`: the mechanism's closed-form and FE results and the design targets.
 
-use std::path::Path;
+use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use piezo_workbench::geometry::{self, Geometry};
 
-use super::load_session;
 use super::table::{print_table, row};
+use super::{JsonOpt, SessionOpt};
 
-/// What `geometry` was asked to do.
-pub struct GeometryArgs<'a> {
-    /// Session to take the geometry from.
-    pub session: Option<&'a Path>,
-    /// `NAME=VALUE` changes.
-    pub set: &'a [String],
-    /// JSON instead of tables.
-    pub json: bool,
-    /// Write the session (with the changed geometry) here.
-    pub save_session: Option<&'a Path>,
-    /// Also carry the geometry into the saved session's stage.
+/// `geometry`: the mechanism's closed-form and FE results and the design targets.
+#[derive(Debug, clap::Args)]
+pub struct GeometryArgs {
+    #[command(flatten)]
+    pub session: SessionOpt,
+    /// Change a parameter, by field name or paper symbol: `--set t=0.8`.
+    #[arg(long = "set", value_name = "NAME=VALUE")]
+    pub set: Vec<String>,
+    #[command(flatten)]
+    pub json: JsonOpt,
+    /// Write the session, with the changed geometry, to this file.
+    #[arg(long)]
+    pub save_session: Option<PathBuf>,
+    /// With --save-session: carry the geometry into the stage (strokes, modes).
+    #[arg(long, requires = "save_session")]
     pub apply_to_stage: bool,
 }
 
 /// Runs the analysis and prints it.
-pub fn run(args: &GeometryArgs<'_>) -> Result<()> {
-    let mut session = load_session(args.session)?;
+pub fn run(args: &GeometryArgs) -> Result<()> {
+    let mut session = args.session.load()?;
     let mut g: Geometry = session.geometry;
-    for assignment in args.set {
+    for assignment in &args.set {
         g.set_assignment(assignment)?;
     }
     let analysis = geometry::analyse(&g).context("solving the FE model")?;
     let r = &analysis.report;
-    if let Some(out) = args.save_session {
+    if let Some(out) = args.save_session.as_deref() {
         session.geometry = g;
         if args.apply_to_stage {
             session
@@ -41,7 +45,7 @@ pub fn run(args: &GeometryArgs<'_>) -> Result<()> {
         session.save(out)?;
         eprintln!("wrote session {}", out.display());
     }
-    if args.json {
+    if args.json.json {
         outln!("{}", serde_json::to_string_pretty(r)?)?;
         return Ok(());
     }

@@ -17,11 +17,60 @@ pub mod geometry;
 pub mod table;
 pub mod track;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Result, anyhow};
+use piezo_workbench::choice::Choice;
 use piezo_workbench::session::Session;
 use piezo_workbench::stage::SimStage;
+
+/// `--session`, shared by every subcommand that reads a session.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SessionOpt {
+    /// Session file (default: the built-in paper platform).
+    #[arg(long)]
+    pub session: Option<PathBuf>,
+}
+
+impl SessionOpt {
+    /// The session it names, or the built-in paper platform.
+    pub fn load(&self) -> Result<Session> {
+        load_session(self.session.as_deref())
+    }
+}
+
+/// `--json`, shared by every subcommand that prints figures.
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct JsonOpt {
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `--stage`, shared by every subcommand that can run on a board.
+#[derive(Debug, Clone, clap::Args)]
+pub struct StageOpt {
+    /// `sim` or `redpitaya://HOST:PORT` (a board plays and records whole segments, so
+    /// only open-loop work and the open and ff controllers run on it).
+    #[arg(long, default_value = "sim")]
+    pub stage: String,
+}
+
+/// The one way an enum of the core becomes an argument: its [`Choice`] names, listed in
+/// `--help` with their help lines, matched case-insensitively.
+pub fn choice<T: Choice + Clone + Send + Sync>() -> impl clap::builder::TypedValueParser<Value = T>
+{
+    use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser as _};
+    let values = T::ALL.iter().map(|&c| {
+        let v = PossibleValue::new(c.name());
+        if c.help().is_empty() {
+            v
+        } else {
+            v.help(c.help())
+        }
+    });
+    PossibleValuesParser::new(values).try_map(|s| piezo_workbench::choice::parse::<T>(&s))
+}
 
 /// The session at `path`, or the built-in paper platform.
 pub fn load_session(path: Option<&Path>) -> Result<Session> {

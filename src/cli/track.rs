@@ -1,6 +1,6 @@
 //! `track`: a trajectory on the simulated stage under a chosen controller.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Result, anyhow};
 use piezo_workbench::control::controller::common_travel_um;
@@ -13,22 +13,50 @@ use piezo_workbench::session::Session;
 use serde::Serialize;
 
 use super::table::{Row, emit, row};
-use super::{load_session, open_stage};
+use super::{JsonOpt, SessionOpt, StageOpt, choice, load_session, open_stage};
 
 pub use piezo_workbench::control::trajectory::Kind;
 
-/// Everything `track` takes.
+/// `track`: a trajectory on the stage under a controller.
+#[derive(Debug, clap::Args)]
 pub struct TrackArgs {
     /// The trajectory.
+    #[arg(long = "trajectory", value_name = "TRAJECTORY", value_parser = choice::<Kind>())]
     pub kind: Kind,
-    /// Stroke or diameter, µm.
+    /// Stroke (sine, step) or diameter (circle, spiral), µm.
+    #[arg(long, default_value_t = 48.0)]
     pub amplitude_um: f64,
-    /// Frequency, Hz (default: 0.5 for the sine, 1 for circle and spiral).
+    /// Frequency, Hz (default 0.5 for the sine, 1 for circle and spiral).
+    #[arg(long)]
     pub freq_hz: Option<f64>,
-    /// Cycles (default: 3, the spiral 4).
+    /// Cycles (default 3; the spiral 4).
+    #[arg(long)]
     pub cycles: Option<f64>,
     /// The controller.
+    #[arg(long = "controller", value_name = "CONTROLLER", value_parser = choice::<Mode>())]
     pub mode: Mode,
+    #[command(flatten)]
+    pub session: SessionOpt,
+    #[command(flatten)]
+    pub json: JsonOpt,
+    /// Write every control tick to this CSV.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[command(flatten)]
+    pub stage: StageOpt,
+}
+
+impl TrackArgs {
+    /// Runs the trajectory and prints its figures.
+    pub fn run(&self) -> Result<()> {
+        track(
+            self,
+            self.session.session.as_deref(),
+            self.json.json,
+            self.out.as_deref(),
+            &self.stage.stage,
+        )
+    }
 }
 
 /// The feedforward models of a session, or a clear error.
@@ -43,8 +71,13 @@ pub fn session_models(session: &Session) -> Result<[BoucWenParams; 2]> {
 pub fn trajectory(args: &TrackArgs, models: &[BoucWenParams; 2]) -> Result<Trajectory> {
     let a = args.amplitude_um;
     let travel = common_travel_um(models, 150.0).unwrap_or(f64::INFINITY);
-    piezo_workbench::control::trajectory::standard(args.kind, a, args.freq_hz, args.cycles, travel)
-        .map_err(|e| anyhow!(e))
+    Ok(piezo_workbench::control::trajectory::standard(
+        args.kind,
+        a,
+        args.freq_hz,
+        args.cycles,
+        travel,
+    )?)
 }
 
 /// Runs a trajectory under a controller on a session's simulated stage.
@@ -95,8 +128,13 @@ pub fn run(session: &Session, args: &TrackArgs, stage: &str) -> Result<RunRecord
         lp.set_plant(session.plant.clone());
         Ok(run_trajectory(&mut lp, &traj, args.amplitude_um))
     } else {
-        run_trajectory_blocks(stage.as_mut(), &config, models, &traj, args.amplitude_um)
-            .map_err(|e| anyhow!(e))
+        Ok(run_trajectory_blocks(
+            stage.as_mut(),
+            &config,
+            models,
+            &traj,
+            args.amplitude_um,
+        )?)
     };
     let safe = stage.go_safe();
     let record = record?;

@@ -48,6 +48,17 @@ pub enum LoopError {
     /// The stage cannot close a loop on the host.
     #[error("this stage cannot close a loop sample by sample on the host")]
     NoHostLoop,
+    /// A feedback controller was asked of a stage that only plays whole segments.
+    #[error(
+        "the {mode} controller needs a host closed loop, which this stage cannot run (it plays and records whole segments); use open or ff"
+    )]
+    NeedsHostLoop {
+        /// The controller's name.
+        mode: &'static str,
+    },
+    /// The stage faulted (it is at 0 V).
+    #[error(transparent)]
+    Stage(#[from] crate::stage::StageError),
     /// The link cannot keep the requested control rate.
     #[error(
         "a {control_hz} Hz host loop is faster than this link allows (about {max_hz:.0} Hz: one set and one read per tick)"
@@ -397,20 +408,19 @@ pub fn run_trajectory_blocks(
     models: [BoucWenParams; 2],
     trajectory: &Trajectory,
     stroke_um: f64,
-) -> Result<RunRecord, String> {
+) -> Result<RunRecord, LoopError> {
     if !matches!(config.mode, Mode::Open | Mode::Feedforward) {
-        return Err(format!(
-            "the {} controller needs a host closed loop, which this stage cannot run (it plays and records whole segments); use open or ff",
-            config.mode.name()
-        ));
+        return Err(LoopError::NeedsHostLoop {
+            mode: config.mode.name(),
+        });
     }
     let caps = stage.capabilities();
     let ratio = caps.sample_rate_hz / config.control_rate_hz;
     if (ratio - ratio.round()).abs() > 1e-9 || ratio < 1.0 {
-        return Err(format!(
-            "the stage's {} Hz is not a whole multiple of the {} Hz control rate",
-            caps.sample_rate_hz, config.control_rate_hz
-        ));
+        return Err(LoopError::Rates {
+            plant_hz: caps.sample_rate_hz,
+            control_hz: config.control_rate_hz,
+        });
     }
     let per_tick = ratio.round() as usize;
     let rails = (caps.voltage_min_v, caps.voltage_max_v);
@@ -435,7 +445,7 @@ pub fn run_trajectory_blocks(
         yv.extend(std::iter::repeat_n(v[1], per_tick));
         refs.push((r, v));
     }
-    let m = crate::stage::run_waveform(stage, &xv, &yv).map_err(|e| e.to_string())?;
+    let m = crate::stage::run_waveform(stage, &xv, &yv)?;
     let samples = refs
         .iter()
         .enumerate()

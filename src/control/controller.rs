@@ -47,15 +47,15 @@ impl Mode {
     }
 }
 
-impl std::str::FromStr for Mode {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Mode::ALL
-            .into_iter()
-            .find(|m| m.name() == s.to_lowercase())
-            .ok_or_else(|| format!("unknown controller `{s}`: expected open, ff, pid or composite"))
+impl crate::choice::Choice for Mode {
+    const WHAT: &'static str = "controller";
+    const ALL: &'static [Self] = &Mode::ALL;
+    fn name(self) -> &'static str {
+        Mode::name(self)
     }
 }
+
+crate::choice::from_str_by_choice!(Mode);
 
 /// A notch on the feedback path.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -13,9 +13,11 @@ pub mod trajectory;
 pub mod tuning;
 
 pub use closed_loop::{
-    ClosedLoop, RunRecord, Sample, link_rate_config, run_trajectory, run_trajectory_blocks,
+    ClosedLoop, LoopError, RunRecord, Sample, link_rate_config, run_trajectory,
+    run_trajectory_blocks,
 };
 pub use controller::{ControlConfig, Mode, NotchConfig};
 pub use pid::PidGains;
 pub use safety::{SafetyConfig, TripReason};
-pub use trajectory::{Shape, Trajectory};
+pub use trajectory::{Shape, Trajectory, TrajectoryError};
+pub use tuning::TuningError;

@@ -92,23 +92,26 @@ impl Trajectory {
         }
     }
 
-    /// Checks the numbers; the message names the bad one.
-    pub fn validate(&self) -> Result<(), String> {
-        let pos = |name: &str, v: f64| {
+    /// Checks the numbers; the error names the bad one.
+    pub fn validate(&self) -> Result<(), TrajectoryError> {
+        let pos = |name: &'static str, v: f64| {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(format!(
-                    "trajectory `{name}` = {v}: expected a positive number"
-                ))
+                Err(TrajectoryError::Setting {
+                    name,
+                    value: v,
+                    expected: "a positive number",
+                })
             }
         };
         pos("cycles", self.cycles)?;
         if !(self.ramp_in_s.is_finite() && self.ramp_in_s >= 0.0) {
-            return Err(format!(
-                "trajectory `ramp_in_s` = {}: expected ≥ 0",
-                self.ramp_in_s
-            ));
+            return Err(TrajectoryError::Setting {
+                name: "ramp_in_s",
+                value: self.ramp_in_s,
+                expected: "≥ 0",
+            });
         }
         match &self.shape {
             Shape::Sine {
@@ -139,10 +142,14 @@ impl Trajectory {
             }
             Shape::Points { t_s, x_um, y_um } => {
                 if t_s.len() < 2 || t_s.len() != x_um.len() || t_s.len() != y_um.len() {
-                    return Err("trajectory points need at least two rows of t, x, y".into());
+                    return Err(TrajectoryError::Points(
+                        "trajectory points need at least two rows of t, x, y",
+                    ));
                 }
                 if t_s.windows(2).any(|w| w[1] <= w[0]) {
-                    return Err("trajectory point times must increase".into());
+                    return Err(TrajectoryError::Points(
+                        "trajectory point times must increase",
+                    ));
                 }
                 Ok(())
             }
@@ -275,55 +282,57 @@ impl Trajectory {
     }
 
     /// Reads `t_s,x_um,y_um` points from CSV (header required).
-    pub fn read_points(path: &Path) -> Result<Shape, String> {
+    pub fn read_points(path: &Path) -> Result<Shape, TrajectoryError> {
+        let file = |line: Option<u64>, message: String| TrajectoryError::File {
+            path: path.to_owned(),
+            line,
+            message,
+        };
         let mut reader = csv::ReaderBuilder::new()
             .trim(csv::Trim::All)
             .from_path(path)
-            .map_err(|e| format!("{}: {e}", path.display()))?;
+            .map_err(|e| file(None, e.to_string()))?;
         let headers: Vec<String> = reader
             .headers()
-            .map_err(|e| format!("{}: {e}", path.display()))?
+            .map_err(|e| file(None, e.to_string()))?
             .iter()
             .map(|h| h.trim_start_matches('\u{feff}').to_lowercase())
             .collect();
         let col = |n: &str| {
             headers.iter().position(|h| h == n).ok_or_else(|| {
-                format!(
-                    "{}:1: no `{n}` column (expected t_s, x_um, y_um), found {headers:?}",
-                    path.display()
+                file(
+                    Some(1),
+                    format!("no `{n}` column (expected t_s, x_um, y_um), found {headers:?}"),
                 )
             })
         };
         let (ti, xi, yi) = (col("t_s")?, col("x_um")?, col("y_um")?);
         let (mut t_s, mut x_um, mut y_um) = (Vec::new(), Vec::new(), Vec::new());
         for record in reader.records() {
-            let record = record.map_err(|e| format!("{}: {e}", path.display()))?;
+            let record = record.map_err(|e| file(None, e.to_string()))?;
             let line = record.position().map_or(0, |p| p.line());
-            let cell = |i: usize, name: &str| -> Result<f64, String> {
+            let cell = |i: usize, name: &str| -> Result<f64, TrajectoryError> {
                 let raw = record.get(i).unwrap_or("");
                 raw.parse::<f64>()
                     .ok()
                     .filter(|v| v.is_finite())
                     .ok_or_else(|| {
-                        format!(
-                            "{}:{line}: `{name}` is {raw:?}, expected a finite number",
-                            path.display()
+                        file(
+                            Some(line),
+                            format!("`{name}` is {raw:?}, expected a finite number"),
                         )
                     })
             };
             let t = cell(ti, "t_s")?;
             if t_s.last().is_some_and(|&p| t <= p) {
-                return Err(format!(
-                    "{}:{line}: `t_s` = {t} does not increase",
-                    path.display()
-                ));
+                return Err(file(Some(line), format!("`t_s` = {t} does not increase")));
             }
             t_s.push(t);
             x_um.push(cell(xi, "x_um")?);
             y_um.push(cell(yi, "y_um")?);
         }
         if t_s.len() < 2 {
-            return Err(format!("{}: needs at least two points", path.display()));
+            return Err(file(None, "needs at least two points".into()));
         }
         Ok(Shape::Points { t_s, x_um, y_um })
     }
@@ -375,8 +384,36 @@ mod tests {
     }
 }
 
+/// Why a trajectory cannot be run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TrajectoryError {
+    /// A number is out of range.
+    #[error("trajectory `{name}` = {value}: expected {expected}")]
+    Setting {
+        /// The setting.
+        name: &'static str,
+        /// Its value.
+        value: f64,
+        /// What is expected.
+        expected: &'static str,
+    },
+    /// The points of a point trajectory do not make a path.
+    #[error("{0}")]
+    Points(&'static str),
+    /// A points file could not be read.
+    #[error("{}{}: {message}", path.display(), line.map(|l| format!(":{l}")).unwrap_or_default())]
+    File {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The line, where one is to blame.
+        line: Option<u64>,
+        /// What is wrong.
+        message: String,
+    },
+}
+
 /// The standard test trajectories the `track` command and the tracking panel run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Kind {
     /// 0 → A µm sine on both axes.
@@ -388,6 +425,16 @@ pub enum Kind {
     /// A step of A µm on both axes.
     Step,
 }
+
+impl crate::choice::Choice for Kind {
+    const WHAT: &'static str = "trajectory";
+    const ALL: &'static [Self] = &[Kind::Sine, Kind::Circle, Kind::Spiral, Kind::Step];
+    fn name(self) -> &'static str {
+        Kind::name(self)
+    }
+}
+
+crate::choice::from_str_by_choice!(Kind);
 
 impl Kind {
     /// A name for people.
@@ -411,7 +458,7 @@ pub fn standard(
     freq_hz: Option<f64>,
     cycles: Option<f64>,
     travel_um: f64,
-) -> Result<Trajectory, String> {
+) -> Result<Trajectory, TrajectoryError> {
     let c = 0.5 * travel_um;
     let (shape, default_cycles) = match kind {
         Kind::Sine => (

@@ -41,6 +41,20 @@ pub struct StepIdentification {
     pub damping_ratio: f64,
 }
 
+/// Why a step test read nothing.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TuningError {
+    /// The stage faulted or was stopped (it is at 0 V).
+    #[error(transparent)]
+    Stage(#[from] StageError),
+    /// No oscillation to read a resonance from.
+    #[error("the step response shows no ringing to read a resonance from")]
+    NoRinging,
+    /// Too little of it to read the damping.
+    #[error("too few ringing peaks to read the damping")]
+    TooFewPeaks,
+}
+
 /// Samples a step test plays at `fs`: 0.5 s bias ramp, 0.3 s hold, 0.2 s step.
 pub fn step_test_samples(fs: f64) -> usize {
     (0.5 * fs) as usize + (0.3 * fs) as usize + (0.2 * fs) as usize
@@ -53,7 +67,7 @@ pub fn step_test(
     axis: Axis,
     bias_v: f64,
     step_v: f64,
-) -> Result<StepIdentification, String> {
+) -> Result<StepIdentification, TuningError> {
     let fs = stage.capabilities().sample_rate_hz;
     let n_bias = (0.5 * fs) as usize;
     let n_hold = (0.3 * fs) as usize;
@@ -67,8 +81,7 @@ pub fn step_test(
     let m = match axis {
         Axis::X => run_waveform(stage, &drive, &zeros),
         Axis::Y => run_waveform(stage, &zeros, &drive),
-    }
-    .map_err(|e: StageError| e.to_string())?;
+    }?;
     let _ = stage.go_safe();
     let y = match axis {
         Axis::X => &m.x_um,
@@ -92,7 +105,7 @@ pub fn step_test(
         .filter(|&i| ring[i - 1] < 0.0 && ring[i] >= 0.0)
         .collect();
     if crossings.len() < 3 {
-        return Err("the step response shows no ringing to read a resonance from".into());
+        return Err(TuningError::NoRinging);
     }
     let periods =
         (crossings[crossings.len() - 1] - crossings[0]) as f64 / (crossings.len() - 1) as f64;
@@ -108,7 +121,7 @@ pub fn step_test(
         .filter(|p| *p > 0.0)
         .collect();
     if peaks.len() < 2 {
-        return Err("too few ringing peaks to read the damping".into());
+        return Err(TuningError::TooFewPeaks);
     }
     let cycles = (peaks.len() - 1) as f64;
     let delta = (peaks[0] / peaks[peaks.len() - 1]).ln() / cycles;

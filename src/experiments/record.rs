@@ -20,19 +20,19 @@ pub enum Shape {
     Nested,
 }
 
-impl std::str::FromStr for Shape {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s.to_lowercase().as_str() {
-            "sine" => Ok(Shape::Sine),
-            "triangle" => Ok(Shape::Triangle),
-            "nested" => Ok(Shape::Nested),
-            other => Err(format!(
-                "unknown shape `{other}`: expected sine, triangle or nested"
-            )),
+impl crate::choice::Choice for Shape {
+    const WHAT: &'static str = "shape";
+    const ALL: &'static [Self] = &[Shape::Sine, Shape::Triangle, Shape::Nested];
+    fn name(self) -> &'static str {
+        match self {
+            Shape::Sine => "sine",
+            Shape::Triangle => "triangle",
+            Shape::Nested => "nested",
         }
     }
 }
+
+crate::choice::from_str_by_choice!(Shape);
 
 /// How to record.
 #[derive(Debug, Clone, PartialEq)]

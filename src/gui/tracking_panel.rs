@@ -91,6 +91,7 @@ pub fn trajectory(p: &TrackingPanel, cx: &PanelCx<'_>) -> Result<Trajectory, Str
         Some(p.cycles),
         travel,
     )
+    .map_err(|e| e.to_string())
 }
 
 fn start(p: &mut TrackingPanel, cx: &mut PanelCx<'_>, mode: Mode, owner: RunOwner) {

@@ -1,6 +1,7 @@
 //! One call from a recorded sweep to a fitted Bouc–Wen model: the global search by the
 //! chosen method, then the local refinement.
 
+use super::error::IdentifyError;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
@@ -53,15 +54,15 @@ impl Method {
     }
 }
 
-impl std::str::FromStr for Method {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Method::ALL
-            .into_iter()
-            .find(|m| m.name() == s.to_lowercase())
-            .ok_or_else(|| format!("unknown method `{s}`: expected hgapso, ga, pso or de"))
+impl crate::choice::Choice for Method {
+    const WHAT: &'static str = "method";
+    const ALL: &'static [Self] = &Method::ALL;
+    fn name(self) -> &'static str {
+        Method::name(self)
     }
 }
+
+crate::choice::from_str_by_choice!(Method);
 
 /// Everything that shapes a fit.
 #[derive(Debug, Clone, PartialEq)]
@@ -145,7 +146,7 @@ pub fn problem_for(
     u_v: &[f64],
     x_um: &[f64],
     settings: &FitSettings,
-) -> Result<BoucWenProblem, String> {
+) -> Result<BoucWenProblem, IdentifyError> {
     let bounds = match &settings.bounds {
         Some(b) => b.clone(),
         None => default_bounds(u_v, x_um, &settings.free)?,
@@ -163,7 +164,7 @@ pub fn fit(
     settings: &FitSettings,
     observers: &mut [&mut dyn Observer],
     cancel: Option<Arc<AtomicBool>>,
-) -> Result<FitResult, String> {
+) -> Result<FitResult, IdentifyError> {
     let start = std::time::Instant::now();
     let solver = settings.method.solver(settings.population);
     let mut exec = Executor::new(problem, solver)

@@ -10,6 +10,7 @@
 //! thread count. Knows nothing of the GUI or the stage.
 
 pub mod baselines;
+pub mod error;
 pub mod fit;
 pub mod hgapso;
 pub mod problem;
@@ -17,6 +18,7 @@ pub mod refine;
 pub mod solver;
 pub mod synth;
 
+pub use error::IdentifyError;
 pub use fit::{FitResult, FitSettings, Method, fit, problem_for};
 pub use problem::{BoucWenProblem, BoundaryHandling, Bounds, FreeParams, Problem};
 pub use solver::{Executor, Observer, Outcome, Progress, Solver, StopRules, Termination};

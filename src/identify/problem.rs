@@ -1,6 +1,7 @@
 //! What an optimiser minimises: a [`Problem`] with box [`Bounds`], and the Bouc–Wen
 //! identification problem of SPEC §4 with its fast population cost.
 
+use super::error::IdentifyError;
 use rand::RngExt;
 use rayon::prelude::*;
 
@@ -25,19 +26,20 @@ pub struct Bounds {
 
 impl Bounds {
     /// A box; every lower bound must be finite and below its upper bound.
-    pub fn new(lower: Vec<f64>, upper: Vec<f64>) -> Result<Self, String> {
+    pub fn new(lower: Vec<f64>, upper: Vec<f64>) -> Result<Self, IdentifyError> {
         if lower.len() != upper.len() || lower.is_empty() {
-            return Err(format!(
-                "bounds need as many lower as upper values (got {} and {})",
-                lower.len(),
-                upper.len()
-            ));
+            return Err(IdentifyError::BoundsShape {
+                lower: lower.len(),
+                upper: upper.len(),
+            });
         }
-        for (i, (l, u)) in lower.iter().zip(&upper).enumerate() {
+        for (i, (&l, &u)) in lower.iter().zip(&upper).enumerate() {
             if !(l.is_finite() && u.is_finite() && l < u) {
-                return Err(format!(
-                    "bound {i}: [{l}, {u}] is not a finite, non-empty interval"
-                ));
+                return Err(IdentifyError::BoundInterval {
+                    index: i,
+                    lower: l,
+                    upper: u,
+                });
             }
         }
         Ok(Self { lower, upper })
@@ -227,10 +229,14 @@ pub struct BoucWenProblem {
 /// k ∈ [0.2 s, 2 s], α ∈ [−s, s], β ∈ [0, 20/U], γ ∈ [−20/U, 20/U],
 /// x0 ∈ [b − X/4, b + X/4], n ∈ [1, 3]. The hysteretic part then ranges up to
 /// |α|/(β ± γ), which covers loops from a sliver to the whole stroke.
-pub fn default_bounds(u_v: &[f64], x_um: &[f64], free: &FreeParams) -> Result<Bounds, String> {
+pub fn default_bounds(
+    u_v: &[f64],
+    x_um: &[f64],
+    free: &FreeParams,
+) -> Result<Bounds, IdentifyError> {
     let n = u_v.len().min(x_um.len());
     if n < 10 {
-        return Err(format!("a sweep needs at least 10 samples to fit, got {n}"));
+        return Err(IdentifyError::TooFewSamples(n));
     }
     let (mut su, mut sx, mut suu, mut sux) = (0.0, 0.0, 0.0, 0.0);
     for (&u, &x) in u_v.iter().zip(x_um) {
@@ -252,7 +258,7 @@ pub fn default_bounds(u_v: &[f64], x_um: &[f64], free: &FreeParams) -> Result<Bo
     let u_range = range(u_v);
     let x_range = range(x_um);
     if !(var_u > 0.0 && u_range > 0.0) {
-        return Err("the voltage record is constant: nothing to identify".into());
+        return Err(IdentifyError::ConstantVoltage);
     }
     let slope = (sux - su * sx / nf) / var_u;
     let intercept = (sx - slope * su) / nf;
@@ -279,21 +285,19 @@ impl BoucWenProblem {
         x_um: Vec<f64>,
         free: FreeParams,
         bounds: Bounds,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, IdentifyError> {
         if u_v.len() != x_um.len() {
-            return Err(format!(
-                "voltage and displacement records differ in length ({} and {})",
-                u_v.len(),
-                x_um.len()
-            ));
+            return Err(IdentifyError::LengthMismatch {
+                voltage: u_v.len(),
+                displacement: x_um.len(),
+            });
         }
         if bounds.dim() != free.names().len() {
-            return Err(format!(
-                "bounds have {} dimensions but {} parameters are searched ({})",
-                bounds.dim(),
-                free.names().len(),
-                free.names().join(", ")
-            ));
+            return Err(IdentifyError::BoundsDims {
+                dims: bounds.dim(),
+                params: free.names().len(),
+                names: free.names().join(", "),
+            });
         }
         if let Some((i, v)) = u_v
             .iter()
@@ -301,7 +305,10 @@ impl BoucWenProblem {
             .enumerate()
             .find(|(_, v)| !v.is_finite())
         {
-            return Err(format!("sample {i} is {v}, not a finite number"));
+            return Err(IdentifyError::NonFinite {
+                index: i,
+                value: *v,
+            });
         }
         let mut du_v = Vec::with_capacity(u_v.len());
         let mut prev = u_v.first().copied().unwrap_or(0.0);

@@ -7,6 +7,7 @@
 //! cost does not depend on the split, so the same seed gives the same result whatever
 //! the thread count (the wall-time stop rule is the one exception, by its nature).
 
+use super::error::IdentifyError;
 use std::ops::ControlFlow;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -272,15 +273,20 @@ impl<'a> Executor<'a> {
     }
 
     /// Sets the stop rules; refuses a zero generation budget.
-    pub fn with_stop_rules(mut self, stop: StopRules) -> Result<Self, String> {
+    pub fn with_stop_rules(mut self, stop: StopRules) -> Result<Self, IdentifyError> {
         if stop.max_generations == 0 {
-            return Err("max_generations must be at least 1".into());
+            return Err(IdentifyError::StopRule {
+                rule: "max_generations",
+                expected: "at least 1",
+                value: 0.0,
+            });
         }
         if stop.stall_tolerance.is_nan() || stop.stall_tolerance < 0.0 {
-            return Err(format!(
-                "stall_tolerance must be ≥ 0, got {}",
-                stop.stall_tolerance
-            ));
+            return Err(IdentifyError::StopRule {
+                rule: "stall_tolerance",
+                expected: "≥ 0",
+                value: stop.stall_tolerance,
+            });
         }
         self.stop = stop;
         Ok(self)

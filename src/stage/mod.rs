@@ -91,6 +91,16 @@ pub enum Axis {
     Y,
 }
 
+impl crate::choice::Choice for Axis {
+    const WHAT: &'static str = "axis";
+    const ALL: &'static [Self] = &Axis::BOTH;
+    fn name(self) -> &'static str {
+        Axis::name(self)
+    }
+}
+
+crate::choice::from_str_by_choice!(Axis);
+
 impl Axis {
     /// Both axes, X first.
     pub const BOTH: [Axis; 2] = [Axis::X, Axis::Y];

@@ -237,6 +237,48 @@ impl fmt::Display for Role {
     }
 }
 
+/// Why a column mapping (`t=1,u=2,x=3`) could not be read.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MappingError {
+    /// A part is not `KEY=COLUMN`.
+    #[error("`{0}`: expected KEY=COLUMN, e.g. u=2")]
+    NotKeyValue(String),
+    /// An unknown key.
+    #[error("unknown column key `{0}`: expected t, u (or ux), x, uy or y")]
+    UnknownKey(String),
+    /// A column number that is not 1 or more.
+    #[error("`{part}`: column numbers start at 1, got `{number}`")]
+    Column {
+        /// The part.
+        part: String,
+        /// The number given.
+        number: String,
+    },
+    /// A unit of the wrong quantity.
+    #[error("`{part}`: `{unit}` is not a unit of {role}")]
+    Unit {
+        /// The part.
+        part: String,
+        /// The unit given.
+        unit: String,
+        /// The role it was given for.
+        role: Role,
+    },
+    /// A role mapped twice.
+    #[error("{0} is mapped twice")]
+    Twice(Role),
+    /// A column mapped to two roles.
+    #[error("column {column} is mapped to both {first} and {second}")]
+    SameColumn {
+        /// The column, 1-based.
+        column: usize,
+        /// The first role.
+        first: Role,
+        /// The second role.
+        second: Role,
+    },
+}
+
 /// An explicit column mapping: 1-based column numbers, each with its unit.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct ColumnMap {
@@ -247,12 +289,12 @@ pub struct ColumnMap {
 impl ColumnMap {
     /// Parses `t=2,u=4,x=3` (single axis) or `t=1,ux=2,x=3,uy=4,y=5` (two axes), each
     /// number optionally followed by `:UNIT` (`x=3:nm`). Units default to s, V, µm.
-    pub fn parse(spec: &str) -> Result<Self, String> {
+    pub fn parse(spec: &str) -> Result<Self, MappingError> {
         let mut columns: Vec<(Role, usize, Unit)> = Vec::new();
         for part in spec.split(',').map(str::trim).filter(|p| !p.is_empty()) {
             let (key, value) = part
                 .split_once('=')
-                .ok_or_else(|| format!("`{part}`: expected KEY=COLUMN, e.g. u=2"))?;
+                .ok_or_else(|| MappingError::NotKeyValue(part.to_owned()))?;
             let role = match key.trim().to_lowercase().as_str() {
                 "t" => Role::Time,
                 "u" | "ux" => Role::Voltage(Axis::X),
@@ -260,9 +302,7 @@ impl ColumnMap {
                 "x" => Role::Displacement(Axis::X),
                 "y" => Role::Displacement(Axis::Y),
                 other => {
-                    return Err(format!(
-                        "unknown column key `{other}`: expected t, u (or ux), x, uy or y"
-                    ));
+                    return Err(MappingError::UnknownKey(other.to_owned()));
                 }
             };
             let (number, unit) = match value.split_once(':') {
@@ -274,7 +314,10 @@ impl ColumnMap {
                 .parse()
                 .ok()
                 .filter(|&c: &usize| c >= 1)
-                .ok_or_else(|| format!("`{part}`: column numbers start at 1, got `{number}`"))?;
+                .ok_or_else(|| MappingError::Column {
+                    part: part.to_owned(),
+                    number: number.to_owned(),
+                })?;
             let quantity = match role {
                 Role::Time => Quantity::Time,
                 Role::Voltage(_) => Quantity::Voltage,
@@ -284,16 +327,24 @@ impl ColumnMap {
                 None => Unit::default_for(quantity),
                 Some(u) => match Unit::parse(u) {
                     Some(unit) if unit.quantity == quantity => unit,
-                    _ => return Err(format!("`{part}`: `{u}` is not a unit of {role}")),
+                    _ => {
+                        return Err(MappingError::Unit {
+                            part: part.to_owned(),
+                            unit: u.to_owned(),
+                            role,
+                        });
+                    }
                 },
             };
             if columns.iter().any(|(r, _, _)| *r == role) {
-                return Err(format!("{role} is mapped twice"));
+                return Err(MappingError::Twice(role));
             }
             if let Some((other, _, _)) = columns.iter().find(|(_, c, _)| *c == column - 1) {
-                return Err(format!(
-                    "column {column} is mapped to both {other} and {role}"
-                ));
+                return Err(MappingError::SameColumn {
+                    column,
+                    first: *other,
+                    second: role,
+                });
             }
             columns.push((role, column - 1, unit));
         }

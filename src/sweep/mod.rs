@@ -254,20 +254,28 @@ mod tests {
         assert_eq!(m.columns.len(), 3);
         assert_eq!(m.columns[2].1, 2);
         assert_eq!(m.columns[2].2.to_base, 1e-3);
-        assert!(ColumnMap::parse("t=0").unwrap_err().contains("start at 1"));
+        assert!(
+            ColumnMap::parse("t=0")
+                .unwrap_err()
+                .to_string()
+                .contains("start at 1")
+        );
         assert!(
             ColumnMap::parse("q=1")
                 .unwrap_err()
+                .to_string()
                 .contains("unknown column key")
         );
         assert!(
             ColumnMap::parse("u=1,x=1")
                 .unwrap_err()
+                .to_string()
                 .contains("mapped to both")
         );
         assert!(
             ColumnMap::parse("u=1:nm")
                 .unwrap_err()
+                .to_string()
                 .contains("not a unit")
         );
     }

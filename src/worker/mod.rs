@@ -121,7 +121,7 @@ impl Worker {
                 match State::new(stage, config, reporter.clone(), tel_tx, dropped_w, cmd_rx) {
                     Ok(mut state) => state.serve(),
                     Err(message) => {
-                        reporter.emit(Event::StartFailed(message));
+                        reporter.emit(Event::StartFailed(message.to_string()));
                         reporter.emit(Event::ShutDown);
                     }
                 }

@@ -73,10 +73,9 @@ impl State {
         telemetry: Sender<TelemetryBatch>,
         dropped: Arc<AtomicU64>,
         commands: Receiver<Command>,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, crate::control::LoopError> {
         let rate = config.control.control_rate_hz;
-        let mut lp =
-            ClosedLoop::new(stage, config.control, config.models).map_err(|e| e.to_string())?;
+        let mut lp = ClosedLoop::new(stage, config.control, config.models)?;
         lp.set_plant(config.plant);
         Ok(Self {
             lp,
@@ -353,16 +352,17 @@ impl State {
         let commands = self.commands.clone();
         let reporter = self.reporter.clone();
         let mut watch = Watch::new(id, &commands, &reporter, total);
-        let result: Result<Output, String> = {
+        type JobError = Box<dyn std::error::Error + Send + Sync>;
+        let result: Result<Output, JobError> = {
             let mut stage = Watched::new(self.lp.stage_mut(), &mut watch);
             match job {
                 Job::RecordSweep(s) => crate::experiments::record::record_sweep(&mut stage, &s)
                     .map(|w| Output::Recorded(Box::new(w)))
-                    .map_err(|e| e.to_string()),
+                    .map_err(JobError::from),
                 Job::RecordCompensated { settings, model } => {
                     crate::experiments::record::record_compensated(&mut stage, &settings, &model)
                         .map(|w| Output::Compensated(Box::new(w)))
-                        .map_err(|e| e.to_string())
+                        .map_err(JobError::from)
                 }
                 Job::StepTest {
                     axis,
@@ -370,7 +370,7 @@ impl State {
                     step_v,
                 } => crate::control::tuning::step_test(&mut stage, axis, bias_v, step_v)
                     .map(|s| Output::StepIdentified { axis, id: s })
-                    .map_err(|e| e.to_string()),
+                    .map_err(JobError::from),
                 Job::MeasurePlant(settings) => {
                     let mut observe = |p| {
                         reporter.emit(Event::Progress {
@@ -381,9 +381,9 @@ impl State {
                     };
                     crate::experiments::sweep::run_observed(&mut stage, &settings, &mut observe)
                         .map(|m| Output::Plant(Box::new(m.plant)))
-                        .map_err(|e| e.to_string())
+                        .map_err(JobError::from)
                 }
-                other => Err(format!("{} is not a stage job", other.name())),
+                other => Err(format!("{} is not a stage job", other.name()).into()),
             }
         };
         let _ = self.lp.stage_mut().go_safe();
@@ -392,7 +392,7 @@ impl State {
         match result {
             _ if watch.stopped => Outcome::Stopped { played_s },
             Ok(output) => Outcome::Done(output),
-            Err(message) => Outcome::failed(message),
+            Err(e) => Outcome::failed(e.to_string()),
         }
     }
 

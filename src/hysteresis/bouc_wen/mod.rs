@@ -297,25 +297,22 @@ pub enum Discretisation {
     Paper,
 }
 
+impl crate::choice::Choice for Discretisation {
+    const WHAT: &'static str = "discretisation";
+    const ALL: &'static [Self] = &[Discretisation::Exact, Discretisation::Paper];
+    fn name(self) -> &'static str {
+        Discretisation::name(self)
+    }
+}
+
+crate::choice::from_str_by_choice!(Discretisation);
+
 impl Discretisation {
     /// The name used on the command line and in files.
     pub fn name(self) -> &'static str {
         match self {
             Discretisation::Exact => "exact",
             Discretisation::Paper => "paper",
-        }
-    }
-}
-
-impl std::str::FromStr for Discretisation {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s.to_ascii_lowercase().as_str() {
-            "exact" => Ok(Discretisation::Exact),
-            "paper" => Ok(Discretisation::Paper),
-            _ => Err(format!(
-                "unknown discretisation `{s}`: expected exact or paper"
-            )),
         }
     }
 }

@@ -283,8 +283,8 @@ impl RedPitayaStage {
             let q = format!("ACQ:SOUR{input}:DATA?");
             link.send(std::slice::from_ref(&q))?;
             let payload = link.read_block(&q)?;
-            let samples =
-                scpi::decode_samples(&payload, c.byte_order).map_err(StageError::Fault)?;
+            let samples = scpi::decode_samples(&payload, c.byte_order)
+                .map_err(|e| StageError::Fault(e.to_string()))?;
             if samples.len() < n {
                 return Err(StageError::Fault(format!(
                     "{q} returned {} samples, expected {SEGMENT_LEN}",
@@ -360,7 +360,8 @@ impl RedPitayaStage {
             let q = format!("ACQ:SOUR{input}:DATA:LAT:N? 1");
             link.send(std::slice::from_ref(&q))?;
             let payload = link.read_block(&q)?;
-            let v = scpi::decode_samples(&payload, c.byte_order).map_err(StageError::Fault)?;
+            let v = scpi::decode_samples(&payload, c.byte_order)
+                .map_err(|e| StageError::Fault(e.to_string()))?;
             let last = v
                 .last()
                 .ok_or_else(|| StageError::Fault(format!("{q} returned no sample")))?;

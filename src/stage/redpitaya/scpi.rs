@@ -111,8 +111,33 @@ pub fn format_list(values: &[f32]) -> String {
     s
 }
 
+/// Why a reply or an argument could not be read.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ScpiError {
+    /// A list item is not a number.
+    #[error("value {index} of the list is `{text}`, not a number")]
+    ListItem {
+        /// 1-based position.
+        index: usize,
+        /// What was there.
+        text: String,
+    },
+    /// A binary block's payload is not whole samples.
+    #[error("binary block of {0} bytes is not a whole number of 4-byte samples")]
+    PartialSample(usize),
+    /// A binary block does not start with `#`.
+    #[error("expected a binary block starting with `#`, got {0:?}")]
+    NotABlock(String),
+    /// The length digit is not 1–9.
+    #[error("binary block length digit is `{0}`")]
+    LengthDigit(char),
+    /// The length is not a number.
+    #[error("binary block length is not a number")]
+    Length,
+}
+
 /// Parses a comma-separated list of numbers, with or without braces.
-pub fn parse_list(text: &str) -> Result<Vec<f32>, String> {
+pub fn parse_list(text: &str) -> Result<Vec<f32>, ScpiError> {
     let inner = text.trim().trim_start_matches('{').trim_end_matches('}');
     if inner.trim().is_empty() {
         return Ok(Vec::new());
@@ -121,12 +146,9 @@ pub fn parse_list(text: &str) -> Result<Vec<f32>, String> {
         .split(',')
         .enumerate()
         .map(|(i, v)| {
-            v.trim().parse::<f32>().map_err(|_| {
-                format!(
-                    "value {} of the list is `{}`, not a number",
-                    i + 1,
-                    v.trim()
-                )
+            v.trim().parse::<f32>().map_err(|_| ScpiError::ListItem {
+                index: i + 1,
+                text: v.trim().to_owned(),
             })
         })
         .collect()
@@ -158,12 +180,9 @@ pub fn encode_block(values: &[f32], order: ByteOrder) -> Vec<u8> {
 }
 
 /// Decodes the payload of a block into f32 samples.
-pub fn decode_samples(payload: &[u8], order: ByteOrder) -> Result<Vec<f32>, String> {
+pub fn decode_samples(payload: &[u8], order: ByteOrder) -> Result<Vec<f32>, ScpiError> {
     if !payload.len().is_multiple_of(4) {
-        return Err(format!(
-            "binary block of {} bytes is not a whole number of 4-byte samples",
-            payload.len()
-        ));
+        return Err(ScpiError::PartialSample(payload.len()));
     }
     Ok(payload
         .chunks_exact(4)
@@ -179,14 +198,13 @@ pub fn decode_samples(payload: &[u8], order: ByteOrder) -> Result<Vec<f32>, Stri
 
 /// Reads a definite-length block header (`#<d><len>`) from its first bytes; returns
 /// (header length, payload length).
-pub fn block_header(bytes: &[u8]) -> Result<Option<(usize, usize)>, String> {
+pub fn block_header(bytes: &[u8]) -> Result<Option<(usize, usize)>, ScpiError> {
     if bytes.is_empty() {
         return Ok(None);
     }
     if bytes[0] != b'#' {
-        return Err(format!(
-            "expected a binary block starting with `#`, got {:?}",
-            String::from_utf8_lossy(&bytes[..bytes.len().min(16)])
+        return Err(ScpiError::NotABlock(
+            String::from_utf8_lossy(&bytes[..bytes.len().min(16)]).into_owned(),
         ));
     }
     let Some(&d) = bytes.get(1) else {
@@ -195,15 +213,14 @@ pub fn block_header(bytes: &[u8]) -> Result<Option<(usize, usize)>, String> {
     let digits = (d as char)
         .to_digit(10)
         .filter(|d| *d > 0)
-        .ok_or_else(|| format!("binary block length digit is `{}`", d as char))?
-        as usize;
+        .ok_or(ScpiError::LengthDigit(d as char))? as usize;
     if bytes.len() < 2 + digits {
         return Ok(None);
     }
     let len: usize = std::str::from_utf8(&bytes[2..2 + digits])
         .ok()
         .and_then(|s| s.parse().ok())
-        .ok_or_else(|| "binary block length is not a number".to_owned())?;
+        .ok_or(ScpiError::Length)?;
     Ok(Some((2 + digits, len)))
 }
 
@@ -234,7 +251,12 @@ mod tests {
     fn lists_and_blocks_round_trip() {
         let v = [0.5f32, -0.25, 1.0];
         assert_eq!(parse_list(&format_list(&v)).unwrap(), v);
-        assert!(parse_list("1,x,3").unwrap_err().contains("value 2"));
+        assert!(
+            parse_list("1,x,3")
+                .unwrap_err()
+                .to_string()
+                .contains("value 2")
+        );
         for order in [ByteOrder::Big, ByteOrder::Little] {
             let block = encode_block(&v, order);
             let (h, len) = block_header(&block).unwrap().unwrap();

@@ -84,8 +84,8 @@ pub const RECORD_KEEP: usize = 64;
 
 impl Board {
     /// A board on its own (the emulator wraps one; the fuzzer drives one directly).
-    pub fn new(config: EmulatorConfig) -> Result<Self, String> {
-        let stage = SimStage::new(config.stage.clone()).map_err(|e| format!("{e:?}"))?;
+    pub fn new(config: EmulatorConfig) -> Result<Self, EmulatorError> {
+        let stage = SimStage::new(config.stage.clone())?;
         Ok(Self {
             config,
             stage,

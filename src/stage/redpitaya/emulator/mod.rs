@@ -61,6 +61,25 @@ pub struct Played {
 mod board;
 pub use board::{Board, RECORD_KEEP};
 
+/// Why the emulator could not start.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EmulatorError {
+    /// The plant's configuration is invalid.
+    #[error("invalid stage configuration: {0}")]
+    Config(#[from] crate::validate::ConfigErrors),
+    /// The address cannot be listened on.
+    #[error("cannot listen on {bind}: {message}")]
+    Listen {
+        /// The address.
+        bind: String,
+        /// The system's reason.
+        message: String,
+    },
+    /// The server thread could not start.
+    #[error("could not start the server thread: {0}")]
+    Thread(String),
+}
+
 /// A running emulator.
 pub struct Emulator {
     /// The address it listens on.
@@ -72,11 +91,14 @@ pub struct Emulator {
 
 impl Emulator {
     /// Binds (`127.0.0.1:0` picks a free port) and serves connections on a thread each.
-    pub fn start(bind: &str, config: EmulatorConfig) -> Result<Self, String> {
-        let listener =
-            TcpListener::bind(bind).map_err(|e| format!("cannot listen on {bind}: {e}"))?;
-        let addr = listener.local_addr().map_err(|e| e.to_string())?;
-        listener.set_nonblocking(true).map_err(|e| e.to_string())?;
+    pub fn start(bind: &str, config: EmulatorConfig) -> Result<Self, EmulatorError> {
+        let io = |e: std::io::Error| EmulatorError::Listen {
+            bind: bind.to_owned(),
+            message: e.to_string(),
+        };
+        let listener = TcpListener::bind(bind).map_err(io)?;
+        let addr = listener.local_addr().map_err(io)?;
+        listener.set_nonblocking(true).map_err(io)?;
         let board = Arc::new(Mutex::new(Board::new(config)?));
         let stop = Arc::new(AtomicBool::new(false));
         let (b, s) = (board.clone(), stop.clone());
@@ -95,7 +117,7 @@ impl Emulator {
                     }
                 }
             })
-            .map_err(|e| e.to_string())?;
+            .map_err(|e| EmulatorError::Thread(e.to_string()))?;
         Ok(Self {
             addr,
             board,
