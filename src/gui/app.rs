@@ -11,10 +11,11 @@ use super::hardware_window::HardwareWindow;
 use super::hysteresis_panel::HysteresisPanel;
 use super::identification_panel::IdentificationPanel;
 use super::panel::Panel;
-use super::state::{ViewState, cx};
+use super::state::cx;
 use super::telemetry_strip::TelemetryStrip;
 use super::tracking_panel::TrackingPanel;
 use super::tuning_panel::TuningPanel;
+use super::view::ViewState;
 use crate::session::Session;
 use crate::stage::{SimStage, Stage};
 use crate::worker::{Pacing, Worker, WorkerConfig};
@@ -61,6 +62,9 @@ pub struct WorkbenchApp {
     /// The telemetry strip.
     pub telemetry: TelemetryStrip,
     pub(super) worker: Worker,
+    /// Whether the session differed from its file at the start of this frame (the
+    /// comparison serialises the session, so it is done once per frame).
+    pub(super) dirty_now: bool,
     title: String,
     recent_file: Option<PathBuf>,
 }
@@ -104,6 +108,7 @@ impl WorkbenchApp {
             hardware: HardwareWindow::default(),
             telemetry: TelemetryStrip::new(10.0),
             worker,
+            dirty_now: false,
             title: String::new(),
             recent_file: None,
         })
@@ -243,6 +248,7 @@ impl WorkbenchApp {
             cx!(self).request_sweep(path, None);
             self.panel = PanelKind::Hysteresis;
         }
+        self.dirty_now = self.dirty();
         egui::Panel::top("top_bar").show(ui, |ui| super::top_bar::ui(self, ui));
         let (meta, sink) = (
             super::panel::export_metadata(&self.session, &self.view),
@@ -288,7 +294,7 @@ impl WorkbenchApp {
                 .session_path
                 .as_ref()
                 .map_or_else(|| "default session".to_owned(), |p| p.display().to_string()),
-            if self.dirty() { " *" } else { "" }
+            if self.dirty_now { " *" } else { "" }
         );
         if title != self.title {
             ui.ctx()

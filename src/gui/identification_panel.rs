@@ -27,7 +27,14 @@ pub struct IdentificationPanel {
     pub result: Option<FitResult>,
     /// How the last fit ended.
     pub outcome: String,
+    /// The measured and model loops, decimated, and what they were drawn for (the sweep's
+    /// version, the axis, the model): the model is simulated over the record only when
+    /// one of those changes, not every frame.
+    loops: Option<((u64, Axis, BoucWenParams), Loops)>,
 }
+
+/// The measured and the model loop, decimated.
+type Loops = (Vec<[f64; 2]>, Vec<[f64; 2]>);
 
 impl IdentificationPanel {
     /// Whether a fit is running.
@@ -172,17 +179,27 @@ fn draw(p: &mut IdentificationPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
         .last()
         .map(|p| p.population_alpha_beta.clone())
         .unwrap_or_default();
-    type Loops = (Vec<[f64; 2]>, Vec<[f64; 2]>);
-    let model_loop: Option<Loops> = h
+    let model = h
         .last()
         .map(|p| p.best)
-        .or(p.result.as_ref().map(|r| r.params))
-        .and_then(|p| {
-            let (u, x) = cx.view.sweep.record_of_axis()?;
+        .or(p.result.as_ref().map(|r| r.params));
+    let sweep = &cx.view.sweep;
+    let key = model.map(|m| (sweep.version, sweep.axis, m));
+    if key.is_some() && p.loops.as_ref().map(|(k, _)| *k) != key {
+        p.loops = key.zip(model).and_then(|(k, m)| {
+            let (u, x) = sweep.record_of_axis()?;
             let mut xm = vec![0.0; u.len()];
-            p.simulate_into(u, crate::identify::synth::conditioned_start(&p, u), &mut xm);
-            Some((min_max_decimate(u, x, 1500), min_max_decimate(u, &xm, 1500)))
+            m.simulate_into(u, crate::identify::synth::conditioned_start(&m, u), &mut xm);
+            Some((
+                k,
+                (min_max_decimate(u, x, 1500), min_max_decimate(u, &xm, 1500)),
+            ))
         });
+    }
+    let model_loop: Option<Loops> = match (&p.loops, key) {
+        (Some((k, loops)), Some(want)) if *k == want => Some(loops.clone()),
+        _ => None,
+    };
     let height = ((ui.available_height() - 20.0) / 2.0).max(150.0);
     let meta = cx.export_metadata();
     let sink = cx.view.export.clone();

@@ -21,11 +21,13 @@ pub mod telemetry_strip;
 mod top_bar;
 pub mod tracking_panel;
 pub mod tuning_panel;
+pub mod view;
 
 pub use app::{PanelKind, WorkbenchApp};
 pub use panel::{Panel, PanelCx};
-pub use state::{JobOwner, RunOwner, ViewState};
+pub use state::{JobOwner, RunOwner};
 pub use telemetry_strip::TelemetryStrip;
+pub use view::{SweepView, ViewState};
 
 use eframe::egui;
 

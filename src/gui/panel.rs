@@ -8,7 +8,8 @@ use std::path::PathBuf;
 
 use eframe::egui;
 
-use super::state::{JobOwner, RunOwner, ViewState};
+use super::state::{JobOwner, RunOwner};
+use super::view::ViewState;
 use crate::control::{Mode, Trajectory};
 use crate::session::Session;
 use crate::worker::{Command, Job, JobId, LoopSetup, StageChoice};

@@ -1,207 +1,17 @@
-//! The view state the panels share ([`ViewState`]: the status line, the sweep on
-//! screen, the stage in use, the jobs in flight and the command queue), and the GUI's
-//! side of the worker protocol: which panel owns each job it asked for, and how each
-//! [`Event`] changes the view. Events of a job the GUI no longer waits for (an older
-//! fit, a superseded geometry, a run that was replaced) are dropped by id.
+//! The GUI's side of the worker protocol: which panel owns each job it asked for
+//! ([`JobOwner`], [`Jobs`]), and how each [`Event`] changes the view state
+//! ([`super::view`]) and the panels. Events of a job the GUI no longer waits for (an
+//! older fit, a superseded geometry, a run that was replaced) are dropped by id.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use super::app::WorkbenchApp;
-use super::plot::ExportSink;
 use super::tracking_panel::TrackResult;
-use crate::control::{Mode, Trajectory};
+use crate::control::Mode;
 use crate::session::SweepRef;
 use crate::stage::Axis;
-use crate::sweep::Sweep;
-use crate::worker::{Command, Event, Job, JobId, JobIds, Outcome, Output, Pacing, Progress};
-
-/// The sweep on screen: shown by the hysteresis panel, fitted by the identification
-/// panel.
-#[derive(Debug)]
-pub struct SweepView {
-    /// The sweep and where it came from (`None` for a recording).
-    pub data: Option<(Option<PathBuf>, Sweep)>,
-    /// The axis shown and fitted.
-    pub axis: Axis,
-    /// Bumped whenever the data or the axis changes (plot caches key on it).
-    pub version: u64,
-}
-
-impl Default for SweepView {
-    fn default() -> Self {
-        Self {
-            data: None,
-            axis: Axis::X,
-            version: 0,
-        }
-    }
-}
-
-impl SweepView {
-    /// Shows `sweep` (from `path`, or recorded when `None`).
-    pub fn set(&mut self, path: Option<PathBuf>, sweep: Sweep) {
-        self.axis = if sweep.x.is_some() { Axis::X } else { Axis::Y };
-        self.data = Some((path, sweep));
-        self.version += 1;
-    }
-
-    /// The voltage and displacement of the shown axis, if loaded.
-    pub fn record_of_axis(&self) -> Option<(&[f64], &[f64])> {
-        let (_, s) = self.data.as_ref()?;
-        let a = s.axis(self.axis)?;
-        Some((&a.voltage_v, &a.displacement_um))
-    }
-
-    /// Number of samples loaded.
-    pub fn samples(&self) -> usize {
-        self.data.as_ref().map_or(0, |(_, s)| s.len())
-    }
-}
-
-/// What the panels share.
-pub struct ViewState {
-    /// A one-line status.
-    pub status: String,
-    /// The last error shown to the user (file problems, refused commands).
-    pub error: Option<String>,
-    /// Trip reasons seen this session.
-    pub trips: Vec<String>,
-    /// Whether a trajectory is running on the worker.
-    pub running: bool,
-    /// What the runs go to ("simulated (paper platform)" or a board's name).
-    pub stage_label: String,
-    /// Whether the runs go to the simulated stage.
-    pub on_simulated: bool,
-    /// The status line to show once a stage change arrives.
-    pub stage_note: Option<String>,
-    /// The jobs in flight and what each is for.
-    pub jobs: Jobs,
-    /// The sweep on screen.
-    pub sweep: SweepView,
-    /// Where the session was opened from or saved to.
-    pub session_path: Option<PathBuf>,
-    /// Where plot exports report back.
-    pub export: ExportSink,
-    queued: Vec<Command>,
-    ids: JobIds,
-}
-
-impl ViewState {
-    /// A fresh view over a worker whose ids come from `ids`.
-    pub fn new(ids: JobIds, stage_label: String, on_simulated: bool) -> Self {
-        Self {
-            status: "simulated stage ready".into(),
-            error: None,
-            trips: Vec::new(),
-            running: false,
-            stage_label,
-            on_simulated,
-            stage_note: None,
-            jobs: Jobs::default(),
-            sweep: SweepView::default(),
-            session_path: None,
-            export: ExportSink::default(),
-            queued: Vec::new(),
-            ids,
-        }
-    }
-
-    /// Starts `job` for `owner` (queued for the end of the frame).
-    pub fn begin(&mut self, owner: JobOwner, job: Job) -> JobId {
-        let id = self.ids.next_id();
-        self.jobs.insert(id, owner);
-        self.queued.push(Command::Begin { id, job });
-        id
-    }
-
-    /// Queues a command for the end of the frame.
-    pub fn send(&mut self, command: Command) {
-        self.queued.push(command);
-    }
-
-    /// The commands queued this frame, in order.
-    pub fn take_queued(&mut self) -> Vec<Command> {
-        std::mem::take(&mut self.queued)
-    }
-
-    /// Starts a run (a new one replaces the one running; its events no longer matter).
-    pub fn start_run(
-        &mut self,
-        owner: RunOwner,
-        mode: Mode,
-        trajectory: Trajectory,
-        stroke_um: f64,
-    ) -> JobId {
-        if let Some((old, ..)) = self.jobs.run() {
-            self.jobs.remove(old);
-        }
-        self.running = true;
-        self.begin(
-            JobOwner::Run(owner, mode),
-            Job::Track {
-                trajectory,
-                stroke_um,
-            },
-        )
-    }
-
-    /// Imports a sweep file; `restoring` is the session's reference when it reloads its
-    /// own (the hash is compared when it arrives).
-    pub fn import(&mut self, path: PathBuf, columns: Option<String>, restoring: Option<SweepRef>) {
-        self.begin(
-            JobOwner::Import {
-                path: path.clone(),
-                restoring,
-            },
-            Job::ImportSweep { path, columns },
-        );
-    }
-
-    /// The file being imported, if any.
-    pub fn importing(&self) -> Option<&PathBuf> {
-        self.jobs.owners.values().find_map(|o| match o {
-            JobOwner::Import { path, .. } => Some(path),
-            _ => None,
-        })
-    }
-
-    /// Whether a job that drives the stage is in flight (a run, record, step test or
-    /// plant sweep, or a change of stage): the stage has one owner at a time.
-    pub fn stage_busy(&self) -> bool {
-        self.running
-            || self.jobs.any(|o| {
-                matches!(
-                    o,
-                    JobOwner::Run(..)
-                        | JobOwner::Record
-                        | JobOwner::Compensated
-                        | JobOwner::StepTest(_)
-                        | JobOwner::Plant
-                        | JobOwner::UseStage
-                )
-            })
-    }
-
-    /// The worker moved the loop to another stage.
-    fn stage_in_use(&mut self, name: String, simulated: bool, rate_hz: f64) {
-        self.on_simulated = simulated;
-        self.running = false;
-        if simulated {
-            self.stage_label = "simulated (paper platform)".into();
-            self.status = self
-                .stage_note
-                .take()
-                .unwrap_or_else(|| "runs go to the simulated stage".into());
-        } else {
-            self.stage_label = name;
-            self.status = format!(
-                "runs now go to {} — host loop at {rate_hz:.0} Hz",
-                self.stage_label
-            );
-        }
-    }
-}
+use crate::worker::{Command, Event, JobId, Outcome, Output, Pacing, Progress};
 
 /// A context over the app's session and view, next to a panel borrowed from the same
 /// app.
@@ -263,7 +73,7 @@ pub enum JobOwner {
 /// The jobs in flight, by id.
 #[derive(Debug, Default)]
 pub struct Jobs {
-    owners: BTreeMap<JobId, JobOwner>,
+    pub(super) owners: BTreeMap<JobId, JobOwner>,
 }
 
 impl Jobs {

@@ -42,7 +42,7 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
                 }
             }
         });
-        if app.dirty() {
+        if app.dirty_now {
             ui.label("* unsaved changes");
         }
         ui.separator();

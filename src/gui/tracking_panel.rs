@@ -7,10 +7,10 @@ use std::collections::VecDeque;
 use std::sync::Arc;
 
 use eframe::egui;
-use egui_plot::{Legend, Line, Plot, PlotPoints};
+use egui_plot::{Legend, Plot};
 
 use super::panel::{Panel, PanelCx};
-use super::plot::min_max_decimate;
+use super::plot::{SeriesCache, min_max_decimate};
 use super::state::RunOwner;
 use crate::control::controller::common_travel_um;
 use crate::control::metrics::TrackingMetrics;
@@ -51,6 +51,18 @@ pub struct TrackingPanel {
     pub ab_queue: VecDeque<Mode>,
     /// Why the last run did not finish, if it did not.
     pub failure: Option<String>,
+    /// The single-run plots' series, for the trace they were built from.
+    xy_cache: SeriesCache<TraceKey>,
+    error_cache: SeriesCache<TraceKey>,
+    ab_caches: [SeriesCache<TraceKey>; 4],
+}
+
+/// Which trace a plot shows: a finished run's (by its allocation: a trace never changes
+/// once finished) or the live one (by its length, which grows every frame).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum TraceKey {
+    Finished(usize),
+    Live(usize),
 }
 
 impl Default for TrackingPanel {
@@ -66,6 +78,9 @@ impl Default for TrackingPanel {
             ab: Vec::new(),
             ab_queue: VecDeque::new(),
             failure: None,
+            xy_cache: SeriesCache::default(),
+            error_cache: SeriesCache::default(),
+            ab_caches: Default::default(),
         }
     }
 }
@@ -229,18 +244,19 @@ fn draw(p: &mut TrackingPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
         ab_view(p, ui);
         return;
     }
-    let p = &*p;
-    let trace: &[Sample] = match (&p.last, cx.view.running) {
-        (_, true) => &p.live,
-        (Some(r), false) => &r.trace,
-        (None, false) => &p.live,
+    let (trace, key): (&[Sample], TraceKey) = match (&p.last, cx.view.running) {
+        (Some(r), false) => (&r.trace, TraceKey::Finished(Arc::as_ptr(&r.trace) as usize)),
+        _ => (&p.live, TraceKey::Live(p.live.len())),
     };
+    p.xy_cache.update(key, || xy_series(trace));
+    p.error_cache.update(key, || error_series(trace));
+    let (xy, errors, last) = (&p.xy_cache, &p.error_cache, &p.last);
     ui.columns(2, |cols| {
-        xy_plot(&mut cols[0], "tracking_xy", trace, 520.0);
+        xy_plot(&mut cols[0], "tracking_xy", xy, 520.0);
         let ui = &mut cols[1];
-        error_plot(ui, trace);
+        error_plot(ui, errors);
         ui.separator();
-        match &p.last {
+        match last {
             Some(r) => metrics_table(ui, std::slice::from_ref(r)),
             None => {
                 ui.label("no finished run yet");
@@ -249,19 +265,22 @@ fn draw(p: &mut TrackingPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
     });
 }
 
-fn xy_plot(ui: &mut egui::Ui, id: &str, trace: &[Sample], height: f32) {
-    let desired: Vec<[f64; 2]> = thin(trace).map(|s| s.reference_um).collect();
-    let actual: Vec<[f64; 2]> = thin(trace).map(|s| s.measured_um).collect();
+/// Desired and actual paths in the plane, thinned.
+fn xy_series(trace: &[Sample]) -> Vec<(&'static str, Vec<[f64; 2]>)> {
+    vec![
+        ("desired", thin(trace).map(|s| s.reference_um).collect()),
+        ("actual", thin(trace).map(|s| s.measured_um).collect()),
+    ]
+}
+
+fn xy_plot(ui: &mut egui::Ui, id: &str, series: &SeriesCache<TraceKey>, height: f32) {
     Plot::new(id)
         .data_aspect(1.0)
         .height(height)
         .legend(Legend::default())
         .x_axis_label("x [µm]")
         .y_axis_label("y [µm]")
-        .show(ui, |p| {
-            p.line(Line::new("desired", PlotPoints::new(desired)));
-            p.line(Line::new("actual", PlotPoints::new(actual)));
-        });
+        .show(ui, |p| series.draw(p));
 }
 
 /// At most ~4000 evenly spaced samples of a trace.
@@ -269,25 +288,24 @@ fn thin(trace: &[Sample]) -> impl Iterator<Item = &Sample> {
     trace.iter().step_by(trace.len().div_ceil(4000).max(1))
 }
 
-fn error_plot(ui: &mut egui::Ui, trace: &[Sample]) {
+/// The tracking error of each axis against time, decimated.
+fn error_series(trace: &[Sample]) -> Vec<(&'static str, Vec<[f64; 2]>)> {
     let t: Vec<f64> = trace.iter().map(|s| s.t_s).collect();
     let ex: Vec<f64> = trace.iter().map(|s| s.error_um[0]).collect();
     let ey: Vec<f64> = trace.iter().map(|s| s.error_um[1]).collect();
+    vec![
+        ("error x", min_max_decimate(&t, &ex, 800)),
+        ("error y", min_max_decimate(&t, &ey, 800)),
+    ]
+}
+
+fn error_plot(ui: &mut egui::Ui, series: &SeriesCache<TraceKey>) {
     Plot::new("tracking_error")
         .height(220.0)
         .legend(Legend::default())
         .x_axis_label("t [s]")
         .y_axis_label("error [µm]")
-        .show(ui, |p| {
-            p.line(Line::new(
-                "error x",
-                PlotPoints::new(min_max_decimate(&t, &ex, 800)),
-            ));
-            p.line(Line::new(
-                "error y",
-                PlotPoints::new(min_max_decimate(&t, &ey, 800)),
-            ));
-        });
+        .show(ui, |p| series.draw(p));
 }
 
 fn metrics_table(ui: &mut egui::Ui, results: &[TrackResult]) {
@@ -334,15 +352,19 @@ fn ab_view(p: &mut TrackingPanel, ui: &mut egui::Ui) {
     } else {
         "A/B: the same trajectory under each controller, each from rest".to_owned()
     });
+    for i in 0..AB_MODES.len() {
+        let (trace, key): (&[Sample], TraceKey) = match p.ab.get(i) {
+            Some(r) => (&r.trace, TraceKey::Finished(Arc::as_ptr(&r.trace) as usize)),
+            None if p.ab.len() == i => (&p.live, TraceKey::Live(p.live.len())),
+            None => (&[], TraceKey::Live(0)),
+        };
+        p.ab_caches[i].update(key, || xy_series(trace));
+    }
+    let caches = &p.ab_caches;
     ui.columns(4, |cols| {
         for (i, col) in cols.iter_mut().enumerate() {
             col.strong(AB_MODES[i].name());
-            let trace: &[Sample] = match p.ab.get(i) {
-                Some(r) => &r.trace,
-                None if p.ab.len() == i => &p.live,
-                None => &[],
-            };
-            xy_plot(col, &format!("ab_xy_{i}"), trace, 260.0);
+            xy_plot(col, &format!("ab_xy_{i}"), &caches[i], 260.0);
         }
     });
     ui.separator();

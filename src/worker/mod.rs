@@ -18,7 +18,7 @@
 //! - Pacing: real time (live tuning: simulated time follows the wall clock) or as fast
 //!   as possible (batch runs).
 //! - The GUI is woken through a closure it hands in (`move || ctx.request_repaint()`),
-//!   so this module knows nothing of egui.
+//!   so this module knows nothing of the GUI toolkit.
 
 pub mod jobs;
 pub mod messages;
