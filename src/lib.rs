@@ -15,12 +15,13 @@
 //! | [`sweep`] | recorded-sweep CSV import: column detection by name and unit, strict errors |
 //! | [`plant`] | the identified linear plant (modal model per axis) and its fit from measured points |
 //! | [`control`] | PID, feedforward, composite, trajectories, metrics, safety, the loop (SPEC §5) |
-//! | [`worker`] | the thread that owns a stage and the loop; commands in, events and telemetry out |
+//! | [`worker`] | the one owner of the stage, its links and every long job; commands in, events and telemetry out |
 //! | [`filters`] | first-order and second-order discrete filters |
 //! | [`geometry`] | the flexure mechanism: closed form (SPEC §2), planar beam FE, targets |
 //! | [`session`] | the versioned session file, strict loading, atomic saving |
 //! | [`drive_file`] | voltage waveforms from CSV, positions to CSV |
-//! | [`validate`] | range checks that name the field |
+//! | [`validate`] | range checks that name the field, [`validate::ConfigErrors`] |
+//! | [`choice`] | named enum choices with one parse and one error |
 //! | [`atomic_file`] | write-then-rename file replacement |
 //!
 //! ## Data flow
@@ -30,8 +31,10 @@
 //! [`stage::Stage::run_block`] and gets timestamped positions back → results are
 //! serialisable structs the CLI prints as tables or JSON.
 //!
-//! Only [`worker`] spawns a thread (and the fitter's population cost uses rayon); nothing
-//! here imports a GUI toolkit.
+//! Only [`worker`] spawns threads or opens a link (the fitter's population cost uses
+//! rayon, and the emulator serves connections on threads of its own); nothing here
+//! imports a GUI toolkit. Errors are typed (`thiserror`) and say which file, field or
+//! value is to blame.
 
 pub mod atomic_file;
 pub mod choice;

@@ -119,7 +119,7 @@ impl WorkbenchApp {
         let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
             .join("assets")
             .join("sweep-x-nested.csv");
-        cx!(self).request_sweep(path, None);
+        self.view.show_example(path);
     }
 
     /// Whether a job that drives the stage is in flight.

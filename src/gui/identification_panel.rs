@@ -179,11 +179,17 @@ fn draw(p: &mut IdentificationPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
         .last()
         .map(|p| p.population_alpha_beta.clone())
         .unwrap_or_default();
+    let sweep = &cx.view.sweep;
+    // The fit's best so far, its result, or (before any fit) the session's model.
+    let session_model = match sweep.axis {
+        Axis::X => cx.session.model.x,
+        Axis::Y => cx.session.model.y,
+    };
     let model = h
         .last()
         .map(|p| p.best)
-        .or(p.result.as_ref().map(|r| r.params));
-    let sweep = &cx.view.sweep;
+        .or(p.result.as_ref().map(|r| r.params))
+        .or(session_model);
     let key = model.map(|m| (sweep.version, sweep.axis, m));
     if key.is_some() && p.loops.as_ref().map(|(k, _)| *k) != key {
         p.loops = key.zip(model).and_then(|(k, m)| {
@@ -221,7 +227,14 @@ fn draw(p: &mut IdentificationPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
     let div = vec![("diversity", diversity)];
     let pop = vec![("population (α, β)", population)];
     let fit_loop: Vec<(&str, Vec<[f64; 2]>)> = match model_loop {
-        Some((measured, model)) => vec![("measured", measured), ("best model", model)],
+        Some((measured, model)) => {
+            let name = if h.is_empty() && p.result.is_none() {
+                "session model"
+            } else {
+                "best model"
+            };
+            vec![("measured", measured), (name, model)]
+        }
         None => Vec::new(),
     };
     ui.columns(3, |cols| {

@@ -59,6 +59,9 @@ pub enum JobOwner {
         path: PathBuf,
         /// The session's reference, for the hash check.
         restoring: Option<SweepRef>,
+        /// Whether the sweep becomes the session's (false for the example the first
+        /// screen shows: the user did not choose it, so the session is not changed).
+        attach: bool,
     },
     /// The recorder export.
     Export,
@@ -352,10 +355,19 @@ impl WorkbenchApp {
                     ));
                 }
                 self.view.status = format!("loaded {} ({} rows)", path.display(), sweep.len());
-                self.session.sweep = Some(SweepRef {
-                    path: path.clone(),
-                    sha256,
-                });
+                if matches!(owner, JobOwner::Import { attach: true, .. }) {
+                    self.session.sweep = Some(SweepRef {
+                        path: path.clone(),
+                        sha256,
+                    });
+                } else {
+                    self.view.status = format!(
+                        "example sweep {} and the session's model — load or record your own",
+                        path.file_name().map_or(path.display().to_string(), |f| f
+                            .to_string_lossy()
+                            .into_owned())
+                    );
+                }
                 self.hysteresis.path_text = path.display().to_string();
                 self.hysteresis.needs_mapping = false;
                 self.view.sweep.set(Some(path), *sweep);

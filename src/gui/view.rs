@@ -148,8 +148,24 @@ impl ViewState {
             JobOwner::Import {
                 path: path.clone(),
                 restoring,
+                attach: true,
             },
             Job::ImportSweep { path, columns },
+        );
+    }
+
+    /// Shows a sweep without making it the session's (the first screen's example).
+    pub fn show_example(&mut self, path: PathBuf) {
+        self.begin(
+            JobOwner::Import {
+                path: path.clone(),
+                restoring: None,
+                attach: false,
+            },
+            Job::ImportSweep {
+                path,
+                columns: None,
+            },
         );
     }
 
