@@ -8,9 +8,8 @@ use std::path::PathBuf;
 
 use eframe::egui;
 
-use super::state::{JobOwner, RunOwner};
+use super::state::JobOwner;
 use super::view::ViewState;
-use crate::control::{Mode, Trajectory};
 use crate::session::Session;
 use crate::worker::{Command, Job, JobId, LoopSetup, StageChoice};
 
@@ -38,18 +37,6 @@ impl PanelCx<'_> {
     /// Queues a command for the end of the frame.
     pub fn send(&mut self, command: Command) {
         self.view.send(command);
-    }
-
-    /// Starts a run for `owner` under controller `mode` (the worker runs one at a time;
-    /// a new one replaces it).
-    pub fn start_run(
-        &mut self,
-        owner: RunOwner,
-        mode: Mode,
-        trajectory: Trajectory,
-        stroke_um: f64,
-    ) -> JobId {
-        self.view.start_run(owner, mode, trajectory, stroke_um)
     }
 
     /// Asks the worker to import a sweep file (the one path for the dialog, drag and

@@ -116,7 +116,7 @@ fn start(p: &mut TrackingPanel, cx: &mut PanelCx<'_>, mode: Mode, owner: RunOwne
             p.failure = None;
             cx.send(Command::SetMode(mode));
             let stroke = p.amplitude_um;
-            cx.start_run(owner, mode, t, stroke);
+            cx.view.start_run(owner, mode, t, stroke);
         }
         Err(e) => p.failure = Some(e),
     }

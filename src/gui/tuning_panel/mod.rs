@@ -150,7 +150,7 @@ pub fn start_step_test(p: &mut TuningPanel, cx: &mut PanelCx<'_>) {
         0.2,
     );
     let mode = cx.session.control.mode;
-    cx.start_run(
+    cx.view.start_run(
         RunOwner::StepTest,
         mode,
         trajectory,

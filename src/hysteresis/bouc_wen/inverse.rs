@@ -50,18 +50,15 @@ pub enum InverseError {
 /// `x_ref` to rounding error.
 #[derive(Debug, Clone)]
 pub struct BoucWenInverse {
-    params: BoucWenParams,
-    h_um: f64,
-    u_prev_v: Option<f64>,
+    /// The forward model the commanded voltages drive: its state is ĥ.
+    model: BoucWen,
 }
 
 impl BoucWenInverse {
     /// An inverse at rest (ĥ = 0, no previous command).
     pub fn new(params: BoucWenParams) -> Self {
         Self {
-            params,
-            h_um: 0.0,
-            u_prev_v: None,
+            model: BoucWen::new(params),
         }
     }
 
@@ -69,20 +66,18 @@ impl BoucWenInverse {
     /// after conditioning; see [`BoucWenParams::conditioned_h_um`]).
     pub fn conditioned(params: BoucWenParams, u_lo_v: f64, u_hi_v: f64, u_at_v: f64) -> Self {
         Self {
-            params,
-            h_um: params.conditioned_h_um(u_lo_v, u_hi_v, u_at_v),
-            u_prev_v: Some(u_at_v),
+            model: BoucWen::conditioned(params, u_lo_v, u_hi_v, u_at_v),
         }
     }
 
     /// The parameters in use.
     pub fn params(&self) -> &BoucWenParams {
-        &self.params
+        self.model.params()
     }
 
     /// The model state ĥ, µm.
     pub fn h_um(&self) -> f64 {
-        self.h_um
+        self.model.h_um()
     }
 
     /// Returns the voltage that makes the model reach `x_ref_um` at this sample and
@@ -106,18 +101,18 @@ impl BoucWenInverse {
         if !x_ref_um.is_finite() {
             return Err(InverseError::NonFinite { x_ref_um });
         }
-        let p = self.params;
-        let Some(u_prev) = self.u_prev_v else {
-            let u = ((x_ref_um - p.x0_um - self.h_um) / p.k_um_per_v).clamp(u_min_v, u_max_v);
-            self.u_prev_v = Some(u);
+        let p = self.model.params;
+        let Some(u_prev) = self.model.u_prev_v else {
+            let u = ((x_ref_um - p.x0_um - self.model.h_um) / p.k_um_per_v).clamp(u_min_v, u_max_v);
+            self.model.u_prev_v = Some(u);
             return Ok(u);
         };
-        let r = x_ref_um - p.x0_um - p.k_um_per_v * u_prev - self.h_um;
+        let r = x_ref_um - p.x0_um - p.k_um_per_v * u_prev - self.model.h_um;
         let du = if r == 0.0 {
             0.0
         } else {
             let rising = r > 0.0;
-            let slope = p.k_um_per_v + p.h_slope(self.h_um, rising);
+            let slope = p.k_um_per_v + p.h_slope(self.model.h_um, rising);
             if slope <= 0.0 || !slope.is_finite() {
                 return Err(InverseError::NotMonotone { slope });
             }
@@ -127,14 +122,14 @@ impl BoucWenInverse {
             // bisection where h's slope jumps (h crossing zero), reaches rounding.
             let s = if rising { 1.0 } else { -1.0 };
             let residual = |v: f64| {
-                let h1 = p.h_next(self.h_um, s * v);
-                (s * (p.k_um_per_v * s * v + h1 - self.h_um - r), h1)
+                let h1 = p.h_next(self.model.h_um, s * v);
+                (s * (p.k_um_per_v * s * v + h1 - self.model.h_um - r), h1)
             };
             // The bracket starts open above; Newton steps that leave it are replaced by
             // bisection (or, while no upper bound is known, by doubling).
             let (mut lo, mut hi) = (0.0, f64::INFINITY);
             let mut v = (r / slope).abs();
-            let tolerance = 1e-14 * (r.abs() + p.k_um_per_v * v + self.h_um.abs() + 1e-300);
+            let tolerance = 1e-14 * (r.abs() + p.k_um_per_v * v + self.model.h_um.abs() + 1e-300);
             let mut converged = false;
             for _ in 0..INVERSE_NEWTON_ITERATIONS {
                 let (f, h1) = residual(v);
@@ -170,14 +165,14 @@ impl BoucWenInverse {
             s * v
         };
         let u = (u_prev + du).clamp(u_min_v, u_max_v);
-        self.h_um = p.h_next(self.h_um, u - u_prev);
-        self.u_prev_v = Some(u);
+        self.model.h_um = p.h_next(self.model.h_um, u - u_prev);
+        self.model.u_prev_v = Some(u);
         Ok(u)
     }
 
     /// Forgets the history.
     pub fn reset(&mut self) {
-        self.h_um = 0.0;
-        self.u_prev_v = None;
+        self.model.h_um = 0.0;
+        self.model.u_prev_v = None;
     }
 }
