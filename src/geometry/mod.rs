@@ -2,7 +2,7 @@
 //! design targets and the link to the simulated stage (SPEC §1–2).
 //!
 //! [`analyse`] runs everything for one [`Geometry`]: the closed form of
-//! [`closed_form`], and on the frame built by [`mesh`] one static load case at the
+//! [`closed_form`](mod@closed_form), and on the frame built by [`mesh`] one static load case at the
 //! paper's 150 N input on both axes (amplification, input stiffness, output, stress) plus
 //! the PZT-driven case (travel and cross-axis coupling, X and Y driven in turn) and the
 //! lowest modes. It is cheap enough (about a millisecond) to run on every drag of a value.

@@ -1,7 +1,7 @@
 //! The jobs' bodies.
 //!
 //! - **Stage jobs** (records, step tests, plant sweeps) run on the worker thread, the
-//!   stage's one owner, through [`Watched`]: a stage wrapper that plays each block in
+//!   stage's one owner, through `Watched`: a stage wrapper that plays each block in
 //!   chunks of one GUI frame of stage time (1/60 s) — or the link's own segment where the
 //!   link caps the block — and reads the command channel before every chunk. Stop,
 //!   Cancel of this job and Shutdown end the job before the next chunk, so a job hears

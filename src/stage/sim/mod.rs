@@ -18,7 +18,7 @@
 //!      about 12 % of the range wide at 0–130 V, typical of an open-loop soft-PZT stack.
 //!      Validation accepts either direction.
 //!    - **conditioning and zero**: at start-up the stack is taken through
-//!      [`CONDITIONING_CYCLES`] slow full cycles and left at 0 V until creep has settled,
+//!      [`CONDITIONING_CYCLES`](crate::hysteresis::CONDITIONING_CYCLES) slow full cycles and left at 0 V until creep has settled,
 //!      and the sensor is zeroed there, as on a rig: 0 µm is the 0 V rest position, which
 //!      lies on the falling branch (so a trajectory from 0 µm starts where 0 V leaves
 //!      the stage).
