@@ -71,6 +71,22 @@ macro_rules! from_str_by_choice {
 }
 pub(crate) use from_str_by_choice;
 
+/// Makes an enum with an inherent `name(self)` a [`Choice`] (and `FromStr` through it).
+macro_rules! named_choice {
+    ($ty:ty, $what:literal, $all:expr) => {
+        impl $crate::choice::Choice for $ty {
+            const WHAT: &'static str = $what;
+            const ALL: &'static [Self] = $all;
+            fn name(self) -> &'static str {
+                <$ty>::name(self)
+            }
+        }
+
+        $crate::choice::from_str_by_choice!($ty);
+    };
+}
+pub(crate) use named_choice;
+
 #[cfg(test)]
 mod tests {
     use super::*;

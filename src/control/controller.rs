@@ -47,15 +47,7 @@ impl Mode {
     }
 }
 
-impl crate::choice::Choice for Mode {
-    const WHAT: &'static str = "controller";
-    const ALL: &'static [Self] = &Mode::ALL;
-    fn name(self) -> &'static str {
-        Mode::name(self)
-    }
-}
-
-crate::choice::from_str_by_choice!(Mode);
+crate::choice::named_choice!(Mode, "controller", &Mode::ALL);
 
 /// A notch on the feedback path.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

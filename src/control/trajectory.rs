@@ -426,15 +426,11 @@ pub enum Kind {
     Step,
 }
 
-impl crate::choice::Choice for Kind {
-    const WHAT: &'static str = "trajectory";
-    const ALL: &'static [Self] = &[Kind::Sine, Kind::Circle, Kind::Spiral, Kind::Step];
-    fn name(self) -> &'static str {
-        Kind::name(self)
-    }
-}
-
-crate::choice::from_str_by_choice!(Kind);
+crate::choice::named_choice!(
+    Kind,
+    "trajectory",
+    &[Kind::Sine, Kind::Circle, Kind::Spiral, Kind::Step]
+);
 
 impl Kind {
     /// A name for people.

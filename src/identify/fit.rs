@@ -54,15 +54,7 @@ impl Method {
     }
 }
 
-impl crate::choice::Choice for Method {
-    const WHAT: &'static str = "method";
-    const ALL: &'static [Self] = &Method::ALL;
-    fn name(self) -> &'static str {
-        Method::name(self)
-    }
-}
-
-crate::choice::from_str_by_choice!(Method);
+crate::choice::named_choice!(Method, "method", &Method::ALL);
 
 /// Everything that shapes a fit.
 #[derive(Debug, Clone, PartialEq)]

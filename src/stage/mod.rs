@@ -91,15 +91,7 @@ pub enum Axis {
     Y,
 }
 
-impl crate::choice::Choice for Axis {
-    const WHAT: &'static str = "axis";
-    const ALL: &'static [Self] = &Axis::BOTH;
-    fn name(self) -> &'static str {
-        Axis::name(self)
-    }
-}
-
-crate::choice::from_str_by_choice!(Axis);
+crate::choice::named_choice!(Axis, "axis", &Axis::BOTH);
 
 impl Axis {
     /// Both axes, X first.

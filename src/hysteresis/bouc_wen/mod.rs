@@ -297,15 +297,11 @@ pub enum Discretisation {
     Paper,
 }
 
-impl crate::choice::Choice for Discretisation {
-    const WHAT: &'static str = "discretisation";
-    const ALL: &'static [Self] = &[Discretisation::Exact, Discretisation::Paper];
-    fn name(self) -> &'static str {
-        Discretisation::name(self)
-    }
-}
-
-crate::choice::from_str_by_choice!(Discretisation);
+crate::choice::named_choice!(
+    Discretisation,
+    "discretisation",
+    &[Discretisation::Exact, Discretisation::Paper]
+);
 
 impl Discretisation {
     /// The name used on the command line and in files.
