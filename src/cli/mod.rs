@@ -57,19 +57,44 @@ pub struct StageOpt {
 }
 
 /// The one way an enum of the core becomes an argument: its [`Choice`] names, listed in
-/// `--help` with their help lines, matched case-insensitively.
-pub fn choice<T: Choice + Clone + Send + Sync>() -> impl clap::builder::TypedValueParser<Value = T>
-{
-    use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser as _};
-    let values = T::ALL.iter().map(|&c| {
-        let v = PossibleValue::new(c.name());
-        if c.help().is_empty() {
-            v
-        } else {
-            v.help(c.help())
-        }
-    });
-    PossibleValuesParser::new(values).try_map(|s| piezo_workbench::choice::parse::<T>(&s))
+/// `--help` with their help lines, matched case-insensitively by the same
+/// [`piezo_workbench::choice::parse`] that reads them from files.
+pub fn choice<T: Choice + Clone + Send + Sync>() -> ChoiceParser<T> {
+    ChoiceParser(std::marker::PhantomData)
+}
+
+/// The value parser [`choice`] returns.
+#[derive(Clone)]
+pub struct ChoiceParser<T>(std::marker::PhantomData<T>);
+
+impl<T: Choice + Clone + Send + Sync> clap::builder::TypedValueParser for ChoiceParser<T> {
+    type Value = T;
+
+    fn parse_ref(
+        &self,
+        _cmd: &clap::Command,
+        arg: Option<&clap::Arg>,
+        value: &std::ffi::OsStr,
+    ) -> Result<T, clap::Error> {
+        let text = value.to_string_lossy();
+        piezo_workbench::choice::parse::<T>(&text).map_err(|e| {
+            let flag = arg.map_or_else(String::new, |a| format!("{a}: "));
+            clap::Error::raw(clap::error::ErrorKind::InvalidValue, format!("{flag}{e}\n"))
+        })
+    }
+
+    fn possible_values(
+        &self,
+    ) -> Option<Box<dyn Iterator<Item = clap::builder::PossibleValue> + '_>> {
+        Some(Box::new(T::ALL.iter().map(|&c| {
+            let v = clap::builder::PossibleValue::new(c.name());
+            if c.help().is_empty() {
+                v
+            } else {
+                v.help(c.help())
+            }
+        })))
+    }
 }
 
 /// The session at `path`, or the built-in paper platform.
