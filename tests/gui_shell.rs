@@ -164,6 +164,30 @@ fn applying_a_fit_changes_the_session() {
         "the fit did not finish"
     );
     h.step();
+    // The result shows each parameter's standard error and the identifiability verdict.
+    assert!(
+        h.query_by_label_contains("standard errors (noise σ")
+            .is_some(),
+        "no standard errors shown"
+    );
+    let u = h
+        .state()
+        .identification
+        .result
+        .as_ref()
+        .unwrap()
+        .uncertainty
+        .clone()
+        .unwrap();
+    let verdict = if u.identifiable {
+        "every parameter is determined by this record".to_owned()
+    } else {
+        format!("not identifiable: {}", u.warnings[0])
+    };
+    assert!(
+        h.query_by_label(&verdict).is_some(),
+        "no verdict `{verdict}` shown"
+    );
     h.get_by_label("Apply to session").click();
     h.step();
     let app = h.state();

@@ -149,6 +149,73 @@ struct FitJson<'a> {
     termination: piezo_workbench::identify::Termination,
     bounds: std::collections::BTreeMap<&'static str, [f64; 2]>,
     sweep: &'a str,
+    /// Standard error of each searched parameter (their units as in `params`).
+    std_err: StdErrJson,
+    /// Correlations of the searched parameters, in the order of `correlation_params`
+    /// (that of `params`, the fixed ones left out).
+    correlation: Vec<Vec<f64>>,
+    /// The rows and columns of `correlation`.
+    correlation_params: Vec<&'static str>,
+    /// Residual standard deviation behind the errors, µm.
+    sigma_um: Option<f64>,
+    /// Whether every searched parameter is determined on its own by this record.
+    identifiable: Option<bool>,
+    /// What is not, in words.
+    warnings: Vec<String>,
+}
+
+/// Standard errors, in the order and units of `params`; fixed parameters are absent.
+#[derive(Serialize, Default)]
+struct StdErrJson {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    k: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    alpha: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    beta: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    gamma: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    n: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    x0: Option<f64>,
+}
+
+/// The fit's uncertainty in the JSON's shapes: standard errors by name, and the
+/// correlation matrix reordered to the order of `params`.
+fn uncertainty_json(
+    u: Option<&piezo_workbench::identify::Uncertainty>,
+) -> (StdErrJson, Vec<Vec<f64>>, Vec<&'static str>) {
+    let Some(u) = u else {
+        return (StdErrJson::default(), Vec::new(), Vec::new());
+    };
+    let order: Vec<usize> = ["k", "alpha", "beta", "gamma", "n", "x0"]
+        .iter()
+        .filter_map(|n| u.names.iter().position(|m| m == n))
+        .collect();
+    let se = |name: &str| {
+        u.names
+            .iter()
+            .position(|m| *m == name)
+            .map(|i| u.std_err[i])
+    };
+    let std_err = StdErrJson {
+        k: se("k"),
+        alpha: se("alpha"),
+        beta: se("beta"),
+        gamma: se("gamma"),
+        n: se("n"),
+        x0: se("x0"),
+    };
+    let correlation = order
+        .iter()
+        .map(|&i| order.iter().map(|&j| u.correlation[i][j]).collect())
+        .collect();
+    (
+        std_err,
+        correlation,
+        order.iter().map(|&i| u.names[i]).collect(),
+    )
 }
 
 fn parse_bounds(spec: &str, free: &FreeParams, defaults: &Bounds) -> Result<Bounds> {
@@ -257,7 +324,18 @@ pub fn run_fit(args: &FitArgs) -> Result<()> {
 
 fn print_fit(args: &FitArgs, r: &FitResult, samples: usize) -> Result<()> {
     let p = r.params;
+    let (std_err, correlation, correlation_params) = uncertainty_json(r.uncertainty.as_ref());
     let json = FitJson {
+        std_err,
+        correlation,
+        correlation_params,
+        sigma_um: r.uncertainty.as_ref().map(|u| u.sigma_um),
+        identifiable: r.uncertainty.as_ref().map(|u| u.identifiable),
+        warnings: r
+            .uncertainty
+            .as_ref()
+            .map(|u| u.warnings.clone())
+            .unwrap_or_default(),
         params: ParamsJson {
             k: p.k_um_per_v,
             alpha: p.alpha_um_per_v,

@@ -141,6 +141,9 @@ fn draw(p: &mut IdentificationPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
             p.n,
             p.x0_um
         ));
+        if let Some(u) = &r.uncertainty {
+            uncertainty_view(ui, u, &p);
+        }
     } else if let Some(last) = h.last() {
         ui.label(format!(
             "best {:.2} nm · mean {:.2} nm · diversity {:.4} · {} evaluations · k {:.5} α {:.5} β {:.5} γ {:.5}",
@@ -286,4 +289,35 @@ fn draw(p: &mut IdentificationPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
             .show(&mut cols[1], |p| lines(p, &fit_loop));
         export_menu(&r, "fit_loop", &meta, &fit_loop, &sink);
     });
+}
+
+/// Each searched parameter with its standard error, and what the record cannot tell
+/// apart (the fit's identifiability flag).
+fn uncertainty_view(ui: &mut egui::Ui, u: &crate::identify::Uncertainty, p: &BoucWenParams) {
+    let value = |name: &str| match name {
+        "k" => p.k_um_per_v,
+        "alpha" => p.alpha_um_per_v,
+        "beta" => p.beta_per_v,
+        "gamma" => p.gamma_per_v,
+        "n" => p.n,
+        _ => p.x0_um,
+    };
+    let text: Vec<String> = u
+        .names
+        .iter()
+        .zip(&u.std_err)
+        .map(|(n, se)| format!("{n} {:.5} ± {se:.2e}", value(n)))
+        .collect();
+    ui.label(format!(
+        "standard errors (noise σ {:.2} nm, white-noise assumption): {}",
+        u.sigma_um * 1e3,
+        text.join(" · ")
+    ));
+    if u.identifiable {
+        ui.label("every parameter is determined by this record");
+    } else {
+        for w in &u.warnings {
+            ui.colored_label(ui.visuals().warn_fg_color, format!("not identifiable: {w}"));
+        }
+    }
 }

@@ -131,6 +131,9 @@ pub struct FitResult {
     pub names: Vec<&'static str>,
     /// Best cost after each generation of the global search, µm.
     pub history: Vec<f64>,
+    /// Standard errors, correlations and identifiability at the optimum (after the
+    /// refinement; `None` without one).
+    pub uncertainty: Option<super::Uncertainty>,
 }
 
 /// Builds the problem for a sweep (deriving the bounds unless given).
@@ -170,13 +173,23 @@ pub fn fit(
     }
     let outcome = exec.run();
     let global = problem.free().params(&outcome.best);
-    let (params, rmse_um, refine_evaluations) =
-        if settings.refine && outcome.termination != Termination::Cancelled {
-            let r = refine(problem, &outcome.best, &NelderMead::default());
-            (r.params, r.rmse_um, r.evaluations)
+    let refined = settings.refine && outcome.termination != Termination::Cancelled;
+    let (params, rmse_um, refine_evaluations) = if refined {
+        let r = refine(problem, &outcome.best, &NelderMead::default());
+        // Levenberg–Marquardt from the simplex's optimum: it only keeps steps that lower
+        // the cost, and lands where the Jacobian for the uncertainty is taken.
+        let start = problem.free().vector(&r.params);
+        let (theta, rmse, passes) = super::uncertainty::polish(problem, &start);
+        if rmse < r.rmse_um {
+            (problem.free().params(&theta), rmse, r.evaluations + passes)
         } else {
-            (global, outcome.best_cost, 0)
-        };
+            (r.params, r.rmse_um, r.evaluations + passes)
+        }
+    } else {
+        (global, outcome.best_cost, 0)
+    };
+    let uncertainty =
+        refined.then(|| super::uncertainty::uncertainty(problem, &problem.free().vector(&params)));
     let bounds = problem.bounds();
     Ok(FitResult {
         params,
@@ -197,5 +210,6 @@ pub fn fit(
             .collect(),
         names: problem.free().names(),
         history: outcome.history,
+        uncertainty,
     })
 }

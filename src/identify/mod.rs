@@ -17,8 +17,10 @@ pub mod problem;
 pub mod refine;
 pub mod solver;
 pub mod synth;
+pub mod uncertainty;
 
 pub use error::IdentifyError;
 pub use fit::{FitResult, FitSettings, Method, fit, problem_for};
 pub use problem::{BoucWenProblem, BoundaryHandling, Bounds, FreeParams, Problem};
 pub use solver::{Executor, Observer, Outcome, Progress, Solver, StopRules, Termination};
+pub use uncertainty::Uncertainty;

@@ -439,6 +439,19 @@ impl BoucWenProblem {
         std::array::from_fn(|j| sanitize((sse[j] / n).sqrt()))
     }
 
+    /// The model's displacement over the record for `p`, stepped as the problem steps it
+    /// (from the conditioned start), into `out` (as long as the record).
+    pub fn model_into(&self, p: &BoucWenParams, out: &mut [f64]) {
+        let mut h = self.initial_h_um(p);
+        for ((o, &u), &du) in out.iter_mut().zip(&self.u_v).zip(&self.du_v) {
+            h = match self.form {
+                Discretisation::Exact => p.h_next(h, du),
+                Discretisation::Paper => p.h_next_explicit(h, du),
+            };
+            *o = p.k_um_per_v * u + h + p.x0_um;
+        }
+    }
+
     /// RMSE of one parameter set (any n).
     pub fn rmse(&self, p: &BoucWenParams) -> f64 {
         if p.n == 1.0 {
