@@ -592,3 +592,31 @@ fn experiment_and_track_run_on_the_emulated_red_pitaya_with_the_same_json() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("cannot connect"));
 }
+
+/// `track --out` streams every tick to the file and keeps none in memory; its figures
+/// are those of the same run without `--out`, and the file holds every tick.
+#[test]
+fn track_out_streams_every_tick_with_the_same_figures() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("run.csv");
+    let args = [
+        "track",
+        "--trajectory",
+        "circle",
+        "--controller",
+        "composite",
+        "--cycles",
+        "1",
+        "--json",
+    ];
+    let plain = json(&args);
+    let mut with_out = args.to_vec();
+    with_out.extend(["--out", path.to_str().unwrap()]);
+    let streamed = json(&with_out);
+    assert_eq!(plain, streamed);
+    let text = std::fs::read_to_string(&path).unwrap();
+    let rows = text.lines().filter(|l| !l.starts_with('#')).count() - 1;
+    // 0.25 s ramp-in plus one 1 s cycle at 10 kHz.
+    assert_eq!(rows, 12_500);
+    assert_eq!(plain["samples"].as_u64(), Some(10_000));
+}

@@ -6,7 +6,8 @@ use anyhow::{Result, anyhow};
 use piezo_workbench::control::controller::common_travel_um;
 use piezo_workbench::control::metrics::{StepMetrics, step};
 use piezo_workbench::control::{
-    ClosedLoop, Mode, RunRecord, Shape, Trajectory, run_trajectory, run_trajectory_blocks,
+    ClosedLoop, Mode, RunRecord, Sample, Shape, Trajectory, run_trajectory_blocks,
+    run_trajectory_into,
 };
 use piezo_workbench::hysteresis::BoucWenParams;
 use piezo_workbench::session::Session;
@@ -80,8 +81,17 @@ pub fn trajectory(args: &TrackArgs, models: &[BoucWenParams; 2]) -> Result<Traje
     )?)
 }
 
-/// Runs a trajectory under a controller on a session's simulated stage.
-pub fn run(session: &Session, args: &TrackArgs, stage: &str) -> Result<RunRecord> {
+/// Runs a trajectory under a controller on a session's simulated stage, handing every
+/// tick to `sink` as it happens. A host loop keeps no ticks (its figures are computed
+/// as it goes), so memory stays flat however long the run; `keep` also keeps them in the
+/// record (a step run needs them for its step figures).
+pub fn run(
+    session: &Session,
+    args: &TrackArgs,
+    stage: &str,
+    keep: bool,
+    sink: &mut dyn FnMut(&Sample),
+) -> Result<RunRecord> {
     let models = session_models(session)?;
     let traj = trajectory(args, &models)?;
     let mut stage = open_stage(stage, session)?;
@@ -96,15 +106,10 @@ pub fn run(session: &Session, args: &TrackArgs, stage: &str) -> Result<RunRecord
             .is_some_and(|m| m < config.control_rate_hz)
     {
         let max_hz = caps.host_loop_max_rate_hz.unwrap_or(0.0);
-        link_rate_loop(
-            session,
-            &mut stage,
-            config,
-            models,
-            &traj,
-            args.amplitude_um,
-            max_hz,
-        )
+        let config = link_rate_loop(session, &caps, config, max_hz)?;
+        let mut lp = ClosedLoop::new(&mut stage, config, models)?;
+        lp.set_plant(session.plant.clone());
+        Ok(stream(&mut lp, &traj, args.amplitude_um, keep, sink))
     } else if caps.host_closed_loop && feedback {
         // Both axes' gains are gated on the measured plant; without one, the run goes
         // ahead on the simulated stage with a warning (the detector still watches it).
@@ -126,15 +131,12 @@ pub fn run(session: &Session, args: &TrackArgs, stage: &str) -> Result<RunRecord
         }
         let mut lp = ClosedLoop::new(&mut stage, config, models)?;
         lp.set_plant(session.plant.clone());
-        Ok(run_trajectory(&mut lp, &traj, args.amplitude_um))
+        Ok(stream(&mut lp, &traj, args.amplitude_um, keep, sink))
     } else {
-        Ok(run_trajectory_blocks(
-            stage.as_mut(),
-            &config,
-            models,
-            &traj,
-            args.amplitude_um,
-        )?)
+        // A board plays whole segments: the run is in memory anyway.
+        run_trajectory_blocks(stage.as_mut(), &config, models, &traj, args.amplitude_um)
+            .inspect(|r| r.samples.iter().for_each(&mut *sink))
+            .map_err(anyhow::Error::from)
     };
     let safe = stage.go_safe();
     let record = record?;
@@ -142,20 +144,35 @@ pub fn run(session: &Session, args: &TrackArgs, stage: &str) -> Result<RunRecord
     Ok(record)
 }
 
+/// A host loop run through [`run_trajectory_into`], keeping the ticks only if asked.
+fn stream<S: piezo_workbench::stage::Stage>(
+    lp: &mut ClosedLoop<S>,
+    traj: &Trajectory,
+    stroke_um: f64,
+    keep: bool,
+    sink: &mut dyn FnMut(&Sample),
+) -> RunRecord {
+    let mut kept = Vec::new();
+    let mut record = run_trajectory_into(lp, traj, stroke_um, &mut |s| {
+        if keep {
+            kept.push(*s);
+        }
+        sink(s);
+    });
+    record.samples = kept;
+    record
+}
+
 /// A host loop over a slow link: the control rate drops to what the link keeps (a whole
 /// divisor of the stage's rate), each tick's voltage step to one sample's slew, and the
 /// user is told what the session's gains do at that rate (the linear model's margins);
-/// an unstable prediction is refused.
+/// an unstable prediction is refused. Returns the loop's configuration at that rate.
 fn link_rate_loop(
     session: &Session,
-    stage: &mut Box<dyn piezo_workbench::stage::Stage>,
+    caps: &piezo_workbench::stage::Capabilities,
     mut config: piezo_workbench::control::ControlConfig,
-    models: [BoucWenParams; 2],
-    traj: &Trajectory,
-    stroke_um: f64,
     max_hz: f64,
-) -> Result<RunRecord> {
-    let caps = stage.capabilities();
+) -> Result<piezo_workbench::control::ControlConfig> {
     if max_hz.is_nan() || max_hz < 1.0 {
         return Err(anyhow!(
             "the link allows no host loop (measured rate {max_hz:.1} Hz)"
@@ -163,7 +180,7 @@ fn link_rate_loop(
     }
     let session_rate = config.control_rate_hz;
     config =
-        piezo_workbench::control::link_rate_config(config, &caps, session.hardware.slew_v_per_s);
+        piezo_workbench::control::link_rate_config(config, caps, session.hardware.slew_v_per_s);
     let rate = config.control_rate_hz;
     let [ax, ay] = piezo_workbench::control::tuning::gate(session.plant.as_ref(), &config)?;
     eprintln!(
@@ -176,9 +193,7 @@ fn link_rate_loop(
         ay.bandwidth_hz,
         config.slew_v_per_s
     );
-    let mut lp = ClosedLoop::new(stage, config, models)?;
-    lp.set_plant(session.plant.clone());
-    Ok(run_trajectory(&mut lp, traj, stroke_um))
+    Ok(config)
 }
 
 #[derive(Serialize)]
@@ -213,10 +228,11 @@ pub fn track(
     stage: &str,
 ) -> Result<()> {
     let session = load_session(session)?;
-    let r = run(&session, args, stage)?;
-    if let Some(out) = out {
-        write_run(out, &r)?;
-    }
+    let keep = args.kind == Kind::Step;
+    let r = match out {
+        Some(out) => run_to_file(&session, args, stage, keep, out)?,
+        None => run(&session, args, stage, keep, &mut |_| {})?,
+    };
     let m = &r.metrics;
     // Step figures, for a step trajectory.
     let (step_x, step_y) = match (
@@ -349,13 +365,49 @@ pub fn track(
     )
 }
 
-fn write_run(path: &Path, r: &RunRecord) -> Result<()> {
-    let header = format!(
-        "piezo-workbench track, controller {}, trips {:?}",
-        r.mode.name(),
-        r.trips
-    );
-    piezo_workbench::worker::recorder::write_samples_csv(path, &header, r.samples.iter())
-        .map(|_| ())
-        .map_err(|e| anyhow!("{}: {e}", path.display()))
+/// Runs with every tick streamed to `path` as CSV (atomically: the file appears only
+/// when the run is over and written; a failed run or write leaves what was there).
+fn run_to_file(
+    session: &Session,
+    args: &TrackArgs,
+    stage: &str,
+    keep: bool,
+    path: &Path,
+) -> Result<RunRecord> {
+    use piezo_workbench::worker::recorder::{SAMPLES_CSV_HEADER, write_sample_row};
+    use std::io::Write as _;
+    let mut outcome: Option<Result<RunRecord>> = None;
+    let written = piezo_workbench::atomic_file::write_with(path, |file| {
+        let mut w = std::io::BufWriter::with_capacity(1 << 20, file);
+        writeln!(
+            w,
+            "# piezo-workbench track, controller {}",
+            args.mode.name()
+        )?;
+        writeln!(w, "{SAMPLES_CSV_HEADER}")?;
+        let mut error: Option<std::io::Error> = None;
+        let result = run(session, args, stage, keep, &mut |s| {
+            if error.is_none()
+                && let Err(e) = write_sample_row(&mut w, s)
+            {
+                error = Some(e);
+            }
+        });
+        if let Some(e) = error {
+            return Err(e);
+        }
+        // The trips are known only at the end; they are in the printed figures.
+        let failed = result.is_err();
+        outcome = Some(result);
+        if failed {
+            return Err(std::io::Error::other("the run failed"));
+        }
+        w.flush()
+    });
+    match (outcome, written) {
+        (Some(Err(e)), _) => Err(e),
+        (Some(Ok(r)), Ok(())) => Ok(r),
+        (_, Err(e)) => Err(anyhow!("{}: {e}", path.display())),
+        (None, Ok(())) => Err(anyhow!("{}: the run did not start", path.display())),
+    }
 }

@@ -10,7 +10,7 @@
 use serde::Serialize;
 
 use super::controller::{AxisController, ControlConfig, Mode};
-use super::metrics::{TrackingMetrics, tracking};
+use super::metrics::{TrackingAccumulator, TrackingMetrics, tracking};
 use super::pid::PidGains;
 use super::safety::{Detector, TripReason};
 use super::trajectory::Trajectory;
@@ -319,7 +319,8 @@ pub struct RunRecord {
 }
 
 /// Runs a whole trajectory through a loop and computes its figures over the path (after
-/// the ramp-in). `stroke_um` is what the error percentage refers to.
+/// the ramp-in). `stroke_um` is what the error percentage refers to. Keeps every tick in
+/// [`RunRecord::samples`]; a long run should use [`run_trajectory_into`].
 pub fn run_trajectory<S: Stage>(
     lp: &mut ClosedLoop<S>,
     trajectory: &Trajectory,
@@ -327,18 +328,42 @@ pub fn run_trajectory<S: Stage>(
 ) -> RunRecord {
     let ticks = (trajectory.duration_s() / lp.dt_s()).round() as usize;
     let mut samples = Vec::with_capacity(ticks);
+    let mut record = run_trajectory_into(lp, trajectory, stroke_um, &mut |s| samples.push(*s));
+    record.samples = samples;
+    record
+}
+
+/// [`run_trajectory`] that hands each tick to `sink` as it happens and keeps none: the
+/// figures are computed as the run goes, so memory stays flat however long it is.
+pub fn run_trajectory_into<S: Stage>(
+    lp: &mut ClosedLoop<S>,
+    trajectory: &Trajectory,
+    stroke_um: f64,
+    sink: &mut dyn FnMut(&Sample),
+) -> RunRecord {
+    let ticks = (trajectory.duration_s() / lp.dt_s()).round() as usize;
     let t0 = lp.time_s();
+    let mut metrics =
+        TrackingAccumulator::new(stroke_um, trajectory.center_um(), trajectory.freq_hz());
     for k in 0..ticks {
         let r = trajectory.reference(k as f64 * lp.dt_s());
         let mut s = lp.tick(r);
         s.t_s -= t0;
-        samples.push(s);
+        if s.t_s > trajectory.ramp_in_s {
+            metrics.push(s.t_s - trajectory.ramp_in_s, s.reference_um, s.measured_um);
+        }
+        sink(&s);
     }
     let trips = lp
         .tripped()
         .map(|r| vec![r.to_string()])
         .unwrap_or_default();
-    record_of(samples, trajectory, stroke_um, trips, lp.mode())
+    RunRecord {
+        samples: Vec::new(),
+        metrics: metrics.finish(),
+        trips,
+        mode: lp.mode(),
+    }
 }
 
 /// The controller configuration for a host loop over a stage whose link limits the loop

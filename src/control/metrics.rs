@@ -33,21 +33,129 @@ pub struct TrackingMetrics {
     pub samples: usize,
 }
 
-/// Phase of `signal` at `freq_hz` (mean removed), rad.
-fn phase_at(t_s: &[f64], signal: &[f64], freq_hz: f64) -> f64 {
-    let mean = signal.iter().sum::<f64>() / signal.len().max(1) as f64;
-    let (mut re, mut im) = (0.0, 0.0);
-    for (&t, &s) in t_s.iter().zip(signal) {
-        let a = 2.0 * PI * freq_hz * t;
-        re += (s - mean) * a.cos();
-        im -= (s - mean) * a.sin();
-    }
-    im.atan2(re)
+/// Running sums for a signal's phase at one frequency: Σs·cos, Σs·sin, Σcos, Σsin and Σs,
+/// so that the mean can be removed at the end (Σ(s − s̄)cos = Σs·cos − s̄·Σcos).
+#[derive(Debug, Clone, Copy, Default)]
+struct PhaseSums {
+    sc: f64,
+    ss: f64,
+    c: f64,
+    s: f64,
+    sum: f64,
 }
 
-/// Computes the tracking figures over the given samples. `stroke_um` is the range the
-/// percentage refers to (the paper: the 48 µm stroke); `center_um` enables the radial
-/// error; `freq_hz` enables the phase lag.
+impl PhaseSums {
+    fn push(&mut self, value: f64, cos: f64, sin: f64) {
+        self.sc += value * cos;
+        self.ss += value * sin;
+        self.c += cos;
+        self.s += sin;
+        self.sum += value;
+    }
+
+    /// The phase, rad, over `n` samples.
+    fn phase(&self, n: usize) -> f64 {
+        let mean = self.sum / n.max(1) as f64;
+        let re = self.sc - mean * self.c;
+        let im = -(self.ss - mean * self.s);
+        im.atan2(re)
+    }
+}
+
+/// The tracking figures of a run, computed as its samples arrive: memory stays the same
+/// however long the run (a one-hour soak at 10 kHz is 36 million ticks).
+#[derive(Debug, Clone)]
+pub struct TrackingAccumulator {
+    stroke_um: f64,
+    center_um: Option<[f64; 2]>,
+    freq_hz: Option<f64>,
+    n: usize,
+    max: [f64; 2],
+    ss: [f64; 2],
+    radial_max: f64,
+    radial_ss: f64,
+    /// Reference X, Y and measured X, Y.
+    phase: [PhaseSums; 4],
+}
+
+impl TrackingAccumulator {
+    /// `stroke_um` is the range the percentage refers to (the paper: the 48 µm stroke);
+    /// `center_um` enables the radial error; `freq_hz` the phase lag.
+    pub fn new(stroke_um: f64, center_um: Option<[f64; 2]>, freq_hz: Option<f64>) -> Self {
+        Self {
+            stroke_um,
+            center_um,
+            freq_hz,
+            n: 0,
+            max: [0.0; 2],
+            ss: [0.0; 2],
+            radial_max: 0.0,
+            radial_ss: 0.0,
+            phase: [PhaseSums::default(); 4],
+        }
+    }
+
+    /// Takes one sample at path time `t_s`.
+    pub fn push(&mut self, t_s: f64, reference: [f64; 2], measured: [f64; 2]) {
+        self.n += 1;
+        for a in 0..2 {
+            let e = measured[a] - reference[a];
+            self.max[a] = self.max[a].max(e.abs());
+            self.ss[a] += e * e;
+        }
+        if let Some(c) = self.center_um {
+            let rr = (reference[0] - c[0]).hypot(reference[1] - c[1]);
+            let rm = (measured[0] - c[0]).hypot(measured[1] - c[1]);
+            let e = rm - rr;
+            self.radial_max = self.radial_max.max(e.abs());
+            self.radial_ss += e * e;
+        }
+        if let Some(f) = self.freq_hz {
+            let (sin, cos) = (2.0 * PI * f * t_s).sin_cos();
+            for (sums, v) in
+                self.phase
+                    .iter_mut()
+                    .zip([reference[0], reference[1], measured[0], measured[1]])
+            {
+                sums.push(v, cos, sin);
+            }
+        }
+    }
+
+    /// The figures over everything pushed.
+    pub fn finish(&self) -> TrackingMetrics {
+        let n = self.n;
+        let rms = |ss: f64| (ss / n.max(1) as f64).sqrt();
+        let lag = |a: usize| {
+            self.freq_hz.map(|_| {
+                let d = self.phase[a].phase(n) - self.phase[a + 2].phase(n);
+                // Wrap to (−180°, 180°].
+                let d = (d + PI).rem_euclid(2.0 * PI) - PI;
+                d.to_degrees()
+            })
+        };
+        let radial = self
+            .center_um
+            .map(|_| (self.radial_max, rms(self.radial_ss)));
+        TrackingMetrics {
+            max_err_x_um: self.max[0],
+            max_err_y_um: self.max[1],
+            rms_err_x_um: rms(self.ss[0]),
+            rms_err_y_um: rms(self.ss[1]),
+            err_pct_x: 100.0 * self.max[0] / self.stroke_um,
+            err_pct_y: 100.0 * self.max[1] / self.stroke_um,
+            phase_lag_x_deg: lag(0),
+            phase_lag_y_deg: lag(1),
+            radial_max_um: radial.map(|r| r.0),
+            radial_rms_um: radial.map(|r| r.1),
+            samples: n,
+        }
+    }
+}
+
+/// Computes the tracking figures over the given samples (what [`TrackingAccumulator`]
+/// gives when they are pushed in order). `stroke_um` is the range the percentage refers
+/// to; `center_um` enables the radial error; `freq_hz` enables the phase lag.
 pub fn tracking(
     t_s: &[f64],
     reference: [&[f64]; 2],
@@ -62,53 +170,15 @@ pub fn tracking(
         .min(measured[0].len())
         .min(reference[1].len())
         .min(measured[1].len());
-    let axis = |a: usize| {
-        let (mut max, mut ss) = (0.0f64, 0.0);
-        for i in 0..n {
-            let e = measured[a][i] - reference[a][i];
-            max = max.max(e.abs());
-            ss += e * e;
-        }
-        (max, (ss / n.max(1) as f64).sqrt())
-    };
-    let (mx, rx) = axis(0);
-    let (my, ry) = axis(1);
-    let lag = |a: usize| {
-        freq_hz.map(|f| {
-            let d = phase_at(&t_s[..n], &reference[a][..n], f)
-                - phase_at(&t_s[..n], &measured[a][..n], f);
-            // Wrap to (−180°, 180°].
-            let d = (d + PI).rem_euclid(2.0 * PI) - PI;
-            d.to_degrees()
-        })
-    };
-    let (radial_max_um, radial_rms_um) = match center_um {
-        Some(c) => {
-            let (mut max, mut ss) = (0.0f64, 0.0);
-            for i in 0..n {
-                let rr = (reference[0][i] - c[0]).hypot(reference[1][i] - c[1]);
-                let rm = (measured[0][i] - c[0]).hypot(measured[1][i] - c[1]);
-                let e = rm - rr;
-                max = max.max(e.abs());
-                ss += e * e;
-            }
-            (Some(max), Some((ss / n.max(1) as f64).sqrt()))
-        }
-        None => (None, None),
-    };
-    TrackingMetrics {
-        max_err_x_um: mx,
-        max_err_y_um: my,
-        rms_err_x_um: rx,
-        rms_err_y_um: ry,
-        err_pct_x: 100.0 * mx / stroke_um,
-        err_pct_y: 100.0 * my / stroke_um,
-        phase_lag_x_deg: lag(0),
-        phase_lag_y_deg: lag(1),
-        radial_max_um,
-        radial_rms_um,
-        samples: n,
+    let mut acc = TrackingAccumulator::new(stroke_um, center_um, freq_hz);
+    for i in 0..n {
+        acc.push(
+            t_s[i],
+            [reference[0][i], reference[1][i]],
+            [measured[0][i], measured[1][i]],
+        );
     }
+    acc.finish()
 }
 
 /// Step-response figures.
@@ -179,6 +249,70 @@ pub fn step(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The running sums give what the two-pass formulas give (mean removed before the
+    /// phase sums, every sample kept): the streaming path changes no figure beyond
+    /// rounding.
+    #[test]
+    fn the_streaming_figures_match_the_two_pass_ones() {
+        let n = 20_000;
+        let f = 5.0;
+        let t: Vec<f64> = (0..n).map(|i| i as f64 * 1e-4).collect();
+        let c = [27.0, 27.0];
+        let r: [Vec<f64>; 2] = [
+            t.iter()
+                .map(|t| c[0] + 20.0 * (2.0 * PI * f * t).cos())
+                .collect(),
+            t.iter()
+                .map(|t| c[1] + 20.0 * (2.0 * PI * f * t).sin())
+                .collect(),
+        ];
+        let m: [Vec<f64>; 2] = [
+            t.iter()
+                .map(|t| c[0] + 19.8 * (2.0 * PI * f * t - 0.03).cos() + 0.01 * (3.0 * t).sin())
+                .collect(),
+            t.iter()
+                .map(|t| c[1] + 20.1 * (2.0 * PI * f * t - 0.05).sin())
+                .collect(),
+        ];
+        let got = tracking(&t, [&r[0], &r[1]], [&m[0], &m[1]], 48.0, Some(c), Some(f));
+        let two_pass_phase = |s: &[f64]| {
+            let mean = s.iter().sum::<f64>() / n as f64;
+            let (mut re, mut im) = (0.0, 0.0);
+            for (&t, &v) in t.iter().zip(s) {
+                let a = 2.0 * PI * f * t;
+                re += (v - mean) * a.cos();
+                im -= (v - mean) * a.sin();
+            }
+            im.atan2(re)
+        };
+        for a in 0..2 {
+            let lag = (two_pass_phase(&r[a]) - two_pass_phase(&m[a])).to_degrees();
+            let got_lag = if a == 0 {
+                got.phase_lag_x_deg
+            } else {
+                got.phase_lag_y_deg
+            };
+            assert!(
+                (got_lag.unwrap() - lag).abs() < 1e-9,
+                "{got_lag:?} vs {lag}"
+            );
+            let e: Vec<f64> = m[a].iter().zip(&r[a]).map(|(m, r)| m - r).collect();
+            let max = e.iter().fold(0.0f64, |x, v| x.max(v.abs()));
+            let rms = (e.iter().map(|v| v * v).sum::<f64>() / n as f64).sqrt();
+            let (got_max, got_rms) = if a == 0 {
+                (got.max_err_x_um, got.rms_err_x_um)
+            } else {
+                (got.max_err_y_um, got.rms_err_y_um)
+            };
+            assert_eq!(got_max, max);
+            assert!((got_rms - rms).abs() < 1e-12 * rms.max(1.0));
+        }
+        // The lags are the ones put in: 0.03 rad on X, 0.05 rad on Y.
+        assert!((got.phase_lag_x_deg.unwrap() - 0.03f64.to_degrees()).abs() < 0.01);
+        assert!((got.phase_lag_y_deg.unwrap() - 0.05f64.to_degrees()).abs() < 0.01);
+        assert_eq!(got.samples, n);
+    }
 
     #[test]
     fn a_first_order_step_has_its_textbook_figures() {

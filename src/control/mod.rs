@@ -14,7 +14,7 @@ pub mod tuning;
 
 pub use closed_loop::{
     ClosedLoop, LoopError, RunRecord, Sample, link_rate_config, run_trajectory,
-    run_trajectory_blocks,
+    run_trajectory_blocks, run_trajectory_into,
 };
 pub use controller::{ControlConfig, Mode, NotchConfig};
 pub use pid::PidGains;

@@ -1,6 +1,7 @@
 //! The recorder: the last N seconds of telemetry in a ring buffer, exportable as CSV.
 
 use std::collections::VecDeque;
+use std::io::Write as _;
 use std::path::Path;
 
 use crate::control::Sample;
@@ -61,37 +62,44 @@ impl Recorder {
     }
 }
 
-/// Writes control ticks as CSV — `t_s,ref_x_um,ref_y_um,x_um,y_um,x_v,y_v,err_x_um,err_y_um`
-/// after `#` comment lines — atomically; returns the rows written. The one format for
-/// the recorder and for `track --out`.
+/// The column header of a samples CSV.
+pub const SAMPLES_CSV_HEADER: &str = "t_s,ref_x_um,ref_y_um,x_um,y_um,x_v,y_v,err_x_um,err_y_um";
+
+/// One tick as a row of a samples CSV.
+pub fn write_sample_row(w: &mut impl std::io::Write, s: &Sample) -> std::io::Result<()> {
+    writeln!(
+        w,
+        "{:.6},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.5},{:.5}",
+        s.t_s,
+        s.reference_um[0],
+        s.reference_um[1],
+        s.measured_um[0],
+        s.measured_um[1],
+        s.voltage_v[0],
+        s.voltage_v[1],
+        s.error_um[0],
+        s.error_um[1]
+    )
+}
+
+/// Writes control ticks as CSV — [`SAMPLES_CSV_HEADER`] after `#` comment lines —
+/// atomically; returns the rows written. The one format for the recorder and for
+/// `track --out` (which streams the same rows with [`write_sample_row`]).
 pub fn write_samples_csv<'a>(
     path: &Path,
     header_comment: &str,
     samples: impl Iterator<Item = &'a Sample>,
 ) -> std::io::Result<usize> {
-    use std::fmt::Write as _;
-    let mut text = String::new();
+    let mut text = Vec::new();
     for line in header_comment.lines() {
-        let _ = writeln!(text, "# {line}");
+        writeln!(text, "# {line}")?;
     }
-    text.push_str("t_s,ref_x_um,ref_y_um,x_um,y_um,x_v,y_v,err_x_um,err_y_um\n");
+    writeln!(text, "{SAMPLES_CSV_HEADER}")?;
     let mut rows = 0;
     for s in samples {
-        let _ = writeln!(
-            text,
-            "{:.6},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.5},{:.5}",
-            s.t_s,
-            s.reference_um[0],
-            s.reference_um[1],
-            s.measured_um[0],
-            s.measured_um[1],
-            s.voltage_v[0],
-            s.voltage_v[1],
-            s.error_um[0],
-            s.error_um[1]
-        );
+        write_sample_row(&mut text, s)?;
         rows += 1;
     }
-    crate::atomic_file::write(path, text.as_bytes())?;
+    crate::atomic_file::write(path, &text)?;
     Ok(rows)
 }
