@@ -174,22 +174,23 @@ pub fn fit(
     let outcome = exec.run();
     let global = problem.free().params(&outcome.best);
     let refined = settings.refine && outcome.termination != Termination::Cancelled;
-    let (params, rmse_um, refine_evaluations) = if refined {
+    let (params, rmse_um, refine_evaluations, uncertainty) = if refined {
         let r = refine(problem, &outcome.best, &NelderMead::default());
         // Levenberg–Marquardt from the simplex's optimum: it only keeps steps that lower
-        // the cost, and lands where the Jacobian for the uncertainty is taken.
+        // the cost, and its last Jacobian gives the uncertainty.
         let start = problem.free().vector(&r.params);
-        let (theta, rmse, passes) = super::uncertainty::polish(problem, &start);
-        if rmse < r.rmse_um {
-            (problem.free().params(&theta), rmse, r.evaluations + passes)
+        let polished = super::uncertainty::polish(problem, &start);
+        let unc = super::uncertainty::uncertainty_after(problem, &polished);
+        let passes = r.evaluations + polished.passes;
+        if polished.rmse_um < r.rmse_um {
+            let p = problem.free().params(&polished.theta);
+            (p, polished.rmse_um, passes, Some(unc))
         } else {
-            (r.params, r.rmse_um, r.evaluations + passes)
+            (r.params, r.rmse_um, passes, Some(unc))
         }
     } else {
-        (global, outcome.best_cost, 0)
+        (global, outcome.best_cost, 0, None)
     };
-    let uncertainty =
-        refined.then(|| super::uncertainty::uncertainty(problem, &problem.free().vector(&params)));
     let bounds = problem.bounds();
     Ok(FitResult {
         params,

@@ -10,8 +10,9 @@
 //! drift), for which these standard errors are optimistic; correlations and the
 //! identifiability flag are unaffected by the noise level.
 //!
-//! J is taken by central differences (two passes over the record per parameter), which is
-//! cheap next to the global search and exact enough at the optimum.
+//! J is taken by forward differences (one pass over the record per parameter, with a
+//! step of 10⁻⁶ of the parameter's scale), which is cheap next to the global search and
+//! exact enough at the optimum; the polish hands its last J to the uncertainty.
 
 use nalgebra::{DMatrix, DVector, SymmetricEigen};
 use serde::Serialize;
@@ -62,28 +63,41 @@ fn residuals(problem: &BoucWenProblem, p: &BoucWenParams, out: &mut [f64]) {
     }
 }
 
-/// Residuals at `theta` and their Jacobian (N × p) by central differences.
-fn jacobian(problem: &BoucWenProblem, theta: &[f64]) -> (DVector<f64>, DMatrix<f64>) {
+/// Residuals at `theta` and their Jacobian (N × p) by forward differences.
+pub struct Linearisation {
+    /// The residuals, µm.
+    residuals: DVector<f64>,
+    /// ∂r/∂θ.
+    jacobian: DMatrix<f64>,
+}
+
+/// Passes over the record one [`linearise`] takes.
+fn linearise_passes(p: usize) -> usize {
+    p + 1
+}
+
+fn linearise(problem: &BoucWenProblem, theta: &[f64]) -> Linearisation {
     let free = problem.free();
     let n = problem.len();
     let p = theta.len();
     let mut r0 = vec![0.0; n];
     residuals(problem, &free.params(theta), &mut r0);
     let mut jac = DMatrix::zeros(n, p);
-    let (mut plus, mut minus) = (vec![0.0; n], vec![0.0; n]);
+    let mut plus = vec![0.0; n];
     let bounds = problem.bounds();
     for j in 0..p {
         let step = 1e-6 * theta[j].abs().max(1e-3 * bounds.width(j));
         let mut t = theta.to_vec();
         t[j] = theta[j] + step;
         residuals(problem, &free.params(&t), &mut plus);
-        t[j] = theta[j] - step;
-        residuals(problem, &free.params(&t), &mut minus);
-        for i in 0..n {
-            jac[(i, j)] = (plus[i] - minus[i]) / (2.0 * step);
+        for (i, (a, b)) in plus.iter().zip(&r0).enumerate() {
+            jac[(i, j)] = (a - b) / step;
         }
     }
-    (DVector::from_vec(r0), jac)
+    Linearisation {
+        residuals: DVector::from_vec(r0),
+        jacobian: jac,
+    }
 }
 
 /// Sum of squared residuals at `theta`.
@@ -92,20 +106,34 @@ fn sse(problem: &BoucWenProblem, theta: &[f64]) -> f64 {
     rmse * rmse * problem.len() as f64
 }
 
+/// What [`polish`] found.
+pub struct Polished {
+    /// The parameters (search vector).
+    pub theta: Vec<f64>,
+    /// Their RMSE, µm.
+    pub rmse_um: f64,
+    /// Passes over the record it took.
+    pub passes: usize,
+    /// The last linearisation, taken at (or one accepted step before) `theta`.
+    last: Option<Linearisation>,
+}
+
 /// Levenberg–Marquardt from `theta`: steps that lower the cost are kept, so the result
-/// is never worse than the start. Returns the parameters, their RMSE and the passes over
-/// the data it took.
-pub fn polish(problem: &BoucWenProblem, theta: &[f64]) -> (Vec<f64>, f64, usize) {
+/// is never worse than the start.
+pub fn polish(problem: &BoucWenProblem, theta: &[f64]) -> Polished {
     let p = theta.len();
     let mut theta = theta.to_vec();
     let mut cost = sse(problem, &theta);
     let mut lambda = 1e-3;
     let mut passes = 1;
+    let mut last = None;
     for _ in 0..POLISH_ITERATIONS {
-        let (r, jac) = jacobian(problem, &theta);
-        passes += 1 + 2 * p;
-        let jtj = jac.transpose() * &jac;
-        let g = jac.transpose() * r;
+        let lin = linearise(problem, &theta);
+        passes += linearise_passes(p);
+        let jac = &lin.jacobian;
+        let jtj = jac.transpose() * jac;
+        let g = jac.transpose() * &lin.residuals;
+        last = Some(lin);
         let mut improved = false;
         for _ in 0..6 {
             let mut a = jtj.clone();
@@ -126,7 +154,12 @@ pub fn polish(problem: &BoucWenProblem, theta: &[f64]) -> (Vec<f64>, f64, usize)
                 lambda = (lambda * 0.3).max(1e-9);
                 improved = true;
                 if gain < 1e-12 {
-                    return (theta, rmse_of(cost, problem), passes);
+                    return Polished {
+                        theta,
+                        rmse_um: rmse_of(cost, problem),
+                        passes,
+                        last,
+                    };
                 }
                 break;
             }
@@ -136,7 +169,12 @@ pub fn polish(problem: &BoucWenProblem, theta: &[f64]) -> (Vec<f64>, f64, usize)
             break;
         }
     }
-    (theta, rmse_of(cost, problem), passes)
+    Polished {
+        theta,
+        rmse_um: rmse_of(cost, problem),
+        passes,
+        last,
+    }
 }
 
 fn rmse_of(sse: f64, problem: &BoucWenProblem) -> f64 {
@@ -145,13 +183,25 @@ fn rmse_of(sse: f64, problem: &BoucWenProblem) -> f64 {
 
 /// Standard errors, correlations and identifiability of the fit at `theta`.
 pub fn uncertainty(problem: &BoucWenProblem, theta: &[f64]) -> Uncertainty {
+    uncertainty_from(problem, theta, &linearise(problem, theta))
+}
+
+/// [`uncertainty`] from the polish's last linearisation where it has one.
+pub fn uncertainty_after(problem: &BoucWenProblem, polished: &Polished) -> Uncertainty {
+    match &polished.last {
+        Some(lin) => uncertainty_from(problem, &polished.theta, lin),
+        None => uncertainty(problem, &polished.theta),
+    }
+}
+
+fn uncertainty_from(problem: &BoucWenProblem, theta: &[f64], lin: &Linearisation) -> Uncertainty {
     let names = problem.free().names();
     let p = theta.len();
     let n = problem.len();
-    let (r, jac) = jacobian(problem, theta);
+    let (r, jac) = (&lin.residuals, &lin.jacobian);
     let dof = n.saturating_sub(p).max(1) as f64;
     let sigma2 = r.norm_squared() / dof;
-    let a = jac.transpose() * &jac;
+    let a = jac.transpose() * jac;
     // Scale to unit diagonal: the condition number and the weak directions then speak of
     // the parameters' relative precision, whatever their units.
     let d: Vec<f64> = (0..p).map(|j| a[(j, j)].sqrt().max(1e-300)).collect();
