@@ -620,3 +620,32 @@ fn track_out_streams_every_tick_with_the_same_figures() {
     assert_eq!(rows, 12_500);
     assert_eq!(plain["samples"].as_u64(), Some(10_000));
 }
+
+#[test]
+fn experiment_closed_loop_json_has_the_documented_keys() {
+    let v = json(&["experiment", "closed-loop", "--json"]);
+    for key in [
+        "bandwidth_hz",
+        "peak_t_db",
+        "ms_db",
+        "gain_margin_db",
+        "phase_margin_deg",
+    ] {
+        assert!(v[key].as_f64().is_some_and(f64::is_finite), "{key} in {v}");
+    }
+    for key in ["rise_time_s", "overshoot_pct", "settling_time_s"] {
+        assert!(v["step"][key].as_f64().is_some(), "step.{key} in {v}");
+    }
+    assert_eq!(v["trips"], serde_json::json!([]));
+    assert_eq!(v["controller"], "feedback");
+    // Measured over predicted: the session's plant predicts the same loop.
+    let (m, p) = (
+        v["bandwidth_hz"].as_f64().unwrap(),
+        v["predicted"]["bandwidth_hz"].as_f64().unwrap(),
+    );
+    assert!(
+        (m / p - 1.0).abs() < 0.1,
+        "measured {m} Hz, predicted {p} Hz"
+    );
+    assert!(v["points"].as_array().unwrap().len() >= 40);
+}

@@ -7,6 +7,7 @@ use piezo_workbench::drive_file::{Drive, write_positions};
 use piezo_workbench::experiments::record::{RecordSettings, record_sweep};
 use piezo_workbench::experiments::{hysteresis_loop, staircase, sweep, travel};
 use piezo_workbench::stage::{Stage, run_waveform};
+use serde::Serialize;
 
 use super::table::{Row, emit, row};
 use super::{JsonOpt, SessionOpt, StageOpt, choice, load_session, open_stage, sim_stage};
@@ -30,11 +31,22 @@ pub struct ExperimentArgs {
     /// exists).
     #[arg(long)]
     pub save_session: Option<PathBuf>,
+    /// `closed-loop` only: the loop measured.
+    #[arg(long, value_parser = choice::<LoopController>(), default_value = "feedback")]
+    pub controller: LoopController,
 }
 
 impl ExperimentArgs {
     /// Runs the test.
     pub fn run(&self) -> Result<()> {
+        if let Which::ClosedLoop = self.which {
+            return closed_loop(
+                self.controller,
+                self.session.session.as_deref(),
+                self.json.json,
+                &self.stage.stage,
+            );
+        }
         experiment(
             self.which,
             self.session.session.as_deref(),
@@ -119,17 +131,46 @@ pub enum Which {
     Staircase,
     /// 0–130 V sine at 0.5 Hz: hysteresis loop width.
     Loop,
+    /// The session's loop measured in closed loop: T, S, bandwidth, margins, a step.
+    ClosedLoop,
+}
+
+/// Which loop `experiment closed-loop` measures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LoopController {
+    /// The session's feedback alone.
+    Feedback,
+    /// Feedforward plus that feedback.
+    Composite,
+}
+
+impl Choice for LoopController {
+    const WHAT: &'static str = "controller";
+    const ALL: &'static [Self] = &[LoopController::Feedback, LoopController::Composite];
+    fn name(self) -> &'static str {
+        match self {
+            LoopController::Feedback => "feedback",
+            LoopController::Composite => "composite",
+        }
+    }
 }
 
 impl Choice for Which {
     const WHAT: &'static str = "experiment";
-    const ALL: &'static [Self] = &[Which::Travel, Which::Sweep, Which::Staircase, Which::Loop];
+    const ALL: &'static [Self] = &[
+        Which::Travel,
+        Which::Sweep,
+        Which::Staircase,
+        Which::Loop,
+        Which::ClosedLoop,
+    ];
     fn name(self) -> &'static str {
         match self {
             Which::Travel => "travel",
             Which::Sweep => "sweep",
             Which::Staircase => "staircase",
             Which::Loop => "loop",
+            Which::ClosedLoop => "closed-loop",
         }
     }
     fn help(self) -> &'static str {
@@ -138,6 +179,9 @@ impl Choice for Which {
             Which::Sweep => "2 V stepped-sine sweep 0.1–500 Hz: resonances",
             Which::Staircase => "0–3 V staircase: resolution",
             Which::Loop => "0–130 V sine at 0.5 Hz: hysteresis loop width",
+            Which::ClosedLoop => {
+                "the session's loop in closed loop: T and S by stepped sine, bandwidth, margins, a shaped 5 µm step"
+            }
         }
     }
 }
@@ -287,6 +331,7 @@ fn run_experiment(
                 ],
             )?;
         }
+        Which::ClosedLoop => anyhow::bail!("closed-loop runs through `closed_loop`"),
         Which::Loop => {
             let r = hysteresis_loop::run(stage, &hysteresis_loop::LoopSettings::default())
                 .context("loop test")?;
@@ -305,6 +350,121 @@ fn run_experiment(
         }
     }
     Ok(None)
+}
+
+/// `experiment closed-loop`: the figures, measured beside what the session's measured
+/// plant predicts for the same loop.
+#[derive(Serialize)]
+struct ClosedLoopJson<'a> {
+    controller: &'static str,
+    #[serde(flatten)]
+    measured: &'a piezo_workbench::control::response::LoopResponse,
+    /// The same figures predicted on the session's measured plant (absent without one).
+    predicted: Option<PredictedJson>,
+}
+
+#[derive(Serialize)]
+struct PredictedJson {
+    bandwidth_hz: f64,
+    gain_margin_db: f64,
+    phase_margin_deg: f64,
+}
+
+/// Measures the session's loop in closed loop on the stage.
+fn closed_loop(
+    controller: LoopController,
+    session_path: Option<&Path>,
+    json: bool,
+    stage: &str,
+) -> Result<()> {
+    use piezo_workbench::control::response::{ResponseSettings, measure};
+    use piezo_workbench::control::{ClosedLoop, Mode};
+    let session = load_session(session_path)?;
+    let models = super::track::session_models(&session)?;
+    let mut stage = open_stage(stage, &session)?;
+    let mut config = piezo_workbench::control::link_rate_config(
+        session.control.clone(),
+        &stage.capabilities(),
+        session.hardware.slew_v_per_s,
+    );
+    config.mode = match controller {
+        LoopController::Feedback => Mode::Pid,
+        LoopController::Composite => Mode::Composite,
+    };
+    let predicted = session.plant.as_ref().map(|plant| {
+        let a = piezo_workbench::control::tuning::analyse(&plant.x, &config.gains_x, &config, 400);
+        PredictedJson {
+            bandwidth_hz: a.bandwidth_hz,
+            gain_margin_db: a.gain_margin_db,
+            phase_margin_deg: a.phase_margin_deg,
+        }
+    });
+    let config_rate = config.control_rate_hz;
+    let result = (|| -> Result<_> {
+        let settings = ResponseSettings {
+            extra_freqs_hz: session.plant.as_ref().map_or_else(Vec::new, |p| {
+                piezo_workbench::control::response::mode_grid(&p.x, config_rate, 15)
+            }),
+            ..ResponseSettings::default()
+        };
+        let mut lp = ClosedLoop::new(&mut stage, config.clone(), models)?;
+        lp.set_plant(session.plant.clone());
+        let mut r = measure(&mut lp, &settings);
+        if config.mode == Mode::Composite {
+            // With feedforward, y/r is not the feedback loop's T, so L = T/S says nothing
+            // of its margins: they come from the same loop measured without feedforward.
+            lp.set_mode(Mode::Pid);
+            let fb = measure(&mut lp, &settings);
+            r.gain_margin_db = fb.gain_margin_db;
+            r.phase_margin_deg = fb.phase_margin_deg;
+            r.trips.extend(fb.trips);
+        }
+        Ok(r)
+    })();
+    let safe = stage.go_safe();
+    let r = result?;
+    safe.context("returning the stage to 0 V")?;
+    let step = r.step.as_ref();
+    emit(
+        json,
+        &ClosedLoopJson {
+            controller: controller.name(),
+            measured: &r,
+            predicted,
+        },
+        &format!(
+            "Closed loop ({}, X axis), measured by stepped sine on the reference",
+            controller.name()
+        ),
+        &[
+            row("bandwidth (−3 dB)", r.bandwidth_hz, 2, "Hz", ""),
+            row("peak |T|", r.peak_t_db, 2, "dB", ""),
+            row("max |S|", r.ms_db, 2, "dB", ""),
+            row("gain margin", r.gain_margin_db, 2, "dB", ""),
+            row("phase margin", r.phase_margin_deg, 1, "°", ""),
+            row(
+                "step rise",
+                step.map_or(f64::NAN, |s| s.rise_time_s * 1e3),
+                2,
+                "ms",
+                "",
+            ),
+            row(
+                "step overshoot",
+                step.map_or(f64::NAN, |s| s.overshoot_pct),
+                1,
+                "%",
+                "",
+            ),
+            row(
+                "step settling (2 %)",
+                step.map_or(f64::NAN, |s| s.settling_time_s * 1e3),
+                2,
+                "ms",
+                "",
+            ),
+        ],
+    )
 }
 
 /// Runs a voltage file through the simulated stage.

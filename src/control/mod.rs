@@ -8,6 +8,7 @@ pub mod controller;
 pub mod limiter;
 pub mod metrics;
 pub mod pid;
+pub mod response;
 pub mod safety;
 pub mod trajectory;
 pub mod tuning;
