@@ -183,16 +183,14 @@ fn draw(p: &mut IdentificationPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
         .map(|p| p.population_alpha_beta.clone())
         .unwrap_or_default();
     let sweep = &cx.view.sweep;
-    // The fit's best so far, its result, or (before any fit) the session's model.
+    // Before any fit, the session's model is drawn over the sweep.
     let session_model = match sweep.axis {
         Axis::X => cx.session.model.x,
         Axis::Y => cx.session.model.y,
     };
-    let model = h
-        .last()
-        .map(|p| p.best)
-        .or(p.result.as_ref().map(|r| r.params))
-        .or(session_model);
+    // While a fit runs, its best so far; once done, the refined result.
+    let finished = p.result.as_ref().filter(|_| !p.running()).map(|r| r.params);
+    let model = finished.or(h.last().map(|p| p.best)).or(session_model);
     let key = model.map(|m| (sweep.version, sweep.axis, m));
     if key.is_some() && p.loops.as_ref().map(|(k, _)| *k) != key {
         p.loops = key.zip(model).and_then(|(k, m)| {
