@@ -56,9 +56,14 @@ fn the_measured_bandwidth_and_phase_margin_agree_with_the_prediction() {
         r.phase_margin_deg,
         predicted.phase_margin_deg
     );
-    // The gain margin is read where |T| is 30 dB down, so it is coarse; it must still say
-    // the loop is stable with margin.
-    assert!(r.gain_margin_db > 6.0, "GM {}", r.gain_margin_db);
+    // The gain margin is read at the −180° crossing of L across the mode, from the fine
+    // grid the measured plant's modes give.
+    assert!(
+        (r.gain_margin_db - predicted.gain_margin_db).abs() < 1.5,
+        "GM measured {} vs predicted {}",
+        r.gain_margin_db,
+        predicted.gain_margin_db
+    );
     // The shaped 5 µm step under this slow integral loop: no overshoot to speak of.
     let step = r.step.expect("the step ran");
     assert!(step.overshoot_pct < 5.0, "{step:?}");

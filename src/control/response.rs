@@ -138,11 +138,14 @@ pub fn measure<S: Stage>(lp: &mut ClosedLoop<S>, s: &ResponseSettings) -> LoopRe
         if !alive {
             break;
         }
-        // Whole periods: settle, then measure.
-        let period = (1.0 / (f * dt)).round().max(2.0) as usize;
-        let f = 1.0 / (period as f64 * dt);
-        let settle = period * ((0.05 * f).ceil() as usize).max(3);
-        let measure = period * ((0.1 * f).ceil() as usize).max(5);
+        // Settle, then measure over (nearly) whole periods: the window is rounded to the
+        // tick, which leaks a fraction of a sample out of thousands. The frequency itself
+        // is not rounded to a whole number of ticks per period, so a fine grid across a
+        // mode stays fine.
+        let period_ticks = 1.0 / (f * dt);
+        let period = period_ticks.round().max(2.0) as usize;
+        let settle = (period_ticks * ((0.05 * f).ceil()).max(3.0)).ceil() as usize;
+        let measure = (period_ticks * ((0.1 * f).ceil()).max(5.0)).round() as usize;
         let (a, c) = (s.amplitude_um, s.center_um);
         let w = 2.0 * PI * f * dt;
         let reference = move |i: usize| {
@@ -290,9 +293,12 @@ fn margins(points: &[ResponsePoint]) -> (f64, f64) {
     let mut pm = f64::NAN;
     for w in l.windows(2) {
         let ((_, m0, p0), (_, m1, p1)) = (w[0], w[1]);
-        // Phase crossing of −180°: the phase wraps from near −π to near +π.
+        // Phase crossing of −180°: the phase wraps from near −π to near +π. The
+        // magnitude there is interpolated (in log) at the crossing of the unwrapped phase.
         if p0 < 0.0 && p1 > 0.0 && (p0 - p1).abs() > PI && gm.is_infinite() {
-            let m = 0.5 * (m0 + m1);
+            let p1u = p1 - 2.0 * PI;
+            let x = ((-PI - p0) / (p1u - p0)).clamp(0.0, 1.0);
+            let m = (m0.ln() + x * (m1.ln() - m0.ln())).exp();
             gm = -20.0 * m.log10();
         }
         if m0 >= 1.0 && m1 < 1.0 && pm.is_nan() {
