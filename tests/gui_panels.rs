@@ -202,7 +202,7 @@ fn an_unstable_gain_set_trips_with_its_reason_and_the_last_stable_gains_come_bac
         s.tuning.trip,
         s.view.error,
         s.view.status,
-        s.view.running
+        s.view.running()
     );
 }
 

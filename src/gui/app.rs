@@ -309,7 +309,7 @@ impl WorkbenchApp {
                 self.view.error = Some("the worker has stopped".into());
             }
         }
-        if self.view.running || self.view.jobs.any(|_| true) {
+        if self.view.jobs.any(|_| true) {
             ui.ctx().request_repaint();
         }
     }

@@ -130,14 +130,12 @@ impl WorkbenchApp {
         while let Ok(event) = self.worker.events().try_recv() {
             self.apply(event);
         }
-        self.view.running = self.view.jobs.run().is_some();
     }
 
     fn apply(&mut self, event: Event) {
         match event {
             Event::Started { id } => {
                 if let Some(JobOwner::Run(..)) = self.view.jobs.get(id) {
-                    self.view.running = true;
                     self.view.status = format!("run {id} started");
                 }
             }
@@ -265,7 +263,6 @@ impl WorkbenchApp {
     }
 
     fn run_finished(&mut self, id: JobId, run: RunOwner, mode: Mode, outcome: Outcome) {
-        self.view.running = false;
         match outcome {
             Outcome::Done(Output::Run {
                 metrics,

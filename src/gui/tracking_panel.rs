@@ -220,7 +220,7 @@ fn draw(p: &mut TrackingPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
             });
     });
     ui.horizontal(|ui| {
-        let busy = cx.view.running || p.ab_running();
+        let busy = cx.view.running() || p.ab_running();
         if ui.add_enabled(!busy, egui::Button::new("Run")).clicked() {
             start_single(p, cx);
         }
@@ -244,7 +244,7 @@ fn draw(p: &mut TrackingPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
         ab_view(p, ui);
         return;
     }
-    let (trace, key): (&[Sample], TraceKey) = match (&p.last, cx.view.running) {
+    let (trace, key): (&[Sample], TraceKey) = match (&p.last, cx.view.running()) {
         (Some(r), false) => (&r.trace, TraceKey::Finished(Arc::as_ptr(&r.trace) as usize)),
         _ => (&p.live, TraceKey::Live(p.live.len())),
     };

@@ -62,8 +62,6 @@ pub struct ViewState {
     pub error: Option<String>,
     /// Trip reasons seen this session.
     pub trips: Vec<String>,
-    /// Whether a trajectory is running on the worker.
-    pub running: bool,
     /// What the runs go to ("simulated (paper platform)" or a board's name).
     pub stage_label: String,
     /// Whether the runs go to the simulated stage.
@@ -89,7 +87,6 @@ impl ViewState {
             status: "simulated stage ready".into(),
             error: None,
             trips: Vec::new(),
-            running: false,
             stage_label,
             on_simulated,
             stage_note: None,
@@ -131,7 +128,6 @@ impl ViewState {
         if let Some((old, ..)) = self.jobs.run() {
             self.jobs.remove(old);
         }
-        self.running = true;
         self.begin(
             JobOwner::Run(owner, mode),
             Job::Track {
@@ -180,24 +176,27 @@ impl ViewState {
     /// Whether a job that drives the stage is in flight (a run, record, step test or
     /// plant sweep, or a change of stage): the stage has one owner at a time.
     pub fn stage_busy(&self) -> bool {
-        self.running
-            || self.jobs.any(|o| {
-                matches!(
-                    o,
-                    JobOwner::Run(..)
-                        | JobOwner::Record
-                        | JobOwner::Compensated
-                        | JobOwner::StepTest(_)
-                        | JobOwner::Plant
-                        | JobOwner::UseStage
-                )
-            })
+        self.jobs.any(|o| {
+            matches!(
+                o,
+                JobOwner::Run(..)
+                    | JobOwner::Record
+                    | JobOwner::Compensated
+                    | JobOwner::StepTest(_)
+                    | JobOwner::Plant
+                    | JobOwner::UseStage
+            )
+        })
+    }
+
+    /// Whether a trajectory is running on the worker (a run job is in flight).
+    pub fn running(&self) -> bool {
+        self.jobs.run().is_some()
     }
 
     /// The worker moved the loop to another stage.
     pub(super) fn stage_in_use(&mut self, name: String, simulated: bool, rate_hz: f64) {
         self.on_simulated = simulated;
-        self.running = false;
         if simulated {
             self.stage_label = "simulated (paper platform)".into();
             self.status = self
