@@ -16,6 +16,11 @@ pub trait Choice: Sized + Copy + 'static {
     fn help(self) -> &'static str {
         ""
     }
+
+    /// Other names that parse to this choice (an old name kept working).
+    fn aliases(self) -> &'static [&'static str] {
+        &[]
+    }
 }
 
 /// A name that is none of the choices.
@@ -35,7 +40,11 @@ pub fn parse<T: Choice>(s: &str) -> Result<T, UnknownChoice> {
     T::ALL
         .iter()
         .copied()
-        .find(|c| c.name().eq_ignore_ascii_case(s.trim()))
+        .find(|c| {
+            let s = s.trim();
+            c.name().eq_ignore_ascii_case(s)
+                || c.aliases().iter().any(|a| a.eq_ignore_ascii_case(s))
+        })
         .ok_or_else(|| UnknownChoice {
             what: T::WHAT,
             value: s.to_owned(),
@@ -73,6 +82,20 @@ pub(crate) use from_str_by_choice;
 
 /// Makes an enum with an inherent `name(self)` a [`Choice`] (and `FromStr` through it).
 macro_rules! named_choice {
+    ($ty:ty, $what:literal, $all:expr, aliases) => {
+        impl $crate::choice::Choice for $ty {
+            const WHAT: &'static str = $what;
+            const ALL: &'static [Self] = $all;
+            fn name(self) -> &'static str {
+                <$ty>::name(self)
+            }
+            fn aliases(self) -> &'static [&'static str] {
+                <$ty>::aliases(self)
+            }
+        }
+
+        $crate::choice::from_str_by_choice!($ty);
+    };
     ($ty:ty, $what:literal, $all:expr) => {
         impl $crate::choice::Choice for $ty {
             const WHAT: &'static str = $what;
@@ -95,10 +118,11 @@ mod tests {
     #[test]
     fn a_name_parses_in_any_case_and_an_unknown_one_lists_the_choices() {
         assert_eq!(parse::<Mode>("Composite"), Ok(Mode::Composite));
+        assert_eq!(parse::<Mode>("pid"), Ok(Mode::Feedback));
         let e = parse::<Mode>("lqr").unwrap_err();
         assert_eq!(
             e.to_string(),
-            "unknown controller `lqr`: expected open, ff, pid or composite"
+            "unknown controller `lqr`: expected open, ff, feedback or composite"
         );
     }
 }

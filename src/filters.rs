@@ -148,6 +148,11 @@ impl Biquad {
         self.y2 = dc * x;
     }
 
+    /// The coefficients `[b0, b1, b2, a1, a2]` (a0 = 1).
+    pub fn coefficients(&self) -> [f64; 5] {
+        [self.b0, self.b1, self.b2, self.a1, self.a2]
+    }
+
     /// The complex gain at `freq_hz` for sample period `dt_s`, as (magnitude, phase rad).
     pub fn response(&self, freq_hz: f64, dt_s: f64) -> (f64, f64) {
         let w = 2.0 * PI * freq_hz * dt_s;

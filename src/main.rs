@@ -40,6 +40,9 @@ enum Command {
     Bench(cli::bench::BenchArgs),
     /// Make a synthetic sweep with the discrete Bouc–Wen model.
     Synth(cli::fit::SynthArgs),
+    /// Auto-tune a feedback structure on the session's measured plant (robust margins
+    /// over a family of plants around it).
+    Tune(cli::tune::TuneArgs),
 }
 
 fn main() -> ExitCode {
@@ -85,5 +88,6 @@ fn run(cli: Cli) -> Result<()> {
         Some(Command::Geometry(a)) => cli::geometry::run(&a),
         Some(Command::Bench(a)) => a.run(),
         Some(Command::Synth(a)) => a.run(),
+        Some(Command::Tune(a)) => a.run(),
     }
 }

@@ -18,8 +18,13 @@ fn the_measured_bandwidth_and_phase_margin_agree_with_the_prediction() {
         .clone()
         .expect("the default session has a measured plant");
     let mut config = s.control.clone();
-    config.mode = Mode::Pid;
-    let predicted = analyse(&plant.x, &config.gains_x, &config, 400);
+    config.mode = Mode::Feedback;
+    let predicted = analyse(
+        &plant.x,
+        &piezo_workbench::control::AxisDesign::pid(config.gains_x),
+        config.control_rate_hz,
+        400,
+    );
     let mut stage = SimStage::new(s.stage.clone()).unwrap();
     let mut lp = ClosedLoop::new(
         &mut stage,

@@ -477,8 +477,8 @@ fn the_plant_rule_tunes_from_the_measured_plant() {
     assert_eq!(gains, want);
     let a = piezo_workbench::control::tuning::analyse(
         plant.axis(axis),
-        &gains,
-        &h.state().session.control,
+        &piezo_workbench::control::AxisDesign::pid(gains),
+        h.state().session.control.control_rate_hz,
         300,
     );
     assert!(a.stable && a.gain_margin_db > 5.0, "{a:?}");

@@ -97,16 +97,16 @@ fn the_analysis_follows_the_measured_plant_not_the_stage_configuration() {
     let mut s = Session::paper_platform().unwrap();
     let before = analyse(
         &s.plant.as_ref().unwrap().x,
-        &s.control.gains_x,
-        &s.control,
+        &piezo_workbench::control::AxisDesign::pid(s.control.gains_x),
+        s.control.control_rate_hz,
         300,
     );
     // Move the simulated stage's modes alone: the analysis does not move.
     s.stage = perturbed(&s.stage);
     let same = analyse(
         &s.plant.as_ref().unwrap().x,
-        &s.control.gains_x,
-        &s.control,
+        &piezo_workbench::control::AxisDesign::pid(s.control.gains_x),
+        s.control.control_rate_hz,
         300,
     );
     assert_eq!(before, same);
@@ -114,8 +114,8 @@ fn the_analysis_follows_the_measured_plant_not_the_stage_configuration() {
     s.plant = Some(measure(&s.stage).plant);
     let after = analyse(
         &s.plant.as_ref().unwrap().x,
-        &s.control.gains_x,
-        &s.control,
+        &piezo_workbench::control::AxisDesign::pid(s.control.gains_x),
+        s.control.control_rate_hz,
         300,
     );
     assert!(
@@ -212,7 +212,7 @@ fn healthy_runs_never_trip() {
     for &(kind, a, f) in cases.iter().filter(|c| c.2 <= 10.0) {
         let cycles = (f * 0.6).clamp(1.0, 20.0);
         let traj = trajectory::standard(kind, a, Some(f), Some(cycles), travel).unwrap();
-        for mode in [Mode::Pid, Mode::Composite] {
+        for mode in [Mode::Feedback, Mode::Composite] {
             let trips = run(config, &s, plant, mode, None, 1_000.0, &traj, a)
                 .0
                 .trips;
@@ -231,7 +231,12 @@ fn healthy_runs_never_trip() {
 fn critical_scale(s: &Session, plant: &PlantModel, rate_hz: f64, base: PidGains) -> f64 {
     let mut control = s.control.clone();
     control.control_rate_hz = rate_hz;
-    let a = analyse(&plant.x, &base, &control, 600);
+    let a = analyse(
+        &plant.x,
+        &piezo_workbench::control::AxisDesign::pid(base),
+        control.control_rate_hz,
+        600,
+    );
     10f64.powf(a.gain_margin_db / 20.0)
 }
 
@@ -293,7 +298,7 @@ fn unstable_and_marginal_gains_trip_within_50_ms_at_10_khz_and_250_hz() {
                 &s.stage,
                 &s,
                 &plant,
-                Mode::Pid,
+                Mode::Feedback,
                 Some(gains),
                 rate,
                 &traj,

@@ -329,7 +329,7 @@ fn a_host_closed_loop_runs_over_the_link_at_the_rate_it_allows() {
     let models = [session.model.x.unwrap(), session.model.y.unwrap()];
     // 10 kHz is refused with the reason.
     let fast = ControlConfig {
-        mode: Mode::Pid,
+        mode: Mode::Feedback,
         ..session.control.clone()
     };
     let e = ClosedLoop::new(&mut rp, fast, models)
@@ -344,7 +344,7 @@ fn a_host_closed_loop_runs_over_the_link_at_the_rate_it_allows() {
         "loopback should allow {rate} Hz, measured {max_hz}"
     );
     let config = ControlConfig {
-        mode: Mode::Pid,
+        mode: Mode::Feedback,
         control_rate_hz: rate,
         slew_v_per_s: 0.9 * rate,
         gains_x: PidGains {

@@ -231,7 +231,7 @@ proptest! {
         kp in 0.0f64..5.0,
         ki in 0.0f64..5000.0,
         kd in 0.0f64..1e-3,
-        mode in prop::sample::select(vec![Mode::Open, Mode::Feedforward, Mode::Pid, Mode::Composite]),
+        mode in prop::sample::select(vec![Mode::Open, Mode::Feedforward, Mode::Feedback, Mode::Composite]),
         amp in 1.0f64..120.0,
         freq in 0.5f64..50.0,
         circle in any::<bool>(),
@@ -317,7 +317,7 @@ fn a_block_run_of_feedforward_gives_the_closed_loop_runs_figures() {
         );
     }
     let mut config = session.control.clone();
-    config.mode = Mode::Pid;
+    config.mode = Mode::Feedback;
     let mut c = SimStage::new(session.stage.clone()).unwrap();
     assert!(
         run_trajectory_blocks(&mut c, &config, models, &traj, 48.0)

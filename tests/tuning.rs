@@ -34,7 +34,12 @@ fn rule_gains_have_the_margins_they_were_designed_for_and_track_well() {
     let gains = gains_from_step(&id, 2.5);
     // The session's measured plant (experiment sweep --save-session), not the stage.
     let plant = s.plant.clone().unwrap().x;
-    let a = analyse(&plant, &gains, &s.control, 800);
+    let a = analyse(
+        &plant,
+        &piezo_workbench::control::AxisDesign::pid(gains),
+        s.control.control_rate_hz,
+        800,
+    );
     println!(
         "gains {gains:?}: GM {:.1} dB, PM {:.0}°, crossover {:.1} Hz, bandwidth {:.1} Hz",
         a.gain_margin_db, a.phase_margin_deg, a.crossover_hz, a.bandwidth_hz
@@ -77,14 +82,24 @@ fn margins_predict_which_gains_the_simulation_finds_unstable() {
     let s = Session::paper_platform().unwrap();
     // The session's measured plant (experiment sweep --save-session), not the stage.
     let plant = s.plant.clone().unwrap().x;
-    let default = analyse(&plant, &s.control.gains_x, &s.control, 800);
+    let default = analyse(
+        &plant,
+        &piezo_workbench::control::AxisDesign::pid(s.control.gains_x),
+        s.control.control_rate_hz,
+        800,
+    );
     assert!(default.stable, "{default:?}");
     let hot = PidGains {
         kp_v_per_um: 2.0,
         ki_v_per_um_s: 2000.0,
         ..PidGains::default()
     };
-    let a = analyse(&plant, &hot, &s.control, 800);
+    let a = analyse(
+        &plant,
+        &piezo_workbench::control::AxisDesign::pid(hot),
+        s.control.control_rate_hz,
+        800,
+    );
     assert!(!a.stable && a.gain_margin_db < 0.0, "{a:?}");
 }
 
@@ -120,7 +135,12 @@ fn the_plant_rule_gives_its_margin_on_the_measured_plant() {
     let s = Session::paper_platform().unwrap();
     let plant = s.plant.clone().unwrap().x;
     let gains = gains_from_plant(&plant, 2.5).unwrap();
-    let a = analyse(&plant, &gains, &s.control, 800);
+    let a = analyse(
+        &plant,
+        &piezo_workbench::control::AxisDesign::pid(gains),
+        s.control.control_rate_hz,
+        800,
+    );
     eprintln!(
         "{gains:?}: GM {:.1} dB, PM {:.0}°",
         a.gain_margin_db, a.phase_margin_deg
@@ -139,8 +159,18 @@ fn margins_do_not_depend_on_the_grid() {
     let s = Session::paper_platform().unwrap();
     let plant = s.plant.clone().unwrap().x;
     for gains in [s.control.gains_x, gains_from_plant(&plant, 2.5).unwrap()] {
-        let coarse = analyse(&plant, &gains, &s.control, 150);
-        let fine = analyse(&plant, &gains, &s.control, 2000);
+        let coarse = analyse(
+            &plant,
+            &piezo_workbench::control::AxisDesign::pid(gains),
+            s.control.control_rate_hz,
+            150,
+        );
+        let fine = analyse(
+            &plant,
+            &piezo_workbench::control::AxisDesign::pid(gains),
+            s.control.control_rate_hz,
+            2000,
+        );
         eprintln!(
             "GM {:.2} vs {:.2} dB, PM {:.2} vs {:.2}°",
             coarse.gain_margin_db,

@@ -368,6 +368,8 @@ struct PredictedJson {
     bandwidth_hz: f64,
     gain_margin_db: f64,
     phase_margin_deg: f64,
+    ms_db: f64,
+    peak_t_db: f64,
 }
 
 /// Measures the session's loop in closed loop on the stage.
@@ -388,15 +390,22 @@ fn closed_loop(
         session.hardware.slew_v_per_s,
     );
     config.mode = match controller {
-        LoopController::Feedback => Mode::Pid,
+        LoopController::Feedback => Mode::Feedback,
         LoopController::Composite => Mode::Composite,
     };
     let predicted = session.plant.as_ref().map(|plant| {
-        let a = piezo_workbench::control::tuning::analyse(&plant.x, &config.gains_x, &config, 400);
+        let a = piezo_workbench::control::tuning::analyse(
+            &plant.x,
+            &config.design(piezo_workbench::stage::Axis::X),
+            config.control_rate_hz,
+            400,
+        );
         PredictedJson {
             bandwidth_hz: a.bandwidth_hz,
             gain_margin_db: a.gain_margin_db,
             phase_margin_deg: a.phase_margin_deg,
+            ms_db: a.ms_db,
+            peak_t_db: a.peak_t_db,
         }
     });
     let config_rate = config.control_rate_hz;
@@ -409,17 +418,9 @@ fn closed_loop(
         };
         let mut lp = ClosedLoop::new(&mut stage, config.clone(), models)?;
         lp.set_plant(session.plant.clone());
-        let mut r = measure(&mut lp, &settings);
-        if config.mode == Mode::Composite {
-            // With feedforward, y/r is not the feedback loop's T, so L = T/S says nothing
-            // of its margins: they come from the same loop measured without feedforward.
-            lp.set_mode(Mode::Pid);
-            let fb = measure(&mut lp, &settings);
-            r.gain_margin_db = fb.gain_margin_db;
-            r.phase_margin_deg = fb.phase_margin_deg;
-            r.trips.extend(fb.trips);
-        }
-        Ok(r)
+        // The margins come from the loop gain measured by injection at the plant input,
+        // which holds under feedforward and for every structure.
+        Ok(measure(&mut lp, &settings))
     })();
     let safe = stage.go_safe();
     let r = result?;
@@ -439,7 +440,14 @@ fn closed_loop(
         &[
             row("bandwidth (−3 dB)", r.bandwidth_hz, 2, "Hz", ""),
             row("peak |T|", r.peak_t_db, 2, "dB", ""),
-            row("max |S|", r.ms_db, 2, "dB", ""),
+            row("max |S| (e/r)", r.ms_db, 2, "dB", ""),
+            row(
+                "max |S| at the plant input",
+                r.input_loop.map_or(f64::NAN, |l| l.ms_db),
+                2,
+                "dB",
+                "",
+            ),
             row("gain margin", r.gain_margin_db, 2, "dB", ""),
             row("phase margin", r.phase_margin_deg, 1, "°", ""),
             row(

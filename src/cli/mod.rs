@@ -16,6 +16,7 @@ pub mod fit;
 pub mod geometry;
 pub mod table;
 pub mod track;
+pub mod tune;
 
 use std::path::{Path, PathBuf};
 

@@ -98,7 +98,7 @@ pub fn run(
     let mut config = session.control.clone();
     config.mode = args.mode;
     let caps = stage.capabilities();
-    let feedback = matches!(args.mode, Mode::Pid | Mode::Composite);
+    let feedback = matches!(args.mode, Mode::Feedback | Mode::Composite);
     let record = if caps.host_closed_loop
         && feedback
         && caps

@@ -15,7 +15,7 @@ use super::pid::PidGains;
 use super::safety::{Detector, TripReason};
 use super::trajectory::Trajectory;
 use crate::hysteresis::BoucWenParams;
-use crate::stage::{Stage, StageError};
+use crate::stage::{Axis, Stage, StageError};
 
 /// One control tick's telemetry.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -116,8 +116,8 @@ impl<S: Stage> ClosedLoop<S> {
         }
         let rails_v = (caps.voltage_min_v, caps.voltage_max_v);
         let axes = [
-            AxisController::new(models[0], config.gains_x, &config, rails_v),
-            AxisController::new(models[1], config.gains_y, &config, rails_v),
+            AxisController::new(models[0], config.design(Axis::X), &config, rails_v),
+            AxisController::new(models[1], config.design(Axis::Y), &config, rails_v),
         ];
         let dt_s = 1.0 / config.control_rate_hz;
         let plant_per_tick = ratio.round() as usize;
@@ -172,13 +172,35 @@ impl<S: Stage> ClosedLoop<S> {
         self.detector = Detector::for_loop(&self.config, self.plant.as_ref());
     }
 
-    /// Changes the feedback notch of both axes live.
-    pub fn set_notch(&mut self, notch: Option<crate::control::NotchConfig>) {
-        for a in &mut self.axes {
-            a.set_notch(notch, self.dt_s);
+    /// Changes the feedback of both axes live (structure, gains, notches, damping loop,
+    /// from `feedback`'s control section; rates, limits and thresholds stay), without a
+    /// bump where the structure stays.
+    pub fn set_feedback(&mut self, feedback: &ControlConfig) {
+        self.config.take_feedback(feedback);
+        for (a, d) in self.axes.iter_mut().zip(self.config.designs()) {
+            a.set_design(d);
         }
-        self.config.notch = notch;
         self.detector = Detector::for_loop(&self.config, self.plant.as_ref());
+    }
+
+    /// The feedforward models in use (X, Y).
+    pub fn models(&self) -> [BoucWenParams; 2] {
+        [*self.axes[0].model(), *self.axes[1].model()]
+    }
+
+    /// The measured plant the detector uses, if any.
+    pub fn plant(&self) -> Option<&crate::plant::PlantModel> {
+        self.plant.as_ref()
+    }
+
+    /// The control section in use (its feedback as last changed).
+    pub fn config(&self) -> &ControlConfig {
+        &self.config
+    }
+
+    /// Each axis's feedback contribution at the last tick, before the limiter, V.
+    pub fn feedback_v(&self) -> [f64; 2] {
+        [self.axes[0].feedback_v(), self.axes[1].feedback_v()]
     }
 
     /// The gains in use.
@@ -209,10 +231,10 @@ impl<S: Stage> ClosedLoop<S> {
     /// Replaces the feedforward models (the controllers restart from the present
     /// voltage).
     pub fn set_models(&mut self, models: [BoucWenParams; 2]) {
-        let gains = self.gains();
         for i in 0..2 {
             let at = self.axes[i].output_v();
-            self.axes[i] = AxisController::new(models[i], gains[i], &self.config, self.rails_v);
+            let design = self.axes[i].design().clone();
+            self.axes[i] = AxisController::new(models[i], design, &self.config, self.rails_v);
             self.axes[i].reset(&self.config, self.rails_v, at);
         }
     }
@@ -251,10 +273,22 @@ impl<S: Stage> ClosedLoop<S> {
 
     /// One control tick toward `reference_um`. After a trip the loop stays open at 0 V.
     pub fn tick(&mut self, reference_um: [f64; 2]) -> Sample {
+        self.tick_injected(reference_um, [0.0, 0.0])
+    }
+
+    /// [`Self::tick`] with `injection_v` added to each axis's drive after the controller
+    /// and before the limiter: the test signal of a loop-gain measurement (the loop's
+    /// own contribution comes back as [`Self::feedback_v`]).
+    pub fn tick_injected(&mut self, reference_um: [f64; 2], injection_v: [f64; 2]) -> Sample {
         let mut voltage_v = [0.0, 0.0];
         if self.tripped.is_none() {
             for i in 0..2 {
-                voltage_v[i] = self.axes[i].step(self.mode, reference_um[i], self.measured_um[i]);
+                voltage_v[i] = self.axes[i].step_injected(
+                    self.mode,
+                    reference_um[i],
+                    self.measured_um[i],
+                    injection_v[i],
+                );
             }
             match self
                 .stage
@@ -272,7 +306,7 @@ impl<S: Stage> ClosedLoop<S> {
                     voltage_v,
                     [self.axes[0].feedback_v(), self.axes[1].feedback_v()],
                     self.rails_v,
-                    matches!(self.mode, Mode::Pid | Mode::Composite),
+                    matches!(self.mode, Mode::Feedback | Mode::Composite),
                 )
             {
                 self.trip(reason);
@@ -450,8 +484,8 @@ pub fn run_trajectory_blocks(
     let per_tick = ratio.round() as usize;
     let rails = (caps.voltage_min_v, caps.voltage_max_v);
     let mut axes = [
-        AxisController::new(models[0], config.gains_x, config, rails),
-        AxisController::new(models[1], config.gains_y, config, rails),
+        AxisController::new(models[0], config.design(Axis::X), config, rails),
+        AxisController::new(models[1], config.design(Axis::Y), config, rails),
     ];
     let dt = 1.0 / config.control_rate_hz;
     let ticks = (trajectory.duration_s() / dt).round() as usize;

@@ -1,15 +1,18 @@
 //! The controllers of SPEC §5 / Fig. 9, per axis: open loop (a fixed gain), Bouc–Wen
-//! feedforward (the exact inverse), PID on the measured position, and the composite
-//! (feedforward plus PID), with an optional notch on the feedback path; every output
-//! through the [`VoltageLimiter`].
+//! feedforward (the exact inverse), feedback on the measured position (the session's
+//! structure, [`super::feedback`]: PID, PID with notches, IRC or PPF damping with PI
+//! tracking), and the composite (feedforward plus that feedback); every output through
+//! the [`VoltageLimiter`].
 
 use serde::{Deserialize, Serialize};
 
+pub use super::feedback::NotchConfig;
+use super::feedback::{AxisDesign, Damping, Feedback, Structure, validate_parts};
 use super::limiter::VoltageLimiter;
-use super::pid::{Pid, PidGains};
+use super::pid::PidGains;
 use super::safety::SafetyConfig;
-use crate::filters::Biquad;
 use crate::hysteresis::{BoucWenInverse, BoucWenParams};
+use crate::stage::Axis;
 use crate::validate::{FieldError, Validate, check_positive, join};
 
 /// Which controller drives the stage.
@@ -21,43 +24,54 @@ pub enum Mode {
     /// Inverse Bouc–Wen feedforward.
     #[serde(rename = "ff")]
     Feedforward,
-    /// PID feedback alone.
-    Pid,
-    /// Feedforward plus PID (the paper's composite controller).
+    /// The session's feedback structure alone (`pid` is accepted for it, the name it
+    /// had when the only structure was a PID).
+    #[serde(alias = "pid")]
+    Feedback,
+    /// Feedforward plus the feedback structure (the paper's composite controller).
     #[default]
     Composite,
 }
 
 impl Mode {
     /// Every mode, in the order the A/B comparison shows them.
-    pub const ALL: [Mode; 4] = [Mode::Open, Mode::Feedforward, Mode::Pid, Mode::Composite];
+    pub const ALL: [Mode; 4] = [
+        Mode::Open,
+        Mode::Feedforward,
+        Mode::Feedback,
+        Mode::Composite,
+    ];
 
     /// The CLI name.
     pub fn name(self) -> &'static str {
         match self {
             Mode::Open => "open",
             Mode::Feedforward => "ff",
-            Mode::Pid => "pid",
+            Mode::Feedback => "feedback",
             Mode::Composite => "composite",
         }
     }
 
-    fn uses_pid(self) -> bool {
-        matches!(self, Mode::Pid | Mode::Composite)
+    /// Other names it is known by.
+    pub fn aliases(self) -> &'static [&'static str] {
+        match self {
+            Mode::Feedback => &["pid"],
+            _ => &[],
+        }
+    }
+
+    /// Whether the feedback structure runs.
+    pub fn uses_feedback(self) -> bool {
+        matches!(self, Mode::Feedback | Mode::Composite)
+    }
+
+    /// Whether the feedforward runs.
+    pub fn uses_feedforward(self) -> bool {
+        matches!(self, Mode::Feedforward | Mode::Composite)
     }
 }
 
-crate::choice::named_choice!(Mode, "controller", &Mode::ALL);
-
-/// A notch on the feedback path.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct NotchConfig {
-    /// Centre, Hz.
-    pub freq_hz: f64,
-    /// Width as a damping ratio (larger is wider).
-    pub damping_ratio: f64,
-}
+crate::choice::named_choice!(Mode, "controller", &Mode::ALL, aliases);
 
 /// The `control` section of a session.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -67,12 +81,25 @@ pub struct ControlConfig {
     pub control_rate_hz: f64,
     /// The controller.
     pub mode: Mode,
-    /// X gains.
+    /// The feedback structure both axes run.
+    #[serde(default)]
+    pub structure: Structure,
+    /// X gains: the PID's, or the tracking PI's under a damping loop.
     pub gains_x: PidGains,
     /// Y gains.
     pub gains_y: PidGains,
-    /// Optional notch on the feedback path.
-    pub notch: Option<NotchConfig>,
+    /// X notches on the PID's output (`pid-notch`; at most two).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub notches_x: Vec<NotchConfig>,
+    /// Y notches.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub notches_y: Vec<NotchConfig>,
+    /// X damping loop (`irc`, `ppf`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub damping_x: Option<Damping>,
+    /// Y damping loop.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub damping_y: Option<Damping>,
     /// Slew limit of the commanded voltage, V/s.
     pub slew_v_per_s: f64,
     /// The instability detector's thresholds.
@@ -84,9 +111,13 @@ impl Default for ControlConfig {
         Self {
             control_rate_hz: 10_000.0,
             mode: Mode::Composite,
+            structure: Structure::Pid,
             gains_x: PidGains::default(),
             gains_y: PidGains::default(),
-            notch: None,
+            notches_x: Vec::new(),
+            notches_y: Vec::new(),
+            damping_x: None,
+            damping_y: None,
             slew_v_per_s: 20_000.0,
             safety: SafetyConfig::default(),
         }
@@ -105,26 +136,78 @@ impl Validate for ControlConfig {
         );
         self.gains_x.validate(&join(path, "gains_x"), errors);
         self.gains_y.validate(&join(path, "gains_y"), errors);
-        if let Some(n) = &self.notch {
-            check_positive(
+        for (axis, notches, damping) in [
+            ("x", &self.notches_x, &self.damping_x),
+            ("y", &self.notches_y, &self.damping_y),
+        ] {
+            validate_parts(
+                notches,
+                None,
+                self.control_rate_hz,
+                &join(path, &format!("notches_{axis}")),
                 errors,
-                &join(path, "notch"),
-                "freq_hz",
-                n.freq_hz,
-                0.45 * self.control_rate_hz,
-                "Hz",
             );
-            check_positive(
+            validate_parts(
+                &[],
+                damping.as_ref(),
+                self.control_rate_hz,
+                &join(path, &format!("damping_{axis}")),
                 errors,
-                &join(path, "notch"),
-                "damping_ratio",
-                n.damping_ratio,
-                2.0,
-                "",
             );
+            if self.structure.damps() && damping.map(|d| d.structure()) != Some(self.structure) {
+                errors.push(FieldError {
+                    field: join(path, &format!("damping_{axis}")),
+                    value: damping.map_or("none".into(), |d| d.structure().name().into()),
+                    expected: format!(
+                        "a {} damping loop (structure is {})",
+                        self.structure.name(),
+                        self.structure.name()
+                    ),
+                });
+            }
         }
         check_positive(errors, path, "slew_v_per_s", self.slew_v_per_s, 1e9, "V/s");
         self.safety.validate(&join(path, "safety"), errors);
+    }
+}
+
+impl ControlConfig {
+    /// One axis's feedback design.
+    pub fn design(&self, axis: Axis) -> AxisDesign {
+        let (gains, notches, damping) = match axis {
+            Axis::X => (self.gains_x, &self.notches_x, self.damping_x),
+            Axis::Y => (self.gains_y, &self.notches_y, self.damping_y),
+        };
+        AxisDesign {
+            structure: self.structure,
+            gains,
+            notches: notches.clone(),
+            damping,
+        }
+    }
+
+    /// Both axes' designs.
+    pub fn designs(&self) -> [AxisDesign; 2] {
+        [self.design(Axis::X), self.design(Axis::Y)]
+    }
+
+    /// Puts a structure and both axes' designs in place (the design's own structure is
+    /// ignored in favour of `structure`).
+    pub fn set_designs(&mut self, structure: Structure, designs: [AxisDesign; 2]) {
+        let [x, y] = designs;
+        self.structure = structure;
+        self.gains_x = x.gains;
+        self.gains_y = y.gains;
+        self.notches_x = x.notches;
+        self.notches_y = y.notches;
+        self.damping_x = x.damping;
+        self.damping_y = y.damping;
+    }
+
+    /// The feedback part of `other` (structure, gains, notches, damping) put into this
+    /// one; rates, limits and safety stay.
+    pub fn take_feedback(&mut self, other: &ControlConfig) {
+        self.set_designs(other.structure, other.designs());
     }
 }
 
@@ -154,18 +237,17 @@ pub struct AxisController {
     model: BoucWenParams,
     inverse: BoucWenInverse,
     open_gain_um_per_v: f64,
-    pid: Pid,
-    notch: Option<Biquad>,
+    feedback: Feedback,
     limiter: VoltageLimiter,
     last_ff_v: f64,
     last_fb_v: f64,
 }
 
 impl AxisController {
-    /// A controller at rest (0 V) for the given model and gains.
+    /// A controller at rest (0 V) for the given model and feedback design.
     pub fn new(
         model: BoucWenParams,
-        gains: PidGains,
+        design: AxisDesign,
         config: &ControlConfig,
         rails_v: (f64, f64),
     ) -> Self {
@@ -181,10 +263,7 @@ impl AxisController {
                 rails_v.0,
             ),
             open_gain_um_per_v: open_loop_gain(&model, rails_v.1),
-            pid: Pid::new(gains, dt_s),
-            notch: config
-                .notch
-                .map(|n| Biquad::notch(n.freq_hz, n.damping_ratio, dt_s)),
+            feedback: Feedback::new(design, dt_s),
             limiter: VoltageLimiter::new(rails_v.0, rails_v.1, config.slew_v_per_s, dt_s, 0.0),
             last_ff_v: 0.0,
             last_fb_v: 0.0,
@@ -193,18 +272,22 @@ impl AxisController {
 
     /// The gains in use.
     pub fn gains(&self) -> PidGains {
-        self.pid.gains()
+        self.feedback.gains()
     }
 
     /// Changes the gains without a bump.
     pub fn set_gains(&mut self, gains: PidGains) {
-        self.pid.set_gains(gains);
+        self.feedback.set_gains(gains);
     }
 
-    /// Replaces the notch on the feedback path (its state starts from rest; `None`
-    /// removes it).
-    pub fn set_notch(&mut self, notch: Option<NotchConfig>, dt_s: f64) {
-        self.notch = notch.map(|n| Biquad::notch(n.freq_hz, n.damping_ratio, dt_s));
+    /// The feedback design in use.
+    pub fn design(&self) -> &AxisDesign {
+        self.feedback.design()
+    }
+
+    /// Changes the feedback design live (see [`Feedback::set_design`]).
+    pub fn set_design(&mut self, design: AxisDesign) {
+        self.feedback.set_design(design);
     }
 
     /// The feedforward model.
@@ -224,6 +307,17 @@ impl AxisController {
 
     /// One control step: the limited voltage for reference `r` given measurement `y`.
     pub fn step(&mut self, mode: Mode, reference_um: f64, measured_um: f64) -> f64 {
+        self.step_injected(mode, reference_um, measured_um, 0.0)
+    }
+
+    /// [`Self::step`] with a test signal `injection_v` added before the limiter.
+    pub fn step_injected(
+        &mut self,
+        mode: Mode,
+        reference_um: f64,
+        measured_um: f64,
+        injection_v: f64,
+    ) -> f64 {
         let (lo, hi) = self.limiter.range_v();
         let ff_v = match mode {
             Mode::Open => reference_um / self.open_gain_um_per_v,
@@ -234,21 +328,28 @@ impl AxisController {
                     Err(_) => self.last_ff_v,
                 }
             }
-            Mode::Pid => 0.0,
+            Mode::Feedback => 0.0,
         };
         self.last_ff_v = ff_v;
         let mut fb_v = 0.0;
-        if mode.uses_pid() {
+        if mode.uses_feedback() {
             let last = self.limiter.last_v();
-            fb_v = self
-                .pid
-                .step(reference_um, measured_um, last >= hi, last <= lo);
-            if let Some(n) = &mut self.notch {
-                fb_v = n.step(fb_v);
-            }
+            // With feedforward, the damping loops act on what it did not achieve.
+            let expected_um = if mode.uses_feedforward() {
+                reference_um
+            } else {
+                0.0
+            };
+            fb_v = self.feedback.step(
+                reference_um,
+                measured_um,
+                expected_um,
+                last >= hi,
+                last <= lo,
+            );
         }
         self.last_fb_v = fb_v;
-        self.limiter.apply(ff_v + fb_v)
+        self.limiter.apply(ff_v + fb_v + injection_v)
     }
 
     /// The feedback part of the last output (before the limiter), V: what the loop
@@ -257,10 +358,10 @@ impl AxisController {
         self.last_fb_v
     }
 
-    /// Forgets all state (feedforward memory, PID) and the output returns to `at_v`.
+    /// Forgets all state (feedforward memory, feedback) and the output returns to `at_v`.
     pub fn reset(&mut self, config: &ControlConfig, rails_v: (f64, f64), at_v: f64) {
-        let gains = self.pid.gains();
-        *self = Self::new(self.model, gains, config, rails_v);
+        let design = self.feedback.design().clone();
+        *self = Self::new(self.model, design, config, rails_v);
         self.limiter = VoltageLimiter::new(
             rails_v.0,
             rails_v.1,

@@ -3,8 +3,11 @@
 //! that runs them over any [`crate::stage::Stage`]. Single-threaded and deterministic;
 //! the worker thread drives it live.
 
+pub mod autotune;
 pub mod closed_loop;
 pub mod controller;
+pub mod export;
+pub mod feedback;
 pub mod limiter;
 pub mod metrics;
 pub mod pid;
@@ -17,7 +20,8 @@ pub use closed_loop::{
     ClosedLoop, LoopError, RunRecord, Sample, link_rate_config, run_trajectory,
     run_trajectory_blocks, run_trajectory_into,
 };
-pub use controller::{ControlConfig, Mode, NotchConfig};
+pub use controller::{ControlConfig, Mode};
+pub use feedback::{AxisDesign, Damping, NotchConfig, Structure};
 pub use pid::PidGains;
 pub use safety::{SafetyConfig, TripReason};
 pub use trajectory::{Shape, Trajectory, TrajectoryError};

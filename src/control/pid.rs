@@ -106,6 +106,12 @@ impl Pid {
         self.integral_v
     }
 
+    /// Moves the integrator by `dv_v` (a caller that changes another part of the output
+    /// keeps the total continuous this way).
+    pub fn shift_integral(&mut self, dv_v: f64) {
+        self.integral_v += dv_v;
+    }
+
     /// Changes the gains without a jump in the output.
     pub fn set_gains(&mut self, gains: PidGains) {
         let old = self.gains.kp_v_per_um * self.last_error_um

@@ -1,7 +1,9 @@
 //! Measuring the loop on the stage, as it runs: the closed-loop frequency response
-//! (complementary sensitivity T = y/r and sensitivity S = e/r, by a stepped sine on the
-//! reference and lock-in at each frequency), the −3 dB bandwidth, peak |T| and max |S|,
-//! the margins of the loop gain the measurement implies (L = T/S), and a shaped step.
+//! (complementary sensitivity T = y/r and S = e/r, by a stepped sine on the reference and
+//! lock-in at each frequency), the −3 dB bandwidth, peak |T| and max |S|; the loop gain
+//! itself, by a test sine added to the drive (L = −u_loop/u at the plant input: the
+//! classical injection measurement, which holds for any structure, where L = T/(1 − T)
+//! holds only for one degree of freedom), with its margins and Ms; and a shaped step.
 //!
 //! Nothing here reads the stage's configuration: it drives the reference of a running
 //! [`ClosedLoop`] and reads what the loop measures, so it runs unchanged on the
@@ -9,6 +11,7 @@
 
 use std::f64::consts::PI;
 
+use nalgebra::Complex;
 use serde::Serialize;
 
 use super::closed_loop::ClosedLoop;
@@ -31,6 +34,11 @@ pub struct ResponseSettings {
     /// More frequencies to measure (a fine grid across the measured plant's modes, where
     /// a log grid steps over the peak that sets the gain margin).
     pub extra_freqs_hz: Vec<f64>,
+    /// Largest amplitude of the test signal added to the drive for the loop-gain
+    /// measurement, V; less where the plant's gain would make it move more than
+    /// [`INJECTION_TARGET_UM`] (0 skips it: the margins then come from T alone, which holds for a one-degree-of-
+    /// freedom loop only).
+    pub injection_v: f64,
     /// Step height, µm.
     pub step_um: f64,
     /// Raised-cosine rise of the shaped step, s (smooth enough not to ring the mode).
@@ -46,11 +54,16 @@ impl Default for ResponseSettings {
             freq_range_hz: (1.0, 2_000.0),
             points: 40,
             extra_freqs_hz: Vec::new(),
+            injection_v: 0.1,
             step_um: 5.0,
             step_shape_s: 2e-3,
         }
     }
 }
+
+/// The position amplitude the loop-gain test signal aims for at most, µm (the drive
+/// amplitude is cut where the plant's gain is high).
+pub const INJECTION_TARGET_UM: f64 = 0.05;
 
 /// One measured frequency.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -61,8 +74,14 @@ pub struct ResponsePoint {
     pub t_db: f64,
     /// ∠T, degrees.
     pub t_deg: f64,
-    /// |S|, dB.
+    /// |S| = |e/r|, dB.
     pub s_db: f64,
+    /// |L|, dB, from the loop-gain measurement (NaN without it).
+    pub l_db: f64,
+    /// ∠L, degrees (NaN without it).
+    pub l_deg: f64,
+    /// |1/(1 + L)|, dB: the sensitivity at the plant input (NaN without it).
+    pub s_loop_db: f64,
 }
 
 /// What the measurement found.
@@ -73,12 +92,17 @@ pub struct LoopResponse {
     pub bandwidth_hz: f64,
     /// Peak |T|, dB.
     pub peak_t_db: f64,
-    /// Max |S|, dB.
+    /// Ms: max |S| = max |e/r|, dB.
     pub ms_db: f64,
-    /// Gain margin of L = T/S, dB (∞ if its phase never crosses −180° in the range).
+    /// Gain margin of the tracking loop L_t = T/(1 − T) the measured T implies, dB (∞ if
+    /// its phase never crosses −180° in the range). With a damping loop, L_t is the
+    /// tracking controller times the damped plant, as the prediction defines it.
     pub gain_margin_db: f64,
-    /// Phase margin of L, degrees (NaN if |L| never crosses 1 in the range).
+    /// Phase margin of L_t, degrees (NaN if |L_t| never crosses 1 in the range).
     pub phase_margin_deg: f64,
+    /// The whole loop broken at the plant input, from the injection measurement (absent
+    /// without it): its margins and max |1/(1 + L)|.
+    pub input_loop: Option<super::tuning::LoopMargins>,
     /// The shaped step's figures (2 % band), if the step ran.
     pub step: Option<StepMetrics>,
     /// Trip reasons (empty if none).
@@ -120,32 +144,19 @@ pub fn measure<S: Stage>(lp: &mut ClosedLoop<S>, s: &ResponseSettings) -> LoopRe
     let hold = [s.center_um; 2];
     let mut trips = Vec::new();
     // Settle at the centre from wherever the loop was.
-    let mut alive = drive(lp, (0.3 / dt) as usize, |_| hold, |_, _| {});
-    let (f_lo, f_hi) = s.freq_range_hz;
-    let f_hi = f_hi.min(0.45 / dt);
+    let mut alive = drive(
+        lp,
+        (0.3 / dt) as usize,
+        |_| hold,
+        |_| [0.0; 2],
+        |_, _, _| {},
+    );
     let mut points = Vec::new();
-    let mut grid: Vec<f64> = (0..s.points.max(2))
-        .map(|j| f_lo * (f_hi / f_lo).powf(j as f64 / (s.points.max(2) - 1) as f64))
-        .chain(
-            s.extra_freqs_hz
-                .iter()
-                .copied()
-                .filter(|f| *f > f_lo && *f < f_hi),
-        )
-        .collect();
-    grid.sort_by(f64::total_cmp);
-    for f in grid {
+    for f in grid(s, dt) {
         if !alive {
             break;
         }
-        // Settle, then measure over (nearly) whole periods: the window is rounded to the
-        // tick, which leaks a fraction of a sample out of thousands. The frequency itself
-        // is not rounded to a whole number of ticks per period, so a fine grid across a
-        // mode stays fine.
-        let period_ticks = 1.0 / (f * dt);
-        let period = period_ticks.round().max(2.0) as usize;
-        let settle = (period_ticks * ((0.05 * f).ceil()).max(3.0)).ceil() as usize;
-        let measure = (period_ticks * ((0.1 * f).ceil()).max(5.0)).round() as usize;
+        let (period, settle, measure) = windows(f, dt);
         let (a, c) = (s.amplitude_um, s.center_um);
         let w = 2.0 * PI * f * dt;
         let reference = move |i: usize| {
@@ -156,15 +167,26 @@ pub fn measure<S: Stage>(lp: &mut ClosedLoop<S>, s: &ResponseSettings) -> LoopRe
             r[k] = c + a * fade * (w * i as f64).sin();
             r
         };
-        let mut sums = [LockIn::default(); 3];
-        alive = drive(lp, settle + measure, reference, |i, smp| {
-            if i >= settle {
-                let ph = w * i as f64;
-                sums[0].push(smp.reference_um[k] - c, ph);
-                sums[1].push(smp.measured_um[k] - c, ph);
-                sums[2].push(smp.error_um[k], ph);
-            }
-        });
+        let mut sums = [LockIn::default(); 4];
+        alive = drive(
+            lp,
+            settle + measure,
+            reference,
+            |_| [0.0; 2],
+            |i, smp, _| {
+                if i >= settle {
+                    let ph = w * i as f64;
+                    sums[0].push(smp.reference_um[k] - c, ph);
+                    sums[1].push(smp.measured_um[k] - c, ph);
+                    sums[2].push(smp.error_um[k], ph);
+                    sums[3].push(smp.voltage_v[k], ph);
+                }
+            },
+        );
+        // The plant's gain here, y/u, from the same run: the test signal below is sized
+        // so the position it causes stays small (a resonance near this frequency would
+        // otherwise ring the stage into the detector).
+        let plant_gain_um_per_v = ratio(sums[1], sums[3]).0;
         if alive {
             let (t_mag, t_ph) = ratio(sums[1], sums[0]);
             let (s_mag, _) = ratio(sums[2], sums[0]);
@@ -173,13 +195,57 @@ pub fn measure<S: Stage>(lp: &mut ClosedLoop<S>, s: &ResponseSettings) -> LoopRe
                 t_db: 20.0 * t_mag.log10(),
                 t_deg: t_ph.to_degrees(),
                 s_db: 20.0 * s_mag.log10(),
+                l_db: f64::NAN,
+                l_deg: f64::NAN,
+                s_loop_db: f64::NAN,
             });
+        }
+        if alive && s.injection_v > 0.0 {
+            // The loop gain: a sine on the drive, the reference held.
+            let d = s
+                .injection_v
+                .min(INJECTION_TARGET_UM / plant_gain_um_per_v.max(1e-9));
+            let injection = move |i: usize| {
+                let fade = (i as f64 / period as f64).min(1.0);
+                let fade = 0.5 * (1.0 - (PI * fade).cos());
+                let mut v = [0.0; 2];
+                v[k] = d * fade * (w * i as f64).sin();
+                v
+            };
+            let mut sums = [LockIn::default(); 2];
+            alive = drive(
+                lp,
+                settle + measure,
+                |_| hold,
+                injection,
+                |i, smp, fb| {
+                    if i >= settle {
+                        let ph = w * i as f64;
+                        sums[0].push(smp.voltage_v[k], ph);
+                        sums[1].push(fb[k], ph);
+                    }
+                },
+            );
+            if alive && let Some(p) = points.last_mut() {
+                // u = u_loop + d, so L = −u_loop/u.
+                let (m, ph) = ratio(sums[1], sums[0]);
+                let l = Complex::from_polar(m, ph + PI);
+                p.l_db = 20.0 * l.norm().log10();
+                p.l_deg = l.arg().to_degrees();
+                p.s_loop_db = -20.0 * (l + 1.0).norm().log10();
+            }
         }
     }
     // The shaped step.
     let mut step_metrics = None;
     if alive {
-        alive = drive(lp, (0.1 / dt) as usize, |_| hold, |_, _| {});
+        alive = drive(
+            lp,
+            (0.1 / dt) as usize,
+            |_| hold,
+            |_| [0.0; 2],
+            |_, _, _| {},
+        );
     }
     if alive {
         let n_shape = (s.step_shape_s / dt).round().max(1.0) as usize;
@@ -193,10 +259,16 @@ pub fn measure<S: Stage>(lp: &mut ClosedLoop<S>, s: &ResponseSettings) -> LoopRe
             r[k] = c + h * 0.5 * (1.0 - (PI * x).cos());
             r
         };
-        alive = drive(lp, n, reference, |i, smp| {
-            t.push(i as f64 * dt);
-            y.push(smp.measured_um[k]);
-        });
+        alive = drive(
+            lp,
+            n,
+            reference,
+            |_| [0.0; 2],
+            |i, smp, _| {
+                t.push(i as f64 * dt);
+                y.push(smp.measured_um[k]);
+            },
+        );
         if alive {
             step_metrics = step(&t, &y, c, c + h, 0.0, 2.0);
         }
@@ -204,6 +276,19 @@ pub fn measure<S: Stage>(lp: &mut ClosedLoop<S>, s: &ResponseSettings) -> LoopRe
     if let Some(reason) = lp.tripped() {
         trips.push(reason.to_string());
     }
+    let injected = points.iter().all(|p| p.l_db.is_finite()) && !points.is_empty();
+    let input_loop = injected.then(|| {
+        let l: Vec<(f64, Complex<f64>)> = points
+            .iter()
+            .map(|p| {
+                (
+                    p.freq_hz,
+                    Complex::from_polar(10f64.powf(p.l_db / 20.0), p.l_deg.to_radians()),
+                )
+            })
+            .collect();
+        super::tuning::figures_of_loop(&l)
+    });
     let (gain_margin_db, phase_margin_deg) = margins(&points);
     LoopResponse {
         bandwidth_hz: bandwidth(&points),
@@ -217,10 +302,53 @@ pub fn measure<S: Stage>(lp: &mut ClosedLoop<S>, s: &ResponseSettings) -> LoopRe
             .fold(f64::NEG_INFINITY, f64::max),
         gain_margin_db,
         phase_margin_deg,
+        input_loop,
         step: step_metrics,
         trips,
         points,
     }
+}
+
+/// The frequencies a measurement visits, Hz, ascending.
+pub fn grid(s: &ResponseSettings, dt: f64) -> Vec<f64> {
+    let (f_lo, f_hi) = s.freq_range_hz;
+    let f_hi = f_hi.min(0.45 / dt);
+    let mut grid: Vec<f64> = (0..s.points.max(2))
+        .map(|j| f_lo * (f_hi / f_lo).powf(j as f64 / (s.points.max(2) - 1) as f64))
+        .chain(
+            s.extra_freqs_hz
+                .iter()
+                .copied()
+                .filter(|f| *f > f_lo && *f < f_hi),
+        )
+        .collect();
+    grid.sort_by(f64::total_cmp);
+    grid
+}
+
+/// At frequency `f`: the period in ticks (rounded), and the settling and measuring
+/// windows. The loop settles, then measures over (nearly) whole periods: the window is
+/// rounded to the tick, which leaks a fraction of a sample out of thousands. The
+/// frequency itself is not rounded to a whole number of ticks per period, so a fine grid
+/// across a mode stays fine.
+fn windows(f: f64, dt: f64) -> (usize, usize, usize) {
+    let period_ticks = 1.0 / (f * dt);
+    let period = period_ticks.round().max(2.0) as usize;
+    let settle = (period_ticks * ((0.05 * f).ceil()).max(3.0)).ceil() as usize;
+    let measure = (period_ticks * ((0.1 * f).ceil()).max(5.0)).round() as usize;
+    (period, settle, measure)
+}
+
+/// Ticks a measurement with these settings takes at control period `dt` (for progress).
+pub fn planned_ticks(s: &ResponseSettings, dt: f64) -> usize {
+    let sines: usize = grid(s, dt)
+        .iter()
+        .map(|&f| {
+            let (_, settle, measure) = windows(f, dt);
+            (settle + measure) * if s.injection_v > 0.0 { 2 } else { 1 }
+        })
+        .sum();
+    sines + ((0.3 + 0.1 + 0.3) / dt) as usize
 }
 
 /// A fine grid across each of a measured plant's modes as the loop sees them (folded
@@ -241,17 +369,19 @@ pub fn mode_grid(
     out
 }
 
-/// Runs `n` ticks with reference `reference(i)`, showing each sample to `see`; false
-/// once the loop has tripped.
+/// Runs `n` ticks with reference `reference(i)` and drive test signal `injection(i)`,
+/// showing each sample and the loop's own output to `see`; false once the loop has
+/// tripped.
 fn drive<S: Stage>(
     lp: &mut ClosedLoop<S>,
     n: usize,
     mut reference: impl FnMut(usize) -> [f64; 2],
-    mut see: impl FnMut(usize, &super::Sample),
+    mut injection: impl FnMut(usize) -> [f64; 2],
+    mut see: impl FnMut(usize, &super::Sample, [f64; 2]),
 ) -> bool {
     for i in 0..n {
-        let sample = lp.tick(reference(i));
-        see(i, &sample);
+        let sample = lp.tick_injected(reference(i), injection(i));
+        see(i, &sample, lp.feedback_v());
         if lp.tripped().is_some() {
             return false;
         }
@@ -274,38 +404,16 @@ fn bandwidth(points: &[ResponsePoint]) -> f64 {
     }
 }
 
-/// Gain and phase margin of L = T/S from the measured points: L's magnitude and phase
-/// follow from T and S = 1 − T (the measured S is used for its magnitude only).
+/// Gain and phase margin of the tracking loop L_t = T/(1 − T) from the measured points
+/// (the measured S is used for its magnitude only).
 fn margins(points: &[ResponsePoint]) -> (f64, f64) {
-    // L = T / (1 − T), from T's magnitude and phase.
-    let l: Vec<(f64, f64, f64)> = points
+    let l: Vec<(f64, Complex<f64>)> = points
         .iter()
         .map(|p| {
-            let (m, ph) = (10f64.powf(p.t_db / 20.0), p.t_deg.to_radians());
-            let (tr, ti) = (m * ph.cos(), m * ph.sin());
-            let (dr, di) = (1.0 - tr, -ti);
-            let den = dr * dr + di * di;
-            let (lr, li) = ((tr * dr + ti * di) / den, (ti * dr - tr * di) / den);
-            (p.freq_hz, lr.hypot(li), li.atan2(lr))
+            let t = Complex::from_polar(10f64.powf(p.t_db / 20.0), p.t_deg.to_radians());
+            (p.freq_hz, t / (Complex::new(1.0, 0.0) - t))
         })
         .collect();
-    let mut gm = f64::INFINITY;
-    let mut pm = f64::NAN;
-    for w in l.windows(2) {
-        let ((_, m0, p0), (_, m1, p1)) = (w[0], w[1]);
-        // Phase crossing of −180°: the phase wraps from near −π to near +π. The
-        // magnitude there is interpolated (in log) at the crossing of the unwrapped phase.
-        if p0 < 0.0 && p1 > 0.0 && (p0 - p1).abs() > PI && gm.is_infinite() {
-            let p1u = p1 - 2.0 * PI;
-            let x = ((-PI - p0) / (p1u - p0)).clamp(0.0, 1.0);
-            let m = (m0.ln() + x * (m1.ln() - m0.ln())).exp();
-            gm = -20.0 * m.log10();
-        }
-        if m0 >= 1.0 && m1 < 1.0 && pm.is_nan() {
-            let x = (m0.ln()) / (m0.ln() - m1.ln());
-            let ph = p0 + x * (p1 - p0);
-            pm = 180.0 + ph.to_degrees();
-        }
-    }
-    (gm, pm)
+    let m = super::tuning::figures_of_loop(&l);
+    (m.gain_margin_db, m.phase_margin_deg)
 }

@@ -24,7 +24,10 @@ use std::f64::consts::PI;
 
 use serde::Serialize;
 
+use nalgebra::Complex;
+
 use super::controller::ControlConfig;
+use super::feedback::{AxisDesign, Feedback};
 use super::pid::PidGains;
 use crate::filters::Biquad;
 use crate::plant::AxisPlant;
@@ -206,154 +209,443 @@ fn cmul(a: (f64, f64), b: (f64, f64)) -> (f64, f64) {
 pub struct LoopAnalysis {
     /// Frequencies, Hz.
     pub freq_hz: Vec<f64>,
-    /// |L|, dB.
+    /// |L_t|, dB: the tracking loop (see the loops below).
     pub magnitude_db: Vec<f64>,
-    /// ∠L, degrees (unwrapped).
+    /// ∠L_t, degrees (unwrapped).
     pub phase_deg: Vec<f64>,
-    /// Gain margin, dB (infinite if the phase never crosses −180°).
+    /// |T| = |y/r|, dB.
+    pub t_db: Vec<f64>,
+    /// |S| = |e/r| = |1/(1 + L_t)|, dB.
+    pub s_db: Vec<f64>,
+    /// Gain margin of the tracking loop L_t = T/(1 − T), dB: the smallest change of loop
+    /// gain, up or down, that reaches instability (|20 log |L_t|| where ∠L_t crosses
+    /// −180°; infinite if it never does). With a damping loop, L_t is the tracking
+    /// controller times the damped plant.
     pub gain_margin_db: f64,
-    /// Phase margin, degrees (NaN if |L| never crosses 1).
+    /// Phase margin of L_t, degrees: the least distance of ∠L_t from −180° where |L_t|
+    /// crosses 1 (NaN if it never does).
     pub phase_margin_deg: f64,
-    /// Gain-crossover frequency, Hz.
+    /// Gain-crossover frequency of L_t (the first), Hz.
     pub crossover_hz: f64,
-    /// Closed-loop −3 dB bandwidth, Hz.
+    /// Closed-loop −3 dB bandwidth (the first frequency where |T| falls below −3 dB), Hz.
     pub bandwidth_hz: f64,
-    /// Whether the margins are both positive.
+    /// Peak |T|, dB.
+    pub peak_t_db: f64,
+    /// Max |S| = max |e/r| (Ms), dB.
+    pub ms_db: f64,
+    /// Gain margin of the damping loop alone (broken at the plant input, tracking open),
+    /// dB; infinite without one.
+    pub damping_gain_margin_db: f64,
+    /// Its phase margin, degrees (NaN if its gain never crosses 1).
+    pub damping_phase_margin_deg: f64,
+    /// Max |1/(1 + L)| of the whole loop broken at the plant input, dB (how much an
+    /// input disturbance is amplified; equals `ms_db` for a one-degree-of-freedom loop).
+    pub input_ms_db: f64,
+    /// Whether the closed loop is stable (Nyquist: the encirclements of −1 by L, counted
+    /// from the unwrapped phase of 1 + L up to the Nyquist frequency).
     pub stable: bool,
 }
 
-/// L(e^{jωT}) = C(e^{jωT}) · G_zoh(e^{jωT}): the controller and the *measured* plant
-/// (the session's identified model, its own delay included) as the sampled loop sees it
-/// — the zero-order hold `(1 − e^{−sT})/(sT)` times the continuous plant, summed over its
-/// aliases `G(j(ω + kω_s))`, |k| ≤ [`ALIASES`] (at 10 kHz the aliases of a 422 Hz mode
-/// are negligible; over a 1 kHz link they are not). The loop measures at the end of a
-/// period and holds the new voltage for the next, so the hold is the whole loop delay
-/// (its e^{−jωT/2} and the sampler together give one period; no further e^{−jωT}).
-/// Over `points` log-spaced frequencies up to 0.45 × the control rate, and
-/// [`MODE_GRID_POINTS`] more across each mode.
-pub fn analyse(
-    plant: &AxisPlant,
-    gains: &PidGains,
-    config: &ControlConfig,
-    points: usize,
-) -> LoopAnalysis {
-    let t = 1.0 / config.control_rate_hz;
-    let f_max = 0.45 * config.control_rate_hz;
-    let notch = config
-        .notch
-        .map(|n| Biquad::notch(n.freq_hz, n.damping_ratio, t));
-    let a = gains.tf_s / (gains.tf_s + t);
-    // A log grid, plus a fine linear one across each mode as the loop sees it (folded
-    // below Nyquist): a lightly damped peak is a few per cent wide, and a log grid of a
-    // few hundred points steps over it, which moves the gain margin by decibels.
-    let mut grid: Vec<f64> = (0..points)
-        .map(|i| 0.1 * (f_max / 0.1).powf(i as f64 / (points.max(2) - 1) as f64))
-        .collect();
-    for m in &plant.modes {
-        let fa = super::safety::folded_hz(m.freq_hz, 1.0 / t);
-        let half = (6.0 * m.damping_ratio).clamp(0.02, 0.2) * fa;
-        for j in 0..=MODE_GRID_POINTS {
-            let f = fa - half + 2.0 * half * j as f64 / MODE_GRID_POINTS as f64;
-            if f > 0.1 && f < f_max {
-                grid.push(f);
+/// A plant's sampled response on a frequency grid, kept so that many designs can be
+/// analysed on it without recomputing the plant (the tuner's inner loop).
+#[derive(Debug, Clone)]
+pub struct PlantGrid {
+    /// Control period, s.
+    pub dt_s: f64,
+    /// Frequencies, Hz, ascending.
+    pub freq_hz: Vec<f64>,
+    zinv: Vec<Complex<f64>>,
+    g: Vec<Complex<f64>>,
+}
+
+/// The lowest frequency of a [`PlantGrid`], Hz: low enough that an integrating loop's
+/// gain dwarfs 1 there, so the Nyquist count starts from the integrator's own phase.
+pub const GRID_LOW_HZ: f64 = 1e-3;
+
+impl PlantGrid {
+    /// `points` log-spaced frequencies from [`GRID_LOW_HZ`] to 0.45 × the control rate
+    /// (and the Nyquist frequency),
+    /// and [`MODE_GRID_POINTS`] (or `per_mode`) more across each mode as the loop sees it
+    /// (folded below Nyquist): a lightly damped peak is a few per cent wide, and a log grid
+    /// of a few hundred points steps over it, which moves the gain margin by decibels.
+    pub fn new(plant: &AxisPlant, control_rate_hz: f64, points: usize, per_mode: usize) -> Self {
+        let t = 1.0 / control_rate_hz;
+        let f_max = 0.45 * control_rate_hz;
+        let mut grid: Vec<f64> = (0..points)
+            .map(|i| {
+                GRID_LOW_HZ * (f_max / GRID_LOW_HZ).powf(i as f64 / (points.max(2) - 1) as f64)
+            })
+            .collect();
+        // Nyquist itself, where L is real, closes the Nyquist count.
+        grid.push(0.5 * control_rate_hz);
+        for m in &plant.modes {
+            let fa = super::safety::folded_hz(m.freq_hz, 1.0 / t);
+            let half = (6.0 * m.damping_ratio).clamp(0.02, 0.2) * fa;
+            for j in 0..=per_mode {
+                let f = fa - half + 2.0 * half * j as f64 / per_mode.max(1) as f64;
+                if f > GRID_LOW_HZ && f < f_max {
+                    grid.push(f);
+                }
             }
         }
-    }
-    grid.sort_by(f64::total_cmp);
-    grid.dedup();
-    let points = grid.len();
-    let mut freq_hz = Vec::with_capacity(points);
-    let mut l = Vec::with_capacity(points);
-    for &f in &grid {
-        let w = 2.0 * PI * f * t;
-        let zinv = (w.cos(), -w.sin());
-        let one_minus_zinv = (1.0 - zinv.0, -zinv.1);
-        // Integrator Ki T / (1 − z⁻¹)
-        let d = one_minus_zinv.0 * one_minus_zinv.0 + one_minus_zinv.1 * one_minus_zinv.1;
-        let integ = (
-            gains.ki_v_per_um_s * t * one_minus_zinv.0 / d,
-            -gains.ki_v_per_um_s * t * one_minus_zinv.1 / d,
-        );
-        // Derivative (1 − a)(1 − z⁻¹)/T / (1 − a z⁻¹)
-        let den = (1.0 - a * zinv.0, -a * zinv.1);
-        let dd = den.0 * den.0 + den.1 * den.1;
-        let num = (
-            (1.0 - a) * one_minus_zinv.0 / t,
-            (1.0 - a) * one_minus_zinv.1 / t,
-        );
-        let deriv = (
-            (num.0 * den.0 + num.1 * den.1) / dd,
-            (num.1 * den.0 - num.0 * den.1) / dd,
-        );
-        let mut c = (
-            gains.kp_v_per_um + integ.0 + gains.kd_v_s_per_um * deriv.0,
-            integ.1 + gains.kd_v_s_per_um * deriv.1,
-        );
-        if let Some(n) = &notch {
-            let (m, p) = n.response(f, t);
-            c = cmul(c, (m * p.cos(), m * p.sin()));
-        }
-        let g = sampled_plant(plant, f, t);
-        let lv = cmul(c, g);
-        freq_hz.push(f);
-        l.push(lv);
-    }
-    let magnitude_db: Vec<f64> = l.iter().map(|v| 20.0 * v.0.hypot(v.1).log10()).collect();
-    let mut phase_deg: Vec<f64> = Vec::with_capacity(points);
-    let mut prev = 0.0;
-    for v in &l {
-        let mut p = v.1.atan2(v.0).to_degrees();
-        while p - prev > 180.0 {
-            p -= 360.0;
-        }
-        while p - prev < -180.0 {
-            p += 360.0;
-        }
-        phase_deg.push(p);
-        prev = p;
-    }
-    let mut crossover_hz = f64::NAN;
-    let mut phase_margin_deg = f64::NAN;
-    for i in 1..points {
-        if magnitude_db[i - 1] >= 0.0 && magnitude_db[i] < 0.0 && crossover_hz.is_nan() {
-            let w = magnitude_db[i - 1] / (magnitude_db[i - 1] - magnitude_db[i]);
-            crossover_hz = freq_hz[i - 1] + w * (freq_hz[i] - freq_hz[i - 1]);
-            let ph = phase_deg[i - 1] + w * (phase_deg[i] - phase_deg[i - 1]);
-            phase_margin_deg = 180.0 + ph;
+        grid.sort_by(f64::total_cmp);
+        grid.dedup();
+        let zinv = grid
+            .iter()
+            .map(|f| {
+                let w = 2.0 * PI * f * t;
+                Complex::new(w.cos(), -w.sin())
+            })
+            .collect();
+        let g = grid
+            .iter()
+            .map(|&f| {
+                let (re, im) = sampled_plant(plant, f, t);
+                Complex::new(re, im)
+            })
+            .collect();
+        Self {
+            dt_s: t,
+            freq_hz: grid,
+            zinv,
+            g,
         }
     }
-    // Gain margin: the smallest 1/|L| where the phase crosses −180° (mod 360°).
-    let mut gain_margin_db = f64::INFINITY;
-    for i in 1..points {
-        let (p0, p1) = (phase_deg[i - 1], phase_deg[i]);
-        let k0 = ((p0 + 180.0) / 360.0).floor();
-        let k1 = ((p1 + 180.0) / 360.0).floor();
-        if k0 != k1 {
-            let target = k0.max(k1) * 360.0 - 180.0;
-            let w = (target - p0) / (p1 - p0);
-            let m = magnitude_db[i - 1] + w * (magnitude_db[i] - magnitude_db[i - 1]);
-            gain_margin_db = gain_margin_db.min(-m);
+
+    /// The figures of `design` on this plant, without the per-frequency curves (the
+    /// tuner's fast path).
+    pub fn figures(&self, design: &AxisDesign) -> LoopFigures {
+        let mut walk = Walk::default();
+        for i in 0..self.freq_hz.len() {
+            let (kr, ky) = design.response_at(self.zinv[i], self.dt_s);
+            walk.push(self.freq_hz[i], kr * self.g[i], ky * self.g[i]);
+        }
+        walk.finish(self.freq_hz.last().copied().unwrap_or(f64::NAN))
+    }
+
+    /// Σ |1 − T| over the grid's points inside `band_hz`, and how many there are (the
+    /// tuner's `iae` objective).
+    pub fn error_in_band(&self, design: &AxisDesign, band_hz: (f64, f64)) -> (f64, usize) {
+        let (mut sum, mut n) = (0.0, 0);
+        for i in 0..self.freq_hz.len() {
+            let f = self.freq_hz[i];
+            if f < band_hz.0 || f > band_hz.1 {
+                continue;
+            }
+            let (kr, ky) = design.response_at(self.zinv[i], self.dt_s);
+            let t = kr * self.g[i] / (ky * self.g[i] + 1.0);
+            sum += (Complex::new(1.0, 0.0) - t).norm();
+            n += 1;
+        }
+        (sum, n)
+    }
+
+    /// The full analysis of `design` on this plant.
+    pub fn analyse(&self, design: &AxisDesign) -> LoopAnalysis {
+        let n = self.freq_hz.len();
+        let mut walk = Walk::default();
+        let mut out = LoopAnalysis {
+            freq_hz: self.freq_hz.clone(),
+            magnitude_db: Vec::with_capacity(n),
+            phase_deg: Vec::with_capacity(n),
+            t_db: Vec::with_capacity(n),
+            s_db: Vec::with_capacity(n),
+            gain_margin_db: f64::NAN,
+            phase_margin_deg: f64::NAN,
+            crossover_hz: f64::NAN,
+            bandwidth_hz: f64::NAN,
+            peak_t_db: f64::NAN,
+            ms_db: f64::NAN,
+            damping_gain_margin_db: f64::NAN,
+            damping_phase_margin_deg: f64::NAN,
+            input_ms_db: f64::NAN,
+            stable: false,
+        };
+        let mut prev = 0.0;
+        for i in 0..n {
+            let (kr, ky) = design.response_at(self.zinv[i], self.dt_s);
+            let (gr, l) = (kr * self.g[i], ky * self.g[i]);
+            let (t, s) = walk.push(self.freq_hz[i], gr, l);
+            let lt = gr / (l - gr + 1.0);
+            out.magnitude_db.push(20.0 * lt.norm().log10());
+            let mut p = lt.arg().to_degrees();
+            while p - prev > 180.0 {
+                p -= 360.0;
+            }
+            while p - prev < -180.0 {
+                p += 360.0;
+            }
+            out.phase_deg.push(p);
+            prev = p;
+            out.t_db.push(20.0 * t.norm().log10());
+            out.s_db.push(20.0 * s.norm().log10());
+        }
+        let f = walk.finish(self.freq_hz.last().copied().unwrap_or(f64::NAN));
+        out.gain_margin_db = f.gain_margin_db;
+        out.phase_margin_deg = f.phase_margin_deg;
+        out.crossover_hz = f.crossover_hz;
+        out.bandwidth_hz = f.bandwidth_hz;
+        out.peak_t_db = f.peak_t_db;
+        out.ms_db = f.ms_db;
+        out.damping_gain_margin_db = f.damping_gain_margin_db;
+        out.damping_phase_margin_deg = f.damping_phase_margin_deg;
+        out.input_ms_db = f.input_ms_db;
+        out.stable = f.stable;
+        out
+    }
+}
+
+/// A loop's figures without its curves.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LoopFigures {
+    /// See [`LoopAnalysis::gain_margin_db`].
+    pub gain_margin_db: f64,
+    /// See [`LoopAnalysis::phase_margin_deg`].
+    pub phase_margin_deg: f64,
+    /// See [`LoopAnalysis::crossover_hz`].
+    pub crossover_hz: f64,
+    /// See [`LoopAnalysis::bandwidth_hz`].
+    pub bandwidth_hz: f64,
+    /// See [`LoopAnalysis::peak_t_db`].
+    pub peak_t_db: f64,
+    /// See [`LoopAnalysis::ms_db`].
+    pub ms_db: f64,
+    /// See [`LoopAnalysis::damping_gain_margin_db`].
+    pub damping_gain_margin_db: f64,
+    /// See [`LoopAnalysis::damping_phase_margin_deg`].
+    pub damping_phase_margin_deg: f64,
+    /// See [`LoopAnalysis::input_ms_db`].
+    pub input_ms_db: f64,
+    /// See [`LoopAnalysis::stable`].
+    pub stable: bool,
+}
+
+/// The margins of one loop gain, reduced one point at a time.
+#[derive(Default, Clone, Copy)]
+struct Margins {
+    started: bool,
+    last_f: f64,
+    last_l: Complex<f64>,
+    gm_db: Option<f64>,
+    pm_deg: Option<f64>,
+    crossover_hz: Option<f64>,
+    ms_db: f64,
+}
+
+impl Margins {
+    fn push(&mut self, f: f64, l: Complex<f64>) {
+        let s_db = -20.0 * (l + 1.0).norm().log10();
+        if !self.started {
+            self.started = true;
+            self.ms_db = s_db;
+        } else {
+            // Gain crossover.
+            let (m0, m1) = (self.last_l.norm(), l.norm());
+            if (m0 >= 1.0) != (m1 >= 1.0) && m0 > 0.0 && m1 > 0.0 {
+                let x = m0.ln() / (m0.ln() - m1.ln());
+                let (p0, mut p1) = (self.last_l.arg(), l.arg());
+                if p1 - p0 > PI {
+                    p1 -= 2.0 * PI;
+                } else if p0 - p1 > PI {
+                    p1 += 2.0 * PI;
+                }
+                let ph = p0 + x * (p1 - p0);
+                let ph = (ph + PI).rem_euclid(2.0 * PI) - PI;
+                let pm = 180.0 - ph.abs().to_degrees();
+                self.pm_deg = Some(self.pm_deg.map_or(pm, |v: f64| v.min(pm)));
+                if self.crossover_hz.is_none() {
+                    self.crossover_hz = Some(self.last_f + x * (f - self.last_f));
+                }
+            }
+            // Phase crossover: L crosses the negative real axis.
+            let (a, b) = (self.last_l, l);
+            if (a.im >= 0.0) != (b.im >= 0.0) {
+                let x = a.im / (a.im - b.im);
+                let re = a.re + x * (b.re - a.re);
+                if re < 0.0 {
+                    let gm = (20.0 * (-re).log10()).abs();
+                    self.gm_db = Some(self.gm_db.map_or(gm, |v: f64| v.min(gm)));
+                }
+            }
+            self.ms_db = self.ms_db.max(s_db);
+        }
+        // A loop that starts on the negative real axis (positive feedback at DC) has a
+        // phase crossover there.
+        if !self.started_before(f) && (-l).arg().abs() < 0.02 {
+            let gm = (20.0 * (-l.re).log10()).abs();
+            self.gm_db = Some(self.gm_db.map_or(gm, |v: f64| v.min(gm)));
+        }
+        self.last_f = f;
+        self.last_l = l;
+    }
+
+    /// Whether a point came before `f` (false for the first point).
+    fn started_before(&self, f: f64) -> bool {
+        self.last_f != 0.0 && self.last_f != f
+    }
+
+    fn gain_margin_db(&self) -> f64 {
+        self.gm_db.unwrap_or(f64::INFINITY)
+    }
+
+    fn phase_margin_deg(&self) -> f64 {
+        self.pm_deg.unwrap_or(f64::NAN)
+    }
+}
+
+impl LoopFigures {
+    /// No figures (an empty grid).
+    pub const NONE: LoopFigures = LoopFigures {
+        gain_margin_db: f64::NAN,
+        phase_margin_deg: f64::NAN,
+        crossover_hz: f64::NAN,
+        bandwidth_hz: f64::NAN,
+        peak_t_db: f64::NAN,
+        ms_db: f64::NAN,
+        damping_gain_margin_db: f64::NAN,
+        damping_phase_margin_deg: f64::NAN,
+        input_ms_db: f64::NAN,
+        stable: false,
+    };
+}
+
+/// The running reductions over a frequency grid: margins, bandwidth, peaks and the
+/// Nyquist count, one point at a time.
+///
+/// Three loop gains matter, all from the controller `u = K_r r − K_y y` and plant G:
+/// - the **tracking loop** `L_t = T/(1 − T) = G K_r/(1 + G (K_y − K_r))`: the loop the
+///   reference sees, with any damping loop closed (Fleming & Leang ch. 9 design the
+///   tracking loop on the damped plant this way); its S = 1/(1 + L_t) is e/r, and its
+///   margins are what a measurement of T gives. The constraints apply to it.
+/// - the **damping loop** `L_d = G (K_y − K_r)`, broken at the plant input with the
+///   tracking loop open (zero for a PID without derivative): its margins are checked too.
+/// - the **input loop** `L = G K_y`, broken at the plant input with everything closed:
+///   its Nyquist count decides stability, and its max |S| is reported (`input_ms_db`).
+#[derive(Default)]
+struct Walk {
+    started: bool,
+    last_f: f64,
+    last_l: Complex<f64>,
+    last_t_db: f64,
+    /// The unwrapped phase of 1 + L, rad, and its last raw value.
+    arg_f: f64,
+    last_arg: f64,
+    tracking: Margins,
+    damping: Margins,
+    input: Margins,
+    bandwidth_hz: Option<f64>,
+    peak_t_db: f64,
+    bad: bool,
+}
+
+impl Walk {
+    /// Adds a point: the reference path G·K_r and the loop L = G·K_y. Returns (T, S).
+    fn push(&mut self, f: f64, gr: Complex<f64>, l: Complex<f64>) -> (Complex<f64>, Complex<f64>) {
+        let one_plus = l + 1.0;
+        let t = gr / one_plus;
+        let ld = l - gr;
+        let s = (ld + 1.0) / one_plus;
+        let lt = gr / (ld + 1.0);
+        let t_db = 20.0 * t.norm().log10();
+        if !l.re.is_finite() || !l.im.is_finite() || !gr.re.is_finite() || !gr.im.is_finite() {
+            self.bad = true;
+        }
+        self.tracking.push(f, lt);
+        self.damping.push(f, ld);
+        self.input.push(f, l);
+        let arg = one_plus.arg();
+        if !self.started {
+            self.started = true;
+            self.arg_f = arg;
+            self.peak_t_db = t_db;
+        } else {
+            self.arg_f += (arg - self.last_arg + PI).rem_euclid(2.0 * PI) - PI;
+            if self.bandwidth_hz.is_none() && self.last_t_db >= -3.0 && t_db < -3.0 {
+                let x = (self.last_t_db + 3.0) / (self.last_t_db - t_db);
+                self.bandwidth_hz =
+                    Some((self.last_f.ln() + x * (f.ln() - self.last_f.ln())).exp());
+            }
+            self.peak_t_db = self.peak_t_db.max(t_db);
+        }
+        self.last_f = f;
+        self.last_l = l;
+        self.last_t_db = t_db;
+        self.last_arg = arg;
+        (t, s)
+    }
+
+    fn finish(self, f_max: f64) -> LoopFigures {
+        // The Nyquist count. With every open-loop pole inside the unit circle but the
+        // integrators' at z = 1 (the contour goes around them on the outside), the
+        // closed loop is stable when the phase of 1 + L, unwrapped from ω → 0⁺ (where an
+        // integrating loop's phase is its integrator's) to Nyquist, ends where it started
+        // counting: the start's own angle and the detour around z = 1 make up the rest
+        // (twice the start angle, the contour's two halves being mirror images).
+        let winding = (self.arg_f / PI).round();
+        let stable = self.started && !self.bad && winding == 0.0 && self.last_l.re > -1.0;
+        LoopFigures {
+            gain_margin_db: self.tracking.gain_margin_db(),
+            phase_margin_deg: self.tracking.phase_margin_deg(),
+            crossover_hz: self.tracking.crossover_hz.unwrap_or(f64::NAN),
+            bandwidth_hz: self
+                .bandwidth_hz
+                .unwrap_or(if self.started && self.last_t_db >= -3.0 {
+                    f_max
+                } else {
+                    f64::NAN
+                }),
+            peak_t_db: self.peak_t_db,
+            ms_db: self.tracking.ms_db,
+            damping_gain_margin_db: self.damping.gain_margin_db(),
+            damping_phase_margin_deg: self.damping.phase_margin_deg(),
+            input_ms_db: self.input.ms_db,
+            stable,
         }
     }
-    let bandwidth_hz = l
-        .iter()
-        .zip(&freq_hz)
-        .find(|(v, _)| {
-            let one_plus = (1.0 + v.0, v.1);
-            v.0.hypot(v.1) / one_plus.0.hypot(one_plus.1) < std::f64::consts::FRAC_1_SQRT_2
-        })
-        .map_or(f64::NAN, |(_, f)| *f);
-    let stable = gain_margin_db > 0.0 && (phase_margin_deg.is_nan() || phase_margin_deg > 0.0);
-    LoopAnalysis {
-        freq_hz,
-        magnitude_db,
-        phase_deg,
-        gain_margin_db,
-        phase_margin_deg,
-        crossover_hz,
-        bandwidth_hz,
-        stable,
+}
+
+/// Margins and Ms of a loop known only as points of L (a measurement), by the same
+/// reductions as [`PlantGrid::analyse`].
+pub fn figures_of_loop(points: &[(f64, Complex<f64>)]) -> LoopMargins {
+    let mut m = Margins::default();
+    for &(f, l) in points {
+        m.push(f, l);
     }
+    LoopMargins {
+        gain_margin_db: m.gain_margin_db(),
+        phase_margin_deg: m.phase_margin_deg(),
+        ms_db: if m.started { m.ms_db } else { f64::NAN },
+    }
+}
+
+/// The margins of one measured loop gain.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LoopMargins {
+    /// Gain margin, dB (see [`LoopAnalysis::gain_margin_db`]).
+    pub gain_margin_db: f64,
+    /// Phase margin, degrees.
+    pub phase_margin_deg: f64,
+    /// Max |1/(1 + L)|, dB.
+    pub ms_db: f64,
+}
+
+/// L(e^{jωT}) = K_y(e^{jωT}) · G_zoh(e^{jωT}): the design's feedback path and the
+/// *measured* plant (the session's identified model, its own delay included) as the
+/// sampled loop sees it — the zero-order hold `(1 − e^{−sT})/(sT)` times the continuous
+/// plant, summed over its aliases `G(j(ω + kω_s))`, |k| ≤ [`ALIASES`] (at 10 kHz the
+/// aliases of a 422 Hz mode are negligible; over a 1 kHz link they are not). The loop
+/// measures at the end of a period and holds the new voltage for the next, so the hold
+/// is the whole loop delay (its e^{−jωT/2} and the sampler together give one period; no
+/// further e^{−jωT}). T = G·K_r/(1 + L) and S = 1/(1 + L). Over `points` log-spaced
+/// frequencies up to 0.45 × the control rate, and [`MODE_GRID_POINTS`] more across each
+/// mode.
+pub fn analyse(
+    plant: &AxisPlant,
+    design: &AxisDesign,
+    control_rate_hz: f64,
+    points: usize,
+) -> LoopAnalysis {
+    PlantGrid::new(plant, control_rate_hz, points, MODE_GRID_POINTS).analyse(design)
 }
 
 /// Why the loop gate refused a controller.
@@ -387,8 +679,18 @@ pub fn gate(
     config: &ControlConfig,
 ) -> Result<[LoopAnalysis; 2], GateError> {
     let plant = plant.ok_or(GateError::NoPlant)?;
-    let ax = analyse(&plant.x, &config.gains_x, config, 300);
-    let ay = analyse(&plant.y, &config.gains_y, config, 300);
+    let ax = analyse(
+        &plant.x,
+        &config.design(Axis::X),
+        config.control_rate_hz,
+        300,
+    );
+    let ay = analyse(
+        &plant.y,
+        &config.design(Axis::Y),
+        config.control_rate_hz,
+        300,
+    );
     for (axis, a) in [("X", &ax), ("Y", &ay)] {
         if !a.stable {
             return Err(GateError::Unstable {
@@ -415,7 +717,7 @@ pub fn gate(
 /// ζ says; this is what the detector expects of a healthy loop.
 pub fn predicted_band_decay(
     plant: &AxisPlant,
-    gains: &PidGains,
+    design: &AxisDesign,
     config: &ControlConfig,
     band_hz: f64,
     band_zeta: f64,
@@ -423,20 +725,14 @@ pub fn predicted_band_decay(
 ) -> Option<f64> {
     let dt = 1.0 / config.control_rate_hz;
     let mut model = crate::plant::DiscretePlant::new(plant, dt);
-    let mut pid = super::pid::Pid::new(*gains, dt);
-    let mut notch = config
-        .notch
-        .map(|n| Biquad::notch(n.freq_hz, n.damping_ratio, dt));
+    let mut feedback = Feedback::new(design.clone(), dt);
     let mut band = Biquad::notch(band_hz, band_zeta, dt);
     let ticks = (0.3 / dt).ceil() as usize;
     let window_ticks = window_ticks.max(1);
     let mut rms = Vec::with_capacity(ticks / window_ticks + 1);
     let (mut y, mut sse) = (0.0, 0.0);
     for k in 0..ticks {
-        let mut u = pid.step(1.0, y, false, false);
-        if let Some(n) = &mut notch {
-            u = n.step(u);
-        }
+        let u = feedback.step(1.0, y, 0.0, false, false);
         y = model.hold(u);
         let e = 1.0 - y;
         let b = e - band.step(e);

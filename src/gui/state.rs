@@ -51,6 +51,10 @@ pub enum JobOwner {
     StepTest(Axis),
     /// The tuning panel's plant measurement.
     Plant,
+    /// The tuning panel's closed-loop measurement.
+    LoopMeasurement,
+    /// The tuning panel's auto-tune.
+    Tune,
     /// The identification panel's fit.
     Fit,
     /// A sweep import; `restoring` is the session's reference when it reloads its own.
@@ -151,6 +155,12 @@ impl WorkbenchApp {
                 (Some(JobOwner::StepTest(_)), Progress::Stage { done_s, total_s }) => {
                     self.tuning.step_progress = Some((done_s, total_s));
                 }
+                (Some(JobOwner::LoopMeasurement), Progress::Stage { done_s, total_s }) => {
+                    self.tuning.structure.measuring = Some(done_s / total_s.max(1e-9));
+                }
+                (Some(JobOwner::Tune), Progress::Tune(share)) => {
+                    self.tuning.structure.tuning = Some(share);
+                }
                 _ => {}
             },
             Event::Finished { id, outcome } => {
@@ -167,7 +177,7 @@ impl WorkbenchApp {
             }
             Event::ResetDone => self.view.status = "trip cleared; stage at rest".into(),
             Event::ModeChanged(_)
-            | Event::NotchApplied(_)
+            | Event::FeedbackApplied(_)
             | Event::ModelsLoaded
             | Event::Paused(_)
             | Event::ShutDown => {}
@@ -235,6 +245,8 @@ impl WorkbenchApp {
     fn clear_busy(&mut self, owner: &JobOwner) {
         match owner {
             JobOwner::Plant => self.tuning.measuring = None,
+            JobOwner::LoopMeasurement => self.tuning.structure.measuring = None,
+            JobOwner::Tune => self.tuning.structure.tuning = None,
             JobOwner::StepTest(_) => {
                 self.tuning.identifying = false;
                 self.tuning.step_progress = None;
@@ -278,7 +290,10 @@ impl WorkbenchApp {
                     trace,
                 };
                 match run {
-                    RunOwner::StepTest => self.tuning.step_metrics = step,
+                    RunOwner::StepTest => {
+                        self.tuning.step_metrics = step;
+                        self.tuning.step_trace = Some(result.trace.clone());
+                    }
                     RunOwner::Tracking => self.tracking.last = Some(result),
                     RunOwner::Ab => self.tracking.on_ab_done(&mut cx!(self), Some(result)),
                     RunOwner::TopBar => {}
@@ -375,6 +390,18 @@ impl WorkbenchApp {
                     format!("step response of {axis:?}: ringing {:.1} Hz", id.ringing_hz);
             }
             Output::Plant(plant) => self.tuning.on_plant_measured(&mut cx!(self), *plant),
+            Output::Loop(r) => {
+                self.tuning.structure.measuring = None;
+                self.view.status = format!(
+                    "closed loop measured: bandwidth {:.1} Hz, gain margin {:.1} dB, phase margin {:.1}°",
+                    r.bandwidth_hz, r.gain_margin_db, r.phase_margin_deg
+                );
+                self.tuning.structure.measured = Some(*r);
+            }
+            Output::Tuned(t) => {
+                self.tuning.structure.tuning = None;
+                super::tuning_panel::on_tuned(&mut self.tuning, &mut cx!(self), *t);
+            }
             Output::Fitted(result) => {
                 let line = format!(
                     "fit done: RMSE {:.2} nm after {} evaluations in {:.0} ms",
@@ -412,6 +439,8 @@ fn owner_name(owner: &JobOwner) -> &'static str {
         JobOwner::Compensated => "compensated record",
         JobOwner::StepTest(_) => "step test",
         JobOwner::Plant => "plant measurement",
+        JobOwner::LoopMeasurement => "closed-loop measurement",
+        JobOwner::Tune => "auto-tune",
         JobOwner::Fit => "fit",
         JobOwner::Import { .. } => "import",
         JobOwner::Export => "export",

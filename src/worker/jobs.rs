@@ -275,6 +275,35 @@ pub(super) fn fit_job(
     }
 }
 
+/// The auto-tune job: progress as the tuner moves on, a cancel flag polled between its
+/// evaluations.
+pub(super) fn tune_job(
+    id: JobId,
+    plant: &crate::plant::PlantModel,
+    control: &crate::control::ControlConfig,
+    settings: &crate::control::autotune::TuneSettings,
+    cancel: &AtomicBool,
+    reporter: &Reporter,
+) -> Outcome {
+    let mut last = Instant::now();
+    let mut progress = |share: f64| {
+        if last.elapsed().as_secs_f64() >= 0.05 || share >= 1.0 {
+            last = Instant::now();
+            reporter.emit(Event::Progress {
+                id,
+                progress: Progress::Tune(share),
+            });
+        }
+    };
+    let cancelled = || cancel.load(Ordering::Relaxed);
+    match crate::control::autotune::tune(Some(plant), control, settings, &cancelled, &mut progress)
+    {
+        Ok(t) => Outcome::Done(Output::Tuned(Box::new(t))),
+        Err(crate::control::autotune::TuneError::Cancelled) => Outcome::Stopped { played_s: 0.0 },
+        Err(e) => Outcome::failed(e.to_string()),
+    }
+}
+
 /// Imports a sweep file and hashes it.
 pub(super) fn import_job(path: PathBuf, columns: Option<String>) -> Outcome {
     use crate::sweep::{ColumnMap, ImportOptions, SweepError, import};

@@ -9,9 +9,11 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
+use crate::control::autotune::{TuneSettings, Tuned};
 use crate::control::metrics::{StepMetrics, TrackingMetrics};
+use crate::control::response::{LoopResponse, ResponseSettings};
 use crate::control::tuning::StepIdentification;
-use crate::control::{ControlConfig, Mode, NotchConfig, PidGains, Sample, Trajectory, TripReason};
+use crate::control::{ControlConfig, Mode, PidGains, Sample, Trajectory, TripReason};
 use crate::experiments::record::RecordSettings;
 use crate::experiments::sweep::{SweepProgress, SweepSettings};
 use crate::geometry::{Analysis, Geometry};
@@ -96,6 +98,19 @@ pub enum Job {
     /// Measure the plant (frequency-response sweep and modal fit). On success the
     /// worker's detector uses it from then on.
     MeasurePlant(Box<SweepSettings>),
+    /// Measure the running loop in closed loop (T and S by a stepped sine on the
+    /// reference, the loop gain by injection, a shaped step), under the loop's present
+    /// controller and feedback.
+    MeasureLoop(Box<ResponseSettings>),
+    /// Auto-tune a feedback structure on a measured plant (on a job thread; cancellable).
+    Tune {
+        /// The measured plant.
+        plant: Box<PlantModel>,
+        /// The control section (its rate).
+        control: Box<ControlConfig>,
+        /// How to tune.
+        settings: Box<TuneSettings>,
+    },
     /// Fit Bouc–Wen to a record (on a job thread; a new fit cancels the running one).
     Fit {
         /// Drive voltage, V.
@@ -138,6 +153,8 @@ impl Job {
             Job::RecordCompensated { .. } => "compensated record",
             Job::StepTest { .. } => "step test",
             Job::MeasurePlant(_) => "plant measurement",
+            Job::MeasureLoop(_) => "closed-loop measurement",
+            Job::Tune { .. } => "auto-tune",
             Job::Fit { .. } => "fit",
             Job::ImportSweep { .. } => "import",
             Job::ExportRecording(_) => "export",
@@ -173,8 +190,9 @@ pub enum Command {
     SetMode(Mode),
     /// Replace the feedforward models.
     LoadModels([BoucWenParams; 2]),
-    /// Replace the feedback notch of both axes, live.
-    SetNotch(Option<NotchConfig>),
+    /// Replace the feedback of both axes live: the structure, gains, notches and damping
+    /// loops of this control section (its rates, limits and thresholds are ignored).
+    SetFeedback(Box<ControlConfig>),
     /// Choose the pacing.
     SetPacing(Pacing),
     /// Clear a trip and return the stage to rest at 0 V.
@@ -200,6 +218,8 @@ pub enum Progress {
     Plant(SweepProgress),
     /// One generation of a fit.
     Fit(Box<FitProgress>),
+    /// The auto-tuner's share done (0–1).
+    Tune(f64),
 }
 
 /// What a job that completed produced.
@@ -228,6 +248,10 @@ pub enum Output {
     },
     /// A measured plant.
     Plant(Box<PlantModel>),
+    /// A closed-loop measurement.
+    Loop(Box<LoopResponse>),
+    /// An auto-tuner's result.
+    Tuned(Box<Tuned>),
     /// A fit's result.
     Fitted(Box<FitResult>),
     /// An imported sweep file.
@@ -335,8 +359,8 @@ pub enum Event {
     },
     /// The controller changed.
     ModeChanged(Mode),
-    /// The notch changed.
-    NotchApplied(Option<NotchConfig>),
+    /// The feedback changed (the control section now in use).
+    FeedbackApplied(Box<ControlConfig>),
     /// New models are in use.
     ModelsLoaded,
     /// Paused or resumed.

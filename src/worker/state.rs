@@ -48,6 +48,8 @@ pub(super) struct State {
     sim_start_s: f64,
     hold_um: [f64; 2],
     fits: Vec<(JobId, Arc<AtomicBool>)>,
+    /// Which of `fits` are fits (a new fit cancels those; an auto-tune stays).
+    fit_ids: Vec<JobId>,
     /// The board the last link check connected to.
     checked_board: Arc<Mutex<Option<Box<dyn Stage>>>>,
     /// The command channel, read by stage jobs between chunks.
@@ -93,6 +95,7 @@ impl State {
             sim_start_s: 0.0,
             hold_um: [0.0, 0.0],
             fits: Vec::new(),
+            fit_ids: Vec::new(),
             checked_board: Arc::new(Mutex::new(None)),
             commands,
             deferred: VecDeque::new(),
@@ -210,9 +213,9 @@ impl State {
                 self.lp.set_models(m);
                 self.emit(Event::ModelsLoaded)
             }
-            Command::SetNotch(n) => {
-                self.lp.set_notch(n);
-                self.emit(Event::NotchApplied(n))
+            Command::SetFeedback(c) => {
+                self.lp.set_feedback(&c);
+                self.emit(Event::FeedbackApplied(Box::new(self.lp.config().clone())))
             }
             Command::SetPacing(p) => {
                 self.pacing = p;
@@ -241,6 +244,7 @@ impl State {
             Job::RecordSweep(_)
             | Job::RecordCompensated { .. }
             | Job::StepTest { .. }
+            | Job::MeasureLoop(_)
             | Job::MeasurePlant(_) => {
                 if self.run.is_some() {
                     return self.finish(
@@ -265,11 +269,27 @@ impl State {
                 settings,
             } => {
                 // One fit at a time: a new one cancels the one running.
-                jobs::cancel_fits(&mut self.fits, None);
+                let running: Vec<JobId> = self.fit_ids.drain(..).collect();
+                for f in running {
+                    jobs::cancel_fits(&mut self.fits, Some(f));
+                }
+                self.fit_ids.push(id);
                 let cancel = Arc::new(AtomicBool::new(false));
                 self.fits.push((id, cancel.clone()));
                 jobs::spawn(&self.reporter, id, "fit", move |r| {
                     jobs::fit_job(id, voltage_v, displacement_um, settings, cancel, r)
+                });
+                true
+            }
+            Job::Tune {
+                plant,
+                control,
+                settings,
+            } => {
+                let cancel = Arc::new(AtomicBool::new(false));
+                self.fits.push((id, cancel.clone()));
+                jobs::spawn(&self.reporter, id, "tune", move |r| {
+                    jobs::tune_job(id, &plant, &control, &settings, &cancel, r)
                 });
                 true
             }
@@ -347,8 +367,19 @@ impl State {
                 (s.cycles / s.freq_hz * fs).round() as usize
             }
             Job::StepTest { .. } => crate::control::tuning::step_test_samples(fs),
+            Job::MeasureLoop(s) => {
+                (crate::control::response::planned_ticks(s, self.lp.dt_s()) as f64
+                    * self.lp.dt_s()
+                    * fs) as usize
+            }
             _ => 0,
         };
+        // A closed-loop measurement runs the loop as it is now, on the watched stage.
+        let loop_setup = (
+            self.lp.config().clone(),
+            self.lp.models(),
+            self.lp.plant().cloned(),
+        );
         let commands = self.commands.clone();
         let reporter = self.reporter.clone();
         let mut watch = Watch::new(id, &commands, &reporter, total);
@@ -371,6 +402,20 @@ impl State {
                 } => crate::control::tuning::step_test(&mut stage, axis, bias_v, step_v)
                     .map(|s| Output::StepIdentified { axis, id: s })
                     .map_err(JobError::from),
+                Job::MeasureLoop(settings) => {
+                    let (config, models, plant) = loop_setup;
+                    match ClosedLoop::new(&mut stage, config, models) {
+                        Ok(mut lp) => {
+                            lp.set_plant(plant);
+                            let r = crate::control::response::measure(&mut lp, &settings);
+                            match lp.tripped() {
+                                Some(reason) => Err(format!("the loop tripped: {reason}").into()),
+                                None => Ok(Output::Loop(Box::new(r))),
+                            }
+                        }
+                        Err(e) => Err(JobError::from(e.to_string())),
+                    }
+                }
                 Job::MeasurePlant(settings) => {
                     let mut observe = |p| {
                         reporter.emit(Event::Progress {

@@ -89,7 +89,7 @@ fn a_watched_stage_stops_before_the_next_frame_of_stage_time() {
         wake: std::sync::Arc::new(|| {}),
     };
     // A queued gain change is deferred, not lost; then Stop arrives after chunk 3.
-    cmd_tx.send(Command::SetMode(Mode::Pid)).unwrap();
+    cmd_tx.send(Command::SetMode(Mode::Feedback)).unwrap();
     let id = JobId(7);
     let n = 20 * chunk;
     let mut watch = Watch::new(id, &cmd_rx, &reporter, n);
@@ -115,7 +115,7 @@ fn a_watched_stage_stops_before_the_next_frame_of_stage_time() {
     assert!(watch.stopped);
     assert!(matches!(
         watch.deferred.as_slice(),
-        [Command::SetMode(Mode::Pid)]
+        [Command::SetMode(Mode::Feedback)]
     ));
     assert_eq!(
         stage.applied_voltage_v(),

@@ -278,21 +278,14 @@ impl Detector {
                 let band_zeta = 0.5 / config.resonance_q;
                 let open_loop = (-zeta.max(1e-4) * 2.0 * std::f64::consts::PI * f * window_s).exp();
                 let predicted = match (plant, control) {
-                    (Some(p), Some(c)) => {
-                        let gains = if axis == Axis::X {
-                            c.gains_x
-                        } else {
-                            c.gains_y
-                        };
-                        crate::control::tuning::predicted_band_decay(
-                            p.axis(axis),
-                            &gains,
-                            c,
-                            fa,
-                            band_zeta,
-                            window_ticks,
-                        )
-                    }
+                    (Some(p), Some(c)) => crate::control::tuning::predicted_band_decay(
+                        p.axis(axis),
+                        &c.design(axis),
+                        c,
+                        fa,
+                        band_zeta,
+                        window_ticks,
+                    ),
                     _ => None,
                 };
                 let decay = predicted.unwrap_or(open_loop);

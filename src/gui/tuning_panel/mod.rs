@@ -1,5 +1,7 @@
-//! The PID tuning panel: gains, derivative filter and notch as labelled drag values that
-//! reach the running loop at once; a closed-loop step test with its figures; the
+//! The PID tuning panel: gains and derivative filter as labelled drag values that reach
+//! the running loop at once; the feedback structure (PID, notches, IRC or PPF damping)
+//! with the auto-tuner, T and S measured over predicted, and the controller export
+//! ([`structure`]); a closed-loop step test with its figures; the
 //! step-response tuning rule (an open-loop step on the worker, then the resonance-limited
 //! rule of `control::tuning`); the loop's Bode plot with margins and bandwidth from the
 //! linear plant model; live plots of reference, position, error and voltage; and the last
@@ -15,7 +17,7 @@ use super::plot::min_max_decimate;
 use super::state::{JobOwner, RunOwner};
 use crate::control::metrics::StepMetrics;
 use crate::control::tuning::{LoopAnalysis, StepIdentification, analyse, gains_from_step};
-use crate::control::{ControlConfig, NotchConfig, PidGains, Sample, Shape, Trajectory};
+use crate::control::{AxisDesign, ControlConfig, PidGains, Sample, Shape, Trajectory};
 use crate::experiments::sweep::SweepProgress;
 use crate::plant::AxisPlant;
 use crate::stage::Axis;
@@ -24,6 +26,8 @@ mod plots;
 use plots::*;
 mod plant;
 use plant::*;
+mod structure;
+pub use structure::{StructureState, on_tuned};
 
 /// Seconds of live telemetry the panel keeps.
 const LIVE_S: f64 = 2.0;
@@ -56,9 +60,14 @@ pub struct TuningPanel {
     pub measuring: Option<SweepProgress>,
     /// The open-loop step test's progress: stage seconds played and in all.
     pub step_progress: Option<(f64, f64)>,
+    /// The feedback structure section.
+    pub structure: StructureState,
+    /// The last closed-loop step test's trace (the step plot shows it, not the live
+    /// telemetry).
+    pub step_trace: Option<std::sync::Arc<Vec<Sample>>>,
     pub(super) live: VecDeque<Sample>,
     pub(super) live_capacity: usize,
-    bode: Option<(PidGains, Option<NotchConfig>, AxisPlant, LoopAnalysis)>,
+    bode: Option<(AxisDesign, f64, AxisPlant, LoopAnalysis)>,
 }
 
 impl TuningPanel {
@@ -78,6 +87,8 @@ impl TuningPanel {
             worker_gains: gains,
             measuring: None,
             step_progress: None,
+            structure: StructureState::default(),
+            step_trace: None,
             live: VecDeque::new(),
             live_capacity: (LIVE_S * 10_000.0) as usize,
             bode: None,
@@ -95,22 +106,24 @@ impl TuningPanel {
         }
     }
 
-    /// The loop analysis for the edited axis, recomputed only when gains or notch change.
+    /// The loop analysis for the edited axis, recomputed only when its design changes.
     pub fn analysis(
         &mut self,
         control: &ControlConfig,
         plant: &AxisPlant,
-        gains: PidGains,
+        axis: Axis,
     ) -> LoopAnalysis {
-        if let Some((g, n, p, a)) = &self.bode
-            && *g == gains
-            && *n == control.notch
+        let design = control.design(axis);
+        let rate = control.control_rate_hz;
+        if let Some((d, r, p, a)) = &self.bode
+            && *d == design
+            && *r == rate
             && p == plant
         {
             return a.clone();
         }
-        let a = analyse(plant, &gains, control, 300);
-        self.bode = Some((gains, control.notch, plant.clone(), a.clone()));
+        let a = analyse(plant, &design, rate, 300);
+        self.bode = Some((design, rate, plant.clone(), a.clone()));
         a
     }
 }
@@ -167,7 +180,7 @@ impl Panel for TuningPanel {
 /// Draws the panel.
 fn draw(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
     ui.horizontal(|ui| {
-        ui.heading("PID tuning");
+        ui.heading("Loop tuning");
         let mut mode = cx.session.control.mode;
         egui::ComboBox::from_label("Controller")
             .selected_text(mode.name())
@@ -238,42 +251,8 @@ fn controls(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
         apply_gains(cx, both);
     }
     ui.separator();
-    let mut notch = cx.session.control.notch;
-    let mut enabled = notch.is_some();
-    let mut n = notch.unwrap_or(NotchConfig {
-        freq_hz: 422.0,
-        damping_ratio: 0.3,
-    });
-    let mut notch_changed = ui.checkbox(&mut enabled, "Notch").changed();
-    egui::Grid::new("pid_notch").num_columns(2).show(ui, |ui| {
-        let label = ui.label("Notch frequency");
-        notch_changed |= ui
-            .add_enabled(
-                enabled,
-                egui::DragValue::new(&mut n.freq_hz)
-                    .range(10.0..=4000.0)
-                    .suffix(" Hz"),
-            )
-            .labelled_by(label.id)
-            .changed();
-        ui.end_row();
-        let label = ui.label("Notch damping");
-        notch_changed |= ui
-            .add_enabled(
-                enabled,
-                egui::DragValue::new(&mut n.damping_ratio)
-                    .range(0.01..=2.0)
-                    .speed(0.01),
-            )
-            .labelled_by(label.id)
-            .changed();
-        ui.end_row();
-    });
-    if notch_changed {
-        notch = enabled.then_some(n);
-        cx.session.control.notch = notch;
-        cx.send(Command::SetNotch(notch));
-    }
+    structure::section(p, cx, ui);
+    ui.separator();
     ui.horizontal(|ui| {
         ui.label("Last stable:");
         let s = p.last_stable[match axis {
@@ -413,10 +392,14 @@ fn controls(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
         }
     });
     if let Some((a, gains)) = p.from_plant {
-        let analysis =
-            cx.session.plant.as_ref().map(|p| {
-                crate::control::tuning::analyse(p.axis(a), &gains, &cx.session.control, 300)
-            });
+        let analysis = cx.session.plant.as_ref().map(|p| {
+            crate::control::tuning::analyse(
+                p.axis(a),
+                &AxisDesign::pid(gains),
+                cx.session.control.control_rate_hz,
+                300,
+            )
+        });
         ui.label(format!(
             "{a:?}, from the measured plant: Kp {:.4}, Ki {:.1} -> predicted GM {:.1} dB, bandwidth {:.1} Hz",
             gains.kp_v_per_um,

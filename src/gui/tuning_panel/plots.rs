@@ -7,7 +7,6 @@ use super::*;
 pub(super) fn plots(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
     plant_controls(p, cx, ui);
     let axis = p.axis;
-    let gains = gains_of(cx, axis);
     // The loop analysis reads the plant measured on the stage (the session's `plant`),
     // never the simulated stage's configuration.
     let Some(plant) = cx.session.plant.as_ref().map(|p| p.axis(axis).clone()) else {
@@ -19,7 +18,7 @@ pub(super) fn plots(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui
         return;
     };
     let control = cx.session.control.clone();
-    let a = p.analysis(&control, &plant, gains);
+    let a = p.analysis(&control, &plant, axis);
     let measured = &plant.measured;
     let meas_db: Vec<[f64; 2]> = (0..measured.len())
         .filter(|&i| measured.freq_hz[i] > 0.0)
@@ -91,7 +90,8 @@ pub(super) fn plots(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui
         if a.stable { "" } else { " — UNSTABLE" }
     ));
     let log_f: Vec<f64> = a.freq_hz.iter().map(|f| f.log10()).collect();
-    let height = (ui.available_height() / 5.0).max(80.0);
+    let height = (ui.available_height() / 6.0).max(70.0);
+    structure::ts_plot(p, &a, ui, height);
     let formatter = |mark: egui_plot::GridMark, _range: &std::ops::RangeInclusive<f64>| {
         let f = 10f64.powf(mark.value);
         if f < 1.0 {
@@ -110,7 +110,7 @@ pub(super) fn plots(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui
         .show(ui, |p| {
             p.line(Line::new("plant model", PlotPoints::new(model_db.clone())));
             p.line(Line::new(
-                "loop gain |L| (model)",
+                "tracking loop |L| (model)",
                 PlotPoints::new(
                     log_f
                         .iter()
@@ -149,20 +149,36 @@ pub(super) fn plots(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui
             ));
             p.points(egui_plot::Points::new("plant measured", meas_phase.clone()).radius(2.0));
         });
-    // Live plots.
     let k = if axis == Axis::X { 0 } else { 1 };
+    let buckets = 800;
+    // The step plot: the last step test alone, not older telemetry.
+    if let Some(trace) = &p.step_trace {
+        let t: Vec<f64> = trace.iter().map(|s| s.t_s).collect();
+        let col = |f: &dyn Fn(&Sample) -> f64| trace.iter().map(f).collect::<Vec<f64>>();
+        let reference = min_max_decimate(&t, &col(&|s| s.reference_um[k]), buckets);
+        let position = min_max_decimate(&t, &col(&|s| s.measured_um[k]), buckets);
+        ui.label("Last step test");
+        Plot::new("tuning_step")
+            .height(height)
+            .legend(Legend::default().position(egui_plot::Corner::RightBottom))
+            .y_axis_label("µm")
+            .show(ui, |p| {
+                p.line(Line::new("reference", PlotPoints::new(reference)));
+                p.line(Line::new("position", PlotPoints::new(position)));
+            });
+    }
+    // Live plots.
     let live = &p.live;
     let t: Vec<f64> = live.iter().map(|s| s.t_s).collect();
     let col = |f: &dyn Fn(&Sample) -> f64| live.iter().map(f).collect::<Vec<f64>>();
-    let buckets = 800;
-    let reference = min_max_decimate(&t, &col(&|s| s.reference_um[k]), buckets);
     let position = min_max_decimate(&t, &col(&|s| s.measured_um[k]), buckets);
+    let reference = min_max_decimate(&t, &col(&|s| s.reference_um[k]), buckets);
     let error = min_max_decimate(&t, &col(&|s| s.error_um[k]), buckets);
     let voltage = min_max_decimate(&t, &col(&|s| s.voltage_v[k]), buckets);
     Plot::new("tuning_live_position")
         .height(height)
         .legend(Legend::default())
-        .y_axis_label("µm")
+        .y_axis_label("µm (live)")
         .show(ui, |p| {
             p.line(Line::new("reference", PlotPoints::new(reference)));
             p.line(Line::new("position", PlotPoints::new(position)));

@@ -1,0 +1,214 @@
+//! `tune`: the auto-tuner on the session's measured plant, and the controller export.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use piezo_workbench::control::Structure;
+use piezo_workbench::control::autotune::{
+    AxisTune, Constraints, Family, Objective, Robust, TuneSettings, tune,
+};
+use piezo_workbench::control::feedback::AxisDesign;
+use serde::Serialize;
+
+use super::table::{emit, row};
+use super::{JsonOpt, SessionOpt, choice};
+
+/// `tune` arguments.
+#[derive(Debug, clap::Args)]
+pub struct TuneArgs {
+    /// The feedback structure to design.
+    #[arg(long, value_parser = choice::<Structure>(), default_value = "irc")]
+    pub controller: Structure,
+    /// What to optimise.
+    #[arg(long, value_parser = choice::<Objective>(), default_value = "bandwidth")]
+    pub objective: Objective,
+    #[command(flatten)]
+    pub session: SessionOpt,
+    /// Write the session with the tuned controller here (the session's other sections
+    /// unchanged; the previous file survives a failed write).
+    #[arg(long)]
+    pub save_session: Option<PathBuf>,
+    /// Also write the designed controller as second-order sections plus gains (JSON).
+    #[arg(long)]
+    pub export: Option<PathBuf>,
+    #[command(flatten)]
+    pub json: JsonOpt,
+}
+
+/// The figures the note and the checks read.
+#[derive(Serialize)]
+struct Predicted {
+    bandwidth_hz: f64,
+    gain_margin_db: f64,
+    phase_margin_deg: f64,
+    ms_db: f64,
+    peak_t_db: f64,
+}
+
+#[derive(Serialize)]
+struct AxisJson<'a> {
+    predicted: Predicted,
+    robust: &'a Robust,
+    active_constraint: &'a str,
+    objective_value: f64,
+    evaluations: usize,
+}
+
+#[derive(Serialize)]
+struct Gains<'a> {
+    x: &'a AxisDesign,
+    y: &'a AxisDesign,
+}
+
+#[derive(Serialize)]
+struct TuneJson<'a> {
+    controller: &'static str,
+    objective: &'static str,
+    gains: Gains<'a>,
+    /// The worse axis's figures on the measured plant.
+    predicted: Predicted,
+    /// The worst over both axes and every plant of the family.
+    robust: Robust,
+    active_constraint: String,
+    constraints: Constraints,
+    family: Family,
+    wall_s: f64,
+    axes: [AxisJson<'a>; 2],
+}
+
+fn predicted(a: &AxisTune) -> Predicted {
+    Predicted {
+        bandwidth_hz: a.predicted.bandwidth_hz,
+        gain_margin_db: a.predicted.gain_margin_db,
+        phase_margin_deg: a.predicted.phase_margin_deg,
+        ms_db: a.predicted.ms_db,
+        peak_t_db: a.predicted.peak_t_db,
+    }
+}
+
+impl TuneArgs {
+    /// Runs it.
+    pub fn run(&self) -> Result<()> {
+        let mut session = self.session.load()?;
+        let settings = TuneSettings {
+            structure: self.controller,
+            objective: self.objective,
+            ..TuneSettings::default()
+        };
+        let tuned = tune(
+            session.plant.as_ref(),
+            &session.control,
+            &settings,
+            &|| false,
+            &mut |_| {},
+        )?;
+        let [x, y] = &tuned.axes;
+        let worse = if x.predicted.bandwidth_hz <= y.predicted.bandwidth_hz {
+            x
+        } else {
+            y
+        };
+        let robust = Robust {
+            plants: x.robust.plants + y.robust.plants,
+            all_stable: x.robust.all_stable && y.robust.all_stable,
+            gain_margin_db: x.robust.gain_margin_db.min(y.robust.gain_margin_db),
+            phase_margin_deg: x.robust.phase_margin_deg.min(y.robust.phase_margin_deg),
+            ms_db: x.robust.ms_db.max(y.robust.ms_db),
+            peak_t_db: x.robust.peak_t_db.max(y.robust.peak_t_db),
+            bandwidth_hz: (
+                x.robust.bandwidth_hz.0.min(y.robust.bandwidth_hz.0),
+                x.robust.bandwidth_hz.1.max(y.robust.bandwidth_hz.1),
+            ),
+        };
+        let pred = Predicted {
+            bandwidth_hz: x.predicted.bandwidth_hz.min(y.predicted.bandwidth_hz),
+            gain_margin_db: x.predicted.gain_margin_db.min(y.predicted.gain_margin_db),
+            phase_margin_deg: x
+                .predicted
+                .phase_margin_deg
+                .min(y.predicted.phase_margin_deg),
+            ms_db: x.predicted.ms_db.max(y.predicted.ms_db),
+            peak_t_db: x.predicted.peak_t_db.max(y.predicted.peak_t_db),
+        };
+        tuned.apply(&mut session.control);
+        if let Some(path) = &self.export {
+            let e = piezo_workbench::control::export::export(
+                &session.control,
+                (
+                    session.stage.x.amplifier.min_v,
+                    session.stage.x.amplifier.max_v,
+                ),
+            );
+            piezo_workbench::atomic_file::write(path, serde_json::to_string_pretty(&e)?.as_bytes())
+                .with_context(|| format!("writing the controller to {}", path.display()))?;
+            eprintln!("wrote the controller's sections to {}", path.display());
+        }
+        if let Some(path) = &self.save_session {
+            let mut target = if path.exists() {
+                piezo_workbench::session::Session::load(path)?
+            } else {
+                session.clone()
+            };
+            target.control.take_feedback(&session.control);
+            target.save(path)?;
+            eprintln!("saved the tuned controller to {}", path.display());
+        }
+        let out = TuneJson {
+            controller: self.controller.name(),
+            objective: self.objective.name(),
+            gains: Gains {
+                x: &x.design,
+                y: &y.design,
+            },
+            predicted: pred,
+            robust: robust.clone(),
+            active_constraint: worse.active_constraint.clone(),
+            constraints: settings.constraints,
+            family: settings.family,
+            wall_s: tuned.wall_s,
+            axes: [x, y].map(|a| AxisJson {
+                predicted: predicted(a),
+                robust: &a.robust,
+                active_constraint: &a.active_constraint,
+                objective_value: a.objective_value,
+                evaluations: a.evaluations,
+            }),
+        };
+        emit(
+            self.json.json,
+            &out,
+            &format!(
+                "Auto-tuned {} ({}), on the measured plant and {} plants around it",
+                self.controller.label(),
+                self.objective.name(),
+                robust.plants
+            ),
+            &[
+                row("bandwidth X", x.predicted.bandwidth_hz, 1, "Hz", ""),
+                row("bandwidth Y", y.predicted.bandwidth_hz, 1, "Hz", ""),
+                row(
+                    "worst bandwidth (family)",
+                    robust.bandwidth_hz.0,
+                    1,
+                    "Hz",
+                    "",
+                ),
+                row("worst gain margin", robust.gain_margin_db, 2, "dB", "≥ 6"),
+                row(
+                    "worst phase margin",
+                    robust.phase_margin_deg,
+                    1,
+                    "°",
+                    "≥ 45",
+                ),
+                row("worst Ms", robust.ms_db, 2, "dB", "≤ 4.1"),
+                row("worst peak |T|", robust.peak_t_db, 2, "dB", "≤ 1"),
+                row("wall time", tuned.wall_s, 2, "s", ""),
+            ],
+        )?;
+        if !self.json.json {
+            eprintln!("active constraint: {}", worse.active_constraint);
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,733 @@
+//! The auto-tuner: for a chosen feedback structure, the parameters that maximise the
+//! closed-loop bandwidth (or minimise the error over a reference band) subject to
+//! margins that hold robustly — on the session's measured plant and on every plant of a
+//! family around it, each mode moved by ±10 % and every damping ratio scaled by 0.5–2
+//! (a payload changes both: Fleming & Leang, *Design, Modeling and Control of
+//! Nanopositioning Systems*, ch. 2 and 9).
+//!
+//! The constraints: gain margin ≥ 6 dB, phase margin ≥ 45°, Ms = max |1/(1 + L)| ≤ 4.1 dB
+//! (1.6), and — as a guard on the step's overshoot, which the margins of a
+//! two-degree-of-freedom loop do not bound — peak |T| ≤ 1 dB. Every one is read on every
+//! plant of the family, and the closed loop must be stable (Nyquist) on each.
+//!
+//! The search: each structure's parameters are mapped to a unit box, in logarithmic
+//! coordinates scaled by what the measured plant says (its DC gain, its dominant mode),
+//! never by constants of the default stage. Nelder–Mead runs from a fixed set of starts
+//! (a seeded low-discrepancy design), on a penalised cost; the best is polished and then
+//! checked on fine grids. Everything is deterministic: the same plant gives the same
+//! design.
+
+use std::f64::consts::PI;
+use std::time::Instant;
+
+use rand::{RngExt, SeedableRng};
+use serde::Serialize;
+
+use super::controller::ControlConfig;
+use super::feedback::{AxisDesign, Damping, MAX_NOTCHES, NotchConfig, Structure};
+use super::pid::PidGains;
+use super::tuning::{LoopFigures, MODE_GRID_POINTS, PlantGrid};
+use crate::identify::refine::NelderMead;
+use crate::plant::{AxisPlant, PlantModel};
+
+/// What the tuner optimises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Objective {
+    /// The largest closed-loop −3 dB bandwidth on the measured plant.
+    #[default]
+    Bandwidth,
+    /// The least integrated |e/r| = |1 − T| over the reference band (log-spaced).
+    Iae,
+}
+
+impl Objective {
+    /// Both.
+    pub const ALL: [Objective; 2] = [Objective::Bandwidth, Objective::Iae];
+
+    /// The CLI name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Objective::Bandwidth => "bandwidth",
+            Objective::Iae => "iae",
+        }
+    }
+}
+
+crate::choice::named_choice!(Objective, "objective", &Objective::ALL);
+
+/// The constraints every plant of the family must meet.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Constraints {
+    /// Least gain margin, dB.
+    pub gain_margin_db: f64,
+    /// Least phase margin, degrees.
+    pub phase_margin_deg: f64,
+    /// Largest max |S|, dB.
+    pub ms_db: f64,
+    /// Largest peak |T|, dB.
+    pub peak_t_db: f64,
+}
+
+impl Default for Constraints {
+    fn default() -> Self {
+        Self {
+            gain_margin_db: 6.0,
+            phase_margin_deg: 45.0,
+            ms_db: 4.1,
+            peak_t_db: 1.0,
+        }
+    }
+}
+
+/// The family of plants the constraints must hold on.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Family {
+    /// Each mode's frequency is scaled by 1 − this and 1 + this (and kept).
+    pub freq_spread: f64,
+    /// Every damping ratio is scaled by this range's ends (and kept).
+    pub damping_scale: (f64, f64),
+}
+
+impl Default for Family {
+    fn default() -> Self {
+        Self {
+            freq_spread: 0.10,
+            damping_scale: (0.5, 2.0),
+        }
+    }
+}
+
+/// How to tune.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TuneSettings {
+    /// The structure.
+    pub structure: Structure,
+    /// The objective.
+    pub objective: Objective,
+    /// The constraints.
+    pub constraints: Constraints,
+    /// The plant family.
+    pub family: Family,
+    /// The reference band of the `iae` objective, Hz.
+    pub iae_band_hz: (f64, f64),
+    /// Nelder–Mead starts.
+    pub starts: usize,
+    /// Cost evaluations per start.
+    pub evaluations_per_start: usize,
+}
+
+impl Default for TuneSettings {
+    fn default() -> Self {
+        Self {
+            structure: Structure::Irc,
+            objective: Objective::Bandwidth,
+            constraints: Constraints::default(),
+            family: Family::default(),
+            iae_band_hz: (1.0, 100.0),
+            starts: 10,
+            evaluations_per_start: 220,
+        }
+    }
+}
+
+/// Why tuning failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TuneError {
+    /// No measured plant.
+    #[error(
+        "the session has no measured plant to tune on: measure it first (`piezo-workbench experiment sweep --save-session FILE`, or \"Measure plant\" in the PID-tuning panel)"
+    )]
+    NoPlant,
+    /// The plant has no modes (a notch or damping loop has nothing to act on).
+    #[error(
+        "the {axis} plant has no identified mode, so a {structure} design has nothing to act on"
+    )]
+    NoModes {
+        /// Axis name.
+        axis: &'static str,
+        /// Structure name.
+        structure: &'static str,
+    },
+    /// Nothing met the constraints.
+    #[error(
+        "no {structure} design for {axis} meets the constraints on every plant of the family (closest: {closest})"
+    )]
+    Infeasible {
+        /// Axis name.
+        axis: &'static str,
+        /// Structure name.
+        structure: &'static str,
+        /// What the best candidate missed.
+        closest: String,
+    },
+    /// Cancelled.
+    #[error("tuning was cancelled")]
+    Cancelled,
+}
+
+/// The worst figures over the family (the measured plant included).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Robust {
+    /// Plants checked.
+    pub plants: usize,
+    /// Whether every one is stable.
+    pub all_stable: bool,
+    /// Least gain margin, dB.
+    pub gain_margin_db: f64,
+    /// Least phase margin, degrees.
+    pub phase_margin_deg: f64,
+    /// Largest Ms, dB.
+    pub ms_db: f64,
+    /// Largest peak |T|, dB.
+    pub peak_t_db: f64,
+    /// Least and largest bandwidth, Hz.
+    pub bandwidth_hz: (f64, f64),
+}
+
+/// One axis's result.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AxisTune {
+    /// The design.
+    pub design: AxisDesign,
+    /// Its figures on the measured plant.
+    pub predicted: LoopFigures,
+    /// The objective's value on the measured plant (Hz for bandwidth, mean |e/r| for iae).
+    pub objective_value: f64,
+    /// Its worst figures over the family.
+    pub robust: Robust,
+    /// The constraint nearest its limit, and on which plant (or the parameter at its
+    /// bound when no constraint is within 5 %).
+    pub active_constraint: String,
+    /// Cost evaluations.
+    pub evaluations: usize,
+}
+
+/// Both axes' results.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Tuned {
+    /// The structure.
+    pub structure: Structure,
+    /// The objective.
+    pub objective: Objective,
+    /// X and Y.
+    pub axes: [AxisTune; 2],
+    /// Wall-clock time, s.
+    pub wall_s: f64,
+}
+
+impl Tuned {
+    /// Puts the designs into a control section.
+    pub fn apply(&self, control: &mut ControlConfig) {
+        control.set_designs(
+            self.structure,
+            [self.axes[0].design.clone(), self.axes[1].design.clone()],
+        );
+    }
+}
+
+/// A plant of the family, with its name.
+struct Member {
+    name: String,
+    plant: AxisPlant,
+}
+
+/// The measured plant and the family around it: every combination of each mode at
+/// (1 − s, 1, 1 + s) × its frequency (all modes together when there are more than three),
+/// times every damping ratio at (lo, 1, hi) × its value.
+fn family(plant: &AxisPlant, fam: &Family) -> Vec<Member> {
+    let n = plant.modes.len();
+    // 1 first: the first member is the measured plant itself.
+    let scales = [1.0, 1.0 - fam.freq_spread, 1.0 + fam.freq_spread];
+    let mut freq_combos: Vec<Vec<f64>> = Vec::new();
+    if n <= 3 {
+        for code in 0..3usize.pow(n as u32) {
+            let mut c = code;
+            freq_combos.push(
+                (0..n)
+                    .map(|_| {
+                        let s = scales[c % 3];
+                        c /= 3;
+                        s
+                    })
+                    .collect(),
+            );
+        }
+    } else {
+        freq_combos.extend(scales.iter().map(|&s| vec![s; n]));
+    }
+    let mut out = Vec::new();
+    for zs in [1.0, fam.damping_scale.0, fam.damping_scale.1] {
+        for fs in &freq_combos {
+            let mut p = plant.clone();
+            for (m, s) in p.modes.iter_mut().zip(fs) {
+                m.freq_hz *= s;
+                m.damping_ratio *= zs;
+            }
+            let name = if fs.iter().all(|s| *s == 1.0) && zs == 1.0 {
+                "measured plant".to_owned()
+            } else {
+                let f: Vec<String> = fs.iter().map(|s| format!("{s:.2}")).collect();
+                format!("modes ×[{}], damping ×{zs}", f.join(", "))
+            };
+            out.push(Member { name, plant: p });
+        }
+    }
+    out
+}
+
+/// A parameter of a structure's search box: name and log10 range.
+struct Param {
+    name: &'static str,
+    lo: f64,
+    hi: f64,
+}
+
+impl Param {
+    fn at(&self, x: f64) -> f64 {
+        10f64.powf(self.lo.log10() + x.clamp(0.0, 1.0) * (self.hi.log10() - self.lo.log10()))
+    }
+}
+
+/// Which of a plant's modes matter most to a loop: by their peak gain |rᵢ|/(2ζᵢ).
+fn dominant_modes(plant: &AxisPlant) -> Vec<crate::plant::PlantMode> {
+    let mut m = plant.modes.clone();
+    m.sort_by(|a, b| {
+        let ga = a.residue_um_per_v.abs() / (2.0 * a.damping_ratio);
+        let gb = b.residue_um_per_v.abs() / (2.0 * b.damping_ratio);
+        gb.total_cmp(&ga)
+    });
+    m
+}
+
+/// The search box of a structure, and how a point of it becomes a design.
+struct Space {
+    structure: Structure,
+    params: Vec<Param>,
+    g0: f64,
+    dt_s: f64,
+    modes: Vec<crate::plant::PlantMode>,
+}
+
+impl Space {
+    fn new(structure: Structure, plant: &AxisPlant, dt_s: f64) -> Self {
+        let p = |name, lo, hi| Param { name, lo, hi };
+        let nyq = 0.5 / dt_s;
+        let params = match structure {
+            // Integral crossover ki·G0/2π and proportional share kp·G0.
+            Structure::Pid => vec![p("ki", 0.1, 0.2 * nyq), p("kp", 1e-3, 3.0)],
+            Structure::PidNotch => vec![
+                p("ki", 0.1, 0.2 * nyq),
+                p("kp", 1e-3, 3.0),
+                p("notch_damping", 0.02, 1.0),
+            ],
+            // Feedthrough share d/G0 − 1, damping pole kTd, tracking crossover and share
+            // on the damped plant (DC gain G0/(d − G0)).
+            Structure::Irc => vec![
+                p("feedthrough", 0.05, 10.0),
+                p("damping_gain", 1e-3, 0.95),
+                p("ki", 1.0, 0.2 * nyq),
+                p("kp", 1e-3, 3.0),
+            ],
+            // Filter frequency over the dominant mode's, its damping, ΓG0, then the
+            // tracking crossover and share on the damped plant (DC gain G0/(1 − ΓG0)).
+            Structure::Ppf => vec![
+                p("filter_freq", 0.5, 2.0),
+                p("filter_damping", 0.05, 1.5),
+                p("gain", 0.01, 0.95),
+                p("ki", 1.0, 0.2 * nyq),
+                p("kp", 1e-3, 3.0),
+            ],
+        };
+        Self {
+            structure,
+            params,
+            g0: plant.dc_gain_um_per_v.abs().max(1e-9),
+            dt_s,
+            modes: dominant_modes(plant),
+        }
+    }
+
+    fn design(&self, x: &[f64]) -> AxisDesign {
+        let v: Vec<f64> = self.params.iter().zip(x).map(|(p, x)| p.at(*x)).collect();
+        let pi = |ki_hz: f64, kp_share: f64, dc: f64| PidGains {
+            kp_v_per_um: kp_share / dc,
+            ki_v_per_um_s: 2.0 * PI * ki_hz / dc,
+            kd_v_s_per_um: 0.0,
+            tf_s: PidGains::default().tf_s,
+        };
+        match self.structure {
+            Structure::Pid => AxisDesign::pid(pi(v[0], v[1], self.g0)),
+            Structure::PidNotch => AxisDesign {
+                structure: Structure::PidNotch,
+                gains: pi(v[0], v[1], self.g0),
+                notches: self
+                    .modes
+                    .iter()
+                    .take(MAX_NOTCHES)
+                    .map(|m| NotchConfig {
+                        freq_hz: super::safety::folded_hz(m.freq_hz, 1.0 / self.dt_s),
+                        damping_ratio: v[2],
+                    })
+                    .collect(),
+                damping: None,
+            },
+            Structure::Irc => {
+                let d = self.g0 * (1.0 + v[0]);
+                let k = v[1] / (self.dt_s * d);
+                let dc = self.g0 / (d - self.g0);
+                AxisDesign {
+                    structure: Structure::Irc,
+                    gains: pi(v[2], v[3], dc),
+                    notches: Vec::new(),
+                    damping: Some(Damping::Irc {
+                        gain_per_s: k,
+                        feedthrough_um_per_v: d,
+                    }),
+                }
+            }
+            Structure::Ppf => {
+                let f_m = self.modes.first().map_or(0.1 / self.dt_s, |m| m.freq_hz);
+                let gamma = v[2] / self.g0;
+                let dc = self.g0 / (1.0 - v[2]);
+                AxisDesign {
+                    structure: Structure::Ppf,
+                    gains: pi(v[3], v[4], dc),
+                    notches: Vec::new(),
+                    damping: Some(Damping::Ppf {
+                        freq_hz: (v[0] * f_m).min(0.45 / self.dt_s),
+                        damping_ratio: v[1],
+                        gain_v_per_um: gamma,
+                    }),
+                }
+            }
+        }
+    }
+
+    /// A starting point: mid-box in the log coordinates except where the literature
+    /// gives a better guess (a notch or PPF filter on the mode).
+    fn centre(&self) -> Vec<f64> {
+        let mut x = vec![0.5; self.params.len()];
+        if self.structure == Structure::Ppf {
+            x[0] = 0.5; // ω_f = ω_m (log-centre of 0.5–2)
+        }
+        x
+    }
+}
+
+/// Grids of every member, coarse (the search) or fine (the check).
+fn grids(members: &[Member], control_rate_hz: f64, fine: bool) -> Vec<PlantGrid> {
+    members
+        .iter()
+        .map(|m| {
+            if fine {
+                PlantGrid::new(&m.plant, control_rate_hz, 400, MODE_GRID_POINTS)
+            } else {
+                PlantGrid::new(&m.plant, control_rate_hz, 240, 40)
+            }
+        })
+        .collect()
+}
+
+/// One candidate's verdict.
+struct Verdict {
+    nominal: LoopFigures,
+    robust: Robust,
+    /// Summed normalised violations (0 when feasible).
+    violation: f64,
+    /// (slack, constraint, plant) of the tightest constraint.
+    tightest: (f64, &'static str, usize),
+}
+
+fn judge(design: &AxisDesign, grids: &[PlantGrid], c: &Constraints) -> Verdict {
+    let mut violation = 0.0;
+    let mut robust = Robust {
+        plants: grids.len(),
+        all_stable: true,
+        gain_margin_db: f64::INFINITY,
+        phase_margin_deg: f64::INFINITY,
+        ms_db: f64::NEG_INFINITY,
+        peak_t_db: f64::NEG_INFINITY,
+        bandwidth_hz: (f64::INFINITY, f64::NEG_INFINITY),
+    };
+    let mut tightest = (f64::INFINITY, "stability", 0);
+    let mut nominal = None;
+    for (i, g) in grids.iter().enumerate() {
+        let f = g.figures(design);
+        if i == 0 {
+            nominal = Some(f);
+        }
+        let pm = if f.phase_margin_deg.is_nan() {
+            180.0
+        } else {
+            f.phase_margin_deg
+        };
+        let dpm = if f.damping_phase_margin_deg.is_nan() {
+            180.0
+        } else {
+            f.damping_phase_margin_deg
+        };
+        let slacks = [
+            (
+                (f.gain_margin_db - c.gain_margin_db) / c.gain_margin_db,
+                "gain_margin",
+            ),
+            (
+                (pm - c.phase_margin_deg) / c.phase_margin_deg,
+                "phase_margin",
+            ),
+            ((c.ms_db - f.ms_db) / c.ms_db, "ms"),
+            ((c.peak_t_db - f.peak_t_db) / c.ms_db, "peak_t"),
+            (
+                (f.damping_gain_margin_db - c.gain_margin_db) / c.gain_margin_db,
+                "damping_gain_margin",
+            ),
+            (
+                (dpm - c.phase_margin_deg) / c.phase_margin_deg,
+                "damping_phase_margin",
+            ),
+        ];
+        if !f.stable {
+            violation += 1.0;
+            robust.all_stable = false;
+            tightest = (-1.0, "stability", i);
+        }
+        for (s, name) in slacks {
+            let s = if s.is_nan() { -1.0 } else { s };
+            if s < 0.0 {
+                violation += -s;
+            }
+            if s < tightest.0 {
+                tightest = (s, name, i);
+            }
+        }
+        robust.gain_margin_db = robust.gain_margin_db.min(f.gain_margin_db);
+        robust.phase_margin_deg = robust.phase_margin_deg.min(pm);
+        robust.ms_db = robust.ms_db.max(f.ms_db);
+        robust.peak_t_db = robust.peak_t_db.max(f.peak_t_db);
+        robust.bandwidth_hz.0 = robust.bandwidth_hz.0.min(f.bandwidth_hz);
+        robust.bandwidth_hz.1 = robust.bandwidth_hz.1.max(f.bandwidth_hz);
+    }
+    Verdict {
+        nominal: nominal.unwrap_or(LoopFigures::NONE),
+        robust,
+        violation,
+        tightest,
+    }
+}
+
+/// The mean |1 − T| over `band` on the grid's points inside it.
+fn band_error(grid: &PlantGrid, design: &AxisDesign, band: (f64, f64)) -> f64 {
+    let (sum, n) = grid.error_in_band(design, band);
+    if n == 0 { f64::NAN } else { sum / n as f64 }
+}
+
+/// Tunes one axis on its measured plant. `cancelled` is polled between evaluations;
+/// `progress` hears the share done (0–1).
+pub fn tune_axis(
+    axis: &'static str,
+    plant: &AxisPlant,
+    control_rate_hz: f64,
+    settings: &TuneSettings,
+    cancelled: &dyn Fn() -> bool,
+    progress: &mut dyn FnMut(f64),
+) -> Result<AxisTune, TuneError> {
+    let structure = settings.structure;
+    if structure != Structure::Pid && plant.modes.is_empty() {
+        return Err(TuneError::NoModes {
+            axis,
+            structure: structure.name(),
+        });
+    }
+    let dt_s = 1.0 / control_rate_hz;
+    let space = Space::new(structure, plant, dt_s);
+    let members = family(plant, &settings.family);
+    let coarse = grids(&members, control_rate_hz, false);
+    let c = settings.constraints;
+    let objective = settings.objective;
+    let band = settings.iae_band_hz;
+    let cost_on = |grids: &[PlantGrid], x: &[f64]| -> f64 {
+        let d = space.design(x);
+        let v = judge(&d, grids, &c);
+        if v.violation > 0.0 {
+            return 10.0 + v.violation;
+        }
+        match objective {
+            Objective::Bandwidth => -v.nominal.bandwidth_hz.max(1e-6).ln(),
+            Objective::Iae => band_error(&grids[0], &d, band).max(1e-12).ln(),
+        }
+    };
+    // Starts: the centre, then a seeded design over the box.
+    let dim = space.params.len();
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(0x7475_6e65);
+    let mut starts = vec![space.centre()];
+    while starts.len() < settings.starts.max(1) {
+        starts.push((0..dim).map(|_| rng.random::<f64>()).collect());
+    }
+    let nm = NelderMead {
+        max_evaluations: settings.evaluations_per_start,
+        x_tolerance: 1e-4,
+        f_tolerance: 1e-7,
+        initial_step: 0.15,
+    };
+    let mut best: Option<(Vec<f64>, f64)> = None;
+    let mut evaluations = 0;
+    let total = starts.len() + 2;
+    for (i, s) in starts.iter().enumerate() {
+        if cancelled() {
+            return Err(TuneError::Cancelled);
+        }
+        let (x, f, n) = nm.minimise(s, |x| cost_on(&coarse, x));
+        evaluations += n;
+        if best.as_ref().is_none_or(|b| f < b.1) {
+            best = Some((x, f));
+        }
+        progress((i + 1) as f64 / total as f64);
+    }
+    let Some((x, _)) = best else {
+        return Err(TuneError::Cancelled);
+    };
+    // Polish on the fine grids, which the constraints are finally checked on: the
+    // coarse grid can miss a crossing by a few per cent.
+    if cancelled() {
+        return Err(TuneError::Cancelled);
+    }
+    let fine = grids(&members, control_rate_hz, true);
+    let polish = NelderMead {
+        initial_step: 0.03,
+        ..nm
+    };
+    let (mut x, mut fx, n) = polish.minimise(&x, |x| cost_on(&fine, x));
+    evaluations += n;
+    progress((total - 1) as f64 / total as f64);
+    if fx >= 10.0 {
+        // Still outside: once more from there, with a larger simplex.
+        let (x2, f2, n) = nm.minimise(&x, |x| cost_on(&fine, x));
+        evaluations += n;
+        if f2 < fx {
+            (x, fx) = (x2, f2);
+        }
+    }
+    let _ = fx;
+    let design = space.design(&x);
+    let verdict = judge(&design, &fine, &c);
+    progress(1.0);
+    if verdict.violation > 0.0 {
+        let (s, name, i) = verdict.tightest;
+        return Err(TuneError::Infeasible {
+            axis,
+            structure: structure.name(),
+            closest: format!(
+                "{name} misses by {:.0} % on {}",
+                -100.0 * s,
+                members[i].name
+            ),
+        });
+    }
+    let (s, name, i) = verdict.tightest;
+    let active_constraint = if s < 0.05 {
+        format!("{name} ({})", members[i].name)
+    } else if let Some(p) = space
+        .params
+        .iter()
+        .zip(&x)
+        .find(|(_, x)| **x <= 1e-3 || **x >= 1.0 - 1e-3)
+    {
+        format!("none: {} at the bound of its range", p.0.name)
+    } else {
+        format!("none within 5 % (nearest: {name} on {})", members[i].name)
+    };
+    let objective_value = match objective {
+        Objective::Bandwidth => verdict.nominal.bandwidth_hz,
+        Objective::Iae => band_error(&fine[0], &design, band),
+    };
+    Ok(AxisTune {
+        design,
+        predicted: verdict.nominal,
+        objective_value,
+        robust: verdict.robust,
+        active_constraint,
+        evaluations,
+    })
+}
+
+/// Tunes both axes on the session's measured plant at `control.control_rate_hz`.
+pub fn tune(
+    plant: Option<&PlantModel>,
+    control: &ControlConfig,
+    settings: &TuneSettings,
+    cancelled: &dyn Fn() -> bool,
+    progress: &mut dyn FnMut(f64),
+) -> Result<Tuned, TuneError> {
+    let plant = plant.ok_or(TuneError::NoPlant)?;
+    let t0 = Instant::now();
+    let rate = control.control_rate_hz;
+    let x = tune_axis("X", &plant.x, rate, settings, cancelled, &mut |p| {
+        progress(0.5 * p)
+    })?;
+    let y = tune_axis("Y", &plant.y, rate, settings, cancelled, &mut |p| {
+        progress(0.5 + 0.5 * p)
+    })?;
+    Ok(Tuned {
+        structure: settings.structure,
+        objective: settings.objective,
+        axes: [x, y],
+        wall_s: t0.elapsed().as_secs_f64(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plant::PlantMode;
+
+    fn plant() -> AxisPlant {
+        AxisPlant {
+            dc_gain_um_per_v: 0.3,
+            feedthrough_um_per_v: 0.003,
+            modes: vec![
+                PlantMode {
+                    freq_hz: 357.0,
+                    damping_ratio: 0.012,
+                    residue_um_per_v: 0.017,
+                },
+                PlantMode {
+                    freq_hz: 422.0,
+                    damping_ratio: 0.015,
+                    residue_um_per_v: 0.28,
+                },
+            ],
+            delay_s: 46e-6,
+            fit_rms_db: 0.0,
+            measured: Default::default(),
+        }
+    }
+
+    #[test]
+    fn the_family_has_every_corner_and_the_measured_plant_first() {
+        let f = family(&plant(), &Family::default());
+        assert_eq!(f.len(), 27);
+        assert_eq!(f[0].name, "measured plant");
+        assert_eq!(f[0].plant, plant());
+        let lowest = f
+            .iter()
+            .map(|m| m.plant.modes[1].damping_ratio)
+            .fold(f64::INFINITY, f64::min);
+        assert!((lowest - 0.0075).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_point_of_the_box_becomes_the_design_it_says() {
+        let s = Space::new(Structure::Irc, &plant(), 1e-4);
+        let d = s.design(&[0.5, 0.5, 0.5, 0.5]);
+        let Some(Damping::Irc {
+            gain_per_s,
+            feedthrough_um_per_v,
+        }) = d.damping
+        else {
+            panic!("not an IRC design: {d:?}");
+        };
+        assert!(feedthrough_um_per_v > 0.3);
+        assert!(gain_per_s * feedthrough_um_per_v * 1e-4 < 0.95);
+    }
+}

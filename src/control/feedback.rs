@@ -1,0 +1,636 @@
+//! The feedback structures, per axis: what the loop feeds back between the measured
+//! position and the drive, on top of (or instead of) the feedforward.
+//!
+//! - **`pid`**: the paper's PID (SPEC §5), [`super::pid`].
+//! - **`pid-notch`**: the PID followed by up to two notches placed on the measured modes,
+//!   the usual industrial baseline (Fleming & Leang, *Design, Modeling and Control of
+//!   Nanopositioning Systems*, ch. 8, "notch filters").
+//! - **`irc`**: integral resonant control (Fleming & Leang ch. 9; Aphale, Fleming and
+//!   Moheimani, *Smart Mater. Struct.* 2007) with an outer tracking PI (Fleming, Aphale and
+//!   Moheimani, *IEEE T-Nano* 2010). A feedthrough `d` larger than the plant's DC gain is
+//!   subtracted from the measurement, `ỹ = d·u − y`; the plant `d − G` then has a zero
+//!   pair below every pole pair, its phase lies in [0°, 180°], and an integrator `k/s`
+//!   around it damps every mode with an infinite gain margin in continuous time. The
+//!   tracking PI's output `w` is the damping loop's reference:
+//!   `u = (k/s)·(w − ỹ)`, `w = PI(r − y)`.
+//! - **`ppf`**: positive position feedback (Fleming & Leang ch. 9; Goh and Caughey 1985):
+//!   a resonant low-pass `Γ·ω_f²/(s² + 2ζ_f ω_f s + ω_f²)` of the measurement added to the
+//!   drive (positive feedback, stable while `Γ·G(0) < 1`), again with an outer PI:
+//!   `u = PI(r − y) + Γ·F(y)`.
+//!
+//! Every structure runs at the control rate in discrete time, and its frequency
+//! response ([`AxisDesign::response`]) is computed from the same difference equations, so
+//! the loop analysis predicts what runs. Each is written as `u = K_r·r − K_y·y`: `K_y`
+//! sets the loop gain `L = K_y·G` (margins, sensitivity), and `K_r` the reference path.
+//!
+//! With feedforward (the composite controller) the damping loops act on what the
+//! feedforward did not achieve: their measurement is `y − r`, not `y`, so a perfect
+//! feedforward leaves them silent. The loop they close is the same.
+
+use std::f64::consts::PI;
+
+use nalgebra::Complex;
+use serde::{Deserialize, Serialize};
+
+use super::pid::{Pid, PidGains};
+use crate::filters::Biquad;
+use crate::validate::{FieldError, Validate, check_positive, check_range, join};
+
+/// Which feedback structure the loop runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+pub enum Structure {
+    /// PID alone.
+    #[default]
+    #[serde(rename = "pid")]
+    Pid,
+    /// PID with up to two notches.
+    #[serde(rename = "pid-notch")]
+    PidNotch,
+    /// Integral resonant control with a tracking PI.
+    #[serde(rename = "irc")]
+    Irc,
+    /// Positive position feedback with a tracking PI.
+    #[serde(rename = "ppf")]
+    Ppf,
+}
+
+impl Structure {
+    /// Every structure.
+    pub const ALL: [Structure; 4] = [
+        Structure::Pid,
+        Structure::PidNotch,
+        Structure::Irc,
+        Structure::Ppf,
+    ];
+
+    /// The CLI and session name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Structure::Pid => "pid",
+            Structure::PidNotch => "pid-notch",
+            Structure::Irc => "irc",
+            Structure::Ppf => "ppf",
+        }
+    }
+
+    /// What people call it.
+    pub fn label(self) -> &'static str {
+        match self {
+            Structure::Pid => "PID",
+            Structure::PidNotch => "PID + notches",
+            Structure::Irc => "IRC damping + PI tracking",
+            Structure::Ppf => "PPF damping + PI tracking",
+        }
+    }
+
+    /// Whether it has a damping loop (IRC or PPF).
+    pub fn damps(self) -> bool {
+        matches!(self, Structure::Irc | Structure::Ppf)
+    }
+}
+
+crate::choice::named_choice!(Structure, "structure", &Structure::ALL);
+
+/// Most notches a `pid-notch` design carries.
+pub const MAX_NOTCHES: usize = 2;
+
+/// A notch on the feedback path.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NotchConfig {
+    /// Centre, Hz.
+    pub freq_hz: f64,
+    /// Width as a damping ratio (larger is wider).
+    pub damping_ratio: f64,
+}
+
+/// The parameters of a damping loop.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum Damping {
+    /// Integral resonant control.
+    Irc {
+        /// The integrator's gain k, 1/s (`u = (k/s)(w − ỹ)`).
+        gain_per_s: f64,
+        /// The feedthrough d, µm/V (larger than the plant's DC gain).
+        feedthrough_um_per_v: f64,
+    },
+    /// Positive position feedback.
+    Ppf {
+        /// The filter's frequency ω_f/2π, Hz.
+        freq_hz: f64,
+        /// The filter's damping ratio ζ_f.
+        damping_ratio: f64,
+        /// Its gain Γ, V/µm.
+        gain_v_per_um: f64,
+    },
+}
+
+impl Damping {
+    /// The structure it belongs to.
+    pub fn structure(&self) -> Structure {
+        match self {
+            Damping::Irc { .. } => Structure::Irc,
+            Damping::Ppf { .. } => Structure::Ppf,
+        }
+    }
+}
+
+/// One axis's feedback design: everything [`Feedback`] runs and the analysis reads.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AxisDesign {
+    /// The structure.
+    pub structure: Structure,
+    /// PID gains (`pid`, `pid-notch`) or the tracking PI (`irc`, `ppf`; the derivative
+    /// term is used as well if set).
+    pub gains: PidGains,
+    /// Notches on the PID's output (`pid-notch` only; others ignore them).
+    pub notches: Vec<NotchConfig>,
+    /// The damping loop (`irc`, `ppf`; must match the structure).
+    pub damping: Option<Damping>,
+}
+
+impl AxisDesign {
+    /// A plain PID.
+    pub fn pid(gains: PidGains) -> Self {
+        Self {
+            structure: Structure::Pid,
+            gains,
+            notches: Vec::new(),
+            damping: None,
+        }
+    }
+
+    /// The same design with other gains.
+    pub fn with_gains(mut self, gains: PidGains) -> Self {
+        self.gains = gains;
+        self
+    }
+
+    /// The notches that run (only a `pid-notch` design runs any).
+    pub fn active_notches(&self) -> &[NotchConfig] {
+        if self.structure == Structure::PidNotch {
+            &self.notches[..self.notches.len().min(MAX_NOTCHES)]
+        } else {
+            &[]
+        }
+    }
+
+    /// The damping loop that runs (only if it matches the structure).
+    pub fn active_damping(&self) -> Option<Damping> {
+        self.damping
+            .filter(|d| self.structure.damps() && d.structure() == self.structure)
+    }
+
+    /// `(K_r, K_y)` at `freq_hz` for control period `dt_s`, where the controller is
+    /// `u = K_r·r − K_y·y`: the frequency response of exactly the difference equations
+    /// [`Feedback::step`] runs.
+    pub fn response(&self, freq_hz: f64, dt_s: f64) -> (Complex<f64>, Complex<f64>) {
+        let w = 2.0 * PI * freq_hz * dt_s;
+        let zinv = Complex::new(w.cos(), -w.sin());
+        self.response_at(zinv, dt_s)
+    }
+
+    /// [`Self::response`] at a given `z⁻¹` (callers that evaluate many designs on one
+    /// grid keep `z⁻¹`).
+    pub fn response_at(&self, zinv: Complex<f64>, dt_s: f64) -> (Complex<f64>, Complex<f64>) {
+        let g = &self.gains;
+        let one = Complex::new(1.0, 0.0);
+        let one_minus = one - zinv;
+        // Backward-Euler integrator Ki·T/(1 − z⁻¹); the derivative of the measurement
+        // through the first-order filter: (1 − a)(1 − z⁻¹)/T / (1 − a z⁻¹).
+        let integ = Complex::new(g.ki_v_per_um_s * dt_s, 0.0) / one_minus;
+        let a = g.tf_s / (g.tf_s + dt_s);
+        let deriv = one_minus * ((1.0 - a) / dt_s) / (one - zinv * a);
+        let pi_r = Complex::new(g.kp_v_per_um, 0.0) + integ;
+        let pi_y = pi_r + deriv * g.kd_v_s_per_um;
+        match self.active_damping() {
+            None => {
+                let mut n = one;
+                for notch in self.active_notches() {
+                    n *= biquad_at(
+                        &Biquad::notch(notch.freq_hz, notch.damping_ratio, dt_s),
+                        zinv,
+                    );
+                }
+                (pi_r * n, pi_y * n)
+            }
+            Some(Damping::Irc {
+                gain_per_s,
+                feedthrough_um_per_v,
+            }) => {
+                // u_k = (1 − kTd) u_{k−1} + kT (w_k + y_k), w = PI(r − y).
+                let kt = gain_per_s * dt_s;
+                let den = one - zinv * (1.0 - kt * feedthrough_um_per_v);
+                (pi_r * kt / den, (pi_y - one) * kt / den)
+            }
+            Some(Damping::Ppf {
+                freq_hz,
+                damping_ratio,
+                gain_v_per_um,
+            }) => {
+                let f = biquad_at(
+                    &Biquad::resonant_low_pass(freq_hz, damping_ratio, dt_s),
+                    zinv,
+                );
+                (pi_r, pi_y - f * gain_v_per_um)
+            }
+        }
+    }
+}
+
+/// A biquad's gain at `z⁻¹`.
+pub fn biquad_at(b: &Biquad, zinv: Complex<f64>) -> Complex<f64> {
+    let [b0, b1, b2, a1, a2] = b.coefficients();
+    let z2 = zinv * zinv;
+    (Complex::new(b0, 0.0) + zinv * b1 + z2 * b2) / (Complex::new(1.0, 0.0) + zinv * a1 + z2 * a2)
+}
+
+impl Validate for AxisDesign {
+    fn validate(&self, path: &str, errors: &mut Vec<FieldError>) {
+        self.gains.validate(&join(path, "gains"), errors);
+    }
+}
+
+/// Checks one axis's notches and damping loop (called by the control section, which
+/// knows the rate).
+pub fn validate_parts(
+    notches: &[NotchConfig],
+    damping: Option<&Damping>,
+    control_rate_hz: f64,
+    path: &str,
+    errors: &mut Vec<FieldError>,
+) {
+    if notches.len() > MAX_NOTCHES {
+        errors.push(FieldError {
+            field: path.to_owned(),
+            value: format!("{} notches", notches.len()),
+            expected: format!("at most {MAX_NOTCHES}"),
+        });
+    }
+    let nyquist = 0.45 * control_rate_hz;
+    for (i, n) in notches.iter().enumerate() {
+        let p = format!("{path}[{i}]");
+        check_positive(errors, &p, "freq_hz", n.freq_hz, nyquist, "Hz");
+        check_positive(errors, &p, "damping_ratio", n.damping_ratio, 2.0, "");
+    }
+    let dt = 1.0 / control_rate_hz;
+    match damping {
+        None => {}
+        Some(Damping::Irc {
+            gain_per_s,
+            feedthrough_um_per_v,
+        }) => {
+            check_positive(errors, path, "gain_per_s", *gain_per_s, 1e7, "1/s");
+            check_positive(
+                errors,
+                path,
+                "feedthrough_um_per_v",
+                *feedthrough_um_per_v,
+                1e3,
+                "µm/V",
+            );
+            // The damping integrator's own pole 1 − kTd must lie inside the unit circle.
+            check_range(
+                errors,
+                path,
+                "gain_per_s × feedthrough_um_per_v × T",
+                gain_per_s * feedthrough_um_per_v * dt,
+                0.0,
+                1.0,
+                "",
+            );
+        }
+        Some(Damping::Ppf {
+            freq_hz,
+            damping_ratio,
+            gain_v_per_um,
+        }) => {
+            check_positive(errors, path, "freq_hz", *freq_hz, nyquist, "Hz");
+            check_positive(errors, path, "damping_ratio", *damping_ratio, 5.0, "");
+            check_range(
+                errors,
+                path,
+                "gain_v_per_um",
+                *gain_v_per_um,
+                0.0,
+                1e3,
+                "V/µm",
+            );
+        }
+    }
+}
+
+/// What a damping loop keeps between ticks.
+#[derive(Debug, Clone)]
+enum DampingState {
+    None,
+    Irc {
+        gain_per_s: f64,
+        feedthrough_um_per_v: f64,
+        /// Its output (the integrator's state), V.
+        output_v: f64,
+    },
+    Ppf {
+        /// Unit-DC-gain resonant low-pass of the measurement.
+        filter: Biquad,
+        gain_v_per_um: f64,
+        /// The filter's last output, µm.
+        filtered_um: f64,
+    },
+}
+
+/// One axis's feedback as it runs.
+#[derive(Debug, Clone)]
+pub struct Feedback {
+    design: AxisDesign,
+    dt_s: f64,
+    pid: Pid,
+    notches: Vec<Biquad>,
+    damping: DampingState,
+    last_v: f64,
+}
+
+impl Feedback {
+    /// A controller at rest.
+    pub fn new(design: AxisDesign, dt_s: f64) -> Self {
+        let mut f = Self {
+            pid: Pid::new(design.gains, dt_s),
+            notches: Vec::new(),
+            damping: DampingState::None,
+            design: AxisDesign::pid(design.gains),
+            dt_s,
+            last_v: 0.0,
+        };
+        f.set_design(design);
+        f
+    }
+
+    /// The design in use.
+    pub fn design(&self) -> &AxisDesign {
+        &self.design
+    }
+
+    /// The PID or tracking gains in use.
+    pub fn gains(&self) -> PidGains {
+        self.pid.gains()
+    }
+
+    /// Changes the PID or tracking gains without a bump.
+    pub fn set_gains(&mut self, gains: PidGains) {
+        self.pid.set_gains(gains);
+        self.design.gains = gains;
+    }
+
+    /// Changes the whole design while running, without a bump where the structure stays:
+    /// the PI absorbs changed gains, a notch whose parameters change starts in the
+    /// steady state of the signal it filters, the IRC integrator keeps its output, and a
+    /// changed PPF gain is absorbed by the tracking integrator. A change of structure
+    /// starts the new damping loop from rest (the tracking integrator carries the
+    /// present output).
+    pub fn set_design(&mut self, design: AxisDesign) {
+        self.set_gains(design.gains);
+        let pid_out = self.last_v;
+        let notches: Vec<Biquad> = design
+            .active_notches()
+            .iter()
+            .enumerate()
+            .map(|(i, n)| {
+                let mut b = Biquad::notch(n.freq_hz, n.damping_ratio, self.dt_s);
+                if self.design.active_notches().get(i) == Some(n)
+                    && let Some(old) = self.notches.get(i)
+                {
+                    b = *old;
+                } else {
+                    b.reset_to(pid_out);
+                }
+                b
+            })
+            .collect();
+        self.notches = notches;
+        self.damping = match (design.active_damping(), &self.damping) {
+            (None, _) => DampingState::None,
+            (
+                Some(Damping::Irc {
+                    gain_per_s,
+                    feedthrough_um_per_v,
+                }),
+                old,
+            ) => DampingState::Irc {
+                gain_per_s,
+                feedthrough_um_per_v,
+                output_v: match old {
+                    DampingState::Irc { output_v, .. } => *output_v,
+                    _ => self.last_v,
+                },
+            },
+            (
+                Some(Damping::Ppf {
+                    freq_hz,
+                    damping_ratio,
+                    gain_v_per_um,
+                }),
+                old,
+            ) => {
+                let mut filter = Biquad::resonant_low_pass(freq_hz, damping_ratio, self.dt_s);
+                let (filtered_um, old_gain) = match old {
+                    DampingState::Ppf {
+                        filtered_um,
+                        gain_v_per_um,
+                        ..
+                    } => (*filtered_um, *gain_v_per_um),
+                    _ => (0.0, 0.0),
+                };
+                filter.reset_to(filtered_um);
+                // Bumpless: the tracking integrator takes up the changed gain's share.
+                self.pid
+                    .shift_integral((old_gain - gain_v_per_um) * filtered_um);
+                DampingState::Ppf {
+                    filter,
+                    gain_v_per_um,
+                    filtered_um,
+                }
+            }
+        };
+        self.design = design;
+    }
+
+    /// One control step. `expected_um` is what the drive's other part (the feedforward)
+    /// is expected to produce (the reference in the composite controller, 0 alone): the
+    /// damping loops act on `y − expected`. `saturated_high`/`_low` say where the final
+    /// output is pinned, so no integrator winds up against it.
+    pub fn step(
+        &mut self,
+        reference_um: f64,
+        measured_um: f64,
+        expected_um: f64,
+        saturated_high: bool,
+        saturated_low: bool,
+    ) -> f64 {
+        let w = self
+            .pid
+            .step(reference_um, measured_um, saturated_high, saturated_low);
+        let out = match &mut self.damping {
+            DampingState::None => {
+                let mut u = w;
+                for n in &mut self.notches {
+                    u = n.step(u);
+                }
+                u
+            }
+            DampingState::Irc {
+                gain_per_s,
+                feedthrough_um_per_v,
+                output_v,
+            } => {
+                let y = measured_um - expected_um;
+                let filtered = *feedthrough_um_per_v * *output_v - y;
+                let du = *gain_per_s * self.dt_s * (w - filtered);
+                if !((saturated_high && du > 0.0) || (saturated_low && du < 0.0)) {
+                    *output_v += du;
+                }
+                *output_v
+            }
+            DampingState::Ppf {
+                filter,
+                gain_v_per_um,
+                filtered_um,
+            } => {
+                *filtered_um = filter.step(measured_um - expected_um);
+                w + *gain_v_per_um * *filtered_um
+            }
+        };
+        self.last_v = out;
+        out
+    }
+
+    /// The last output, V.
+    pub fn output_v(&self) -> f64 {
+        self.last_v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn designs() -> Vec<AxisDesign> {
+        let gains = PidGains {
+            kp_v_per_um: 0.1,
+            ki_v_per_um_s: 300.0,
+            kd_v_s_per_um: 1e-5,
+            tf_s: 2e-4,
+        };
+        vec![
+            AxisDesign::pid(gains),
+            AxisDesign {
+                structure: Structure::PidNotch,
+                gains,
+                notches: vec![
+                    NotchConfig {
+                        freq_hz: 420.0,
+                        damping_ratio: 0.3,
+                    },
+                    NotchConfig {
+                        freq_hz: 360.0,
+                        damping_ratio: 0.2,
+                    },
+                ],
+                damping: None,
+            },
+            AxisDesign {
+                structure: Structure::Irc,
+                gains,
+                notches: Vec::new(),
+                damping: Some(Damping::Irc {
+                    gain_per_s: 4000.0,
+                    feedthrough_um_per_v: 0.6,
+                }),
+            },
+            AxisDesign {
+                structure: Structure::Ppf,
+                gains,
+                notches: Vec::new(),
+                damping: Some(Damping::Ppf {
+                    freq_hz: 400.0,
+                    damping_ratio: 0.3,
+                    gain_v_per_um: 1.5,
+                }),
+            },
+        ]
+    }
+
+    /// The frequency response the analysis uses is the response of the difference
+    /// equations that run: drive r and y with sines and lock in on u.
+    #[test]
+    fn the_response_is_that_of_the_running_controller() {
+        let dt = 1e-4;
+        for d in designs() {
+            for f in [3.0, 90.0, 410.0, 2000.0] {
+                let (kr, ky) = d.response(f, dt);
+                for (which, want) in [(0, kr), (1, -ky)] {
+                    let mut fb = Feedback::new(d.clone(), dt);
+                    let w = 2.0 * PI * f * dt;
+                    let n = (200.0 / (f * dt)).round() as usize;
+                    let start = n / 2;
+                    let (mut re, mut im, mut rr, mut ri) = (0.0, 0.0, 0.0, 0.0);
+                    for k in 0..n {
+                        let s = (w * k as f64).sin();
+                        let (r, y) = if which == 0 { (s, 0.0) } else { (0.0, s) };
+                        let u = fb.step(r, y, 0.0, false, false);
+                        if k >= start {
+                            let (sn, cs) = (w * k as f64).sin_cos();
+                            re += u * cs;
+                            im -= u * sn;
+                            rr += s * cs;
+                            ri -= s * sn;
+                        }
+                    }
+                    // Integrators carry the start-up transient as a constant: remove
+                    // nothing, the window is long and whole periods cancel a constant.
+                    let got = Complex::new(re, im) / Complex::new(rr, ri);
+                    let err = (got - want).norm() / want.norm().max(1e-9);
+                    assert!(
+                        err < 0.02,
+                        "{} at {f} Hz, {}: ran {got}, predicted {want}",
+                        d.structure.name(),
+                        if which == 0 { "K_r" } else { "−K_y" }
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_design_change_does_not_bump_the_output() {
+        let dt = 1e-4;
+        for d in designs() {
+            let mut fb = Feedback::new(d.clone(), dt);
+            let mut last = 0.0;
+            for k in 0..2000 {
+                last = fb.step(10.0, 9.5 + 1e-4 * k as f64, 0.0, false, false);
+            }
+            let mut changed = d.clone();
+            changed.gains.kp_v_per_um *= 1.5;
+            changed.damping = match d.damping {
+                Some(Damping::Ppf {
+                    freq_hz,
+                    damping_ratio,
+                    gain_v_per_um,
+                }) => Some(Damping::Ppf {
+                    freq_hz,
+                    damping_ratio,
+                    gain_v_per_um: 0.5 * gain_v_per_um,
+                }),
+                other => other,
+            };
+            fb.set_design(changed);
+            let next = fb.step(10.0, 9.5 + 1e-4 * 2000.0, 0.0, false, false);
+            assert!(
+                (next - last).abs() < 0.05,
+                "{}: {last} → {next}",
+                d.structure.name()
+            );
+        }
+    }
+}
