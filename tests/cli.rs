@@ -649,3 +649,86 @@ fn experiment_closed_loop_json_has_the_documented_keys() {
     );
     assert!(v["points"].as_array().unwrap().len() >= 40);
 }
+
+/// `tune` prints the keys issue 15 names, writes the tuned structure into the session
+/// and the controller's sections to a file, and the tuned session then tracks under
+/// `--controller feedback`.
+#[test]
+fn tune_writes_the_structure_and_its_sections_and_the_loop_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = dir.path().join("tuned.json");
+    let export = dir.path().join("controller.json");
+    let out = workbench(&[
+        "tune",
+        "--controller",
+        "ppf",
+        "--objective",
+        "bandwidth",
+        "--save-session",
+        session.to_str().unwrap(),
+        "--export",
+        export.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for key in [
+        "controller",
+        "gains",
+        "predicted",
+        "robust",
+        "active_constraint",
+        "wall_s",
+    ] {
+        assert!(v.get(key).is_some(), "no `{key}` in {v}");
+    }
+    assert_eq!(v["controller"], "ppf");
+    for key in [
+        "bandwidth_hz",
+        "gain_margin_db",
+        "phase_margin_deg",
+        "ms_db",
+    ] {
+        assert!(v["predicted"][key].is_f64(), "predicted.{key}: {v}");
+    }
+    assert!(v["predicted"]["bandwidth_hz"].as_f64().unwrap() > 100.0);
+    assert!(v["robust"]["ms_db"].as_f64().unwrap() <= 4.1 + 1e-9);
+    assert!(v["gains"]["x"]["damping"]["kind"] == "ppf", "{v}");
+    // The session holds the structure; the export holds a section per axis.
+    let text = std::fs::read_to_string(&session).unwrap();
+    let s: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(s["control"]["structure"], "ppf");
+    let e: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&export).unwrap()).unwrap();
+    assert_eq!(e["structure"], "ppf");
+    assert_eq!(
+        e["axes"][0]["damping"]["sections"]
+            .as_array()
+            .unwrap()
+            .len(),
+        1
+    );
+    let out = workbench(&[
+        "track",
+        "--session",
+        session.to_str().unwrap(),
+        "--trajectory",
+        "sine",
+        "--controller",
+        "feedback",
+        "--cycles",
+        "1",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let t: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(t["trips"].as_array().is_none_or(|a| a.is_empty()), "{t}");
+}

@@ -251,7 +251,7 @@ fn the_ab_run_fills_four_result_rows() {
     h.step();
     let s = h.state();
     let modes: Vec<&str> = s.tracking.ab.iter().map(|r| r.mode.name()).collect();
-    assert_eq!(modes, ["open", "ff", "pid", "composite"]);
+    assert_eq!(modes, ["open", "ff", "feedback", "composite"]);
     let radial: Vec<f64> = s
         .tracking
         .ab

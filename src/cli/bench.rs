@@ -87,6 +87,9 @@ pub struct Report {
     /// A full geometry recompute — closed form, FE static load cases and the three
     /// lowest modes — of the default mechanism, ms.
     pub geometry_recompute_ms: Figure,
+    /// The auto-tuner (`tune --controller irc`, both axes, 27 plants each) on the
+    /// default session's measured plant: wall time, s.
+    pub tune_wall_s: Figure,
     /// CPU time to build one frame of each panel with full buffers, headless, ms.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gui_frame_ms: Option<std::collections::BTreeMap<&'static str, Figure>>,
@@ -255,6 +258,26 @@ pub fn run(quick: bool) -> Result<Report> {
         return Err(anyhow!("the geometry benchmark failed: {e}"));
     }
 
+    let session = piezo_workbench::session::Session::paper_platform()?;
+    let tune_settings = piezo_workbench::control::autotune::TuneSettings::default();
+    let mut tune_error = None;
+    let tune_wall_s = measure(if quick { 1 } else { 3 }, || {
+        let t = Instant::now();
+        if let Err(e) = piezo_workbench::control::autotune::tune(
+            session.plant.as_ref(),
+            &session.control,
+            &tune_settings,
+            &|| false,
+            &mut |_| {},
+        ) {
+            tune_error = Some(e);
+        }
+        t.elapsed().as_secs_f64()
+    });
+    if let Some(e) = tune_error {
+        return Err(anyhow!("the tuner benchmark failed: {e}"));
+    }
+
     #[cfg(feature = "gui")]
     let gui_frame_ms = Some(gui_frames(runs)?);
     #[cfg(not(feature = "gui"))]
@@ -281,6 +304,7 @@ pub fn run(quick: bool) -> Result<Report> {
         stage_realtime_factor: stage_rt,
         closed_loop_realtime_factor: closed_loop,
         geometry_recompute_ms,
+        tune_wall_s,
         gui_frame_ms,
     })
 }
@@ -350,6 +374,11 @@ pub fn print(report: &Report, json: bool) -> Result<()> {
         "geometry recompute (closed form + FE + 3 modes)",
         "ms",
         &report.geometry_recompute_ms,
+    )?;
+    line(
+        "auto-tune, IRC, both axes, 27 plants each",
+        "s",
+        &report.tune_wall_s,
     )?;
     if let Some(frames) = &report.gui_frame_ms {
         for (panel, f) in frames {

@@ -1,7 +1,7 @@
 //! The PID tuning panel: gains and derivative filter as labelled drag values that reach
 //! the running loop at once; the feedback structure (PID, notches, IRC or PPF damping)
 //! with the auto-tuner, T and S measured over predicted, and the controller export
-//! ([`structure`]); a closed-loop step test with its figures; the
+//! (`structure.rs`); a closed-loop step test with its figures; the
 //! step-response tuning rule (an open-loop step on the worker, then the resonance-limited
 //! rule of `control::tuning`); the loop's Bode plot with margins and bandwidth from the
 //! linear plant model; live plots of reference, position, error and voltage; and the last

@@ -75,7 +75,7 @@ pub(super) fn section(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::
             })
             .response
             .labelled_by(label.id);
-        egui::ComboBox::from_id_salt("tune_objective")
+        egui::ComboBox::from_label("Objective")
             .selected_text(match p.structure.objective {
                 Objective::Bandwidth => "max bandwidth",
                 Objective::Iae => "min error 1–100 Hz",
