@@ -109,7 +109,8 @@ fn the_analysis_follows_the_measured_plant_not_the_stage_configuration() {
         s.control.control_rate_hz,
         300,
     );
-    assert_eq!(before, same);
+    // (Compared as text: a loop without a damping part has a NaN phase margin for it.)
+    assert_eq!(format!("{before:?}"), format!("{same:?}"));
     // Re-measure: it follows the stage.
     s.plant = Some(measure(&s.stage).plant);
     let after = analyse(
