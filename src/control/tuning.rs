@@ -219,8 +219,9 @@ pub struct LoopAnalysis {
     pub s_db: Vec<f64>,
     /// Gain margin of the tracking loop L_t = T/(1 − T), dB: the smallest change of loop
     /// gain, up or down, that reaches instability (|20 log |L_t|| where ∠L_t crosses
-    /// −180°; infinite if it never does). With a damping loop, L_t is the tracking
-    /// controller times the damped plant.
+    /// −180°; infinite if it never does), given negative when the closed loop is
+    /// unstable. With a damping loop, L_t is the tracking controller times the damped
+    /// plant.
     pub gain_margin_db: f64,
     /// Phase margin of L_t, degrees: the least distance of ∠L_t from −180° where |L_t|
     /// crosses 1 (NaN if it never does).
@@ -583,8 +584,11 @@ impl Walk {
         // (twice the start angle, the contour's two halves being mirror images).
         let winding = (self.arg_f / PI).round();
         let stable = self.started && !self.bad && winding == 0.0 && self.last_l.re > -1.0;
+        // An unstable loop has no margin: its gain margin is given negative, so that
+        // "GM < 0" keeps meaning unstable.
+        let gm = self.tracking.gain_margin_db();
         LoopFigures {
-            gain_margin_db: self.tracking.gain_margin_db(),
+            gain_margin_db: if stable { gm } else { -gm.abs() },
             phase_margin_deg: self.tracking.phase_margin_deg(),
             crossover_hz: self.tracking.crossover_hz.unwrap_or(f64::NAN),
             bandwidth_hz: self
