@@ -50,6 +50,7 @@ struct AxisJson<'a> {
     predicted: Predicted,
     robust: &'a Robust,
     active_constraint: &'a str,
+    step: Option<piezo_workbench::control::autotune::StepPrediction>,
     objective_value: f64,
     evaluations: usize,
 }
@@ -170,6 +171,7 @@ impl TuneArgs {
                 predicted: predicted(a),
                 robust: &a.robust,
                 active_constraint: &a.active_constraint,
+                step: a.step,
                 objective_value: a.objective_value,
                 evaluations: a.evaluations,
             }),
@@ -203,6 +205,20 @@ impl TuneArgs {
                 ),
                 row("worst Ms", robust.ms_db, 2, "dB", "≤ 4.1"),
                 row("worst peak |T|", robust.peak_t_db, 2, "dB", "≤ 1"),
+                row(
+                    "step overshoot X (model)",
+                    x.step.map_or(f64::NAN, |s| s.overshoot_pct),
+                    1,
+                    "%",
+                    "≤ 5",
+                ),
+                row(
+                    "step settling X (model)",
+                    x.step.map_or(f64::NAN, |s| s.settling_s * 1e3),
+                    2,
+                    "ms",
+                    "≤ 5",
+                ),
                 row("wall time", tuned.wall_s, 2, "s", ""),
             ],
         )?;

@@ -80,6 +80,81 @@ impl Default for Constraints {
     }
 }
 
+/// A step the design must take on the measured plant (simulated on its linear model,
+/// the shaped step `experiment closed-loop` measures).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct StepSpec {
+    /// Step height, µm.
+    pub height_um: f64,
+    /// Raised-cosine rise, s.
+    pub shape_s: f64,
+    /// Settling band, % of the height.
+    pub band_pct: f64,
+    /// Latest settling (from the start of the step), s.
+    pub settling_s: f64,
+    /// Largest overshoot, %.
+    pub overshoot_pct: f64,
+}
+
+impl Default for StepSpec {
+    /// Issue 15's goal: a 5 µm step shaped over 2 ms, inside 2 % within 5 ms, at most 5 %
+    /// overshoot.
+    fn default() -> Self {
+        Self {
+            height_um: 5.0,
+            shape_s: 2e-3,
+            band_pct: 2.0,
+            settling_s: 5e-3,
+            overshoot_pct: 5.0,
+        }
+    }
+}
+
+/// What the measured plant's linear model predicts for the step.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct StepPrediction {
+    /// Overshoot, %.
+    pub overshoot_pct: f64,
+    /// Settling (from the start of the step), s.
+    pub settling_s: f64,
+    /// Whether it meets the spec.
+    pub meets_spec: bool,
+}
+
+/// The shaped step on the plant's linear model under `design`, with the figures
+/// [`super::metrics::step`] reads from a measurement.
+pub fn predicted_step(
+    plant: &AxisPlant,
+    design: &AxisDesign,
+    dt_s: f64,
+    spec: &StepSpec,
+) -> Option<StepPrediction> {
+    let mut model = crate::plant::DiscretePlant::new(plant, dt_s);
+    let mut fb = super::feedback::Feedback::new(design.clone(), dt_s);
+    let n = (0.1 / dt_s) as usize;
+    let n_shape = (spec.shape_s / dt_s).round().max(1.0);
+    let mut t = Vec::with_capacity(n);
+    let mut y = Vec::with_capacity(n);
+    let mut meas = 0.0;
+    for i in 0..n {
+        let x = (i as f64 / n_shape).min(1.0);
+        let r = spec.height_um * 0.5 * (1.0 - (PI * x).cos());
+        let u = fb.step(r, meas, 0.0, false, false);
+        meas = model.hold(u);
+        if !meas.is_finite() {
+            return None;
+        }
+        t.push(i as f64 * dt_s);
+        y.push(meas);
+    }
+    let m = super::metrics::step(&t, &y, 0.0, spec.height_um, 0.0, spec.band_pct)?;
+    Some(StepPrediction {
+        overshoot_pct: m.overshoot_pct,
+        settling_s: m.settling_time_s,
+        meets_spec: m.overshoot_pct <= spec.overshoot_pct && m.settling_time_s <= spec.settling_s,
+    })
+}
+
 /// The family of plants the constraints must hold on.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Family {
@@ -109,6 +184,10 @@ pub struct TuneSettings {
     pub constraints: Constraints,
     /// The plant family.
     pub family: Family,
+    /// The step the design should take on the measured plant (`None`: no step
+    /// constraint). When no design meets it together with the margins, the tuner says
+    /// so and returns the best design that meets the margins alone.
+    pub step: Option<StepSpec>,
     /// The reference band of the `iae` objective, Hz.
     pub iae_band_hz: (f64, f64),
     /// Nelder–Mead starts.
@@ -124,6 +203,7 @@ impl Default for TuneSettings {
             objective: Objective::Bandwidth,
             constraints: Constraints::default(),
             family: Family::default(),
+            step: Some(StepSpec::default()),
             iae_band_hz: (1.0, 100.0),
             starts: 10,
             evaluations_per_start: 220,
@@ -196,6 +276,8 @@ pub struct AxisTune {
     pub objective_value: f64,
     /// Its worst figures over the family.
     pub robust: Robust,
+    /// The step it takes on the measured plant's model (if a step spec was given).
+    pub step: Option<StepPrediction>,
     /// The constraint nearest its limit, and on which plant (or the parameter at its
     /// bound when no constraint is within 5 %).
     pub active_constraint: String,
@@ -546,11 +628,25 @@ pub fn tune_axis(
     let c = settings.constraints;
     let objective = settings.objective;
     let band = settings.iae_band_hz;
-    let cost_on = |grids: &[PlantGrid], x: &[f64]| -> f64 {
+    // Margins first (cost ≥ 10 while any is missed), then the step (5 + its shortfall),
+    // then the objective (below 5).
+    let cost_on = |grids: &[PlantGrid], step: Option<&StepSpec>, x: &[f64]| -> f64 {
         let d = space.design(x);
         let v = judge(&d, grids, &c);
         if v.violation > 0.0 {
             return 10.0 + v.violation;
+        }
+        if let Some(spec) = step {
+            let miss = match predicted_step(plant, &d, dt_s, spec) {
+                Some(p) => {
+                    (p.overshoot_pct / spec.overshoot_pct - 1.0).max(0.0)
+                        + (p.settling_s / spec.settling_s - 1.0).max(0.0)
+                }
+                None => 4.0,
+            };
+            if miss > 0.0 {
+                return 5.0 + miss.min(4.9);
+            }
         }
         match objective {
             Objective::Bandwidth => -v.nominal.bandwidth_hz.max(1e-6).ln(),
@@ -570,45 +666,63 @@ pub fn tune_axis(
         f_tolerance: 1e-7,
         initial_step: 0.15,
     };
-    let mut best: Option<(Vec<f64>, f64)> = None;
+    let fine = grids(&members, control_rate_hz, true);
     let mut evaluations = 0;
-    let total = starts.len() + 2;
-    for (i, s) in starts.iter().enumerate() {
+    // With a step spec, a second pass without it if no design meets it.
+    let passes: Vec<Option<&StepSpec>> = match &settings.step {
+        Some(spec) => vec![Some(spec), None],
+        None => vec![None],
+    };
+    let total = (starts.len() + 2) * passes.len();
+    let mut done = 0;
+    let mut found = None;
+    for step in passes {
+        let mut best: Option<(Vec<f64>, f64)> = None;
+        for s in &starts {
+            if cancelled() {
+                return Err(TuneError::Cancelled);
+            }
+            let (x, f, n) = nm.minimise(s, |x| cost_on(&coarse, step, x));
+            evaluations += n;
+            if best.as_ref().is_none_or(|b| f < b.1) {
+                best = Some((x, f));
+            }
+            done += 1;
+            progress(done as f64 / total as f64);
+        }
+        let Some((x, _)) = best else {
+            return Err(TuneError::Cancelled);
+        };
+        // Polish on the fine grids, which the constraints are finally checked on: the
+        // coarse grid can miss a crossing by a few per cent.
         if cancelled() {
             return Err(TuneError::Cancelled);
         }
-        let (x, f, n) = nm.minimise(s, |x| cost_on(&coarse, x));
+        let polish = NelderMead {
+            initial_step: 0.03,
+            ..nm
+        };
+        let (mut x, mut fx, n) = polish.minimise(&x, |x| cost_on(&fine, step, x));
         evaluations += n;
-        if best.as_ref().is_none_or(|b| f < b.1) {
-            best = Some((x, f));
+        if fx >= 5.0 {
+            // Still outside: once more from there, with a larger simplex.
+            let (x2, f2, n) = nm.minimise(&x, |x| cost_on(&fine, step, x));
+            evaluations += n;
+            if f2 < fx {
+                (x, fx) = (x2, f2);
+            }
         }
-        progress((i + 1) as f64 / total as f64);
-    }
-    let Some((x, _)) = best else {
-        return Err(TuneError::Cancelled);
-    };
-    // Polish on the fine grids, which the constraints are finally checked on: the
-    // coarse grid can miss a crossing by a few per cent.
-    if cancelled() {
-        return Err(TuneError::Cancelled);
-    }
-    let fine = grids(&members, control_rate_hz, true);
-    let polish = NelderMead {
-        initial_step: 0.03,
-        ..nm
-    };
-    let (mut x, mut fx, n) = polish.minimise(&x, |x| cost_on(&fine, x));
-    evaluations += n;
-    progress((total - 1) as f64 / total as f64);
-    if fx >= 10.0 {
-        // Still outside: once more from there, with a larger simplex.
-        let (x2, f2, n) = nm.minimise(&x, |x| cost_on(&fine, x));
-        evaluations += n;
-        if f2 < fx {
-            (x, fx) = (x2, f2);
+        done += 2;
+        progress(done as f64 / total as f64);
+        let met = fx < 5.0;
+        found = Some(x);
+        if met {
+            break;
         }
     }
-    let _ = fx;
+    let Some(x) = found else {
+        return Err(TuneError::Cancelled);
+    };
     let design = space.design(&x);
     let verdict = judge(&design, &fine, &c);
     progress(1.0);
@@ -624,8 +738,28 @@ pub fn tune_axis(
             ),
         });
     }
+    let step = settings
+        .step
+        .as_ref()
+        .and_then(|spec| predicted_step(plant, &design, dt_s, spec));
     let (s, name, i) = verdict.tightest;
-    let active_constraint = if s < 0.05 {
+    let active_constraint = if step.is_some_and(|p| !p.meets_spec) {
+        format!(
+            "step spec not met by any design within the margins (this one: {:.1} % overshoot, {:.1} ms); margins: {name} ({})",
+            step.map_or(f64::NAN, |p| p.overshoot_pct),
+            step.map_or(f64::NAN, |p| p.settling_s * 1e3),
+            members[i].name
+        )
+    } else if let (Some(p), Some(spec)) = (step, settings.step.as_ref())
+        && (1.0 - p.overshoot_pct / spec.overshoot_pct).min(1.0 - p.settling_s / spec.settling_s)
+            < s.min(0.05)
+    {
+        if p.overshoot_pct / spec.overshoot_pct > p.settling_s / spec.settling_s {
+            "step_overshoot (measured plant)".to_owned()
+        } else {
+            "step_settling (measured plant)".to_owned()
+        }
+    } else if s < 0.05 {
         format!("{name} ({})", members[i].name)
     } else if let Some(p) = space
         .params
@@ -646,6 +780,7 @@ pub fn tune_axis(
         predicted: verdict.nominal,
         objective_value,
         robust: verdict.robust,
+        step,
         active_constraint,
         evaluations,
     })

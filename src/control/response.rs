@@ -111,26 +111,48 @@ pub struct LoopResponse {
     pub points: Vec<ResponsePoint>,
 }
 
-/// Lock-in sums of one signal at one frequency.
+/// One signal's component at one frequency: a least-squares fit of
+/// `a + b·t + c·cos φ + d·sin φ` over the window, kept as its normal equations. The line
+/// takes up a slow drift (creep, an integrator walking) that would otherwise leak into a
+/// plain lock-in over a few periods, which matters most at the lowest frequencies, where
+/// the window holds only a few periods. The component is `c − j·d`, in the convention
+/// of a lock-in's `Σ v·e^{−jφ}`.
 #[derive(Default, Clone, Copy)]
 struct LockIn {
-    re: f64,
-    im: f64,
+    normal: [[f64; 4]; 4],
+    rhs: [f64; 4],
 }
 
 impl LockIn {
-    fn push(&mut self, v: f64, phase: f64) {
+    /// Adds sample `v` at phase `phase` and time `t` (0 to 1 across the window).
+    fn push(&mut self, v: f64, phase: f64, t: f64) {
         let (s, c) = phase.sin_cos();
-        self.re += v * c;
-        self.im -= v * s;
+        let basis = [1.0, t, c, s];
+        for i in 0..4 {
+            self.rhs[i] += basis[i] * v;
+            for j in 0..4 {
+                self.normal[i][j] += basis[i] * basis[j];
+            }
+        }
+    }
+
+    /// The fitted component `c − j·d` (zero if the window was too short to fit).
+    fn component(&self) -> (f64, f64) {
+        let m = nalgebra::Matrix4::from_fn(|i, j| self.normal[i][j]);
+        let b = nalgebra::Vector4::from_fn(|i, _| self.rhs[i]);
+        match m.lu().solve(&b) {
+            Some(x) => (x[2], -x[3]),
+            None => (0.0, 0.0),
+        }
     }
 }
 
-/// Complex ratio a/b as (magnitude, phase rad).
+/// Complex ratio a/b of two fitted components as (magnitude, phase rad).
 fn ratio(a: LockIn, b: LockIn) -> (f64, f64) {
-    let den = b.re * b.re + b.im * b.im;
-    let re = (a.re * b.re + a.im * b.im) / den;
-    let im = (a.im * b.re - a.re * b.im) / den;
+    let ((ar, ai), (br, bi)) = (a.component(), b.component());
+    let den = br * br + bi * bi;
+    let re = (ar * br + ai * bi) / den;
+    let im = (ai * br - ar * bi) / den;
     (re.hypot(im), im.atan2(re))
 }
 
@@ -176,10 +198,11 @@ pub fn measure<S: Stage>(lp: &mut ClosedLoop<S>, s: &ResponseSettings) -> LoopRe
             |i, smp, _| {
                 if i >= settle {
                     let ph = w * i as f64;
-                    sums[0].push(smp.reference_um[k] - c, ph);
-                    sums[1].push(smp.measured_um[k] - c, ph);
-                    sums[2].push(smp.error_um[k], ph);
-                    sums[3].push(smp.voltage_v[k], ph);
+                    let t = (i - settle) as f64 / measure as f64;
+                    sums[0].push(smp.reference_um[k] - c, ph, t);
+                    sums[1].push(smp.measured_um[k] - c, ph, t);
+                    sums[2].push(smp.error_um[k], ph, t);
+                    sums[3].push(smp.voltage_v[k], ph, t);
                 }
             },
         );
@@ -221,8 +244,9 @@ pub fn measure<S: Stage>(lp: &mut ClosedLoop<S>, s: &ResponseSettings) -> LoopRe
                 |i, smp, fb| {
                     if i >= settle {
                         let ph = w * i as f64;
-                        sums[0].push(smp.voltage_v[k], ph);
-                        sums[1].push(fb[k], ph);
+                        let t = (i - settle) as f64 / measure as f64;
+                        sums[0].push(smp.voltage_v[k], ph, t);
+                        sums[1].push(fb[k], ph, t);
                     }
                 },
             );
