@@ -44,30 +44,30 @@ fn the_measured_bandwidth_and_phase_margin_agree_with_the_prediction() {
         r.gain_margin_db,
         r.ms_db,
         r.peak_t_db,
-        predicted.bandwidth_hz,
-        predicted.phase_margin_deg,
-        predicted.gain_margin_db
+        predicted.figures.bandwidth_hz,
+        predicted.figures.phase_margin_deg,
+        predicted.figures.gain_margin_db
     );
     assert!(r.trips.is_empty(), "{:?}", r.trips);
     assert!(
-        (r.bandwidth_hz / predicted.bandwidth_hz - 1.0).abs() < 0.10,
+        (r.bandwidth_hz / predicted.figures.bandwidth_hz - 1.0).abs() < 0.10,
         "bandwidth measured {} vs predicted {}",
         r.bandwidth_hz,
-        predicted.bandwidth_hz
+        predicted.figures.bandwidth_hz
     );
     assert!(
-        (r.phase_margin_deg - predicted.phase_margin_deg).abs() < 5.0,
+        (r.phase_margin_deg - predicted.figures.phase_margin_deg).abs() < 5.0,
         "PM measured {} vs predicted {}",
         r.phase_margin_deg,
-        predicted.phase_margin_deg
+        predicted.figures.phase_margin_deg
     );
     // The gain margin is read at the −180° crossing of L across the mode, from the fine
     // grid the measured plant's modes give.
     assert!(
-        (r.gain_margin_db - predicted.gain_margin_db).abs() < 1.5,
+        (r.gain_margin_db - predicted.figures.gain_margin_db).abs() < 1.5,
         "GM measured {} vs predicted {}",
         r.gain_margin_db,
-        predicted.gain_margin_db
+        predicted.figures.gain_margin_db
     );
     // The shaped 5 µm step under this slow integral loop: no overshoot to speak of.
     let step = r.step.expect("the step ran");

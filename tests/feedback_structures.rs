@@ -37,7 +37,9 @@ fn tuned(structure: Structure) -> (Session, ControlConfig) {
 
 /// Tunes `structure` on the default session, measures it in closed loop on the
 /// simulated stage, and compares with the prediction; returns the measurement.
-fn measured_against_predicted(structure: Structure) {
+fn measured_against_predicted(
+    structure: Structure,
+) -> piezo_workbench::control::metrics::StepMetrics {
     let (s, mut control) = tuned(structure);
     control.mode = Mode::Feedback;
     let plant = s.plant.clone().unwrap();
@@ -72,42 +74,48 @@ fn measured_against_predicted(structure: Structure) {
         step.rise_time_s * 1e3,
         step.overshoot_pct,
         step.settling_time_s * 1e3,
-        predicted.bandwidth_hz,
-        predicted.gain_margin_db,
-        predicted.phase_margin_deg,
-        predicted.ms_db
+        predicted.figures.bandwidth_hz,
+        predicted.figures.gain_margin_db,
+        predicted.figures.phase_margin_deg,
+        predicted.figures.ms_db
     );
     assert!(r.trips.is_empty(), "{:?}", r.trips);
     assert!(
-        (r.bandwidth_hz / predicted.bandwidth_hz - 1.0).abs() < 0.10,
+        (r.bandwidth_hz / predicted.figures.bandwidth_hz - 1.0).abs() < 0.10,
         "{}: bandwidth measured {} vs predicted {}",
         structure.name(),
         r.bandwidth_hz,
-        predicted.bandwidth_hz
+        predicted.figures.bandwidth_hz
     );
     assert!(
-        (r.phase_margin_deg - predicted.phase_margin_deg).abs() < 5.0,
+        (r.phase_margin_deg - predicted.figures.phase_margin_deg).abs() < 5.0,
         "{}: PM measured {} vs predicted {}",
         structure.name(),
         r.phase_margin_deg,
-        predicted.phase_margin_deg
+        predicted.figures.phase_margin_deg
     );
     assert!(
-        (r.ms_db - predicted.ms_db).abs() < 1.0,
+        (r.ms_db - predicted.figures.ms_db).abs() < 1.0,
         "{}: Ms measured {} vs predicted {}",
         structure.name(),
         r.ms_db,
-        predicted.ms_db
+        predicted.figures.ms_db
     );
     // The damping structures are designed for bandwidth: they must deliver it.
     if structure.damps() || structure == Structure::PidNotch {
         assert!(r.bandwidth_hz > 36.0, "{}", r.bandwidth_hz);
     }
+    step
 }
 
 #[test]
 fn pid_notch_measured_agrees_with_predicted() {
-    measured_against_predicted(Structure::PidNotch);
+    let step = measured_against_predicted(Structure::PidNotch);
+    // The tuner held the step spec on the model; the stage meets it too.
+    assert!(
+        step.overshoot_pct <= 5.0 && step.settling_time_s <= 5e-3,
+        "{step:?}"
+    );
 }
 
 #[test]
@@ -117,7 +125,11 @@ fn irc_measured_agrees_with_predicted() {
 
 #[test]
 fn ppf_measured_agrees_with_predicted() {
-    measured_against_predicted(Structure::Ppf);
+    let step = measured_against_predicted(Structure::Ppf);
+    assert!(
+        step.overshoot_pct <= 5.0 && step.settling_time_s <= 5e-3,
+        "{step:?}"
+    );
 }
 
 /// Every structure, on a 5 µm step and a 40 µm, 36 Hz sine: the drive stays within the
@@ -281,6 +293,8 @@ proptest! {
             structure,
             starts: 4,
             evaluations_per_start: 120,
+            // The margins are what this test is about (the step has tests of its own).
+            step: None,
             ..TuneSettings::default()
         };
         let r = tune_axis("X", &plant, 10_000.0, &settings, &|| false, &mut |_| {});
@@ -303,11 +317,11 @@ proptest! {
                         m.damping_ratio *= zs;
                     }
                     let a = PlantGrid::new(&p, 10_000.0, 800, 240).analyse(&t.design);
-                    let pm = if a.phase_margin_deg.is_nan() { 180.0 } else { a.phase_margin_deg };
-                    prop_assert!(a.stable, "{} unstable on ×{s0}/×{s1}, ζ×{zs}", structure.name());
-                    prop_assert!(a.gain_margin_db >= c.gain_margin_db - 0.3, "{} GM {}", structure.name(), a.gain_margin_db);
+                    let pm = if a.figures.phase_margin_deg.is_nan() { 180.0 } else { a.figures.phase_margin_deg };
+                    prop_assert!(a.figures.stable, "{} unstable on ×{s0}/×{s1}, ζ×{zs}", structure.name());
+                    prop_assert!(a.figures.gain_margin_db >= c.gain_margin_db - 0.3, "{} GM {}", structure.name(), a.figures.gain_margin_db);
                     prop_assert!(pm >= c.phase_margin_deg - 1.5, "{} PM {}", structure.name(), pm);
-                    prop_assert!(a.ms_db <= c.ms_db + 0.15, "{} Ms {}", structure.name(), a.ms_db);
+                    prop_assert!(a.figures.ms_db <= c.ms_db + 0.15, "{} Ms {}", structure.name(), a.figures.ms_db);
                 }
             }
         }

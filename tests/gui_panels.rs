@@ -481,7 +481,7 @@ fn the_plant_rule_tunes_from_the_measured_plant() {
         h.state().session.control.control_rate_hz,
         300,
     );
-    assert!(a.stable && a.gain_margin_db > 5.0, "{a:?}");
+    assert!(a.figures.stable && a.figures.gain_margin_db > 5.0, "{a:?}");
     assert!(
         h.query_by_label_contains("from the measured plant")
             .is_some()

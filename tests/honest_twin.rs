@@ -120,10 +120,10 @@ fn the_analysis_follows_the_measured_plant_not_the_stage_configuration() {
         300,
     );
     assert!(
-        (after.gain_margin_db - before.gain_margin_db).abs() > 1.0,
+        (after.figures.gain_margin_db - before.figures.gain_margin_db).abs() > 1.0,
         "GM {} → {}",
-        before.gain_margin_db,
-        after.gain_margin_db
+        before.figures.gain_margin_db,
+        after.figures.gain_margin_db
     );
     // Without a plant the gate says so.
     s.plant = None;
@@ -238,7 +238,7 @@ fn critical_scale(s: &Session, plant: &PlantModel, rate_hz: f64, base: PidGains)
         control.control_rate_hz,
         600,
     );
-    10f64.powf(a.gain_margin_db / 20.0)
+    10f64.powf(a.figures.gain_margin_db / 20.0)
 }
 
 fn scaled(g: PidGains, k: f64) -> PidGains {

@@ -170,6 +170,7 @@ fn unstable_gains_trip_to_safe_state_within_50_ms_and_never_leave_0_to_150_v() {
         ki_v_per_um_s: 2000.0,
         kd_v_s_per_um: 0.0,
         tf_s: 2e-4,
+        setpoint_weight: 1.0,
     };
     let config = ControlConfig {
         mode: Mode::Composite,
@@ -239,7 +240,7 @@ proptest! {
         let s = session();
         let models = [s.model.x.unwrap(), s.model.y.unwrap()];
         let mut stage = SimStage::new(s.stage.clone()).unwrap();
-        let g = PidGains { kp_v_per_um: kp, ki_v_per_um_s: ki, kd_v_s_per_um: kd, tf_s: 2e-4 };
+        let g = PidGains { kp_v_per_um: kp, ki_v_per_um_s: ki, kd_v_s_per_um: kd, tf_s: 2e-4, setpoint_weight: 1.0 };
         let config = ControlConfig { mode, gains_x: g, gains_y: g, ..s.control.clone() };
         let slew_step = config.slew_v_per_s / config.control_rate_hz;
         let mut lp = ClosedLoop::new(&mut stage, config, models).unwrap();

@@ -42,17 +42,27 @@ fn rule_gains_have_the_margins_they_were_designed_for_and_track_well() {
     );
     println!(
         "gains {gains:?}: GM {:.1} dB, PM {:.0}°, crossover {:.1} Hz, bandwidth {:.1} Hz",
-        a.gain_margin_db, a.phase_margin_deg, a.crossover_hz, a.bandwidth_hz
+        a.figures.gain_margin_db,
+        a.figures.phase_margin_deg,
+        a.figures.crossover_hz,
+        a.figures.bandwidth_hz
     );
-    assert!(a.stable);
+    assert!(a.figures.stable);
     // Designed for GM = 2.5 (8 dB) at the resonance; the model differs a little from
     // what the step test saw.
-    assert!(a.gain_margin_db > 4.0 && a.gain_margin_db < 14.0, "{a:?}");
-    assert!(a.phase_margin_deg > 45.0, "PM {}", a.phase_margin_deg);
     assert!(
-        a.bandwidth_hz > 3.0 && a.bandwidth_hz < 100.0,
+        a.figures.gain_margin_db > 4.0 && a.figures.gain_margin_db < 14.0,
+        "{a:?}"
+    );
+    assert!(
+        a.figures.phase_margin_deg > 45.0,
+        "PM {}",
+        a.figures.phase_margin_deg
+    );
+    assert!(
+        a.figures.bandwidth_hz > 3.0 && a.figures.bandwidth_hz < 100.0,
         "bandwidth {}",
-        a.bandwidth_hz
+        a.figures.bandwidth_hz
     );
     // And the simulated loop with those gains tracks the paper's sine without a trip.
     let config = ControlConfig {
@@ -88,7 +98,7 @@ fn margins_predict_which_gains_the_simulation_finds_unstable() {
         s.control.control_rate_hz,
         800,
     );
-    assert!(default.stable, "{default:?}");
+    assert!(default.figures.stable, "{default:?}");
     let hot = PidGains {
         kp_v_per_um: 2.0,
         ki_v_per_um_s: 2000.0,
@@ -100,7 +110,7 @@ fn margins_predict_which_gains_the_simulation_finds_unstable() {
         s.control.control_rate_hz,
         800,
     );
-    assert!(!a.stable && a.gain_margin_db < 0.0, "{a:?}");
+    assert!(!a.figures.stable && a.figures.gain_margin_db < 0.0, "{a:?}");
 }
 
 #[test]
@@ -143,11 +153,11 @@ fn the_plant_rule_gives_its_margin_on_the_measured_plant() {
     );
     eprintln!(
         "{gains:?}: GM {:.1} dB, PM {:.0}°",
-        a.gain_margin_db, a.phase_margin_deg
+        a.figures.gain_margin_db, a.figures.phase_margin_deg
     );
     // Designed for |L| = 1/2.5 (8 dB) at the worst mode; the hold's phase moves it a little.
     assert!(
-        a.stable && a.gain_margin_db > 5.0 && a.gain_margin_db < 11.0,
+        a.figures.stable && a.figures.gain_margin_db > 5.0 && a.figures.gain_margin_db < 11.0,
         "{a:?}"
     );
 }
@@ -173,12 +183,12 @@ fn margins_do_not_depend_on_the_grid() {
         );
         eprintln!(
             "GM {:.2} vs {:.2} dB, PM {:.2} vs {:.2}°",
-            coarse.gain_margin_db,
-            fine.gain_margin_db,
-            coarse.phase_margin_deg,
-            fine.phase_margin_deg
+            coarse.figures.gain_margin_db,
+            fine.figures.gain_margin_db,
+            coarse.figures.phase_margin_deg,
+            fine.figures.phase_margin_deg
         );
-        assert!((coarse.gain_margin_db - fine.gain_margin_db).abs() < 0.2);
-        assert!((coarse.phase_margin_deg - fine.phase_margin_deg).abs() < 0.5);
+        assert!((coarse.figures.gain_margin_db - fine.figures.gain_margin_db).abs() < 0.2);
+        assert!((coarse.figures.phase_margin_deg - fine.figures.phase_margin_deg).abs() < 0.5);
     }
 }

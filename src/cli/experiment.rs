@@ -401,11 +401,11 @@ fn closed_loop(
             400,
         );
         PredictedJson {
-            bandwidth_hz: a.bandwidth_hz,
-            gain_margin_db: a.gain_margin_db,
-            phase_margin_deg: a.phase_margin_deg,
-            ms_db: a.ms_db,
-            peak_t_db: a.peak_t_db,
+            bandwidth_hz: a.figures.bandwidth_hz,
+            gain_margin_db: a.figures.gain_margin_db,
+            phase_margin_deg: a.figures.phase_margin_deg,
+            ms_db: a.figures.ms_db,
+            peak_t_db: a.figures.peak_t_db,
         }
     });
     let config_rate = config.control_rate_hz;

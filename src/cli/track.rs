@@ -117,12 +117,12 @@ pub fn run(
             Ok([ax, ay]) => eprintln!(
                 "predicted on the measured plant at {:.0} Hz: gain margin X {:.1} / Y {:.1} dB, phase margin X {:.1} / Y {:.1}°, bandwidth X {:.1} / Y {:.1} Hz",
                 config.control_rate_hz,
-                ax.gain_margin_db,
-                ay.gain_margin_db,
-                ax.phase_margin_deg,
-                ay.phase_margin_deg,
-                ax.bandwidth_hz,
-                ay.bandwidth_hz
+                ax.figures.gain_margin_db,
+                ay.figures.gain_margin_db,
+                ax.figures.phase_margin_deg,
+                ay.figures.phase_margin_deg,
+                ax.figures.bandwidth_hz,
+                ay.figures.bandwidth_hz
             ),
             Err(e @ piezo_workbench::control::tuning::GateError::NoPlant) => {
                 eprintln!("warning: {e}")
@@ -185,12 +185,12 @@ fn link_rate_loop(
     let [ax, ay] = piezo_workbench::control::tuning::gate(session.plant.as_ref(), &config)?;
     eprintln!(
         "host loop over the link at {rate:.1} Hz (the session's gains were set for {session_rate:.0} Hz), on the measured plant: predicted gain margin X {:.1} / Y {:.1} dB, phase margin X {:.1} / Y {:.1}°, bandwidth X {:.1} / Y {:.1} Hz; voltage slew held to {:.0} V/s so each tick is one sample's step",
-        ax.gain_margin_db,
-        ay.gain_margin_db,
-        ax.phase_margin_deg,
-        ay.phase_margin_deg,
-        ax.bandwidth_hz,
-        ay.bandwidth_hz,
+        ax.figures.gain_margin_db,
+        ay.figures.gain_margin_db,
+        ax.figures.phase_margin_deg,
+        ay.figures.phase_margin_deg,
+        ax.figures.bandwidth_hz,
+        ay.figures.bandwidth_hz,
         config.slew_v_per_s
     );
     Ok(config)

@@ -110,7 +110,8 @@ impl Default for StepSpec {
     }
 }
 
-/// What the measured plant's linear model predicts for the step.
+/// What the measured plant's linear model predicts for the step (the tuner holds the
+/// spec on every plant of the family).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct StepPrediction {
     /// Overshoot, %.
@@ -421,6 +422,10 @@ impl Space {
                 p("kp", 1e-3, 3.0),
             ],
         };
+        let mut params = params;
+        // How the reference enters the proportional term: it shapes the step, not the
+        // loop.
+        params.push(p("setpoint_weight", 0.01, 1.0));
         Self {
             structure,
             params,
@@ -432,11 +437,14 @@ impl Space {
 
     fn design(&self, x: &[f64]) -> AxisDesign {
         let v: Vec<f64> = self.params.iter().zip(x).map(|(p, x)| p.at(*x)).collect();
+        // The last coordinate of every box is the setpoint weight.
+        let b = v.last().copied().unwrap_or(1.0);
         let pi = |ki_hz: f64, kp_share: f64, dc: f64| PidGains {
             kp_v_per_um: kp_share / dc,
             ki_v_per_um_s: 2.0 * PI * ki_hz / dc,
             kd_v_s_per_um: 0.0,
             tf_s: PidGains::default().tf_s,
+            setpoint_weight: b,
         };
         match self.structure {
             Structure::Pid => AxisDesign::pid(pi(v[0], v[1], self.g0)),
@@ -490,6 +498,9 @@ impl Space {
     /// gives a better guess (a notch or PPF filter on the mode).
     fn centre(&self) -> Vec<f64> {
         let mut x = vec![0.5; self.params.len()];
+        if let Some(b) = x.last_mut() {
+            *b = 1.0; // start on the error, the classical form
+        }
         if self.structure == Structure::Ppf {
             x[0] = 0.5; // ω_f = ω_m (log-centre of 0.5–2)
         }
@@ -637,15 +648,20 @@ pub fn tune_axis(
             return 10.0 + v.violation;
         }
         if let Some(spec) = step {
-            let miss = match predicted_step(plant, &d, dt_s, spec) {
-                Some(p) => {
-                    (p.overshoot_pct / spec.overshoot_pct - 1.0).max(0.0)
-                        + (p.settling_s / spec.settling_s - 1.0).max(0.0)
-                }
-                None => 4.0,
-            };
+            // On every plant of the family, like the margins: the step must not depend
+            // on the modes staying where they were measured.
+            let miss: f64 = members
+                .iter()
+                .map(|m| match predicted_step(&m.plant, &d, dt_s, spec) {
+                    Some(p) => {
+                        (p.overshoot_pct / spec.overshoot_pct - 1.0).max(0.0)
+                            + (p.settling_s / spec.settling_s - 1.0).max(0.0)
+                    }
+                    None => 4.0,
+                })
+                .sum();
             if miss > 0.0 {
-                return 5.0 + miss.min(4.9);
+                return 5.0 + (miss / members.len() as f64).min(4.9);
             }
         }
         match objective {
@@ -854,7 +870,7 @@ mod tests {
     #[test]
     fn a_point_of_the_box_becomes_the_design_it_says() {
         let s = Space::new(Structure::Irc, &plant(), 1e-4);
-        let d = s.design(&[0.5, 0.5, 0.5, 0.5]);
+        let d = s.design(&[0.5, 0.5, 0.5, 0.5, 1.0]);
         let Some(Damping::Irc {
             gain_per_s,
             feedthrough_um_per_v,

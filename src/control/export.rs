@@ -3,8 +3,9 @@
 //!
 //! Every structure is written as the same three blocks, which a board runs in order:
 //!
-//! 1. **tracking**: a discrete PID on `e = r − y` (backward-Euler integrator; the
-//!    derivative of the measurement through a first-order filter), giving `w`;
+//! 1. **tracking**: a discrete PID, `w = Kp (b·r − y) + Ki·T Σ e − Kd·D(y)` with
+//!    `e = r − y` (backward-Euler integrator; the derivative of the measurement through
+//!    a first-order filter; b the setpoint weight);
 //! 2. **damping**: a cascade of sections `D(z)` on an input that the `damping.input`
 //!    field names, added to or closing around `w`:
 //!    - `pid`, `pid-notch`: none (`input` is `"none"`), `u = N(z)·w`;
@@ -55,6 +56,8 @@ pub struct TrackingExport {
     pub kd_v_s_per_um: f64,
     /// Derivative filter pole a = tf/(tf + T).
     pub derivative_pole: f64,
+    /// Setpoint weight b of the proportional term: `Kp (b·r − y)`.
+    pub setpoint_weight: f64,
 }
 
 /// The damping block.
@@ -122,6 +125,7 @@ pub fn export_axis(axis: &'static str, design: &AxisDesign, dt_s: f64) -> AxisEx
         ki_t_v_per_um: g.ki_v_per_um_s * dt_s,
         kd_v_s_per_um: g.kd_v_s_per_um,
         derivative_pole: g.tf_s / (g.tf_s + dt_s),
+        setpoint_weight: g.setpoint_weight,
     };
     let damping = match design.active_damping() {
         None => DampingExport {
@@ -228,6 +232,7 @@ mod tests {
                     ki_v_per_um_s: 500.0,
                     kd_v_s_per_um: 0.0,
                     tf_s: 2e-4,
+                    setpoint_weight: 1.0,
                 },
                 notches: Vec::new(),
                 damping: Some(damping),

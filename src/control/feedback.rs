@@ -202,8 +202,8 @@ impl AxisDesign {
         let integ = Complex::new(g.ki_v_per_um_s * dt_s, 0.0) / one_minus;
         let a = g.tf_s / (g.tf_s + dt_s);
         let deriv = one_minus * ((1.0 - a) / dt_s) / (one - zinv * a);
-        let pi_r = Complex::new(g.kp_v_per_um, 0.0) + integ;
-        let pi_y = pi_r + deriv * g.kd_v_s_per_um;
+        let pi_r = Complex::new(g.kp_v_per_um * g.setpoint_weight, 0.0) + integ;
+        let pi_y = Complex::new(g.kp_v_per_um, 0.0) + integ + deriv * g.kd_v_s_per_um;
         match self.active_damping() {
             None => {
                 let mut n = one;
@@ -520,6 +520,7 @@ mod tests {
             ki_v_per_um_s: 300.0,
             kd_v_s_per_um: 1e-5,
             tf_s: 2e-4,
+            setpoint_weight: 0.6,
         };
         vec![
             AxisDesign::pid(gains),

@@ -23,6 +23,21 @@ pub struct PidGains {
     pub kd_v_s_per_um: f64,
     /// Derivative filter time constant, s.
     pub tf_s: f64,
+    /// Setpoint weight b of the proportional term, `Kp (b·r − y)` (1: on the error; 0: on
+    /// the measurement alone). The integral always acts on the error and the loop sees
+    /// only the measurement's share, so b changes how a reference step enters — its
+    /// overshoot — and not the loop's margins (Åström & Hägglund, *Advanced PID
+    /// Control*, ch. 3).
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub setpoint_weight: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+fn is_one(v: &f64) -> bool {
+    *v == 1.0
 }
 
 impl Default for PidGains {
@@ -35,6 +50,7 @@ impl Default for PidGains {
             ki_v_per_um_s: 60.0,
             kd_v_s_per_um: 0.0,
             tf_s: 2e-4,
+            setpoint_weight: 1.0,
         }
     }
 }
@@ -69,6 +85,15 @@ impl Validate for PidGains {
             "V·s/µm",
         );
         check_range(errors, path, "tf_s", self.tf_s, 1e-6, 1.0, "s");
+        check_range(
+            errors,
+            path,
+            "setpoint_weight",
+            self.setpoint_weight,
+            0.0,
+            1.0,
+            "",
+        );
     }
 }
 
@@ -80,7 +105,8 @@ pub struct Pid {
     integral_v: f64,
     deriv_um_per_s: f64,
     prev_meas_um: Option<f64>,
-    last_error_um: f64,
+    last_reference_um: f64,
+    last_measured_um: f64,
 }
 
 impl Pid {
@@ -92,7 +118,8 @@ impl Pid {
             integral_v: 0.0,
             deriv_um_per_s: 0.0,
             prev_meas_um: None,
-            last_error_um: 0.0,
+            last_reference_um: 0.0,
+            last_measured_um: 0.0,
         }
     }
 
@@ -114,10 +141,11 @@ impl Pid {
 
     /// Changes the gains without a jump in the output.
     pub fn set_gains(&mut self, gains: PidGains) {
-        let old = self.gains.kp_v_per_um * self.last_error_um
+        let (r, y) = (self.last_reference_um, self.last_measured_um);
+        let old = self.gains.kp_v_per_um * (self.gains.setpoint_weight * r - y)
             - self.gains.kd_v_s_per_um * self.deriv_um_per_s;
-        let new =
-            gains.kp_v_per_um * self.last_error_um - gains.kd_v_s_per_um * self.deriv_um_per_s;
+        let new = gains.kp_v_per_um * (gains.setpoint_weight * r - y)
+            - gains.kd_v_s_per_um * self.deriv_um_per_s;
         if gains.ki_v_per_um_s > 0.0 || self.gains.ki_v_per_um_s > 0.0 {
             self.integral_v += old - new;
         }
@@ -136,7 +164,8 @@ impl Pid {
     ) -> f64 {
         let g = self.gains;
         let e = reference_um - measured_um;
-        self.last_error_um = e;
+        self.last_reference_um = reference_um;
+        self.last_measured_um = measured_um;
         let winding_up = (saturated_high && e > 0.0) || (saturated_low && e < 0.0);
         if !winding_up {
             self.integral_v += g.ki_v_per_um_s * e * self.dt_s;
@@ -147,7 +176,8 @@ impl Pid {
         self.prev_meas_um = Some(measured_um);
         let a = g.tf_s / (g.tf_s + self.dt_s);
         self.deriv_um_per_s = a * self.deriv_um_per_s + (1.0 - a) * rate;
-        g.kp_v_per_um * e + self.integral_v - g.kd_v_s_per_um * self.deriv_um_per_s
+        g.kp_v_per_um * (g.setpoint_weight * reference_um - measured_um) + self.integral_v
+            - g.kd_v_s_per_um * self.deriv_um_per_s
     }
 
     /// Clears the state (integrator, derivative, memory of the last measurement).

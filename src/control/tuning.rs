@@ -145,6 +145,7 @@ pub fn gains_from_step(id: &StepIdentification, gm: f64) -> PidGains {
         ki_v_per_um_s: 2.0 * id.damping_ratio * wr / share,
         kd_v_s_per_um: 0.0,
         tf_s: PidGains::default().tf_s,
+        setpoint_weight: 1.0,
     }
 }
 
@@ -169,6 +170,7 @@ pub fn gains_from_plant(plant: &AxisPlant, gm: f64) -> Option<PidGains> {
             ki_v_per_um_s: ki,
             kd_v_s_per_um: 0.0,
             tf_s: PidGains::default().tf_s,
+            setpoint_weight: 1.0,
         })
 }
 
@@ -217,34 +219,10 @@ pub struct LoopAnalysis {
     pub t_db: Vec<f64>,
     /// |S| = |e/r| = |1/(1 + L_t)|, dB.
     pub s_db: Vec<f64>,
-    /// Gain margin of the tracking loop L_t = T/(1 − T), dB: the smallest change of loop
-    /// gain, up or down, that reaches instability (|20 log |L_t|| where ∠L_t crosses
-    /// −180°; infinite if it never does), given negative when the closed loop is
-    /// unstable. With a damping loop, L_t is the tracking controller times the damped
-    /// plant.
-    pub gain_margin_db: f64,
-    /// Phase margin of L_t, degrees: the least distance of ∠L_t from −180° where |L_t|
-    /// crosses 1 (NaN if it never does).
-    pub phase_margin_deg: f64,
-    /// Gain-crossover frequency of L_t (the first), Hz.
-    pub crossover_hz: f64,
-    /// Closed-loop −3 dB bandwidth (the first frequency where |T| falls below −3 dB), Hz.
-    pub bandwidth_hz: f64,
-    /// Peak |T|, dB.
-    pub peak_t_db: f64,
-    /// Max |S| = max |e/r| (Ms), dB.
-    pub ms_db: f64,
-    /// Gain margin of the damping loop alone (broken at the plant input, tracking open),
-    /// dB; infinite without one.
-    pub damping_gain_margin_db: f64,
-    /// Its phase margin, degrees (NaN if its gain never crosses 1).
-    pub damping_phase_margin_deg: f64,
-    /// Max |1/(1 + L)| of the whole loop broken at the plant input, dB (how much an
-    /// input disturbance is amplified; equals `ms_db` for a one-degree-of-freedom loop).
-    pub input_ms_db: f64,
-    /// Whether the closed loop is stable (Nyquist: the encirclements of −1 by L, counted
-    /// from the unwrapped phase of 1 + L up to the Nyquist frequency).
-    pub stable: bool,
+    /// The loop's figures (margins, bandwidth, peaks, stability), flattened into the
+    /// same object in JSON.
+    #[serde(flatten)]
+    pub figures: LoopFigures,
 }
 
 /// A plant's sampled response on a frequency grid, kept so that many designs can be
@@ -351,16 +329,7 @@ impl PlantGrid {
             phase_deg: Vec::with_capacity(n),
             t_db: Vec::with_capacity(n),
             s_db: Vec::with_capacity(n),
-            gain_margin_db: f64::NAN,
-            phase_margin_deg: f64::NAN,
-            crossover_hz: f64::NAN,
-            bandwidth_hz: f64::NAN,
-            peak_t_db: f64::NAN,
-            ms_db: f64::NAN,
-            damping_gain_margin_db: f64::NAN,
-            damping_phase_margin_deg: f64::NAN,
-            input_ms_db: f64::NAN,
-            stable: false,
+            figures: LoopFigures::NONE,
         };
         let mut prev = 0.0;
         for i in 0..n {
@@ -381,43 +350,42 @@ impl PlantGrid {
             out.t_db.push(20.0 * t.norm().log10());
             out.s_db.push(20.0 * s.norm().log10());
         }
-        let f = walk.finish(self.freq_hz.last().copied().unwrap_or(f64::NAN));
-        out.gain_margin_db = f.gain_margin_db;
-        out.phase_margin_deg = f.phase_margin_deg;
-        out.crossover_hz = f.crossover_hz;
-        out.bandwidth_hz = f.bandwidth_hz;
-        out.peak_t_db = f.peak_t_db;
-        out.ms_db = f.ms_db;
-        out.damping_gain_margin_db = f.damping_gain_margin_db;
-        out.damping_phase_margin_deg = f.damping_phase_margin_deg;
-        out.input_ms_db = f.input_ms_db;
-        out.stable = f.stable;
+        out.figures = walk.finish(self.freq_hz.last().copied().unwrap_or(f64::NAN));
         out
     }
 }
 
-/// A loop's figures without its curves.
+/// A loop's figures: what [`LoopAnalysis`] reads from its curves, and all the tuner's
+/// fast path computes.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct LoopFigures {
-    /// See [`LoopAnalysis::gain_margin_db`].
+    /// Gain margin of the tracking loop L_t = T/(1 − T), dB: the smallest change of loop
+    /// gain, up or down, that reaches instability (|20 log |L_t|| where ∠L_t crosses
+    /// −180°; infinite if it never does), given negative when the closed loop is
+    /// unstable. With a damping loop, L_t is the tracking controller times the damped
+    /// plant.
     pub gain_margin_db: f64,
-    /// See [`LoopAnalysis::phase_margin_deg`].
+    /// Phase margin of L_t, degrees: the least distance of ∠L_t from −180° where |L_t|
+    /// crosses 1 (NaN if it never does).
     pub phase_margin_deg: f64,
-    /// See [`LoopAnalysis::crossover_hz`].
+    /// Gain-crossover frequency of L_t (the first), Hz.
     pub crossover_hz: f64,
-    /// See [`LoopAnalysis::bandwidth_hz`].
+    /// Closed-loop −3 dB bandwidth (the first frequency where |T| falls below −3 dB), Hz.
     pub bandwidth_hz: f64,
-    /// See [`LoopAnalysis::peak_t_db`].
+    /// Peak |T|, dB.
     pub peak_t_db: f64,
-    /// See [`LoopAnalysis::ms_db`].
+    /// Max |S| = max |e/r| (Ms), dB.
     pub ms_db: f64,
-    /// See [`LoopAnalysis::damping_gain_margin_db`].
+    /// Gain margin of the damping loop alone (broken at the plant input, tracking open),
+    /// dB; infinite without one.
     pub damping_gain_margin_db: f64,
-    /// See [`LoopAnalysis::damping_phase_margin_deg`].
+    /// Its phase margin, degrees (NaN if its gain never crosses 1).
     pub damping_phase_margin_deg: f64,
-    /// See [`LoopAnalysis::input_ms_db`].
+    /// Max |1/(1 + L)| of the whole loop broken at the plant input, dB (how much an
+    /// input disturbance is amplified; equals `ms_db` for a one-degree-of-freedom loop).
     pub input_ms_db: f64,
-    /// See [`LoopAnalysis::stable`].
+    /// Whether the closed loop is stable (Nyquist: the encirclements of −1 by L, counted
+    /// from the unwrapped phase of 1 + L up to the Nyquist frequency).
     pub stable: bool,
 }
 
@@ -625,7 +593,7 @@ pub fn figures_of_loop(points: &[(f64, Complex<f64>)]) -> LoopMargins {
 /// The margins of one measured loop gain.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct LoopMargins {
-    /// Gain margin, dB (see [`LoopAnalysis::gain_margin_db`]).
+    /// Gain margin, dB (see [`LoopFigures::gain_margin_db`]).
     pub gain_margin_db: f64,
     /// Phase margin, degrees.
     pub phase_margin_deg: f64,
@@ -696,12 +664,12 @@ pub fn gate(
         300,
     );
     for (axis, a) in [("X", &ax), ("Y", &ay)] {
-        if !a.stable {
+        if !a.figures.stable {
             return Err(GateError::Unstable {
                 axis,
                 rate_hz: config.control_rate_hz,
-                gain_margin_db: a.gain_margin_db,
-                phase_margin_deg: a.phase_margin_deg,
+                gain_margin_db: a.figures.gain_margin_db,
+                phase_margin_deg: a.figures.phase_margin_deg,
             });
         }
     }

@@ -404,8 +404,8 @@ fn controls(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
             "{a:?}, from the measured plant: Kp {:.4}, Ki {:.1} -> predicted GM {:.1} dB, bandwidth {:.1} Hz",
             gains.kp_v_per_um,
             gains.ki_v_per_um_s,
-            analysis.as_ref().map_or(f64::NAN, |x| x.gain_margin_db),
-            analysis.as_ref().map_or(f64::NAN, |x| x.bandwidth_hz)
+            analysis.as_ref().map_or(f64::NAN, |x| x.figures.gain_margin_db),
+            analysis.as_ref().map_or(f64::NAN, |x| x.figures.bandwidth_hz)
         ));
         if ui.button("Use the plant rule's gains").clicked() {
             apply_rule_gains(p, cx, a, gains);

@@ -83,11 +83,15 @@ pub(super) fn plots(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui
     ));
     ui.label(format!(
         "Gain margin {:.1} dB, phase margin {:.1}°, crossover {:.1} Hz, bandwidth {:.1} Hz{}",
-        a.gain_margin_db,
-        a.phase_margin_deg,
-        a.crossover_hz,
-        a.bandwidth_hz,
-        if a.stable { "" } else { " — UNSTABLE" }
+        a.figures.gain_margin_db,
+        a.figures.phase_margin_deg,
+        a.figures.crossover_hz,
+        a.figures.bandwidth_hz,
+        if a.figures.stable {
+            ""
+        } else {
+            " — UNSTABLE"
+        }
     ));
     let log_f: Vec<f64> = a.freq_hz.iter().map(|f| f.log10()).collect();
     let height = (ui.available_height() / 6.0).max(70.0);

@@ -95,7 +95,8 @@ pub(super) fn section(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::
     });
     ui.label(
         "Constraints on the measured plant and 26 plants around it (modes ±10 %, damping ×0.5–2): \
-         gain margin ≥ 6 dB, phase margin ≥ 45°, max |S| ≤ 4.1 dB, peak |T| ≤ 1 dB.",
+         gain margin ≥ 6 dB, phase margin ≥ 45°, max |S| ≤ 4.1 dB, peak |T| ≤ 1 dB, \
+         and a 5 µm step settled (2 %) in 5 ms with ≤ 5 % overshoot where any design can.",
     );
     ui.horizontal(|ui| {
         if let Some(share) = p.structure.tuning {
@@ -159,6 +160,18 @@ pub(super) fn section(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::
             x.robust.ms_db.max(y.robust.ms_db),
             x.active_constraint
         ));
+        if let Some(step) = x.step {
+            ui.label(format!(
+                "5 µm step on the model (X): overshoot {:.1} %, settling (2 %) {:.2} ms — {}",
+                step.overshoot_pct,
+                step.settling_s * 1e3,
+                if step.meets_spec {
+                    "meets the spec (≤ 5 %, ≤ 5 ms) on every plant of the family"
+                } else {
+                    "the spec (≤ 5 %, ≤ 5 ms) could not be met within the margins"
+                }
+            ));
+        }
     }
     parameters(p, cx, ui);
     ui.horizontal(|ui| {
