@@ -611,3 +611,61 @@ fn stop_interrupts_a_record_and_a_step_test_within_one_frame_of_stage_time() {
     assert!(h.state().tuning.identified.is_none());
     assert!(h.state().view.error.is_none(), "{:?}", h.state().view.error);
 }
+
+/// The structure section: auto-tune PPF on the worker (progress, then the design in the
+/// session and on the loop), measure the loop, and see measured over predicted; then
+/// one click back to the previous feedback.
+#[test]
+fn auto_tune_designs_the_chosen_structure_and_the_loop_is_measured() {
+    use piezo_workbench::control::Structure;
+    let mut h = harness(PanelKind::Tuning);
+    h.state_mut().tuning.structure.chosen = Structure::Ppf;
+    h.step();
+    h.get_by_label("Auto-tune").click_accesskit();
+    assert!(
+        step_until(&mut h, Duration::from_secs(120), |a| a
+            .session
+            .control
+            .structure
+            == Structure::Ppf),
+        "not tuned: {}",
+        h.state().view.status
+    );
+    h.step();
+    let t = h.state().tuning.structure.tuned.clone().unwrap();
+    assert!(
+        t.axes[0].predicted.bandwidth_hz > 150.0,
+        "{:?}",
+        t.axes[0].predicted
+    );
+    // The worker says the new feedback is in effect.
+    assert!(step_until(&mut h, Duration::from_secs(10), |a| a
+        .tuning
+        .worker_gains[0]
+        == a.session.control.gains_x));
+    assert!(h.query_by_label_contains("PPF gain").is_some());
+    h.get_by_label("Measure closed loop").click_accesskit();
+    assert!(
+        step_until(&mut h, Duration::from_secs(120), |a| a
+            .tuning
+            .structure
+            .measured
+            .is_some()),
+        "not measured: {}",
+        h.state().view.status
+    );
+    h.step();
+    let m = h.state().tuning.structure.measured.clone().unwrap();
+    let predicted = t.axes[0].predicted.bandwidth_hz;
+    assert!(
+        (m.bandwidth_hz / predicted - 1.0).abs() < 0.10,
+        "measured {} vs predicted {predicted}",
+        m.bandwidth_hz
+    );
+    assert!(h.query_by_label_contains("Measured: bandwidth").is_some());
+    h.get_by_label("Back to the previous feedback")
+        .click_accesskit();
+    h.step();
+    h.step();
+    assert_eq!(h.state().session.control.structure, Structure::Pid);
+}

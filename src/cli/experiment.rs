@@ -418,9 +418,18 @@ fn closed_loop(
         };
         let mut lp = ClosedLoop::new(&mut stage, config.clone(), models)?;
         lp.set_plant(session.plant.clone());
-        // The margins come from the loop gain measured by injection at the plant input,
-        // which holds under feedforward and for every structure.
-        Ok(measure(&mut lp, &settings))
+        let mut r = measure(&mut lp, &settings);
+        if config.mode == Mode::Composite {
+            // With feedforward, y/r is not the feedback loop's T, so T/(1 − T) says
+            // nothing of its margins: they come from the same loop measured without
+            // feedforward (the injection at the plant input holds either way).
+            lp.set_mode(Mode::Feedback);
+            let fb = measure(&mut lp, &settings);
+            r.gain_margin_db = fb.gain_margin_db;
+            r.phase_margin_deg = fb.phase_margin_deg;
+            r.trips.extend(fb.trips);
+        }
+        Ok(r)
     })();
     let safe = stage.go_safe();
     let r = result?;

@@ -802,27 +802,44 @@ pub fn tune_axis(
     })
 }
 
-/// Tunes both axes on the session's measured plant at `control.control_rate_hz`.
+/// Tunes both axes on the session's measured plant at `control.control_rate_hz`, the two
+/// axes side by side on two threads.
 pub fn tune(
     plant: Option<&PlantModel>,
     control: &ControlConfig,
     settings: &TuneSettings,
-    cancelled: &dyn Fn() -> bool,
-    progress: &mut dyn FnMut(f64),
+    cancelled: &(dyn Fn() -> bool + Sync),
+    progress: &mut (dyn FnMut(f64) + Send),
 ) -> Result<Tuned, TuneError> {
     let plant = plant.ok_or(TuneError::NoPlant)?;
     let t0 = Instant::now();
     let rate = control.control_rate_hz;
-    let x = tune_axis("X", &plant.x, rate, settings, cancelled, &mut |p| {
-        progress(0.5 * p)
-    })?;
-    let y = tune_axis("Y", &plant.y, rate, settings, cancelled, &mut |p| {
-        progress(0.5 + 0.5 * p)
-    })?;
+    // Each axis reports its own share; the caller hears their mean.
+    let shares = std::sync::Mutex::new(([0.0f64; 2], progress));
+    let report = |axis: usize, p: f64| {
+        if let Ok(mut g) = shares.lock() {
+            let (s, progress) = &mut *g;
+            s[axis] = p;
+            let mean = 0.5 * (s[0] + s[1]);
+            progress(mean);
+        }
+    };
+    let (x, y) = rayon::join(
+        || {
+            tune_axis("X", &plant.x, rate, settings, cancelled, &mut |p| {
+                report(0, p)
+            })
+        },
+        || {
+            tune_axis("Y", &plant.y, rate, settings, cancelled, &mut |p| {
+                report(1, p)
+            })
+        },
+    );
     Ok(Tuned {
         structure: settings.structure,
         objective: settings.objective,
-        axes: [x, y],
+        axes: [x?, y?],
         wall_s: t0.elapsed().as_secs_f64(),
     })
 }

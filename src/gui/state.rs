@@ -176,11 +176,8 @@ impl WorkbenchApp {
                 self.view.error = Some(format!("the worker could not start: {message}"))
             }
             Event::ResetDone => self.view.status = "trip cleared; stage at rest".into(),
-            Event::ModeChanged(_)
-            | Event::FeedbackApplied(_)
-            | Event::ModelsLoaded
-            | Event::Paused(_)
-            | Event::ShutDown => {}
+            Event::FeedbackApplied(c) => self.tuning.worker_gains = [c.gains_x, c.gains_y],
+            Event::ModeChanged(_) | Event::ModelsLoaded | Event::Paused(_) | Event::ShutDown => {}
         }
     }
 

@@ -403,7 +403,10 @@ impl State {
                     .map(|s| Output::StepIdentified { axis, id: s })
                     .map_err(JobError::from),
                 Job::MeasureLoop(settings) => {
-                    let (config, models, plant) = loop_setup;
+                    let (mut config, models, plant) = loop_setup;
+                    // The feedback loop alone, so that what is measured is what the
+                    // panel predicts (with feedforward, y/r is not the loop's T).
+                    config.mode = crate::control::Mode::Feedback;
                     match ClosedLoop::new(&mut stage, config, models) {
                         Ok(mut lp) => {
                             lp.set_plant(plant);

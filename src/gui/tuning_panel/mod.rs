@@ -180,7 +180,7 @@ impl Panel for TuningPanel {
 /// Draws the panel.
 fn draw(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
     ui.horizontal(|ui| {
-        ui.heading("Loop tuning");
+        ui.heading("PID tuning");
         let mut mode = cx.session.control.mode;
         egui::ComboBox::from_label("Controller")
             .selected_text(mode.name())

@@ -4,6 +4,9 @@
 
 use super::*;
 
+/// The lowest frequency the frequency plots show, Hz.
+pub(super) const PLOT_LOW_HZ: f64 = 0.1;
+
 pub(super) fn plots(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
     plant_controls(p, cx, ui);
     let axis = p.axis;
@@ -45,8 +48,16 @@ pub(super) fn plots(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui
             [measured.freq_hz[i].log10(), p]
         })
         .collect();
-    let model_resp: Vec<(f64, (f64, f64))> =
-        a.freq_hz.iter().map(|&f| (f, plant.response(f))).collect();
+    // The analysis starts at 1 mHz for its Nyquist count; the plots start at 0.1 Hz.
+    let lo = a
+        .freq_hz
+        .iter()
+        .position(|f| *f >= PLOT_LOW_HZ)
+        .unwrap_or(0);
+    let model_resp: Vec<(f64, (f64, f64))> = a.freq_hz[lo..]
+        .iter()
+        .map(|&f| (f, plant.response(f)))
+        .collect();
     let model_db: Vec<[f64; 2]> = model_resp
         .iter()
         .map(|(f, g)| [f.log10(), 20.0 * g.0.hypot(g.1).max(1e-12).log10()])
@@ -93,7 +104,7 @@ pub(super) fn plots(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui
             " — UNSTABLE"
         }
     ));
-    let log_f: Vec<f64> = a.freq_hz.iter().map(|f| f.log10()).collect();
+    let log_f: Vec<f64> = a.freq_hz[lo..].iter().map(|f| f.log10()).collect();
     let height = (ui.available_height() / 6.0).max(70.0);
     structure::ts_plot(p, &a, ui, height);
     let formatter = |mark: egui_plot::GridMark, _range: &std::ops::RangeInclusive<f64>| {
@@ -118,7 +129,7 @@ pub(super) fn plots(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui
                 PlotPoints::new(
                     log_f
                         .iter()
-                        .zip(&a.magnitude_db)
+                        .zip(&a.magnitude_db[lo..])
                         .map(|(x, y)| [*x, *y])
                         .collect(),
                 ),
@@ -146,7 +157,7 @@ pub(super) fn plots(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui
                 PlotPoints::new(
                     log_f
                         .iter()
-                        .zip(&a.phase_deg)
+                        .zip(&a.phase_deg[lo..])
                         .map(|(x, y)| [*x, *y])
                         .collect(),
                 ),

@@ -189,7 +189,7 @@ pub(super) fn section(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::
                 !cx.view.stage_busy(),
                 egui::Button::new("Measure closed loop"),
             )
-            .on_hover_text("T and S by a stepped sine on the X reference, the loop gain by injection, and a shaped 5 µm step")
+            .on_hover_text("The feedback loop alone (no feedforward): T and S by a stepped sine on the reference, the loop gain by injection, and a shaped 5 µm step")
             .clicked()
         {
             let rate = cx.session.control.control_rate_hz;
@@ -334,25 +334,21 @@ fn export_dialog(cx: &mut PanelCx<'_>) {
 /// T and S: predicted (lines, on the measured plant) under measured (points).
 pub(super) fn ts_plot(p: &TuningPanel, a: &LoopAnalysis, ui: &mut egui::Ui, height: f32) {
     let log = |f: f64| f.log10();
-    let t: Vec<[f64; 2]> = a
-        .freq_hz
-        .iter()
-        .zip(&a.t_db)
-        .map(|(f, v)| [log(*f), *v])
-        .collect();
-    let s: Vec<[f64; 2]> = a
-        .freq_hz
-        .iter()
-        .zip(&a.s_db)
-        .map(|(f, v)| [log(*f), *v])
-        .collect();
+    let shown = |(f, v): (&f64, &f64)| (*f >= PLOT_LOW_HZ).then(|| [log(*f), *v]);
+    let t: Vec<[f64; 2]> = a.freq_hz.iter().zip(&a.t_db).filter_map(shown).collect();
+    let s: Vec<[f64; 2]> = a.freq_hz.iter().zip(&a.s_db).filter_map(shown).collect();
     let formatter = |mark: egui_plot::GridMark, _range: &std::ops::RangeInclusive<f64>| {
-        format!("{:.0}", 10f64.powf(mark.value))
+        let f = 10f64.powf(mark.value);
+        if f < 1.0 {
+            format!("{f:.1}")
+        } else {
+            format!("{f:.0}")
+        }
     };
     Plot::new("loop_ts")
         .height(height)
+        .y_axis_label("|T|, |S| [dB]")
         .x_axis_formatter(formatter)
-        .y_axis_label("dB")
         .include_y(-40.0)
         .include_y(10.0)
         .legend(Legend::default().position(egui_plot::Corner::LeftBottom))
