@@ -327,3 +327,23 @@ proptest! {
         }
     }
 }
+
+/// The tuner is deterministic: the same plant gives the same design, figure for figure,
+/// and it names the constraint that stopped it.
+#[test]
+fn tuning_twice_gives_the_same_design() {
+    let s = Session::paper_platform().unwrap();
+    let settings = TuneSettings {
+        structure: Structure::Ppf,
+        ..TuneSettings::default()
+    };
+    let a = tune(s.plant.as_ref(), &s.control, &settings, &|| false, &mut |_| {}).unwrap();
+    let b = tune(s.plant.as_ref(), &s.control, &settings, &|| false, &mut |_| {}).unwrap();
+    for k in 0..2 {
+        assert_eq!(a.axes[k].design, b.axes[k].design);
+        assert_eq!(a.axes[k].active_constraint, b.axes[k].active_constraint);
+        assert!(!a.axes[k].active_constraint.is_empty());
+        let step = a.axes[k].step.expect("a step prediction");
+        assert!(step.meets_spec, "{step:?}");
+    }
+}
