@@ -35,6 +35,28 @@ fn tuned(structure: Structure) -> (Session, ControlConfig) {
     (s, control)
 }
 
+/// Measures `control`'s loop in closed loop on `stage`, with the session's models and
+/// measured plant (the detector's bands and the fine grid across its modes).
+fn measure_on(
+    mut stage: SimStage,
+    s: &Session,
+    control: &ControlConfig,
+) -> piezo_workbench::control::response::LoopResponse {
+    let plant = s.plant.clone().unwrap();
+    let mut lp = ClosedLoop::new(
+        &mut stage,
+        control.clone(),
+        [s.model.x.unwrap(), s.model.y.unwrap()],
+    )
+    .unwrap();
+    lp.set_plant(Some(plant.clone()));
+    let settings = ResponseSettings {
+        extra_freqs_hz: mode_grid(&plant.x, control.control_rate_hz, 15),
+        ..ResponseSettings::default()
+    };
+    measure(&mut lp, &settings)
+}
+
 /// Tunes `structure` on the default session, measures it in closed loop on the
 /// simulated stage, and compares with the prediction; returns the measurement.
 fn measured_against_predicted(
@@ -49,19 +71,7 @@ fn measured_against_predicted(
         control.control_rate_hz,
         400,
     );
-    let mut stage = SimStage::new(s.stage.clone()).unwrap();
-    let mut lp = ClosedLoop::new(
-        &mut stage,
-        control.clone(),
-        [s.model.x.unwrap(), s.model.y.unwrap()],
-    )
-    .unwrap();
-    lp.set_plant(Some(plant.clone()));
-    let settings = ResponseSettings {
-        extra_freqs_hz: mode_grid(&plant.x, control.control_rate_hz, 15),
-        ..ResponseSettings::default()
-    };
-    let r = measure(&mut lp, &settings);
+    let r = measure_on(SimStage::new(s.stage.clone()).unwrap(), &s, &control);
     let step = r.step.expect("the step ran");
     println!(
         "{}: measured bandwidth {:.1} Hz, GM {:.1} dB, PM {:.1}°, Ms {:.2} dB, peak |T| {:.2} dB; step rise {:.2} ms, overshoot {:.1} %, settling {:.2} ms | predicted bandwidth {:.1} Hz, GM {:.1} dB, PM {:.1}°, Ms {:.2} dB",
@@ -215,21 +225,8 @@ fn the_default_tuned_loop_stays_stable_on_a_softer_less_damped_stage() {
             m.freq_hz *= 0.9;
             m.damping_ratio *= 0.5;
         }
-        let plant = s.plant.clone().unwrap();
-        let mut stage = SimStage::new(cfg).unwrap();
-        let mut lp = ClosedLoop::new(
-            &mut stage,
-            control.clone(),
-            [s.model.x.unwrap(), s.model.y.unwrap()],
-        )
-        .unwrap();
         // The detector knows only what was measured (on the default stage).
-        lp.set_plant(Some(plant.clone()));
-        let settings = ResponseSettings {
-            extra_freqs_hz: mode_grid(&plant.x, control.control_rate_hz, 15),
-            ..ResponseSettings::default()
-        };
-        let r = measure(&mut lp, &settings);
+        let r = measure_on(SimStage::new(cfg).unwrap(), &s, &control);
         println!(
             "{} unchanged on modes ×0.9, damping ×0.5: bandwidth {:.1} Hz, GM {:.1} dB, PM {:.1}°, Ms {:.2} dB",
             structure.name(),
@@ -337,8 +334,22 @@ fn tuning_twice_gives_the_same_design() {
         structure: Structure::Ppf,
         ..TuneSettings::default()
     };
-    let a = tune(s.plant.as_ref(), &s.control, &settings, &|| false, &mut |_| {}).unwrap();
-    let b = tune(s.plant.as_ref(), &s.control, &settings, &|| false, &mut |_| {}).unwrap();
+    let a = tune(
+        s.plant.as_ref(),
+        &s.control,
+        &settings,
+        &|| false,
+        &mut |_| {},
+    )
+    .unwrap();
+    let b = tune(
+        s.plant.as_ref(),
+        &s.control,
+        &settings,
+        &|| false,
+        &mut |_| {},
+    )
+    .unwrap();
     for k in 0..2 {
         assert_eq!(a.axes[k].design, b.axes[k].design);
         assert_eq!(a.axes[k].active_constraint, b.axes[k].active_constraint);

@@ -4,6 +4,19 @@
 
 use super::*;
 
+/// A tick label of a log-frequency axis (the axis holds log10 f), in Hz.
+pub(super) fn log_freq_label(
+    mark: egui_plot::GridMark,
+    _range: &std::ops::RangeInclusive<f64>,
+) -> String {
+    let f = 10f64.powf(mark.value);
+    if f < 1.0 {
+        format!("{f:.1}")
+    } else {
+        format!("{f:.0}")
+    }
+}
+
 /// The lowest frequency the frequency plots show, Hz.
 pub(super) const PLOT_LOW_HZ: f64 = 0.1;
 
@@ -107,14 +120,7 @@ pub(super) fn plots(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui
     let log_f: Vec<f64> = a.freq_hz[lo..].iter().map(|f| f.log10()).collect();
     let height = (ui.available_height() / 6.0).max(70.0);
     structure::ts_plot(p, &a, ui, height);
-    let formatter = |mark: egui_plot::GridMark, _range: &std::ops::RangeInclusive<f64>| {
-        let f = 10f64.powf(mark.value);
-        if f < 1.0 {
-            format!("{f:.1}")
-        } else {
-            format!("{f:.0}")
-        }
-    };
+    let formatter = log_freq_label;
     Plot::new("bode_mag")
         .height(height)
         .x_axis_formatter(formatter)

@@ -337,14 +337,7 @@ pub(super) fn ts_plot(p: &TuningPanel, a: &LoopAnalysis, ui: &mut egui::Ui, heig
     let shown = |(f, v): (&f64, &f64)| (*f >= PLOT_LOW_HZ).then(|| [log(*f), *v]);
     let t: Vec<[f64; 2]> = a.freq_hz.iter().zip(&a.t_db).filter_map(shown).collect();
     let s: Vec<[f64; 2]> = a.freq_hz.iter().zip(&a.s_db).filter_map(shown).collect();
-    let formatter = |mark: egui_plot::GridMark, _range: &std::ops::RangeInclusive<f64>| {
-        let f = 10f64.powf(mark.value);
-        if f < 1.0 {
-            format!("{f:.1}")
-        } else {
-            format!("{f:.0}")
-        }
-    };
+    let formatter = log_freq_label;
     Plot::new("loop_ts")
         .height(height)
         .y_axis_label("|T|, |S| [dB]")
