@@ -349,6 +349,10 @@ pub struct Feedback {
     notches: Vec<Biquad>,
     damping: DampingState,
     last_v: f64,
+    /// The PI's last output, V.
+    last_pid_v: f64,
+    /// What the damping loops last filtered (`y − expected`), µm.
+    last_input_um: f64,
 }
 
 impl Feedback {
@@ -361,6 +365,8 @@ impl Feedback {
             design: AxisDesign::pid(design.gains),
             dt_s,
             last_v: 0.0,
+            last_pid_v: 0.0,
+            last_input_um: 0.0,
         };
         f.set_design(design);
         f
@@ -382,12 +388,11 @@ impl Feedback {
         self.design.gains = gains;
     }
 
-    /// Changes the whole design while running, without a bump where the structure stays:
-    /// the PI absorbs changed gains, a notch whose parameters change starts in the
-    /// steady state of the signal it filters, the IRC integrator keeps its output, and a
-    /// changed PPF gain is absorbed by the tracking integrator. A change of structure
-    /// starts the new damping loop from rest (the tracking integrator carries the
-    /// present output).
+    /// Changes the whole design while running, without a bump, whether the structure
+    /// stays or changes: the PI absorbs changed gains; a new notch, or a PPF filter,
+    /// starts in the steady state of what it filters; the IRC integrator starts at the
+    /// present output; and the tracking integrator takes up whatever the new
+    /// arrangement would otherwise add or drop (a PPF term, the IRC's share).
     pub fn set_design(&mut self, design: AxisDesign) {
         self.set_gains(design.gains);
         let pid_out = self.last_v;
@@ -408,22 +413,36 @@ impl Feedback {
             })
             .collect();
         self.notches = notches;
-        self.damping = match (design.active_damping(), &self.damping) {
-            (None, _) => DampingState::None,
+        // Whatever changes, the output continues from where it was: the tracking
+        // integrator moves by `shift`, which puts the new arrangement in the steady state
+        // of the present output and the last inputs.
+        let target = self.last_v;
+        let w = self.last_pid_v;
+        let (damping, shift) = match (design.active_damping(), &self.damping) {
+            // Same structure, no damping loop: the PI and the kept notches see to it.
+            (None, DampingState::None) => (DampingState::None, 0.0),
+            // Leaving a damping loop: the PI's output, which the notches (at their
+            // steady state) pass on, takes the present output.
+            (None, _) => (DampingState::None, target - w),
             (
                 Some(Damping::Irc {
                     gain_per_s,
                     feedthrough_um_per_v,
                 }),
                 old,
-            ) => DampingState::Irc {
-                gain_per_s,
-                feedthrough_um_per_v,
-                output_v: match old {
-                    DampingState::Irc { output_v, .. } => *output_v,
-                    _ => self.last_v,
+            ) => (
+                DampingState::Irc {
+                    gain_per_s,
+                    feedthrough_um_per_v,
+                    // The integrator is the output: it starts at the present one.
+                    output_v: match old {
+                        DampingState::Irc { output_v, .. } => *output_v,
+                        _ => target,
+                    },
                 },
-            },
+                // Its steady state: w = d·u − (y − expected).
+                feedthrough_um_per_v * target - self.last_input_um - w,
+            ),
             (
                 Some(Damping::Ppf {
                     freq_hz,
@@ -433,25 +452,25 @@ impl Feedback {
                 old,
             ) => {
                 let mut filter = Biquad::resonant_low_pass(freq_hz, damping_ratio, self.dt_s);
-                let (filtered_um, old_gain) = match old {
-                    DampingState::Ppf {
-                        filtered_um,
-                        gain_v_per_um,
-                        ..
-                    } => (*filtered_um, *gain_v_per_um),
-                    _ => (0.0, 0.0),
+                // The filter starts in the steady state of what it filters.
+                let filtered_um = match old {
+                    DampingState::Ppf { filtered_um, .. } => *filtered_um,
+                    _ => self.last_input_um,
                 };
                 filter.reset_to(filtered_um);
-                // Bumpless: the tracking integrator takes up the changed gain's share.
-                self.pid
-                    .shift_integral((old_gain - gain_v_per_um) * filtered_um);
-                DampingState::Ppf {
-                    filter,
-                    gain_v_per_um,
-                    filtered_um,
-                }
+                (
+                    DampingState::Ppf {
+                        filter,
+                        gain_v_per_um,
+                        filtered_um,
+                    },
+                    target - (w + gain_v_per_um * filtered_um),
+                )
             }
         };
+        self.damping = damping;
+        self.pid.shift_integral(shift);
+        self.last_pid_v += shift;
         self.design = design;
     }
 
@@ -470,6 +489,8 @@ impl Feedback {
         let w = self
             .pid
             .step(reference_um, measured_um, saturated_high, saturated_low);
+        self.last_pid_v = w;
+        self.last_input_um = measured_um - expected_um;
         let out = match &mut self.damping {
             DampingState::None => {
                 let mut u = w;
@@ -596,6 +617,41 @@ mod tests {
                         "{} at {f} Hz, {}: ran {got}, predicted {want}",
                         d.structure.name(),
                         if which == 0 { "K_r" } else { "−K_y" }
+                    );
+                }
+            }
+        }
+    }
+
+    /// Switching between any two structures while running continues from the present
+    /// output: on a rig a bump of tens of volts would move the stage.
+    #[test]
+    fn a_change_of_structure_does_not_bump_the_output() {
+        let dt = 1e-4;
+        let all = designs();
+        for from in &all {
+            for to in &all {
+                let mut fb = Feedback::new(from.clone(), dt);
+                let mut last = 0.0;
+                // Hold at 25 µm with a slowly drifting measurement.
+                for k in 0..3000 {
+                    last = fb.step(25.0, 24.9 + 1e-5 * k as f64, 0.0, false, false);
+                }
+                fb.set_design(to.clone());
+                // The next tick, and 2 ms on (a filter started from rest would have
+                // risen most of the way by then).
+                for k in [3000, 3001, 3020] {
+                    let next = fb.step(25.0, 24.9 + 1e-5 * k as f64, 0.0, false, false);
+                    if k == 3001 {
+                        for j in 3002..3020 {
+                            fb.step(25.0, 24.9 + 1e-5 * j as f64, 0.0, false, false);
+                        }
+                    }
+                    assert!(
+                        (next - last).abs() < 0.05 * last.abs().max(1.0),
+                        "{} → {} (tick {k}): {last} → {next}",
+                        from.structure.name(),
+                        to.structure.name()
                     );
                 }
             }
