@@ -39,7 +39,15 @@ fn dragging_a_geometry_value_changes_the_fe_result_shown() {
     h.step();
     h.step();
     assert_eq!(h.state().session.geometry.hinge_t_mm, 0.8);
-    let after = label_text(&h, "FE amplification X =");
+    // On a loaded machine the recompute can overrun a frame and move to a job thread
+    // (see `a_slow_recompute_moves_to_a_job_thread_and_still_arrives`): give it frames.
+    let start = std::time::Instant::now();
+    let mut after = label_text(&h, "FE amplification X =");
+    while after == before && start.elapsed() < Duration::from_secs(20) {
+        h.step();
+        std::thread::sleep(Duration::from_millis(10));
+        after = label_text(&h, "FE amplification X =");
+    }
     assert_ne!(before, after, "the FE result did not follow the drag");
     // Thinner hinges amplify more (the lever arm wins over the hinges' own stretch).
     let amp = |s: &str| {
