@@ -58,10 +58,11 @@ fn measure_on(
 }
 
 /// Tunes `structure` on the default session, measures it in closed loop on the
-/// simulated stage, and compares with the prediction; returns the measurement.
+/// simulated stage, and compares with the prediction; returns the measured bandwidth
+/// (Hz) and step.
 fn measured_against_predicted(
     structure: Structure,
-) -> piezo_workbench::control::metrics::StepMetrics {
+) -> (f64, piezo_workbench::control::metrics::StepMetrics) {
     let (s, mut control) = tuned(structure);
     control.mode = Mode::Feedback;
     let plant = s.plant.clone().unwrap();
@@ -115,17 +116,22 @@ fn measured_against_predicted(
     if structure.damps() || structure == Structure::PidNotch {
         assert!(r.bandwidth_hz > 36.0, "{}", r.bandwidth_hz);
     }
-    step
+    (r.bandwidth_hz, step)
 }
 
-#[test]
-fn pid_notch_measured_agrees_with_predicted() {
-    let step = measured_against_predicted(Structure::PidNotch);
-    // The tuner held the step spec on the model; the stage meets it too.
+/// Issue 15's step spec: a 5 µm step settles to 2 % within 5 ms, overshooting ≤ 5 %.
+fn assert_step_meets_spec(step: &piezo_workbench::control::metrics::StepMetrics) {
     assert!(
         step.overshoot_pct <= 5.0 && step.settling_time_s <= 5e-3,
         "{step:?}"
     );
+}
+
+#[test]
+fn pid_notch_measured_agrees_with_predicted() {
+    let (_, step) = measured_against_predicted(Structure::PidNotch);
+    // The tuner held the step spec on the model; the stage meets it too.
+    assert_step_meets_spec(&step);
 }
 
 #[test]
@@ -135,11 +141,10 @@ fn irc_measured_agrees_with_predicted() {
 
 #[test]
 fn ppf_measured_agrees_with_predicted() {
-    let step = measured_against_predicted(Structure::Ppf);
-    assert!(
-        step.overshoot_pct <= 5.0 && step.settling_time_s <= 5e-3,
-        "{step:?}"
-    );
+    let (bandwidth_hz, step) = measured_against_predicted(Structure::Ppf);
+    // The best loop: issue 15's goals of ≥ 180 Hz and the step spec, on the stage.
+    assert!(bandwidth_hz >= 180.0, "{bandwidth_hz}");
+    assert_step_meets_spec(&step);
 }
 
 /// Every structure, on a 5 µm step and a 40 µm, 36 Hz sine: the drive stays within the

@@ -5,9 +5,10 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use piezo_workbench::control::Structure;
 use piezo_workbench::control::autotune::{
-    AxisTune, Constraints, Family, Objective, Robust, TuneSettings, tune,
+    Constraints, Family, Objective, Robust, TuneSettings, tune,
 };
 use piezo_workbench::control::feedback::AxisDesign;
+use piezo_workbench::control::tuning::LoopFigures;
 use serde::Serialize;
 
 use super::table::{emit, row};
@@ -77,13 +78,26 @@ struct TuneJson<'a> {
     axes: [AxisJson<'a>; 2],
 }
 
-fn predicted(a: &AxisTune) -> Predicted {
-    Predicted {
-        bandwidth_hz: a.predicted.bandwidth_hz,
-        gain_margin_db: a.predicted.gain_margin_db,
-        phase_margin_deg: a.predicted.phase_margin_deg,
-        ms_db: a.predicted.ms_db,
-        peak_t_db: a.predicted.peak_t_db,
+impl Predicted {
+    fn of(f: &LoopFigures) -> Self {
+        Self {
+            bandwidth_hz: f.bandwidth_hz,
+            gain_margin_db: f.gain_margin_db,
+            phase_margin_deg: f.phase_margin_deg,
+            ms_db: f.ms_db,
+            peak_t_db: f.peak_t_db,
+        }
+    }
+
+    /// Figure by figure, the worse of the two axes.
+    fn worse_of(x: &LoopFigures, y: &LoopFigures) -> Self {
+        Self {
+            bandwidth_hz: x.bandwidth_hz.min(y.bandwidth_hz),
+            gain_margin_db: x.gain_margin_db.min(y.gain_margin_db),
+            phase_margin_deg: x.phase_margin_deg.min(y.phase_margin_deg),
+            ms_db: x.ms_db.max(y.ms_db),
+            peak_t_db: x.peak_t_db.max(y.peak_t_db),
+        }
     }
 }
 
@@ -104,33 +118,9 @@ impl TuneArgs {
             &mut |_| {},
         )?;
         let [x, y] = &tuned.axes;
-        let worse = if x.predicted.bandwidth_hz <= y.predicted.bandwidth_hz {
-            x
-        } else {
-            y
-        };
-        let robust = Robust {
-            plants: x.robust.plants + y.robust.plants,
-            all_stable: x.robust.all_stable && y.robust.all_stable,
-            gain_margin_db: x.robust.gain_margin_db.min(y.robust.gain_margin_db),
-            phase_margin_deg: x.robust.phase_margin_deg.min(y.robust.phase_margin_deg),
-            ms_db: x.robust.ms_db.max(y.robust.ms_db),
-            peak_t_db: x.robust.peak_t_db.max(y.robust.peak_t_db),
-            bandwidth_hz: (
-                x.robust.bandwidth_hz.0.min(y.robust.bandwidth_hz.0),
-                x.robust.bandwidth_hz.1.max(y.robust.bandwidth_hz.1),
-            ),
-        };
-        let pred = Predicted {
-            bandwidth_hz: x.predicted.bandwidth_hz.min(y.predicted.bandwidth_hz),
-            gain_margin_db: x.predicted.gain_margin_db.min(y.predicted.gain_margin_db),
-            phase_margin_deg: x
-                .predicted
-                .phase_margin_deg
-                .min(y.predicted.phase_margin_deg),
-            ms_db: x.predicted.ms_db.max(y.predicted.ms_db),
-            peak_t_db: x.predicted.peak_t_db.max(y.predicted.peak_t_db),
-        };
+        let worse = tuned.worse_axis();
+        let robust = tuned.robust();
+        let pred = Predicted::worse_of(&x.predicted, &y.predicted);
         tuned.apply(&mut session.control);
         if let Some(path) = &self.export {
             let e = piezo_workbench::control::export::export(
@@ -168,7 +158,7 @@ impl TuneArgs {
             family: settings.family,
             wall_s: tuned.wall_s,
             axes: [x, y].map(|a| AxisJson {
-                predicted: predicted(a),
+                predicted: Predicted::of(&a.predicted),
                 robust: &a.robust,
                 active_constraint: &a.active_constraint,
                 step: a.step,

@@ -122,6 +122,10 @@ pub struct StepPrediction {
     pub meets_spec: bool,
 }
 
+/// How long [`predicted_step`] simulates, s: a step that has not reached 90 % by then
+/// has no rise time.
+const STEP_WINDOW_S: f64 = 0.1;
+
 /// The shaped step on the plant's linear model under `design`, with the figures
 /// [`super::metrics::step`] reads from a measurement.
 pub fn predicted_step(
@@ -132,7 +136,7 @@ pub fn predicted_step(
 ) -> Option<StepPrediction> {
     let mut model = crate::plant::DiscretePlant::new(plant, dt_s);
     let mut fb = super::feedback::Feedback::new(design.clone(), dt_s);
-    let n = (0.1 / dt_s) as usize;
+    let n = (STEP_WINDOW_S / dt_s) as usize;
     let n_shape = (spec.shape_s / dt_s).round().max(1.0);
     let mut t = Vec::with_capacity(n);
     let mut y = Vec::with_capacity(n);
@@ -206,7 +210,7 @@ impl Default for TuneSettings {
             family: Family::default(),
             step: Some(StepSpec::default()),
             iae_band_hz: (1.0, 100.0),
-            starts: 10,
+            starts: 16,
             evaluations_per_start: 220,
         }
     }
@@ -299,7 +303,42 @@ pub struct Tuned {
     pub wall_s: f64,
 }
 
+impl Robust {
+    /// The worse of two sets (the two axes, say): least margins, largest peaks, and the
+    /// span of both bandwidth ranges.
+    pub fn worst_with(&self, o: &Robust) -> Robust {
+        Robust {
+            plants: self.plants + o.plants,
+            all_stable: self.all_stable && o.all_stable,
+            gain_margin_db: self.gain_margin_db.min(o.gain_margin_db),
+            phase_margin_deg: self.phase_margin_deg.min(o.phase_margin_deg),
+            ms_db: self.ms_db.max(o.ms_db),
+            peak_t_db: self.peak_t_db.max(o.peak_t_db),
+            bandwidth_hz: (
+                self.bandwidth_hz.0.min(o.bandwidth_hz.0),
+                self.bandwidth_hz.1.max(o.bandwidth_hz.1),
+            ),
+        }
+    }
+}
+
 impl Tuned {
+    /// The worst over both axes and every plant of their families.
+    pub fn robust(&self) -> Robust {
+        self.axes[0].robust.worst_with(&self.axes[1].robust)
+    }
+
+    /// The axis with the lower predicted bandwidth: the one that limits the stage, and
+    /// whose active constraint is the one to report.
+    pub fn worse_axis(&self) -> &AxisTune {
+        let [x, y] = &self.axes;
+        if x.predicted.bandwidth_hz <= y.predicted.bandwidth_hz {
+            x
+        } else {
+            y
+        }
+    }
+
     /// Puts the designs into a control section.
     pub fn apply(&self, control: &mut ControlConfig) {
         control.set_designs(
@@ -650,18 +689,26 @@ pub fn tune_axis(
         if let Some(spec) = step {
             // On every plant of the family, like the margins: the step must not depend
             // on the modes staying where they were measured.
+            // Each shortfall counts by its log ratio, so that a far miss still has a
+            // slope; a loop too slow to reach 90 % in the window costs more the slower
+            // it is, so the search climbs toward faster loops instead of sitting on a
+            // plateau.
             let miss: f64 = members
                 .iter()
                 .map(|m| match predicted_step(&m.plant, &d, dt_s, spec) {
                     Some(p) => {
-                        (p.overshoot_pct / spec.overshoot_pct - 1.0).max(0.0)
-                            + (p.settling_s / spec.settling_s - 1.0).max(0.0)
+                        (p.overshoot_pct / spec.overshoot_pct).max(1.0).ln()
+                            + (p.settling_s.min(STEP_WINDOW_S) / spec.settling_s)
+                                .max(1.0)
+                                .ln()
                     }
-                    None => 4.0,
+                    None => 6.0 + 2.0 / (1.0 + v.nominal.bandwidth_hz.max(0.0) * STEP_WINDOW_S),
                 })
-                .sum();
+                .sum::<f64>()
+                / members.len() as f64;
             if miss > 0.0 {
-                return 5.0 + (miss / members.len() as f64).min(4.9);
+                // Into [5, 9.9): above every design that meets it, below every margin miss.
+                return 5.0 + 4.9 * miss / (1.0 + miss);
             }
         }
         match objective {

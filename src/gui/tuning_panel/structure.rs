@@ -41,10 +41,10 @@ pub fn on_tuned(p: &mut TuningPanel, cx: &mut PanelCx<'_>, t: Tuned) {
         t.structure.name(),
         x.predicted.bandwidth_hz,
         y.predicted.bandwidth_hz,
-        x.robust.ms_db.max(y.robust.ms_db),
+        t.robust().ms_db,
         x.robust.plants,
         t.wall_s,
-        x.active_constraint
+        t.worse_axis().active_constraint
     );
     set_feedback(p, cx, control);
     p.structure.tuned = Some(t);
@@ -155,10 +155,10 @@ pub(super) fn section(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::
             t.objective.name(),
             x.predicted.bandwidth_hz,
             y.predicted.bandwidth_hz,
-            x.robust.gain_margin_db.min(y.robust.gain_margin_db),
-            x.robust.phase_margin_deg.min(y.robust.phase_margin_deg),
-            x.robust.ms_db.max(y.robust.ms_db),
-            x.active_constraint
+            t.robust().gain_margin_db,
+            t.robust().phase_margin_deg,
+            t.robust().ms_db,
+            t.worse_axis().active_constraint
         ));
         if let Some(step) = x.step {
             ui.label(format!(
