@@ -23,9 +23,11 @@
 //! the loop analysis predicts what runs. Each is written as `u = K_r·r − K_y·y`: `K_y`
 //! sets the loop gain `L = K_y·G` (margins, sensitivity), and `K_r` the reference path.
 //!
-//! With feedforward (the composite controller) the damping loops act on what the
-//! feedforward did not achieve: their measurement is `y − r`, not `y`, so a perfect
-//! feedforward leaves them silent. The loop they close is the same.
+//! With feedforward (the composite controller) the feedback acts on what the
+//! feedforward did not achieve: the damping loops and the tracking derivative see
+//! `y − r`, not `y`, and the proportional term sees the error whatever its setpoint
+//! weight, so a perfect feedforward leaves the feedback silent. The loop it closes is
+//! the same.
 
 use std::f64::consts::PI;
 
@@ -486,9 +488,13 @@ impl Feedback {
         saturated_high: bool,
         saturated_low: bool,
     ) -> f64 {
-        let w = self
-            .pid
-            .step(reference_um, measured_um, saturated_high, saturated_low);
+        let w = self.pid.step(
+            reference_um,
+            measured_um,
+            expected_um,
+            saturated_high,
+            saturated_low,
+        );
         self.last_pid_v = w;
         self.last_input_um = measured_um - expected_um;
         let out = match &mut self.damping {

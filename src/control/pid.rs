@@ -107,6 +107,19 @@ pub struct Pid {
     prev_meas_um: Option<f64>,
     last_reference_um: f64,
     last_measured_um: f64,
+    last_expected_um: f64,
+}
+
+impl PidGains {
+    /// The proportional and derivative terms for reference `r`, measurement `y`, the
+    /// feedforward's expected output `x` (0 without one) and filtered rate `rate`
+    /// (of `y − x`): `Kp·(b·r + (1 − b)·x − y) − Kd·rate`. Under feedforward (x = r)
+    /// the proportional acts on the error alone, so the setpoint weight shapes only
+    /// what feedback must follow by itself and never fights the feedforward.
+    fn proportional_derivative_v(&self, r: f64, y: f64, x: f64, rate: f64) -> f64 {
+        let b = self.setpoint_weight;
+        self.kp_v_per_um * (b * r + (1.0 - b) * x - y) - self.kd_v_s_per_um * rate
+    }
 }
 
 impl Pid {
@@ -120,6 +133,7 @@ impl Pid {
             prev_meas_um: None,
             last_reference_um: 0.0,
             last_measured_um: 0.0,
+            last_expected_um: 0.0,
         }
     }
 
@@ -141,24 +155,31 @@ impl Pid {
 
     /// Changes the gains without a jump in the output.
     pub fn set_gains(&mut self, gains: PidGains) {
-        let (r, y) = (self.last_reference_um, self.last_measured_um);
-        let old = self.gains.kp_v_per_um * (self.gains.setpoint_weight * r - y)
-            - self.gains.kd_v_s_per_um * self.deriv_um_per_s;
-        let new = gains.kp_v_per_um * (gains.setpoint_weight * r - y)
-            - gains.kd_v_s_per_um * self.deriv_um_per_s;
+        let (r, y, x) = (
+            self.last_reference_um,
+            self.last_measured_um,
+            self.last_expected_um,
+        );
+        let old = self
+            .gains
+            .proportional_derivative_v(r, y, x, self.deriv_um_per_s);
+        let new = gains.proportional_derivative_v(r, y, x, self.deriv_um_per_s);
         if gains.ki_v_per_um_s > 0.0 || self.gains.ki_v_per_um_s > 0.0 {
             self.integral_v += old - new;
         }
         self.gains = gains;
     }
 
-    /// One control step: reference and measurement in; the PID output out. `push_up`
-    /// and `push_down` say whether the final output is saturated high or low, so the
-    /// integrator holds instead of winding up.
+    /// One control step: reference, measurement and what the feedforward is expected
+    /// to produce (the reference under feedforward, 0 without) in; the PID output out.
+    /// The derivative acts on `y − expected`. `saturated_high` and `saturated_low` say
+    /// whether the final output is pinned high or low, so the integrator holds instead
+    /// of winding up.
     pub fn step(
         &mut self,
         reference_um: f64,
         measured_um: f64,
+        expected_um: f64,
         saturated_high: bool,
         saturated_low: bool,
     ) -> f64 {
@@ -166,18 +187,18 @@ impl Pid {
         let e = reference_um - measured_um;
         self.last_reference_um = reference_um;
         self.last_measured_um = measured_um;
+        self.last_expected_um = expected_um;
         let winding_up = (saturated_high && e > 0.0) || (saturated_low && e < 0.0);
         if !winding_up {
             self.integral_v += g.ki_v_per_um_s * e * self.dt_s;
         }
-        let rate = self
-            .prev_meas_um
-            .map_or(0.0, |p| (measured_um - p) / self.dt_s);
-        self.prev_meas_um = Some(measured_um);
+        let tracked = measured_um - expected_um;
+        let rate = self.prev_meas_um.map_or(0.0, |p| (tracked - p) / self.dt_s);
+        self.prev_meas_um = Some(tracked);
         let a = g.tf_s / (g.tf_s + self.dt_s);
         self.deriv_um_per_s = a * self.deriv_um_per_s + (1.0 - a) * rate;
-        g.kp_v_per_um * (g.setpoint_weight * reference_um - measured_um) + self.integral_v
-            - g.kd_v_s_per_um * self.deriv_um_per_s
+        g.proportional_derivative_v(reference_um, measured_um, expected_um, self.deriv_um_per_s)
+            + self.integral_v
     }
 
     /// Clears the state (integrator, derivative, memory of the last measurement).
@@ -195,7 +216,7 @@ mod tests {
         let mut pid = Pid::new(PidGains::default(), 1e-4);
         let mut out = 0.0;
         for i in 0..100 {
-            out = pid.step(10.0, 9.0 + 0.001 * i as f64, false, false);
+            out = pid.step(10.0, 9.0 + 0.001 * i as f64, 0.0, false, false);
         }
         pid.set_gains(PidGains {
             kp_v_per_um: 0.5,
@@ -204,18 +225,41 @@ mod tests {
         });
         // Same inputs as the last step: the output continues from where it was (only
         // the integrator's one-step increment and the changed rates differ).
-        let next = pid.step(10.0, 9.0 + 0.001 * 100.0, false, false);
+        let next = pid.step(10.0, 9.0 + 0.001 * 100.0, 0.0, false, false);
         assert!((next - out).abs() < 0.02, "{out} → {next}");
+    }
+
+    #[test]
+    fn under_feedforward_a_perfectly_followed_reference_leaves_it_silent() {
+        // Setpoint weight 0.1 and a derivative: alone, a moving reference followed
+        // exactly would still drive kp·(b − 1)·r and −kd·ṙ. Under feedforward
+        // (expected = r) nothing is left to correct.
+        let gains = PidGains {
+            kp_v_per_um: 0.5,
+            ki_v_per_um_s: 100.0,
+            kd_v_s_per_um: 1e-3,
+            setpoint_weight: 0.1,
+            ..PidGains::default()
+        };
+        let (mut with_ff, mut alone) = (Pid::new(gains, 1e-4), Pid::new(gains, 1e-4));
+        let (mut out_ff, mut out_alone) = (0.0_f64, 0.0_f64);
+        for i in 0..200 {
+            let r = 10.0 * (i as f64 * 1e-3).sin();
+            out_ff = out_ff.max(with_ff.step(r, r, r, false, false).abs());
+            out_alone = out_alone.max(alone.step(r, r, 0.0, false, false).abs());
+        }
+        assert!(out_ff < 1e-12, "{out_ff}");
+        assert!(out_alone > 0.5, "{out_alone}");
     }
 
     #[test]
     fn the_integrator_holds_while_saturated() {
         let mut pid = Pid::new(PidGains::default(), 1e-4);
-        pid.step(10.0, 0.0, true, false);
+        pid.step(10.0, 0.0, 0.0, true, false);
         let held = pid.integral_v();
-        pid.step(10.0, 0.0, true, false);
+        pid.step(10.0, 0.0, 0.0, true, false);
         assert_eq!(pid.integral_v(), held);
-        pid.step(10.0, 0.0, false, false);
+        pid.step(10.0, 0.0, 0.0, false, false);
         assert!(pid.integral_v() > held);
     }
 }
