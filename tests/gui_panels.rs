@@ -652,6 +652,8 @@ fn auto_tune_designs_the_chosen_structure_and_the_loop_is_measured() {
         .worker_gains[0]
         == a.session.control.gains_x));
     assert!(h.query_by_label_contains("PPF gain").is_some());
+    // The axes were tuned apart: editing one no longer writes the other.
+    assert!(!h.state().tuning.both_axes);
     h.get_by_label("Measure closed loop").click_accesskit();
     assert!(
         step_until(&mut h, Duration::from_secs(120), |a| a

@@ -47,6 +47,8 @@ pub fn on_tuned(p: &mut TuningPanel, cx: &mut PanelCx<'_>, t: Tuned) {
         t.worse_axis().active_constraint
     );
     set_feedback(p, cx, control);
+    // Each axis was tuned on its own plant: an edit of one must not overwrite the other.
+    p.both_axes = false;
     p.structure.tuned = Some(t);
 }
 
