@@ -9,6 +9,7 @@ use serde::Serialize;
 
 use super::baselines::{De, Ga, Pso};
 use super::hgapso::Hgapso;
+use super::levenberg;
 use super::problem::{BoucWenProblem, Bounds, FreeParams, Problem, default_bounds};
 use super::refine::{NelderMead, refine};
 use super::solver::{Executor, Observer, Solver, StopRules, Termination};
@@ -175,18 +176,30 @@ pub fn fit(
     let global = problem.free().params(&outcome.best);
     let refined = settings.refine && outcome.termination != Termination::Cancelled;
     let (params, rmse_um, refine_evaluations, uncertainty) = if refined {
-        let r = refine(problem, &outcome.best, &NelderMead::default());
-        // Levenberg–Marquardt from the simplex's optimum: it only keeps steps that lower
-        // the cost, and its last Jacobian gives the uncertainty.
-        let start = problem.free().vector(&r.params);
-        let polished = super::uncertainty::polish(problem, &start);
+        // Levenberg–Marquardt, on one-pass sensitivities where the model has them, straight
+        // from the global search's best; otherwise Nelder–Mead first (the search then has
+        // no cheap derivatives to follow from far away). LM only keeps steps that lower
+        // the cost, and its last normal equations give the uncertainty.
+        let (start, start_params, start_rmse, nm_passes) = if levenberg::has_sensitivities(problem)
+        {
+            (outcome.best.clone(), global, outcome.best_cost, 0)
+        } else {
+            let r = refine(problem, &outcome.best, &NelderMead::default());
+            (
+                problem.free().vector(&r.params),
+                r.params,
+                r.rmse_um,
+                r.evaluations,
+            )
+        };
+        let polished = levenberg::polish(problem, &start);
         let unc = super::uncertainty::uncertainty_after(problem, &polished);
-        let passes = r.evaluations + polished.passes;
-        if polished.rmse_um < r.rmse_um {
+        let passes = nm_passes + polished.passes;
+        if polished.rmse_um < start_rmse {
             let p = problem.free().params(&polished.theta);
             (p, polished.rmse_um, passes, Some(unc))
         } else {
-            (r.params, r.rmse_um, passes, Some(unc))
+            (start_params, start_rmse, passes, Some(unc))
         }
     } else {
         (global, outcome.best_cost, 0, None)

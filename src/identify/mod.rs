@@ -13,6 +13,7 @@ pub mod baselines;
 pub mod error;
 pub mod fit;
 pub mod hgapso;
+pub mod levenberg;
 pub mod problem;
 pub mod refine;
 pub mod solver;

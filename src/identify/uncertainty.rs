@@ -1,5 +1,4 @@
-//! How far to trust a fit: a Levenberg–Marquardt polish of the refined optimum, and the
-//! parameters' standard errors, correlations and identifiability from the Jacobian of
+//! How far to trust a fit: the parameters' standard errors, correlations and identifiability from the Jacobian of
 //! the residuals there.
 //!
 //! With residuals `r(θ) = model(θ) − x` over N samples and p searched parameters, the
@@ -10,15 +9,15 @@
 //! drift), for which these standard errors are optimistic; correlations and the
 //! identifiability flag are unaffected by the noise level.
 //!
-//! J is taken by forward differences (one pass over the record per parameter, with a
-//! step of 10⁻⁶ of the parameter's scale), which is cheap next to the global search and
-//! exact enough at the optimum; the polish hands its last J to the uncertainty.
+//! `JᵀJ` comes from [`super::levenberg::normal_equations`] (forward sensitivities in one
+//! pass for n = 1); the Levenberg–Marquardt polish hands its last one to the
+//! uncertainty.
 
-use nalgebra::{DMatrix, DVector, SymmetricEigen};
+use nalgebra::{DMatrix, SymmetricEigen};
 use serde::Serialize;
 
+use super::levenberg::{Normal, Polished, normal_equations};
 use super::problem::{BoucWenProblem, Problem};
-use crate::hysteresis::BoucWenParams;
 
 /// Standard error, relative to the parameter's scale, above which the record is said not
 /// to determine it. The scale is the larger of |θ| and 5 % of the search box's width, so
@@ -32,9 +31,6 @@ pub const CORRELATION_LIMIT: f64 = 0.9;
 /// Condition number of the scaled normal matrix above which the fit is numerically
 /// singular whatever the errors say.
 pub const CONDITION_LIMIT: f64 = 1e12;
-
-/// Levenberg–Marquardt iterations of the polish at most.
-pub const POLISH_ITERATIONS: usize = 8;
 
 /// What the data say about the fitted parameters.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -55,153 +51,26 @@ pub struct Uncertainty {
     pub warnings: Vec<String>,
 }
 
-/// The model's displacement over the problem's record for `p`.
-fn residuals(problem: &BoucWenProblem, p: &BoucWenParams, out: &mut [f64]) {
-    problem.model_into(p, out);
-    for (r, x) in out.iter_mut().zip(problem.x_um()) {
-        *r -= x;
-    }
-}
-
-/// Residuals at `theta` and their Jacobian (N × p) by forward differences.
-pub struct Linearisation {
-    /// The residuals, µm.
-    residuals: DVector<f64>,
-    /// ∂r/∂θ.
-    jacobian: DMatrix<f64>,
-}
-
-/// Passes over the record one [`linearise`] takes.
-fn linearise_passes(p: usize) -> usize {
-    p + 1
-}
-
-fn linearise(problem: &BoucWenProblem, theta: &[f64]) -> Linearisation {
-    let free = problem.free();
-    let n = problem.len();
-    let p = theta.len();
-    let mut r0 = vec![0.0; n];
-    residuals(problem, &free.params(theta), &mut r0);
-    let mut jac = DMatrix::zeros(n, p);
-    let mut plus = vec![0.0; n];
-    let bounds = problem.bounds();
-    for j in 0..p {
-        let step = 1e-6 * theta[j].abs().max(1e-3 * bounds.width(j));
-        let mut t = theta.to_vec();
-        t[j] = theta[j] + step;
-        residuals(problem, &free.params(&t), &mut plus);
-        for (i, (a, b)) in plus.iter().zip(&r0).enumerate() {
-            jac[(i, j)] = (a - b) / step;
-        }
-    }
-    Linearisation {
-        residuals: DVector::from_vec(r0),
-        jacobian: jac,
-    }
-}
-
-/// Sum of squared residuals at `theta`.
-fn sse(problem: &BoucWenProblem, theta: &[f64]) -> f64 {
-    let rmse = problem.cost(theta);
-    rmse * rmse * problem.len() as f64
-}
-
-/// What [`polish`] found.
-pub struct Polished {
-    /// The parameters (search vector).
-    pub theta: Vec<f64>,
-    /// Their RMSE, µm.
-    pub rmse_um: f64,
-    /// Passes over the record it took.
-    pub passes: usize,
-    /// The last linearisation, taken at (or one accepted step before) `theta`.
-    last: Option<Linearisation>,
-}
-
-/// Levenberg–Marquardt from `theta`: steps that lower the cost are kept, so the result
-/// is never worse than the start.
-pub fn polish(problem: &BoucWenProblem, theta: &[f64]) -> Polished {
-    let p = theta.len();
-    let mut theta = theta.to_vec();
-    let mut cost = sse(problem, &theta);
-    let mut lambda = 1e-3;
-    let mut passes = 1;
-    let mut last = None;
-    for _ in 0..POLISH_ITERATIONS {
-        let lin = linearise(problem, &theta);
-        passes += linearise_passes(p);
-        let jac = &lin.jacobian;
-        let jtj = jac.transpose() * jac;
-        let g = jac.transpose() * &lin.residuals;
-        last = Some(lin);
-        let mut improved = false;
-        for _ in 0..6 {
-            let mut a = jtj.clone();
-            for j in 0..p {
-                a[(j, j)] += lambda * jtj[(j, j)].max(1e-300);
-            }
-            let Some(step) = a.cholesky().map(|c| c.solve(&g)) else {
-                lambda *= 10.0;
-                continue;
-            };
-            let trial: Vec<f64> = theta.iter().zip(step.iter()).map(|(t, s)| t - s).collect();
-            let trial_cost = sse(problem, &trial);
-            passes += 1;
-            if trial_cost.is_finite() && trial_cost < cost {
-                let gain = (cost - trial_cost) / cost.max(1e-300);
-                theta = trial;
-                cost = trial_cost;
-                lambda = (lambda * 0.3).max(1e-9);
-                improved = true;
-                if gain < 1e-12 {
-                    return Polished {
-                        theta,
-                        rmse_um: rmse_of(cost, problem),
-                        passes,
-                        last,
-                    };
-                }
-                break;
-            }
-            lambda *= 10.0;
-        }
-        if !improved {
-            break;
-        }
-    }
-    Polished {
-        theta,
-        rmse_um: rmse_of(cost, problem),
-        passes,
-        last,
-    }
-}
-
-fn rmse_of(sse: f64, problem: &BoucWenProblem) -> f64 {
-    (sse / problem.len().max(1) as f64).sqrt()
-}
-
 /// Standard errors, correlations and identifiability of the fit at `theta`.
 pub fn uncertainty(problem: &BoucWenProblem, theta: &[f64]) -> Uncertainty {
-    uncertainty_from(problem, theta, &linearise(problem, theta))
+    uncertainty_from(problem, theta, &normal_equations(problem, theta))
 }
 
-/// [`uncertainty`] from the polish's last linearisation where it has one.
+/// [`uncertainty`] from the polish's last normal equations where it has them.
 pub fn uncertainty_after(problem: &BoucWenProblem, polished: &Polished) -> Uncertainty {
     match &polished.last {
-        Some(lin) => uncertainty_from(problem, &polished.theta, lin),
+        Some(normal) => uncertainty_from(problem, &polished.theta, normal),
         None => uncertainty(problem, &polished.theta),
     }
 }
 
-fn uncertainty_from(problem: &BoucWenProblem, theta: &[f64], lin: &Linearisation) -> Uncertainty {
+fn uncertainty_from(problem: &BoucWenProblem, theta: &[f64], normal: &Normal) -> Uncertainty {
     let names = problem.free().names();
     let p = theta.len();
     let n = problem.len();
-    let (r, jac) = (&lin.residuals, &lin.jacobian);
     let dof = n.saturating_sub(p).max(1) as f64;
-    let sigma2 = r.norm_squared() / dof;
-    let a = jac.transpose() * jac;
+    let sigma2 = normal.sse / dof;
+    let a = &normal.jtj;
     // Scale to unit diagonal: the condition number and the weak directions then speak of
     // the parameters' relative precision, whatever their units.
     let d: Vec<f64> = (0..p).map(|j| a[(j, j)].sqrt().max(1e-300)).collect();

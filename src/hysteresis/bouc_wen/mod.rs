@@ -40,6 +40,7 @@
 
 use serde::{Deserialize, Serialize};
 mod inverse;
+pub mod sensitivity;
 pub use inverse::*;
 
 /// Parameters of the Bouc–Wen model, in the units of the stage output (µm) and the PZT

@@ -1,0 +1,331 @@
+//! Levenberg–Marquardt refinement of a Bouc–Wen fit, on the Gauss–Newton normal
+//! equations `JᵀJ δ = Jᵀr` of the residuals `r(θ) = model(θ) − x`.
+//!
+//! For n = 1 (the default model) the normal equations come from one pass over the
+//! record that carries the forward sensitivities of the hysteretic state
+//! ([`crate::hysteresis::bouc_wen::sensitivity`]): the model is `x = k u + h + x0`, so a
+//! row of J is `(u, ∂h/∂α, ∂h/∂β, ∂h/∂γ[, 1])`, and `JᵀJ` and `Jᵀr` are summed as the pass
+//! goes, without storing J (memory independent of the record's length). The starting
+//! state (the conditioned h, SPEC §3) depends on (α, β, γ) too; its derivatives are
+//! central differences of that one short computation. Where n is searched or is not 1,
+//! J is taken by forward differences (one pass per parameter).
+//!
+//! The damping follows Marquardt (1963): `(JᵀJ + λ diag JᵀJ) δ = Jᵀr`, λ cut after a
+//! step that lowers the cost and raised after one that does not, so the result is never
+//! worse than the start. Steps are projected onto the search box.
+
+use nalgebra::{DMatrix, DVector};
+
+use super::problem::{BoucWenProblem, Problem};
+use crate::hysteresis::BoucWenParams;
+use crate::hysteresis::bouc_wen::sensitivity::step_n1_partials;
+
+/// Levenberg–Marquardt iterations at most.
+pub const MAX_ITERATIONS: usize = 60;
+
+/// The Gauss–Newton normal equations at a point.
+#[derive(Debug, Clone)]
+pub struct Normal {
+    /// `JᵀJ` (p × p).
+    pub jtj: DMatrix<f64>,
+    /// `Jᵀr`.
+    pub jtr: DVector<f64>,
+    /// `rᵀr`, µm².
+    pub sse: f64,
+    /// Passes over the record they took.
+    pub passes: usize,
+}
+
+/// Whether [`normal_equations`] can use the one-pass forward sensitivities.
+pub fn has_sensitivities(problem: &BoucWenProblem) -> bool {
+    let free = problem.free();
+    !free.fit_n && free.n == 1.0
+}
+
+/// The normal equations at `theta`.
+pub fn normal_equations(problem: &BoucWenProblem, theta: &[f64]) -> Normal {
+    if has_sensitivities(problem) {
+        by_sensitivities(problem, theta)
+    } else {
+        by_differences(problem, theta)
+    }
+}
+
+/// The conditioned starting state and its central-difference derivatives over
+/// (α, β, γ).
+fn initial_state(problem: &BoucWenProblem, p: &BoucWenParams) -> (f64, [f64; 3]) {
+    let h = problem.initial_h_um(p);
+    let mut dh = [0.0; 3];
+    for (j, d) in dh.iter_mut().enumerate() {
+        let at = |delta: f64| {
+            let mut q = *p;
+            match j {
+                0 => q.alpha_um_per_v += delta,
+                1 => q.beta_per_v += delta,
+                _ => q.gamma_per_v += delta,
+            }
+            problem.initial_h_um(&q)
+        };
+        let value = [p.alpha_um_per_v, p.beta_per_v, p.gamma_per_v][j];
+        let step = 1e-6 * value.abs().max(1e-3 * problem.bounds().width(j + 1));
+        *d = (at(step) - at(-step)) / (2.0 * step);
+    }
+    (h, dh)
+}
+
+fn by_sensitivities(problem: &BoucWenProblem, theta: &[f64]) -> Normal {
+    const P_MAX: usize = 5;
+    let free = problem.free();
+    let p = theta.len().min(P_MAX);
+    let params = free.params(theta);
+    let (alpha, beta, gamma) = (params.alpha_um_per_v, params.beta_per_v, params.gamma_per_v);
+    let form = problem.discretisation();
+    let (mut h, mut dh) = initial_state(problem, &params);
+    let (u, x) = (problem.u_v(), problem.x_um());
+    let mut u_prev = u.first().copied().unwrap_or(0.0);
+    let mut jtj = [[0.0; P_MAX]; P_MAX];
+    let mut jtr = [0.0; P_MAX];
+    let mut sse = 0.0;
+    for (&ui, &xi) in u.iter().zip(x) {
+        let (h1, d) = step_n1_partials(form, alpha, beta, gamma, h, ui - u_prev);
+        dh = [
+            d[0] * dh[0] + d[1],
+            d[0] * dh[1] + d[2],
+            d[0] * dh[2] + d[3],
+        ];
+        h = h1;
+        u_prev = ui;
+        let r = params.k_um_per_v * ui + h + params.x0_um - xi;
+        let row = [ui, dh[0], dh[1], dh[2], 1.0];
+        for i in 0..p {
+            jtr[i] += row[i] * r;
+            for j in i..p {
+                jtj[i][j] += row[i] * row[j];
+            }
+        }
+        sse += r * r;
+    }
+    Normal {
+        jtj: DMatrix::from_fn(p, p, |i, j| jtj[i.min(j)][i.max(j)]),
+        jtr: DVector::from_fn(p, |i, _| jtr[i]),
+        sse: if h.is_finite() { sse } else { f64::INFINITY },
+        passes: 1,
+    }
+}
+
+/// The model's residuals over the record for `p`.
+fn residuals(problem: &BoucWenProblem, p: &BoucWenParams, out: &mut [f64]) {
+    problem.model_into(p, out);
+    for (r, x) in out.iter_mut().zip(problem.x_um()) {
+        *r -= x;
+    }
+}
+
+fn by_differences(problem: &BoucWenProblem, theta: &[f64]) -> Normal {
+    let free = problem.free();
+    let n = problem.len();
+    let p = theta.len();
+    let mut r0 = vec![0.0; n];
+    residuals(problem, &free.params(theta), &mut r0);
+    let mut jac = DMatrix::zeros(n, p);
+    let mut plus = vec![0.0; n];
+    let bounds = problem.bounds();
+    for j in 0..p {
+        let step = 1e-6 * theta[j].abs().max(1e-3 * bounds.width(j));
+        let mut t = theta.to_vec();
+        t[j] = theta[j] + step;
+        residuals(problem, &free.params(&t), &mut plus);
+        for (i, (a, b)) in plus.iter().zip(&r0).enumerate() {
+            jac[(i, j)] = (a - b) / step;
+        }
+    }
+    let r = DVector::from_vec(r0);
+    Normal {
+        jtj: jac.transpose() * &jac,
+        jtr: jac.transpose() * &r,
+        sse: r.norm_squared(),
+        passes: p + 1,
+    }
+}
+
+/// Sum of squared residuals at `theta`.
+fn sse(problem: &BoucWenProblem, theta: &[f64]) -> f64 {
+    let rmse = problem.cost(theta);
+    rmse * rmse * problem.len() as f64
+}
+
+fn rmse_of(sse: f64, problem: &BoucWenProblem) -> f64 {
+    (sse / problem.len().max(1) as f64).sqrt()
+}
+
+/// What [`polish`] found.
+pub struct Polished {
+    /// The parameters (search vector).
+    pub theta: Vec<f64>,
+    /// Their RMSE, µm.
+    pub rmse_um: f64,
+    /// Passes over the record it took.
+    pub passes: usize,
+    /// Iterations (normal equations formed).
+    pub iterations: usize,
+    /// The last normal equations, taken at `theta` (or one accepted step before it).
+    pub last: Option<Normal>,
+}
+
+/// Levenberg–Marquardt from `theta`, inside the problem's search box. It stops when a
+/// step lowers the cost by less than 1e-10 relative, when no damping finds a lower cost,
+/// or after [`MAX_ITERATIONS`].
+pub fn polish(problem: &BoucWenProblem, theta: &[f64]) -> Polished {
+    let p = theta.len();
+    let bounds = problem.bounds();
+    let mut theta = theta.to_vec();
+    let mut cost = sse(problem, &theta);
+    let mut lambda = 1e-3;
+    let mut passes = 1;
+    let mut last = None;
+    let mut iterations = 0;
+    while iterations < MAX_ITERATIONS {
+        iterations += 1;
+        let normal = normal_equations(problem, &theta);
+        passes += normal.passes;
+        let (jtj, g) = (normal.jtj.clone(), normal.jtr.clone());
+        last = Some(normal);
+        let mut improved = false;
+        let mut converged = false;
+        for _ in 0..8 {
+            let mut a = jtj.clone();
+            for j in 0..p {
+                a[(j, j)] += lambda * jtj[(j, j)].max(1e-300);
+            }
+            let Some(step) = a.cholesky().map(|c| c.solve(&g)) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let trial: Vec<f64> = theta
+                .iter()
+                .zip(step.iter())
+                .enumerate()
+                .map(|(j, (t, s))| (t - s).clamp(bounds.lower()[j], bounds.upper()[j]))
+                .collect();
+            let trial_cost = sse(problem, &trial);
+            passes += 1;
+            if trial_cost.is_finite() && trial_cost < cost {
+                let gain = (cost - trial_cost) / cost.max(1e-300);
+                theta = trial;
+                cost = trial_cost;
+                lambda = (lambda * 0.3).max(1e-12);
+                improved = true;
+                converged = gain < 1e-10;
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved || converged {
+            break;
+        }
+    }
+    Polished {
+        theta,
+        rmse_um: rmse_of(cost, problem),
+        passes,
+        iterations,
+        last,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hysteresis::Discretisation;
+    use crate::identify::fit::{FitSettings, problem_for};
+    use crate::identify::synth::reference_sweep;
+
+    /// The one-pass normal equations equal those of a Jacobian by central differences,
+    /// in both discretisations, away from the optimum (where the residuals are large).
+    #[test]
+    fn the_sensitivity_pass_matches_the_jacobian_by_differences() {
+        let (u, x) = reference_sweep();
+        for form in [Discretisation::Exact, Discretisation::Paper] {
+            let settings = FitSettings {
+                discretisation: form,
+                ..FitSettings::default()
+            };
+            let problem = problem_for(&u, &x, &settings).unwrap();
+            let p = BoucWenParams {
+                k_um_per_v: 0.30,
+                alpha_um_per_v: 0.08,
+                beta_per_v: 0.010,
+                gamma_per_v: 0.003,
+                n: 1.0,
+                x0_um: 0.4,
+            };
+            let theta = problem.free().vector(&p);
+            let fast = by_sensitivities(&problem, &theta);
+            // Central differences, column by column.
+            let n = problem.len();
+            let mut cols = Vec::new();
+            let (mut plus, mut minus) = (vec![0.0; n], vec![0.0; n]);
+            for j in 0..theta.len() {
+                let step = 1e-6 * theta[j].abs().max(1e-6);
+                let (mut tp, mut tm) = (theta.clone(), theta.clone());
+                tp[j] += step;
+                tm[j] -= step;
+                residuals(&problem, &problem.free().params(&tp), &mut plus);
+                residuals(&problem, &problem.free().params(&tm), &mut minus);
+                cols.push(
+                    plus.iter()
+                        .zip(&minus)
+                        .map(|(a, b)| (a - b) / (2.0 * step))
+                        .collect::<Vec<_>>(),
+                );
+            }
+            let mut r = vec![0.0; n];
+            residuals(&problem, &p, &mut r);
+            let sse: f64 = r.iter().map(|v| v * v).sum();
+            assert!((fast.sse - sse).abs() < 1e-9 * sse, "{form:?} sse");
+            for i in 0..theta.len() {
+                let jtr: f64 = cols[i].iter().zip(&r).map(|(a, b)| a * b).sum();
+                let scale = (fast.jtj[(i, i)] * sse).sqrt();
+                assert!(
+                    (fast.jtr[i] - jtr).abs() < 1e-6 * scale,
+                    "{form:?} Jᵀr[{i}] {} vs {jtr}",
+                    fast.jtr[i]
+                );
+                for j in 0..theta.len() {
+                    let a: f64 = cols[i].iter().zip(&cols[j]).map(|(a, b)| a * b).sum();
+                    // Against the Cauchy–Schwarz scale: an off-diagonal sum can cancel to
+                    // far below its terms.
+                    let scale = (fast.jtj[(i, i)] * fast.jtj[(j, j)]).sqrt();
+                    assert!(
+                        (fast.jtj[(i, j)] - a).abs() < 1e-6 * scale,
+                        "{form:?} JᵀJ[{i},{j}] {} vs {a}",
+                        fast.jtj[(i, j)]
+                    );
+                }
+            }
+        }
+    }
+
+    /// From a start well away from the truth (every parameter off by 20–50 %), LM alone
+    /// reaches the noise floor of the reference sweep (σ = 0.01 µm).
+    #[test]
+    fn lm_alone_reaches_the_noise_floor_from_a_rough_start() {
+        let (u, x) = reference_sweep();
+        let problem = problem_for(&u, &x, &FitSettings::default()).unwrap();
+        let truth = BoucWenParams::REFERENCE;
+        let start = BoucWenParams {
+            k_um_per_v: truth.k_um_per_v * 1.2,
+            alpha_um_per_v: truth.alpha_um_per_v * 0.6,
+            beta_per_v: truth.beta_per_v * 1.5,
+            gamma_per_v: truth.gamma_per_v * 0.5,
+            ..truth
+        };
+        let polished = polish(&problem, &problem.free().vector(&start));
+        assert!(polished.rmse_um < 1.05 * 0.01, "{}", polished.rmse_um);
+        assert!(
+            polished.iterations < MAX_ITERATIONS,
+            "{}",
+            polished.iterations
+        );
+    }
+}
