@@ -85,11 +85,13 @@ impl Default for FitSettings {
             method: Method::Hgapso,
             seed: 1,
             population: 48,
-            // The profiled refinement converges from anywhere in the right basin, so
-            // the global search only has to find the basin: 20 generations (1 200
-            // evaluations) reach it on every test sweep with a wide margin.
+            // Levenberg–Marquardt on the sensitivities converges from anywhere in the
+            // right basin, and it races the search's finalists, so the global search only
+            // has to find the basin: 8 generations (about 430 evaluations) reach the noise
+            // floor on 40 of 40 seeds of the reference sweep, and so do 6 (issue 18's
+            // note has the figures).
             stop: StopRules {
-                max_generations: 20,
+                max_generations: 8,
                 stall_generations: 8,
                 stall_tolerance: 1e-3,
                 target_cost: None,
@@ -177,22 +179,25 @@ pub fn fit(
     let refined = settings.refine && outcome.termination != Termination::Cancelled;
     let (params, rmse_um, refine_evaluations, uncertainty) = if refined {
         // Levenberg–Marquardt, on one-pass sensitivities where the model has them, straight
-        // from the global search's best; otherwise Nelder–Mead first (the search then has
-        // no cheap derivatives to follow from far away). LM only keeps steps that lower
-        // the cost, and its last normal equations give the uncertainty.
-        let (start, start_params, start_rmse, nm_passes) = if levenberg::has_sensitivities(problem)
-        {
-            (outcome.best.clone(), global, outcome.best_cost, 0)
-        } else {
-            let r = refine(problem, &outcome.best, &NelderMead::default());
-            (
-                problem.free().vector(&r.params),
-                r.params,
-                r.rmse_um,
-                r.evaluations,
-            )
-        };
-        let polished = levenberg::polish(problem, &start);
+        // from the global search's finalists (raced: a few steps each, then the best one
+        // on); otherwise Nelder–Mead first (there are no cheap derivatives to follow from
+        // far away). LM only keeps steps that lower the cost, and its last normal
+        // equations give the uncertainty.
+        let (polished, start_params, start_rmse, nm_passes) =
+            if levenberg::has_sensitivities(problem) {
+                let p = levenberg::race(problem, &outcome.finalists)
+                    .unwrap_or_else(|| levenberg::polish(problem, &outcome.best));
+                (p, global, outcome.best_cost, 0)
+            } else {
+                let r = refine(problem, &outcome.best, &NelderMead::default());
+                let start = problem.free().vector(&r.params);
+                (
+                    levenberg::polish(problem, &start),
+                    r.params,
+                    r.rmse_um,
+                    r.evaluations,
+                )
+            };
         let unc = super::uncertainty::uncertainty_after(problem, &polished);
         let passes = nm_passes + polished.passes;
         if polished.rmse_um < start_rmse {

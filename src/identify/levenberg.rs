@@ -168,14 +168,47 @@ pub struct Polished {
     pub passes: usize,
     /// Iterations (normal equations formed).
     pub iterations: usize,
+    /// Whether it stopped on its own (no further gain) rather than at its iteration cap.
+    pub converged: bool,
     /// The last normal equations, taken at `theta` (or one accepted step before it).
     pub last: Option<Normal>,
+}
+
+/// Iterations each start of [`race`] gets before the best is carried on.
+pub const RACE_ITERATIONS: usize = 4;
+
+/// Levenberg–Marquardt from several starts (a global search's finalists): a few
+/// iterations from each, then the one with the lowest cost carried on to convergence. A
+/// global search stopped early can have its best point in a poorer basin (at an edge of
+/// the box, say) than the runner-up; the race costs a few passes per start.
+/// `None` without starts.
+pub fn race(problem: &BoucWenProblem, starts: &[Vec<f64>]) -> Option<Polished> {
+    let mut heats: Vec<Polished> = starts
+        .iter()
+        .map(|s| polish_for(problem, s, RACE_ITERATIONS))
+        .collect();
+    let passes: usize = heats.iter().map(|h| h.passes).sum();
+    let best = (0..heats.len()).min_by(|&a, &b| heats[a].rmse_um.total_cmp(&heats[b].rmse_um))?;
+    let heat = heats.swap_remove(best);
+    if heat.converged {
+        return Some(Polished { passes, ..heat });
+    }
+    let rest = polish(problem, &heat.theta);
+    Some(Polished {
+        passes: passes + rest.passes,
+        iterations: heat.iterations + rest.iterations,
+        ..rest
+    })
 }
 
 /// Levenberg–Marquardt from `theta`, inside the problem's search box. It stops when a
 /// step lowers the cost by less than 1e-10 relative, when no damping finds a lower cost,
 /// or after [`MAX_ITERATIONS`].
 pub fn polish(problem: &BoucWenProblem, theta: &[f64]) -> Polished {
+    polish_for(problem, theta, MAX_ITERATIONS)
+}
+
+fn polish_for(problem: &BoucWenProblem, theta: &[f64], max_iterations: usize) -> Polished {
     let p = theta.len();
     let bounds = problem.bounds();
     let mut theta = theta.to_vec();
@@ -184,7 +217,8 @@ pub fn polish(problem: &BoucWenProblem, theta: &[f64]) -> Polished {
     let mut passes = 1;
     let mut last = None;
     let mut iterations = 0;
-    while iterations < MAX_ITERATIONS {
+    let mut stopped = false;
+    while iterations < max_iterations {
         iterations += 1;
         let normal = normal_equations(problem, &theta);
         passes += normal.passes;
@@ -221,6 +255,7 @@ pub fn polish(problem: &BoucWenProblem, theta: &[f64]) -> Polished {
             lambda *= 10.0;
         }
         if !improved || converged {
+            stopped = true;
             break;
         }
     }
@@ -229,6 +264,7 @@ pub fn polish(problem: &BoucWenProblem, theta: &[f64]) -> Polished {
         rmse_um: rmse_of(cost, problem),
         passes,
         iterations,
+        converged: stopped,
         last,
     }
 }

@@ -246,6 +246,41 @@ pub struct Outcome {
     pub wall_s: f64,
     /// The best cost after each generation (index 0: the first population).
     pub history: Vec<f64>,
+    /// Starts for a local refinement: the best point, then up to
+    /// [`FINALISTS`] − 1 more of the final population, best first, each at least
+    /// [`FINALIST_SPACING`] of the box (in every-coordinate max norm) from those before.
+    pub finalists: Vec<Vec<f64>>,
+}
+
+/// Finalists an [`Outcome`] keeps.
+pub const FINALISTS: usize = 3;
+
+/// Least distance between finalists, as a share of each coordinate's box width.
+pub const FINALIST_SPACING: f64 = 0.05;
+
+/// The best point and the best distinct members of `population` (see
+/// [`Outcome::finalists`]).
+fn finalists(best: &[f64], population: &Population, widths: &[f64]) -> Vec<Vec<f64>> {
+    let mut out = vec![best.to_vec()];
+    for i in population.ranking() {
+        if out.len() >= FINALISTS {
+            break;
+        }
+        let x = population.get(i);
+        if !population.costs[i].is_finite() {
+            continue;
+        }
+        let apart = out.iter().all(|f| {
+            f.iter()
+                .zip(x)
+                .zip(widths)
+                .any(|((a, b), w)| (a - b).abs() > FINALIST_SPACING * w)
+        });
+        if apart {
+            out.push(x.to_vec());
+        }
+    }
+    out
 }
 
 /// Owns the loop: runs a solver on a problem under stop rules, observers and a cancel
@@ -345,6 +380,7 @@ impl<'a> Executor<'a> {
             termination = self.notify(&state, &widths, start);
         }
         Outcome {
+            finalists: finalists(&state.best, &state.population, &widths),
             best: state.best,
             best_cost: state.best_cost,
             generations: state.generation,
