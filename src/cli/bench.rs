@@ -14,6 +14,59 @@ use piezo_workbench::stage::{Measurement, SimStage, SimStageConfig, Stage};
 use rand::SeedableRng;
 use serde::Serialize;
 
+/// What `benches/bw_reference.c` measured (best of its runs).
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
+pub struct CReference {
+    /// The same exact n = 1 loop, one candidate, ns per sample.
+    pub c_serial_ns_per_sample: f64,
+    /// Eight candidates in lock-step, one thread, ns per sample per candidate.
+    pub c_lanes_ns_per_sample_candidate: f64,
+    /// How it was built: the baseline instruction set, as this binary is.
+    #[serde(default)]
+    pub build: String,
+}
+
+/// The C reference's source, built at run time only where `cc` exists.
+const C_REFERENCE_SOURCE: &str = include_str!("../../benches/bw_reference.c");
+
+/// Builds and runs the C reference; `None` (with a note on stderr) where it cannot.
+fn c_reference() -> Option<CReference> {
+    let dir = std::env::temp_dir().join(format!("piezo-bench-{}", std::process::id()));
+    let run = || -> Result<CReference> {
+        std::fs::create_dir_all(&dir)?;
+        let src = dir.join("bw_reference.c");
+        let bin = dir.join("bw_reference");
+        std::fs::write(&src, C_REFERENCE_SOURCE)?;
+        let flags = ["-O3"];
+        let built = std::process::Command::new("cc")
+            .args(flags)
+            .arg("-o")
+            .arg(&bin)
+            .arg(&src)
+            .arg("-lm")
+            .output()?;
+        if !built.status.success() {
+            return Err(anyhow!(
+                "cc failed: {}",
+                String::from_utf8_lossy(&built.stderr)
+            ));
+        }
+        let out = std::process::Command::new(&bin).output()?;
+        let mut r: CReference = serde_json::from_slice(&out.stdout)?;
+        r.build = format!("cc {}", flags.join(" "));
+        Ok(r)
+    };
+    let r = run();
+    let _ = std::fs::remove_dir_all(&dir);
+    match r {
+        Ok(r) => Some(r),
+        Err(e) => {
+            eprintln!("bench: no C reference ({e})");
+            None
+        }
+    }
+}
+
 /// Median, min and max of repeated runs.
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct Figure {
@@ -90,6 +143,10 @@ pub struct Report {
     /// The auto-tuner (`tune --controller irc`, both axes, 27 plants each) on the
     /// default session's measured plant: wall time, s.
     pub tune_wall_s: Figure,
+    /// The plain C loops of `benches/bw_reference.c`, built and run in this run where a
+    /// C compiler is there (absent otherwise): the reference for the two figures above.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub c_reference: Option<CReference>,
     /// CPU time to build one frame of each panel with full buffers, headless, ms.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gui_frame_ms: Option<std::collections::BTreeMap<&'static str, Figure>>,
@@ -305,6 +362,7 @@ pub fn run(quick: bool) -> Result<Report> {
         closed_loop_realtime_factor: closed_loop,
         geometry_recompute_ms,
         tune_wall_s,
+        c_reference: c_reference(),
         gui_frame_ms,
     })
 }
@@ -380,6 +438,16 @@ pub fn print(report: &Report, json: bool) -> Result<()> {
         "s",
         &report.tune_wall_s,
     )?;
+    if let Some(c) = &report.c_reference {
+        outln!(
+            "  {:<44} {:>12.4} {:<10} (lanes: {:.4} ns/s/cand, one thread; {})",
+            "C reference, same loop",
+            c.c_serial_ns_per_sample,
+            "ns/sample",
+            c.c_lanes_ns_per_sample_candidate,
+            c.build
+        )?;
+    }
     if let Some(frames) = &report.gui_frame_ms {
         for (panel, f) in frames {
             line(&format!("GUI frame, {panel} panel, full buffers"), "ms", f)?;

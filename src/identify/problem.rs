@@ -5,6 +5,7 @@ use super::error::IdentifyError;
 use rand::RngExt;
 use rayon::prelude::*;
 
+use crate::hysteresis::bouc_wen::relax;
 use crate::hysteresis::{BoucWenParams, Discretisation, exact_step_n1};
 
 /// How a candidate that leaves the box is brought back.
@@ -416,9 +417,43 @@ impl BoucWenProblem {
         let x0: [f64; L] = std::array::from_fn(|j| p[j].x0_um);
         match self.form {
             Discretisation::Exact => {
+                // As in `BoucWenParams::for_each_state_n1`: each lane keeps its slope
+                // coefficients (a, c) while u keeps its direction and the lane's h its
+                // side of 0, so a sample costs the relaxation and one update per lane;
+                // a lane that reaches or crosses 0 takes the general step and re-derives
+                // its side.
+                let mut dir = 0.0;
+                let mut sa = [0.0f64; L];
+                let mut c = [0.0f64; L];
+                let side = |h: f64, a: f64, s: f64, b: f64, g: f64| {
+                    if h > 0.0 || (h == 0.0 && a >= 0.0) {
+                        b + s * g
+                    } else {
+                        b - s * g
+                    }
+                };
                 for ((&u, &du), &x) in self.u_v.iter().zip(&self.du_v).zip(&self.x_um) {
+                    if du != 0.0 {
+                        let s = if du > 0.0 { 1.0 } else { -1.0 };
+                        if s != dir {
+                            dir = s;
+                            for j in 0..L {
+                                sa[j] = s * a[j];
+                                c[j] = side(h[j], sa[j], s, b[j], g[j]);
+                            }
+                        }
+                        let v = du * s;
+                        for j in 0..L {
+                            let h1 = h[j] + (sa[j] - c[j] * h[j]) * relax(c[j], v);
+                            if h[j] * h1 > 0.0 && h1.is_finite() {
+                                h[j] = h1;
+                            } else {
+                                h[j] = exact_step_n1(a[j], b[j], g[j], h[j], du);
+                                c[j] = side(h[j], sa[j], s, b[j], g[j]);
+                            }
+                        }
+                    }
                     for j in 0..L {
-                        h[j] = exact_step_n1(a[j], b[j], g[j], h[j], du);
                         let e = k[j] * u + h[j] + x0[j] - x;
                         sse[j] += e * e;
                     }

@@ -244,19 +244,80 @@ impl BoucWenParams {
         let mut u_prev = first;
         let p = *self;
         if p.n == 1.0 {
-            // n = 1 is the common case: a copy of the parameters with n known lets the
-            // compiler drop the powf path from the loop.
-            let p1 = BoucWenParams { n: 1.0, ..p };
-            for (x, &u) in out_um.iter_mut().zip(u_v) {
-                h = p1.h_next_n1(h, u - u_prev);
-                *x = p1.k_um_per_v * u + h + p1.x0_um;
-                u_prev = u;
+            let m = u_v.len().min(out_um.len());
+            let out = &mut out_um[..m];
+            return p.for_each_state_n1(&u_v[..m], h0_um, |i, u, h| {
+                out[i] = p.k_um_per_v * u + h + p.x0_um;
+            });
+        }
+        for (x, &u) in out_um.iter_mut().zip(u_v) {
+            h = p.h_next(h, u - u_prev);
+            *x = p.k_um_per_v * u + h + p.x0_um;
+            u_prev = u;
+        }
+        h
+    }
+
+    /// Runs the exact n = 1 recurrence over `u_v` from state `h0_um` (the first sample has
+    /// Δu = 0), calling `visit(i, u_i, h_i)` for each sample; returns the last state. The
+    /// exponent is not read. Bit for bit the states of [`Self::h_next_n1`] step by step.
+    ///
+    /// It is arranged for speed: within a run of samples that move u one way on one side
+    /// of h = 0, `a` and `c` are fixed, so the relaxation `R(c, v)` of each sample does not
+    /// wait for h and only `h + (a − c h)·R` sits on the h → h chain; a sample that
+    /// reaches or crosses 0, or turns, takes the general step. (The straightforward loop
+    /// re-derives the side and c from h at every sample and ran at about 6 ns a sample
+    /// here, against about 3.7 for this one.)
+    #[inline]
+    pub fn for_each_state_n1(
+        &self,
+        u_v: &[f64],
+        h0_um: f64,
+        mut visit: impl FnMut(usize, f64, f64),
+    ) -> f64 {
+        let (alpha, beta, gamma) = (self.alpha_um_per_v, self.beta_per_v, self.gamma_per_v);
+        let mut h = h0_um;
+        let n = u_v.len();
+        let Some(&first) = u_v.first() else {
+            return h;
+        };
+        let mut u_prev = first;
+        let mut i = 0;
+        while i < n {
+            let du = u_v[i] - u_prev;
+            if du == 0.0 {
+                visit(i, u_v[i], h);
+                i += 1;
+                continue;
             }
-        } else {
-            for (x, &u) in out_um.iter_mut().zip(u_v) {
-                h = p.h_next(h, u - u_prev);
-                *x = p.k_um_per_v * u + h + p.x0_um;
+            let s = if du > 0.0 { 1.0 } else { -1.0 };
+            let a = s * alpha;
+            let pos = h > 0.0 || (h == 0.0 && a >= 0.0);
+            let c = if pos {
+                beta + s * gamma
+            } else {
+                beta - s * gamma
+            };
+            while i < n {
+                let u = u_v[i];
+                let du = u - u_prev;
+                let onward = du * s > 0.0; // false for a turn, a pause or NaN
+                if !onward {
+                    break;
+                }
+                // exact_step_n1's arithmetic on this side: h + (a − c h)·R(c, |du|).
+                let h1 = h + (a - c * h) * relax(c, du * s);
                 u_prev = u;
+                let same_side = h * h1 > 0.0 && h1.is_finite();
+                if !same_side {
+                    h = exact_step_n1(alpha, beta, gamma, h, du);
+                    visit(i, u, h);
+                    i += 1;
+                    break;
+                }
+                h = h1;
+                visit(i, u, h);
+                i += 1;
             }
         }
         h
@@ -314,10 +375,11 @@ impl Discretisation {
     }
 }
 
-/// `(1 − e^{−c v}) / c` (→ v as c → 0) without cancellation: a fifth-order series where
+/// `(1 − e^{−c v}) / c` (→ v as c → 0), the relaxation of one exact step, without
+/// cancellation: a fifth-order series where
 /// |c v| < 0.02 (error below 5e-12 relative), `expm1` elsewhere.
 #[inline(always)]
-fn relax(c: f64, v: f64) -> f64 {
+pub fn relax(c: f64, v: f64) -> f64 {
     const THIRD: f64 = 1.0 / 3.0;
     let x = c * v;
     if x.abs() < 0.02 {
@@ -477,6 +539,58 @@ mod tests {
         let mut bw = BoucWen::new(p);
         for (i, &ui) in u.iter().enumerate() {
             assert_eq!(bw.step(ui).to_bits(), batch[i].to_bits(), "sample {i}");
+        }
+    }
+
+    /// The run-wise batch loop against the plain step, on a record that turns often,
+    /// holds still, takes large and small steps and drives h across 0 both ways, for
+    /// both signs of α and γ, from states on both sides of 0 and at 0.
+    #[test]
+    fn the_run_wise_batch_loop_is_the_plain_step_bit_for_bit() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(5);
+        let mut u = vec![40.0];
+        for i in 0..20_000 {
+            let last = u[u.len() - 1];
+            let du = match i % 7 {
+                0 => 0.0,
+                1 => rng.random_range(-30.0..30.0),
+                _ => rng.random_range(-0.5..0.6),
+            };
+            u.push(f64::clamp(last + du, 0.0, 150.0));
+        }
+        for (alpha, gamma) in [
+            (0.06, 0.004),
+            (-0.15, -0.005),
+            (0.1, -0.009),
+            (-0.05, 0.007),
+        ] {
+            let p = BoucWenParams {
+                alpha_um_per_v: alpha,
+                gamma_per_v: gamma,
+                beta_per_v: 0.012,
+                ..BoucWenParams::REFERENCE
+            };
+            for h0 in [0.0, 1.5, -1.5] {
+                let mut batch = vec![0.0; u.len()];
+                let h_end = p.simulate_into(&u, h0, &mut batch);
+                let (mut h, mut u_prev) = (h0, u[0]);
+                let mut crossings = 0;
+                for (i, &ui) in u.iter().enumerate() {
+                    let next = p.h_next_n1(h, ui - u_prev);
+                    crossings += usize::from(next * h < 0.0);
+                    h = next;
+                    u_prev = ui;
+                    let x = p.k_um_per_v * ui + h + p.x0_um;
+                    assert_eq!(
+                        x.to_bits(),
+                        batch[i].to_bits(),
+                        "α {alpha} γ {gamma} h0 {h0} sample {i}"
+                    );
+                }
+                assert_eq!(h.to_bits(), h_end.to_bits());
+                assert!(crossings > 10, "the record must cross 0: {crossings}");
+            }
         }
     }
 }
