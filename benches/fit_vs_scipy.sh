@@ -20,10 +20,13 @@ with open('input.csv', 'w') as f:
     --noise-um 0.01 --seed 1 --out sweep.csv >/dev/null
 for s in 1 2 3 4 5; do "$bin" fit sweep.csv --seed $s --json > "ours-$s.json"; done
 python3 "$here/benches/scipy_de_reference.py" sweep.csv --sigma-um 0.01 --seeds 1 2 3 4 5 > scipy.json
+python3 "$here/benches/scipy_de_reference.py" sweep.csv --sigma-um 0.01 --seeds 1 2 3 4 5 \
+    --parallel > scipy-parallel.json
 python3 - <<'PY'
 import json
 ours = [json.load(open(f"ours-{s}.json")) for s in range(1, 6)]
 sp = json.load(open("scipy.json"))
+spp = json.load(open("scipy-parallel.json"))
 walls = sorted(o["wall_s"] for o in ours)
 reached = sum(o["rmse_um"] < 1.05 * 0.01 for o in ours)
 for o, r in zip(ours, sp["scipy_de_numba"]):
@@ -33,6 +36,8 @@ for o, r in zip(ours, sp["scipy_de_numba"]):
 print(json.dumps({
     "ours_median_wall_s": walls[2], "ours_reached": reached,
     "scipy_median_wall_s": sp["median_wall_s"], "scipy_reached": sp["reached"],
+    "scipy_parallel_median_wall_s": spp["median_wall_s"], "scipy_parallel_reached": spp["reached"],
     "speedup": sp["median_wall_s"] / walls[2],
+    "speedup_over_parallel": spp["median_wall_s"] / walls[2],
 }))
 PY

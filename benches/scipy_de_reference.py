@@ -15,6 +15,10 @@ before, so it is not counted). Our own code; only scipy and numba are used.
 
     pip install scipy numba
     python3 benches/scipy_de_reference.py sweep.csv --sigma-um 0.01 --seeds 1 2 3 4 5
+
+With --parallel the cost is vectorised over the population and spread over every core
+(scipy's `vectorized=True`, which implies deferred updating), the fairer reference for
+our fit, which evaluates its population on every core too.
 """
 
 import argparse
@@ -25,7 +29,7 @@ import sys
 import time
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 from scipy.optimize import differential_evolution
 
 
@@ -89,6 +93,15 @@ def rmse(theta, u, x, u_lo, u_hi):
     return r if math.isfinite(r) else 1e300
 
 
+@njit(cache=True, parallel=True)
+def rmse_population(thetas, u, x, u_lo, u_hi):
+    # thetas: (5, S), scipy's layout for a vectorized cost.
+    out = np.empty(thetas.shape[1])
+    for j in prange(thetas.shape[1]):
+        out[j] = rmse(thetas[:, j].copy(), u, x, u_lo, u_hi)
+    return out
+
+
 def read_sweep(path):
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
@@ -109,14 +122,18 @@ class Reached(Exception):
     pass
 
 
-def run(u, x, bounds, seed, target_um):
+def run(u, x, bounds, seed, target_um, parallel):
     u_lo, u_hi = float(u.min()), float(u.max())
-    cost = lambda th: rmse(th, u, x, u_lo, u_hi)
     state = {"evals": 0}
 
     def counted(th):
+        if parallel:
+            state["evals"] += th.shape[1] if th.ndim == 2 else 1
+            if th.ndim == 1:
+                return rmse(th, u, x, u_lo, u_hi)
+            return rmse_population(th, u, x, u_lo, u_hi)
         state["evals"] += 1
-        return cost(th)
+        return rmse(th, u, x, u_lo, u_hi)
 
     hit = {}
     t0 = time.perf_counter()
@@ -129,7 +146,8 @@ def run(u, x, bounds, seed, target_um):
             raise StopIteration
 
     res = differential_evolution(
-        counted, bounds, seed=seed, polish=False, callback=callback, maxiter=2000, tol=0
+        counted, bounds, seed=seed, polish=False, callback=callback, maxiter=2000, tol=0,
+        vectorized=parallel, updating="deferred" if parallel else "immediate",
     )
     wall = time.perf_counter() - t0
     if "t" not in hit:
@@ -145,18 +163,27 @@ def main():
     ap.add_argument("--sigma-um", type=float, default=0.01)
     ap.add_argument("--target", type=float, default=1.05)
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5])
+    ap.add_argument(
+        "--parallel",
+        action="store_true",
+        help="a vectorised cost over the population on every core (numba prange); "
+        "scipy then updates the population once per generation",
+    )
     args = ap.parse_args()
     u, x = read_sweep(args.sweep)
     bounds = default_bounds(u, x)
     # Compile (and check) before any clock starts.
-    rmse(np.array([b[0] for b in bounds]), u, x, float(u.min()), float(u.max()))
-    runs = [run(u, x, bounds, s, args.target * args.sigma_um) for s in args.seeds]
+    lo = np.array([b[0] for b in bounds])
+    rmse(lo, u, x, float(u.min()), float(u.max()))
+    rmse_population(np.tile(lo[:, None], (1, 4)), u, x, float(u.min()), float(u.max()))
+    runs = [run(u, x, bounds, s, args.target * args.sigma_um, args.parallel) for s in args.seeds]
     walls = sorted(r["wall_s"] for r in runs)
     out = {
         "scipy_de_numba": runs,
         "median_wall_s": walls[len(walls) // 2],
         "reached": sum(r["reached"] for r in runs),
         "samples": int(len(u)),
+        "parallel": args.parallel,
     }
     json.dump(out, sys.stdout, indent=1)
     print()
