@@ -413,20 +413,25 @@ pub fn exact_step_n1(alpha: f64, beta: f64, gamma: f64, h0: f64, du: f64) -> f64
     if h0 * h1 >= 0.0 || !h1.is_finite() {
         return h1;
     }
-    // Where the path meets h = 0: relax(c, v*) = q = −h0 / slope0.
-    let q = -h0 / slope0;
+    let v_star = crossing_v(c, -h0 / slope0, v);
+    let w = (v - v_star).max(0.0);
+    let c_other = if pos { beta - sg } else { beta + sg };
+    a * relax(c_other, w)
+}
+
+/// Where a crossing step's path meets h = 0: the `v*` with `relax(c, v*) = q`, where
+/// `q = −h0 / slope0` (`v`, the whole step, if none: cannot happen for a crossing path,
+/// as relax(c, ·) < 1/c for c > 0, but safe).
+#[inline(always)]
+pub(super) fn crossing_v(c: f64, q: f64, v: f64) -> f64 {
     let cq = c * q;
-    let v_star = if cq.abs() < 1e-12 {
+    if cq.abs() < 1e-12 {
         q
     } else if cq < 1.0 {
         -(-cq).ln_1p() / c
     } else {
-        // Cannot happen for a crossing path (relax(c, ·) < 1/c for c > 0); be safe.
         v
-    };
-    let w = (v - v_star).max(0.0);
-    let c_other = if pos { beta - sg } else { beta + sg };
-    a * relax(c_other, w)
+    }
 }
 
 /// The stateful forward model: one voltage sample in, one displacement out.

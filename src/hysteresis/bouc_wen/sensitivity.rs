@@ -15,7 +15,7 @@
 //!   the crossing is a): then `∂h₁ = R' ∂a + a ∂R'/∂c' ∂c' + (1 − c' R') ∂F`.
 //! - **Paper**: `h₁ = h₀ + α Δu − β |Δu| h₀ − γ Δu |h₀|`, differentiated term by term.
 
-use super::{Discretisation, relax};
+use super::{Discretisation, crossing_v, relax};
 
 /// Partial derivatives of one step's new state with respect to (h₀, α, β, γ).
 pub type StepPartials = [f64; 4];
@@ -65,14 +65,7 @@ pub fn exact_step_n1_partials(
     }
     // The crossing, as in the value-only step: relax(c, v*) = q = −h0 / slope0.
     let q = -h0 / slope0;
-    let cq = c * q;
-    let v_star = if cq.abs() < 1e-12 {
-        q
-    } else if cq < 1.0 {
-        -(-cq).ln_1p() / c
-    } else {
-        v
-    };
+    let v_star = crossing_v(c, q, v);
     let w = (v - v_star).max(0.0);
     let c_other = beta - side * s * gamma;
     let r_other = relax(c_other, w);
