@@ -70,7 +70,7 @@ fn draw(p: &mut IdentificationPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
             .labelled_by(l.id);
         let l = ui.label("seed");
         ui.add(egui::DragValue::new(&mut s.seed)).labelled_by(l.id);
-        ui.checkbox(&mut s.refine, "refine (Nelder–Mead)");
+        ui.checkbox(&mut s.refine, "refine (Levenberg–Marquardt)");
         ui.checkbox(&mut s.free.fit_x0, "fit x0");
         if p.running() {
             if ui.button("Cancel").clicked()

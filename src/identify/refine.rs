@@ -1,5 +1,6 @@
-//! Local refinement after the global search: Nelder–Mead, on a profiled cost where the
-//! model allows it.
+//! Local refinement by Nelder–Mead, on a profiled cost where the model allows it. The
+//! fit uses it only where Levenberg–Marquardt has no one-pass sensitivities (n searched
+//! or not 1; see [`super::levenberg`]); it then hands its optimum to LM.
 //!
 //! For n = 1 the Bouc–Wen response is linear in k, in x0, and — for a given sign of α —
 //! in |α|: with `g(u; β, γ)` the hysteretic response for α = 1, the model is
