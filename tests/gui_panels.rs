@@ -13,6 +13,16 @@ use piezo_workbench::gui::{PanelKind, WorkbenchApp};
 mod support;
 use support::step_until;
 
+/// Held by the test that loads every core (the auto-tune) and by the test whose loop
+/// runs against a real-time board (the emulator paces its samples to the wall clock):
+/// the test harness runs a binary's tests side by side, and a host loop starved of CPU
+/// by the tuner falls behind its board and trips, as it did in CI.
+static CPU_HEAVY: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn cpu_heavy() -> std::sync::MutexGuard<'static, ()> {
+    CPU_HEAVY.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn harness(panel: PanelKind) -> Harness<'static, WorkbenchApp> {
     let mut app = WorkbenchApp::new(eframe::egui::Context::default()).unwrap();
     app.panel = panel;
@@ -278,6 +288,7 @@ fn the_ab_run_fills_four_result_rows() {
 
 #[test]
 fn the_hardware_window_connects_and_shows_the_idn_and_link_figures() {
+    let _heavy = cpu_heavy();
     use piezo_workbench::stage::redpitaya::RedPitayaConfig;
     use piezo_workbench::stage::redpitaya::emulator::{Emulator, EmulatorConfig};
     let emu = Emulator::start(
@@ -625,6 +636,7 @@ fn stop_interrupts_a_record_and_a_step_test_within_one_frame_of_stage_time() {
 /// one click back to the previous feedback.
 #[test]
 fn auto_tune_designs_the_chosen_structure_and_the_loop_is_measured() {
+    let _heavy = cpu_heavy();
     use piezo_workbench::control::Structure;
     let mut h = harness(PanelKind::Tuning);
     h.state_mut().tuning.structure.chosen = Structure::Ppf;

@@ -366,12 +366,33 @@ pub(super) fn geometry_job(geometry: crate::geometry::Geometry) -> Outcome {
     }
 }
 
-/// Marks every cancel flag in `fits` (all, or only `id`'s) and drops them.
-pub(super) fn cancel_fits(fits: &mut Vec<(JobId, Arc<AtomicBool>)>, id: Option<JobId>) {
-    fits.retain(|(job, flag)| {
-        let hit = id.is_none_or(|i| i == *job);
+/// What a cancellable compute job is: a new fit cancels the fit running, an auto-tune
+/// stays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum ComputeKind {
+    /// `Job::Fit`.
+    Fit,
+    /// `Job::Tune`.
+    Tune,
+}
+
+/// A running compute job's cancel flag.
+#[derive(Debug)]
+pub(super) struct CancelFlag {
+    /// The job.
+    pub id: JobId,
+    /// Its kind.
+    pub kind: ComputeKind,
+    /// Set to cancel it.
+    pub flag: Arc<AtomicBool>,
+}
+
+/// Marks the flags `hit` selects and drops them.
+pub(super) fn cancel_where(flags: &mut Vec<CancelFlag>, hit: impl Fn(&CancelFlag) -> bool) {
+    flags.retain(|f| {
+        let hit = hit(f);
         if hit {
-            flag.store(true, Ordering::Relaxed);
+            f.flag.store(true, Ordering::Relaxed);
         }
         !hit
     });

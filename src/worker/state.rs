@@ -47,9 +47,8 @@ pub(super) struct State {
     wall_start: Instant,
     sim_start_s: f64,
     hold_um: [f64; 2],
-    fits: Vec<(JobId, Arc<AtomicBool>)>,
-    /// Which of `fits` are fits (a new fit cancels those; an auto-tune stays).
-    fit_ids: Vec<JobId>,
+    /// The cancel flags of the compute jobs running (fits and auto-tunes).
+    cancel_flags: Vec<jobs::CancelFlag>,
     /// The board the last link check connected to.
     checked_board: Arc<Mutex<Option<Box<dyn Stage>>>>,
     /// The command channel, read by stage jobs between chunks.
@@ -94,8 +93,7 @@ impl State {
             wall_start: Instant::now(),
             sim_start_s: 0.0,
             hold_um: [0.0, 0.0],
-            fits: Vec::new(),
-            fit_ids: Vec::new(),
+            cancel_flags: Vec::new(),
             checked_board: Arc::new(Mutex::new(None)),
             commands,
             deferred: VecDeque::new(),
@@ -157,7 +155,7 @@ impl State {
                 }
             }
         }
-        jobs::cancel_fits(&mut self.fits, None);
+        jobs::cancel_where(&mut self.cancel_flags, |_| true);
         if let Some(r) = self.run.take() {
             let played_s = r.tick as f64 * self.lp.dt_s();
             self.finish(r.id, Outcome::Stopped { played_s });
@@ -186,7 +184,7 @@ impl State {
                 if self.run.as_ref().is_some_and(|r| r.id == id) {
                     return self.stop_run();
                 }
-                jobs::cancel_fits(&mut self.fits, Some(id));
+                jobs::cancel_where(&mut self.cancel_flags, |f| f.id == id);
                 true
             }
             Command::Stop => self.stop_run(),
@@ -269,13 +267,13 @@ impl State {
                 settings,
             } => {
                 // One fit at a time: a new one cancels the one running.
-                let running: Vec<JobId> = self.fit_ids.drain(..).collect();
-                for f in running {
-                    jobs::cancel_fits(&mut self.fits, Some(f));
-                }
-                self.fit_ids.push(id);
+                jobs::cancel_where(&mut self.cancel_flags, |f| f.kind == jobs::ComputeKind::Fit);
                 let cancel = Arc::new(AtomicBool::new(false));
-                self.fits.push((id, cancel.clone()));
+                self.cancel_flags.push(jobs::CancelFlag {
+                    id,
+                    kind: jobs::ComputeKind::Fit,
+                    flag: cancel.clone(),
+                });
                 jobs::spawn(&self.reporter, id, "fit", move |r| {
                     jobs::fit_job(id, voltage_v, displacement_um, settings, cancel, r)
                 });
@@ -287,7 +285,11 @@ impl State {
                 settings,
             } => {
                 let cancel = Arc::new(AtomicBool::new(false));
-                self.fits.push((id, cancel.clone()));
+                self.cancel_flags.push(jobs::CancelFlag {
+                    id,
+                    kind: jobs::ComputeKind::Tune,
+                    flag: cancel.clone(),
+                });
                 jobs::spawn(&self.reporter, id, "tune", move |r| {
                     jobs::tune_job(id, &plant, &control, &settings, &cancel, r)
                 });
