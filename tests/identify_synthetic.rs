@@ -209,3 +209,26 @@ fn every_method_runs_and_hgapso_is_not_worse_than_plain_ga_and_pso_on_the_same_b
     assert!(cost(Method::Hgapso) <= cost(Method::Ga), "{finals:?}");
     assert!(cost(Method::Hgapso) <= cost(Method::Pso), "{finals:?}");
 }
+
+/// Issue 18: the default fit (a short global search, then Levenberg–Marquardt raced from
+/// its finalists) reaches J < 1.05σ on the reference sweep from every seed, including
+/// seed 17, whose best point after 8 generations sits in a poorer basin at a bound of β
+/// (0.56 µm) and which LM from that point alone did not leave.
+#[test]
+fn the_default_fit_reaches_the_noise_floor_from_every_seed() {
+    let (u, x) = piezo_workbench::identify::synth::reference_sweep();
+    let mut worst: (f64, u64) = (0.0, 0);
+    for seed in 1..=20 {
+        let settings = FitSettings {
+            seed,
+            ..FitSettings::default()
+        };
+        let problem = problem_for(&u, &x, &settings).unwrap();
+        let r = fit(&problem, &settings, &mut [], None).unwrap();
+        let over_sigma = r.rmse_um / 0.01;
+        if over_sigma > worst.0 {
+            worst = (over_sigma, seed);
+        }
+    }
+    assert!(worst.0 < 1.05, "seed {}: J = {:.3} σ", worst.1, worst.0);
+}
