@@ -16,20 +16,25 @@ use piezo_workbench::session::Session;
 use piezo_workbench::stage::SimStage;
 use proptest::prelude::*;
 
-fn tuned(structure: Structure) -> (Session, ControlConfig) {
-    let s = Session::paper_platform().unwrap();
+/// The tuner's result for `structure` on the default session's measured plant.
+fn tune_default(s: &Session, structure: Structure) -> piezo_workbench::control::autotune::Tuned {
     let settings = TuneSettings {
         structure,
         ..TuneSettings::default()
     };
-    let t = tune(
+    tune(
         s.plant.as_ref(),
         &s.control,
         &settings,
         &|| false,
         &mut |_| {},
     )
-    .unwrap();
+    .unwrap()
+}
+
+fn tuned(structure: Structure) -> (Session, ControlConfig) {
+    let s = Session::paper_platform().unwrap();
+    let t = tune_default(&s, structure);
     let mut control = s.control.clone();
     t.apply(&mut control);
     (s, control)
@@ -335,26 +340,8 @@ proptest! {
 #[test]
 fn tuning_twice_gives_the_same_design() {
     let s = Session::paper_platform().unwrap();
-    let settings = TuneSettings {
-        structure: Structure::Ppf,
-        ..TuneSettings::default()
-    };
-    let a = tune(
-        s.plant.as_ref(),
-        &s.control,
-        &settings,
-        &|| false,
-        &mut |_| {},
-    )
-    .unwrap();
-    let b = tune(
-        s.plant.as_ref(),
-        &s.control,
-        &settings,
-        &|| false,
-        &mut |_| {},
-    )
-    .unwrap();
+    let a = tune_default(&s, Structure::Ppf);
+    let b = tune_default(&s, Structure::Ppf);
     for k in 0..2 {
         assert_eq!(a.axes[k].design, b.axes[k].design);
         assert_eq!(a.axes[k].active_constraint, b.axes[k].active_constraint);

@@ -104,7 +104,7 @@ pub struct Pid {
     dt_s: f64,
     integral_v: f64,
     deriv_um_per_s: f64,
-    prev_meas_um: Option<f64>,
+    prev_tracked_um: Option<f64>,
     last_reference_um: f64,
     last_measured_um: f64,
     last_expected_um: f64,
@@ -130,7 +130,7 @@ impl Pid {
             dt_s,
             integral_v: 0.0,
             deriv_um_per_s: 0.0,
-            prev_meas_um: None,
+            prev_tracked_um: None,
             last_reference_um: 0.0,
             last_measured_um: 0.0,
             last_expected_um: 0.0,
@@ -193,8 +193,10 @@ impl Pid {
             self.integral_v += g.ki_v_per_um_s * e * self.dt_s;
         }
         let tracked = measured_um - expected_um;
-        let rate = self.prev_meas_um.map_or(0.0, |p| (tracked - p) / self.dt_s);
-        self.prev_meas_um = Some(tracked);
+        let rate = self
+            .prev_tracked_um
+            .map_or(0.0, |p| (tracked - p) / self.dt_s);
+        self.prev_tracked_um = Some(tracked);
         let a = g.tf_s / (g.tf_s + self.dt_s);
         self.deriv_um_per_s = a * self.deriv_um_per_s + (1.0 - a) * rate;
         g.proportional_derivative_v(reference_um, measured_um, expected_um, self.deriv_um_per_s)

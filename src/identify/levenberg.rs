@@ -222,8 +222,7 @@ fn polish_for(problem: &BoucWenProblem, theta: &[f64], max_iterations: usize) ->
         iterations += 1;
         let normal = normal_equations(problem, &theta);
         passes += normal.passes;
-        let (jtj, g) = (normal.jtj.clone(), normal.jtr.clone());
-        last = Some(normal);
+        let (jtj, g) = (&normal.jtj, &normal.jtr);
         let mut improved = false;
         let mut converged = false;
         for _ in 0..8 {
@@ -231,7 +230,7 @@ fn polish_for(problem: &BoucWenProblem, theta: &[f64], max_iterations: usize) ->
             for j in 0..p {
                 a[(j, j)] += lambda * jtj[(j, j)].max(1e-300);
             }
-            let Some(step) = a.cholesky().map(|c| c.solve(&g)) else {
+            let Some(step) = a.cholesky().map(|c| c.solve(g)) else {
                 lambda *= 10.0;
                 continue;
             };
@@ -254,6 +253,7 @@ fn polish_for(problem: &BoucWenProblem, theta: &[f64], max_iterations: usize) ->
             }
             lambda *= 10.0;
         }
+        last = Some(normal);
         if !improved || converged {
             stopped = true;
             break;

@@ -151,15 +151,16 @@ pub(super) fn section(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::
     });
     if let Some(t) = &p.structure.tuned {
         let [x, y] = &t.axes;
+        let robust = t.robust();
         ui.label(format!(
             "Last auto-tune ({}, {}): bandwidth X {:.1} Hz, Y {:.1} Hz; worst over the family: GM {:.1} dB, PM {:.1}°, Ms {:.2} dB; active: {}",
             t.structure.name(),
             t.objective.name(),
             x.predicted.bandwidth_hz,
             y.predicted.bandwidth_hz,
-            t.robust().gain_margin_db,
-            t.robust().phase_margin_deg,
-            t.robust().ms_db,
+            robust.gain_margin_db,
+            robust.phase_margin_deg,
+            robust.ms_db,
             t.worse_axis().active_constraint
         ));
         if let Some(step) = x.step {
