@@ -122,7 +122,7 @@ mod tests {
         let e = parse::<Mode>("lqr").unwrap_err();
         assert_eq!(
             e.to_string(),
-            "unknown controller `lqr`: expected open, ff, feedback or composite"
+            "unknown controller `lqr`: expected open, ff, feedback, composite, dynamic-ff or dynamic"
         );
     }
 }

@@ -118,6 +118,22 @@ impl Biquad {
         }
     }
 
+    /// A section from its coefficients `[b0, b1, b2, a1, a2]` (a0 = 1), at rest.
+    pub fn from_coefficients(c: [f64; 5]) -> Self {
+        let [b0, b1, b2, a1, a2] = c;
+        Self {
+            b0,
+            b1,
+            b2,
+            a1,
+            a2,
+            x1: 0.0,
+            x2: 0.0,
+            y1: 0.0,
+            y2: 0.0,
+        }
+    }
+
     /// Advances one sample and returns the output.
     #[inline(always)]
     pub fn step(&mut self, x: f64) -> f64 {

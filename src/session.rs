@@ -59,6 +59,10 @@ pub struct Session {
     /// loop analysis, tuning and the detector use. `None` until measured.
     #[serde(default)]
     pub plant: Option<crate::plant::PlantModel>,
+    /// A feedforward correction learned on one trajectory (`track --learn N
+    /// --save-session`), replayed by `track --replay`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub learned: Option<crate::control::learning::LearnedTable>,
 }
 
 /// A sweep file a session refers to.

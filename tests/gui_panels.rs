@@ -254,7 +254,7 @@ fn a_circle_run_produces_telemetry_and_a_radial_error() {
 }
 
 #[test]
-fn the_ab_run_fills_four_result_rows() {
+fn the_ab_run_fills_a_result_row_for_every_controller() {
     let mut h = harness(PanelKind::Tracking);
     h.state_mut().tracking.cycles = 1.0;
     h.step();
@@ -269,15 +269,27 @@ fn the_ab_run_fills_four_result_rows() {
     h.step();
     let s = h.state();
     let modes: Vec<&str> = s.tracking.ab.iter().map(|r| r.mode.name()).collect();
-    assert_eq!(modes, ["open", "ff", "feedback", "composite"]);
+    assert_eq!(
+        modes,
+        [
+            "open",
+            "ff",
+            "feedback",
+            "composite",
+            "dynamic-ff",
+            "dynamic"
+        ]
+    );
     let radial: Vec<f64> = s
         .tracking
         .ab
         .iter()
         .map(|r| r.metrics.radial_max_um.unwrap())
         .collect();
-    // Composite tracks the circle better than open loop.
+    // Composite tracks the circle better than open loop, and dynamic feedforward
+    // better than the static one.
     assert!(radial[3] < radial[0], "{radial:?}");
+    assert!(radial[4] < radial[1], "{radial:?}");
     for r in &radial {
         assert!(
             h.query_by_label(&format!("{r:.3}")).is_some(),

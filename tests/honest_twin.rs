@@ -323,7 +323,9 @@ fn unstable_and_marginal_gains_trip_within_50_ms_at_10_khz_and_250_hz() {
                 })
                 .unwrap();
             let tolerated_um = std::f64::consts::SQRT_2 * s.control.safety.resonance_rms_um;
-            let onset = onset_s(&record.samples, f_osc, rate, tolerated_um, 0.01).unwrap_or(0.0);
+            // Never above the tolerated level before the trip: the detector caught it
+            // before it showed.
+            let onset = onset_s(&record.samples, f_osc, rate, tolerated_um, 0.01, at).unwrap_or(at);
             eprintln!(
                 "{what} at {rate} Hz: {:?} at {at:.3} s, oscillation visible from {onset:.3} s ({f_osc:.0} Hz)",
                 record.trips
@@ -350,18 +352,24 @@ fn band_energy(samples: &[piezo_workbench::control::Sample], f: f64, rate: f64) 
 }
 
 /// The first time from which |band-passed error| exceeds `level` at least once every
-/// half period (plus a tick) for `hold_s`.
+/// half period (plus a tick) for `hold_s`, or until the trip at `trip_s` (after which the
+/// loop is open and the record shows only the ring-down).
 fn onset_s(
     samples: &[piezo_workbench::control::Sample],
     f: f64,
     rate: f64,
     level: f64,
     hold_s: f64,
+    trip_s: f64,
 ) -> Option<f64> {
     let b = band_pass(samples, f, rate);
     let gap = (0.5 * rate / f).ceil() as usize + 1;
     let need = (hold_s * rate).ceil() as usize;
-    let above: Vec<usize> = (0..b.len()).filter(|&i| b[i].abs() > level).collect();
+    let end = samples
+        .iter()
+        .position(|s| s.t_s >= trip_s)
+        .unwrap_or(samples.len());
+    let above: Vec<usize> = (0..end).filter(|&i| b[i].abs() > level).collect();
     let mut start = *above.first()?;
     for w in above.windows(2) {
         if w[1] - w[0] > gap {
@@ -370,7 +378,11 @@ fn onset_s(
             return Some(samples[start].t_s);
         }
     }
-    None
+    // Above the level into the trip: it showed from `start` on.
+    above
+        .last()
+        .filter(|&&last| end - last <= gap)
+        .map(|_| samples[start].t_s)
 }
 
 /// Feeds the detector a synthetic record and returns when it tripped, s.

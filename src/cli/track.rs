@@ -4,10 +4,11 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Result, anyhow};
 use piezo_workbench::control::controller::common_travel_um;
+use piezo_workbench::control::learning::{Iteration, LearnedTable};
 use piezo_workbench::control::metrics::{StepMetrics, step};
 use piezo_workbench::control::{
     ClosedLoop, Mode, RunRecord, Sample, Shape, Trajectory, run_trajectory_blocks,
-    run_trajectory_into,
+    run_trajectory_with,
 };
 use piezo_workbench::hysteresis::BoucWenParams;
 use piezo_workbench::session::Session;
@@ -43,6 +44,17 @@ pub struct TrackArgs {
     /// Write every control tick to this CSV.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Learn a feedforward correction over N iterations (ILC) before the reported run.
+    #[arg(long, value_name = "N")]
+    pub learn: Option<usize>,
+    /// Replay the correction learned on this trajectory and controller (the session's
+    /// `learned` table) without learning.
+    #[arg(long, conflicts_with = "learn")]
+    pub replay: bool,
+    /// Write the session with the learned table here (the session's other sections
+    /// unchanged; the previous file survives a failed write).
+    #[arg(long, requires = "learn")]
+    pub save_session: Option<PathBuf>,
     #[command(flatten)]
     pub stage: StageOpt,
 }
@@ -90,6 +102,7 @@ pub fn run(
     args: &TrackArgs,
     stage: &str,
     keep: bool,
+    corrections: &[[f64; 2]],
     sink: &mut dyn FnMut(&Sample),
 ) -> Result<RunRecord> {
     let models = session_models(session)?;
@@ -98,7 +111,13 @@ pub fn run(
     let mut config = session.control.clone();
     config.mode = args.mode;
     let caps = stage.capabilities();
-    let feedback = matches!(args.mode, Mode::Feedback | Mode::Composite);
+    let feedback = args.mode.uses_feedback();
+    if args.mode.is_dynamic() && session.plant.is_none() {
+        return Err(anyhow!(
+            "the {} controller inverts the measured plant, and the session has none: measure it with `piezo-workbench experiment sweep --save-session FILE`",
+            args.mode.name()
+        ));
+    }
     let record = if caps.host_closed_loop
         && feedback
         && caps
@@ -109,11 +128,20 @@ pub fn run(
         let config = link_rate_loop(session, &caps, config, max_hz)?;
         let mut lp = ClosedLoop::new(&mut stage, config, models)?;
         lp.set_plant(session.plant.clone());
-        Ok(stream(&mut lp, &traj, args.amplitude_um, keep, sink))
+        Ok(stream(
+            &mut lp,
+            &traj,
+            args.amplitude_um,
+            keep,
+            corrections,
+            sink,
+        ))
     } else if caps.host_closed_loop && feedback {
         // Both axes' gains are gated on the measured plant; without one, the run goes
         // ahead on the simulated stage with a warning (the detector still watches it).
         match piezo_workbench::control::tuning::gate(session.plant.as_ref(), &config) {
+            // Learning trials (with a correction) run quietly.
+            Ok(_) if !corrections.is_empty() => {}
             Ok([ax, ay]) => eprintln!(
                 "predicted on the measured plant at {:.0} Hz: gain margin X {:.1} / Y {:.1} dB, phase margin X {:.1} / Y {:.1}°, bandwidth X {:.1} / Y {:.1} Hz",
                 config.control_rate_hz,
@@ -131,12 +159,30 @@ pub fn run(
         }
         let mut lp = ClosedLoop::new(&mut stage, config, models)?;
         lp.set_plant(session.plant.clone());
-        Ok(stream(&mut lp, &traj, args.amplitude_um, keep, sink))
+        Ok(stream(
+            &mut lp,
+            &traj,
+            args.amplitude_um,
+            keep,
+            corrections,
+            sink,
+        ))
+    } else if !corrections.is_empty() {
+        Err(anyhow!(
+            "a learned correction needs a host loop, which this stage cannot run"
+        ))
     } else {
         // A board plays whole segments: the run is in memory anyway.
-        run_trajectory_blocks(stage.as_mut(), &config, models, &traj, args.amplitude_um)
-            .inspect(|r| r.samples.iter().for_each(&mut *sink))
-            .map_err(anyhow::Error::from)
+        run_trajectory_blocks(
+            stage.as_mut(),
+            &config,
+            models,
+            session.plant.as_ref(),
+            &traj,
+            args.amplitude_um,
+        )
+        .inspect(|r| r.samples.iter().for_each(&mut *sink))
+        .map_err(anyhow::Error::from)
     };
     let safe = stage.go_safe();
     let record = record?;
@@ -150,10 +196,11 @@ fn stream<S: piezo_workbench::stage::Stage>(
     traj: &Trajectory,
     stroke_um: f64,
     keep: bool,
+    corrections: &[[f64; 2]],
     sink: &mut dyn FnMut(&Sample),
 ) -> RunRecord {
     let mut kept = Vec::new();
-    let mut record = run_trajectory_into(lp, traj, stroke_um, &mut |s| {
+    let mut record = run_trajectory_with(lp, traj, stroke_um, corrections, &mut |s| {
         if keep {
             kept.push(*s);
         }
@@ -204,6 +251,10 @@ struct TrackJson<'a> {
     rms_err_y_um: f64,
     err_pct_x: f64,
     err_pct_y: f64,
+    e_rms_pct_x: f64,
+    e_rms_pct_y: f64,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    iterations: Vec<Iteration>,
     #[serde(skip_serializing_if = "Option::is_none")]
     radial_max_um: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -227,11 +278,49 @@ pub fn track(
     out: Option<&Path>,
     stage: &str,
 ) -> Result<()> {
-    let session = load_session(session)?;
+    let mut session = load_session(session)?;
     let keep = args.kind == Kind::Step;
+    let mut corrections = Vec::new();
+    let mut iterations = Vec::new();
+    if let Some(n) = args.learn {
+        let table = learn(&session, args, stage, n)?;
+        corrections = table.corrections();
+        iterations = table.iterations.clone();
+        if let Some(path) = &args.save_session {
+            let mut target = if path.exists() {
+                Session::load(path)?
+            } else {
+                session.clone()
+            };
+            target.learned = Some(table.clone());
+            target.save(path)?;
+            eprintln!("saved the learned table to {}", path.display());
+        }
+        session.learned = Some(table);
+    } else if args.replay {
+        let traj = trajectory(args, &session_models(&session)?)?;
+        match &session.learned {
+            Some(t) if t.matches(&traj, args.mode, session.control.control_rate_hz) => {
+                corrections = t.corrections();
+            }
+            Some(t) => {
+                return Err(anyhow!(
+                    "the session's learned table is for a {} run under {} at {} Hz, not this one: learn it with --learn N --save-session FILE",
+                    t.trajectory.shape.name(),
+                    t.mode.name(),
+                    t.control_rate_hz
+                ));
+            }
+            None => {
+                return Err(anyhow!(
+                    "the session has no learned table: learn one with --learn N --save-session FILE"
+                ));
+            }
+        }
+    }
     let r = match out {
-        Some(out) => run_to_file(&session, args, stage, keep, out)?,
-        None => run(&session, args, stage, keep, &mut |_| {})?,
+        Some(out) => run_to_file(&session, args, stage, keep, &corrections, out)?,
+        None => run(&session, args, stage, keep, &corrections, &mut |_| {})?,
     };
     let m = &r.metrics;
     // Step figures, for a step trajectory.
@@ -277,6 +366,9 @@ pub fn track(
         rms_err_y_um: m.rms_err_y_um,
         err_pct_x: m.err_pct_x,
         err_pct_y: m.err_pct_y,
+        e_rms_pct_x: 100.0 * m.rms_err_x_um / args.amplitude_um,
+        e_rms_pct_y: 100.0 * m.rms_err_y_um / args.amplitude_um,
+        iterations,
         radial_max_um: m.radial_max_um,
         radial_rms_um: m.radial_rms_um,
         phase_lag_x_deg: m.phase_lag_x_deg,
@@ -372,6 +464,7 @@ fn run_to_file(
     args: &TrackArgs,
     stage: &str,
     keep: bool,
+    corrections: &[[f64; 2]],
     path: &Path,
 ) -> Result<RunRecord> {
     use piezo_workbench::worker::recorder::{SAMPLES_CSV_HEADER, write_sample_row};
@@ -386,7 +479,7 @@ fn run_to_file(
         )?;
         writeln!(w, "{SAMPLES_CSV_HEADER}")?;
         let mut error: Option<std::io::Error> = None;
-        let result = run(session, args, stage, keep, &mut |s| {
+        let result = run(session, args, stage, keep, corrections, &mut |s| {
             if error.is_none()
                 && let Err(e) = write_sample_row(&mut w, s)
             {
@@ -410,4 +503,84 @@ fn run_to_file(
         (_, Err(e)) => Err(anyhow!("{}: {e}", path.display())),
         (None, Ok(())) => Err(anyhow!("{}: the run did not start", path.display())),
     }
+}
+
+/// Learns a correction for this trajectory and controller over `iterations` updates
+/// (ILC, [`piezo_workbench::control::learning`]), each trial from rest; on the simulated
+/// stage each trial draws fresh noise (its seed moves on), as repeated runs on a rig
+/// would. Prints each trial's figures to stderr.
+fn learn(
+    session: &Session,
+    args: &TrackArgs,
+    stage: &str,
+    iterations: usize,
+) -> Result<LearnedTable> {
+    use piezo_workbench::control::learning::{Learner, LearningConfig, learn};
+    if !args.mode.uses_feedforward() {
+        return Err(anyhow!(
+            "--learn corrects the feedforward: use a controller with one (ff, composite, dynamic-ff or dynamic), not {}",
+            args.mode.name()
+        ));
+    }
+    let plant = session.plant.as_ref().ok_or_else(|| {
+        anyhow!(
+            "learning inverts the measured plant, and the session has none: measure it with `piezo-workbench experiment sweep --save-session FILE`"
+        )
+    })?;
+    let traj = trajectory(args, &session_models(session)?)?;
+    let dt = 1.0 / session.control.control_rate_hz;
+    let ticks = (traj.duration_s() / dt).round() as usize;
+    let learner = Learner::new(
+        plant,
+        &session.control.designs(),
+        args.mode,
+        dt,
+        ticks,
+        &LearningConfig::default(),
+    );
+    eprintln!(
+        "learning over {iterations} iterations ({ticks} ticks a trial, Q-filter corner {:.0} Hz)",
+        learner.q_corner_hz()
+    );
+    let mut trial_no = 0u64;
+    let mut trial = |c: &[[f64; 2]]| -> Result<(Iteration, Vec<[f64; 2]>)> {
+        let mut s = session.clone();
+        s.stage.seed = s.stage.seed.wrapping_add(trial_no);
+        trial_no += 1;
+        let mut errors = Vec::with_capacity(ticks);
+        let r = run(&s, args, stage, false, c, &mut |x| errors.push(x.error_um))?;
+        if !r.trips.is_empty() {
+            return Err(anyhow!(
+                "trial {} tripped: {}",
+                trial_no - 1,
+                r.trips.join("; ")
+            ));
+        }
+        let m = &r.metrics;
+        Ok((
+            Iteration {
+                e_rms_um: m.rms_err_x_um.max(m.rms_err_y_um),
+                e_max_um: m.max_err_x_um.max(m.max_err_y_um),
+            },
+            errors,
+        ))
+    };
+    let out = learn(&learner, ticks, iterations, &mut trial, &mut |j, it| {
+        eprintln!(
+            "  trial {j:>2}: rms {:.4} µm, max {:.4} µm",
+            it.e_rms_um, it.e_max_um
+        )
+    })?;
+    if let Some(why) = &out.stopped {
+        eprintln!("{why}");
+    }
+    let (x, y) = out.corrections.iter().map(|c| (c[0], c[1])).unzip();
+    Ok(LearnedTable {
+        trajectory: traj,
+        mode: args.mode,
+        control_rate_hz: session.control.control_rate_hz,
+        correction_x_um: x,
+        correction_y_um: y,
+        iterations: out.iterations,
+    })
 }

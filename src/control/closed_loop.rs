@@ -10,6 +10,7 @@
 use serde::Serialize;
 
 use super::controller::{AxisController, ControlConfig, Mode};
+use super::inverse::DynamicInverse;
 use super::metrics::{TrackingAccumulator, TrackingMetrics, tracking};
 use super::pid::PidGains;
 use super::safety::{Detector, TripReason};
@@ -86,6 +87,28 @@ pub struct ClosedLoop<S: Stage> {
     plant_per_tick: usize,
     rails_v: (f64, f64),
     plant: Option<crate::plant::PlantModel>,
+    decoupling: [[f64; 2]; 2],
+}
+
+const IDENTITY: [[f64; 2]; 2] = [[1.0, 0.0], [0.0, 1.0]];
+
+/// The most preview ticks a dynamic inverse may ask for (one per unstable plant zero).
+pub const MAX_PREVIEW_TICKS: usize = 7;
+
+/// The map from the wanted measured positions to the mechanism's own motions that the
+/// measured low-frequency coupling implies: each measured axis sees its own motion plus
+/// a share of the other's (`y = y_m + c_xy x_m`), so the motions are the inverse of
+/// `[[1, c_yx], [c_xy, 1]]` applied to the wanted positions.
+fn decoupling(plant: &crate::plant::PlantModel) -> [[f64; 2]; 2] {
+    let (cxy, cyx) = (
+        plant.coupling_x_to_y_pct / 100.0,
+        plant.coupling_y_to_x_pct / 100.0,
+    );
+    let det = 1.0 - cxy * cyx;
+    if !det.is_finite() || det.abs() < 1e-6 {
+        return IDENTITY;
+    }
+    [[1.0 / det, -cyx / det], [-cxy / det, 1.0 / det]]
 }
 
 impl<S: Stage> ClosedLoop<S> {
@@ -135,14 +158,29 @@ impl<S: Stage> ClosedLoop<S> {
             plant_per_tick,
             rails_v,
             plant: None,
+            decoupling: IDENTITY,
         })
     }
 
     /// Gives the detector the measured plant: its bands move to the plant's modes (folded
     /// into this loop's band) and its decay expectations follow their damping.
+    /// The dynamic modes invert its linear dynamics and take out its cross-axis
+    /// coupling.
     pub fn set_plant(&mut self, plant: Option<crate::plant::PlantModel>) {
         self.detector = Detector::for_loop(&self.config, plant.as_ref());
+        for (i, axis) in [Axis::X, Axis::Y].into_iter().enumerate() {
+            let inverse = plant
+                .as_ref()
+                .and_then(|p| DynamicInverse::new(p.axis(axis), self.dt_s).ok());
+            self.axes[i].set_dynamic(inverse);
+        }
+        self.decoupling = plant.as_ref().map_or(IDENTITY, decoupling);
         self.plant = plant;
+    }
+
+    /// Whether the dynamic modes can run (a measured plant gave both axes an inverse).
+    pub fn has_dynamic_inverse(&self) -> bool {
+        self.axes.iter().all(|a| a.dynamic().is_some())
     }
 
     /// The controller in use.
@@ -276,6 +314,35 @@ impl<S: Stage> ClosedLoop<S> {
         self.tick_injected(reference_um, [0.0, 0.0])
     }
 
+    /// One control tick along a planned reference: `reference(d)` is the reference `d`
+    /// seconds after this tick, for any `d ≥ 0`. The feedback compares the reference now
+    /// with the measurement; the dynamic modes read it ahead by their inverse's advance
+    /// (preview); `correction_um` is a learned correction of each stack's displacement
+    /// ([`super::learning`]). The sample pairs the measurement at the end of the tick
+    /// with the reference at that same instant, so its error is what a user would
+    /// measure.
+    pub fn tick_planned(
+        &mut self,
+        reference: &dyn Fn(f64) -> [f64; 2],
+        correction_um: [f64; 2],
+    ) -> Sample {
+        let now = reference(0.0);
+        let mut voltage_v = [0.0, 0.0];
+        if self.tripped.is_none() {
+            voltage_v = planned_step(
+                &mut self.axes,
+                self.mode,
+                &self.decoupling,
+                self.dt_s,
+                reference,
+                correction_um,
+                self.measured_um,
+            );
+            self.hold_and_check(now, &mut voltage_v);
+        }
+        self.finish_tick(reference(self.dt_s), voltage_v)
+    }
+
     /// [`Self::tick`] with `injection_v` added to each axis's drive after the controller
     /// and before the limiter: the test signal of a loop-gain measurement (the loop's
     /// own contribution comes back as [`Self::feedback_v`]).
@@ -290,28 +357,39 @@ impl<S: Stage> ClosedLoop<S> {
                     injection_v[i],
                 );
             }
-            match self
-                .stage
-                .hold(voltage_v[0], voltage_v[1], self.plant_per_tick)
-            {
-                Ok(m) => self.measured_um = m,
-                Err(e) => self.trip(TripReason::StageFault {
-                    message: stage_message(&e),
-                }),
-            }
-            if self.tripped.is_none()
-                && let Some(reason) = self.detector.check(
-                    reference_um,
-                    self.measured_um,
-                    voltage_v,
-                    [self.axes[0].feedback_v(), self.axes[1].feedback_v()],
-                    self.rails_v,
-                    matches!(self.mode, Mode::Feedback | Mode::Composite),
-                )
-            {
-                self.trip(reason);
-            }
+            self.hold_and_check(reference_um, &mut voltage_v);
         }
+        self.finish_tick(reference_um, voltage_v)
+    }
+
+    /// Holds the voltages for one period and lets the detector check the tick.
+    fn hold_and_check(&mut self, reference_um: [f64; 2], voltage_v: &mut [f64; 2]) {
+        match self
+            .stage
+            .hold(voltage_v[0], voltage_v[1], self.plant_per_tick)
+        {
+            Ok(m) => self.measured_um = m,
+            Err(e) => self.trip(TripReason::StageFault {
+                message: stage_message(&e),
+            }),
+        }
+        if self.tripped.is_none()
+            && let Some(reason) = self.detector.check(
+                reference_um,
+                self.measured_um,
+                *voltage_v,
+                [self.axes[0].feedback_v(), self.axes[1].feedback_v()],
+                self.rails_v,
+                self.mode.uses_feedback(),
+            )
+        {
+            self.trip(reason);
+        }
+    }
+
+    /// The end of a tick: after a trip the plant runs on at 0 V; the clock advances and
+    /// the sample pairs the measurement with `reference_um`.
+    fn finish_tick(&mut self, reference_um: [f64; 2], mut voltage_v: [f64; 2]) -> Sample {
         if self.tripped.is_some() {
             // Open loop at 0 V: keep the plant (and its clock) running so the record
             // shows the ring-down.
@@ -332,6 +410,45 @@ impl<S: Stage> ClosedLoop<S> {
             ],
         }
     }
+}
+
+/// Both axes' controllers stepped along a planned reference (see
+/// [`ClosedLoop::tick_planned`]): the dynamic modes read the reference ahead by their
+/// inverse's advance and preview, mapped to the mechanism's own motions by `decoupling`.
+fn planned_step(
+    axes: &mut [AxisController; 2],
+    mode: Mode,
+    decoupling: &[[f64; 2]; 2],
+    dt_s: f64,
+    reference: &dyn Fn(f64) -> [f64; 2],
+    correction_um: [f64; 2],
+    measured_um: [f64; 2],
+) -> [f64; 2] {
+    let now = reference(0.0);
+    let mut voltage_v = [0.0, 0.0];
+    for i in 0..2 {
+        let mut ahead = [now[i]; MAX_PREVIEW_TICKS + 1];
+        let mut len = 1;
+        if mode.is_dynamic()
+            && let Some(d) = axes[i].dynamic()
+        {
+            len = (d.preview_ticks() + 1).min(ahead.len());
+            let advance = d.advance_s();
+            for (j, a) in ahead.iter_mut().enumerate().take(len) {
+                let r = reference(advance + j as f64 * dt_s);
+                *a = decoupling[i][0] * r[0] + decoupling[i][1] * r[1];
+            }
+        }
+        voltage_v[i] = axes[i].step_planned(
+            mode,
+            now[i],
+            &ahead[..len],
+            correction_um[i],
+            measured_um[i],
+            0.0,
+        );
+    }
+    voltage_v
 }
 
 fn stage_message(e: &StageError) -> String {
@@ -375,13 +492,28 @@ pub fn run_trajectory_into<S: Stage>(
     stroke_um: f64,
     sink: &mut dyn FnMut(&Sample),
 ) -> RunRecord {
+    run_trajectory_with(lp, trajectory, stroke_um, &[], sink)
+}
+
+/// [`run_trajectory_into`] with a learned correction of each stack's displacement per
+/// tick (`corrections_um[k]` at tick k; ticks past its end get none): a learning
+/// iteration, or the replay of a learned table.
+pub fn run_trajectory_with<S: Stage>(
+    lp: &mut ClosedLoop<S>,
+    trajectory: &Trajectory,
+    stroke_um: f64,
+    corrections_um: &[[f64; 2]],
+    sink: &mut dyn FnMut(&Sample),
+) -> RunRecord {
     let ticks = (trajectory.duration_s() / lp.dt_s()).round() as usize;
     let t0 = lp.time_s();
+    let dt = lp.dt_s();
     let mut metrics =
         TrackingAccumulator::new(stroke_um, trajectory.center_um(), trajectory.freq_hz());
     for k in 0..ticks {
-        let r = trajectory.reference(k as f64 * lp.dt_s());
-        let mut s = lp.tick(r);
+        let now = k as f64 * dt;
+        let c = corrections_um.get(k).copied().unwrap_or([0.0, 0.0]);
+        let mut s = lp.tick_planned(&|d| trajectory.reference(now + d), c);
         s.t_s -= t0;
         if s.t_s > trajectory.ramp_in_s {
             metrics.push(s.t_s - trajectory.ramp_in_s, s.reference_um, s.measured_um);
@@ -456,7 +588,8 @@ fn record_of(
     }
 }
 
-/// Runs a trajectory open loop or under feedforward on a stage that can only play and
+/// Runs a trajectory open loop or under feedforward (static, or dynamic on the measured
+/// `plant`) on a stage that can only play and
 /// record whole blocks (a hardware link): the controller's voltages are computed ahead at
 /// the control rate (neither mode uses the measurement), held for each control period,
 /// played through [`crate::stage::run_waveform`], and the measurement at the end of each
@@ -465,10 +598,11 @@ pub fn run_trajectory_blocks(
     stage: &mut dyn Stage,
     config: &ControlConfig,
     models: [BoucWenParams; 2],
+    plant: Option<&crate::plant::PlantModel>,
     trajectory: &Trajectory,
     stroke_um: f64,
 ) -> Result<RunRecord, LoopError> {
-    if !matches!(config.mode, Mode::Open | Mode::Feedforward) {
+    if config.mode.uses_feedback() {
         return Err(LoopError::NeedsHostLoop {
             mode: config.mode.name(),
         });
@@ -488,6 +622,13 @@ pub fn run_trajectory_blocks(
         AxisController::new(models[1], config.design(Axis::Y), config, rails),
     ];
     let dt = 1.0 / config.control_rate_hz;
+    let mut coupling = IDENTITY;
+    if let Some(p) = plant {
+        for (a, axis) in axes.iter_mut().zip([Axis::X, Axis::Y]) {
+            a.set_dynamic(DynamicInverse::new(p.axis(axis), dt).ok());
+        }
+        coupling = decoupling(p);
+    }
     let ticks = (trajectory.duration_s() / dt).round() as usize;
     let mut refs = Vec::with_capacity(ticks);
     let (mut xv, mut yv) = (
@@ -495,14 +636,23 @@ pub fn run_trajectory_blocks(
         Vec::with_capacity(ticks * per_tick),
     );
     for k in 0..ticks {
-        let r = trajectory.reference(k as f64 * dt);
-        let v = [
-            axes[0].step(config.mode, r[0], r[0]),
-            axes[1].step(config.mode, r[1], r[1]),
-        ];
+        let now = k as f64 * dt;
+        let plan = |d: f64| trajectory.reference(now + d);
+        // Neither mode reads the measurement: the reference stands in for it.
+        let v = planned_step(
+            &mut axes,
+            config.mode,
+            &coupling,
+            dt,
+            &plan,
+            [0.0, 0.0],
+            plan(0.0),
+        );
         xv.extend(std::iter::repeat_n(v[0], per_tick));
         yv.extend(std::iter::repeat_n(v[1], per_tick));
-        refs.push((r, v));
+        // The sample pairs the measurement at the end of the tick with the reference
+        // at that instant.
+        refs.push((plan(dt), v));
     }
     let m = crate::stage::run_waveform(stage, &xv, &yv)?;
     let samples = refs

@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 pub use super::feedback::NotchConfig;
 use super::feedback::{AxisDesign, Damping, Feedback, Structure, validate_parts};
+use super::inverse::DynamicInverse;
 use super::limiter::VoltageLimiter;
 use super::pid::PidGains;
 use super::safety::SafetyConfig;
@@ -31,15 +32,24 @@ pub enum Mode {
     /// Feedforward plus the feedback structure (the paper's composite controller).
     #[default]
     Composite,
+    /// Dynamic feedforward: the hysteresis inverse cascaded with the inverse of the
+    /// measured linear dynamics ([`super::inverse`]), read ahead along the planned
+    /// reference, with the measured cross-axis coupling taken out.
+    #[serde(rename = "dynamic-ff")]
+    DynamicFeedforward,
+    /// Dynamic feedforward plus the session's feedback structure.
+    Dynamic,
 }
 
 impl Mode {
     /// Every mode, in the order the A/B comparison shows them.
-    pub const ALL: [Mode; 4] = [
+    pub const ALL: [Mode; 6] = [
         Mode::Open,
         Mode::Feedforward,
         Mode::Feedback,
         Mode::Composite,
+        Mode::DynamicFeedforward,
+        Mode::Dynamic,
     ];
 
     /// The CLI name.
@@ -49,6 +59,8 @@ impl Mode {
             Mode::Feedforward => "ff",
             Mode::Feedback => "feedback",
             Mode::Composite => "composite",
+            Mode::DynamicFeedforward => "dynamic-ff",
+            Mode::Dynamic => "dynamic",
         }
     }
 
@@ -62,12 +74,21 @@ impl Mode {
 
     /// Whether the feedback structure runs.
     pub fn uses_feedback(self) -> bool {
-        matches!(self, Mode::Feedback | Mode::Composite)
+        matches!(self, Mode::Feedback | Mode::Composite | Mode::Dynamic)
     }
 
-    /// Whether the feedforward runs.
+    /// Whether the feedforward runs (static or dynamic).
     pub fn uses_feedforward(self) -> bool {
-        matches!(self, Mode::Feedforward | Mode::Composite)
+        matches!(
+            self,
+            Mode::Feedforward | Mode::Composite | Mode::DynamicFeedforward | Mode::Dynamic
+        )
+    }
+
+    /// Whether the feedforward inverts the measured dynamics too (it then needs the
+    /// session's measured plant and reads the reference ahead).
+    pub fn is_dynamic(self) -> bool {
+        matches!(self, Mode::DynamicFeedforward | Mode::Dynamic)
     }
 }
 
@@ -239,6 +260,7 @@ pub struct AxisController {
     open_gain_um_per_v: f64,
     feedback: Feedback,
     limiter: VoltageLimiter,
+    dynamic: Option<DynamicInverse>,
     last_ff_v: f64,
     last_fb_v: f64,
 }
@@ -265,6 +287,7 @@ impl AxisController {
             open_gain_um_per_v: open_loop_gain(&model, rails_v.1),
             feedback: Feedback::new(design, dt_s),
             limiter: VoltageLimiter::new(rails_v.0, rails_v.1, config.slew_v_per_s, dt_s, 0.0),
+            dynamic: None,
             last_ff_v: 0.0,
             last_fb_v: 0.0,
         }
@@ -288,6 +311,17 @@ impl AxisController {
     /// Changes the feedback design live (see [`Feedback::set_design`]).
     pub fn set_design(&mut self, design: AxisDesign) {
         self.feedback.set_design(design);
+    }
+
+    /// Puts in (or takes out) the inverse of the measured linear dynamics that the
+    /// dynamic modes run; it starts at rest.
+    pub fn set_dynamic(&mut self, dynamic: Option<DynamicInverse>) {
+        self.dynamic = dynamic;
+    }
+
+    /// The dynamic inverse in use, if any.
+    pub fn dynamic(&self) -> Option<&DynamicInverse> {
+        self.dynamic.as_ref()
     }
 
     /// The feedforward model.
@@ -318,17 +352,48 @@ impl AxisController {
         measured_um: f64,
         injection_v: f64,
     ) -> f64 {
+        self.step_planned(
+            mode,
+            reference_um,
+            &[reference_um],
+            0.0,
+            measured_um,
+            injection_v,
+        )
+    }
+
+    /// One control step along a planned reference. `reference_um` is the reference now
+    /// (what the feedback compares with the measurement); `ahead_um[j]` is the
+    /// displacement the mechanism must make at [`DynamicInverse::advance_s`] + j ticks
+    /// from now (the dynamic modes invert the dynamics from it; the others ignore it);
+    /// `correction_um` is a learned correction of the displacement the stack is asked
+    /// for (0 without learning).
+    pub fn step_planned(
+        &mut self,
+        mode: Mode,
+        reference_um: f64,
+        ahead_um: &[f64],
+        correction_um: f64,
+        measured_um: f64,
+        injection_v: f64,
+    ) -> f64 {
         let (lo, hi) = self.limiter.range_v();
-        let ff_v = match mode {
-            Mode::Open => reference_um / self.open_gain_um_per_v,
-            Mode::Feedforward | Mode::Composite => {
-                match self.inverse.step_within(reference_um, lo, hi) {
-                    Ok(u) => u,
-                    // A locally non-invertible model: hold the last feedforward voltage.
-                    Err(_) => self.last_ff_v,
-                }
-            }
-            Mode::Feedback => 0.0,
+        let target_um = match mode {
+            Mode::Feedforward | Mode::Composite => Some(reference_um),
+            Mode::DynamicFeedforward | Mode::Dynamic => Some(match &mut self.dynamic {
+                Some(d) => d.step(ahead_um),
+                None => ahead_um.first().copied().unwrap_or(reference_um),
+            }),
+            Mode::Open | Mode::Feedback => None,
+        };
+        let ff_v = match (mode, target_um) {
+            (Mode::Open, _) => reference_um / self.open_gain_um_per_v,
+            (_, Some(p_um)) => match self.inverse.step_within(p_um + correction_um, lo, hi) {
+                Ok(u) => u,
+                // A locally non-invertible model: hold the last feedforward voltage.
+                Err(_) => self.last_ff_v,
+            },
+            (_, None) => 0.0,
         };
         self.last_ff_v = ff_v;
         let mut fb_v = 0.0;
@@ -361,7 +426,12 @@ impl AxisController {
     /// Forgets all state (feedforward memory, feedback) and the output returns to `at_v`.
     pub fn reset(&mut self, config: &ControlConfig, rails_v: (f64, f64), at_v: f64) {
         let design = self.feedback.design().clone();
+        let dynamic = self.dynamic.take();
         *self = Self::new(self.model, design, config, rails_v);
+        self.dynamic = dynamic;
+        if let Some(d) = &mut self.dynamic {
+            d.reset_to(0.0);
+        }
         self.limiter = VoltageLimiter::new(
             rails_v.0,
             rails_v.1,

@@ -8,6 +8,8 @@ pub mod closed_loop;
 pub mod controller;
 pub mod export;
 pub mod feedback;
+pub mod inverse;
+pub mod learning;
 pub mod limiter;
 pub mod metrics;
 pub mod pid;
@@ -18,7 +20,7 @@ pub mod tuning;
 
 pub use closed_loop::{
     ClosedLoop, LoopError, RunRecord, Sample, link_rate_config, run_trajectory,
-    run_trajectory_blocks, run_trajectory_into,
+    run_trajectory_blocks, run_trajectory_into, run_trajectory_with,
 };
 pub use controller::{ControlConfig, Mode};
 pub use feedback::{AxisDesign, Damping, NotchConfig, Structure};

@@ -67,6 +67,20 @@ pub enum Shape {
     },
 }
 
+impl Shape {
+    /// The shape's name, for people.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Shape::Sine { .. } => "sine",
+            Shape::Step { .. } => "step",
+            Shape::Staircase { .. } => "staircase",
+            Shape::Circle { .. } => "circle",
+            Shape::Spiral { .. } => "spiral",
+            Shape::Points { .. } => "points",
+        }
+    }
+}
+
 /// A trajectory: a shape, how long it runs, and its ramp-in.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

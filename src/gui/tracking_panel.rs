@@ -54,7 +54,7 @@ pub struct TrackingPanel {
     /// The single-run plots' series, for the trace they were built from.
     xy_cache: SeriesCache<TraceKey>,
     error_cache: SeriesCache<TraceKey>,
-    ab_caches: [SeriesCache<TraceKey>; 4],
+    ab_caches: [SeriesCache<TraceKey>; AB_MODES.len()],
 }
 
 /// Which trace a plot shows: a finished run's (by its allocation: a trace never changes
@@ -86,7 +86,7 @@ impl Default for TrackingPanel {
 }
 
 /// The four controllers the A/B view compares, in order.
-pub const AB_MODES: [Mode; 4] = Mode::ALL;
+pub const AB_MODES: [Mode; 6] = Mode::ALL;
 
 impl TrackingPanel {
     /// Whether an A/B sequence is under way.
@@ -345,8 +345,9 @@ fn metrics_table(ui: &mut egui::Ui, results: &[TrackResult]) {
 fn ab_view(p: &mut TrackingPanel, ui: &mut egui::Ui) {
     ui.label(if p.ab_running() {
         format!(
-            "A/B: {} of 4 done, running {}",
+            "A/B: {} of {} done, running {}",
             p.ab.len(),
+            AB_MODES.len(),
             p.ab_queue.front().map_or("", |m| m.name())
         )
     } else {
@@ -361,7 +362,7 @@ fn ab_view(p: &mut TrackingPanel, ui: &mut egui::Ui) {
         p.ab_caches[i].update(key, || xy_series(trace));
     }
     let caches = &p.ab_caches;
-    ui.columns(4, |cols| {
+    ui.columns(AB_MODES.len(), |cols| {
         for (i, col) in cols.iter_mut().enumerate() {
             col.strong(AB_MODES[i].name());
             xy_plot(col, &format!("ab_xy_{i}"), &caches[i], 260.0);

@@ -495,16 +495,19 @@ impl State {
         let mut batch = Vec::with_capacity(self.batch_ticks);
         let run = self.run.as_ref().map(|r| r.id);
         for _ in 0..self.batch_ticks {
-            let reference = match self.run.as_mut() {
+            // A running trajectory is planned: the loop may read it ahead (the dynamic
+            // modes' preview) and pairs each sample with the reference at its instant.
+            let sample = match self.run.as_mut() {
                 Some(r) if !r.paused => {
                     let t = r.tick as f64 * self.lp.dt_s();
                     r.tick += 1;
-                    r.trajectory.reference(t)
+                    let trajectory = &r.trajectory;
+                    self.hold_um = trajectory.reference(t);
+                    self.lp
+                        .tick_planned(&|d| trajectory.reference(t + d), [0.0, 0.0])
                 }
-                _ => self.hold_um,
+                _ => self.lp.tick(self.hold_um),
             };
-            self.hold_um = reference;
-            let sample = self.lp.tick(reference);
             self.recorder.push(sample);
             if let Some(r) = self.run.as_mut() {
                 r.samples.push(sample);
