@@ -266,6 +266,8 @@ struct TrackJson<'a> {
     #[serde(skip_serializing_if = "Option::is_none")]
     step_y: Option<StepMetrics>,
     trips: &'a [String],
+    #[serde(skip_serializing_if = "<[String]>::is_empty")]
+    warnings: &'a [String],
     controller: &'static str,
     samples: usize,
 }
@@ -322,6 +324,9 @@ pub fn track(
         Some(out) => run_to_file(&session, args, stage, keep, &corrections, out)?,
         None => run(&session, args, stage, keep, &corrections, &mut |_| {})?,
     };
+    for w in &r.warnings {
+        eprintln!("warning: {w}");
+    }
     let m = &r.metrics;
     // Step figures, for a step trajectory.
     let (step_x, step_y) = match (
@@ -376,6 +381,7 @@ pub fn track(
         step_x: step_x.clone(),
         step_y,
         trips: &r.trips,
+        warnings: &r.warnings,
         controller: r.mode.name(),
         samples: m.samples,
     };

@@ -10,6 +10,7 @@
 use serde::Serialize;
 
 use super::controller::{AxisController, ControlConfig, Mode};
+use super::internal_model::{InternalModel, Watch};
 use super::inverse::DynamicInverse;
 use super::metrics::{TrackingAccumulator, TrackingMetrics, tracking};
 use super::pid::PidGains;
@@ -465,6 +466,8 @@ pub struct RunRecord {
     pub metrics: TrackingMetrics,
     /// Trip reasons (empty if none).
     pub trips: Vec<String>,
+    /// What the run changed on its own and why (empty if nothing).
+    pub warnings: Vec<String>,
     /// The controller.
     pub mode: Mode,
 }
@@ -510,12 +513,38 @@ pub fn run_trajectory_with<S: Stage>(
     let dt = lp.dt_s();
     let mut metrics =
         TrackingAccumulator::new(stroke_um, trajectory.center_um(), trajectory.freq_hz());
+    // Under the dynamic controller a periodic reference's harmonics get an internal
+    // model (not while a learned table does that job).
+    let mut internal = match (lp.mode(), trajectory.freq_hz(), lp.plant()) {
+        (Mode::Dynamic, Some(f0), Some(plant)) if corrections_um.is_empty() => Some((
+            InternalModel::new(plant, &lp.config().designs(), true, dt, f0),
+            Watch::new(f0, dt, stroke_um),
+        )),
+        _ => None,
+    };
+    let mut warnings = Vec::new();
     for k in 0..ticks {
         let now = k as f64 * dt;
-        let c = corrections_um.get(k).copied().unwrap_or([0.0, 0.0]);
+        let mut c = corrections_um.get(k).copied().unwrap_or([0.0, 0.0]);
+        if let Some((im, _)) = &internal {
+            let m = im.correction(now);
+            c = [c[0] + m[0], c[1] + m[1]];
+        }
         let mut s = lp.tick_planned(&|d| trajectory.reference(now + d), c);
+        let mut diverged = None;
+        if let Some((im, watch)) = &mut internal {
+            im.update(now, s.error_um);
+            diverged = watch.push(s.error_um, s.reference_um);
+        }
+        if let Some((rms, best)) = diverged {
+            internal = None;
+            warnings.push(format!(
+                "the internal model at the reference's harmonics diverged (a period's rms error {rms:.3} µm where its best period would give {best:.3} µm) and was switched off at {:.3} s",
+                s.t_s - t0
+            ));
+        }
         s.t_s -= t0;
-        if s.t_s > trajectory.ramp_in_s {
+        if trajectory.on_path(s.t_s) {
             metrics.push(s.t_s - trajectory.ramp_in_s, s.reference_um, s.measured_um);
         }
         sink(&s);
@@ -528,6 +557,7 @@ pub fn run_trajectory_with<S: Stage>(
         samples: Vec::new(),
         metrics: metrics.finish(),
         trips,
+        warnings,
         mode: lp.mode(),
     }
 }
@@ -563,11 +593,11 @@ fn record_of(
     trips: Vec<String>,
     mode: Mode,
 ) -> RunRecord {
-    let start = samples
+    let path: Vec<Sample> = samples
         .iter()
-        .position(|s| s.t_s > trajectory.ramp_in_s)
-        .unwrap_or(samples.len());
-    let path = &samples[start..];
+        .filter(|s| trajectory.on_path(s.t_s))
+        .copied()
+        .collect();
     let t: Vec<f64> = path.iter().map(|s| s.t_s - trajectory.ramp_in_s).collect();
     let col = |f: &dyn Fn(&Sample) -> f64| path.iter().map(f).collect::<Vec<f64>>();
     let (rx, ry) = (col(&|s| s.reference_um[0]), col(&|s| s.reference_um[1]));
@@ -584,6 +614,7 @@ fn record_of(
         samples,
         metrics,
         trips,
+        warnings: Vec::new(),
         mode,
     }
 }

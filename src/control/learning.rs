@@ -205,6 +205,30 @@ impl Learner {
     }
 }
 
+/// The modelled path from a displacement correction at tick k to the sample error at
+/// the end of that tick, at `freq_hz` (its sign dropped: the error falls as the
+/// correction rises): `z · (G_s / G(0)) / (1 + K_y G_s)`, from the measured plant and,
+/// when the loop feeds back, the design's `K_y`.
+pub fn correction_path(
+    plant: &AxisPlant,
+    design: &AxisDesign,
+    feedback: bool,
+    dt_s: f64,
+    freq_hz: f64,
+) -> Complex<f64> {
+    let f = freq_hz.max(1e-9);
+    let (re, im) = super::tuning::sampled_plant(plant, f, dt_s);
+    let gs = Complex::new(re, im);
+    let w = 2.0 * PI * f * dt_s;
+    let z = Complex::new(w.cos(), w.sin());
+    let loop_gain = if feedback {
+        design.response(f, dt_s).1 * gs
+    } else {
+        Complex::new(0.0, 0.0)
+    };
+    z * gs / plant.dc_gain_um_per_v / (loop_gain + 1.0)
+}
+
 /// One axis's γ·L and Q per FFT bin.
 fn axis_filter(
     plant: &AxisPlant,
@@ -215,22 +239,12 @@ fn axis_filter(
     q_corner_hz: f64,
     config: &LearningConfig,
 ) -> Vec<(Complex<f64>, f64)> {
-    let dc = plant.dc_gain_um_per_v;
     let half = len / 2;
     // The path at the non-negative bins; the others are its mirror image.
     let path: Vec<Complex<f64>> = (0..=half)
         .map(|k| {
             let f = k as f64 / (len as f64 * dt_s);
-            let (re, im) = super::tuning::sampled_plant(plant, f.max(1e-9), dt_s);
-            let gs = Complex::new(re, im);
-            let w = 2.0 * PI * f * dt_s;
-            let z = Complex::new(w.cos(), w.sin());
-            let loop_gain = if feedback {
-                design.response(f.max(1e-9), dt_s).1 * gs
-            } else {
-                Complex::new(0.0, 0.0)
-            };
-            z * gs / dc / (loop_gain + 1.0)
+            correction_path(plant, design, feedback, dt_s, f)
         })
         .collect();
     let eps = config.regularisation;

@@ -8,6 +8,7 @@ pub mod closed_loop;
 pub mod controller;
 pub mod export;
 pub mod feedback;
+pub mod internal_model;
 pub mod inverse;
 pub mod learning;
 pub mod limiter;

@@ -47,7 +47,8 @@ pub enum Shape {
         /// Revolutions per second, Hz.
         freq_hz: f64,
     },
-    /// A spiral whose radius ramps out to `diameter_um`/2 over half the run and back in.
+    /// A spiral whose radius swells out to `diameter_um`/2 over half the run and back in
+    /// (a raised-cosine envelope: amplitude-modulated).
     Spiral {
         /// Largest diameter, µm.
         diameter_um: f64,
@@ -91,6 +92,11 @@ pub struct Trajectory {
     pub cycles: f64,
     /// Ramp-in from the rest position, s.
     pub ramp_in_s: f64,
+    /// Lead-out after the path, s: a sine or circle runs on while its amplitude falls
+    /// to the path's centre (a scan's turnaround, outside the measured path, so the
+    /// figures are not taken where the motion stops abruptly); 0 for none.
+    #[serde(default)]
+    pub ramp_out_s: f64,
     /// Where the stage rests before the run, µm.
     pub start_um: [f64; 2],
 }
@@ -102,6 +108,7 @@ impl Trajectory {
             shape,
             cycles,
             ramp_in_s: 0.25,
+            ramp_out_s: 0.0,
             start_um: [0.0, 0.0],
         }
     }
@@ -120,12 +127,14 @@ impl Trajectory {
             }
         };
         pos("cycles", self.cycles)?;
-        if !(self.ramp_in_s.is_finite() && self.ramp_in_s >= 0.0) {
-            return Err(TrajectoryError::Setting {
-                name: "ramp_in_s",
-                value: self.ramp_in_s,
-                expected: "≥ 0",
-            });
+        for (name, v) in [("ramp_in_s", self.ramp_in_s), ("ramp_out_s", self.ramp_out_s)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(TrajectoryError::Setting {
+                    name,
+                    value: v,
+                    expected: "≥ 0",
+                });
+            }
         }
         match &self.shape {
             Shape::Sine {
@@ -184,7 +193,26 @@ impl Trajectory {
 
     /// Total duration, s.
     pub fn duration_s(&self) -> f64 {
-        self.ramp_in_s + self.path_duration_s()
+        self.ramp_in_s + self.path_duration_s() + self.ramp_out_s
+    }
+
+    /// Whether time `t` from the start lies on the measured path (after the ramp-in,
+    /// before the lead-out).
+    pub fn on_path(&self, t: f64) -> bool {
+        t > self.ramp_in_s && t <= self.ramp_in_s + self.path_duration_s() + 1e-12
+    }
+
+    /// The point the lead-out settles on: the path's centre (sine: mid-stroke).
+    fn rest_after(&self) -> [f64; 2] {
+        match &self.shape {
+            Shape::Sine {
+                amplitude_um,
+                offset_um,
+                ..
+            } => [offset_um + 0.5 * amplitude_um; 2],
+            Shape::Circle { center_um, .. } | Shape::Spiral { center_um, .. } => *center_um,
+            _ => self.path(self.path_duration_s()),
+        }
     }
 
     /// The path's fundamental frequency, Hz (for phase lag), if periodic.
@@ -254,12 +282,10 @@ impl Trajectory {
                 center_um,
                 freq_hz,
             } => {
-                let half = 0.5 * self.path_duration_s();
-                let frac = if t <= half {
-                    t / half
-                } else {
-                    (2.0 * half - t).max(0.0) / half
-                };
+                // A raised-cosine envelope: out and back in with no kink at the widest
+                // turn (a kink spreads the scan's spectrum over many harmonics).
+                let duration = self.path_duration_s();
+                let frac = 0.5 * (1.0 - (2.0 * PI * t.clamp(0.0, duration) / duration).cos());
                 let r = 0.5 * diameter_um * frac;
                 let a = 2.0 * PI * freq_hz * t;
                 [center_um[0] + r * a.cos(), center_um[1] + r * a.sin()]
@@ -282,11 +308,25 @@ impl Trajectory {
     }
 
     /// The reference at time `t` from the start: a raised-cosine blend from the rest
-    /// position to the path during the ramp-in, then the path.
+    /// position to the path during the ramp-in (to the running path for a sine or a
+    /// circle), then the path.
     pub fn reference(&self, t: f64) -> [f64; 2] {
+        let end = self.ramp_in_s + self.path_duration_s();
+        if t > end && self.ramp_out_s > 0.0 {
+            let s = 0.5 * (1.0 + (PI * ((t - end) / self.ramp_out_s).min(1.0)).cos());
+            let (p, c) = (self.path(t - self.ramp_in_s), self.rest_after());
+            return [c[0] + s * (p[0] - c[0]), c[1] + s * (p[1] - c[1])];
+        }
         if t < self.ramp_in_s {
             let s = 0.5 * (1.0 - (PI * t / self.ramp_in_s).cos());
-            let p = self.path(0.0);
+            // A sine or circle is already running as it is blended in (its amplitude
+            // grows from the rest position), so a loop that adapts to the motion, and
+            // the stage's own transients, settle before the path is measured; the
+            // other shapes blend to their first point.
+            let p = match self.shape {
+                Shape::Sine { .. } | Shape::Circle { .. } => self.path(t - self.ramp_in_s),
+                _ => self.path(0.0),
+            };
             return [
                 self.start_um[0] + s * (p[0] - self.start_um[0]),
                 self.start_um[1] + s * (p[1] - self.start_um[1]),
@@ -430,7 +470,7 @@ pub enum TrajectoryError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Kind {
-    /// 0 → A µm sine on both axes.
+    /// A sine of stroke A on both axes, centred in the travel range.
     Sine,
     /// A circle of diameter A, centred in the travel range.
     Circle,
@@ -459,7 +499,10 @@ impl Kind {
 }
 
 /// A standard trajectory: `amplitude_um` is the stroke (sine, step) or the diameter
-/// (circle, spiral), centred in the travel range `travel_um`; frequency defaults to
+/// (circle, spiral), centred in the travel range `travel_um` (the sine too: one that
+/// swings down to the 0 µm rest position asks for 0 V at its bottom, where the
+/// amplifier's rail leaves no room to correct, which at speed costs microns; the step
+/// starts from rest); frequency defaults to
 /// 0.5 Hz for the sine and 1 Hz otherwise, cycles to 3 (the spiral 4; the step holds
 /// 0.5 s after stepping at 0.2 s).
 pub fn standard(
@@ -474,7 +517,11 @@ pub fn standard(
         Kind::Sine => (
             Shape::Sine {
                 amplitude_um,
-                offset_um: 0.0,
+                offset_um: if travel_um.is_finite() {
+                    (0.5 * (travel_um - amplitude_um)).max(0.0)
+                } else {
+                    0.0
+                },
                 freq_hz: freq_hz.unwrap_or(0.5),
             },
             3.0,
@@ -504,7 +551,10 @@ pub fn standard(
             0.5,
         ),
     };
-    let t = Trajectory::new(shape, cycles.unwrap_or(default_cycles));
+    let mut t = Trajectory::new(shape, cycles.unwrap_or(default_cycles));
+    if matches!(kind, Kind::Sine | Kind::Circle) {
+        t.ramp_out_s = t.ramp_in_s;
+    }
     t.validate()?;
     Ok(t)
 }

@@ -571,8 +571,14 @@ impl State {
 
 /// Step figures (for a step trajectory) and the thinned trace of a finished run.
 fn run_step_and_trace(r: &Run) -> (Option<[StepMetrics; 2]>, Vec<Sample>) {
-    let t0 = r.samples.first().map_or(0.0, |s| s.t_s) + r.trajectory.ramp_in_s;
-    let path: Vec<Sample> = r.samples.iter().filter(|s| s.t_s >= t0).copied().collect();
+    let first = r.samples.first().map_or(0.0, |s| s.t_s);
+    let t0 = first + r.trajectory.ramp_in_s;
+    let path: Vec<Sample> = r
+        .samples
+        .iter()
+        .filter(|s| s.t_s >= t0 && r.trajectory.on_path(s.t_s - first + 1e-12))
+        .copied()
+        .collect();
     let step = match r.trajectory.shape {
         Shape::Step {
             from_um,
@@ -598,7 +604,10 @@ fn run_metrics(r: &Run) -> TrackingMetrics {
     let path: Vec<&Sample> = r
         .samples
         .iter()
-        .filter(|s| s.t_s - r.samples[0].t_s >= ramp)
+        .filter(|s| {
+            let t = s.t_s - r.samples[0].t_s;
+            t >= ramp && r.trajectory.on_path(t + 1e-12)
+        })
         .collect();
     let t0 = r.samples.first().map_or(0.0, |s| s.t_s);
     let t: Vec<f64> = path.iter().map(|s| s.t_s - t0 - ramp).collect();

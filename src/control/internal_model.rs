@@ -1,0 +1,182 @@
+//! Internal-model feedback at the harmonics of a periodic planned reference.
+//!
+//! A periodic reference leaves a periodic error: the hysteresis model's mismatch, the
+//! cross-axis coupling and whatever the linear inverse misses all repeat with the
+//! reference's period, so the error sits at its harmonics. By the internal model
+//! principle a loop that contains an oscillator at each of those frequencies drives the
+//! error there to zero in steady state. Here each harmonic's oscillator is an adaptive
+//! phasor (adaptive feedforward cancellation, Messner and Bodson, 1995, which is
+//! equivalent to a resonant controller at that frequency; the issue's anchor is the
+//! internal-model spiral scan):
+//!
+//! ```text
+//! c[k] = Re Σₕ aₕ e^{jωₕ tₖ}               (displacement correction, µm)
+//! aₕ  ← aₕ + 2μ · e[k] e^{−jωₕ tₖ} / P̂(ωₕ)
+//! ```
+//!
+//! where `P̂` is the modelled path from the correction to the sampled error
+//! ([`super::learning::correction_path`]: the measured plant and the loop's own
+//! feedback). With the model's phase right to within 90° each phasor converges, at the
+//! rate `1 − μ` per tick when it is exact; μ is set so the error decays with a time
+//! constant of [`SETTLE_PERIODS`] fundamental periods. It is feedback, not learning:
+//! nothing is carried from one run to the next, and it starts from zero every run.
+
+use std::f64::consts::PI;
+
+use nalgebra::Complex;
+
+use super::feedback::AxisDesign;
+use super::learning::correction_path;
+use crate::plant::PlantModel;
+
+/// The error's decay time constant, in periods of the fundamental.
+pub const SETTLE_PERIODS: f64 = 1.0;
+
+/// The most harmonics modelled per axis.
+pub const MAX_HARMONICS: usize = 12;
+
+#[derive(Debug, Clone, Copy)]
+struct Harmonic {
+    w_rad_per_s: f64,
+    /// 2μ / P̂(ω).
+    gain: Complex<f64>,
+    a: Complex<f64>,
+}
+
+/// The oscillators of both axes.
+#[derive(Debug, Clone)]
+pub struct InternalModel {
+    axes: [Vec<Harmonic>; 2],
+}
+
+impl InternalModel {
+    /// Oscillators at the harmonics of `fundamental_hz` up to the top of the band the
+    /// plant was measured over (the model is not trusted above it) and below 0.45 × the
+    /// control rate, at most [`MAX_HARMONICS`].
+    pub fn new(
+        plant: &PlantModel,
+        designs: &[AxisDesign; 2],
+        feedback: bool,
+        dt_s: f64,
+        fundamental_hz: f64,
+    ) -> Self {
+        let mu = fundamental_hz * dt_s / SETTLE_PERIODS;
+        let axes = [0, 1].map(|i| {
+            let axis = if i == 0 { &plant.x } else { &plant.y };
+            let top = axis
+                .measured
+                .freq_hz
+                .last()
+                .copied()
+                .unwrap_or(0.2 / dt_s)
+                .min(0.45 / dt_s);
+            (1..=MAX_HARMONICS)
+                .map(|h| (h, h as f64 * fundamental_hz))
+                .take_while(|(_, f)| *f <= top)
+                .map(|(_, f)| (f, correction_path(axis, &designs[i], feedback, dt_s, f)))
+                .map(|(f, p)| Harmonic {
+                    w_rad_per_s: 2.0 * PI * f,
+                    gain: Complex::new(2.0 * mu, 0.0) / p,
+                    a: Complex::new(0.0, 0.0),
+                })
+                .collect()
+        });
+        Self { axes }
+    }
+
+    /// How many harmonics each axis models.
+    pub fn harmonics(&self) -> [usize; 2] {
+        [self.axes[0].len(), self.axes[1].len()]
+    }
+
+    /// The correction for the tick at `t_s`, µm per axis.
+    pub fn correction(&self, t_s: f64) -> [f64; 2] {
+        self.axes.each_ref().map(|hs| {
+            hs.iter()
+                .map(|h| (h.a * Complex::new(0.0, h.w_rad_per_s * t_s).exp()).re)
+                .sum()
+        })
+    }
+
+    /// Forgets what it adapted (the correction returns to zero).
+    pub fn clear(&mut self) {
+        for h in self.axes.iter_mut().flatten() {
+            h.a = Complex::new(0.0, 0.0);
+        }
+    }
+
+    /// Learns from the sample error at the end of the tick that started at `t_s`.
+    pub fn update(&mut self, t_s: f64, error_um: [f64; 2]) {
+        for (hs, e) in self.axes.iter_mut().zip(error_um) {
+            for h in hs {
+                h.a += h.gain * e * Complex::new(0.0, -h.w_rad_per_s * t_s).exp();
+            }
+        }
+    }
+}
+
+/// Watches the error period by period and tells when the bank diverges: a period whose
+/// rms error (the worse axis), relative to the reference's own motion in that period
+/// (the rms of its change per tick, so a lead-in's growing amplitude does not count),
+/// is over twice the best period's, while the error is also over a limit (a share of
+/// the stroke that the dynamic feedforward alone stays well under: a blow-up, not a
+/// stage whose error ratio moves as its motion starts and stops).
+#[derive(Debug, Clone)]
+pub struct Watch {
+    period_ticks: usize,
+    ticks: usize,
+    error_sq: f64,
+    motion_sq: f64,
+    last_reference_um: Option<[f64; 2]>,
+    best_ratio: f64,
+    limit_um: f64,
+}
+
+/// The watch's limit, as a share of the stroke: a period's rms error above it can be a
+/// divergence.
+pub const WATCH_LIMIT_OF_STROKE: f64 = 0.05;
+
+impl Watch {
+    /// A watch over periods of `fundamental_hz` at tick `dt_s`, for a path of stroke
+    /// `stroke_um`.
+    pub fn new(fundamental_hz: f64, dt_s: f64, stroke_um: f64) -> Self {
+        Self {
+            limit_um: WATCH_LIMIT_OF_STROKE * stroke_um,
+            period_ticks: ((1.0 / (fundamental_hz * dt_s)).round() as usize).max(1),
+            ticks: 0,
+            error_sq: 0.0,
+            motion_sq: 0.0,
+            last_reference_um: None,
+            best_ratio: f64::INFINITY,
+        }
+    }
+
+    /// One sample; when its period ends in divergence, returns that period's rms error
+    /// and the rms error the best period's ratio would have given at this motion, µm.
+    pub fn push(&mut self, error_um: [f64; 2], reference_um: [f64; 2]) -> Option<(f64, f64)> {
+        self.error_sq += error_um[0].powi(2).max(error_um[1].powi(2));
+        if let Some(last) = self.last_reference_um {
+            self.motion_sq += (reference_um[0] - last[0])
+                .powi(2)
+                .max((reference_um[1] - last[1]).powi(2));
+        }
+        self.last_reference_um = Some(reference_um);
+        self.ticks += 1;
+        if self.ticks < self.period_ticks {
+            return None;
+        }
+        let n = self.ticks as f64;
+        let (rms, motion) = ((self.error_sq / n).sqrt(), (self.motion_sq / n).sqrt());
+        self.ticks = 0;
+        self.error_sq = 0.0;
+        self.motion_sq = 0.0;
+        if motion <= 0.0 {
+            return None;
+        }
+        let ratio = rms / motion;
+        let diverged = ratio > 2.0 * self.best_ratio && rms > self.limit_um;
+        let best = self.best_ratio * motion;
+        self.best_ratio = self.best_ratio.min(ratio);
+        diverged.then_some((rms, best))
+    }
+}
