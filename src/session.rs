@@ -102,6 +102,10 @@ pub struct HysteresisModels {
     /// Where the models came from (sweep file, method, seed, RMSE).
     #[serde(default)]
     pub source: String,
+    /// Both axes' creep, measured on a held step (`experiment creep --save-session`);
+    /// the dynamic feedforward compensates it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub creep: Option<crate::control::creep::CreepModels>,
 }
 
 impl Validate for HysteresisModels {
@@ -116,6 +120,9 @@ impl Validate for HysteresisModels {
                     expected: "finite parameters with k_um_per_v > 0 and n ≥ 1".into(),
                 });
             }
+        }
+        if let Some(c) = &self.creep {
+            c.validate(&crate::validate::join(path, "creep"), errors);
         }
     }
 }

@@ -4,8 +4,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::Path;
 use std::process::Command;
+use std::sync::OnceLock;
 
 fn json(args: &[&str]) -> serde_json::Value {
     let out = Command::new(env!("CARGO_BIN_EXE_piezo-workbench"))
@@ -20,21 +20,66 @@ fn json(args: &[&str]) -> serde_json::Value {
     serde_json::from_slice(&out.stdout).expect("stdout is JSON")
 }
 
-/// The shipped session with the IRC loop `tune` designs for its measured plant.
-fn irc_session(dir: &Path) -> String {
-    let path = dir.join("irc.json");
-    let p = path.to_str().unwrap().to_owned();
-    json(&[
-        "tune",
-        "--controller",
-        "irc",
-        "--session",
-        "sessions/paper-platform.json",
-        "--save-session",
-        &p,
-        "--json",
-    ]);
-    p
+/// The three stages every goal must hold on, each re-measured (`experiment sweep
+/// --save-session`) and re-tuned (`tune --controller irc`), with no gain set by hand:
+/// the shipped one, and the same with every mode at ×0.9 or ×1.1 and every damping
+/// ratio halved. Built once per test binary.
+fn stages() -> &'static [(String, String)] {
+    static STAGES: OnceLock<Vec<(String, String)>> = OnceLock::new();
+    STAGES.get_or_init(|| {
+        let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("fast_tracking");
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let shipped: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string("sessions/paper-platform.json").unwrap())
+                .unwrap();
+        let mut out = Vec::new();
+        for (name, scale) in [("default", None), ("minus", Some(0.9)), ("plus", Some(1.1))] {
+            let measured = dir.join(format!("{name}.json"));
+            let m = measured.to_str().unwrap().to_owned();
+            let mut s = shipped.clone();
+            if let Some(k) = scale {
+                let st = &mut s["stage"];
+                for axis in ["x", "y"] {
+                    scale_mode(&mut st[axis]["mode"], k);
+                }
+                scale_mode(&mut st["rotation_mode"], k);
+                std::fs::write(&measured, s.to_string()).unwrap();
+                json(&[
+                    "experiment",
+                    "sweep",
+                    "--session",
+                    &m,
+                    "--save-session",
+                    &m,
+                    "--json",
+                ]);
+            } else {
+                std::fs::write(&measured, s.to_string()).unwrap();
+            }
+            let tuned = dir.join(format!("{name}-irc.json"));
+            let t = tuned.to_str().unwrap().to_owned();
+            json(&[
+                "tune",
+                "--controller",
+                "irc",
+                "--session",
+                &m,
+                "--save-session",
+                &t,
+                "--json",
+            ]);
+            out.push((name.to_owned(), t));
+        }
+        out
+    })
+}
+
+fn scale_mode(mode: &mut serde_json::Value, k: f64) {
+    let f = mode["freq_hz"].as_f64().unwrap();
+    let z = mode["damping_ratio"].as_f64().unwrap();
+    mode["freq_hz"] = (f * k).into();
+    mode["damping_ratio"] = (0.5 * z).into();
 }
 
 fn f(v: &serde_json::Value, key: &str) -> f64 {
@@ -43,80 +88,180 @@ fn f(v: &serde_json::Value, key: &str) -> f64 {
         .unwrap_or_else(|| panic!("{key} missing: {v}"))
 }
 
-#[test]
-fn learning_at_180_hz_cuts_the_feedback_error_fifty_fold_monotonically_and_replays() {
-    let dir = tempfile::tempdir().unwrap();
-    let session = irc_session(dir.path());
-    let sine = |controller: &str, extra: &[&str]| {
-        let mut args = vec![
-            "track",
-            "--trajectory",
-            "sine",
-            "--amplitude-um",
-            "10",
-            "--freq-hz",
-            "180",
-            "--cycles",
-            "36",
-            "--controller",
-            controller,
-            "--session",
-            &session,
-            "--json",
-        ];
-        args.extend_from_slice(extra);
-        json(&args)
-    };
-    let feedback = sine("feedback", &[]);
-    let learned_path = dir.path().join("learned.json");
-    let learned_str = learned_path.to_str().unwrap();
-    let learned = sine("dynamic", &["--learn", "20", "--save-session", learned_str]);
-    let iterations: Vec<f64> = learned["iterations"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|i| f(i, "e_rms_um"))
-        .collect();
-    assert!(iterations.len() <= 21, "{iterations:?}");
-    let fb = f(&feedback, "rms_err_x_um").max(f(&feedback, "rms_err_y_um"));
-    let final_rms = f(&learned, "rms_err_x_um").max(f(&learned, "rms_err_y_um"));
-    // The goal: ≥ 50× below feedback alone, ≤ 1 % of the 10 µm stroke.
-    assert!(
-        fb / final_rms >= 50.0,
-        "feedback {fb} µm, learned {final_rms} µm"
-    );
-    assert!(f(&learned, "e_rms_pct_x") <= 1.0, "{learned}");
-    assert!(f(&learned, "e_rms_pct_y") <= 1.0, "{learned}");
-    // Monotone: every trial at most 2 % above the best before it (the sensor's noise
-    // floor is reached within a few trials; the learner stops on a larger rise).
-    let mut best = f64::INFINITY;
-    for (j, e) in iterations.iter().enumerate() {
-        assert!(*e <= 1.02 * best, "trial {j} rose: {iterations:?}");
-        best = best.min(*e);
-    }
-    // Learn once, replay: the stored table alone gives the learned figure (fresh noise).
-    let replay = json(&[
+fn track(
+    session: &str,
+    kind: &str,
+    amplitude: &str,
+    freq: &str,
+    cycles: &str,
+    controller: &str,
+    extra: &[&str],
+) -> serde_json::Value {
+    let mut args = vec![
         "track",
         "--trajectory",
-        "sine",
+        kind,
         "--amplitude-um",
-        "10",
+        amplitude,
         "--freq-hz",
-        "180",
+        freq,
         "--cycles",
-        "36",
+        cycles,
         "--controller",
-        "dynamic",
+        controller,
         "--session",
-        learned_str,
-        "--replay",
+        session,
         "--json",
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    json(&args)
+}
+
+#[test]
+fn a_48_um_sine_at_36_hz_misses_by_under_one_percent_without_learning_on_every_stage() {
+    for (name, session) in stages() {
+        let v = track(session, "sine", "48", "36", "12", "dynamic", &[]);
+        let worst = f(&v, "err_pct_x").max(f(&v, "err_pct_y"));
+        // The goal: max error ≤ 1.0 % of the stroke (here 0.6–0.8 %).
+        assert!(worst <= 1.0, "{name}: {worst:.3} % ({v})");
+        assert!(v.get("iterations").is_none(), "{name}: learned? {v}");
+        assert!(v.get("warnings").is_none(), "{name}: {v}");
+    }
+}
+
+#[test]
+fn a_single_axis_sine_at_36_hz_leaves_the_other_axis_within_0_2_percent_on_every_stage() {
+    for (name, session) in stages() {
+        let v = track(
+            session,
+            "sine",
+            "48",
+            "36",
+            "30",
+            "dynamic",
+            &["--axes", "x"],
+        );
+        let cross = f(&v, "cross_axis_pct");
+        // The goal: the held Y axis moves by at most 0.2 % of the X stroke (the measured
+        // coupling is 2.28 %: the decoupling feedforward and the internal model take it
+        // out). Thirty cycles: the internal model must also stay stable.
+        assert!(cross <= 0.2, "{name}: cross-axis {cross:.3} % ({v})");
+        assert!(f(&v, "err_pct_x") <= 1.0, "{name}: {v}");
+        assert!(v.get("warnings").is_none(), "{name}: {v}");
+    }
+}
+
+#[test]
+fn learning_at_180_hz_cuts_the_feedback_error_fifty_fold_monotonically_on_every_stage() {
+    for (name, session) in stages() {
+        let sine = |controller: &str, extra: &[&str]| {
+            track(session, "sine", "10", "180", "36", controller, extra)
+        };
+        let feedback = sine("feedback", &[]);
+        let learned = sine("dynamic", &["--learn", "20"]);
+        let iterations: Vec<f64> = learned["iterations"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|i| f(i, "e_rms_um"))
+            .collect();
+        assert!(iterations.len() <= 21, "{name}: {iterations:?}");
+        let fb = f(&feedback, "rms_err_x_um").max(f(&feedback, "rms_err_y_um"));
+        let final_rms = f(&learned, "rms_err_x_um").max(f(&learned, "rms_err_y_um"));
+        // The goals: ≥ 50× below feedback alone, ≤ 1 % of the 10 µm stroke.
+        assert!(
+            fb / final_rms >= 50.0,
+            "{name}: feedback {fb} µm, learned {final_rms} µm"
+        );
+        assert!(f(&learned, "e_rms_pct_x") <= 1.0, "{name}: {learned}");
+        assert!(f(&learned, "e_rms_pct_y") <= 1.0, "{name}: {learned}");
+        // Monotone: every trial at most 2 % above the best before it (the sensor's
+        // noise floor is reached within a few trials; the learner stops on a larger
+        // rise).
+        // A learner that stopped early did so on the trial that rose, which it logged and
+        // did not keep.
+        let stopped = iterations.len() < 21;
+        let judged = iterations.len() - usize::from(stopped);
+        let mut best = f64::INFINITY;
+        for (j, e) in iterations.iter().enumerate().take(judged) {
+            assert!(*e <= 1.02 * best, "{name}: trial {j} rose: {iterations:?}");
+            best = best.min(*e);
+        }
+        // Down to the floor of the sensor's noise within the first five trials.
+        assert!(iterations[5] < 2.0 * best, "{name}: {iterations:?}");
+    }
+}
+
+#[test]
+fn learned_circles_and_spirals_at_36_hz_stay_within_0_12_um_radially_on_every_stage() {
+    for (name, session) in stages() {
+        for kind in ["circle", "spiral"] {
+            let v = track(
+                session,
+                kind,
+                "40",
+                "36",
+                "36",
+                "dynamic",
+                &["--learn", "10"],
+            );
+            let radial = f(&v, "radial_max_um");
+            // The goal: ≤ 0.3 % of the 40 µm diameter, with learning.
+            assert!(radial <= 0.12, "{name} {kind}: radial max {radial} µm");
+        }
+    }
+}
+
+#[test]
+fn a_learned_table_replays_from_the_session() {
+    let (_, session) = &stages()[0];
+    let dir = tempfile::tempdir().unwrap();
+    let learned_path = dir.path().join("learned.json");
+    let learned_str = learned_path.to_str().unwrap();
+    let learned = track(
+        session,
+        "sine",
+        "10",
+        "180",
+        "36",
+        "dynamic",
+        &["--learn", "12", "--save-session", learned_str],
+    );
+    let final_rms = f(&learned, "rms_err_x_um").max(f(&learned, "rms_err_y_um"));
+    // Learn once, replay: the stored table alone gives the learned figure (fresh noise).
+    let replay = track(
+        learned_str,
+        "sine",
+        "10",
+        "180",
+        "36",
+        "dynamic",
+        &["--replay"],
+    );
     let replayed = f(&replay, "rms_err_x_um").max(f(&replay, "rms_err_y_um"));
     assert!(
         replayed <= 1.5 * final_rms,
         "replayed {replayed} µm, learned {final_rms} µm"
     );
+    // A different trajectory does not replay it.
+    let out = Command::new(env!("CARGO_BIN_EXE_piezo-workbench"))
+        .args([
+            "track",
+            "--trajectory",
+            "sine",
+            "--freq-hz",
+            "90",
+            "--controller",
+            "dynamic",
+            "--session",
+            learned_str,
+            "--replay",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("learned table is for a sine run"), "{err}");
 }
 
 #[test]
@@ -151,6 +296,23 @@ fn dynamic_feedforward_beats_the_static_inverse_at_speed() {
             rms(&dynamic),
             rms(&ff)
         );
+    }
+}
+
+#[test]
+fn triangles_and_ramps_run_and_the_dynamic_controller_follows_them_better() {
+    let (_, session) = &stages()[0];
+    for kind in ["triangle", "ramp"] {
+        let ff = track(session, kind, "40", "36", "3", "ff", &[]);
+        let dynamic = track(session, kind, "40", "36", "3", "dynamic", &[]);
+        let rms = |v: &serde_json::Value| f(v, "rms_err_x_um").max(f(v, "rms_err_y_um"));
+        assert!(
+            rms(&dynamic) < 0.6 * rms(&ff),
+            "{kind}: dynamic {} µm rms, ff {} µm rms",
+            rms(&dynamic),
+            rms(&ff)
+        );
+        assert!(f(&dynamic, "samples") > 100.0, "{kind}: {dynamic}");
     }
 }
 

@@ -17,7 +17,7 @@ use serde::Serialize;
 use super::table::{Row, emit, row};
 use super::{JsonOpt, SessionOpt, StageOpt, choice, load_session, open_stage};
 
-pub use piezo_workbench::control::trajectory::Kind;
+pub use piezo_workbench::control::trajectory::{Axes, Kind};
 
 /// `track`: a trajectory on the stage under a controller.
 #[derive(Debug, clap::Args)]
@@ -37,6 +37,17 @@ pub struct TrackArgs {
     /// The controller.
     #[arg(long = "controller", value_name = "CONTROLLER", value_parser = choice::<Mode>())]
     pub mode: Mode,
+    /// Which axes follow the path; a held axis stays at the path's centre, and its error
+    /// is reported as `cross_axis_pct`.
+    #[arg(long, value_name = "AXES", value_parser = choice::<Axes>(), default_value = "both")]
+    pub axes: Axes,
+    /// The simulated stage's noise seed (the session's by default).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// How long a step is held after it, s (reported: `drift_pct`, the position's
+    /// change from 0.5 s after the step to the end, as % of the step).
+    #[arg(long)]
+    pub hold_s: Option<f64>,
     #[command(flatten)]
     pub session: SessionOpt,
     #[command(flatten)]
@@ -84,13 +95,21 @@ pub fn session_models(session: &Session) -> Result<[BoucWenParams; 2]> {
 pub fn trajectory(args: &TrackArgs, models: &[BoucWenParams; 2]) -> Result<Trajectory> {
     let a = args.amplitude_um;
     let travel = common_travel_um(models, 150.0).unwrap_or(f64::INFINITY);
-    Ok(piezo_workbench::control::trajectory::standard(
+    let mut t = piezo_workbench::control::trajectory::standard(
         args.kind,
         a,
         args.freq_hz,
         args.cycles,
         travel,
-    )?)
+    )?;
+    t.axes = args.axes;
+    if let (Some(hold), Shape::Step { at_s, .. }) = (args.hold_s, &t.shape) {
+        // The step's path lasts `at_s + cycles`: the hold is the part after the step.
+        let _ = at_s;
+        t.cycles = hold;
+        t.validate()?;
+    }
+    Ok(t)
 }
 
 /// Runs a trajectory under a controller on a session's simulated stage, handing every
@@ -128,6 +147,7 @@ pub fn run(
         let config = link_rate_loop(session, &caps, config, max_hz)?;
         let mut lp = ClosedLoop::new(&mut stage, config, models)?;
         lp.set_plant(session.plant.clone());
+        lp.set_creep(session.model.creep.as_ref());
         Ok(stream(
             &mut lp,
             &traj,
@@ -159,6 +179,7 @@ pub fn run(
         }
         let mut lp = ClosedLoop::new(&mut stage, config, models)?;
         lp.set_plant(session.plant.clone());
+        lp.set_creep(session.model.creep.as_ref());
         Ok(stream(
             &mut lp,
             &traj,
@@ -178,6 +199,7 @@ pub fn run(
             &config,
             models,
             session.plant.as_ref(),
+            session.model.creep.as_ref(),
             &traj,
             args.amplitude_um,
         )
@@ -253,6 +275,10 @@ struct TrackJson<'a> {
     err_pct_y: f64,
     e_rms_pct_x: f64,
     e_rms_pct_y: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    cross_axis_pct: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    drift_pct: Option<f64>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     iterations: Vec<Iteration>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -281,7 +307,19 @@ pub fn track(
     stage: &str,
 ) -> Result<()> {
     let mut session = load_session(session)?;
-    let keep = args.kind == Kind::Step;
+    if let Some(seed) = args.seed {
+        session.stage.seed = seed;
+    }
+    let planned = trajectory(args, &session_models(&session)?)?;
+    // Step figures need the ticks; a long hold keeps none (its drift is taken as it
+    // goes).
+    let keep = args.kind == Kind::Step && planned.path_duration_s() <= 10.0;
+    let mut drift = Drift::of(&planned);
+    let mut observe = |s: &Sample| {
+        if let Some(d) = &mut drift {
+            d.push(s);
+        }
+    };
     let mut corrections = Vec::new();
     let mut iterations = Vec::new();
     if let Some(n) = args.learn {
@@ -321,9 +359,10 @@ pub fn track(
         }
     }
     let r = match out {
-        Some(out) => run_to_file(&session, args, stage, keep, &corrections, out)?,
-        None => run(&session, args, stage, keep, &corrections, &mut |_| {})?,
+        Some(out) => run_to_file(&session, args, stage, keep, &corrections, out, &mut observe)?,
+        None => run(&session, args, stage, keep, &corrections, &mut observe)?,
     };
+    let drift_pct = drift.as_ref().and_then(Drift::pct);
     for w in &r.warnings {
         eprintln!("warning: {w}");
     }
@@ -373,6 +412,8 @@ pub fn track(
         err_pct_y: m.err_pct_y,
         e_rms_pct_x: 100.0 * m.rms_err_x_um / args.amplitude_um,
         e_rms_pct_y: 100.0 * m.rms_err_y_um / args.amplitude_um,
+        cross_axis_pct: args.axes.held().map(|i| [m.err_pct_x, m.err_pct_y][i]),
+        drift_pct,
         iterations,
         radial_max_um: m.radial_max_um,
         radial_rms_um: m.radial_rms_um,
@@ -472,6 +513,7 @@ fn run_to_file(
     keep: bool,
     corrections: &[[f64; 2]],
     path: &Path,
+    observe: &mut dyn FnMut(&Sample),
 ) -> Result<RunRecord> {
     use piezo_workbench::worker::recorder::{SAMPLES_CSV_HEADER, write_sample_row};
     use std::io::Write as _;
@@ -486,6 +528,7 @@ fn run_to_file(
         writeln!(w, "{SAMPLES_CSV_HEADER}")?;
         let mut error: Option<std::io::Error> = None;
         let result = run(session, args, stage, keep, corrections, &mut |s| {
+            observe(s);
             if error.is_none()
                 && let Err(e) = write_sample_row(&mut w, s)
             {
@@ -589,4 +632,72 @@ fn learn(
         correction_y_um: y,
         iterations: out.iterations,
     })
+}
+
+/// The drift of a held step: the mean position over [`DRIFT_WINDOW_S`] from
+/// [`DRIFT_FROM_S`] after the step, against the mean over the hold's last window, as %
+/// of the step (the worse axis).
+struct Drift {
+    step_um: f64,
+    from_s: f64,
+    end_s: f64,
+    start: ([f64; 2], usize),
+    last: std::collections::VecDeque<[f64; 2]>,
+    window: usize,
+}
+
+/// When the drift's first window starts after the step, s (its ringing is over).
+const DRIFT_FROM_S: f64 = 0.5;
+
+/// How long each window the drift averages is, s.
+const DRIFT_WINDOW_S: f64 = 0.01;
+
+impl Drift {
+    /// A watch for a step trajectory held at least a second past [`DRIFT_FROM_S`].
+    fn of(t: &Trajectory) -> Option<Self> {
+        match t.shape {
+            Shape::Step {
+                from_um,
+                to_um,
+                at_s,
+            } if t.path_duration_s() - at_s > DRIFT_FROM_S + 1.0 => Some(Self {
+                step_um: (to_um - from_um).abs(),
+                from_s: t.ramp_in_s + at_s + DRIFT_FROM_S,
+                end_s: t.ramp_in_s + t.path_duration_s(),
+                start: ([0.0; 2], 0),
+                last: std::collections::VecDeque::new(),
+                window: 0,
+            }),
+            _ => None,
+        }
+    }
+
+    fn push(&mut self, s: &Sample) {
+        if s.t_s < self.from_s || s.t_s > self.end_s + 1e-12 {
+            return;
+        }
+        if s.t_s < self.from_s + DRIFT_WINDOW_S {
+            self.start.0[0] += s.measured_um[0];
+            self.start.0[1] += s.measured_um[1];
+            self.start.1 += 1;
+            self.window = self.start.1;
+        }
+        self.last.push_back(s.measured_um);
+        if self.last.len() > self.window.max(1) {
+            self.last.pop_front();
+        }
+    }
+
+    fn pct(&self) -> Option<f64> {
+        let n = self.start.1;
+        if n == 0 || self.last.len() < n || self.step_um <= 0.0 {
+            return None;
+        }
+        let end = self
+            .last
+            .iter()
+            .fold([0.0; 2], |a, m| [a[0] + m[0], a[1] + m[1]]);
+        let d = |i: usize| (end[i] - self.start.0[i]).abs() / n as f64;
+        Some(100.0 * d(0).max(d(1)) / self.step_um)
+    }
 }

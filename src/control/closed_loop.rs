@@ -179,6 +179,16 @@ impl<S: Stage> ClosedLoop<S> {
         self.plant = plant;
     }
 
+    /// Gives the dynamic modes the creep to compensate (or none); the compensation
+    /// starts from a stack at rest.
+    pub fn set_creep(&mut self, creep: Option<&super::creep::CreepModels>) {
+        for (i, a) in self.axes.iter_mut().enumerate() {
+            a.set_creep(creep.map(|c| {
+                super::creep::CreepInverse::new(if i == 0 { &c.x } else { &c.y }, self.dt_s)
+            }));
+        }
+    }
+
     /// Whether the dynamic modes can run (a measured plant gave both axes an inverse).
     pub fn has_dynamic_inverse(&self) -> bool {
         self.axes.iter().all(|a| a.dynamic().is_some())
@@ -273,7 +283,13 @@ impl<S: Stage> ClosedLoop<S> {
         for i in 0..2 {
             let at = self.axes[i].output_v();
             let design = self.axes[i].design().clone();
+            let (dynamic, creep) = (
+                self.axes[i].dynamic().cloned(),
+                self.axes[i].creep().cloned(),
+            );
             self.axes[i] = AxisController::new(models[i], design, &self.config, self.rails_v);
+            self.axes[i].set_dynamic(dynamic);
+            self.axes[i].set_creep(creep);
             self.axes[i].reset(&self.config, self.rails_v, at);
         }
     }
@@ -620,7 +636,7 @@ fn record_of(
 }
 
 /// Runs a trajectory open loop or under feedforward (static, or dynamic on the measured
-/// `plant`) on a stage that can only play and
+/// `plant` with the measured `creep` compensated) on a stage that can only play and
 /// record whole blocks (a hardware link): the controller's voltages are computed ahead at
 /// the control rate (neither mode uses the measurement), held for each control period,
 /// played through [`crate::stage::run_waveform`], and the measurement at the end of each
@@ -630,6 +646,7 @@ pub fn run_trajectory_blocks(
     config: &ControlConfig,
     models: [BoucWenParams; 2],
     plant: Option<&crate::plant::PlantModel>,
+    creep: Option<&super::creep::CreepModels>,
     trajectory: &Trajectory,
     stroke_um: f64,
 ) -> Result<RunRecord, LoopError> {
@@ -659,6 +676,10 @@ pub fn run_trajectory_blocks(
             a.set_dynamic(DynamicInverse::new(p.axis(axis), dt).ok());
         }
         coupling = decoupling(p);
+    }
+    if let Some(c) = creep {
+        axes[0].set_creep(Some(super::creep::CreepInverse::new(&c.x, dt)));
+        axes[1].set_creep(Some(super::creep::CreepInverse::new(&c.y, dt)));
     }
     let ticks = (trajectory.duration_s() / dt).round() as usize;
     let mut refs = Vec::with_capacity(ticks);

@@ -6,6 +6,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::creep::CreepInverse;
 pub use super::feedback::NotchConfig;
 use super::feedback::{AxisDesign, Damping, Feedback, Structure, validate_parts};
 use super::inverse::DynamicInverse;
@@ -261,6 +262,7 @@ pub struct AxisController {
     feedback: Feedback,
     limiter: VoltageLimiter,
     dynamic: Option<DynamicInverse>,
+    creep: Option<CreepInverse>,
     last_ff_v: f64,
     last_fb_v: f64,
 }
@@ -288,6 +290,7 @@ impl AxisController {
             feedback: Feedback::new(design, dt_s),
             limiter: VoltageLimiter::new(rails_v.0, rails_v.1, config.slew_v_per_s, dt_s, 0.0),
             dynamic: None,
+            creep: None,
             last_ff_v: 0.0,
             last_fb_v: 0.0,
         }
@@ -317,6 +320,16 @@ impl AxisController {
     /// dynamic modes run; it starts at rest.
     pub fn set_dynamic(&mut self, dynamic: Option<DynamicInverse>) {
         self.dynamic = dynamic;
+    }
+
+    /// Puts in (or takes out) the creep compensation the dynamic modes run.
+    pub fn set_creep(&mut self, creep: Option<CreepInverse>) {
+        self.creep = creep;
+    }
+
+    /// The creep compensation in use, if any.
+    pub fn creep(&self) -> Option<&CreepInverse> {
+        self.creep.as_ref()
     }
 
     /// The dynamic inverse in use, if any.
@@ -380,11 +393,24 @@ impl AxisController {
         let (lo, hi) = self.limiter.range_v();
         let target_um = match mode {
             Mode::Feedforward | Mode::Composite => Some(reference_um),
-            Mode::DynamicFeedforward | Mode::Dynamic => Some(match &mut self.dynamic {
-                Some(d) => d.step(ahead_um),
-                None => ahead_um.first().copied().unwrap_or(reference_um),
-            }),
+            Mode::DynamicFeedforward | Mode::Dynamic => {
+                let p = match &mut self.dynamic {
+                    Some(d) => d.step(ahead_um),
+                    None => ahead_um.first().copied().unwrap_or(reference_um),
+                } + correction_um;
+                // The creep compensation turns the wanted position into the stack's
+                // displacement before creep.
+                Some(match &mut self.creep {
+                    Some(c) => c.step(p),
+                    None => p,
+                })
+            }
             Mode::Open | Mode::Feedback => None,
+        };
+        let correction_um = if mode.is_dynamic() {
+            0.0
+        } else {
+            correction_um
         };
         let ff_v = match (mode, target_um) {
             (Mode::Open, _) => reference_um / self.open_gain_um_per_v,
@@ -427,10 +453,15 @@ impl AxisController {
     pub fn reset(&mut self, config: &ControlConfig, rails_v: (f64, f64), at_v: f64) {
         let design = self.feedback.design().clone();
         let dynamic = self.dynamic.take();
+        let creep = self.creep.take();
         *self = Self::new(self.model, design, config, rails_v);
         self.dynamic = dynamic;
+        self.creep = creep;
         if let Some(d) = &mut self.dynamic {
             d.reset_to(0.0);
+        }
+        if let Some(c) = &mut self.creep {
+            c.reset();
         }
         self.limiter = VoltageLimiter::new(
             rails_v.0,

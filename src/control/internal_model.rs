@@ -32,6 +32,24 @@ use crate::plant::PlantModel;
 /// The error's decay time constant, in periods of the fundamental.
 pub const SETTLE_PERIODS: f64 = 1.0;
 
+/// How far a mode's frequency may be from where it was measured, as a share.
+pub const FREQUENCY_UNCERTAINTY: f64 = 0.01;
+
+/// The most the path's phase may turn across a harmonic's band for an oscillator to be
+/// put there, rad (60°: a third of the way to divergence is left for the model's other
+/// errors).
+pub const MAX_PHASE_SPREAD_RAD: f64 = PI / 3.0;
+
+/// The most the bank's sensitivity on the model may peak (6 dB).
+pub const MAX_SENSITIVITY: f64 = 2.0;
+
+/// Each slowdown of the adaptation multiplies μ by this.
+pub const SLOWDOWN: f64 = 0.7;
+
+/// At most this many slowdowns per oscillator on average (0.7¹³ ≈ 1 % of the first
+/// rate).
+pub const MAX_SLOWDOWNS: usize = 13;
+
 /// The most harmonics modelled per axis.
 pub const MAX_HARMONICS: usize = 12;
 
@@ -60,9 +78,10 @@ impl InternalModel {
         dt_s: f64,
         fundamental_hz: f64,
     ) -> Self {
-        let mu = fundamental_hz * dt_s / SETTLE_PERIODS;
+        let mu0 = fundamental_hz * dt_s / SETTLE_PERIODS;
         let axes = [0, 1].map(|i| {
             let axis = if i == 0 { &plant.x } else { &plant.y };
+            let path = |f: f64| correction_path(axis, &designs[i], feedback, dt_s, f);
             let top = axis
                 .measured
                 .freq_hz
@@ -70,11 +89,44 @@ impl InternalModel {
                 .copied()
                 .unwrap_or(0.2 / dt_s)
                 .min(0.45 / dt_s);
-            (1..=MAX_HARMONICS)
-                .map(|h| (h, h as f64 * fundamental_hz))
-                .take_while(|(_, f)| *f <= top)
-                .map(|(_, f)| (f, correction_path(axis, &designs[i], feedback, dt_s, f)))
-                .map(|(f, p)| Harmonic {
+            let candidates: Vec<(f64, Complex<f64>)> = (1..=MAX_HARMONICS)
+                .map(|h| h as f64 * fundamental_hz)
+                .take_while(|f| *f <= top)
+                .map(|f| (f, path(f)))
+                .filter(|(f, p)| {
+                    // The path's phase must stay near its value at the harmonic over the
+                    // oscillator's bandwidth and the model's frequency uncertainty, or a
+                    // small error in a lightly damped mode's frequency turns it past 90°.
+                    let span = (fundamental_hz / PI).max(FREQUENCY_UNCERTAINTY * f);
+                    let steps = 8;
+                    (0..=steps).all(|j| {
+                        let g = f - span + 2.0 * span * j as f64 / steps as f64;
+                        (path(g) / p).arg().abs() <= MAX_PHASE_SPREAD_RAD
+                    })
+                })
+                .collect();
+            // The bank is a loop around the path: between the harmonics its skirts add
+            // up, and near a closed-loop resonance they can move a pole out. Its
+            // sensitivity on the model, |1 / (1 + P̂ C)|, is checked on a fine grid and the
+            // adaptation slowed until it peaks under MAX_SENSITIVITY.
+            let grid = sensitivity_grid(fundamental_hz, top, &path);
+            let mut rates = vec![mu0; candidates.len()];
+            for _ in 0..MAX_SLOWDOWNS * candidates.len().max(1) {
+                let (peak, at_hz) = bank_sensitivity_peak(&grid, &candidates, &rates, dt_s);
+                if peak <= MAX_SENSITIVITY {
+                    break;
+                }
+                // Slow the two oscillators either side of the peak.
+                let below = candidates.iter().rposition(|(f, _)| *f <= at_hz);
+                let above = candidates.iter().position(|(f, _)| *f > at_hz);
+                for j in [below, above].into_iter().flatten() {
+                    rates[j] *= SLOWDOWN;
+                }
+            }
+            candidates
+                .iter()
+                .zip(&rates)
+                .map(|(&(f, p), &mu)| Harmonic {
                     w_rad_per_s: 2.0 * PI * f,
                     gain: Complex::new(2.0 * mu, 0.0) / p,
                     a: Complex::new(0.0, 0.0),
@@ -179,4 +231,50 @@ impl Watch {
         self.best_ratio = self.best_ratio.min(ratio);
         diverged.then_some((rms, best))
     }
+}
+
+/// The path on a fine grid from a quarter of the fundamental to a fundamental above the
+/// top harmonic, between the harmonics (never on them, where the bank's gain is
+/// infinite): (Hz, P̂).
+fn sensitivity_grid(
+    fundamental_hz: f64,
+    top_hz: f64,
+    path: &dyn Fn(f64) -> Complex<f64>,
+) -> Vec<(f64, Complex<f64>)> {
+    let step = (fundamental_hz / 64.0).min(0.5);
+    let n = ((top_hz + fundamental_hz) / step) as usize;
+    (0..n)
+        .map(|k| 0.25 * fundamental_hz + (k as f64 + 0.5) * step)
+        .filter(|f| {
+            let r = (f / fundamental_hz).fract();
+            r.min(1.0 - r) * fundamental_hz > 0.25 * step
+        })
+        .map(|f| (f, path(f)))
+        .collect()
+}
+
+/// The peak of |1 / (1 + P̂ C)| on `grid` and where it is, Hz, where C is the bank of
+/// `harmonics` at `rates`: each oscillator is the linear filter
+/// `C_h(z) = ½ [g e^{jω}/(z − e^{jω}) + ḡ e^{−jω}/(z − e^{−jω})]`, `g = 2μ/P̂(ω)`, ω per tick.
+fn bank_sensitivity_peak(
+    grid: &[(f64, Complex<f64>)],
+    harmonics: &[(f64, Complex<f64>)],
+    rates: &[f64],
+    dt_s: f64,
+) -> (f64, f64) {
+    grid.iter()
+        .map(|&(f, p)| {
+            let z = Complex::new(0.0, 2.0 * PI * f * dt_s).exp();
+            let c: Complex<f64> = harmonics
+                .iter()
+                .zip(rates)
+                .map(|(&(fh, ph), &mu)| {
+                    let g = Complex::new(2.0 * mu, 0.0) / ph;
+                    let w = Complex::new(0.0, 2.0 * PI * fh * dt_s).exp();
+                    (g * w / (z - w) + g.conj() * w.conj() / (z - w.conj())) * 0.5
+                })
+                .sum();
+            (1.0 / (p * c + 1.0).norm(), f)
+        })
+        .fold((0.0, f64::NAN), |a, b| if b.0 > a.0 { b } else { a })
 }

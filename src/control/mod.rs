@@ -6,6 +6,7 @@
 pub mod autotune;
 pub mod closed_loop;
 pub mod controller;
+pub mod creep;
 pub mod export;
 pub mod feedback;
 pub mod internal_model;

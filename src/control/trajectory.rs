@@ -1,5 +1,5 @@
-//! Reference trajectories in XY (SPEC §5, §6): sine, step, staircase, circle, spiral, or
-//! points read from CSV. Every trajectory starts with a smooth ramp-in from where the
+//! Reference trajectories in XY (SPEC §5, §6): sine, triangle with rounded corners,
+//! ramp at constant velocity, step, staircase, circle, spiral, or points read from CSV. Every trajectory starts with a smooth ramp-in from where the
 //! stage rests, so the stage is never kicked, and reports its own duration.
 
 use std::f64::consts::PI;
@@ -19,6 +19,33 @@ pub enum Shape {
         offset_um: f64,
         /// Frequency, Hz.
         freq_hz: f64,
+    },
+    /// Both axes a triangle wave from `offset` to `offset + A` and back, its corners
+    /// rounded by a constant-acceleration blend over `rounding` of each half period (so
+    /// the velocity is continuous and the acceleration bounded).
+    Triangle {
+        /// Stroke A, µm.
+        amplitude_um: f64,
+        /// Offset, µm.
+        offset_um: f64,
+        /// Frequency, Hz.
+        freq_hz: f64,
+        /// Share of each half period spent turning, in (0, 1).
+        rounding: f64,
+    },
+    /// Both axes from `from_um` to `to_um` at constant velocity over `pass_s`, with a
+    /// constant-acceleration start and stop of `blend_s` each, then held.
+    Ramp {
+        /// Start, µm.
+        from_um: f64,
+        /// End, µm.
+        to_um: f64,
+        /// Time at constant velocity plus one blend, s.
+        pass_s: f64,
+        /// Acceleration (and deceleration) time, s.
+        blend_s: f64,
+        /// Hold at the end, s.
+        hold_s: f64,
     },
     /// Both axes at `from_um` until `at_s`, then at `to_um`.
     Step {
@@ -73,6 +100,8 @@ impl Shape {
     pub fn name(&self) -> &'static str {
         match self {
             Shape::Sine { .. } => "sine",
+            Shape::Triangle { .. } => "triangle",
+            Shape::Ramp { .. } => "ramp",
             Shape::Step { .. } => "step",
             Shape::Staircase { .. } => "staircase",
             Shape::Circle { .. } => "circle",
@@ -99,7 +128,46 @@ pub struct Trajectory {
     pub ramp_out_s: f64,
     /// Where the stage rests before the run, µm.
     pub start_um: [f64; 2],
+    /// Which axes follow the path; another holds the path's centre (after blending
+    /// there from rest during the ramp-in), so what it does is cross-axis error.
+    #[serde(default)]
+    pub axes: Axes,
 }
+
+/// Which axes a trajectory moves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Axes {
+    /// Both.
+    #[default]
+    Both,
+    /// X alone.
+    X,
+    /// Y alone.
+    Y,
+}
+
+impl Axes {
+    /// The CLI name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Axes::Both => "both",
+            Axes::X => "x",
+            Axes::Y => "y",
+        }
+    }
+
+    /// The index of the axis that holds still, if one does.
+    pub fn held(self) -> Option<usize> {
+        match self {
+            Axes::Both => None,
+            Axes::X => Some(1),
+            Axes::Y => Some(0),
+        }
+    }
+}
+
+crate::choice::named_choice!(Axes, "axes", &[Axes::Both, Axes::X, Axes::Y]);
 
 impl Trajectory {
     /// A trajectory with a 0.25 s ramp-in from the origin.
@@ -110,6 +178,7 @@ impl Trajectory {
             ramp_in_s: 0.25,
             ramp_out_s: 0.0,
             start_um: [0.0, 0.0],
+            axes: Axes::Both,
         }
     }
 
@@ -127,7 +196,10 @@ impl Trajectory {
             }
         };
         pos("cycles", self.cycles)?;
-        for (name, v) in [("ramp_in_s", self.ramp_in_s), ("ramp_out_s", self.ramp_out_s)] {
+        for (name, v) in [
+            ("ramp_in_s", self.ramp_in_s),
+            ("ramp_out_s", self.ramp_out_s),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(TrajectoryError::Setting {
                     name,
@@ -158,6 +230,43 @@ impl Trajectory {
                 pos("diameter_um", *diameter_um)?;
                 pos("freq_hz", *freq_hz)
             }
+            Shape::Triangle {
+                amplitude_um,
+                freq_hz,
+                rounding,
+                ..
+            } => {
+                pos("amplitude_um", *amplitude_um)?;
+                pos("freq_hz", *freq_hz)?;
+                if rounding.is_finite() && *rounding > 0.0 && *rounding < 1.0 {
+                    Ok(())
+                } else {
+                    Err(TrajectoryError::Setting {
+                        name: "rounding",
+                        value: *rounding,
+                        expected: "between 0 and 1 (exclusive)",
+                    })
+                }
+            }
+            Shape::Ramp {
+                pass_s,
+                blend_s,
+                hold_s,
+                ..
+            } => {
+                pos("pass_s", *pass_s)?;
+                pos("blend_s", *blend_s)?;
+                pos("hold_s", *hold_s + 1e-300)?;
+                if blend_s < pass_s {
+                    Ok(())
+                } else {
+                    Err(TrajectoryError::Setting {
+                        name: "blend_s",
+                        value: *blend_s,
+                        expected: "shorter than pass_s",
+                    })
+                }
+            }
             Shape::Step { at_s, .. } => pos("at_s", *at_s + 1e-300),
             Shape::Staircase { steps, hold_s, .. } => {
                 pos("steps", *steps as f64)?;
@@ -183,8 +292,15 @@ impl Trajectory {
     pub fn path_duration_s(&self) -> f64 {
         match &self.shape {
             Shape::Sine { freq_hz, .. }
+            | Shape::Triangle { freq_hz, .. }
             | Shape::Circle { freq_hz, .. }
             | Shape::Spiral { freq_hz, .. } => self.cycles / freq_hz,
+            Shape::Ramp {
+                pass_s,
+                blend_s,
+                hold_s,
+                ..
+            } => pass_s + blend_s + hold_s,
             Shape::Step { at_s, .. } => at_s + self.cycles,
             Shape::Staircase { steps, hold_s, .. } => (2 * steps + 1) as f64 * hold_s,
             Shape::Points { t_s, .. } => t_s.last().copied().unwrap_or(0.0),
@@ -209,6 +325,11 @@ impl Trajectory {
                 amplitude_um,
                 offset_um,
                 ..
+            }
+            | Shape::Triangle {
+                amplitude_um,
+                offset_um,
+                ..
             } => [offset_um + 0.5 * amplitude_um; 2],
             Shape::Circle { center_um, .. } | Shape::Spiral { center_um, .. } => *center_um,
             _ => self.path(self.path_duration_s()),
@@ -219,6 +340,7 @@ impl Trajectory {
     pub fn freq_hz(&self) -> Option<f64> {
         match &self.shape {
             Shape::Sine { freq_hz, .. }
+            | Shape::Triangle { freq_hz, .. }
             | Shape::Circle { freq_hz, .. }
             | Shape::Spiral { freq_hz, .. } => Some(*freq_hz),
             _ => None,
@@ -242,6 +364,25 @@ impl Trajectory {
                 freq_hz,
             } => {
                 let v = offset_um + 0.5 * amplitude_um * (1.0 - (2.0 * PI * freq_hz * t).cos());
+                [v, v]
+            }
+            Shape::Triangle {
+                amplitude_um,
+                offset_um,
+                freq_hz,
+                rounding,
+            } => {
+                let v = offset_um + rounded_triangle(t * freq_hz, *rounding) * amplitude_um;
+                [v, v]
+            }
+            Shape::Ramp {
+                from_um,
+                to_um,
+                pass_s,
+                blend_s,
+                ..
+            } => {
+                let v = from_um + (to_um - from_um) * blended_pass(t, *pass_s, *blend_s);
                 [v, v]
             }
             Shape::Step {
@@ -311,6 +452,21 @@ impl Trajectory {
     /// position to the path during the ramp-in (to the running path for a sine or a
     /// circle), then the path.
     pub fn reference(&self, t: f64) -> [f64; 2] {
+        let mut r = self.reference_both(t);
+        if let Some(i) = self.axes.held() {
+            let c = self.rest_after()[i];
+            r[i] = if t < self.ramp_in_s {
+                let s = 0.5 * (1.0 - (PI * t / self.ramp_in_s).cos());
+                self.start_um[i] + s * (c - self.start_um[i])
+            } else {
+                c
+            };
+        }
+        r
+    }
+
+    /// [`Self::reference`] with both axes on the path.
+    fn reference_both(&self, t: f64) -> [f64; 2] {
         let end = self.ramp_in_s + self.path_duration_s();
         if t > end && self.ramp_out_s > 0.0 {
             let s = 0.5 * (1.0 + (PI * ((t - end) / self.ramp_out_s).min(1.0)).cos());
@@ -324,7 +480,9 @@ impl Trajectory {
             // the stage's own transients, settle before the path is measured; the
             // other shapes blend to their first point.
             let p = match self.shape {
-                Shape::Sine { .. } | Shape::Circle { .. } => self.path(t - self.ramp_in_s),
+                Shape::Sine { .. } | Shape::Triangle { .. } | Shape::Circle { .. } => {
+                    self.path(t - self.ramp_in_s)
+                }
                 _ => self.path(0.0),
             };
             return [
@@ -392,9 +550,103 @@ impl Trajectory {
     }
 }
 
+/// A triangle wave of unit stroke (0 at phase 0, 1 at phase ½) with its corners
+/// replaced by parabolas over `rounding` of each half period: the velocity turns at
+/// constant acceleration, and the wave still spans exactly 0 to 1.
+fn rounded_triangle(phase: f64, rounding: f64) -> f64 {
+    let u = phase.rem_euclid(1.0);
+    // The linear wave's stroke grows so the rounded one spans 1; its slope is per period.
+    let stroke = 1.0 / (1.0 - 0.5 * rounding);
+    let slope = 2.0 * stroke;
+    let b = 0.25 * rounding;
+    // Distances from the nearest bottom (phase 0 or 1) and from the top (phase ½).
+    let bottom = u.min(1.0 - u);
+    let top = 0.5 - bottom;
+    let x = if bottom < b {
+        slope * b / 2.0 + slope * bottom * bottom / (2.0 * b)
+    } else if top < b {
+        stroke - slope * b / 2.0 - slope * top * top / (2.0 * b)
+    } else {
+        slope * bottom
+    };
+    x - slope * b / 2.0
+}
+
+/// A unit pass at constant velocity with constant-acceleration ends: 0 at `t ≤ 0`, 1 from
+/// `pass_s + blend_s` on (the cruise lasts `pass_s − blend_s`).
+fn blended_pass(t: f64, pass_s: f64, blend_s: f64) -> f64 {
+    let v = 1.0 / pass_s;
+    if t <= 0.0 {
+        0.0
+    } else if t < blend_s {
+        v * t * t / (2.0 * blend_s)
+    } else if t <= pass_s {
+        v * (t - 0.5 * blend_s)
+    } else if t < pass_s + blend_s {
+        1.0 - v * (pass_s + blend_s - t).powi(2) / (2.0 * blend_s)
+    } else {
+        1.0
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_rounded_triangle_spans_its_stroke_with_a_continuous_constant_velocity() {
+        let t = Trajectory::new(
+            Shape::Triangle {
+                amplitude_um: 10.0,
+                offset_um: 5.0,
+                freq_hz: 2.0,
+                rounding: 0.2,
+            },
+            1.0,
+        );
+        let dt = 1e-5;
+        let x: Vec<f64> = (0..=50_000)
+            .map(|k| t.reference(t.ramp_in_s + k as f64 * dt)[0])
+            .collect();
+        let (lo, hi) = x
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+                (a.min(*v), b.max(*v))
+            });
+        assert!(
+            (lo - 5.0).abs() < 1e-9 && (hi - 15.0).abs() < 1e-6,
+            "{lo} {hi}"
+        );
+        // Velocity continuous (no step bigger than the acceleration allows) and constant
+        // between the corners: 2 × stroke × f / (1 − rounding/2) = 44.44 µm/s.
+        let v: Vec<f64> = x.windows(2).map(|w| (w[1] - w[0]) / dt).collect();
+        let max_dv = v
+            .windows(2)
+            .map(|w| (w[1] - w[0]).abs())
+            .fold(0.0, f64::max);
+        assert!(max_dv < 0.1, "velocity jumps by {max_dv} µm/s");
+        let cruise = v[12_500];
+        assert!((cruise - 40.0 / 0.9).abs() < 1e-6, "{cruise}");
+    }
+
+    #[test]
+    fn the_ramp_cruises_at_constant_velocity_and_lands_on_its_end() {
+        let t = Trajectory::new(
+            Shape::Ramp {
+                from_um: 10.0,
+                to_um: 30.0,
+                pass_s: 0.5,
+                blend_s: 0.05,
+                hold_s: 0.1,
+            },
+            1.0,
+        );
+        let at = |s: f64| t.reference(t.ramp_in_s + s)[0];
+        assert!((at(0.0) - 10.0).abs() < 1e-12);
+        assert!((at(0.3) - at(0.2) - 4.0).abs() < 1e-9, "40 µm/s cruise");
+        assert!((at(0.55) - 30.0).abs() < 1e-12 && (at(0.64) - 30.0).abs() < 1e-12);
+        assert!((t.path_duration_s() - 0.65).abs() < 1e-12);
+    }
 
     #[test]
     fn circles_start_smoothly_and_keep_their_radius() {
@@ -478,12 +730,23 @@ pub enum Kind {
     Spiral,
     /// A step of A µm on both axes.
     Step,
+    /// A triangle of stroke A with rounded corners, centred in the travel range.
+    Triangle,
+    /// One pass of A µm at constant velocity (in 1/f s), centred in the travel range.
+    Ramp,
 }
 
 crate::choice::named_choice!(
     Kind,
     "trajectory",
-    &[Kind::Sine, Kind::Circle, Kind::Spiral, Kind::Step]
+    &[
+        Kind::Sine,
+        Kind::Circle,
+        Kind::Spiral,
+        Kind::Step,
+        Kind::Triangle,
+        Kind::Ramp
+    ]
 );
 
 impl Kind {
@@ -494,6 +757,8 @@ impl Kind {
             Self::Circle => "circle",
             Self::Spiral => "spiral",
             Self::Step => "step",
+            Self::Triangle => "triangle",
+            Self::Ramp => "ramp",
         }
     }
 }
@@ -513,15 +778,17 @@ pub fn standard(
     travel_um: f64,
 ) -> Result<Trajectory, TrajectoryError> {
     let c = 0.5 * travel_um;
+    // A stroke's lower end, so that it is centred in the travel.
+    let centred = if travel_um.is_finite() {
+        (0.5 * (travel_um - amplitude_um)).max(0.0)
+    } else {
+        0.0
+    };
     let (shape, default_cycles) = match kind {
         Kind::Sine => (
             Shape::Sine {
                 amplitude_um,
-                offset_um: if travel_um.is_finite() {
-                    (0.5 * (travel_um - amplitude_um)).max(0.0)
-                } else {
-                    0.0
-                },
+                offset_um: centred,
                 freq_hz: freq_hz.unwrap_or(0.5),
             },
             3.0,
@@ -550,9 +817,31 @@ pub fn standard(
             },
             0.5,
         ),
+        Kind::Triangle => (
+            Shape::Triangle {
+                amplitude_um,
+                offset_um: centred,
+                freq_hz: freq_hz.unwrap_or(0.5),
+                rounding: 0.1,
+            },
+            3.0,
+        ),
+        Kind::Ramp => {
+            let pass_s = 1.0 / freq_hz.unwrap_or(1.0);
+            (
+                Shape::Ramp {
+                    from_um: centred,
+                    to_um: centred + amplitude_um,
+                    pass_s,
+                    blend_s: 0.05 * pass_s,
+                    hold_s: 0.1 * pass_s,
+                },
+                1.0,
+            )
+        }
     };
     let mut t = Trajectory::new(shape, cycles.unwrap_or(default_cycles));
-    if matches!(kind, Kind::Sine | Kind::Circle) {
+    if matches!(kind, Kind::Sine | Kind::Triangle | Kind::Circle) {
         t.ramp_out_s = t.ramp_in_s;
     }
     t.validate()?;
