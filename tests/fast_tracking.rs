@@ -152,6 +152,40 @@ fn a_single_axis_sine_at_36_hz_leaves_the_other_axis_within_0_2_percent_on_every
 }
 
 #[test]
+fn a_40_um_step_held_100_s_under_feedforward_alone_drifts_under_0_1_percent_on_every_stage() {
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("fast_tracking_creep");
+    std::fs::create_dir_all(&dir).unwrap();
+    for (name, session) in stages() {
+        let with_creep = dir.join(format!("{name}-creep.json"));
+        let c = with_creep.to_str().unwrap();
+        let measured = json(&[
+            "experiment",
+            "creep",
+            "--session",
+            session,
+            "--save-session",
+            c,
+            "--json",
+        ]);
+        // Uncompensated the stack creeps by over 1 % of the step in 100 s.
+        assert!(f(&measured, "drift_pct_x") > 1.0, "{name}: {measured}");
+        // The step shaped as a 25 ms pass at constant velocity, held 100 s under the
+        // dynamic feedforward alone (the goal: drift ≤ 0.1 % of the step).
+        let v = track(
+            c,
+            "ramp",
+            "40",
+            "40",
+            "1",
+            "dynamic-ff",
+            &["--hold-s", "100"],
+        );
+        let drift = f(&v, "drift_pct");
+        assert!(drift <= 0.1, "{name}: drift {drift:.3} % ({v})");
+    }
+}
+
+#[test]
 fn learning_at_180_hz_cuts_the_feedback_error_fifty_fold_monotonically_on_every_stage() {
     for (name, session) in stages() {
         let sine = |controller: &str, extra: &[&str]| {

@@ -44,8 +44,8 @@ pub struct TrackArgs {
     /// The simulated stage's noise seed (the session's by default).
     #[arg(long)]
     pub seed: Option<u64>,
-    /// How long a step is held after it, s (reported: `drift_pct`, the position's
-    /// change from 0.5 s after the step to the end, as % of the step).
+    /// How long a step (or a ramp) is held after it, s (reported: `drift_pct`, the
+    /// position's change from 0.5 s after it lands to the end, as % of the step).
     #[arg(long)]
     pub hold_s: Option<f64>,
     #[command(flatten)]
@@ -103,10 +103,18 @@ pub fn trajectory(args: &TrackArgs, models: &[BoucWenParams; 2]) -> Result<Traje
         travel,
     )?;
     t.axes = args.axes;
-    if let (Some(hold), Shape::Step { at_s, .. }) = (args.hold_s, &t.shape) {
-        // The step's path lasts `at_s + cycles`: the hold is the part after the step.
-        let _ = at_s;
-        t.cycles = hold;
+    if let Some(hold) = args.hold_s {
+        match &mut t.shape {
+            // The step's path lasts `at_s + cycles`: the hold is the part after the step.
+            Shape::Step { .. } => t.cycles = hold,
+            Shape::Ramp { hold_s, .. } => *hold_s = hold,
+            _ => {
+                return Err(anyhow!(
+                    "--hold-s holds a step or a ramp at its end, not a {}",
+                    t.shape.name()
+                ));
+            }
+        }
         t.validate()?;
     }
     Ok(t)
@@ -653,23 +661,32 @@ const DRIFT_FROM_S: f64 = 0.5;
 const DRIFT_WINDOW_S: f64 = 0.01;
 
 impl Drift {
-    /// A watch for a step trajectory held at least a second past [`DRIFT_FROM_S`].
+    /// A watch for a step (or a ramp, a shaped step) held at least a second past
+    /// [`DRIFT_FROM_S`] after it lands.
     fn of(t: &Trajectory) -> Option<Self> {
-        match t.shape {
+        let (step_um, lands_s) = match t.shape {
             Shape::Step {
                 from_um,
                 to_um,
                 at_s,
-            } if t.path_duration_s() - at_s > DRIFT_FROM_S + 1.0 => Some(Self {
-                step_um: (to_um - from_um).abs(),
-                from_s: t.ramp_in_s + at_s + DRIFT_FROM_S,
-                end_s: t.ramp_in_s + t.path_duration_s(),
-                start: ([0.0; 2], 0),
-                last: std::collections::VecDeque::new(),
-                window: 0,
-            }),
-            _ => None,
-        }
+            } => ((to_um - from_um).abs(), at_s),
+            Shape::Ramp {
+                from_um,
+                to_um,
+                pass_s,
+                blend_s,
+                ..
+            } => ((to_um - from_um).abs(), pass_s + blend_s),
+            _ => return None,
+        };
+        (t.path_duration_s() - lands_s > DRIFT_FROM_S + 1.0).then(|| Self {
+            step_um,
+            from_s: t.ramp_in_s + lands_s + DRIFT_FROM_S,
+            end_s: t.ramp_in_s + t.path_duration_s(),
+            start: ([0.0; 2], 0),
+            last: std::collections::VecDeque::new(),
+            window: 0,
+        })
     }
 
     fn push(&mut self, s: &Sample) {

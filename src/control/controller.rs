@@ -322,7 +322,8 @@ impl AxisController {
         self.dynamic = dynamic;
     }
 
-    /// Puts in (or takes out) the creep compensation the dynamic modes run.
+    /// Puts in (or takes out) the creep compensation the feedforward runs (static or
+    /// dynamic).
     pub fn set_creep(&mut self, creep: Option<CreepInverse>) {
         self.creep = creep;
     }
@@ -392,7 +393,11 @@ impl AxisController {
     ) -> f64 {
         let (lo, hi) = self.limiter.range_v();
         let target_um = match mode {
-            Mode::Feedforward | Mode::Composite => Some(reference_um),
+            // The static inverse compensates creep too, where it was measured.
+            Mode::Feedforward | Mode::Composite => Some(match &mut self.creep {
+                Some(c) => c.step(reference_um + correction_um),
+                None => reference_um + correction_um,
+            }),
             Mode::DynamicFeedforward | Mode::Dynamic => {
                 let p = match &mut self.dynamic {
                     Some(d) => d.step(ahead_um),
@@ -407,14 +412,9 @@ impl AxisController {
             }
             Mode::Open | Mode::Feedback => None,
         };
-        let correction_um = if mode.is_dynamic() {
-            0.0
-        } else {
-            correction_um
-        };
         let ff_v = match (mode, target_um) {
             (Mode::Open, _) => reference_um / self.open_gain_um_per_v,
-            (_, Some(p_um)) => match self.inverse.step_within(p_um + correction_um, lo, hi) {
+            (_, Some(p_um)) => match self.inverse.step_within(p_um, lo, hi) {
                 Ok(u) => u,
                 // A locally non-invertible model: hold the last feedforward voltage.
                 Err(_) => self.last_ff_v,
