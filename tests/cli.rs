@@ -351,6 +351,8 @@ fn track_json_has_the_documented_keys_and_writes_every_tick() {
         "rms_err_y_um",
         "err_pct_x",
         "err_pct_y",
+        "e_rms_pct_x",
+        "e_rms_pct_y",
         "radial_max_um",
     ] {
         let x = v[key].as_f64().unwrap_or_else(|| panic!("{key} in {v}"));
@@ -359,8 +361,9 @@ fn track_json_has_the_documented_keys_and_writes_every_tick() {
     assert_eq!(v["trips"], serde_json::json!([]));
     assert!(v["radial_max_um"].as_f64().unwrap() < 1.0, "{v}");
     let text = std::fs::read_to_string(&out).unwrap();
-    // 0.25 s ramp-in + one 1 Hz revolution at 10 kHz, after two header lines.
-    assert_eq!(text.lines().count(), 12_500 + 2);
+    // 0.25 s ramp-in + one 1 Hz revolution + 0.25 s lead-out at 10 kHz, after two
+    // header lines.
+    assert_eq!(text.lines().count(), 15_000 + 2);
     let sine = json(&[
         "track",
         "--trajectory",
@@ -616,8 +619,8 @@ fn track_out_streams_every_tick_with_the_same_figures() {
     assert_eq!(plain, streamed);
     let text = std::fs::read_to_string(&path).unwrap();
     let rows = text.lines().filter(|l| !l.starts_with('#')).count() - 1;
-    // 0.25 s ramp-in plus one 1 s cycle at 10 kHz.
-    assert_eq!(rows, 12_500);
+    // 0.25 s ramp-in, one 1 s cycle and a 0.25 s lead-out at 10 kHz.
+    assert_eq!(rows, 15_000);
     assert_eq!(plain["samples"].as_u64(), Some(10_000));
 }
 

@@ -143,6 +143,10 @@ pub struct Report {
     /// The auto-tuner (`tune --controller irc`, both axes, 27 plants each) on the
     /// default session's measured plant: wall time, s.
     pub tune_wall_s: Figure,
+    /// One learning iteration (`track --learn`) on the 10 µm, 180 Hz sine (36 cycles,
+    /// 0.7 s with its lead-in and lead-out, 7 000 ticks) under the dynamic controller:
+    /// the trial on a fresh simulated stage plus the update, ms.
+    pub ilc_iteration_ms: Figure,
     /// The plain C loops of `benches/bw_reference.c`, built and run in this run where a
     /// C compiler is there (absent otherwise): the reference for the two figures above.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -335,6 +339,8 @@ pub fn run(quick: bool) -> Result<Report> {
         return Err(anyhow!("the tuner benchmark failed: {e}"));
     }
 
+    let ilc_iteration_ms = ilc_iteration(&session, runs)?;
+
     #[cfg(feature = "gui")]
     let gui_frame_ms = Some(gui_frames(runs)?);
     #[cfg(not(feature = "gui"))]
@@ -362,6 +368,7 @@ pub fn run(quick: bool) -> Result<Report> {
         closed_loop_realtime_factor: closed_loop,
         geometry_recompute_ms,
         tune_wall_s,
+        ilc_iteration_ms,
         c_reference: c_reference(),
         gui_frame_ms,
     })
@@ -438,6 +445,11 @@ pub fn print(report: &Report, json: bool) -> Result<()> {
         "s",
         &report.tune_wall_s,
     )?;
+    line(
+        "ILC iteration, 180 Hz sine, 7 000 ticks",
+        "ms",
+        &report.ilc_iteration_ms,
+    )?;
     if let Some(c) = &report.c_reference {
         outln!(
             "  {:<44} {:>12.4} {:<10} (lanes: {:.4} ns/s/cand, one thread; {})",
@@ -454,4 +466,62 @@ pub fn print(report: &Report, json: bool) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// [`Report::ilc_iteration_ms`]: trials of the learning run, each from rest on a fresh
+/// simulated stage, and the update between them.
+fn ilc_iteration(session: &piezo_workbench::session::Session, runs: usize) -> Result<Figure> {
+    use piezo_workbench::control::controller::common_travel_um;
+    use piezo_workbench::control::learning::{Learner, LearningConfig};
+    use piezo_workbench::control::run_trajectory_with;
+    use piezo_workbench::control::trajectory::{Kind, standard};
+    let models = super::track::session_models(session)?;
+    let plant = session
+        .plant
+        .as_ref()
+        .ok_or_else(|| anyhow!("the default session has no measured plant"))?;
+    let travel = common_travel_um(&models, 150.0).unwrap_or(50.0);
+    let traj = standard(Kind::Sine, 10.0, Some(180.0), Some(36.0), travel)?;
+    let config = ControlConfig {
+        mode: Mode::Dynamic,
+        ..session.control.clone()
+    };
+    let dt = 1.0 / config.control_rate_hz;
+    let ticks = (traj.duration_s() / dt).round() as usize;
+    let learner = Learner::new(
+        plant,
+        &config.designs(),
+        Mode::Dynamic,
+        dt,
+        ticks,
+        &LearningConfig::default(),
+    );
+    let mut corrections = vec![[0.0; 2]; ticks];
+    let mut failure = None;
+    let figure = measure(runs, || {
+        let t = Instant::now();
+        let mut errors = Vec::with_capacity(ticks);
+        let trial = SimStage::new(session.stage.clone())
+            .map_err(|e| anyhow!("{e:?}"))
+            .and_then(|mut stage| {
+                let mut lp = ClosedLoop::new(&mut stage, config.clone(), models)?;
+                lp.set_plant(session.plant.clone());
+                Ok(run_trajectory_with(
+                    &mut lp,
+                    &traj,
+                    10.0,
+                    &corrections,
+                    &mut |s| errors.push(s.error_um),
+                ))
+            });
+        match trial {
+            Ok(_) => learner.update(&mut corrections, &errors),
+            Err(e) => failure = Some(e),
+        }
+        t.elapsed().as_secs_f64() * 1e3
+    });
+    match failure {
+        Some(e) => Err(e),
+        None => Ok(figure),
+    }
 }

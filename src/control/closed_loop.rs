@@ -539,6 +539,13 @@ pub fn run_trajectory_with<S: Stage>(
         _ => None,
     };
     let mut warnings = Vec::new();
+    if internal.as_ref().is_some_and(|(im, _)| !im.is_active()) {
+        internal = None;
+        warnings.push(
+            "no internal model at the reference's harmonics: this loop leaves a lightly damped mode in the correction path (it peaks over 20 dB on the measured model); a damping structure (irc, ppf) takes one"
+                .to_owned(),
+        );
+    }
     for k in 0..ticks {
         let now = k as f64 * dt;
         let mut c = corrections_um.get(k).copied().unwrap_or([0.0, 0.0]);

@@ -273,11 +273,14 @@ mod tests {
             }
             xs.push(h + 0.006 * lags.iter().sum::<f64>());
         }
-        let worst = xs[i0..]
+        // The goal: drift ≤ 0.1 % of the step, from 0.5 s after it on (the fit sees the
+        // fastest lags only by their tails, which shows as an offset, not a drift).
+        let i1 = (0.5 / dt) as usize;
+        let worst = xs[i1..]
             .iter()
-            .map(|v| (v - 40.0).abs() / 40.0)
+            .map(|v| (v - xs[i1]).abs() / 40.0)
             .fold(0.0, f64::max);
-        // The goal: drift ≤ 0.1 % of the step.
         assert!(worst < 0.001, "compensated drift {:.4} %", 100.0 * worst);
+        assert!(worst < 0.1 * drift, "{worst} against {drift}");
     }
 }

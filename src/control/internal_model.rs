@@ -43,6 +43,11 @@ pub const MAX_PHASE_SPREAD_RAD: f64 = PI / 3.0;
 /// The most the bank's sensitivity on the model may peak (6 dB).
 pub const MAX_SENSITIVITY: f64 = 2.0;
 
+/// The most the correction path |P̂| may peak anywhere on the grid for a bank to run
+/// (20 dB: a damping loop leaves it at 2.5–5 on the shipped stage and its perturbed
+/// twins; a PID, with or without notches, at 30–40).
+pub const MAX_PATH_PEAK: f64 = 10.0;
+
 /// Each slowdown of the adaptation multiplies μ by this.
 pub const SLOWDOWN: f64 = 0.7;
 
@@ -110,6 +115,14 @@ impl InternalModel {
             // sensitivity on the model, |1 / (1 + P̂ C)|, is checked on a fine grid and the
             // adaptation slowed until it peaks under MAX_SENSITIVITY.
             let grid = sensitivity_grid(fundamental_hz, top, &path);
+            // A loop that leaves a lightly damped mode in the path (a plain PID, or one
+            // that notches the mode out instead of damping it) amplifies the bank's
+            // skirts there by the mode's whole peak, where the hysteresis path's phase is
+            // least like the model's: such a loop gets no bank.
+            let path_peak = grid.iter().map(|g| g.1.norm()).fold(0.0, f64::max);
+            if path_peak > MAX_PATH_PEAK {
+                return Vec::new();
+            }
             let mut rates = vec![mu0; candidates.len()];
             for _ in 0..MAX_SLOWDOWNS * candidates.len().max(1) {
                 let (peak, at_hz) = bank_sensitivity_peak(&grid, &candidates, &rates, dt_s);
@@ -134,6 +147,12 @@ impl InternalModel {
                 .collect()
         });
         Self { axes }
+    }
+
+    /// Whether either axis has an oscillator (a loop that leaves a mode undamped in the
+    /// path gets none).
+    pub fn is_active(&self) -> bool {
+        self.axes.iter().any(|a| !a.is_empty())
     }
 
     /// How many harmonics each axis models.

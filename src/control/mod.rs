@@ -3,6 +3,7 @@
 //! that runs them over any [`crate::stage::Stage`]. Single-threaded and deterministic;
 //! the worker thread drives it live.
 
+pub mod airborne;
 pub mod autotune;
 pub mod closed_loop;
 pub mod controller;
