@@ -351,6 +351,42 @@ fn triangles_and_ramps_run_and_the_dynamic_controller_follows_them_better() {
 }
 
 #[test]
+fn the_airborne_preset_reports_its_residual_beside_the_latency_bound() {
+    let (_, session) = &stages()[0];
+    let v = track(
+        session,
+        "airborne",
+        "48",
+        "1",
+        "1",
+        "composite",
+        &["--duration-s", "2"],
+    );
+    for key in [
+        "residual_rms_um",
+        "residual_peak_um",
+        "residual_px_rms",
+        "bound_rms_um",
+    ] {
+        assert!(
+            v[key].as_f64().is_some_and(|x| x.is_finite() && x > 0.0),
+            "{key}: {v}"
+        );
+    }
+    let (residual, bound) = (f(&v, "residual_rms_um"), f(&v, "bound_rms_um"));
+    assert!(
+        (f(&v, "residual_px_rms") - residual / 4.6).abs() < 1e-12,
+        "{v}"
+    );
+    // A real stage leaves more than the perfect one fed the same predictor, and the
+    // bound is what the latency costs: well under the random motion's 0.1 µm rms, far
+    // over nothing (0.5 ms at up to 300 Hz cannot be predicted away).
+    assert!(residual > bound, "{v}");
+    assert!(bound > 0.02 && bound < 0.1, "{v}");
+    assert!(v["trips"].as_array().unwrap().is_empty(), "{v}");
+}
+
+#[test]
 fn dynamic_modes_refuse_a_session_without_a_measured_plant() {
     let dir = tempfile::tempdir().unwrap();
     let mut s: serde_json::Value =

@@ -44,6 +44,12 @@ pub struct TrackArgs {
     /// The simulated stage's noise seed (the session's by default).
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Airborne: the measured run's length, s (default 10).
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    /// Airborne: the pixel pitch the residual is also given in, µm.
+    #[arg(long, default_value_t = 4.6)]
+    pub pixel_um: f64,
     /// How long a step (or a ramp) is held after it, s (reported: `drift_pct`, the
     /// position's change from 0.5 s after it lands to the end, as % of the step).
     #[arg(long)]
@@ -287,6 +293,18 @@ struct TrackJson<'a> {
     cross_axis_pct: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     drift_pct: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    residual_rms_um: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    residual_peak_um: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    residual_px_rms: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    bound_rms_um: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    bound_peak_um: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    above_tenth_px_pct: Option<f64>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     iterations: Vec<Iteration>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -317,6 +335,9 @@ pub fn track(
     let mut session = load_session(session)?;
     if let Some(seed) = args.seed {
         session.stage.seed = seed;
+    }
+    if args.kind == Kind::Airborne {
+        return airborne(&session, args, json, stage);
     }
     let planned = trajectory(args, &session_models(&session)?)?;
     // Step figures need the ticks; a long hold keeps none (its drift is taken as it
@@ -371,22 +392,32 @@ pub fn track(
         None => run(&session, args, stage, keep, &corrections, &mut observe)?,
     };
     let drift_pct = drift.as_ref().and_then(Drift::pct);
+    report(args, json, &r, Some(&planned), drift_pct, None, iterations)
+}
+
+/// Prints a run's figures (with the airborne preset's, for that run).
+fn report(
+    args: &TrackArgs,
+    json: bool,
+    r: &RunRecord,
+    planned: Option<&Trajectory>,
+    drift_pct: Option<f64>,
+    air: Option<piezo_workbench::control::airborne::AirborneFigures>,
+    iterations: Vec<Iteration>,
+) -> Result<()> {
     for w in &r.warnings {
         eprintln!("warning: {w}");
     }
     let m = &r.metrics;
     // Step figures, for a step trajectory.
-    let (step_x, step_y) = match (
-        &args.kind,
-        trajectory(args, &session_models(&session)?)?.shape,
-    ) {
+    let (step_x, step_y) = match (&args.kind, planned.map(|t| t.shape.clone())) {
         (
             Kind::Step,
-            Shape::Step {
+            Some(Shape::Step {
                 from_um,
                 to_um,
                 at_s,
-            },
+            }),
         ) => {
             let ramp = Trajectory::new(
                 Shape::Step {
@@ -422,6 +453,12 @@ pub fn track(
         e_rms_pct_y: 100.0 * m.rms_err_y_um / args.amplitude_um,
         cross_axis_pct: args.axes.held().map(|i| [m.err_pct_x, m.err_pct_y][i]),
         drift_pct,
+        residual_rms_um: air.map(|a| a.residual_rms_um),
+        residual_peak_um: air.map(|a| a.residual_peak_um),
+        residual_px_rms: air.map(|a| a.residual_px_rms),
+        bound_rms_um: air.map(|a| a.bound_rms_um),
+        bound_peak_um: air.map(|a| a.bound_peak_um),
+        above_tenth_px_pct: air.map(|a| a.above_tenth_px_pct),
         iterations,
         radial_max_um: m.radial_max_um,
         radial_rms_um: m.radial_rms_um,
@@ -717,4 +754,84 @@ impl Drift {
         let d = |i: usize| (end[i] - self.start.0[i]).abs() / n as f64;
         Some(100.0 * d(0).max(d(1)) / self.step_um)
     }
+}
+
+/// `track --trajectory airborne`: the synthetic image shift
+/// ([`piezo_workbench::control::airborne`]) followed through the gyro's latency by the
+/// predictor and the stage's loop; the residual is the true shift minus the stage's
+/// position, the bound what a perfect stage fed the same predictor would leave.
+fn airborne(session: &Session, args: &TrackArgs, json: bool, stage: &str) -> Result<()> {
+    use piezo_workbench::control::airborne::{Airborne, AirborneAccumulator, AirborneConfig};
+    use piezo_workbench::control::metrics::TrackingAccumulator;
+    let models = session_models(session)?;
+    if args.mode.is_dynamic() && session.plant.is_none() {
+        return Err(anyhow!(
+            "the {} controller inverts the measured plant, and the session has none: measure it with `piezo-workbench experiment sweep --save-session FILE`",
+            args.mode.name()
+        ));
+    }
+    let travel = common_travel_um(&models, 150.0).unwrap_or(50.0);
+    let config = AirborneConfig {
+        seed: args.seed.unwrap_or(1),
+        duration_s: args.duration_s.unwrap_or(10.0),
+        pixel_um: args.pixel_um,
+        ..AirborneConfig::default()
+    };
+    let mut control = session.control.clone();
+    control.mode = args.mode;
+    let dt = 1.0 / control.control_rate_hz;
+    let air = Airborne::new(config, dt, [0.5 * travel; 2])?;
+    let mut st = open_stage(stage, session)?;
+    if !st.capabilities().host_closed_loop {
+        return Err(anyhow!(
+            "the airborne preset needs a host loop (its reference is predicted as it happens)"
+        ));
+    }
+    let (record, figures) = {
+        let mut lp = ClosedLoop::new(&mut st, control, models)?;
+        lp.set_plant(session.plant.clone());
+        lp.set_creep(session.model.creep.as_ref());
+        let mut residuals = AirborneAccumulator::new(config.pixel_um);
+        let mut tracking = TrackingAccumulator::new(args.amplitude_um, None, None);
+        let ramp_ticks = (air.ramp_in_s() / dt).round() as usize;
+        for k in 0..air.ticks() {
+            let s = lp.tick_planned(&|ahead| air.reference_um(k, ahead, [0.0, 0.0]), [0.0, 0.0]);
+            if k >= ramp_ticks {
+                let truth = air.shift_um(k + 1);
+                let perfect = air.predicted_um(k + 1, 0.0);
+                residuals.push(
+                    [truth[0] - s.measured_um[0], truth[1] - s.measured_um[1]],
+                    [truth[0] - perfect[0], truth[1] - perfect[1]],
+                );
+                tracking.push(s.t_s - air.ramp_in_s(), s.reference_um, s.measured_um);
+            }
+        }
+        let trips = lp
+            .tripped()
+            .map(|r| vec![r.to_string()])
+            .unwrap_or_default();
+        (
+            RunRecord {
+                samples: Vec::new(),
+                metrics: tracking.finish(),
+                trips,
+                warnings: Vec::new(),
+                mode: lp.mode(),
+            },
+            residuals.finish(),
+        )
+    };
+    st.go_safe()
+        .map_err(|e| anyhow!("returning the stage to 0 V: {e}"))?;
+    eprintln!(
+        "airborne (synthetic) seed {}, {} s: residual {:.3} µm rms, {:.3} µm peak ({:.4} px rms at {} µm), bound {:.3} µm rms",
+        config.seed,
+        config.duration_s,
+        figures.residual_rms_um,
+        figures.residual_peak_um,
+        figures.residual_px_rms,
+        config.pixel_um,
+        figures.bound_rms_um
+    );
+    report(args, json, &record, None, None, Some(figures), Vec::new())
 }

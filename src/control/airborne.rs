@@ -72,8 +72,12 @@ pub struct AirborneConfig {
     pub random_band_hz: [f64; 2],
     /// The gyro's latency, s.
     pub latency_s: f64,
-    /// The gyro's noise, µm rms (also the predictor's regularisation).
+    /// The gyro's noise, µm rms.
     pub gyro_noise_um: f64,
+    /// The noise the predictor is designed for, µm rms (at least the gyro's): above the
+    /// gyro's own it trades a little of the bound for a much smoother reference, which
+    /// the stage's dynamic inverse would otherwise amplify.
+    pub predictor_noise_um: f64,
     /// Pixel pitch, µm (the residual is also given in pixels).
     pub pixel_um: f64,
 }
@@ -94,6 +98,7 @@ impl Default for AirborneConfig {
             random_band_hz: [10.0, 300.0],
             latency_s: 0.5e-3,
             gyro_noise_um: 0.001,
+            predictor_noise_um: 0.001,
             pixel_um: 4.6,
         }
     }
@@ -351,7 +356,11 @@ impl Airborne {
             for j in 0..n {
                 m[(i, j)] = r((i as f64 - j as f64) * self.dt_s);
             }
-            m[(i, i)] += self.config.gyro_noise_um.powi(2);
+            m[(i, i)] += self
+                .config
+                .gyro_noise_um
+                .max(self.config.predictor_noise_um)
+                .powi(2);
         }
         // The gyro sample i ticks back is the motion `horizon + i·dt` before the target.
         let p = DVector::from_iterator(n, (0..n).map(|i| r(horizon_s + i as f64 * self.dt_s)));

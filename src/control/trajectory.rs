@@ -706,6 +706,9 @@ pub enum TrajectoryError {
     /// The points of a point trajectory do not make a path.
     #[error("{0}")]
     Points(&'static str),
+    /// The kind is not a planned path (the airborne preset is seen only as it happens).
+    #[error("the {0} reference is not a planned path")]
+    NotPlanned(&'static str),
     /// A points file could not be read.
     #[error("{}{}: {message}", path.display(), line.map(|l| format!(":{l}")).unwrap_or_default())]
     File {
@@ -734,6 +737,9 @@ pub enum Kind {
     Triangle,
     /// One pass of A µm at constant velocity (in 1/f s), centred in the travel range.
     Ramp,
+    /// The synthetic airborne image shift ([`super::airborne`]): not a planned path, so
+    /// [`standard`] does not make it.
+    Airborne,
 }
 
 crate::choice::named_choice!(
@@ -745,7 +751,8 @@ crate::choice::named_choice!(
         Kind::Spiral,
         Kind::Step,
         Kind::Triangle,
-        Kind::Ramp
+        Kind::Ramp,
+        Kind::Airborne
     ]
 );
 
@@ -759,6 +766,7 @@ impl Kind {
             Self::Step => "step",
             Self::Triangle => "triangle",
             Self::Ramp => "ramp",
+            Self::Airborne => "airborne",
         }
     }
 }
@@ -785,6 +793,7 @@ pub fn standard(
         0.0
     };
     let (shape, default_cycles) = match kind {
+        Kind::Airborne => return Err(TrajectoryError::NotPlanned(kind.name())),
         Kind::Sine => (
             Shape::Sine {
                 amplitude_um,

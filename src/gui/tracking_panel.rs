@@ -181,10 +181,16 @@ fn draw(p: &mut TrackingPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
     ui.heading("Tracking");
     ui.horizontal_wrapped(|ui| {
         let p = &mut *p;
-        for k in [Kind::Sine, Kind::Circle, Kind::Spiral] {
+        for k in [
+            Kind::Sine,
+            Kind::Triangle,
+            Kind::Circle,
+            Kind::Spiral,
+            Kind::Ramp,
+        ] {
             ui.selectable_value(&mut p.kind, k, k.name());
         }
-        let amplitude_name = if p.kind == Kind::Sine {
+        let amplitude_name = if matches!(p.kind, Kind::Sine | Kind::Triangle | Kind::Ramp) {
             "Stroke"
         } else {
             "Diameter"
