@@ -277,6 +277,24 @@ fn a_learned_table_replays_from_the_session() {
         replayed <= 1.5 * final_rms,
         "replayed {replayed} µm, learned {final_rms} µm"
     );
+    // Learning under the feedforward alone (no loop) runs through the host loop too.
+    let ff = track(session, "sine", "10", "180", "36", "dynamic-ff", &[]);
+    let ff_learned = track(
+        session,
+        "sine",
+        "10",
+        "180",
+        "36",
+        "dynamic-ff",
+        &["--learn", "8"],
+    );
+    let rms = |v: &serde_json::Value| f(v, "rms_err_x_um").max(f(v, "rms_err_y_um"));
+    assert!(
+        rms(&ff_learned) < 0.1 * rms(&ff),
+        "dynamic-ff {} µm, learned {} µm",
+        rms(&ff),
+        rms(&ff_learned)
+    );
     // A different trajectory does not replay it.
     let out = Command::new(env!("CARGO_BIN_EXE_piezo-workbench"))
         .args([

@@ -202,9 +202,28 @@ pub fn run(
             corrections,
             sink,
         ))
+    } else if !corrections.is_empty()
+        && caps.host_closed_loop
+        && caps
+            .host_loop_max_rate_hz
+            .is_none_or(|m| m >= config.control_rate_hz)
+    {
+        // A learned correction is applied tick by tick: a feedforward run with one goes
+        // through the host loop too (it reads no measurement).
+        let mut lp = ClosedLoop::new(&mut stage, config, models)?;
+        lp.set_plant(session.plant.clone());
+        lp.set_creep(session.model.creep.as_ref());
+        Ok(stream(
+            &mut lp,
+            &traj,
+            args.amplitude_um,
+            keep,
+            corrections,
+            sink,
+        ))
     } else if !corrections.is_empty() {
         Err(anyhow!(
-            "a learned correction needs a host loop, which this stage cannot run"
+            "a learned correction is applied tick by tick, at the session's control rate, which this link cannot keep"
         ))
     } else {
         // A board plays whole segments: the run is in memory anyway.

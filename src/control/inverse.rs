@@ -36,9 +36,6 @@ use crate::plant::AxisPlant;
 /// Above this share of the control rate a root is kept only at DC.
 pub const ROOT_LIMIT_OF_RATE: f64 = 0.4;
 
-/// The least damping an antiresonance keeps in the inverse (see [`DynamicInverse::new`]).
-pub const MIN_INVERSE_DAMPING: f64 = 0.1;
-
 /// Why no inverse could be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum InverseError {
@@ -153,29 +150,7 @@ impl DynamicInverse {
         // Causal part: zeros at the modes, poles at the stable plant zeros, paired into
         // second-order sections (each as polynomials in z⁻¹).
         let zeros = quadratics(&pick(RootUse::Cancelled));
-        // An antiresonance (a lightly damped plant zero) would be a lightly damped pole of
-        // the inverse, with a gain of 1/(2ζ) there: fine for a planned reference with
-        // nothing at that frequency, ringing for a broadband one (a predicted image
-        // shift). Its damping is raised to at least MIN_INVERSE_DAMPING, which keeps the
-        // inverse exact well below it.
-        let damped: Vec<Complex<f64>> = roots
-            .iter()
-            .filter(|r| r.use_ == RootUse::Inverted)
-            .map(|r| {
-                let wn = r.s.norm();
-                let zeta = (-r.s.re / wn).max(MIN_INVERSE_DAMPING);
-                let s = if r.s.im.abs() > 0.0 && zeta < 1.0 {
-                    Complex::new(
-                        -zeta * wn,
-                        r.s.im.signum() * wn * (1.0 - zeta * zeta).sqrt(),
-                    )
-                } else {
-                    r.s
-                };
-                z_of(s)
-            })
-            .collect();
-        let poles = quadratics(&damped);
+        let poles = quadratics(&pick(RootUse::Inverted));
         let n = zeros.len().max(poles.len());
         let one = [1.0, 0.0, 0.0];
         let sections: Vec<Biquad> = (0..n)
