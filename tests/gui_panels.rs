@@ -299,6 +299,41 @@ fn the_ab_run_fills_a_result_row_for_every_controller() {
 }
 
 #[test]
+fn learning_from_the_tracking_panel_lowers_the_error_and_stores_the_table() {
+    let _heavy = cpu_heavy();
+    let mut h = harness(PanelKind::Tracking);
+    {
+        let s = h.state_mut();
+        s.tracking.kind = piezo_workbench::control::trajectory::Kind::Sine;
+        s.tracking.amplitude_um = 10.0;
+        s.tracking.freq_hz = 180.0;
+        s.tracking.cycles = 36.0;
+        s.tracking.mode = piezo_workbench::control::Mode::Dynamic;
+        s.tracking.learn_iterations = 3;
+    }
+    h.step();
+    h.get_by_label("Learn").click_accesskit();
+    assert!(
+        step_until(&mut h, Duration::from_secs(120), |a| a
+            .tracking
+            .learned
+            .is_some()),
+        "learning did not finish: {:?}",
+        h.state().tracking.failure
+    );
+    h.step();
+    let s = h.state();
+    let table = s.tracking.learned.as_ref().unwrap();
+    let rms: Vec<f64> = table.iterations.iter().map(|i| i.e_rms_um).collect();
+    assert_eq!(rms.len(), 4, "{rms:?}");
+    // Three updates cut a 180 Hz sine's error at least five-fold.
+    assert!(rms[3] < 0.2 * rms[0], "{rms:?}");
+    assert_eq!(s.session.learned.as_ref(), Some(table));
+    assert!(s.tracking.learning.is_none());
+    assert!(h.query_by_label("Learning (ILC)").is_some());
+}
+
+#[test]
 fn the_hardware_window_connects_and_shows_the_idn_and_link_figures() {
     let _heavy = cpu_heavy();
     use piezo_workbench::stage::redpitaya::RedPitayaConfig;

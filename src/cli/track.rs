@@ -159,17 +159,17 @@ pub fn run(
     {
         let max_hz = caps.host_loop_max_rate_hz.unwrap_or(0.0);
         let config = link_rate_loop(session, &caps, config, max_hz)?;
-        let mut lp = ClosedLoop::new(&mut stage, config, models)?;
-        lp.set_plant(session.plant.clone());
-        lp.set_creep(session.model.creep.as_ref());
-        Ok(stream(
-            &mut lp,
+        stream(
+            &mut stage,
+            config,
+            models,
+            session,
             &traj,
             args.amplitude_um,
             keep,
             corrections,
             sink,
-        ))
+        )
     } else if caps.host_closed_loop && feedback {
         // Both axes' gains are gated on the measured plant; without one, the run goes
         // ahead on the simulated stage with a warning (the detector still watches it).
@@ -191,17 +191,17 @@ pub fn run(
             }
             Err(e) => return Err(e.into()),
         }
-        let mut lp = ClosedLoop::new(&mut stage, config, models)?;
-        lp.set_plant(session.plant.clone());
-        lp.set_creep(session.model.creep.as_ref());
-        Ok(stream(
-            &mut lp,
+        stream(
+            &mut stage,
+            config,
+            models,
+            session,
             &traj,
             args.amplitude_um,
             keep,
             corrections,
             sink,
-        ))
+        )
     } else if !corrections.is_empty()
         && caps.host_closed_loop
         && caps
@@ -210,17 +210,17 @@ pub fn run(
     {
         // A learned correction is applied tick by tick: a feedforward run with one goes
         // through the host loop too (it reads no measurement).
-        let mut lp = ClosedLoop::new(&mut stage, config, models)?;
-        lp.set_plant(session.plant.clone());
-        lp.set_creep(session.model.creep.as_ref());
-        Ok(stream(
-            &mut lp,
+        stream(
+            &mut stage,
+            config,
+            models,
+            session,
             &traj,
             args.amplitude_um,
             keep,
             corrections,
             sink,
-        ))
+        )
     } else if !corrections.is_empty() {
         Err(anyhow!(
             "a learned correction is applied tick by tick, at the session's control rate, which this link cannot keep"
@@ -245,15 +245,24 @@ pub fn run(
     Ok(record)
 }
 
-/// A host loop run through [`run_trajectory_into`], keeping the ticks only if asked.
+/// A host loop over `stage` with the session's measured plant and creep, run through
+/// [`run_trajectory_with`], keeping the ticks only if asked.
+#[allow(clippy::too_many_arguments)]
 fn stream<S: piezo_workbench::stage::Stage>(
-    lp: &mut ClosedLoop<S>,
+    stage: S,
+    config: piezo_workbench::control::ControlConfig,
+    models: [BoucWenParams; 2],
+    session: &Session,
     traj: &Trajectory,
     stroke_um: f64,
     keep: bool,
     corrections: &[[f64; 2]],
     sink: &mut dyn FnMut(&Sample),
-) -> RunRecord {
+) -> Result<RunRecord> {
+    let mut lp = ClosedLoop::new(stage, config, models)?;
+    lp.set_plant(session.plant.clone());
+    lp.set_creep(session.model.creep.as_ref());
+    let lp = &mut lp;
     let mut kept = Vec::new();
     let mut record = run_trajectory_with(lp, traj, stroke_um, corrections, &mut |s| {
         if keep {
@@ -262,7 +271,7 @@ fn stream<S: piezo_workbench::stage::Stage>(
         sink(s);
     });
     record.samples = kept;
-    record
+    Ok(record)
 }
 
 /// A host loop over a slow link: the control rate drops to what the link keeps (a whole

@@ -319,6 +319,46 @@ pub fn learn<E>(
     })
 }
 
+/// One learning trial on a fresh simulated stage (a copy of `stage`, its noise seed
+/// moved on by `trial`): the trajectory from rest under `control` with the measured
+/// `plant` (and `creep`, if measured), the corrections applied; returns the trial's
+/// figures and its sampled errors per tick, or why it failed (a fault or a trip).
+#[allow(clippy::too_many_arguments)]
+pub fn sim_trial(
+    stage: &crate::stage::sim::SimStageConfig,
+    trial: u64,
+    control: &super::ControlConfig,
+    models: [crate::hysteresis::BoucWenParams; 2],
+    plant: &PlantModel,
+    creep: Option<&super::creep::CreepModels>,
+    trajectory: &Trajectory,
+    stroke_um: f64,
+    corrections: &[[f64; 2]],
+) -> Result<(Iteration, Vec<[f64; 2]>), String> {
+    let mut config = stage.clone();
+    config.seed = config.seed.wrapping_add(trial);
+    let mut sim = crate::stage::sim::SimStage::new(config).map_err(|e| format!("{e:?}"))?;
+    let mut lp =
+        super::ClosedLoop::new(&mut sim, control.clone(), models).map_err(|e| e.to_string())?;
+    lp.set_plant(Some(plant.clone()));
+    lp.set_creep(creep);
+    let mut errors = Vec::new();
+    let r = super::run_trajectory_with(&mut lp, trajectory, stroke_um, corrections, &mut |s| {
+        errors.push(s.error_um)
+    });
+    if let Some(trip) = r.trips.first() {
+        return Err(format!("trial {trial} tripped: {trip}"));
+    }
+    let m = &r.metrics;
+    Ok((
+        Iteration {
+            e_rms_um: m.rms_err_x_um.max(m.rms_err_y_um),
+            e_max_um: m.max_err_x_um.max(m.max_err_y_um),
+        },
+        errors,
+    ))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -55,6 +55,8 @@ pub enum JobOwner {
     LoopMeasurement,
     /// The tuning panel's auto-tune.
     Tune,
+    /// The tracking panel's learning run.
+    Learn,
     /// The identification panel's fit.
     Fit,
     /// A sweep import; `restoring` is the session's reference when it reloads its own.
@@ -161,6 +163,16 @@ impl WorkbenchApp {
                 (Some(JobOwner::Tune), Progress::Tune(share)) => {
                     self.tuning.structure.tuning = Some(share);
                 }
+                (
+                    Some(JobOwner::Learn),
+                    Progress::Learn {
+                        trial,
+                        of,
+                        iteration,
+                    },
+                ) => {
+                    self.tracking.on_trial(trial, of, iteration);
+                }
                 _ => {}
             },
             Event::Finished { id, outcome } => {
@@ -244,6 +256,7 @@ impl WorkbenchApp {
             JobOwner::Plant => self.tuning.measuring = None,
             JobOwner::LoopMeasurement => self.tuning.structure.measuring = None,
             JobOwner::Tune => self.tuning.structure.tuning = None,
+            JobOwner::Learn => self.tracking.learning = None,
             JobOwner::StepTest(_) => {
                 self.tuning.identifying = false;
                 self.tuning.step_progress = None;
@@ -424,6 +437,23 @@ impl WorkbenchApp {
                 analysis,
                 compute_ms,
             } => self.geometry.store(*geometry, Ok(*analysis), compute_ms),
+            Output::Learned(table) => {
+                let it = &table.iterations;
+                self.view.status = match (
+                    it.first(),
+                    it.iter().map(|i| i.e_rms_um).reduce(f64::min),
+                ) {
+                    (Some(first), Some(best)) => format!(
+                        "learned over {} trials: rms error from {:.4} to {:.4} µm (the table is in the session)",
+                        it.len(),
+                        first.e_rms_um,
+                        best
+                    ),
+                    _ => "learned".to_owned(),
+                };
+                self.session.learned = Some((*table).clone());
+                self.tracking.learned = Some(*table);
+            }
             Output::Run { .. } => {}
         }
     }
@@ -438,6 +468,7 @@ fn owner_name(owner: &JobOwner) -> &'static str {
         JobOwner::Plant => "plant measurement",
         JobOwner::LoopMeasurement => "closed-loop measurement",
         JobOwner::Tune => "auto-tune",
+        JobOwner::Learn => "learning",
         JobOwner::Fit => "fit",
         JobOwner::Import { .. } => "import",
         JobOwner::Export => "export",

@@ -1,7 +1,9 @@
-//! The tracking panel: sine, circle and spiral settings, the controller, the XY plot at
-//! equal aspect (desired and actual), error against time, the metrics table, and an A/B
-//! view that runs open loop, feedforward, PID and composite on the same trajectory (from
-//! rest each time, as fast as the machine allows) and shows them side by side.
+//! The tracking panel: sine, triangle, circle, spiral and ramp settings, the controller,
+//! the XY plot at equal aspect (desired and actual), error against time, the metrics
+//! table, an A/B view that runs every controller on the same trajectory (from rest each
+//! time, as fast as the machine allows) and shows them side by side, and learning (ILC on
+//! the simulated twin, a worker job): error against trial on a log axis and the learned
+//! correction, the table stored in the session.
 
 use std::collections::VecDeque;
 use std::sync::Arc;
@@ -11,12 +13,13 @@ use egui_plot::{Legend, Plot};
 
 use super::panel::{Panel, PanelCx};
 use super::plot::{SeriesCache, min_max_decimate};
-use super::state::RunOwner;
+use super::state::{JobOwner, RunOwner};
 use crate::control::controller::common_travel_um;
+use crate::control::learning::{Iteration, LearnedTable};
 use crate::control::metrics::TrackingMetrics;
 use crate::control::trajectory::{Kind, standard};
 use crate::control::{Mode, Sample, Trajectory};
-use crate::worker::{Command, Pacing};
+use crate::worker::{Command, Job, LearnSetup, Pacing};
 
 /// One finished run.
 #[derive(Debug, Clone)]
@@ -55,6 +58,23 @@ pub struct TrackingPanel {
     xy_cache: SeriesCache<TraceKey>,
     error_cache: SeriesCache<TraceKey>,
     ab_caches: [SeriesCache<TraceKey>; AB_MODES.len()],
+    /// Learning updates the next "Learn" runs.
+    pub learn_iterations: usize,
+    /// The learning job running, and its trials so far.
+    pub learning: Option<Learning>,
+    /// The last learned table.
+    pub learned: Option<LearnedTable>,
+}
+
+/// A learning job in flight.
+#[derive(Debug, Clone)]
+pub struct Learning {
+    /// The job.
+    pub job: crate::worker::JobId,
+    /// Trials planned.
+    pub of: usize,
+    /// Trials done, in order.
+    pub trials: Vec<Iteration>,
 }
 
 /// Which trace a plot shows: a finished run's (by its allocation: a trace never changes
@@ -76,6 +96,9 @@ impl Default for TrackingPanel {
             last: None,
             live: Vec::new(),
             ab: Vec::new(),
+            learn_iterations: 10,
+            learning: None,
+            learned: None,
             ab_queue: VecDeque::new(),
             failure: None,
             xy_cache: SeriesCache::default(),
@@ -170,6 +193,63 @@ fn on_ab_done(p: &mut TrackingPanel, cx: &mut PanelCx<'_>, result: Option<TrackR
     next_ab(p, cx);
 }
 
+impl TrackingPanel {
+    /// A learning trial finished.
+    pub fn on_trial(&mut self, trial: usize, of: usize, iteration: Iteration) {
+        if let Some(l) = &mut self.learning {
+            l.of = of;
+            if l.trials.len() == trial {
+                l.trials.push(iteration);
+            }
+        }
+    }
+}
+
+/// Starts learning the panel's trajectory under its controller on the simulated twin.
+pub fn start_learning(p: &mut TrackingPanel, cx: &mut PanelCx<'_>) {
+    let setup = (|| -> Result<LearnSetup, String> {
+        let trajectory = trajectory(p, cx)?;
+        let plant = cx.session.plant.clone().ok_or(
+            "learning inverts the measured plant: measure it first (PID tuning, then Measure plant)",
+        )?;
+        let models = [cx.session.model.x, cx.session.model.y];
+        let [Some(x), Some(y)] = models else {
+            return Err("learning needs both axes' hysteresis models".into());
+        };
+        if !p.mode.uses_feedforward() {
+            return Err(format!(
+                "learning corrects the feedforward: {} has none",
+                p.mode.name()
+            ));
+        }
+        let mut control = cx.session.control.clone();
+        control.mode = p.mode;
+        Ok(LearnSetup {
+            stage: cx.session.stage.clone(),
+            control,
+            models: [x, y],
+            plant,
+            creep: cx.session.model.creep.clone(),
+            trajectory,
+            stroke_um: p.amplitude_um,
+            iterations: p.learn_iterations,
+        })
+    })();
+    match setup {
+        Ok(setup) => {
+            p.failure = None;
+            let of = setup.iterations + 1;
+            let job = cx.begin(JobOwner::Learn, Job::Learn(Box::new(setup)));
+            p.learning = Some(Learning {
+                job,
+                of,
+                trials: Vec::new(),
+            });
+        }
+        Err(e) => p.failure = Some(e),
+    }
+}
+
 impl Panel for TrackingPanel {
     fn ui(&mut self, ui: &mut egui::Ui, cx: &mut PanelCx<'_>) {
         draw(self, cx, ui);
@@ -241,11 +321,34 @@ fn draw(p: &mut TrackingPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
             cx.send(Command::Stop);
             cx.send(Command::SetPacing(Pacing::RealTime));
         }
+        ui.separator();
+        let label = ui.label("Learning iterations");
+        ui.add(egui::DragValue::new(&mut p.learn_iterations).range(1..=50))
+            .labelled_by(label.id);
+        let learning = p.learning.as_ref().map(|l| l.job);
+        if ui
+            .add_enabled(!busy && learning.is_none(), egui::Button::new("Learn"))
+            .on_hover_text(
+                "ILC on the simulated twin: each trial from rest, the correction stored in the session",
+            )
+            .clicked()
+        {
+            start_learning(p, cx);
+        }
+        if let Some(job) = learning
+            && ui.button("Cancel learning").clicked()
+        {
+            cx.send(Command::Cancel(job));
+        }
         if let Some(f) = &p.failure {
             ui.colored_label(ui.visuals().error_fg_color, f);
         }
     });
     ui.separator();
+    if p.learning.is_some() || p.learned.is_some() {
+        learning_view(p, ui);
+        ui.separator();
+    }
     if !p.ab.is_empty() || p.ab_running() {
         ab_view(p, ui);
         return;
@@ -379,4 +482,68 @@ fn ab_view(p: &mut TrackingPanel, ui: &mut egui::Ui) {
     if !p.ab_running() && ui.button("Back to single runs").clicked() {
         p.ab.clear();
     }
+}
+
+/// The learning view: each trial's error against its number on a log axis, and the
+/// learned correction of each stack's displacement against time.
+fn learning_view(p: &TrackingPanel, ui: &mut egui::Ui) {
+    let (trials, of, table) = match (&p.learning, &p.learned) {
+        (Some(l), _) => (l.trials.as_slice(), l.of, None),
+        (None, Some(t)) => (t.iterations.as_slice(), t.iterations.len(), Some(t)),
+        (None, None) => return,
+    };
+    ui.horizontal(|ui| {
+        ui.strong("Learning (ILC)");
+        match (trials.first(), trials.last()) {
+            (Some(first), Some(last)) => ui.label(format!(
+                "trial {} of {}: rms {:.4} µm (first {:.4} µm, {:.0} times lower), max {:.4} µm",
+                trials.len(),
+                of,
+                last.e_rms_um,
+                first.e_rms_um,
+                first.e_rms_um / last.e_rms_um.max(1e-12),
+                last.e_max_um
+            )),
+            _ => ui.label(format!("running the first of {of} trials")),
+        };
+    });
+    ui.columns(2, |cols| {
+        let rms: Vec<[f64; 2]> = trials
+            .iter()
+            .enumerate()
+            .map(|(i, t)| [i as f64, t.e_rms_um.max(1e-6).log10()])
+            .collect();
+        let max: Vec<[f64; 2]> = trials
+            .iter()
+            .enumerate()
+            .map(|(i, t)| [i as f64, t.e_max_um.max(1e-6).log10()])
+            .collect();
+        Plot::new("ilc_error")
+            .height(180.0)
+            .legend(Legend::default())
+            .x_axis_label("trial")
+            .y_axis_label("log10 of the error, µm")
+            .show(&mut cols[0], |plot| {
+                plot.line(egui_plot::Line::new("rms", egui_plot::PlotPoints::new(rms)));
+                plot.line(egui_plot::Line::new("max", egui_plot::PlotPoints::new(max)));
+            });
+        if let Some(t) = table {
+            let dt = 1.0 / t.control_rate_hz;
+            let series = |v: &[f64]| -> egui_plot::PlotPoints<'static> {
+                let t: Vec<f64> = (0..v.len()).map(|k| k as f64 * dt).collect();
+                egui_plot::PlotPoints::new(min_max_decimate(&t, v, 2000))
+            };
+            Plot::new("ilc_correction")
+                .height(180.0)
+                .legend(Legend::default())
+                .x_axis_label("t, s")
+                .y_axis_label("learned correction, µm")
+                .show(&mut cols[1], |plot| {
+                    plot.line(egui_plot::Line::new("X", series(&t.correction_x_um)));
+                    plot.line(egui_plot::Line::new("Y", series(&t.correction_y_um)));
+                });
+        } else {
+            cols[1].label("The learned correction appears when learning ends.");
+        }
+    });
 }

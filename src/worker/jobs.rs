@@ -304,6 +304,82 @@ pub(super) fn tune_job(
     }
 }
 
+/// The learning job: trials on fresh copies of the simulated stage, one update between
+/// each, a progress event per trial; cancelled between trials.
+pub(super) fn learn_job(
+    id: JobId,
+    setup: &super::LearnSetup,
+    cancel: &AtomicBool,
+    reporter: &Reporter,
+) -> Outcome {
+    use crate::control::learning::{
+        Learned, LearnedTable, Learner, LearningConfig, learn, sim_trial,
+    };
+    let s = setup;
+    let dt = 1.0 / s.control.control_rate_hz;
+    let ticks = (s.trajectory.duration_s() / dt).round() as usize;
+    let learner = Learner::new(
+        &s.plant,
+        &s.control.designs(),
+        s.control.mode,
+        dt,
+        ticks,
+        &LearningConfig::default(),
+    );
+    let mut trial_no = 0u64;
+    let mut trial = |c: &[[f64; 2]]| {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(None);
+        }
+        let r = sim_trial(
+            &s.stage,
+            trial_no,
+            &s.control,
+            s.models,
+            &s.plant,
+            s.creep.as_ref(),
+            &s.trajectory,
+            s.stroke_um,
+            c,
+        )
+        .map_err(Some);
+        trial_no += 1;
+        r
+    };
+    let of = s.iterations + 1;
+    let learned: Result<Learned, Option<String>> = learn(
+        &learner,
+        ticks,
+        s.iterations,
+        &mut trial,
+        &mut |trial, it| {
+            reporter.emit(Event::Progress {
+                id,
+                progress: Progress::Learn {
+                    trial,
+                    of,
+                    iteration: *it,
+                },
+            });
+        },
+    );
+    match learned {
+        Ok(out) => {
+            let (x, y) = out.corrections.iter().map(|c| (c[0], c[1])).unzip();
+            Outcome::Done(Output::Learned(Box::new(LearnedTable {
+                trajectory: s.trajectory.clone(),
+                mode: s.control.mode,
+                control_rate_hz: s.control.control_rate_hz,
+                correction_x_um: x,
+                correction_y_um: y,
+                iterations: out.iterations,
+            })))
+        }
+        Err(None) => Outcome::Stopped { played_s: 0.0 },
+        Err(Some(e)) => Outcome::failed(e),
+    }
+}
+
 /// Imports a sweep file and hashes it.
 pub(super) fn import_job(path: PathBuf, columns: Option<String>) -> Outcome {
     use crate::sweep::{ColumnMap, ImportOptions, SweepError, import};
@@ -374,6 +450,8 @@ pub(super) enum ComputeKind {
     Fit,
     /// `Job::Tune`.
     Tune,
+    /// `Job::Learn`.
+    Learn,
 }
 
 /// A running compute job's cancel flag.

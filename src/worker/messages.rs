@@ -111,6 +111,10 @@ pub enum Job {
         /// How to tune.
         settings: Box<TuneSettings>,
     },
+    /// Learn a feedforward correction for a trajectory (ILC) on the simulated twin: each
+    /// trial from rest on a fresh copy of the stage (on a job thread; cancellable between
+    /// trials).
+    Learn(Box<LearnSetup>),
     /// Fit Bouc–Wen to a record (on a job thread; a new fit cancels the running one).
     Fit {
         /// Drive voltage, V.
@@ -155,6 +159,7 @@ impl Job {
             Job::MeasurePlant(_) => "plant measurement",
             Job::MeasureLoop(_) => "closed-loop measurement",
             Job::Tune { .. } => "auto-tune",
+            Job::Learn(_) => "learning",
             Job::Fit { .. } => "fit",
             Job::ImportSweep { .. } => "import",
             Job::ExportRecording(_) => "export",
@@ -220,6 +225,36 @@ pub enum Progress {
     Fit(Box<FitProgress>),
     /// The auto-tuner's share done (0–1).
     Tune(f64),
+    /// A learning trial finished: its number (0 without correction) and figures.
+    Learn {
+        /// The trial.
+        trial: usize,
+        /// Trials planned (the first plus one per update).
+        of: usize,
+        /// Its figures.
+        iteration: crate::control::learning::Iteration,
+    },
+}
+
+/// What [`Job::Learn`] learns on.
+#[derive(Debug, Clone)]
+pub struct LearnSetup {
+    /// The simulated stage the trials copy.
+    pub stage: crate::stage::sim::SimStageConfig,
+    /// The controller (its mode must have feedforward).
+    pub control: ControlConfig,
+    /// The feedforward models.
+    pub models: [BoucWenParams; 2],
+    /// The measured plant (the learning filter's model).
+    pub plant: PlantModel,
+    /// The measured creep, if any.
+    pub creep: Option<crate::control::creep::CreepModels>,
+    /// The trajectory.
+    pub trajectory: Trajectory,
+    /// Stroke for the error percentage, µm.
+    pub stroke_um: f64,
+    /// Updates (trials: one more).
+    pub iterations: usize,
 }
 
 /// What a job that completed produced.
@@ -252,6 +287,8 @@ pub enum Output {
     Loop(Box<LoopResponse>),
     /// An auto-tuner's result.
     Tuned(Box<Tuned>),
+    /// A learned table.
+    Learned(Box<crate::control::learning::LearnedTable>),
     /// A fit's result.
     Fitted(Box<FitResult>),
     /// An imported sweep file.

@@ -295,6 +295,28 @@ impl State {
                 });
                 true
             }
+            Job::Learn(setup) => {
+                if !setup.control.mode.uses_feedforward() {
+                    self.emit(Event::Started { id });
+                    return self.finish(
+                        id,
+                        Outcome::failed(format!(
+                            "learning corrects the feedforward: the {} controller has none",
+                            setup.control.mode.name()
+                        )),
+                    );
+                }
+                let cancel = Arc::new(AtomicBool::new(false));
+                self.cancel_flags.push(jobs::CancelFlag {
+                    id,
+                    kind: jobs::ComputeKind::Learn,
+                    flag: cancel.clone(),
+                });
+                jobs::spawn(&self.reporter, id, "learn", move |r| {
+                    jobs::learn_job(id, &setup, &cancel, r)
+                });
+                true
+            }
             Job::ImportSweep { path, columns } => {
                 jobs::spawn(&self.reporter, id, "import", move |_| {
                     jobs::import_job(path, columns)
