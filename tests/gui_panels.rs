@@ -331,6 +331,27 @@ fn learning_from_the_tracking_panel_lowers_the_error_and_stores_the_table() {
     assert_eq!(s.session.learned.as_ref(), Some(table));
     assert!(s.tracking.learning.is_none());
     assert!(h.query_by_label("Learning (ILC)").is_some());
+    // Learn once, replay: "Run" on the same settings applies the table on the worker's
+    // own stage, and the error stays down where the learning left it.
+    let learned = rms[3];
+    h.get_by_label("Run").click_accesskit();
+    assert!(
+        step_until(&mut h, Duration::from_secs(60), |a| a
+            .tracking
+            .last
+            .is_some()
+            && !a.view.running()),
+        "the replay did not finish"
+    );
+    let s = h.state();
+    assert!(s.tracking.replaying);
+    let m = &s.tracking.last.as_ref().unwrap().metrics;
+    let replayed = m.rms_err_x_um.max(m.rms_err_y_um);
+    assert!(
+        replayed < 2.0 * learned && replayed < 0.3 * rms[0],
+        "replayed {replayed} µm, learned {learned} µm, first {} µm",
+        rms[0]
+    );
 }
 
 #[test]

@@ -26,6 +26,7 @@ fn start(w: &Worker, trajectory: Trajectory, stroke_um: f64) -> JobId {
     w.begin(Job::Track {
         trajectory,
         stroke_um,
+        corrections: None,
     })
     .expect("the worker is up")
 }

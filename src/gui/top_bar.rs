@@ -77,7 +77,7 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
             );
             let mode = app.session.control.mode;
             app.view
-                .start_run(super::state::RunOwner::TopBar, mode, t, 40.0);
+                .start_run(super::state::RunOwner::TopBar, mode, t, 40.0, None);
         }
         if !app.view.trips.is_empty() && ui.button("Reset trip").clicked() {
             app.view.send(Command::Reset);

@@ -64,6 +64,8 @@ pub struct TrackingPanel {
     pub learning: Option<Learning>,
     /// The last learned table.
     pub learned: Option<LearnedTable>,
+    /// Whether the last run replayed the session's learned table.
+    pub replaying: bool,
 }
 
 /// A learning job in flight.
@@ -99,6 +101,7 @@ impl Default for TrackingPanel {
             learn_iterations: 10,
             learning: None,
             learned: None,
+            replaying: false,
             ab_queue: VecDeque::new(),
             failure: None,
             xy_cache: SeriesCache::default(),
@@ -139,7 +142,16 @@ fn start(p: &mut TrackingPanel, cx: &mut PanelCx<'_>, mode: Mode, owner: RunOwne
             p.failure = None;
             cx.send(Command::SetMode(mode));
             let stroke = p.amplitude_um;
-            cx.view.start_run(owner, mode, t, stroke);
+            // The session's learned table replays on the run it was learned for.
+            let rate = cx.session.control.control_rate_hz;
+            let corrections = cx
+                .session
+                .learned
+                .as_ref()
+                .filter(|l| l.matches(&t, mode, rate))
+                .map(|l| Arc::new(l.corrections()));
+            p.replaying = corrections.is_some();
+            cx.view.start_run(owner, mode, t, stroke, corrections);
         }
         Err(e) => p.failure = Some(e),
     }
@@ -506,6 +518,13 @@ fn learning_view(p: &TrackingPanel, ui: &mut egui::Ui) {
             )),
             _ => ui.label(format!("running the first of {of} trials")),
         };
+        if table.is_some() {
+            ui.label(if p.replaying {
+                "the last run replayed this table"
+            } else {
+                "Run replays it on this trajectory and controller"
+            });
+        }
     });
     ui.columns(2, |cols| {
         let rms: Vec<[f64; 2]> = trials

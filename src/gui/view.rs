@@ -124,6 +124,7 @@ impl ViewState {
         mode: Mode,
         trajectory: Trajectory,
         stroke_um: f64,
+        corrections: Option<std::sync::Arc<Vec<[f64; 2]>>>,
     ) -> JobId {
         if let Some((old, ..)) = self.jobs.run() {
             self.jobs.remove(old);
@@ -133,6 +134,7 @@ impl ViewState {
             Job::Track {
                 trajectory,
                 stroke_um,
+                corrections,
             },
         )
     }

@@ -76,6 +76,9 @@ pub enum Job {
         trajectory: Trajectory,
         /// Stroke for the error percentage, µm.
         stroke_um: f64,
+        /// A learned correction of each stack's displacement per tick, replayed (see
+        /// [`crate::control::learning`]); `None` for none.
+        corrections: Option<Arc<Vec<[f64; 2]>>>,
     },
     /// Record an identification sweep from the stage.
     RecordSweep(RecordSettings),

@@ -28,6 +28,7 @@ struct Run {
     ticks: usize,
     paused: bool,
     samples: Vec<Sample>,
+    corrections: Option<Arc<Vec<[f64; 2]>>>,
 }
 
 /// Everything the worker thread owns.
@@ -238,7 +239,8 @@ impl State {
             Job::Track {
                 trajectory,
                 stroke_um,
-            } => self.start_run(id, trajectory, stroke_um),
+                corrections,
+            } => self.start_run(id, trajectory, stroke_um, corrections),
             Job::RecordSweep(_)
             | Job::RecordCompensated { .. }
             | Job::StepTest { .. }
@@ -358,7 +360,13 @@ impl State {
         }
     }
 
-    fn start_run(&mut self, id: JobId, trajectory: Trajectory, stroke_um: f64) -> bool {
+    fn start_run(
+        &mut self,
+        id: JobId,
+        trajectory: Trajectory,
+        stroke_um: f64,
+        corrections: Option<Arc<Vec<[f64; 2]>>>,
+    ) -> bool {
         self.stop_run();
         if let Err(e) = trajectory.validate() {
             return self.finish(id, Outcome::failed(e.to_string()));
@@ -377,6 +385,7 @@ impl State {
             ticks,
             paused: false,
             samples: Vec::with_capacity(ticks.min(2_000_000)),
+            corrections,
         });
         self.reset_pacing();
         self.emit(Event::Started { id })
@@ -525,8 +534,12 @@ impl State {
                     r.tick += 1;
                     let trajectory = &r.trajectory;
                     self.hold_um = trajectory.reference(t);
-                    self.lp
-                        .tick_planned(&|d| trajectory.reference(t + d), [0.0, 0.0])
+                    let c = r
+                        .corrections
+                        .as_ref()
+                        .and_then(|c| c.get(r.tick - 1).copied())
+                        .unwrap_or([0.0, 0.0]);
+                    self.lp.tick_planned(&|d| trajectory.reference(t + d), c)
                 }
                 _ => self.lp.tick(self.hold_um),
             };

@@ -47,6 +47,7 @@ fn a_panic_inside_the_worker_is_an_event_not_a_crash() {
         .begin(Job::Track {
             trajectory: hold,
             stroke_um: 5.0,
+            corrections: None,
         })
         .unwrap();
     wait_for(&w, |e| matches!(e, Event::Started { .. }));

@@ -168,6 +168,7 @@ pub fn start_step_test(p: &mut TuningPanel, cx: &mut PanelCx<'_>) {
         mode,
         trajectory,
         (to_um - from_um).abs().max(1.0),
+        None,
     );
 }
 
