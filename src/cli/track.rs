@@ -151,25 +151,15 @@ pub fn run(
             args.mode.name()
         ));
     }
-    let record = if caps.host_closed_loop
+    // A host loop (its configuration), or none: a board plays whole segments.
+    let host = if caps.host_closed_loop
         && feedback
         && caps
             .host_loop_max_rate_hz
             .is_some_and(|m| m < config.control_rate_hz)
     {
         let max_hz = caps.host_loop_max_rate_hz.unwrap_or(0.0);
-        let config = link_rate_loop(session, &caps, config, max_hz)?;
-        stream(
-            &mut stage,
-            config,
-            models,
-            session,
-            &traj,
-            args.amplitude_um,
-            keep,
-            corrections,
-            sink,
-        )
+        Some(link_rate_loop(session, &caps, config.clone(), max_hz)?)
     } else if caps.host_closed_loop && feedback {
         // Both axes' gains are gated on the measured plant; without one, the run goes
         // ahead on the simulated stage with a warning (the detector still watches it).
@@ -191,17 +181,7 @@ pub fn run(
             }
             Err(e) => return Err(e.into()),
         }
-        stream(
-            &mut stage,
-            config,
-            models,
-            session,
-            &traj,
-            args.amplitude_um,
-            keep,
-            corrections,
-            sink,
-        )
+        Some(config.clone())
     } else if !corrections.is_empty()
         && caps.host_closed_loop
         && caps
@@ -210,6 +190,15 @@ pub fn run(
     {
         // A learned correction is applied tick by tick: a feedforward run with one goes
         // through the host loop too (it reads no measurement).
+        Some(config.clone())
+    } else if !corrections.is_empty() {
+        return Err(anyhow!(
+            "a learned correction is applied tick by tick, at the session's control rate, which this link cannot keep"
+        ));
+    } else {
+        None
+    };
+    let record = if let Some(config) = host {
         stream(
             &mut stage,
             config,
@@ -221,10 +210,6 @@ pub fn run(
             corrections,
             sink,
         )
-    } else if !corrections.is_empty() {
-        Err(anyhow!(
-            "a learned correction is applied tick by tick, at the session's control rate, which this link cannot keep"
-        ))
     } else {
         // A board plays whole segments: the run is in memory anyway.
         run_trajectory_blocks(
@@ -678,14 +663,7 @@ fn learn(
                 r.trips.join("; ")
             ));
         }
-        let m = &r.metrics;
-        Ok((
-            Iteration {
-                e_rms_um: m.rms_err_x_um.max(m.rms_err_y_um),
-                e_max_um: m.max_err_x_um.max(m.max_err_y_um),
-            },
-            errors,
-        ))
+        Ok((Iteration::of(&r.metrics), errors))
     };
     let out = learn(&learner, ticks, iterations, &mut trial, &mut |j, it| {
         eprintln!(
@@ -696,15 +674,7 @@ fn learn(
     if let Some(why) = &out.stopped {
         eprintln!("{why}");
     }
-    let (x, y) = out.corrections.iter().map(|c| (c[0], c[1])).unzip();
-    Ok(LearnedTable {
-        trajectory: traj,
-        mode: args.mode,
-        control_rate_hz: session.control.control_rate_hz,
-        correction_x_um: x,
-        correction_y_um: y,
-        iterations: out.iterations,
-    })
+    Ok(out.into_table(traj, args.mode, session.control.control_rate_hz))
 }
 
 /// The drift of a held step: the mean position over [`DRIFT_WINDOW_S`] from

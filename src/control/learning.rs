@@ -83,6 +83,17 @@ pub struct Iteration {
     pub e_max_um: f64,
 }
 
+impl Iteration {
+    /// A trial's figures from its tracking figures: the worse axis's rms and the largest
+    /// error of either.
+    pub fn of(m: &super::metrics::TrackingMetrics) -> Self {
+        Self {
+            e_rms_um: m.rms_err_x_um.max(m.rms_err_y_um),
+            e_max_um: m.max_err_x_um.max(m.max_err_y_um),
+        }
+    }
+}
+
 /// A learned correction, kept in the session so it can be replayed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -276,6 +287,28 @@ pub struct Learned {
     pub stopped: Option<String>,
 }
 
+impl Learned {
+    /// The table to keep in a session: the best correction, learned on `trajectory`
+    /// under `mode` at `control_rate_hz`, with every trial's figures.
+    pub fn into_table(
+        self,
+        trajectory: Trajectory,
+        mode: Mode,
+        control_rate_hz: f64,
+    ) -> LearnedTable {
+        let (correction_x_um, correction_y_um) =
+            self.corrections.iter().map(|c| (c[0], c[1])).unzip();
+        LearnedTable {
+            trajectory,
+            mode,
+            control_rate_hz,
+            correction_x_um,
+            correction_y_um,
+            iterations: self.iterations,
+        }
+    }
+}
+
 /// One trial: runs the trajectory with the given corrections from rest and returns its
 /// figures and its sampled errors per tick.
 pub type Trial<'a, E> = dyn FnMut(&[[f64; 2]]) -> Result<(Iteration, Vec<[f64; 2]>), E> + 'a;
@@ -349,14 +382,7 @@ pub fn sim_trial(
     if let Some(trip) = r.trips.first() {
         return Err(format!("trial {trial} tripped: {trip}"));
     }
-    let m = &r.metrics;
-    Ok((
-        Iteration {
-            e_rms_um: m.rms_err_x_um.max(m.rms_err_y_um),
-            e_max_um: m.max_err_x_um.max(m.max_err_y_um),
-        },
-        errors,
-    ))
+    Ok((Iteration::of(&r.metrics), errors))
 }
 
 #[cfg(test)]

@@ -312,9 +312,7 @@ pub(super) fn learn_job(
     cancel: &AtomicBool,
     reporter: &Reporter,
 ) -> Outcome {
-    use crate::control::learning::{
-        Learned, LearnedTable, Learner, LearningConfig, learn, sim_trial,
-    };
+    use crate::control::learning::{Learned, Learner, LearningConfig, learn, sim_trial};
     let s = setup;
     let dt = 1.0 / s.control.control_rate_hz;
     let ticks = (s.trajectory.duration_s() / dt).round() as usize;
@@ -364,17 +362,11 @@ pub(super) fn learn_job(
         },
     );
     match learned {
-        Ok(out) => {
-            let (x, y) = out.corrections.iter().map(|c| (c[0], c[1])).unzip();
-            Outcome::Done(Output::Learned(Box::new(LearnedTable {
-                trajectory: s.trajectory.clone(),
-                mode: s.control.mode,
-                control_rate_hz: s.control.control_rate_hz,
-                correction_x_um: x,
-                correction_y_um: y,
-                iterations: out.iterations,
-            })))
-        }
+        Ok(out) => Outcome::Done(Output::Learned(Box::new(out.into_table(
+            s.trajectory.clone(),
+            s.control.mode,
+            s.control.control_rate_hz,
+        )))),
         Err(None) => Outcome::Stopped { played_s: 0.0 },
         Err(Some(e)) => Outcome::failed(e),
     }
