@@ -368,40 +368,89 @@ fn triangles_and_ramps_run_and_the_dynamic_controller_follows_them_better() {
     }
 }
 
+/// The airborne goals: seed 1, 10 s, residual ≤ 0.23 µm rms and ≤ 0.46 µm peak, and
+/// within 1.5× of the bound (a perfect stage in the same 10 kHz loop fed the best linear
+/// predictor), on every stage, under `dynamic` with nothing set by hand.
 #[test]
-fn the_airborne_preset_reports_its_residual_beside_the_latency_bound() {
-    let (_, session) = &stages()[0];
-    let v = track(
-        session,
-        "airborne",
-        "48",
-        "1",
-        "1",
-        "composite",
-        &["--duration-s", "2"],
-    );
-    for key in [
-        "residual_rms_um",
-        "residual_peak_um",
-        "residual_px_rms",
-        "bound_rms_um",
-    ] {
-        assert!(
-            v[key].as_f64().is_some_and(|x| x.is_finite() && x > 0.0),
-            "{key}: {v}"
+fn the_airborne_preset_stays_within_a_tenth_of_a_pixel_and_1_5_times_the_bound_on_every_stage() {
+    for (name, session) in stages() {
+        let v = json(&[
+            "track",
+            "--trajectory",
+            "airborne",
+            "--controller",
+            "dynamic",
+            "--seed",
+            "1",
+            "--duration-s",
+            "10",
+            "--session",
+            session,
+            "--json",
+        ]);
+        for key in [
+            "residual_rms_um",
+            "residual_peak_um",
+            "residual_px_rms",
+            "bound_rms_um",
+            "bound_instant_rms_um",
+        ] {
+            assert!(
+                v[key].as_f64().is_some_and(|x| x.is_finite() && x > 0.0),
+                "{name} {key}: {v}"
+            );
+        }
+        let (rms, peak, bound) = (
+            f(&v, "residual_rms_um"),
+            f(&v, "residual_peak_um"),
+            f(&v, "bound_rms_um"),
         );
+        assert!(
+            (f(&v, "residual_px_rms") - rms / 4.6).abs() < 1e-12,
+            "{name}: {v}"
+        );
+        assert!(rms <= 0.23, "{name}: residual {rms} µm rms");
+        assert!(peak <= 0.46, "{name}: residual peak {peak} µm");
+        assert!(
+            rms <= 1.5 * bound,
+            "{name}: residual {rms} vs bound {bound}"
+        );
+        // A real stage leaves more than the perfect one; the bound is what the latency
+        // and the loop's one tick cost: well under the random motion's 0.1 µm rms, far
+        // over nothing (0.5 ms at up to 300 Hz cannot be predicted away), and the
+        // zero-time loop's bound is below it.
+        assert!(rms > bound, "{name}: {v}");
+        assert!(bound > 0.02 && bound < 0.1, "{name}: {v}");
+        assert!(f(&v, "bound_instant_rms_um") < bound, "{name}: {v}");
+        assert_eq!(f(&v, "above_tenth_px_pct"), 0.0, "{name}: {v}");
+        assert!(v["trips"].as_array().unwrap().is_empty(), "{name}: {v}");
     }
-    let (residual, bound) = (f(&v, "residual_rms_um"), f(&v, "bound_rms_um"));
+}
+
+/// Without feedback on the motion's lines and without the dynamic inverse, the static
+/// composite loop leaves more: the gap the dynamic controller closes.
+#[test]
+fn on_the_airborne_preset_the_dynamic_controller_beats_composite() {
+    let (_, session) = &stages()[0];
+    let run = |controller: &str| {
+        json(&[
+            "track",
+            "--trajectory",
+            "airborne",
+            "--controller",
+            controller,
+            "--duration-s",
+            "3",
+            "--session",
+            session,
+            "--json",
+        ])
+    };
+    let (composite, dynamic) = (run("composite"), run("dynamic"));
     assert!(
-        (f(&v, "residual_px_rms") - residual / 4.6).abs() < 1e-12,
-        "{v}"
+        f(&dynamic, "residual_rms_um") < 0.7 * f(&composite, "residual_rms_um"),
+        "dynamic {dynamic}\ncomposite {composite}"
     );
-    // A real stage leaves more than the perfect one fed the same predictor, and the
-    // bound is what the latency costs: well under the random motion's 0.1 µm rms, far
-    // over nothing (0.5 ms at up to 300 Hz cannot be predicted away).
-    assert!(residual > bound, "{v}");
-    assert!(bound > 0.02 && bound < 0.1, "{v}");
-    assert!(v["trips"].as_array().unwrap().is_empty(), "{v}");
 }
 
 #[test]

@@ -355,6 +355,63 @@ fn learning_from_the_tracking_panel_lowers_the_error_and_stores_the_table() {
 }
 
 #[test]
+fn the_airborne_preset_runs_from_the_tracking_panel_and_shows_residual_bound_and_spectrum() {
+    let _heavy = cpu_heavy();
+    let mut h = harness(PanelKind::Tracking);
+    {
+        let s = h.state_mut();
+        s.tracking.kind = piezo_workbench::control::trajectory::Kind::Airborne;
+        s.tracking.mode = piezo_workbench::control::Mode::Composite;
+    }
+    h.step();
+    // Every knob is there, by label, and the preset says it is synthetic.
+    for knob in ["Seed", "Duration", "Rotor", "Gyro latency", "Pixel pitch"] {
+        assert!(h.query_by_label(knob).is_some(), "{knob}");
+    }
+    assert!(h.query_by_label_contains("SYNTHETIC").is_some());
+    h.state_mut().tracking.air.duration_s = 1.0;
+    h.step();
+    h.get_by_label("Run").click_accesskit();
+    assert!(
+        step_until(&mut h, Duration::from_secs(120), |a| a
+            .tracking
+            .airborne
+            .is_some()),
+        "the airborne run did not finish: {:?}",
+        h.state().tracking.failure
+    );
+    h.step();
+    let s = h.state();
+    assert!(s.tracking.airborne_job.is_none());
+    let r = s.tracking.airborne.as_ref().unwrap();
+    let f = &r.figures;
+    // A real stage leaves more than the perfect one in the same loop, and the share of
+    // time above 0.1 px is a share.
+    assert!(
+        f.residual_rms_um > f.bound_rms_um && f.bound_rms_um > 0.0,
+        "{f:?}"
+    );
+    assert!((0.0..=100.0).contains(&f.above_tenth_px_pct), "{f:?}");
+    // A second of residual at 10 kHz, thinned to the trace's limit, and its spectrum up
+    // to Nyquist with the bound beside it.
+    assert!(
+        r.trace.len() > 1000 && r.trace.len() <= 4000,
+        "{}",
+        r.trace.len()
+    );
+    let top = r.spectrum.last().unwrap().freq_hz;
+    assert!(top > 4000.0 && top <= 5000.0, "{top}");
+    let total: f64 = r
+        .spectrum
+        .iter()
+        .map(|b| b.stage_um.powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(total >= 0.9 * f.residual_rms_um, "{total} vs {f:?}");
+    assert!(h.query_by_label_contains("Airborne (synthetic)").is_some());
+}
+
+#[test]
 fn the_hardware_window_connects_and_shows_the_idn_and_link_figures() {
     let _heavy = cpu_heavy();
     use piezo_workbench::stage::redpitaya::RedPitayaConfig;

@@ -643,18 +643,33 @@ fn creep(
         source: source.clone(),
     };
     let (t1, left) = hold(Some(&first))?;
+    // The compensation's efficiency e: the share of the creep the first fit took out.
+    // The compensation eases the drive off on the hysteresis inverse's reversal branch,
+    // whose slope the model (fitted to full loops) gets wrong by several %, so e is not
+    // 1. What the first fit left is fitted and added scaled by 1/e, a Newton step rather
+    // than a fixed-point one, so that a gain error does not leave (1 − e)² behind.
+    let signed = |t: &[f64], v: &[f64]| {
+        let from = t.iter().position(|&ti| ti >= 0.5).unwrap_or(0);
+        v[v.len() - 1] - v[from]
+    };
     let add = |a: &piezo_workbench::control::creep::CreepModel,
-               b: piezo_workbench::control::creep::CreepModel| {
+               b: piezo_workbench::control::creep::CreepModel,
+               e: f64| {
         let mut m = a.clone();
         for (w, r) in m.weight.iter_mut().zip(&b.weight) {
-            *w += r;
+            *w += r / e;
         }
         m.fit_rms_um = b.fit_rms_um;
         m
     };
+    let efficiency = |axis: usize| {
+        let (d0, d1) = (signed(&t0, &raw[axis]), signed(&t1, &left[axis]));
+        let e = if d0.abs() > 1e-9 { 1.0 - d1 / d0 } else { 1.0 };
+        e.clamp(0.5, 1.5)
+    };
     let models = CreepModels {
-        x: add(&first.x, fit(&t1, &left[0])?),
-        y: add(&first.y, fit(&t1, &left[1])?),
+        x: add(&first.x, fit(&t1, &left[0])?, efficiency(0)),
+        y: add(&first.y, fit(&t1, &left[1])?, efficiency(1)),
         source,
     };
     let (t2, held) = hold(Some(&models))?;

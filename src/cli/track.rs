@@ -317,6 +317,8 @@ struct TrackJson<'a> {
     #[serde(skip_serializing_if = "Option::is_none")]
     bound_peak_um: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
+    bound_instant_rms_um: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     above_tenth_px_pct: Option<f64>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     iterations: Vec<Iteration>,
@@ -471,6 +473,7 @@ fn report(
         residual_px_rms: air.map(|a| a.residual_px_rms),
         bound_rms_um: air.map(|a| a.bound_rms_um),
         bound_peak_um: air.map(|a| a.bound_peak_um),
+        bound_instant_rms_um: air.map(|a| a.bound_instant_rms_um),
         above_tenth_px_pct: air.map(|a| a.above_tenth_px_pct),
         iterations,
         radial_max_um: m.radial_max_um,
@@ -759,8 +762,7 @@ impl Drift {
 /// predictor and the stage's loop; the residual is the true shift minus the stage's
 /// position, the bound what a perfect stage fed the same predictor would leave.
 fn airborne(session: &Session, args: &TrackArgs, json: bool, stage: &str) -> Result<()> {
-    use piezo_workbench::control::airborne::{Airborne, AirborneAccumulator, AirborneConfig};
-    use piezo_workbench::control::metrics::TrackingAccumulator;
+    use piezo_workbench::control::airborne::{Airborne, AirborneConfig, run_airborne};
     let models = session_models(session)?;
     if args.mode.is_dynamic() && session.plant.is_none() {
         return Err(anyhow!(
@@ -778,58 +780,39 @@ fn airborne(session: &Session, args: &TrackArgs, json: bool, stage: &str) -> Res
     let mut control = session.control.clone();
     control.mode = args.mode;
     let dt = 1.0 / control.control_rate_hz;
-    let air = Airborne::new(config, dt, [0.5 * travel; 2])?;
+    let mut air = Airborne::new(config, dt, [0.5 * travel; 2])?;
     let mut st = open_stage(stage, session)?;
     if !st.capabilities().host_closed_loop {
         return Err(anyhow!(
             "the airborne preset needs a host loop (its reference is predicted as it happens)"
         ));
     }
-    let (record, figures) = {
+    let run = {
         let mut lp = ClosedLoop::new(&mut st, control, models)?;
         lp.set_plant(session.plant.clone());
         lp.set_creep(session.model.creep.as_ref());
-        let mut residuals = AirborneAccumulator::new(config.pixel_um);
-        let mut tracking = TrackingAccumulator::new(args.amplitude_um, None, None);
-        let ramp_ticks = (air.ramp_in_s() / dt).round() as usize;
-        for k in 0..air.ticks() {
-            let s = lp.tick_planned(&|ahead| air.reference_um(k, ahead, [0.0, 0.0]), [0.0, 0.0]);
-            if k >= ramp_ticks {
-                let truth = air.shift_um(k + 1);
-                let perfect = air.predicted_um(k + 1, 0.0);
-                residuals.push(
-                    [truth[0] - s.measured_um[0], truth[1] - s.measured_um[1]],
-                    [truth[0] - perfect[0], truth[1] - perfect[1]],
-                );
-                tracking.push(s.t_s - air.ramp_in_s(), s.reference_um, s.measured_um);
-            }
-        }
-        let trips = lp
-            .tripped()
-            .map(|r| vec![r.to_string()])
-            .unwrap_or_default();
-        (
-            RunRecord {
-                samples: Vec::new(),
-                metrics: tracking.finish(),
-                trips,
-                warnings: Vec::new(),
-                mode: lp.mode(),
-            },
-            residuals.finish(),
-        )
+        run_airborne(&mut lp, &mut air, &mut |_| true)
     };
     st.go_safe()
         .map_err(|e| anyhow!("returning the stage to 0 V: {e}"))?;
     eprintln!(
-        "airborne (synthetic) seed {}, {} s: residual {:.3} µm rms, {:.3} µm peak ({:.4} px rms at {} µm), bound {:.3} µm rms",
+        "airborne (synthetic) seed {}, {} s: residual {:.3} µm rms, {:.3} µm peak ({:.4} px rms at {} µm); bound {:.3} µm rms (a perfect stage in this loop; {:.3} µm for a loop that takes no time)",
         config.seed,
         config.duration_s,
-        figures.residual_rms_um,
-        figures.residual_peak_um,
-        figures.residual_px_rms,
+        run.figures.residual_rms_um,
+        run.figures.residual_peak_um,
+        run.figures.residual_px_rms,
         config.pixel_um,
-        figures.bound_rms_um
+        run.figures.bound_rms_um,
+        run.figures.bound_instant_rms_um
     );
-    report(args, json, &record, None, None, Some(figures), Vec::new())
+    report(
+        args,
+        json,
+        &run.record,
+        None,
+        None,
+        Some(run.figures),
+        Vec::new(),
+    )
 }

@@ -17,32 +17,75 @@
 //! ## Seeing it
 //!
 //! The controller gets `g[k] = d(t_k − L)`: the motion `L` late (default 0.5 ms, a
-//! gyro's filter and bus). The reference the stage follows is the best linear predictor's
+//! gyro's filter and bus). The reference the stage follows is a linear predictor's
 //! estimate of `d` at the time it is needed: an FIR Wiener filter over the last
-//! [`PREDICTOR_TAPS`] gyro samples, designed from the motion's autocorrelation (the
-//! preset's own spectrum: the lines and the filtered noise), for every horizon the loop
-//! asks for (now, the tick's end, the dynamic feedforward's advance).
+//! [`PREDICTOR_TAPS`] gyro samples, designed from the motion's spectrum (the preset's
+//! own: the lines and the filtered noise) for every horizon the loop asks for (now, the
+//! tick's end, the dynamic feedforward's advance). Toeplitz normal equations, solved by
+//! Levinson's recursion.
+//!
+//! The reference predictor is shaped for the stage ([`Airborne::shape_for_stage`]): it
+//! also counts as error the stack displacement its output would ask for above the band
+//! the plant was measured over, with a weight chosen from the slew limit. Without that,
+//! the gyro's noise, extrapolated and then inverted, becomes volts of chatter.
+//!
+//! Under the dynamic controller the loop also puts oscillators at the motion's lines
+//! (the rotor, its harmonics and the structural line: part of the spectrum the predictor
+//! is designed for), [`super::internal_model::InternalModel::at_lines`].
 //!
 //! ## The bound
 //!
-//! A perfect stage (no dynamics, no error) fed the predictor's estimate of `d(t)` would
-//! still leave `d − d̂`: that residual, on this realisation, is the bound reported beside
-//! the stage's own, so the user sees what is the latency's and what is the stage's.
+//! A perfect stage (no dynamics, no error) in the same sampled loop is, at each tick,
+//! where it was told to be one tick before, and then the best linear predictor could
+//! use the gyro's readings only up to that tick: what it leaves, `d[k] − d̂[k | k − 1]`,
+//! on this realisation, is the bound reported beside the stage's own, so the user sees
+//! what is the latency's and what is the stage's. The bound for a loop that takes no
+//! time (`d[k] − d̂[k | k]`, the latency alone) is reported too; no sampled loop
+//! reaches it.
 
 use std::collections::HashMap;
 use std::f64::consts::PI;
 use std::sync::Mutex;
 
-use nalgebra::{DMatrix, DVector};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal, Uniform};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
+use super::closed_loop::{ClosedLoop, RunRecord, Sample};
+use super::controller::Mode;
+use super::internal_model::{InternalModel, Watch};
+use super::inverse::DynamicInverse;
+use super::metrics::TrackingAccumulator;
 use crate::filters::Biquad;
+use crate::stage::Stage;
 
-/// The predictor's length, taps at the control rate.
-pub const PREDICTOR_TAPS: usize = 96;
+/// The predictor's length, taps at the control rate (0.1 s at 10 kHz: long enough to
+/// resolve the rotor's lines, which a 96-tap window could not).
+pub const PREDICTOR_TAPS: usize = 1024;
+
+/// The penalty weights [`Airborne::shape_for_stage`] tries, least first.
+pub const PENALTY_LADDER: &[f64] = &[1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0, 1000.0];
+
+/// A cached predictor's key: its horizon's and design noise's bits, and whether it is
+/// the shaped (reference) one.
+type WeightKey = (u64, u64, bool);
+
+/// What the reference predictor is shaped for: the stage that follows it, from its
+/// measured plant and the loop's limits.
+pub struct StageLimits<'a> {
+    /// The top of the band the plant was measured over, Hz.
+    pub band_hz: f64,
+    /// How far past the tick the inverse reads the reference, s.
+    pub advance_s: f64,
+    /// The stack displacement per µm of reference at a frequency (the dynamic inverse's
+    /// gain, or 1 without one).
+    pub drive_um_per_um: &'a dyn Fn(f64) -> f64,
+    /// Volts per µm of stack displacement (1 / the measured DC gain).
+    pub volts_per_um: f64,
+    /// The most the drive may step in one tick (the slew limit × the period), V.
+    pub step_limit_v: f64,
+}
 
 /// The preset's knobs.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -138,8 +181,17 @@ pub struct Airborne {
     history: usize,
     /// The motion's autocorrelation per lag in ticks (0 … taps + the longest horizon).
     autocorrelation: Vec<f64>,
-    /// Predictor weights per horizon (bits of the horizon in s).
-    weights: Mutex<HashMap<u64, std::sync::Arc<Vec<f64>>>>,
+    /// The penalty's autocorrelation per lag (the gyro's reading through a high-pass at
+    /// the stage's band; zeros until [`Self::set_stage_band`]).
+    penalty: Vec<f64>,
+    /// The motion's spectrum.
+    spectrum: Spectrum,
+    /// The stage's band, once told.
+    stage_band_hz: Option<f64>,
+    /// The penalty weight chosen for the stage.
+    penalty_weight: Option<f64>,
+    /// Predictor weights per horizon and design noise (their bits, s and µm).
+    weights: Mutex<HashMap<WeightKey, std::sync::Arc<Vec<f64>>>>,
 }
 
 impl Airborne {
@@ -254,20 +306,15 @@ impl Airborne {
                 ]
             })
             .collect();
-        // The motion's autocorrelation from its spectrum: the lines (the drift's phase
-        // aside, all axes alike) and the noise through its band.
+        // The motion's spectrum: the lines (the drift's phase aside, all axes alike) and
+        // the noise through its band; the gyro's noise is added in the design.
         let max_lag = PREDICTOR_TAPS + latency_ticks.ceil() as usize + 64;
-        let noise_r = noise_autocorrelation(lo_hz, hi_hz, dt_s, max_lag, config.random_rms_um);
-        let autocorrelation = (0..=max_lag)
-            .map(|lag| {
-                let tau = lag as f64 * dt_s;
-                axis_lines[0]
-                    .iter()
-                    .map(|(a, f, _)| 0.5 * a * a * (2.0 * PI * f * tau).cos())
-                    .sum::<f64>()
-                    + noise_r[lag]
-            })
-            .collect();
+        let spectrum = Spectrum {
+            lines: axis_lines[0].iter().map(|(a, f, _)| (*a, *f)).collect(),
+            noise: noise_power(lo_hz, hi_hz, dt_s, config.random_rms_um),
+            dt_s,
+        };
+        let autocorrelation = spectrum.autocorrelation(max_lag, &|_| 1.0, 0.0);
         Ok(Self {
             config,
             dt_s,
@@ -277,8 +324,130 @@ impl Airborne {
             gyro_um,
             history,
             autocorrelation,
+            penalty: vec![0.0; max_lag + 1],
+            spectrum,
+            stage_band_hz: None,
+            penalty_weight: None,
             weights: Mutex::new(HashMap::new()),
         })
+    }
+
+    /// Shapes the reference predictor for the stage that will follow it, and returns
+    /// the penalty weight chosen.
+    ///
+    /// The plain best predictor extrapolates with a gain that rises with frequency
+    /// (about 30 at 4 kHz on the default preset), and a dynamic inverse, whose own gain
+    /// rises as f² above the modes, turns the gyro's noise into volts of chatter at the
+    /// Nyquist rate that ride the slew limit; the slew limit's distortion then rings the
+    /// modes. So the reference predictor minimises
+    /// `E|d − d̂|² + λ E|HP · D · d̂|²`: its output's stack displacement (`D`, the
+    /// inverse's gain, at least 1) above the band the plant was measured over (`HP`, a
+    /// second-order high-pass at its top) is counted as error. The solution is
+    /// `w = (R + λ R_pen)⁻¹ p`.
+    ///
+    /// λ is the least on a decade ladder (10⁻³ … 10³) whose predicted drive keeps its
+    /// tick-to-tick steps within the slew limit with a 4σ margin: step rms ≤
+    /// `limits.step_limit_v / 4`, computed from the spectrum through the predictor, the
+    /// inverse and the volts per µm. Nothing in it is fitted to a stage. The bound keeps
+    /// the plain best predictor.
+    pub fn shape_for_stage(&mut self, limits: &StageLimits<'_>) -> f64 {
+        let corner = if limits.band_hz.is_finite() && limits.band_hz > 0.0 {
+            limits.band_hz.min(0.45 / self.dt_s)
+        } else {
+            0.45 / self.dt_s
+        };
+        let hp = high_pass(corner, self.dt_s);
+        let dt = self.dt_s;
+        let shape =
+            |f: f64| hp.response(f, dt).0.powi(2) * (limits.drive_um_per_um)(f).max(1.0).powi(2);
+        let unit = self.spectrum.autocorrelation(
+            self.penalty.len() - 1,
+            &shape,
+            self.config.gyro_noise_um,
+        );
+        let mut chosen = PENALTY_LADDER[PENALTY_LADDER.len() - 1];
+        for &lambda in PENALTY_LADDER {
+            self.set_penalty(&unit, lambda);
+            let w = self.weights_for(limits.advance_s, self.reference_noise_um(), true);
+            if self.drive_step_rms_v(&w, limits) <= 0.25 * limits.step_limit_v {
+                chosen = lambda;
+                break;
+            }
+        }
+        self.set_penalty(&unit, chosen);
+        self.stage_band_hz = Some(corner);
+        self.penalty_weight = Some(chosen);
+        chosen
+    }
+
+    fn set_penalty(&mut self, unit: &[f64], lambda: f64) {
+        self.penalty = unit.iter().map(|v| lambda * v).collect();
+        if let Ok(mut cache) = self.weights.lock() {
+            cache.retain(|k, _| !k.2);
+        }
+    }
+
+    /// The rms of the drive's tick-to-tick step that predictor `w` would ask for, V:
+    /// the spectrum (lines, band noise, gyro noise) through `w`, the stage's inverse and
+    /// volts per µm, and the first difference.
+    fn drive_step_rms_v(&self, w: &[f64], limits: &StageLimits<'_>) -> f64 {
+        let dt = self.dt_s;
+        let gain = |f: f64| {
+            let theta = 2.0 * PI * f * dt;
+            let wf: nalgebra::Complex<f64> = w
+                .iter()
+                .enumerate()
+                .map(|(i, wi)| nalgebra::Complex::from_polar(*wi, -theta * i as f64))
+                .sum();
+            let step = 2.0 * (0.5 * theta).sin();
+            (wf.norm() * (limits.drive_um_per_um)(f) * limits.volts_per_um * step).powi(2)
+        };
+        let lines: f64 = self
+            .spectrum
+            .lines
+            .iter()
+            .map(|(a, f)| 0.5 * a * a * gain(*f))
+            .sum();
+        // The grid in blocks of ten (its power summed), for speed.
+        let white = self.config.gyro_noise_um.powi(2) / self.spectrum.noise.len().max(1) as f64;
+        let grid: f64 = self
+            .spectrum
+            .noise
+            .chunks(10)
+            .map(|c| {
+                let power: f64 = c.iter().map(|(_, p)| p + white).sum();
+                power * gain(c[c.len() / 2].0)
+            })
+            .sum();
+        (lines + grid).sqrt()
+    }
+
+    /// The penalty weight λ chosen by [`Self::shape_for_stage`], if it was called.
+    pub fn penalty_weight(&self) -> Option<f64> {
+        self.penalty_weight
+    }
+
+    /// The band the reference predictor was told the stage follows, Hz.
+    pub fn stage_band_hz(&self) -> Option<f64> {
+        self.stage_band_hz
+    }
+
+    /// The lines of the motion's spectrum, Hz: the rotor, its harmonics and the
+    /// structural line (not the drift, which is the attitude's slow wander). They are
+    /// part of the spectrum the predictor is designed for; the loop may put oscillators
+    /// there.
+    pub fn lines_hz(&self) -> Vec<f64> {
+        let c = &self.config;
+        [
+            (c.rotor_um, c.rotor_hz),
+            (c.rotor_um * c.rotor_harmonics[0], 2.0 * c.rotor_hz),
+            (c.rotor_um * c.rotor_harmonics[1], 3.0 * c.rotor_hz),
+            (c.line_um, c.line_hz),
+        ]
+        .into_iter()
+        .filter(|(a, f)| *a != 0.0 && *f > 0.0)
+        .map(|(_, f)| f)
+        .collect()
     }
 
     /// The settings.
@@ -302,10 +471,34 @@ impl Airborne {
         [self.centre_um[0] + m[0], self.centre_um[1] + m[1]]
     }
 
-    /// The best linear predictor's estimate at tick `k` of the shift `ahead_s` after it,
-    /// from the gyro's readings up to tick `k`, µm.
+    /// The reference predictor's estimate at tick `k` of the shift `ahead_s` after it,
+    /// from the gyro's readings up to tick `k`, µm: designed for
+    /// [`AirborneConfig::predictor_noise_um`] (at least the gyro's own), which keeps its
+    /// gain above the motion's band low.
     pub fn predicted_um(&self, k: usize, ahead_s: f64) -> [f64; 2] {
-        let w = self.weights_for(self.config.latency_s + ahead_s.max(0.0));
+        self.apply(
+            &self.weights_for(ahead_s, self.reference_noise_um(), true),
+            k,
+        )
+    }
+
+    /// The best linear predictor's estimate (designed for the gyro's own noise) at tick
+    /// `k` of the shift `ahead_s` after it, µm: what the bound is made of.
+    pub fn best_predicted_um(&self, k: usize, ahead_s: f64) -> [f64; 2] {
+        self.apply(
+            &self.weights_for(ahead_s, self.config.gyro_noise_um, false),
+            k,
+        )
+    }
+
+    /// The noise the reference predictor is designed for, µm rms.
+    fn reference_noise_um(&self) -> f64 {
+        self.config
+            .gyro_noise_um
+            .max(self.config.predictor_noise_um)
+    }
+
+    fn apply(&self, w: &[f64], k: usize) -> [f64; 2] {
         let newest = self.history + k;
         let mut p = [0.0, 0.0];
         for (i, wi) in w.iter().enumerate() {
@@ -314,6 +507,23 @@ impl Airborne {
             p[1] += wi * g[1];
         }
         [self.centre_um[0] + p[0], self.centre_um[1] + p[1]]
+    }
+
+    /// The bound's two residuals at tick `k` (after the ramp-in), µm per axis:
+    ///
+    /// - `digital`: a perfect stage in this loop. At tick `k` it is where it was told to
+    ///   be one tick before, and at that tick the best predictor could only use the
+    ///   gyro's readings up to then: its estimate for `k` made at `k − 1`.
+    /// - `instant`: a perfect stage and a loop that takes no time: the estimate for `k`
+    ///   made from the readings up to `k` itself. No sampled loop reaches it.
+    pub fn bound_residuals_um(&self, k: usize) -> ([f64; 2], [f64; 2]) {
+        let d = self.shift_um(k);
+        let digital = self.best_predicted_um(k.saturating_sub(1), self.dt_s);
+        let instant = self.best_predicted_um(k, 0.0);
+        (
+            [d[0] - digital[0], d[1] - digital[1]],
+            [d[0] - instant[0], d[1] - instant[1]],
+        )
     }
 
     /// The reference the loop follows at tick `k`, `ahead_s` after it: the predictor's
@@ -331,46 +541,67 @@ impl Airborne {
         ]
     }
 
-    /// Wiener weights for a horizon (from the newest gyro sample), cached.
-    fn weights_for(&self, horizon_s: f64) -> std::sync::Arc<Vec<f64>> {
-        let key = horizon_s.to_bits();
+    /// The predictor's complex gain at `freq_hz` for a horizon `ahead_s` past the tick
+    /// (the gyro's latency added): how it passes, advances and amplifies each frequency.
+    pub fn predictor_response(&self, ahead_s: f64, freq_hz: f64) -> nalgebra::Complex<f64> {
+        let w = self.weights_for(ahead_s, self.reference_noise_um(), true);
+        let theta = 2.0 * PI * freq_hz * self.dt_s;
+        w.iter()
+            .enumerate()
+            .map(|(i, wi)| nalgebra::Complex::from_polar(*wi, -theta * i as f64))
+            .sum()
+    }
+
+    /// Wiener weights for the estimate `ahead_s` past the newest gyro sample's tick (the
+    /// latency added), designed for gyro noise `noise_um` (and, for the reference, the
+    /// stage's band); cached.
+    fn weights_for(
+        &self,
+        ahead_s: f64,
+        noise_um: f64,
+        reference: bool,
+    ) -> std::sync::Arc<Vec<f64>> {
+        let horizon_s = self.config.latency_s + ahead_s.max(0.0);
+        let key = (horizon_s.to_bits(), noise_um.to_bits(), reference);
         if let Ok(mut cache) = self.weights.lock() {
             if let Some(w) = cache.get(&key) {
                 return w.clone();
             }
-            let w = std::sync::Arc::new(self.design(horizon_s));
+            let w = std::sync::Arc::new(self.design(horizon_s, noise_um, reference));
             cache.insert(key, w.clone());
             return w;
         }
-        std::sync::Arc::new(self.design(horizon_s))
+        std::sync::Arc::new(self.design(horizon_s, noise_um, reference))
     }
 
     /// Solves `R w = p` for the horizon: `R` the gyro's autocorrelation over the taps
-    /// (the motion's plus the gyro noise on the diagonal), `p` the correlation of the
-    /// motion `horizon` ahead with each tap.
-    fn design(&self, horizon_s: f64) -> Vec<f64> {
+    /// (the motion's plus the noise on the diagonal), `p` the correlation of the motion
+    /// `horizon` ahead with each tap.
+    fn design(&self, horizon_s: f64, noise_um: f64, penalised: bool) -> Vec<f64> {
         let n = PREDICTOR_TAPS;
         let r = |lag: f64| self.autocorrelation_at(lag.abs());
-        let mut m = DMatrix::<f64>::zeros(n, n);
-        for i in 0..n {
-            for j in 0..n {
-                m[(i, j)] = r((i as f64 - j as f64) * self.dt_s);
-            }
-            m[(i, i)] += self
-                .config
-                .gyro_noise_um
-                .max(self.config.predictor_noise_um)
-                .powi(2);
-        }
-        // The gyro sample i ticks back is the motion `horizon + i·dt` before the target.
-        let p = DVector::from_iterator(n, (0..n).map(|i| r(horizon_s + i as f64 * self.dt_s)));
-        m.cholesky()
-            .map(|c| c.solve(&p).iter().copied().collect())
-            .unwrap_or_else(|| {
-                let mut w = vec![0.0; n];
-                w[0] = 1.0;
-                w
+        // R is symmetric Toeplitz: its first column, solved by Levinson's recursion.
+        let column: Vec<f64> = (0..n)
+            .map(|i| {
+                let mut v = self.autocorrelation[i];
+                if penalised {
+                    v += self.penalty[i];
+                }
+                if i == 0 {
+                    v += noise_um.powi(2);
+                }
+                v
             })
+            .collect();
+        // The gyro sample i ticks back is the motion `horizon + i·dt` before the target.
+        let p: Vec<f64> = (0..n)
+            .map(|i| r(horizon_s + i as f64 * self.dt_s))
+            .collect();
+        levinson(&column, &p).unwrap_or_else(|| {
+            let mut w = vec![0.0; n];
+            w[0] = 1.0;
+            w
+        })
     }
 
     /// The autocorrelation at a lag in seconds (linear between ticks).
@@ -383,6 +614,40 @@ impl Airborne {
         let b = r.get(i + 1).copied().unwrap_or(a);
         a + w * (b - a)
     }
+}
+
+/// Solves `T x = b` for the symmetric Toeplitz `T` with first column `column`
+/// (Levinson's recursion, O(n²)); `None` if a leading minor is not positive.
+fn levinson(column: &[f64], b: &[f64]) -> Option<Vec<f64>> {
+    let n = b.len().min(column.len());
+    if n == 0 || column[0] <= 0.0 {
+        return None;
+    }
+    // f: T_k f = e_1; its reverse solves T_k g = e_k.
+    let mut f = vec![1.0 / column[0]];
+    let mut x = vec![b[0] / column[0]];
+    let mut next = Vec::with_capacity(n);
+    for k in 1..n {
+        let e: f64 = (0..k).map(|i| column[k - i] * f[i]).sum();
+        let denom = 1.0 - e * e;
+        if denom.is_nan() || denom <= 1e-15 {
+            return None;
+        }
+        next.clear();
+        next.extend((0..=k).map(|i| {
+            let fi = if i < k { f[i] } else { 0.0 };
+            let gi = if i > 0 { f[k - i] } else { 0.0 };
+            (fi - e * gi) / denom
+        }));
+        std::mem::swap(&mut f, &mut next);
+        let ex: f64 = (0..k).map(|i| column[k - i] * x[i]).sum();
+        x.push(0.0);
+        let c = b[k] - ex;
+        for i in 0..=k {
+            x[i] += c * f[k - i];
+        }
+    }
+    x.iter().all(|v| v.is_finite()).then_some(x)
 }
 
 /// A second-order Butterworth high-pass at `corner_hz` (bilinear, pre-warped).
@@ -400,15 +665,15 @@ fn high_pass(corner_hz: f64, dt_s: f64) -> Biquad {
     ])
 }
 
-/// The autocorrelation of white noise through the preset's band, scaled to `rms²` at
-/// lag 0, per lag in ticks: `∫ |H(f)|² cos(2πfτ) df` on a fine frequency grid.
-fn noise_autocorrelation(lo_hz: f64, hi_hz: f64, dt_s: f64, max_lag: usize, rms: f64) -> Vec<f64> {
+/// The power of white noise through the preset's band on a fine frequency grid, as
+/// `(f, share of rms²)` pairs summing to `rms²`.
+fn noise_power(lo_hz: f64, hi_hz: f64, dt_s: f64, rms: f64) -> Vec<(f64, f64)> {
     let hp = high_pass(lo_hz, dt_s);
     let lp = Biquad::resonant_low_pass(hi_hz, std::f64::consts::FRAC_1_SQRT_2, dt_s);
     let nyquist = 0.5 / dt_s;
     let n = 20_000;
     let df = nyquist / n as f64;
-    let power: Vec<(f64, f64)> = (0..n)
+    let mut power: Vec<(f64, f64)> = (0..n)
         .map(|i| {
             let f = (i as f64 + 0.5) * df;
             let (a, _) = hp.response(f, dt_s);
@@ -416,18 +681,69 @@ fn noise_autocorrelation(lo_hz: f64, hi_hz: f64, dt_s: f64, max_lag: usize, rms:
             (f, (a * b).powi(2))
         })
         .collect();
-    let r0: f64 = power.iter().map(|p| p.1).sum();
-    (0..=max_lag)
-        .map(|lag| {
-            let tau = lag as f64 * dt_s;
-            rms * rms
-                * power
+    let total: f64 = power.iter().map(|p| p.1).sum();
+    if total > 0.0 {
+        power.iter_mut().for_each(|p| p.1 *= rms * rms / total);
+    }
+    power
+}
+
+/// The motion's one-sided spectrum: its lines and its band-limited noise.
+#[derive(Debug, Clone)]
+struct Spectrum {
+    /// (amplitude µm, frequency Hz) per line.
+    lines: Vec<(f64, f64)>,
+    /// (frequency Hz, power µm²) on a fine grid.
+    noise: Vec<(f64, f64)>,
+    dt_s: f64,
+}
+
+impl Spectrum {
+    /// The autocorrelation per lag in ticks (0 ..= `max_lag`) of the motion plus white
+    /// noise of `white_rms_um` (the gyro's), each frequency weighted by `weight(f)`:
+    /// `Σ P(f) w(f) cos(2πfτ)`.
+    fn autocorrelation(
+        &self,
+        max_lag: usize,
+        weight: &dyn Fn(f64) -> f64,
+        white_rms_um: f64,
+    ) -> Vec<f64> {
+        let weighted: Vec<(f64, f64)> = self
+            .noise
+            .iter()
+            .map(|(f, p)| (*f, p * weight(*f)))
+            .collect();
+        let white = white_rms_um * white_rms_um / self.noise.len().max(1) as f64;
+        let white_weighted: Vec<f64> = if white > 0.0 {
+            self.noise.iter().map(|(f, _)| white * weight(*f)).collect()
+        } else {
+            Vec::new()
+        };
+        let mut out: Vec<f64> = (0..=max_lag)
+            .map(|lag| {
+                let tau = lag as f64 * self.dt_s;
+                self.lines
                     .iter()
-                    .map(|(f, p)| p * (2.0 * PI * f * tau).cos())
-                    .sum::<f64>()
-                / r0
-        })
-        .collect()
+                    .map(|(a, f)| 0.5 * a * a * weight(*f) * (2.0 * PI * f * tau).cos())
+                    .sum()
+            })
+            .collect();
+        // The grid's terms by a rotating phasor per frequency (exact to rounding over
+        // these few thousand lags).
+        for (i, (f, p)) in weighted.iter().enumerate() {
+            let power = p + white_weighted.get(i).copied().unwrap_or(0.0);
+            if power == 0.0 {
+                continue;
+            }
+            let step = nalgebra::Complex::from_polar(1.0, 2.0 * PI * f * self.dt_s);
+            let mut z = nalgebra::Complex::new(power, 0.0);
+            for v in out.iter_mut() {
+                *v += z.re;
+                z *= step;
+            }
+        }
+        out
+    }
 }
 
 /// What an airborne run left.
@@ -439,10 +755,13 @@ pub struct AirborneFigures {
     pub residual_peak_um: f64,
     /// The rms residual in pixels.
     pub residual_px_rms: f64,
-    /// The bound: a perfect stage fed the same predictor, rms, the worse axis, µm.
+    /// The bound: a perfect stage in this loop fed the best linear predictor (see
+    /// [`Airborne::bound_residuals_um`]), rms, the worse axis, µm.
     pub bound_rms_um: f64,
     /// The bound's peak, µm.
     pub bound_peak_um: f64,
+    /// The same for a loop that takes no time (the gyro's latency alone), rms, µm.
+    pub bound_instant_rms_um: f64,
     /// Share of the time either axis's residual is over 0.1 pixel, %.
     pub above_tenth_px_pct: f64,
 }
@@ -453,6 +772,7 @@ pub struct AirborneAccumulator {
     n: usize,
     sum_sq: [f64; 2],
     bound_sq: [f64; 2],
+    instant_sq: [f64; 2],
     peak: f64,
     bound_peak: f64,
     above: usize,
@@ -468,12 +788,13 @@ impl AirborneAccumulator {
         }
     }
 
-    /// One measured tick: the stage's residual and the perfect stage's, µm.
-    pub fn push(&mut self, residual_um: [f64; 2], bound_um: [f64; 2]) {
+    /// One measured tick: the stage's residual and the bound's two, µm.
+    pub fn push(&mut self, residual_um: [f64; 2], bound_um: [f64; 2], instant_um: [f64; 2]) {
         self.n += 1;
         for i in 0..2 {
             self.sum_sq[i] += residual_um[i] * residual_um[i];
             self.bound_sq[i] += bound_um[i] * bound_um[i];
+            self.instant_sq[i] += instant_um[i] * instant_um[i];
         }
         let worst = residual_um[0].abs().max(residual_um[1].abs());
         self.peak = self.peak.max(worst);
@@ -496,14 +817,390 @@ impl AirborneAccumulator {
             residual_px_rms: residual_rms_um / self.pixel_um,
             bound_rms_um: rms(self.bound_sq),
             bound_peak_um: self.bound_peak,
+            bound_instant_rms_um: rms(self.instant_sq),
             above_tenth_px_pct: 100.0 * self.above as f64 / n,
         }
     }
 }
 
+/// Shapes `air`'s reference predictor for the loop (see [`Airborne::shape_for_stage`]),
+/// from the loop's measured plant, its dynamic inverses (under a dynamic controller) and
+/// its slew limit; returns the penalty weight, or `None` without a measured plant.
+pub fn shape_for_loop<S: Stage>(lp: &ClosedLoop<S>, air: &mut Airborne) -> Option<f64> {
+    let plant = lp.plant()?;
+    let band_hz = [&plant.x, &plant.y]
+        .iter()
+        .filter_map(|a| a.measured.freq_hz.last().copied())
+        .fold(f64::INFINITY, f64::min);
+    let dc = plant
+        .x
+        .dc_gain_um_per_v
+        .abs()
+        .min(plant.y.dc_gain_um_per_v.abs());
+    if dc.is_nan() || dc <= 0.0 {
+        return None;
+    }
+    let inverses: Vec<&DynamicInverse> = if lp.mode().is_dynamic() {
+        lp.dynamic().into_iter().flatten().collect()
+    } else {
+        Vec::new()
+    };
+    let advance_s = inverses.iter().map(|d| d.advance_s()).fold(0.0, f64::max);
+    let drive = |f: f64| {
+        inverses
+            .iter()
+            .map(|d| d.response(f).norm())
+            .fold(1.0, f64::max)
+    };
+    Some(air.shape_for_stage(&StageLimits {
+        band_hz,
+        advance_s,
+        drive_um_per_um: &drive,
+        volts_per_um: 1.0 / dc,
+        step_limit_v: lp.config().slew_v_per_s * lp.dt_s(),
+    }))
+}
+
+/// One tick of an airborne run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AirborneTick {
+    /// The loop's sample (its reference is the predictor's estimate).
+    pub sample: Sample,
+    /// The true image shift at the sample's time, µm.
+    pub shift_um: [f64; 2],
+    /// The true shift minus the stage's position, µm.
+    pub residual_um: [f64; 2],
+    /// The bound's residual at the tick (a perfect stage in this loop), µm; zero in the
+    /// ramp-in.
+    pub bound_um: [f64; 2],
+    /// Whether the tick is past the ramp-in (and so counts).
+    pub measured: bool,
+}
+
+/// What an airborne run gives: the loop's record (tracking of the predicted reference)
+/// and the residual's figures.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AirborneRun {
+    /// The loop's figures (against the predicted reference), trips and warnings.
+    pub record: RunRecord,
+    /// The residual against the true shift, and the bound.
+    pub figures: AirborneFigures,
+    /// The reference predictor's penalty weight, where it was shaped for the stage.
+    pub penalty_weight: Option<f64>,
+}
+
+/// Runs the preset through a loop: each tick the loop follows the predictor's estimate
+/// for every horizon it asks for (the dynamic feedforward's advance among them), and
+/// the residual is the true shift minus the measured position. Each tick goes to `sink`
+/// and none is kept; the run stops early when `sink` returns `false` (a cancel).
+pub fn run_airborne<S: Stage>(
+    lp: &mut ClosedLoop<S>,
+    air: &mut Airborne,
+    sink: &mut dyn FnMut(&AirborneTick) -> bool,
+) -> AirborneRun {
+    let penalty_weight = shape_for_loop(lp, air);
+    let air: &Airborne = air;
+    let dt = lp.dt_s();
+    let t0 = lp.time_s();
+    let start_um = lp.measured_um();
+    let mut residuals = AirborneAccumulator::new(air.config().pixel_um);
+    let mut tracking = TrackingAccumulator::new(air.config().drift_um.max(1.0), None, None);
+    let ramp_ticks = (air.ramp_in_s() / dt).round() as usize;
+    // Under the dynamic controller the spectrum's lines get an internal model.
+    let lines = air.lines_hz();
+    let lowest_hz = lines.iter().copied().fold(f64::INFINITY, f64::min);
+    let stroke_um = 2.0 * air.config().drift_um.max(1.0);
+    let mut internal = match (lp.mode(), lp.plant()) {
+        (Mode::Dynamic, Some(plant)) if lowest_hz.is_finite() => Some((
+            InternalModel::at_lines(plant, &lp.config().designs(), true, dt, &lines),
+            Watch::new(lowest_hz, dt, stroke_um),
+        )),
+        _ => None,
+    };
+    let mut warnings = Vec::new();
+    if internal.as_ref().is_some_and(|(im, _)| !im.is_active()) {
+        internal = None;
+        warnings.push(
+            "no internal model at the motion's lines: this loop leaves a lightly damped mode in the correction path (it peaks over 20 dB on the measured model); a damping structure (irc, ppf) takes one"
+                .to_owned(),
+        );
+    }
+    for k in 0..air.ticks() {
+        let now = k as f64 * dt;
+        let c = internal
+            .as_ref()
+            .map_or([0.0, 0.0], |(im, _)| im.correction(now));
+        let mut s = lp.tick_planned(&|ahead| air.reference_um(k, ahead, start_um), c);
+        if let Some((im, watch)) = &mut internal {
+            im.update(now, s.error_um);
+            if let Some((rms, best)) = watch.push(s.error_um, s.reference_um) {
+                internal = None;
+                warnings.push(format!(
+                    "the internal model at the motion's lines diverged (a period's rms error {rms:.3} µm where its best period would give {best:.3} µm) and was switched off at {:.3} s",
+                    s.t_s - t0
+                ));
+            }
+        }
+        s.t_s -= t0;
+        // The sample's measurement is the position at the tick's end: tick k + 1.
+        let shift_um = air.shift_um(k + 1);
+        let residual_um = [
+            shift_um[0] - s.measured_um[0],
+            shift_um[1] - s.measured_um[1],
+        ];
+        let measured = k + 1 >= ramp_ticks;
+        if measured {
+            let (bound, instant) = air.bound_residuals_um(k + 1);
+            residuals.push(residual_um, bound, instant);
+            tracking.push(s.t_s - air.ramp_in_s(), s.reference_um, s.measured_um);
+        }
+        let go_on = sink(&AirborneTick {
+            sample: s,
+            shift_um,
+            residual_um,
+            bound_um: if measured {
+                air.bound_residuals_um(k + 1).0
+            } else {
+                [0.0, 0.0]
+            },
+            measured,
+        });
+        if !go_on {
+            break;
+        }
+    }
+    AirborneRun {
+        record: RunRecord {
+            samples: Vec::new(),
+            metrics: tracking.finish(),
+            trips: lp
+                .tripped()
+                .map(|r| vec![r.to_string()])
+                .unwrap_or_default(),
+            warnings,
+            mode: lp.mode(),
+        },
+        figures: residuals.finish(),
+        penalty_weight,
+    }
+}
+
+/// One band of a residual's spectrum.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SpectrumBand {
+    /// The band's centre (geometric), Hz.
+    pub freq_hz: f64,
+    /// The residual's rms in the band, the worse axis, µm.
+    pub stage_um: f64,
+    /// The bound's rms in the band, µm.
+    pub bound_um: f64,
+}
+
+/// What the tracking panel shows of an airborne run: its figures, the residual and the
+/// bound over time (thinned) and their spectra.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AirborneReport {
+    /// The figures.
+    pub figures: AirborneFigures,
+    /// The reference predictor's penalty weight, if it was shaped for the stage.
+    pub penalty_weight: Option<f64>,
+    /// Time after the ramp-in, s, residual X, Y and the bound's X, µm, at most
+    /// [`REPORT_POINTS`] evenly spaced ticks.
+    pub trace: Vec<[f64; 4]>,
+    /// The residual's and the bound's spectra in log-spaced bands.
+    pub spectrum: Vec<SpectrumBand>,
+    /// Trips and warnings of the loop.
+    pub notes: Vec<String>,
+}
+
+/// The most points an [`AirborneReport`]'s trace keeps.
+pub const REPORT_POINTS: usize = 4000;
+
+/// Bands per decade of an [`AirborneReport`]'s spectrum.
+pub const BANDS_PER_DECADE: usize = 12;
+
+/// Collects an airborne run's residuals tick by tick for an [`AirborneReport`].
+#[derive(Debug, Clone, Default)]
+pub struct AirborneRecorder {
+    residual: [Vec<f64>; 2],
+    bound: [Vec<f64>; 2],
+    t_s: Vec<f64>,
+}
+
+impl AirborneRecorder {
+    /// Measured ticks kept.
+    pub fn len(&self) -> usize {
+        self.t_s.len()
+    }
+
+    /// Whether none was kept.
+    pub fn is_empty(&self) -> bool {
+        self.t_s.is_empty()
+    }
+
+    /// Keeps a measured tick.
+    pub fn push(&mut self, tick: &AirborneTick, ramp_in_s: f64) {
+        if !tick.measured {
+            return;
+        }
+        self.t_s.push(tick.sample.t_s - ramp_in_s);
+        for i in 0..2 {
+            self.residual[i].push(tick.residual_um[i]);
+            self.bound[i].push(tick.bound_um[i]);
+        }
+    }
+
+    /// The report of a finished run.
+    pub fn report(&self, run: &AirborneRun, dt_s: f64) -> AirborneReport {
+        let n = self.t_s.len();
+        let every = n.div_ceil(REPORT_POINTS).max(1);
+        let trace = (0..n)
+            .step_by(every)
+            .map(|k| {
+                [
+                    self.t_s[k],
+                    self.residual[0][k],
+                    self.residual[1][k],
+                    self.bound[0][k],
+                ]
+            })
+            .collect();
+        let stage = [0, 1].map(|i| band_rms(&self.residual[i], dt_s));
+        let bound = [0, 1].map(|i| band_rms(&self.bound[i], dt_s));
+        let spectrum = stage[0]
+            .iter()
+            .zip(&stage[1])
+            .zip(bound[0].iter().zip(&bound[1]))
+            .map(|((a, b), (c, d))| SpectrumBand {
+                freq_hz: a.0,
+                stage_um: a.1.max(b.1),
+                bound_um: c.1.max(d.1),
+            })
+            .collect();
+        let mut notes = run.record.trips.clone();
+        notes.extend(run.record.warnings.iter().cloned());
+        AirborneReport {
+            figures: run.figures,
+            penalty_weight: run.penalty_weight,
+            trace,
+            spectrum,
+            notes,
+        }
+    }
+}
+
+/// A record's rms in log-spaced bands ([`BANDS_PER_DECADE`]) from its frequency
+/// resolution to Nyquist: (centre Hz, µm). The bands' powers add up to the record's
+/// mean square (Parseval), so the spectrum shows where the rms comes from.
+pub fn band_rms(x: &[f64], dt_s: f64) -> Vec<(f64, f64)> {
+    use rustfft::FftPlanner;
+    use rustfft::num_complex::Complex as C;
+    let n = x.len();
+    if n < 4 {
+        return Vec::new();
+    }
+    let mut buf: Vec<C<f64>> = x.iter().map(|v| C::new(*v, 0.0)).collect();
+    FftPlanner::new().plan_fft_forward(n).process(&mut buf);
+    let df = 1.0 / (n as f64 * dt_s);
+    let nyquist = 0.5 / dt_s;
+    // One-sided power per bin, summing to the mean square.
+    let power = |k: usize| {
+        let p = buf[k].norm_sqr() / (n as f64 * n as f64);
+        if k == 0 || 2 * k == n { p } else { 2.0 * p }
+    };
+    let ratio = 10f64.powf(1.0 / BANDS_PER_DECADE as f64);
+    let mut out = Vec::new();
+    let mut lo = df;
+    let mut k = 1;
+    // DC (the mean) goes with the first band.
+    let mut acc = power(0);
+    while lo < nyquist {
+        let hi = lo * ratio;
+        while k <= n / 2 && (k as f64) * df < hi {
+            acc += power(k);
+            k += 1;
+        }
+        out.push(((lo * hi).sqrt().min(nyquist), acc.sqrt()));
+        acc = 0.0;
+        lo = hi;
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn band_rms_adds_up_to_the_record_s_rms_and_puts_a_line_in_its_band() {
+        let dt = 1e-4;
+        let x: Vec<f64> = (0..20_000)
+            .map(|k| 0.3 * (2.0 * PI * 17.0 * k as f64 * dt).sin() + 0.05)
+            .collect();
+        let bands = band_rms(&x, dt);
+        let total: f64 = bands.iter().map(|b| b.1 * b.1).sum::<f64>().sqrt();
+        let rms = (x.iter().map(|v| v * v).sum::<f64>() / x.len() as f64).sqrt();
+        assert!((total / rms - 1.0).abs() < 1e-9, "{total} vs {rms}");
+        let peak = bands
+            .iter()
+            .fold((0.0, 0.0), |a, b| if b.1 > a.1 { *b } else { a });
+        assert!(peak.0 > 15.0 && peak.0 < 19.5, "{peak:?}");
+        assert!((peak.1 - 0.3 / 2f64.sqrt()).abs() < 0.01, "{peak:?}");
+    }
+
+    #[test]
+    fn levinson_solves_a_toeplitz_system_like_a_dense_solve() {
+        let n = 40;
+        let column: Vec<f64> = (0..n)
+            .map(|i| {
+                (-(i as f64) / 7.0).exp() * (0.3 * i as f64).cos() + if i == 0 { 0.1 } else { 0.0 }
+            })
+            .collect();
+        let b: Vec<f64> = (0..n).map(|i| (0.17 * i as f64).sin() + 0.5).collect();
+        let x = levinson(&column, &b).unwrap();
+        let m = nalgebra::DMatrix::from_fn(n, n, |i, j| column[i.abs_diff(j)]);
+        let dense = m
+            .clone()
+            .lu()
+            .solve(&nalgebra::DVector::from_vec(b.clone()))
+            .unwrap();
+        for i in 0..n {
+            assert!(
+                (x[i] - dense[i]).abs() < 1e-9 * dense.amax(),
+                "{i}: {} vs {}",
+                x[i],
+                dense[i]
+            );
+        }
+        // A matrix that is not positive definite is refused.
+        assert!(levinson(&[1.0, 2.0], &[1.0, 1.0]).is_none());
+    }
+
+    #[test]
+    fn shaping_for_a_stage_lowers_the_predictor_s_gain_above_its_band() {
+        let dt = 1e-4;
+        let mut a = Airborne::new(AirborneConfig::default(), dt, [25.0, 25.0]).unwrap();
+        let before = a.predictor_response(2e-4, 4000.0).norm();
+        // An inverse whose gain rises as f² above 400 Hz, 3.4 V per µm, 2 V per tick.
+        let drive = |f: f64| (f / 400.0).powi(2).max(1.0);
+        let lambda = a.shape_for_stage(&StageLimits {
+            band_hz: 500.0,
+            advance_s: 2e-4,
+            drive_um_per_um: &drive,
+            volts_per_um: 3.4,
+            step_limit_v: 2.0,
+        });
+        let after = a.predictor_response(2e-4, 4000.0).norm();
+        assert!(PENALTY_LADDER.contains(&lambda), "{lambda}");
+        assert!(before > 10.0 && after < 0.2 * before, "{before} -> {after}");
+        // In the band it still advances: at 17 Hz the gain stays near 1.
+        let in_band = a.predictor_response(2e-4, 17.0).norm();
+        assert!((in_band - 1.0).abs() < 0.02, "{in_band}");
+        // The bound's predictor is not shaped.
+        let k = 5000;
+        let (best, shaped) = (a.best_predicted_um(k, 2e-4), a.predicted_um(k, 2e-4));
+        assert!(best != shaped);
+    }
 
     #[test]
     fn the_preset_has_the_issue_s_components_and_the_predictor_beats_holding_the_last_reading() {

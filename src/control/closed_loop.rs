@@ -242,6 +242,11 @@ impl<S: Stage> ClosedLoop<S> {
         self.plant.as_ref()
     }
 
+    /// Each axis's dynamic inverse (X, Y), where the measured plant gave one.
+    pub fn dynamic(&self) -> [Option<&DynamicInverse>; 2] {
+        [self.axes[0].dynamic(), self.axes[1].dynamic()]
+    }
+
     /// The control section in use (its feedback as last changed).
     pub fn config(&self) -> &ControlConfig {
         &self.config
@@ -307,6 +312,11 @@ impl<S: Stage> ClosedLoop<S> {
     /// Loop time, s.
     pub fn time_s(&self) -> f64 {
         self.t_s
+    }
+
+    /// The latest measured position, µm.
+    pub fn measured_um(&self) -> [f64; 2] {
+        self.measured_um
     }
 
     /// The control period, s.

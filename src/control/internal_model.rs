@@ -83,6 +83,34 @@ impl InternalModel {
         dt_s: f64,
         fundamental_hz: f64,
     ) -> Self {
+        let lines: Vec<f64> = (1..=MAX_HARMONICS)
+            .map(|h| h as f64 * fundamental_hz)
+            .collect();
+        Self::at_lines(plant, designs, feedback, dt_s, &lines)
+    }
+
+    /// Oscillators at the given line frequencies (those up to the top of the measured
+    /// band and below 0.45 × the control rate): a reference whose lines are known but not
+    /// harmonics of one fundamental (the airborne preset's rotor and structure). The
+    /// adaptation settles in [`SETTLE_PERIODS`] periods of the lowest line.
+    pub fn at_lines(
+        plant: &PlantModel,
+        designs: &[AxisDesign; 2],
+        feedback: bool,
+        dt_s: f64,
+        lines_hz: &[f64],
+    ) -> Self {
+        let lowest_hz = lines_hz
+            .iter()
+            .copied()
+            .filter(|f| f.is_finite() && *f > 0.0)
+            .fold(f64::INFINITY, f64::min);
+        if !lowest_hz.is_finite() {
+            return Self {
+                axes: [Vec::new(), Vec::new()],
+            };
+        }
+        let fundamental_hz = lowest_hz;
         let mu0 = fundamental_hz * dt_s / SETTLE_PERIODS;
         let axes = [0, 1].map(|i| {
             let axis = if i == 0 { &plant.x } else { &plant.y };
@@ -94,10 +122,15 @@ impl InternalModel {
                 .copied()
                 .unwrap_or(0.2 / dt_s)
                 .min(0.45 / dt_s);
-            let candidates: Vec<(f64, Complex<f64>)> = (1..=MAX_HARMONICS)
-                .map(|h| h as f64 * fundamental_hz)
-                .take_while(|f| *f <= top)
-                .map(|f| (f, path(f)))
+            let wanted: Vec<f64> = lines_hz
+                .iter()
+                .copied()
+                .filter(|f| f.is_finite() && *f > 0.0 && *f <= top)
+                .take(MAX_HARMONICS)
+                .collect();
+            let candidates: Vec<(f64, Complex<f64>)> = wanted
+                .iter()
+                .map(|&f| (f, path(f)))
                 .filter(|(f, p)| {
                     // The path's phase must stay near its value at the harmonic over the
                     // oscillator's bandwidth and the model's frequency uncertainty, or a
@@ -114,7 +147,7 @@ impl InternalModel {
             // up, and near a closed-loop resonance they can move a pole out. Its
             // sensitivity on the model, |1 / (1 + P̂ C)|, is checked on a fine grid and the
             // adaptation slowed until it peaks under MAX_SENSITIVITY.
-            let grid = sensitivity_grid(fundamental_hz, top, &path);
+            let grid = sensitivity_grid(&wanted, fundamental_hz, top, &path);
             // A loop that leaves a lightly damped mode in the path (a plain PID, or one
             // that notches the mode out instead of damping it) amplifies the bank's
             // skirts there by the mode's whole peak, where the hysteresis path's phase is
@@ -252,22 +285,20 @@ impl Watch {
     }
 }
 
-/// The path on a fine grid from a quarter of the fundamental to a fundamental above the
-/// top harmonic, between the harmonics (never on them, where the bank's gain is
-/// infinite): (Hz, P̂).
+/// The path on a fine grid from a quarter of the lowest line to that much above the
+/// top, between the lines (never on them, where the bank's gain is infinite):
+/// (Hz, P̂).
 fn sensitivity_grid(
-    fundamental_hz: f64,
+    lines_hz: &[f64],
+    lowest_hz: f64,
     top_hz: f64,
     path: &dyn Fn(f64) -> Complex<f64>,
 ) -> Vec<(f64, Complex<f64>)> {
-    let step = (fundamental_hz / 64.0).min(0.5);
-    let n = ((top_hz + fundamental_hz) / step) as usize;
+    let step = (lowest_hz / 64.0).min(0.5);
+    let n = ((top_hz + lowest_hz) / step) as usize;
     (0..n)
-        .map(|k| 0.25 * fundamental_hz + (k as f64 + 0.5) * step)
-        .filter(|f| {
-            let r = (f / fundamental_hz).fract();
-            r.min(1.0 - r) * fundamental_hz > 0.25 * step
-        })
+        .map(|k| 0.25 * lowest_hz + (k as f64 + 0.5) * step)
+        .filter(|f| lines_hz.iter().all(|l| (f - l).abs() > 0.25 * step))
         .map(|f| (f, path(f)))
         .collect()
 }

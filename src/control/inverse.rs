@@ -22,9 +22,13 @@
 //!   unstable pole of the inverse: it is inverted by the zero-phase error tracking rule
 //!   instead (ZPETC; Tomizuka, 1987): its factor `1 − q z⁻¹` is replaced by the
 //!   non-causal `(1 − q z) / (1 − q)²`, which needs one more tick of preview per zero.
-//! - Roots faster than 0.4 × the control rate are kept only at DC: the loop cannot act
-//!   there and the measurement never saw them (Fleming & Leang, ch. 4, truncate the
-//!   modal series the same way).
+//! - Roots faster than 0.4 × the control rate, or beyond 1.5 × the highest frequency
+//!   the plant was measured at, are kept only at DC: the loop cannot act there, or the
+//!   measurement never saw them (Fleming & Leang, ch. 4, truncate the modal series the
+//!   same way). The second matters: the fitted feed-through `r₀` stands for modes above
+//!   the band, and with the modes it places a zero pair far above it (near 4 kHz on the
+//!   shipped stage, ζ ≈ 0.002) that no sweep measured. Inverted, it was a pole with a
+//!   gain in the thousands, which any broadband reference (a predicted one) rang.
 
 use std::f64::consts::PI;
 
@@ -35,6 +39,9 @@ use crate::plant::AxisPlant;
 
 /// Above this share of the control rate a root is kept only at DC.
 pub const ROOT_LIMIT_OF_RATE: f64 = 0.4;
+
+/// Above this multiple of the highest measured frequency a root is kept only at DC.
+pub const ROOT_LIMIT_OF_BAND: f64 = 1.5;
 
 /// Why no inverse could be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -115,7 +122,14 @@ impl DynamicInverse {
             let w = 2.0 * PI * m.freq_hz / w0;
             num = poly_add(&num, &poly_scale(&others, m.residue_um_per_v * w * w / dc));
         }
-        let limit = 2.0 * PI * ROOT_LIMIT_OF_RATE / dt_s;
+        let band_hz = plant
+            .measured
+            .freq_hz
+            .last()
+            .copied()
+            .filter(|f| f.is_finite() && *f > 0.0)
+            .map_or(f64::INFINITY, |f| ROOT_LIMIT_OF_BAND * f);
+        let limit = 2.0 * PI * (ROOT_LIMIT_OF_RATE / dt_s).min(band_hz);
         let mut roots = Vec::new();
         for r in poly_roots(&den)? {
             let s = r * w0;

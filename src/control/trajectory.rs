@@ -775,7 +775,8 @@ impl Kind {
 /// (circle, spiral), centred in the travel range `travel_um` (the sine too: one that
 /// swings down to the 0 µm rest position asks for 0 V at its bottom, where the
 /// amplifier's rail leaves no room to correct, which at speed costs microns; the step
-/// starts from rest); frequency defaults to
+/// and the ramp, a shaped step, start from rest, where the creep test fits its model);
+/// frequency defaults to
 /// 0.5 Hz for the sine and 1 Hz otherwise, cycles to 3 (the spiral 4; the step holds
 /// 0.5 s after stepping at 0.2 s).
 pub fn standard(
@@ -839,8 +840,8 @@ pub fn standard(
             let pass_s = 1.0 / freq_hz.unwrap_or(1.0);
             (
                 Shape::Ramp {
-                    from_um: centred,
-                    to_um: centred + amplitude_um,
+                    from_um: 0.0,
+                    to_um: amplitude_um,
                     pass_s,
                     blend_s: 0.05 * pass_s,
                     hold_s: 0.1 * pass_s,

@@ -57,6 +57,8 @@ pub enum JobOwner {
     Tune,
     /// The tracking panel's learning run.
     Learn,
+    /// The tracking panel's airborne run.
+    Airborne,
     /// The identification panel's fit.
     Fit,
     /// A sweep import; `restoring` is the session's reference when it reloads its own.
@@ -173,6 +175,11 @@ impl WorkbenchApp {
                 ) => {
                     self.tracking.on_trial(trial, of, iteration);
                 }
+                (Some(JobOwner::Airborne), Progress::Stage { done_s, total_s }) => {
+                    if let Some(a) = &mut self.tracking.airborne_job {
+                        a.1 = done_s / total_s.max(1e-9);
+                    }
+                }
                 _ => {}
             },
             Event::Finished { id, outcome } => {
@@ -257,6 +264,7 @@ impl WorkbenchApp {
             JobOwner::LoopMeasurement => self.tuning.structure.measuring = None,
             JobOwner::Tune => self.tuning.structure.tuning = None,
             JobOwner::Learn => self.tracking.learning = None,
+            JobOwner::Airborne => self.tracking.airborne_job = None,
             JobOwner::StepTest(_) => {
                 self.tuning.identifying = false;
                 self.tuning.step_progress = None;
@@ -454,6 +462,14 @@ impl WorkbenchApp {
                 self.session.learned = Some((*table).clone());
                 self.tracking.learned = Some(*table);
             }
+            Output::Airborne(report) => {
+                let f = &report.figures;
+                self.view.status = format!(
+                    "airborne (synthetic): residual {:.3} µm rms, {:.3} µm peak; bound {:.3} µm rms",
+                    f.residual_rms_um, f.residual_peak_um, f.bound_rms_um
+                );
+                self.tracking.airborne = Some(*report);
+            }
             Output::Run { .. } => {}
         }
     }
@@ -469,6 +485,7 @@ fn owner_name(owner: &JobOwner) -> &'static str {
         JobOwner::LoopMeasurement => "closed-loop measurement",
         JobOwner::Tune => "auto-tune",
         JobOwner::Learn => "learning",
+        JobOwner::Airborne => "airborne run",
         JobOwner::Fit => "fit",
         JobOwner::Import { .. } => "import",
         JobOwner::Export => "export",

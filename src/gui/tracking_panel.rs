@@ -3,7 +3,9 @@
 //! table, an A/B view that runs every controller on the same trajectory (from rest each
 //! time, as fast as the machine allows) and shows them side by side, and learning (ILC on
 //! the simulated twin, a worker job): error against trial on a log axis and the learned
-//! correction, the table stored in the session.
+//! correction, the table stored in the session; and the airborne image-shift preset
+//! (synthetic, every knob adjustable; a worker job on the simulated twin): the residual
+//! against the bound over time, their spectra and the share of time above 0.1 px.
 
 use std::collections::VecDeque;
 use std::sync::Arc;
@@ -14,12 +16,13 @@ use egui_plot::{Legend, Plot};
 use super::panel::{Panel, PanelCx};
 use super::plot::{SeriesCache, min_max_decimate};
 use super::state::{JobOwner, RunOwner};
+use crate::control::airborne::{AirborneConfig, AirborneReport};
 use crate::control::controller::common_travel_um;
 use crate::control::learning::{Iteration, LearnedTable};
 use crate::control::metrics::TrackingMetrics;
 use crate::control::trajectory::{Kind, standard};
 use crate::control::{Mode, Sample, Trajectory};
-use crate::worker::{Command, Job, LearnSetup, Pacing};
+use crate::worker::{AirborneSetup, Command, Job, JobId, LearnSetup, Pacing};
 
 /// One finished run.
 #[derive(Debug, Clone)]
@@ -66,6 +69,12 @@ pub struct TrackingPanel {
     pub learned: Option<LearnedTable>,
     /// Whether the last run replayed the session's learned table.
     pub replaying: bool,
+    /// The airborne preset's knobs.
+    pub air: AirborneConfig,
+    /// The airborne job running and its share done.
+    pub airborne_job: Option<(JobId, f64)>,
+    /// The last airborne run's report.
+    pub airborne: Option<AirborneReport>,
 }
 
 /// A learning job in flight.
@@ -102,6 +111,9 @@ impl Default for TrackingPanel {
             learning: None,
             learned: None,
             replaying: false,
+            air: AirborneConfig::default(),
+            airborne_job: None,
+            airborne: None,
             ab_queue: VecDeque::new(),
             failure: None,
             xy_cache: SeriesCache::default(),
@@ -262,6 +274,37 @@ pub fn start_learning(p: &mut TrackingPanel, cx: &mut PanelCx<'_>) {
     }
 }
 
+/// Starts the airborne preset under the panel's controller on the simulated twin.
+pub fn start_airborne(p: &mut TrackingPanel, cx: &mut PanelCx<'_>) {
+    let models = [cx.session.model.x, cx.session.model.y];
+    let [Some(x), Some(y)] = models else {
+        p.failure = Some("the airborne run needs both axes' hysteresis models".into());
+        return;
+    };
+    if p.mode.is_dynamic() && cx.session.plant.is_none() {
+        p.failure = Some(format!(
+            "the {} controller inverts the measured plant: measure it first (PID tuning, then Measure plant)",
+            p.mode.name()
+        ));
+        return;
+    }
+    let travel = common_travel_um(models.iter().flatten(), 150.0).unwrap_or(50.0);
+    let mut control = cx.session.control.clone();
+    control.mode = p.mode;
+    let setup = AirborneSetup {
+        stage: cx.session.stage.clone(),
+        control,
+        models: [x, y],
+        plant: cx.session.plant.clone(),
+        creep: cx.session.model.creep.clone(),
+        config: p.air,
+        centre_um: [0.5 * travel; 2],
+    };
+    p.failure = None;
+    let job = cx.begin(JobOwner::Airborne, Job::Airborne(Box::new(setup)));
+    p.airborne_job = Some((job, 0.0));
+}
+
 impl Panel for TrackingPanel {
     fn ui(&mut self, ui: &mut egui::Ui, cx: &mut PanelCx<'_>) {
         draw(self, cx, ui);
@@ -279,8 +322,19 @@ fn draw(p: &mut TrackingPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
             Kind::Circle,
             Kind::Spiral,
             Kind::Ramp,
+            Kind::Airborne,
         ] {
             ui.selectable_value(&mut p.kind, k, k.name());
+        }
+        if p.kind == Kind::Airborne {
+            egui::ComboBox::from_label("Controller")
+                .selected_text(p.mode.name())
+                .show_ui(ui, |ui| {
+                    for m in AB_MODES {
+                        ui.selectable_value(&mut p.mode, m, m.name());
+                    }
+                });
+            return;
         }
         let amplitude_name = if matches!(p.kind, Kind::Sine | Kind::Triangle | Kind::Ramp) {
             "Stroke"
@@ -317,6 +371,38 @@ fn draw(p: &mut TrackingPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
                 }
             });
     });
+    if p.kind == Kind::Airborne {
+        airborne_knobs(&mut p.air, ui);
+        ui.horizontal(|ui| {
+            let running = p.airborne_job;
+            let busy = cx.view.running() || p.ab_running() || running.is_some();
+            if ui
+                .add_enabled(!busy, egui::Button::new("Run"))
+                .on_hover_text(
+                    "the preset on the simulated twin, from rest, as fast as the machine allows",
+                )
+                .clicked()
+            {
+                start_airborne(p, cx);
+            }
+            if let Some((job, share)) = running {
+                ui.add(
+                    egui::ProgressBar::new(share as f32)
+                        .desired_width(160.0)
+                        .show_percentage(),
+                );
+                if ui.button("Cancel").clicked() {
+                    cx.send(Command::Cancel(job));
+                }
+            }
+            if let Some(f) = &p.failure {
+                ui.colored_label(ui.visuals().error_fg_color, f);
+            }
+        });
+        ui.separator();
+        airborne_view(p, ui);
+        return;
+    }
     ui.horizontal(|ui| {
         let busy = cx.view.running() || p.ab_running();
         if ui.add_enabled(!busy, egui::Button::new("Run")).clicked() {
@@ -564,5 +650,181 @@ fn learning_view(p: &TrackingPanel, ui: &mut egui::Ui) {
         } else {
             cols[1].label("The learned correction appears when learning ends.");
         }
+    });
+}
+
+/// The airborne preset's knobs, labelled synthetic.
+fn airborne_knobs(c: &mut AirborneConfig, ui: &mut egui::Ui) {
+    ui.label(
+        "Airborne image shift: a SYNTHETIC preset (not a flight record). The stage sees it only through a gyro with latency, so it can be neither previewed nor learned.",
+    );
+    let knob = |ui: &mut egui::Ui,
+                    name: &str,
+                    v: &mut f64,
+                    range: std::ops::RangeInclusive<f64>,
+                    speed: f64,
+                    suffix: &str| {
+        let label = ui.label(name);
+        ui.add(
+            egui::DragValue::new(v)
+                .range(range)
+                .speed(speed)
+                .suffix(suffix.to_owned()),
+        )
+        .labelled_by(label.id);
+    };
+    ui.horizontal_wrapped(|ui| {
+        let label = ui.label("Seed");
+        ui.add(egui::DragValue::new(&mut c.seed))
+            .labelled_by(label.id);
+        knob(ui, "Duration", &mut c.duration_s, 0.5..=60.0, 0.1, " s");
+        knob(ui, "Drift", &mut c.drift_um, 0.0..=25.0, 0.1, " µm");
+        knob(ui, "at", &mut c.drift_hz, 0.01..=5.0, 0.01, " Hz");
+        knob(ui, "Rotor", &mut c.rotor_um, 0.0..=10.0, 0.05, " µm");
+        knob(ui, "at", &mut c.rotor_hz, 1.0..=200.0, 0.1, " Hz");
+        knob(
+            ui,
+            "2nd harmonic share",
+            &mut c.rotor_harmonics[0],
+            0.0..=1.0,
+            0.01,
+            "",
+        );
+        knob(
+            ui,
+            "3rd harmonic share",
+            &mut c.rotor_harmonics[1],
+            0.0..=1.0,
+            0.01,
+            "",
+        );
+    });
+    ui.horizontal_wrapped(|ui| {
+        knob(ui, "Line", &mut c.line_um, 0.0..=5.0, 0.01, " µm");
+        knob(ui, "at", &mut c.line_hz, 1.0..=1000.0, 0.5, " Hz");
+        knob(
+            ui,
+            "Random",
+            &mut c.random_rms_um,
+            0.0..=2.0,
+            0.005,
+            " µm rms",
+        );
+        knob(
+            ui,
+            "from",
+            &mut c.random_band_hz[0],
+            0.1..=1000.0,
+            0.5,
+            " Hz",
+        );
+        knob(ui, "to", &mut c.random_band_hz[1], 1.0..=2000.0, 1.0, " Hz");
+        let mut latency_ms = c.latency_s * 1e3;
+        knob(ui, "Gyro latency", &mut latency_ms, 0.0..=20.0, 0.01, " ms");
+        c.latency_s = latency_ms * 1e-3;
+        knob(
+            ui,
+            "Gyro noise",
+            &mut c.gyro_noise_um,
+            1e-4..=1.0,
+            0.0005,
+            " µm rms",
+        );
+        knob(ui, "Pixel pitch", &mut c.pixel_um, 0.1..=50.0, 0.1, " µm");
+    });
+    if c.random_band_hz[1] < c.random_band_hz[0] {
+        c.random_band_hz[1] = c.random_band_hz[0];
+    }
+}
+
+/// The airborne view: the figures, the residual and the bound against time (with the
+/// ±0.1 px lines), and their spectra (the measured residual over the bound: what the
+/// stage adds to what the latency costs).
+fn airborne_view(p: &TrackingPanel, ui: &mut egui::Ui) {
+    let Some(r) = &p.airborne else {
+        ui.label("no airborne run yet: Run starts one");
+        return;
+    };
+    let f = &r.figures;
+    let pixel = p.air.pixel_um;
+    ui.horizontal_wrapped(|ui| {
+        ui.strong("Airborne (synthetic)");
+        ui.label(format!(
+            "residual {:.3} µm rms ({:.4} px), {:.3} µm peak; bound {:.3} µm rms ({:.2}x); above 0.1 px {:.2} % of the time",
+            f.residual_rms_um,
+            f.residual_px_rms,
+            f.residual_peak_um,
+            f.bound_rms_um,
+            f.residual_rms_um / f.bound_rms_um.max(1e-12),
+            f.above_tenth_px_pct
+        ));
+        if let Some(l) = r.penalty_weight {
+            ui.label(format!("predictor penalty {l}"));
+        }
+    });
+    for n in &r.notes {
+        ui.colored_label(ui.visuals().warn_fg_color, n);
+    }
+    ui.columns(2, |cols| {
+        let t: Vec<f64> = r.trace.iter().map(|v| v[0]).collect();
+        let col = |i: usize| -> Vec<f64> { r.trace.iter().map(|v| v[i]).collect() };
+        let (rx, ry, bx) = (col(1), col(2), col(3));
+        let (t0, t1) = (
+            t.first().copied().unwrap_or(0.0),
+            t.last().copied().unwrap_or(1.0),
+        );
+        Plot::new("airborne_residual")
+            .height(300.0)
+            .legend(Legend::default())
+            .x_axis_label("t after the ramp-in [s]")
+            .y_axis_label("residual [µm]")
+            .show(&mut cols[0], |plot| {
+                for (name, v) in [
+                    ("residual x", &rx),
+                    ("residual y", &ry),
+                    ("bound x (perfect stage)", &bx),
+                ] {
+                    plot.line(egui_plot::Line::new(
+                        name,
+                        egui_plot::PlotPoints::new(min_max_decimate(&t, v, 1500)),
+                    ));
+                }
+                for sign in [1.0, -1.0] {
+                    let y = sign * 0.1 * pixel;
+                    plot.line(
+                        egui_plot::Line::new(
+                            "0.1 px",
+                            egui_plot::PlotPoints::new(vec![[t0, y], [t1, y]]),
+                        )
+                        .style(egui_plot::LineStyle::dashed_loose()),
+                    );
+                }
+            });
+        let log = |v: f64| v.max(1e-6).log10();
+        let stage: Vec<[f64; 2]> = r
+            .spectrum
+            .iter()
+            .map(|b| [log(b.freq_hz), log(b.stage_um)])
+            .collect();
+        let bound: Vec<[f64; 2]> = r
+            .spectrum
+            .iter()
+            .map(|b| [log(b.freq_hz), log(b.bound_um)])
+            .collect();
+        Plot::new("airborne_spectrum")
+            .height(300.0)
+            .legend(Legend::default())
+            .x_axis_label("log10 of the frequency, Hz")
+            .y_axis_label("log10 of the rms per band, µm")
+            .show(&mut cols[1], |plot| {
+                plot.line(egui_plot::Line::new(
+                    "residual (measured)",
+                    egui_plot::PlotPoints::new(stage),
+                ));
+                plot.line(egui_plot::Line::new(
+                    "bound (perfect stage)",
+                    egui_plot::PlotPoints::new(bound),
+                ));
+            });
     });
 }

@@ -372,6 +372,74 @@ pub(super) fn learn_job(
     }
 }
 
+/// The airborne job: the preset on a fresh copy of the simulated stage, a progress
+/// event every 0.1 s of stage time, cancelled between ticks.
+pub(super) fn airborne_job(
+    id: JobId,
+    setup: &super::AirborneSetup,
+    cancel: &AtomicBool,
+    reporter: &Reporter,
+) -> Outcome {
+    use crate::control::airborne::{Airborne, AirborneRecorder, run_airborne};
+    use crate::control::closed_loop::ClosedLoop;
+    use crate::stage::Stage as _;
+    let s = setup;
+    let dt = 1.0 / s.control.control_rate_hz;
+    let mut air = match Airborne::new(s.config, dt, s.centre_um) {
+        Ok(a) => a,
+        Err(e) => return Outcome::failed(e.to_string()),
+    };
+    let mut stage = match crate::stage::sim::SimStage::new(s.stage.clone()) {
+        Ok(st) => st,
+        Err(e) => return Outcome::failed(e.to_string()),
+    };
+    let total_s = air.ticks() as f64 * dt;
+    let ramp_in_s = air.ramp_in_s();
+    let mut recorder = AirborneRecorder::default();
+    let mut cancelled = false;
+    let run = {
+        let mut lp = match ClosedLoop::new(&mut stage, s.control.clone(), s.models) {
+            Ok(lp) => lp,
+            Err(e) => return Outcome::failed(e.to_string()),
+        };
+        lp.set_plant(s.plant.clone());
+        lp.set_creep(s.creep.as_ref());
+        if s.control.mode.is_dynamic() && !lp.has_dynamic_inverse() {
+            return Outcome::failed(format!(
+                "the {} controller inverts the measured plant, and the session has none: measure it first",
+                s.control.mode.name()
+            ));
+        }
+        let progress_every = ((0.1 / dt).round() as usize).max(1);
+        let mut ticks = 0usize;
+        run_airborne(&mut lp, &mut air, &mut |tick| {
+            recorder.push(tick, ramp_in_s);
+            ticks += 1;
+            if ticks.is_multiple_of(progress_every) {
+                if cancel.load(Ordering::Relaxed) {
+                    cancelled = true;
+                    return false;
+                }
+                reporter.emit(Event::Progress {
+                    id,
+                    progress: Progress::Stage {
+                        done_s: ticks as f64 * dt,
+                        total_s,
+                    },
+                });
+            }
+            true
+        })
+    };
+    let _ = stage.go_safe();
+    if cancelled {
+        return Outcome::Stopped {
+            played_s: recorder.len() as f64 * dt,
+        };
+    }
+    Outcome::Done(Output::Airborne(Box::new(recorder.report(&run, dt))))
+}
+
 /// Imports a sweep file and hashes it.
 pub(super) fn import_job(path: PathBuf, columns: Option<String>) -> Outcome {
     use crate::sweep::{ColumnMap, ImportOptions, SweepError, import};
@@ -444,6 +512,8 @@ pub(super) enum ComputeKind {
     Tune,
     /// `Job::Learn`.
     Learn,
+    /// `Job::Airborne`.
+    Airborne,
 }
 
 /// A running compute job's cancel flag.

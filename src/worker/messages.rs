@@ -118,6 +118,9 @@ pub enum Job {
     /// trial from rest on a fresh copy of the stage (on a job thread; cancellable between
     /// trials).
     Learn(Box<LearnSetup>),
+    /// Run the airborne image-shift preset on the simulated twin (a fresh copy, from
+    /// rest; on a job thread; cancellable): the residual, its spectrum and the bound.
+    Airborne(Box<AirborneSetup>),
     /// Fit Bouc–Wen to a record (on a job thread; a new fit cancels the running one).
     Fit {
         /// Drive voltage, V.
@@ -163,6 +166,7 @@ impl Job {
             Job::MeasureLoop(_) => "closed-loop measurement",
             Job::Tune { .. } => "auto-tune",
             Job::Learn(_) => "learning",
+            Job::Airborne(_) => "airborne run",
             Job::Fit { .. } => "fit",
             Job::ImportSweep { .. } => "import",
             Job::ExportRecording(_) => "export",
@@ -260,6 +264,25 @@ pub struct LearnSetup {
     pub iterations: usize,
 }
 
+/// What [`Job::Airborne`] runs on.
+#[derive(Debug, Clone)]
+pub struct AirborneSetup {
+    /// The simulated stage the run copies.
+    pub stage: crate::stage::sim::SimStageConfig,
+    /// The controller.
+    pub control: ControlConfig,
+    /// The feedforward models.
+    pub models: [BoucWenParams; 2],
+    /// The measured plant, if any (the dynamic controllers need it).
+    pub plant: Option<PlantModel>,
+    /// The measured creep, if any.
+    pub creep: Option<crate::control::creep::CreepModels>,
+    /// The preset's knobs.
+    pub config: crate::control::airborne::AirborneConfig,
+    /// Where the motion is centred, µm.
+    pub centre_um: [f64; 2],
+}
+
 /// What a job that completed produced.
 #[derive(Debug, Clone)]
 pub enum Output {
@@ -292,6 +315,8 @@ pub enum Output {
     Tuned(Box<Tuned>),
     /// A learned table.
     Learned(Box<crate::control::learning::LearnedTable>),
+    /// An airborne run's report.
+    Airborne(Box<crate::control::airborne::AirborneReport>),
     /// A fit's result.
     Fitted(Box<FitResult>),
     /// An imported sweep file.

@@ -319,6 +319,18 @@ impl State {
                 });
                 true
             }
+            Job::Airborne(setup) => {
+                let cancel = Arc::new(AtomicBool::new(false));
+                self.cancel_flags.push(jobs::CancelFlag {
+                    id,
+                    kind: jobs::ComputeKind::Airborne,
+                    flag: cancel.clone(),
+                });
+                jobs::spawn(&self.reporter, id, "airborne", move |r| {
+                    jobs::airborne_job(id, &setup, &cancel, r)
+                });
+                true
+            }
             Job::ImportSweep { path, columns } => {
                 jobs::spawn(&self.reporter, id, "import", move |_| {
                     jobs::import_job(path, columns)
