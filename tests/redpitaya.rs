@@ -428,3 +428,150 @@ fn per_command_latency_shows_in_the_round_trip_and_the_loop_rate() {
         Some(s.host_loop_rate_hz())
     );
 }
+
+/// A client that speaks to the board the way Red Pitaya's `redpitaya_scpi.py` does:
+/// each command is a line ending in CRLF, each reply one line, and after every command
+/// `check_error` reads `*STB?` as an integer and, when its error bit (4) is set, drains
+/// the queue with `SYST:ERR:NEXT?` and `SYST:ERR:COUN?`. Every read has a 2 s timeout:
+/// a call that hangs fails the test.
+struct RpScpiClient {
+    stream: std::net::TcpStream,
+    pending: Vec<u8>,
+}
+
+impl RpScpiClient {
+    fn connect(addr: std::net::SocketAddr) -> Self {
+        let stream = std::net::TcpStream::connect(addr).unwrap();
+        stream
+            .set_read_timeout(Some(Duration::from_secs(2)))
+            .unwrap();
+        Self {
+            stream,
+            pending: Vec::new(),
+        }
+    }
+
+    fn tx(&mut self, command: &str) {
+        use std::io::Write;
+        self.stream
+            .write_all(format!("{command}\r\n").as_bytes())
+            .unwrap();
+    }
+
+    fn rx(&mut self, after: &str) -> String {
+        use std::io::Read;
+        loop {
+            if let Some(i) = self.pending.windows(2).position(|w| w == b"\r\n") {
+                let line: Vec<u8> = self.pending.drain(..i + 2).take(i).collect();
+                return String::from_utf8(line).unwrap();
+            }
+            let mut buf = [0u8; 65536];
+            match self.stream.read(&mut buf) {
+                Ok(0) => panic!("the board closed the connection after `{after}`"),
+                Ok(n) => self.pending.extend_from_slice(&buf[..n]),
+                Err(e) => panic!("no reply to `{after}` within 2 s: {e}"),
+            }
+        }
+    }
+
+    fn txrx(&mut self, query: &str) -> String {
+        self.tx(query);
+        self.rx(query)
+    }
+
+    /// `check_error`: the errors the board had queued, drained.
+    fn check_error(&mut self) -> Vec<String> {
+        let stb: u32 = self
+            .txrx("*STB?")
+            .trim()
+            .parse()
+            .expect("*STB? answers an integer");
+        let mut errors = Vec::new();
+        if stb & 0x4 != 0 {
+            loop {
+                let e = self.txrx("SYST:ERR:NEXT?");
+                if e.starts_with("0,") {
+                    break;
+                }
+                errors.push(e);
+                if self.txrx("SYST:ERR:COUN?").trim() == "0" {
+                    break;
+                }
+            }
+        }
+        errors
+    }
+
+    fn command(&mut self, command: &str) {
+        self.tx(command);
+        let errors = self.check_error();
+        assert!(errors.is_empty(), "`{command}`: {errors:?}");
+    }
+}
+
+#[test]
+fn a_client_that_checks_errors_like_redpitaya_scpi_runs_a_burst_and_an_acquisition() {
+    let (emu, _) = emulator(false);
+    let mut c = RpScpiClient::connect(emu.addr);
+    assert!(c.txrx("*IDN?").contains("REDPITAYA"));
+    c.command("*CLS");
+    // An arbitrary one-cycle burst on output 1, acquired on its trigger, as the
+    // examples of Red Pitaya's documentation do it.
+    let table: Vec<String> = (0..1000)
+        .map(|i| {
+            format!(
+                "{:.4}",
+                0.5 * (1.0 - (2.0 * std::f64::consts::PI * i as f64 / 1000.0).cos())
+            )
+        })
+        .collect();
+    for command in [
+        "GEN:RST".to_owned(),
+        "SOUR1:FUNC ARBITRARY".to_owned(),
+        format!("SOUR1:TRAC:DATA:DATA {}", table.join(",")),
+        "SOUR1:FREQ:FIX 100".to_owned(),
+        "SOUR1:VOLT 0.2".to_owned(),
+        "SOUR1:BURS:STAT BURST".to_owned(),
+        "SOUR1:BURS:NCYC 1".to_owned(),
+        "OUTPUT1:STATE ON".to_owned(),
+        "ACQ:RST".to_owned(),
+        "ACQ:DEC 64".to_owned(),
+        "ACQ:DATA:FORMAT ASCII".to_owned(),
+        "ACQ:DATA:UNITS VOLTS".to_owned(),
+        "ACQ:START".to_owned(),
+        "ACQ:TRIG AWG_PE".to_owned(),
+        "SOUR1:TRIG:INT".to_owned(),
+    ] {
+        c.command(&command);
+    }
+    assert_eq!(c.txrx("ACQ:TRIG:STAT?"), "TD");
+    assert!(c.check_error().is_empty());
+    assert_eq!(c.txrx("ACQ:TRIG:FILL?"), "1");
+    let data = c.txrx("ACQ:SOUR1:DATA?");
+    let values = piezo_workbench::stage::redpitaya::scpi::parse_list(&data).unwrap();
+    assert_eq!(values.len(), 16_384);
+    assert!(c.check_error().is_empty());
+    // The operation-complete query answers at once; every command completes in order.
+    assert_eq!(c.txrx("*OPC?"), "1");
+    // An unknown query answers (an empty line), pushes −113 and sets the command-error
+    // event; check_error finds it, and *ESR? reads and clears the event.
+    assert_eq!(c.txrx("ACQ:SOUR1:NOPE?"), "");
+    let errors = c.check_error();
+    assert_eq!(errors.len(), 1, "{errors:?}");
+    assert!(errors[0].starts_with("-113,"), "{errors:?}");
+    c.tx("FOO:BAR 1");
+    assert_eq!(c.txrx("SYST:ERR:COUN?"), "1");
+    assert_eq!(c.txrx("*ESR?"), "32");
+    assert_eq!(c.txrx("*ESR?"), "0");
+    // *CLS empties the queue; the queue's long and short forms agree.
+    c.tx("*CLS");
+    assert_eq!(c.txrx("SYSTEM:ERROR:COUNT?"), "0");
+    assert_eq!(c.txrx("SYST:ERR?"), "0,\"No error\"");
+    assert_eq!(c.txrx("*STB?"), "0");
+    // *ESE enables the command-error event into the status byte's ESB bit (32).
+    c.tx("*ESE 32");
+    c.tx("FOO:BAR 1");
+    assert_eq!(c.txrx("*STB?"), (4 | 32).to_string());
+    c.tx("*CLS");
+    c.command("OUTPUT1:STATE OFF");
+}

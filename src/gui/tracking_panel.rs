@@ -659,11 +659,11 @@ fn airborne_knobs(c: &mut AirborneConfig, ui: &mut egui::Ui) {
         "Airborne image shift: a SYNTHETIC preset (not a flight record). The stage sees it only through a gyro with latency, so it can be neither previewed nor learned.",
     );
     let knob = |ui: &mut egui::Ui,
-                    name: &str,
-                    v: &mut f64,
-                    range: std::ops::RangeInclusive<f64>,
-                    speed: f64,
-                    suffix: &str| {
+                name: &str,
+                v: &mut f64,
+                range: std::ops::RangeInclusive<f64>,
+                speed: f64,
+                suffix: &str| {
         let label = ui.label(name);
         ui.add(
             egui::DragValue::new(v)

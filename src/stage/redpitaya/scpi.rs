@@ -28,6 +28,7 @@ const LONG_FORMS: &[(&str, &str)] = &[
     ("STOP", "STOP"),
     ("SYSTEM", "SYST"),
     ("ERROR", "ERR"),
+    ("COUNT", "COUN"),
     ("FUNCTION", "FUNC"),
     ("VOLTAGE", "VOLT"),
     ("OFFSET", "OFFS"),

@@ -64,6 +64,10 @@ pub struct Board {
     fill_at: Option<Instant>,
     buffers: [Vec<f32>; 2],
     errors: VecDeque<(i32, String)>,
+    /// The IEEE 488.2 standard event status register (`*ESR?` reads and clears it).
+    esr: u8,
+    /// Its enable mask (`*ESE`): which events set the status byte's ESB bit.
+    ese: u8,
     pub(super) faults: Vec<Fault>,
     started: Instant,
     plant_s: f64,
@@ -82,6 +86,24 @@ pub struct Board {
 /// Played waveforms the board keeps for inspection (the checks cover all of them).
 pub const RECORD_KEEP: usize = 64;
 
+/// The error queue's length (the oldest are kept; the last says it overflowed).
+pub const ERROR_QUEUE_LEN: usize = 64;
+
+/// Status byte: the error queue is not empty.
+pub const STB_ERROR_QUEUE: u8 = 0x04;
+/// Status byte: an enabled standard event is set (ESB).
+pub const STB_EVENT_SUMMARY: u8 = 0x20;
+/// Standard event: operation complete (`*OPC`).
+pub const ESR_OPERATION_COMPLETE: u8 = 0x01;
+/// Standard event: a query error (−400 … −499).
+pub const ESR_QUERY_ERROR: u8 = 0x04;
+/// Standard event: a device-specific error (−300 … −399).
+pub const ESR_DEVICE_ERROR: u8 = 0x08;
+/// Standard event: an execution error (−200 … −299).
+pub const ESR_EXECUTION_ERROR: u8 = 0x10;
+/// Standard event: a command error (−100 … −199).
+pub const ESR_COMMAND_ERROR: u8 = 0x20;
+
 impl Board {
     /// A board on its own (the emulator wraps one; the fuzzer drives one directly).
     pub fn new(config: EmulatorConfig) -> Result<Self, EmulatorError> {
@@ -99,6 +121,8 @@ impl Board {
             fill_at: None,
             buffers: [Vec::new(), Vec::new()],
             errors: VecDeque::new(),
+            esr: 0,
+            ese: 0,
             faults: Vec::new(),
             started: Instant::now(),
             plant_s: 0.0,
@@ -189,9 +213,39 @@ impl Board {
     }
 
     fn push_error(&mut self, code: i32, text: impl Into<String>) {
-        if self.errors.len() < 64 {
+        if self.errors.len() < ERROR_QUEUE_LEN {
             self.errors.push_back((code, text.into()));
+        } else if let Some(last) = self.errors.back_mut() {
+            // A full queue's last entry says so (SCPI-99, 21.8.1).
+            *last = (-350, "Queue overflow".into());
         }
+        // The error's class sets its event bit (IEEE 488.2, 11.5.1).
+        self.esr |= match code {
+            -199..=-100 => ESR_COMMAND_ERROR,
+            -299..=-200 => ESR_EXECUTION_ERROR,
+            -399..=-300 => ESR_DEVICE_ERROR,
+            -499..=-400 => ESR_QUERY_ERROR,
+            _ => 0,
+        };
+    }
+
+    /// The status byte (`*STB?`): bit 2 when the error queue holds an error (SCPI-99's
+    /// error/event queue summary, which Red Pitaya's `check_error` tests), bit 5 (ESB)
+    /// when an enabled standard event is set.
+    pub fn status_byte(&self) -> u8 {
+        let mut stb = 0;
+        if !self.errors.is_empty() {
+            stb |= STB_ERROR_QUEUE;
+        }
+        if self.esr & self.ese != 0 {
+            stb |= STB_EVENT_SUMMARY;
+        }
+        stb
+    }
+
+    /// Errors waiting in the queue.
+    pub fn error_count(&self) -> usize {
+        self.errors.len()
     }
 
     fn note_levels(&mut self) {

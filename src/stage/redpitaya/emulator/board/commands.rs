@@ -1,5 +1,15 @@
-//! The SCPI subsystems the emulated board answers (`*IDN?`, `SYST:ERR?`, `SOUR<n>:…`,
-//! `OUTPUT<n>:STATE`, `ACQ:…`, `ACQ:SOUR<n>:DATA?`), in short or long form and any case.
+//! The SCPI subsystems the emulated board answers, in short or long form and any case:
+//! the IEEE 488.2 common commands Red Pitaya's Python client uses (`*IDN?`, `*RST`,
+//! `*CLS`, `*STB?`, `*ESR?`, `*ESE`, `*OPC`, `*OPC?`), the error queue (`SYST:ERR?`,
+//! `SYST:ERR:NEXT?`, `SYST:ERR:COUN?`), `SOUR<n>:…`, `OUTPUT<n>:STATE`, `ACQ:…` and
+//! `ACQ:SOUR<n>:DATA?`.
+//!
+//! A command the board cannot carry out pushes its error (IEEE 488.2 / SCPI-99 codes:
+//! −113 undefined header, −222 data out of range, …) and sets its event bit. A query
+//! that fails that way still answers, with an empty line: Red Pitaya's documentation
+//! does not say what the board sends then, and an empty line lets a client's read
+//! return at once and its `check_error` (`*STB?`, then `SYST:ERR:NEXT?`) find the error,
+//! where silence would leave it waiting for its timeout.
 
 use super::*;
 
@@ -23,7 +33,7 @@ impl Board {
         macro_rules! bad {
             ($code:expr, $msg:expr) => {{
                 self.push_error($code, $msg);
-                return None;
+                return p.query.then(Vec::new);
             }};
         }
         match (p.header.as_str(), p.query) {
@@ -33,10 +43,36 @@ impl Board {
                 self.note_levels();
                 None
             }
-            ("SYST:ERR", true) => {
+            ("SYST:ERR", true) | ("SYST:ERR:NEXT", true) => {
                 let (code, msg) = self.errors.pop_front().unwrap_or((0, "No error".into()));
                 text(format!("{code},\"{msg}\""))
             }
+            ("SYST:ERR:COUN", true) => text(self.errors.len().to_string()),
+            ("*STB", true) => text(self.status_byte().to_string()),
+            ("*ESR", true) => {
+                let esr = self.esr;
+                self.esr = 0;
+                text(esr.to_string())
+            }
+            ("*ESE", false) => match number() {
+                Some(v) if (0.0..=255.0).contains(&v) && v.fract() == 0.0 => {
+                    self.ese = v as u8;
+                    None
+                }
+                _ => bad!(-222, format!("*ESE {}: expected 0 to 255", p.args)),
+            },
+            ("*ESE", true) => text(self.ese.to_string()),
+            ("*CLS", false) => {
+                self.errors.clear();
+                self.esr = 0;
+                None
+            }
+            // Every command completes before the next is read.
+            ("*OPC", false) => {
+                self.esr |= ESR_OPERATION_COMPLETE;
+                None
+            }
+            ("*OPC", true) => text("1".into()),
             ("ACQ:RST", false) => {
                 self.armed = false;
                 self.triggered = false;
