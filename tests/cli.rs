@@ -735,3 +735,47 @@ fn tune_writes_the_structure_and_its_sections_and_the_loop_runs() {
     let t: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(t["trips"].as_array().is_none_or(|a| a.is_empty()), "{t}");
 }
+
+#[test]
+fn track_airborne_streams_its_run_to_out_with_the_residual_and_the_bound() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("air.csv");
+    let o = out.to_str().unwrap();
+    let v = json(&[
+        "track",
+        "--trajectory",
+        "airborne",
+        "--controller",
+        "composite",
+        "--duration-s",
+        "0.5",
+        "--out",
+        o,
+        "--json",
+    ]);
+    let text = std::fs::read_to_string(&out).unwrap();
+    let mut lines = text.lines().filter(|l| !l.starts_with('#'));
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (x, shift, residual) = (col("x_um"), col("shift_x_um"), col("residual_x_um"));
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|c| c.parse().unwrap()).collect())
+        .collect();
+    // Every tick of the ramp-in (0.25 s) and the run (0.5 s) at 10 kHz.
+    assert_eq!(rows.len(), 7500);
+    // The residual is the true shift minus the position, to the file's rounding.
+    for r in &rows {
+        assert!((r[shift] - r[x] - r[residual]).abs() < 2e-5, "{r:?}");
+    }
+    // The file's residual after the ramp-in gives the JSON's rms (the worse axis).
+    let rms = |c: usize| {
+        let past: Vec<f64> = rows.iter().skip(2499).map(|r| r[c]).collect();
+        (past.iter().map(|v| v * v).sum::<f64>() / past.len() as f64).sqrt()
+    };
+    let file_rms = rms(residual).max(rms(col("residual_y_um")));
+    let reported = v["residual_rms_um"].as_f64().unwrap();
+    assert!(
+        (file_rms / reported - 1.0).abs() < 1e-3,
+        "{file_rms} vs {reported}"
+    );
+}

@@ -757,12 +757,79 @@ impl Drift {
     }
 }
 
+/// Runs the airborne preset once, handing each tick to a sink that may stop it.
+type AirborneRunner<'a> = dyn FnMut(
+        &mut dyn FnMut(&piezo_workbench::control::airborne::AirborneTick) -> bool,
+    ) -> Result<piezo_workbench::control::airborne::AirborneRun>
+    + 'a;
+
+/// `track --trajectory airborne --out FILE`: the run streamed to `path` as it goes (the
+/// samples' columns, then the true shift, the residual and the bound's residual per
+/// axis), written atomically.
+fn airborne_to_file(
+    path: &Path,
+    args: &TrackArgs,
+    run_with: &mut AirborneRunner<'_>,
+) -> Result<piezo_workbench::control::airborne::AirborneRun> {
+    use piezo_workbench::worker::recorder::{SAMPLES_CSV_HEADER, write_sample_fields};
+    use std::io::Write as _;
+    let mut outcome = None;
+    let written = piezo_workbench::atomic_file::write_with(path, |file| {
+        let mut w = std::io::BufWriter::with_capacity(1 << 20, file);
+        writeln!(
+            w,
+            "# piezo-workbench track, airborne preset (synthetic), controller {}",
+            args.mode.name()
+        )?;
+        writeln!(
+            w,
+            "{SAMPLES_CSV_HEADER},shift_x_um,shift_y_um,residual_x_um,residual_y_um,bound_x_um,bound_y_um"
+        )?;
+        let mut error: Option<std::io::Error> = None;
+        let result = run_with(&mut |t| {
+            let row = write_sample_fields(&mut w, &t.sample).and_then(|()| {
+                writeln!(
+                    w,
+                    ",{:.5},{:.5},{:.5},{:.5},{:.5},{:.5}",
+                    t.shift_um[0],
+                    t.shift_um[1],
+                    t.residual_um[0],
+                    t.residual_um[1],
+                    t.bound_um[0],
+                    t.bound_um[1]
+                )
+            });
+            if let Err(e) = row {
+                error = Some(e);
+            }
+            error.is_none()
+        });
+        if let Some(e) = error {
+            return Err(e);
+        }
+        let failed = result.is_err();
+        outcome = Some(result);
+        if failed {
+            return Err(std::io::Error::other("the run failed"));
+        }
+        w.flush()
+    });
+    match (outcome, written) {
+        (Some(Err(e)), _) => Err(e),
+        (Some(Ok(r)), Ok(())) => Ok(r),
+        (_, Err(e)) => Err(anyhow!("{}: {e}", path.display())),
+        (None, Ok(())) => Err(anyhow!("{}: the run did not start", path.display())),
+    }
+}
+
 /// `track --trajectory airborne`: the synthetic image shift
 /// ([`piezo_workbench::control::airborne`]) followed through the gyro's latency by the
 /// predictor and the stage's loop; the residual is the true shift minus the stage's
 /// position, the bound what a perfect stage fed the same predictor would leave.
 fn airborne(session: &Session, args: &TrackArgs, json: bool, stage: &str) -> Result<()> {
-    use piezo_workbench::control::airborne::{Airborne, AirborneConfig, run_airborne};
+    use piezo_workbench::control::airborne::{
+        Airborne, AirborneConfig, AirborneRun, AirborneTick, run_airborne,
+    };
     let models = session_models(session)?;
     if args.mode.is_dynamic() && session.plant.is_none() {
         return Err(anyhow!(
@@ -787,11 +854,15 @@ fn airborne(session: &Session, args: &TrackArgs, json: bool, stage: &str) -> Res
             "the airborne preset needs a host loop (its reference is predicted as it happens)"
         ));
     }
-    let run = {
-        let mut lp = ClosedLoop::new(&mut st, control, models)?;
+    let mut run_with = |sink: &mut dyn FnMut(&AirborneTick) -> bool| -> Result<AirborneRun> {
+        let mut lp = ClosedLoop::new(&mut st, control.clone(), models)?;
         lp.set_plant(session.plant.clone());
         lp.set_creep(session.model.creep.as_ref());
-        run_airborne(&mut lp, &mut air, &mut |_| true)
+        Ok(run_airborne(&mut lp, &mut air, sink))
+    };
+    let run = match args.out.as_deref() {
+        None => run_with(&mut |_| true)?,
+        Some(path) => airborne_to_file(path, args, &mut run_with)?,
     };
     st.go_safe()
         .map_err(|e| anyhow!("returning the stage to 0 V: {e}"))?;

@@ -627,7 +627,8 @@ fn learning_view(p: &TrackingPanel, ui: &mut egui::Ui) {
             .height(180.0)
             .legend(Legend::default())
             .x_axis_label("trial")
-            .y_axis_label("log10 of the error, µm")
+            .y_axis_label("error [µm] (log)")
+            .y_axis_formatter(|m, _| decade_label(m.value))
             .show(&mut cols[0], |plot| {
                 plot.line(egui_plot::Line::new("rms", egui_plot::PlotPoints::new(rms)));
                 plot.line(egui_plot::Line::new("max", egui_plot::PlotPoints::new(max)));
@@ -814,8 +815,10 @@ fn airborne_view(p: &TrackingPanel, ui: &mut egui::Ui) {
         Plot::new("airborne_spectrum")
             .height(300.0)
             .legend(Legend::default())
-            .x_axis_label("log10 of the frequency, Hz")
-            .y_axis_label("log10 of the rms per band, µm")
+            .x_axis_label("frequency [Hz] (log)")
+            .y_axis_label("rms per band [µm] (log)")
+            .x_axis_formatter(|m, _| decade_label(m.value))
+            .y_axis_formatter(|m, _| decade_label(m.value))
             .show(&mut cols[1], |plot| {
                 plot.line(egui_plot::Line::new(
                     "residual (measured)",
@@ -827,4 +830,13 @@ fn airborne_view(p: &TrackingPanel, ui: &mut egui::Ui) {
                 ));
             });
     });
+}
+
+/// A log axis's label: the value at each whole decade (`2` → `100`), nothing between.
+fn decade_label(log10: f64) -> String {
+    let k = log10.round();
+    if (log10 - k).abs() > 1e-6 {
+        return String::new();
+    }
+    format!("{}", 10f64.powi(k as i32))
 }

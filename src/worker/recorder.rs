@@ -67,7 +67,14 @@ pub const SAMPLES_CSV_HEADER: &str = "t_s,ref_x_um,ref_y_um,x_um,y_um,x_v,y_v,er
 
 /// One tick as a row of a samples CSV.
 pub fn write_sample_row(w: &mut impl std::io::Write, s: &Sample) -> std::io::Result<()> {
-    writeln!(
+    write_sample_fields(w, s)?;
+    writeln!(w)
+}
+
+/// One tick's [`SAMPLES_CSV_HEADER`] fields, without the line's end (a run that adds
+/// columns of its own writes them after).
+pub fn write_sample_fields(w: &mut impl std::io::Write, s: &Sample) -> std::io::Result<()> {
+    write!(
         w,
         "{:.6},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.5},{:.5}",
         s.t_s,
