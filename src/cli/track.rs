@@ -577,29 +577,62 @@ fn run_to_file(
     observe: &mut dyn FnMut(&Sample),
 ) -> Result<RunRecord> {
     use piezo_workbench::worker::recorder::{SAMPLES_CSV_HEADER, write_sample_row};
+    let header = [
+        format!("# piezo-workbench track, controller {}", args.mode.name()),
+        SAMPLES_CSV_HEADER.to_owned(),
+    ];
+    // The trips are known only at the end; they are in the printed figures.
+    stream_csv(path, &header, |rows| {
+        run(session, args, stage, keep, corrections, &mut |s| {
+            observe(s);
+            rows.row(|mut w| write_sample_row(&mut w, s));
+        })
+    })
+}
+
+/// A CSV being streamed: rows go to the file until one fails to write, and that error
+/// is kept (the run may go on; the file will not be kept).
+struct RowWriter<'a> {
+    w: &'a mut dyn std::io::Write,
+    error: Option<std::io::Error>,
+}
+
+impl RowWriter<'_> {
+    /// Writes one row unless an earlier one failed; whether all rows so far were
+    /// written.
+    fn row(&mut self, write: impl FnOnce(&mut dyn std::io::Write) -> std::io::Result<()>) -> bool {
+        if self.error.is_none()
+            && let Err(e) = write(&mut *self.w)
+        {
+            self.error = Some(e);
+        }
+        self.error.is_none()
+    }
+}
+
+/// Runs `run` with its rows streamed to `path` after the `header` lines, written
+/// atomically: the file appears only when the run is over and every row was written; a
+/// failed run or write leaves what was there.
+fn stream_csv<T>(
+    path: &Path,
+    header: &[String],
+    run: impl FnOnce(&mut RowWriter<'_>) -> Result<T>,
+) -> Result<T> {
     use std::io::Write as _;
-    let mut outcome: Option<Result<RunRecord>> = None;
+    let mut outcome: Option<Result<T>> = None;
     let written = piezo_workbench::atomic_file::write_with(path, |file| {
         let mut w = std::io::BufWriter::with_capacity(1 << 20, file);
-        writeln!(
-            w,
-            "# piezo-workbench track, controller {}",
-            args.mode.name()
-        )?;
-        writeln!(w, "{SAMPLES_CSV_HEADER}")?;
-        let mut error: Option<std::io::Error> = None;
-        let result = run(session, args, stage, keep, corrections, &mut |s| {
-            observe(s);
-            if error.is_none()
-                && let Err(e) = write_sample_row(&mut w, s)
-            {
-                error = Some(e);
-            }
-        });
-        if let Some(e) = error {
+        for line in header {
+            writeln!(w, "{line}")?;
+        }
+        let mut rows = RowWriter {
+            w: &mut w,
+            error: None,
+        };
+        let result = run(&mut rows);
+        if let Some(e) = rows.error.take() {
             return Err(e);
         }
-        // The trips are known only at the end; they are in the printed figures.
         let failed = result.is_err();
         outcome = Some(result);
         if failed {
@@ -772,22 +805,19 @@ fn airborne_to_file(
     run_with: &mut AirborneRunner<'_>,
 ) -> Result<piezo_workbench::control::airborne::AirborneRun> {
     use piezo_workbench::worker::recorder::{SAMPLES_CSV_HEADER, write_sample_fields};
-    use std::io::Write as _;
-    let mut outcome = None;
-    let written = piezo_workbench::atomic_file::write_with(path, |file| {
-        let mut w = std::io::BufWriter::with_capacity(1 << 20, file);
-        writeln!(
-            w,
+    let header = [
+        format!(
             "# piezo-workbench track, airborne preset (synthetic), controller {}",
             args.mode.name()
-        )?;
-        writeln!(
-            w,
+        ),
+        format!(
             "{SAMPLES_CSV_HEADER},shift_x_um,shift_y_um,residual_x_um,residual_y_um,bound_x_um,bound_y_um"
-        )?;
-        let mut error: Option<std::io::Error> = None;
-        let result = run_with(&mut |t| {
-            let row = write_sample_fields(&mut w, &t.sample).and_then(|()| {
+        ),
+    ];
+    stream_csv(path, &header, |rows| {
+        run_with(&mut |t| {
+            rows.row(|mut w| {
+                write_sample_fields(&mut w, &t.sample)?;
                 writeln!(
                     w,
                     ",{:.5},{:.5},{:.5},{:.5},{:.5},{:.5}",
@@ -798,28 +828,9 @@ fn airborne_to_file(
                     t.bound_um[0],
                     t.bound_um[1]
                 )
-            });
-            if let Err(e) = row {
-                error = Some(e);
-            }
-            error.is_none()
-        });
-        if let Some(e) = error {
-            return Err(e);
-        }
-        let failed = result.is_err();
-        outcome = Some(result);
-        if failed {
-            return Err(std::io::Error::other("the run failed"));
-        }
-        w.flush()
-    });
-    match (outcome, written) {
-        (Some(Err(e)), _) => Err(e),
-        (Some(Ok(r)), Ok(())) => Ok(r),
-        (_, Err(e)) => Err(anyhow!("{}: {e}", path.display())),
-        (None, Ok(())) => Err(anyhow!("{}: the run did not start", path.display())),
-    }
+            })
+        })
+    })
 }
 
 /// `track --trajectory airborne`: the synthetic image shift

@@ -29,6 +29,9 @@
 //! - `L` is the model inverse, regularised where the path is weak (at DC a feedback
 //!   loop's integrator already removes the error, and inverting its tiny `P̂` would only
 //!   amplify the sensor's noise).
+//! - Both axes at once, with their cross terms: `P̂` is the 2×2 path from the two
+//!   stacks' corrections to the two errors, with the measured static coupling between
+//!   the axes, and `L = (P̂^H P̂ + ε I)⁻¹ P̂^H` (see `learning_filters`).
 //! - `Q` is a zero-phase low-pass (fourth-order Butterworth magnitude) at the top of the
 //!   band the plant was measured over: above it the model is an extrapolation.
 //!
@@ -135,8 +138,8 @@ pub struct Learner {
     len: usize,
     fft: Arc<dyn Fft<f64>>,
     ifft: Arc<dyn Fft<f64>>,
-    /// Per axis, per bin: γ·L (learning) and Q.
-    filters: [Vec<(Complex<f64>, f64)>; 2],
+    /// Per bin: γ·L (the 2×2 learning filter, both axes and their cross terms) and Q.
+    filters: Vec<([[Complex<f64>; 2]; 2], f64)>,
     q_corner_hz: f64,
 }
 
@@ -164,18 +167,15 @@ impl Learner {
             })
             .unwrap_or(0.2 / dt_s)
             .min(0.45 / dt_s);
-        let filters = [0, 1].map(|i| {
-            let axis = if i == 0 { &plant.x } else { &plant.y };
-            axis_filter(
-                axis,
-                &designs[i],
-                mode.uses_feedback(),
-                dt_s,
-                len,
-                q_corner_hz,
-                config,
-            )
-        });
+        let filters = learning_filters(
+            plant,
+            designs,
+            mode.uses_feedback(),
+            dt_s,
+            len,
+            q_corner_hz,
+            config,
+        );
         Self {
             len,
             fft,
@@ -194,23 +194,25 @@ impl Learner {
     /// sampled errors `errors[k]` (reference − measured at the end of tick k).
     pub fn update(&self, corrections: &mut [[f64; 2]], errors: &[[f64; 2]]) {
         let n = corrections.len().min(errors.len());
-        for axis in 0..2 {
-            let mut c: Vec<Complex<f64>> = (0..self.len)
-                .map(|k| Complex::new(if k < n { corrections[k][axis] } else { 0.0 }, 0.0))
+        let spectrum = |v: &dyn Fn(usize) -> f64| -> Vec<Complex<f64>> {
+            let mut x: Vec<Complex<f64>> = (0..self.len)
+                .map(|k| Complex::new(if k < n { v(k) } else { 0.0 }, 0.0))
                 .collect();
-            let mut e: Vec<Complex<f64>> = (0..self.len)
-                .map(|k| Complex::new(if k < n { errors[k][axis] } else { 0.0 }, 0.0))
-                .collect();
-            self.fft.process(&mut c);
-            self.fft.process(&mut e);
-            for (k, (ck, ek)) in c.iter_mut().zip(&e).enumerate() {
-                let (l, q) = self.filters[axis][k];
-                *ck = (*ck + l * ek) * q;
-            }
-            self.ifft.process(&mut c);
-            let scale = 1.0 / self.len as f64;
+            self.fft.process(&mut x);
+            x
+        };
+        let mut c = [0, 1].map(|a| spectrum(&|k| corrections[k][a]));
+        let e = [0, 1].map(|a| spectrum(&|k| errors[k][a]));
+        for (k, (l, q)) in self.filters.iter().enumerate() {
+            let (c0, c1) = (c[0][k], c[1][k]);
+            c[0][k] = (c0 + l[0][0] * e[0][k] + l[0][1] * e[1][k]) * *q;
+            c[1][k] = (c1 + l[1][0] * e[0][k] + l[1][1] * e[1][k]) * *q;
+        }
+        let scale = 1.0 / self.len as f64;
+        for (axis, ca) in c.iter_mut().enumerate() {
+            self.ifft.process(ca);
             for (k, corr) in corrections.iter_mut().enumerate().take(n) {
-                corr[axis] = c[k].re * scale;
+                corr[axis] = ca[k].re * scale;
             }
         }
     }
@@ -241,37 +243,80 @@ pub fn correction_path(
 }
 
 /// One axis's γ·L and Q per FFT bin.
-fn axis_filter(
-    plant: &AxisPlant,
-    design: &AxisDesign,
+/// The learning filters per bin: `γ (M^H M + ε I)⁻¹ M^H` of the 2×2 path `M` from the
+/// two stacks' corrections to the two sampled errors, and Q.
+///
+/// `M_ij = S_i · C_ij · z G_j`: stack j's correction moves its own axis (`z G_j`, the
+/// measured plant behind the hold, normalised), the measured static coupling `C` carries
+/// a share of it to the other axis's measurement, and each axis's own loop rejects what
+/// arrives there (`S_i = 1 / (1 + K_i G_i)`). So the learning takes the cross terms out
+/// by the model, not only as each axis's own disturbance.
+fn learning_filters(
+    plant: &PlantModel,
+    designs: &[AxisDesign; 2],
     feedback: bool,
     dt_s: f64,
     len: usize,
     q_corner_hz: f64,
     config: &LearningConfig,
-) -> Vec<(Complex<f64>, f64)> {
+) -> Vec<([[Complex<f64>; 2]; 2], f64)> {
     let half = len / 2;
+    let axes = [&plant.x, &plant.y];
+    let coupling = [
+        [1.0, plant.coupling_y_to_x_pct / 100.0],
+        [plant.coupling_x_to_y_pct / 100.0, 1.0],
+    ];
     // The path at the non-negative bins; the others are its mirror image.
-    let path: Vec<Complex<f64>> = (0..=half)
+    let paths: Vec<[[Complex<f64>; 2]; 2]> = (0..=half)
         .map(|k| {
             let f = k as f64 / (len as f64 * dt_s);
-            correction_path(plant, design, feedback, dt_s, f)
+            let open = [0, 1].map(|j| correction_path(axes[j], &designs[j], false, dt_s, f));
+            let sensitivity = [0, 1].map(|i| {
+                if feedback && open[i].norm() > 0.0 {
+                    correction_path(axes[i], &designs[i], true, dt_s, f) / open[i]
+                } else {
+                    Complex::new(1.0, 0.0)
+                }
+            });
+            [0, 1].map(|i| [0, 1].map(|j| sensitivity[i] * open[j] * coupling[i][j]))
         })
         .collect();
     let eps = config.regularisation;
     (0..len)
         .map(|k| {
-            let (p, f) = if k <= half {
-                (path[k], k as f64)
+            let (m, f) = if k <= half {
+                (paths[k], k as f64)
             } else {
-                (path[len - k].conj(), (len - k) as f64)
+                let p = paths[len - k];
+                (p.map(|row| row.map(|v| v.conj())), (len - k) as f64)
             };
             let f_hz = f / (len as f64 * dt_s);
-            let l = p.conj() / (p.norm_sqr() + eps) * config.gain;
+            let l = regularised_inverse(&m, eps).map(|row| row.map(|v| v * config.gain));
             let q = 1.0 / (1.0 + (f_hz / q_corner_hz).powi(8)).sqrt();
             (l, q)
         })
         .collect()
+}
+
+/// `(M^H M + ε I)⁻¹ M^H` for a 2×2 complex `M`.
+fn regularised_inverse(m: &[[Complex<f64>; 2]; 2], eps: f64) -> [[Complex<f64>; 2]; 2] {
+    let h = [0, 1].map(|i| [0, 1].map(|j| m[j][i].conj()));
+    let mut a = [[Complex::new(0.0, 0.0); 2]; 2];
+    for i in 0..2 {
+        for j in 0..2 {
+            a[i][j] = h[i][0] * m[0][j] + h[i][1] * m[1][j];
+        }
+        a[i][i] += eps;
+    }
+    let det = a[0][0] * a[1][1] - a[0][1] * a[1][0];
+    if det.norm() == 0.0 {
+        return [[Complex::new(0.0, 0.0); 2]; 2];
+    }
+    let inv = [
+        [a[1][1] / det, -a[0][1] / det],
+        [-a[1][0] / det, a[0][0] / det],
+    ];
+    [0, 1].map(|i| [0, 1].map(|j| inv[i][0] * h[0][j] + inv[i][1] * h[1][j]))
 }
 
 /// What a learning run did.
@@ -388,6 +433,26 @@ pub fn sim_trial(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_learning_filter_inverts_the_coupled_path() {
+        let c = |re: f64, im: f64| Complex::new(re, im);
+        let m = [[c(0.9, -0.2), c(0.02, 0.01)], [c(-0.03, 0.0), c(0.8, 0.3)]];
+        let l = regularised_inverse(&m, 1e-9);
+        for i in 0..2 {
+            for j in 0..2 {
+                let v = l[i][0] * m[0][j] + l[i][1] * m[1][j];
+                let want = if i == j { 1.0 } else { 0.0 };
+                assert!((v - c(want, 0.0)).norm() < 1e-6, "{i}{j}: {v}");
+            }
+        }
+        // Without cross terms it is each axis's scalar regularised inverse.
+        let d = [[c(0.5, 0.5), c(0.0, 0.0)], [c(0.0, 0.0), c(2.0, 0.0)]];
+        let l = regularised_inverse(&d, 0.01);
+        let p = d[0][0];
+        assert!((l[0][0] - p.conj() / (p.norm_sqr() + 0.01)).norm() < 1e-12);
+        assert!(l[0][1].norm() < 1e-15 && l[1][0].norm() < 1e-15);
+    }
     use crate::control::PidGains;
     use crate::plant::{FrequencyPoints, PlantMode, Provenance};
 
