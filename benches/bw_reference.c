@@ -1,7 +1,7 @@
 /* Plain C references for `piezo-workbench bench` (issue 18): the exact n = 1
  * Bouc-Wen step over the 40 000-sample reference sweep, serial (one candidate) and
  * eight candidates in lock-step. Same arithmetic as src/hysteresis/bouc_wen
- * (exact_step_n1 and relax). Build: cc -O3 -march=native -o bw_reference
+ * (exact_step_n1 and relax), written as the textbook step h0 + (a - c h0) R. Build: cc -O3 -march=native -o bw_reference
  * benches/bw_reference.c -lm; run: ./bw_reference (prints JSON, ns per sample). */
 #include <math.h>
 #include <stdio.h>

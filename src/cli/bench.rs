@@ -125,6 +125,9 @@ pub struct Report {
     pub bw_population_ns_per_sample_candidate: Figure,
     /// Threads the population cost used.
     pub bw_population_threads: usize,
+    /// The instruction set the population cost ran on: `avx2+fma` where the CPU has
+    /// them (detected at run time), else `baseline`.
+    pub bw_population_instruction_set: &'static str,
     /// Default HGAPSO fit of the reference sweep: wall time, s.
     pub fit_default_wall_s: Figure,
     /// Its cost evaluations.
@@ -361,6 +364,7 @@ pub fn run(quick: bool) -> Result<Report> {
         bw_serial_ns_per_sample: bw_serial,
         bw_population_ns_per_sample_candidate: bw_population,
         bw_population_threads: rayon::current_num_threads(),
+        bw_population_instruction_set: piezo_workbench::identify::problem::lanes_instruction_set(),
         fit_default_wall_s: fit_wall,
         fit_default_evaluations: fit_evals,
         fit_default_rmse_over_sigma: fit_rmse,
@@ -404,8 +408,8 @@ pub fn print(report: &Report, json: bool) -> Result<()> {
     )?;
     line(
         &format!(
-            "population cost, 48 candidates, {} threads",
-            report.bw_population_threads
+            "population cost, 48 candidates, {} threads, {}",
+            report.bw_population_threads, report.bw_population_instruction_set
         ),
         "ns/s/cand",
         &report.bw_population_ns_per_sample_candidate,

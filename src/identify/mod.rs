@@ -9,6 +9,8 @@
 //! in parallel (rayon) but never depend on the split, so results do not depend on the
 //! thread count. Knows nothing of the GUI or the stage.
 
+#[cfg(target_arch = "x86_64")]
+pub mod avx2;
 pub mod baselines;
 pub mod error;
 pub mod fit;

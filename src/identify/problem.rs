@@ -5,7 +5,9 @@ use super::error::IdentifyError;
 use rand::RngExt;
 use rayon::prelude::*;
 
-use crate::hysteresis::bouc_wen::relax;
+use crate::hysteresis::bouc_wen::{RELAX_SERIES_LIMIT, relax_powers};
+#[cfg(doc)]
+use crate::hysteresis::bouc_wen::{relax_series, side_step};
 use crate::hysteresis::{BoucWenParams, Discretisation, exact_step_n1};
 
 /// How a candidate that leaves the box is brought back.
@@ -203,7 +205,109 @@ impl FreeParams {
 
 /// Candidates advanced together in one pass over the data: their recurrences are
 /// independent, so interleaving them hides the serial h → h latency of each.
-pub const LANES: usize = 8;
+pub const LANES: usize = 12;
+
+/// The slope coefficient c of a lane with state `h` and `a = s α`: `β + s γ` on the
+/// positive side of 0 (or at 0 moving up), `β − s γ` on the negative side.
+#[inline(always)]
+pub(super) fn lane_side(h: f64, a: f64, s: f64, b: f64, g: f64) -> f64 {
+    if h > 0.0 || (h == 0.0 && a >= 0.0) {
+        b + s * g
+    } else {
+        b - s * g
+    }
+}
+
+/// The largest |c| over the lanes, NaN if any is NaN (so no lane takes the series).
+#[inline(always)]
+pub(super) fn largest_abs<const L: usize>(c: &[f64; L]) -> f64 {
+    if c.iter().any(|cj| cj.is_nan()) {
+        f64::NAN
+    } else {
+        c.iter().fold(0.0f64, |m, &cj| m.max(cj.abs()))
+    }
+}
+
+/// Whether every lane, whose |c| is at most `c_max`, is inside the series for a step of
+/// `v` (false for NaN).
+#[inline(always)]
+pub(super) fn in_series(c_max: f64, v: f64) -> bool {
+    c_max * v < RELAX_SERIES_LIMIT
+}
+
+/// Whether a step from `h` to `h1` stayed strictly on one side of 0 (false for NaN).
+#[inline(always)]
+fn same_side(h: f64, h1: f64) -> bool {
+    h * h1 > 0.0
+}
+
+/// `a b + c`, fused into one rounding where `FUSED` (the vector copy, on a CPU with
+/// FMA), else a multiply and an add.
+#[inline(always)]
+fn mul_add<const FUSED: bool>(a: f64, b: f64, c: f64) -> f64 {
+    if FUSED { a.mul_add(b, c) } else { a * b + c }
+}
+
+/// One lane's exact step on its side of 0 inside the series: [`side_step`]'s
+/// `h (1 − c R) + a R` with `nc = −c`, `R` by [`relax_series`]'s arithmetic on the
+/// powers `pw` of v, in multiply-adds.
+#[inline(always)]
+fn lane_series_step<const FUSED: bool>(h: f64, nc: f64, sa: f64, pw: &[f64; 5]) -> f64 {
+    let r = mul_add::<FUSED>(
+        nc,
+        mul_add::<FUSED>(
+            nc,
+            mul_add::<FUSED>(nc, mul_add::<FUSED>(nc, pw[4], pw[3]), pw[2]),
+            pw[1],
+        ),
+        pw[0],
+    );
+    mul_add::<FUSED>(h, mul_add::<FUSED>(nc, r, 1.0), sa * r)
+}
+
+/// One sample for lanes of which some are outside the series or reach or cross 0: each
+/// lane takes its own route, so its bits do not depend on the lanes beside it. A lane
+/// inside the series that stays on its side keeps [`lane_series_step`]'s result; any
+/// other takes `exact_step_n1` and re-derives its side. (So a lane pass agrees with the
+/// serial step to rounding, not bit for bit: the series is arranged differently.) Out of line and by value, so the
+/// lock-step loop keeps its lanes in registers. Returns the new largest |c|.
+#[cold]
+#[inline(never)]
+pub(super) fn lanes_general_step<const L: usize, const FUSED: bool>(
+    h: &mut [f64; L],
+    nc: &mut [f64; L],
+    (sa, a, b, g): (&[f64; L], &[f64; L], &[f64; L], &[f64; L]),
+    s: f64,
+    v: f64,
+    du: f64,
+) -> f64 {
+    if du == 0.0 {
+        return largest_abs(nc);
+    }
+    let pw = relax_powers(v);
+    for j in 0..L {
+        if (nc[j] * v).abs() < RELAX_SERIES_LIMIT {
+            let h1 = lane_series_step::<FUSED>(h[j], nc[j], sa[j], &pw);
+            if h[j] * h1 > 0.0 {
+                h[j] = h1;
+                continue;
+            }
+        }
+        h[j] = exact_step_n1(a[j], b[j], g[j], h[j], du);
+        nc[j] = -lane_side(h[j], sa[j], s, b[j], g[j]);
+    }
+    largest_abs(nc)
+}
+
+/// The instruction set [`BoucWenProblem::rmse_lanes_n1`] runs on here: `"avx2+fma"`
+/// where the CPU has them, else `"baseline"`.
+pub fn lanes_instruction_set() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    if pulp::x86::V3::try_new().is_some() {
+        return "avx2+fma";
+    }
+    "baseline"
+}
 
 /// The identification problem of SPEC §4: J = RMSE between a measured displacement
 /// record and the Bouc–Wen model's response to the same voltage record.
@@ -215,6 +319,8 @@ pub const LANES: usize = 8;
 pub struct BoucWenProblem {
     u_v: Vec<f64>,
     du_v: Vec<f64>,
+    /// [`relax_powers`] of each |Δu|, for the AVX2 pass (they depend on the record alone).
+    powers: Vec<[f64; 5]>,
     x_um: Vec<f64>,
     form: Discretisation,
     u_range_v: (f64, f64),
@@ -317,6 +423,7 @@ impl BoucWenProblem {
             du_v.push(u - prev);
             prev = u;
         }
+        let powers = du_v.iter().map(|du| relax_powers(du.abs())).collect();
         let u_range_v = u_v
             .iter()
             .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
@@ -325,6 +432,7 @@ impl BoucWenProblem {
         Ok(Self {
             u_v,
             du_v,
+            powers,
             x_um,
             form: Discretisation::Exact,
             u_range_v,
@@ -402,12 +510,63 @@ impl BoucWenProblem {
         sums
     }
 
-    /// RMSE of `L` parameter sets in one pass over the data (n = 1 for all of them).
+    /// RMSE of `L` parameter sets in one pass over the data (n = 1 for all of them), on
+    /// the CPU's vector units where it has them.
     ///
-    /// Each lane runs exactly the arithmetic of [`BoucWenParams::h_next_n1`] (or of the
-    /// explicit step, for [`Discretisation::Paper`]), so a candidate's cost is the same bit
-    /// for bit whichever lane or batch it is in.
+    /// Each lane runs the arithmetic of [`BoucWenParams::h_next_n1`] (or of the explicit
+    /// step, for [`Discretisation::Paper`]), and takes its own route through a sample, so
+    /// a candidate's cost is the same bit for bit whichever lane or batch it is in.
+    ///
+    /// Two passes, chosen at run time: twelve lanes of the exact step on AVX2 and FMA where
+    /// the CPU reports them ([`super::avx2`]), with the step's multiply-adds fused (one
+    /// rounding each, and a shorter h → h chain); anything else on the build's baseline
+    /// ([`Self::rmse_lanes_n1_portable`]), unfused as in the serial step. The two differ
+    /// only by rounding; a test holds them to 1e-12 relative.
     pub fn rmse_lanes_n1<const L: usize>(&self, p: &[BoucWenParams; L]) -> [f64; L] {
+        #[cfg(target_arch = "x86_64")]
+        if self.form == Discretisation::Exact
+            && let Ok(params) = <&[BoucWenParams; super::avx2::LANES]>::try_from(p.as_slice())
+            && let Some(simd) = pulp::x86::V3::try_new()
+        {
+            let sse = super::avx2::sse(
+                simd,
+                super::avx2::ExactLanes {
+                    u_v: &self.u_v,
+                    du_v: &self.du_v,
+                    powers: &self.powers,
+                    x_um: &self.x_um,
+                    params,
+                    h0_um: params.map(|p| self.initial_h_um(&p)),
+                },
+            );
+            return std::array::from_fn(|j| self.rmse_of_sse(sse[j]));
+        }
+        self.rmse_lanes_pass::<L, false>(p)
+    }
+
+    /// RMSE from a sum of squared errors over the record (non-finite → the worst cost).
+    fn rmse_of_sse(&self, sse: f64) -> f64 {
+        let n = self.u_v.len().max(1) as f64;
+        sanitize((sse / n).sqrt())
+    }
+
+    /// [`Self::rmse_lanes_n1`]'s pass with the multiply-adds fused as the AVX2 pass
+    /// fuses them, in portable code: the same bits, for the test that checks it.
+    #[doc(hidden)]
+    pub fn rmse_lanes_n1_fused<const L: usize>(&self, p: &[BoucWenParams; L]) -> [f64; L] {
+        self.rmse_lanes_pass::<L, true>(p)
+    }
+
+    /// [`Self::rmse_lanes_n1`] compiled for the build's baseline instruction set only.
+    pub fn rmse_lanes_n1_portable<const L: usize>(&self, p: &[BoucWenParams; L]) -> [f64; L] {
+        self.rmse_lanes_pass::<L, false>(p)
+    }
+
+    /// The portable lane pass, fused (as the AVX2 pass) or not.
+    fn rmse_lanes_pass<const L: usize, const FUSED: bool>(
+        &self,
+        p: &[BoucWenParams; L],
+    ) -> [f64; L] {
         let mut h: [f64; L] = std::array::from_fn(|j| self.initial_h_um(&p[j]));
         let mut sse = [0.0f64; L];
         let k: [f64; L] = std::array::from_fn(|j| p[j].k_um_per_v);
@@ -422,40 +581,57 @@ impl BoucWenProblem {
                 // side of 0, so a sample costs the relaxation and one update per lane;
                 // a lane that reaches or crosses 0 takes the general step and re-derives
                 // its side.
+                //
+                // The lanes step in lock-step without a branch per lane, so the compiler
+                // puts them in vector registers: while every lane's |c v| is inside the
+                // series (one comparison against the largest |c|) the relaxation's powers
+                // of v are shared, and a sample where some lane reaches or crosses 0 is
+                // redone lane by lane. Both give the bits of the lane-by-lane step.
                 let mut dir = 0.0;
                 let mut sa = [0.0f64; L];
-                let mut c = [0.0f64; L];
-                let side = |h: f64, a: f64, s: f64, b: f64, g: f64| {
-                    if h > 0.0 || (h == 0.0 && a >= 0.0) {
-                        b + s * g
-                    } else {
-                        b - s * g
-                    }
-                };
+                let mut nc = [0.0f64; L];
+                let mut c_max = f64::NAN;
+                // A pause (Δu = 0) takes the same arithmetic with v = 0, where R = 0 and
+                // h stays as it is, so the loop has no branch but the rare turn.
                 for ((&u, &du), &x) in self.u_v.iter().zip(&self.du_v).zip(&self.x_um) {
-                    if du != 0.0 {
-                        let s = if du > 0.0 { 1.0 } else { -1.0 };
-                        if s != dir {
-                            dir = s;
-                            for j in 0..L {
-                                sa[j] = s * a[j];
-                                c[j] = side(h[j], sa[j], s, b[j], g[j]);
-                            }
-                        }
-                        let v = du * s;
+                    let s = if du > 0.0 { 1.0 } else { -1.0 };
+                    if du != 0.0 && s != dir {
+                        dir = s;
                         for j in 0..L {
-                            let h1 = h[j] + (sa[j] - c[j] * h[j]) * relax(c[j], v);
-                            if h[j] * h1 > 0.0 && h1.is_finite() {
-                                h[j] = h1;
-                            } else {
-                                h[j] = exact_step_n1(a[j], b[j], g[j], h[j], du);
-                                c[j] = side(h[j], sa[j], s, b[j], g[j]);
-                            }
+                            sa[j] = s * a[j];
+                            nc[j] = -lane_side(h[j], sa[j], s, b[j], g[j]);
                         }
+                        c_max = largest_abs(&nc);
+                    }
+                    let v = du * dir;
+                    // |c_j v| ≤ c_max v (rounding is monotone), so every lane is in the
+                    // series exactly when `relax` would take it (false for NaN).
+                    let mut h1 = [0.0f64; L];
+                    let mut turned = !in_series(c_max, v);
+                    if !turned {
+                        let pw = relax_powers(v);
+                        for j in 0..L {
+                            h1[j] = lane_series_step::<FUSED>(h[j], nc[j], sa[j], &pw);
+                            turned |= !same_side(h[j], h1[j]);
+                        }
+                    }
+                    if turned {
+                        let (mut h_each, mut nc_each) = (h, nc);
+                        c_max = lanes_general_step::<L, FUSED>(
+                            &mut h_each,
+                            &mut nc_each,
+                            (&sa, &a, &b, &g),
+                            dir,
+                            v,
+                            du,
+                        );
+                        (h, nc) = (h_each, nc_each);
+                    } else {
+                        h = h1;
                     }
                     for j in 0..L {
-                        let e = k[j] * u + h[j] + x0[j] - x;
-                        sse[j] += e * e;
+                        let e = mul_add::<FUSED>(k[j], u, h[j] + (x0[j] - x));
+                        sse[j] = mul_add::<FUSED>(e, e, sse[j]);
                     }
                 }
             }
@@ -470,8 +646,7 @@ impl BoucWenProblem {
                 }
             }
         }
-        let n = self.u_v.len().max(1) as f64;
-        std::array::from_fn(|j| sanitize((sse[j] / n).sqrt()))
+        std::array::from_fn(|j| self.rmse_of_sse(sse[j]))
     }
 
     /// The model's displacement over the record for `p`, stepped as the problem steps it
@@ -533,5 +708,116 @@ impl Problem for BoucWenProblem {
                 let r = self.rmse_lanes_n1(&params);
                 c.copy_from_slice(&r[..count]);
             });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    /// A record that turns, pauses, takes large steps (outside the series) and drives h
+    /// across 0, and the problem over it.
+    fn awkward_problem() -> BoucWenProblem {
+        let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(11);
+        let mut u = vec![40.0];
+        for i in 0..12_000 {
+            let last = u[u.len() - 1];
+            let du = match i % 9 {
+                0 => 0.0,
+                1 => rng.random_range(-30.0..30.0),
+                _ => rng.random_range(-0.4..0.5),
+            };
+            u.push(f64::clamp(last + du, 0.0, 150.0));
+        }
+        let truth = BoucWenParams::REFERENCE;
+        let mut x = vec![0.0; u.len()];
+        truth.simulate_into(&u, 0.0, &mut x);
+        for (i, xi) in x.iter_mut().enumerate() {
+            *xi += 0.01 * ((i as f64) * 0.37).sin();
+        }
+        let free = FreeParams::default();
+        let bounds = Bounds::new(vec![-1.0; 5], vec![1.0; 5]).expect("bounds");
+        BoucWenProblem::new(u, x, free, bounds).expect("problem")
+    }
+
+    /// Eight lanes: both loop directions, h started on both sides, |c| up to where a
+    /// 30 V step leaves the series.
+    fn lanes() -> [BoucWenParams; 8] {
+        let signs = [
+            (0.06, 0.004),
+            (-0.15, -0.005),
+            (0.1, -0.009),
+            (-0.05, 0.007),
+        ];
+        std::array::from_fn(|j| {
+            let (alpha, gamma) = signs[j % 4];
+            BoucWenParams {
+                alpha_um_per_v: alpha,
+                gamma_per_v: gamma,
+                beta_per_v: if j < 4 { 0.012 } else { 0.03 },
+                x0_um: 0.1 * j as f64,
+                ..BoucWenParams::REFERENCE
+            }
+        })
+    }
+
+    #[test]
+    fn the_vector_pass_agrees_with_the_portable_pass_and_with_one_lane_at_a_time() {
+        let problem = awkward_problem();
+        let p = lanes();
+        let fast = problem.rmse_lanes_n1(&p);
+        let portable = problem.rmse_lanes_n1_portable(&p);
+        let fused = problem.rmse_lanes_n1_fused(&p);
+        for j in 0..8 {
+            assert!(
+                fast[j].is_finite() && fast[j] > 0.01,
+                "lane {j}: {}",
+                fast[j]
+            );
+            let rel = (fast[j] - portable[j]).abs() / portable[j];
+            assert!(
+                rel < 1e-12,
+                "lane {j}: {} vs {} ({rel:e})",
+                fast[j],
+                portable[j]
+            );
+            // One candidate alone, in the baseline pass: the serial arithmetic.
+            let alone = problem.rmse_lanes_n1_portable(&[p[j]])[0];
+            assert_eq!(alone.to_bits(), portable[j].to_bits(), "lane {j}");
+        }
+        if lanes_instruction_set() == "avx2+fma" {
+            // The AVX2 pass is the fused portable pass, operation for operation.
+            for j in 0..8 {
+                assert_eq!(fast[j].to_bits(), fused[j].to_bits(), "lane {j}");
+            }
+            // A lane's cost does not depend on its neighbours.
+            let mut shuffled = p;
+            shuffled.reverse();
+            let back = problem.rmse_lanes_n1(&shuffled);
+            for j in 0..8 {
+                assert_eq!(back[7 - j].to_bits(), fast[j].to_bits(), "lane {j}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_portable_pass_is_the_serial_model() {
+        let problem = awkward_problem();
+        for p in lanes() {
+            let mut out = vec![0.0; problem.len()];
+            problem.model_into(&p, &mut out);
+            let sse: f64 = out
+                .iter()
+                .zip(problem.x_um())
+                .map(|(m, x)| (m - x).powi(2))
+                .sum();
+            let serial = (sse / problem.len() as f64).sqrt();
+            let lanes = problem.rmse_lanes_n1_portable(&[p])[0];
+            assert!(
+                (lanes - serial).abs() < 1e-12 * serial,
+                "{lanes} vs {serial}"
+            );
+        }
     }
 }

@@ -264,7 +264,7 @@ impl BoucWenParams {
     ///
     /// It is arranged for speed: within a run of samples that move u one way on one side
     /// of h = 0, `a` and `c` are fixed, so the relaxation `R(c, v)` of each sample does not
-    /// wait for h and only `h + (a − c h)·R` sits on the h → h chain; a sample that
+    /// wait for h and only one multiply-add of [`side_step`] sits on the h → h chain; a sample that
     /// reaches or crosses 0, or turns, takes the general step. (The straightforward loop
     /// re-derives the side and c from h at every sample and ran at about 6 ns a sample
     /// here, against about 3.7 for this one.)
@@ -305,10 +305,11 @@ impl BoucWenParams {
                 if !onward {
                     break;
                 }
-                // exact_step_n1's arithmetic on this side: h + (a − c h)·R(c, |du|).
-                let h1 = h + (a - c * h) * relax(c, du * s);
+                // exact_step_n1's arithmetic on this side: h (1 − c R) + a R, R = R(c, |du|).
+                let h1 = side_step(h, a, c, relax(c, du * s));
                 u_prev = u;
-                let same_side = h * h1 > 0.0 && h1.is_finite();
+                // (An infinite h1 on the same side is what exact_step_n1 returns too.)
+                let same_side = h * h1 > 0.0;
                 if !same_side {
                     h = exact_step_n1(alpha, beta, gamma, h, du);
                     visit(i, u, h);
@@ -375,20 +376,61 @@ impl Discretisation {
     }
 }
 
+/// Where [`relax`] takes its series: `|c v|` below this (error below 5e-12 relative).
+pub const RELAX_SERIES_LIMIT: f64 = 0.02;
+
+/// The powers of one step's `v = |Δu|` that [`relax`]'s series needs:
+/// `[v, v²/2, v³/6, v⁴/24, v⁵/120]`. They depend on the input alone, so a pass that
+/// steps many parameter sets over one record computes them once a sample.
+#[inline(always)]
+pub fn relax_powers(v: f64) -> [f64; 5] {
+    let v2 = v * v;
+    let v3 = v2 * v;
+    [
+        v,
+        0.5 * v2,
+        v3 * (1.0 / 6.0),
+        v2 * v2 * (1.0 / 24.0),
+        v3 * v2 * (1.0 / 120.0),
+    ]
+}
+
+/// [`relax`]'s series on precomputed [`relax_powers`]:
+/// `v − c v²/2 + c² v³/6 − c³ v⁴/24 + c⁴ v⁵/120`, in multiplications and subtractions
+/// only (a division would sit on the h → h chain). Valid where
+/// `|c v| <` [`RELAX_SERIES_LIMIT`]: the next term is below x⁵/720 < 5e-12 relative.
+#[inline(always)]
+pub fn relax_series(c: f64, p: &[f64; 5]) -> f64 {
+    p[0] - c * (p[1] - c * (p[2] - c * (p[3] - c * p[4])))
+}
+
 /// `(1 − e^{−c v}) / c` (→ v as c → 0), the relaxation of one exact step, without
-/// cancellation: a fifth-order series where
-/// |c v| < 0.02 (error below 5e-12 relative), `expm1` elsewhere.
+/// cancellation: a fifth-order series where `|c v| <` [`RELAX_SERIES_LIMIT`], `expm1`
+/// elsewhere.
+///
+/// The series is Horner's in `x = c v`, which costs the fewest operations for one
+/// parameter set; [`relax_series`] is the same polynomial arranged for many parameter
+/// sets over one record (it agrees to rounding).
 #[inline(always)]
 pub fn relax(c: f64, v: f64) -> f64 {
     const THIRD: f64 = 1.0 / 3.0;
     let x = c * v;
-    if x.abs() < 0.02 {
-        // Horner in multiplications only (a division would sit on the h → h chain);
-        // to x⁴, so the error is below x⁵/720 < 5e-12 relative.
+    if x.abs() < RELAX_SERIES_LIMIT {
+        // In multiplications only (a division would sit on the h → h chain); to x⁴, so
+        // the error is below x⁵/720 < 5e-12 relative.
         v * (1.0 - 0.5 * x * (1.0 - THIRD * x * (1.0 - 0.25 * x * (1.0 - 0.2 * x))))
     } else {
         -(-x).exp_m1() / c
     }
+}
+
+/// The exact step on the side of 0 where the path starts: `h + (a − c h) R`, written as
+/// `h (1 − c R) + a R` (h e^{−cv} plus the relaxation toward a/c), so that of a run of
+/// steps with fixed (a, c) only one multiply and one add sit on the h → h chain; the
+/// factors `1 − c R` and `a R` do not wait for h.
+#[inline(always)]
+pub fn side_step(h: f64, a: f64, c: f64, r: f64) -> f64 {
+    h * (1.0 - c * r) + a * r
 }
 
 /// The exact n = 1 Bouc–Wen step: the state after u moves by `du` from state `h0`.
@@ -407,13 +449,12 @@ pub fn exact_step_n1(alpha: f64, beta: f64, gamma: f64, h0: f64, du: f64) -> f64
     let pos = h0 > 0.0 || (h0 == 0.0 && a >= 0.0);
     let sg = s * gamma;
     let c = if pos { beta + sg } else { beta - sg };
-    let slope0 = a - c * h0;
-    let h1 = h0 + slope0 * relax(c, v);
+    let h1 = side_step(h0, a, c, relax(c, v));
     // Crossed h = 0 inside the step (from h0 = 0 the path cannot cross; NaN returns).
     if h0 * h1 >= 0.0 || !h1.is_finite() {
         return h1;
     }
-    let v_star = crossing_v(c, -h0 / slope0, v);
+    let v_star = crossing_v(c, -h0 / (a - c * h0), v);
     let w = (v - v_star).max(0.0);
     let c_other = if pos { beta - sg } else { beta + sg };
     a * relax(c_other, w)

@@ -15,7 +15,7 @@
 //!   the crossing is a): then `∂h₁ = R' ∂a + a ∂R'/∂c' ∂c' + (1 − c' R') ∂F`.
 //! - **Paper**: `h₁ = h₀ + α Δu − β |Δu| h₀ − γ Δu |h₀|`, differentiated term by term.
 
-use super::{Discretisation, crossing_v, relax};
+use super::{Discretisation, crossing_v, relax, side_step};
 
 /// Partial derivatives of one step's new state with respect to (h₀, α, β, γ).
 pub type StepPartials = [f64; 4];
@@ -53,7 +53,7 @@ pub fn exact_step_n1_partials(
     let c = beta + side * s * gamma;
     let slope0 = a - c * h0;
     let r = relax(c, v);
-    let h1 = h0 + slope0 * r;
+    let h1 = side_step(h0, a, c, r);
     // dF over (h₀, α, β, γ) of the first side's path at v: ∂a = (0, s, 0, 0),
     // ∂c = (0, 0, 1, side·s).
     let path = |r: f64, dr_dc: f64| -> StepPartials {
