@@ -207,6 +207,9 @@ impl FreeParams {
 /// independent, so interleaving them hides the serial h → h latency of each.
 pub const LANES: usize = 12;
 
+#[cfg(target_arch = "x86_64")]
+const _: () = assert!(LANES == super::avx2::LANES, "the AVX2 pass takes LANES at a time");
+
 /// The slope coefficient c of a lane with state `h` and `a = s α`: `β + s γ` on the
 /// positive side of 0 (or at 0 moving up), `β − s γ` on the negative side.
 #[inline(always)]
@@ -741,9 +744,9 @@ mod tests {
         BoucWenProblem::new(u, x, free, bounds).expect("problem")
     }
 
-    /// Eight lanes: both loop directions, h started on both sides, |c| up to where a
+    /// A pass's worth of lanes: both loop directions, h started on both sides, |c| up to where a
     /// 30 V step leaves the series.
-    fn lanes() -> [BoucWenParams; 8] {
+    fn lanes() -> [BoucWenParams; LANES] {
         let signs = [
             (0.06, 0.004),
             (-0.15, -0.005),
@@ -755,7 +758,7 @@ mod tests {
             BoucWenParams {
                 alpha_um_per_v: alpha,
                 gamma_per_v: gamma,
-                beta_per_v: if j < 4 { 0.012 } else { 0.03 },
+                beta_per_v: [0.012, 0.03, 0.05][(j / 4) % 3],
                 x0_um: 0.1 * j as f64,
                 ..BoucWenParams::REFERENCE
             }
@@ -769,7 +772,7 @@ mod tests {
         let fast = problem.rmse_lanes_n1(&p);
         let portable = problem.rmse_lanes_n1_portable(&p);
         let fused = problem.rmse_lanes_n1_fused(&p);
-        for j in 0..8 {
+        for j in 0..LANES {
             assert!(
                 fast[j].is_finite() && fast[j] > 0.01,
                 "lane {j}: {}",
@@ -788,15 +791,15 @@ mod tests {
         }
         if lanes_instruction_set() == "avx2+fma" {
             // The AVX2 pass is the fused portable pass, operation for operation.
-            for j in 0..8 {
+            for j in 0..LANES {
                 assert_eq!(fast[j].to_bits(), fused[j].to_bits(), "lane {j}");
             }
             // A lane's cost does not depend on its neighbours.
             let mut shuffled = p;
             shuffled.reverse();
             let back = problem.rmse_lanes_n1(&shuffled);
-            for j in 0..8 {
-                assert_eq!(back[7 - j].to_bits(), fast[j].to_bits(), "lane {j}");
+            for j in 0..LANES {
+                assert_eq!(back[LANES - 1 - j].to_bits(), fast[j].to_bits(), "lane {j}");
             }
         }
     }
