@@ -2,7 +2,7 @@
 //! three 256-bit vectors, stepped in lock-step over the record (issue 18).
 //!
 //! [`pulp::x86::V3`] is the proof that the CPU has the instructions (detected at run
-//! time); its `vectorize` runs [`pass`] compiled with them, and keeps the `unsafe`
+//! time); its `vectorize` runs this module's pass compiled with them, and keeps the `unsafe`
 //! `target_feature` call inside the crate. The arithmetic is that of
 //! [`super::problem`]'s lane pass with its multiply-adds fused, operation for operation,
 //! so the two give the same bits (a test checks it); a sample where a lane leaves the

@@ -208,7 +208,10 @@ impl FreeParams {
 pub const LANES: usize = 12;
 
 #[cfg(target_arch = "x86_64")]
-const _: () = assert!(LANES == super::avx2::LANES, "the AVX2 pass takes LANES at a time");
+const _: () = assert!(
+    LANES == super::avx2::LANES,
+    "the AVX2 pass takes LANES at a time"
+);
 
 /// The slope coefficient c of a lane with state `h` and `a = s α`: `β + s γ` on the
 /// positive side of 0 (or at 0 moving up), `β − s γ` on the negative side.
