@@ -589,9 +589,8 @@ fn creep(
         config.mode = Mode::DynamicFeedforward;
         let mut stage = open_stage(stage, &session)?;
         let record = {
-            let mut lp = ClosedLoop::new(&mut stage, config, models)?;
-            lp.set_plant(session.plant.clone());
-            lp.set_creep(creep);
+            let mut lp =
+                ClosedLoop::measured(&mut stage, config, models, session.plant.clone(), creep)?;
             // 100 samples per decade of time after the step, each the mean of its ticks.
             let mut bins: Vec<(f64, [f64; 2], usize)> = Vec::new();
             let r = run_trajectory_into(&mut lp, &traj, step_um, &mut |s| {

@@ -244,9 +244,13 @@ fn stream<S: piezo_workbench::stage::Stage>(
     corrections: &[[f64; 2]],
     sink: &mut dyn FnMut(&Sample),
 ) -> Result<RunRecord> {
-    let mut lp = ClosedLoop::new(stage, config, models)?;
-    lp.set_plant(session.plant.clone());
-    lp.set_creep(session.model.creep.as_ref());
+    let mut lp = ClosedLoop::measured(
+        stage,
+        config,
+        models,
+        session.plant.clone(),
+        session.model.creep.as_ref(),
+    )?;
     let lp = &mut lp;
     let mut kept = Vec::new();
     let mut record = run_trajectory_with(lp, traj, stroke_um, corrections, &mut |s| {
@@ -866,9 +870,13 @@ fn airborne(session: &Session, args: &TrackArgs, json: bool, stage: &str) -> Res
         ));
     }
     let mut run_with = |sink: &mut dyn FnMut(&AirborneTick) -> bool| -> Result<AirborneRun> {
-        let mut lp = ClosedLoop::new(&mut st, control.clone(), models)?;
-        lp.set_plant(session.plant.clone());
-        lp.set_creep(session.model.creep.as_ref());
+        let mut lp = ClosedLoop::measured(
+            &mut st,
+            control.clone(),
+            models,
+            session.plant.clone(),
+            session.model.creep.as_ref(),
+        )?;
         Ok(run_airborne(&mut lp, &mut air, sink))
     };
     let run = match args.out.as_deref() {

@@ -117,9 +117,10 @@ pub struct AirborneConfig {
     pub latency_s: f64,
     /// The gyro's noise, µm rms.
     pub gyro_noise_um: f64,
-    /// The noise the predictor is designed for, µm rms (at least the gyro's): above the
-    /// gyro's own it trades a little of the bound for a much smoother reference, which
-    /// the stage's dynamic inverse would otherwise amplify.
+    /// The noise the stage's reference predictor is designed for, µm rms (at least the
+    /// gyro's): above the gyro's own it smooths the reference, which the stage's dynamic
+    /// inverse would otherwise amplify. The bound is always designed for the gyro's own
+    /// noise, so this knob does not move it.
     pub predictor_noise_um: f64,
     /// Pixel pitch, µm (the residual is also given in pixels).
     pub pixel_um: f64,
@@ -186,10 +187,6 @@ pub struct Airborne {
     penalty: Vec<f64>,
     /// The motion's spectrum.
     spectrum: Spectrum,
-    /// The stage's band, once told.
-    stage_band_hz: Option<f64>,
-    /// The penalty weight chosen for the stage.
-    penalty_weight: Option<f64>,
     /// Predictor weights per horizon and design noise (their bits, s and µm).
     weights: Mutex<HashMap<WeightKey, std::sync::Arc<Vec<f64>>>>,
 }
@@ -326,8 +323,6 @@ impl Airborne {
             autocorrelation,
             penalty: vec![0.0; max_lag + 1],
             spectrum,
-            stage_band_hz: None,
-            penalty_weight: None,
             weights: Mutex::new(HashMap::new()),
         })
     }
@@ -375,8 +370,6 @@ impl Airborne {
             }
         }
         self.set_penalty(&unit, chosen);
-        self.stage_band_hz = Some(corner);
-        self.penalty_weight = Some(chosen);
         chosen
     }
 
@@ -420,16 +413,6 @@ impl Airborne {
             })
             .sum();
         (lines + grid).sqrt()
-    }
-
-    /// The penalty weight λ chosen by [`Self::shape_for_stage`], if it was called.
-    pub fn penalty_weight(&self) -> Option<f64> {
-        self.penalty_weight
-    }
-
-    /// The band the reference predictor was told the stage follows, Hz.
-    pub fn stage_band_hz(&self) -> Option<f64> {
-        self.stage_band_hz
     }
 
     /// The lines of the motion's spectrum, Hz: the rotor, its harmonics and the
@@ -949,8 +932,10 @@ pub fn run_airborne<S: Stage>(
             shift_um[1] - s.measured_um[1],
         ];
         let measured = k + 1 >= ramp_ticks;
+        let mut bound_um = [0.0, 0.0];
         if measured {
             let (bound, instant) = air.bound_residuals_um(k + 1);
+            bound_um = bound;
             residuals.push(residual_um, bound, instant);
             tracking.push(s.t_s - air.ramp_in_s(), s.reference_um, s.measured_um);
         }
@@ -958,11 +943,7 @@ pub fn run_airborne<S: Stage>(
             sample: s,
             shift_um,
             residual_um,
-            bound_um: if measured {
-                air.bound_residuals_um(k + 1).0
-            } else {
-                [0.0, 0.0]
-            },
+            bound_um,
             measured,
         });
         if !go_on {

@@ -163,6 +163,22 @@ impl<S: Stage> ClosedLoop<S> {
         })
     }
 
+    /// A loop over `stage` that knows what the session measured: [`Self::new`], then
+    /// [`Self::set_plant`] and [`Self::set_creep`] (each optional, as a session may not
+    /// have measured them yet).
+    pub fn measured(
+        stage: S,
+        config: ControlConfig,
+        models: [BoucWenParams; 2],
+        plant: Option<crate::plant::PlantModel>,
+        creep: Option<&super::creep::CreepModels>,
+    ) -> Result<Self, LoopError> {
+        let mut lp = Self::new(stage, config, models)?;
+        lp.set_plant(plant);
+        lp.set_creep(creep);
+        Ok(lp)
+    }
+
     /// Gives the detector the measured plant: its bands move to the plant's modes (folded
     /// into this loop's band) and its decay expectations follow their damping.
     /// The dynamic modes invert its linear dynamics and take out its cross-axis

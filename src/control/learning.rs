@@ -416,10 +416,14 @@ pub fn sim_trial(
     let mut config = stage.clone();
     config.seed = config.seed.wrapping_add(trial);
     let mut sim = crate::stage::sim::SimStage::new(config).map_err(|e| format!("{e:?}"))?;
-    let mut lp =
-        super::ClosedLoop::new(&mut sim, control.clone(), models).map_err(|e| e.to_string())?;
-    lp.set_plant(Some(plant.clone()));
-    lp.set_creep(creep);
+    let mut lp = super::ClosedLoop::measured(
+        &mut sim,
+        control.clone(),
+        models,
+        Some(plant.clone()),
+        creep,
+    )
+    .map_err(|e| e.to_string())?;
     let mut errors = Vec::new();
     let r = super::run_trajectory_with(&mut lp, trajectory, stroke_um, corrections, &mut |s| {
         errors.push(s.error_um)

@@ -398,12 +398,16 @@ pub(super) fn airborne_job(
     let mut recorder = AirborneRecorder::default();
     let mut cancelled = false;
     let run = {
-        let mut lp = match ClosedLoop::new(&mut stage, s.control.clone(), s.models) {
+        let mut lp = match ClosedLoop::measured(
+            &mut stage,
+            s.control.clone(),
+            s.models,
+            s.plant.clone(),
+            s.creep.as_ref(),
+        ) {
             Ok(lp) => lp,
             Err(e) => return Outcome::failed(e.to_string()),
         };
-        lp.set_plant(s.plant.clone());
-        lp.set_creep(s.creep.as_ref());
         if s.control.mode.is_dynamic() && !lp.has_dynamic_inverse() {
             return Outcome::failed(format!(
                 "the {} controller inverts the measured plant, and the session has none: measure it first",
