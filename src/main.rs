@@ -43,6 +43,10 @@ enum Command {
     /// Auto-tune a feedback structure on the session's measured plant (robust margins
     /// over a family of plants around it).
     Tune(cli::tune::TuneArgs),
+    /// The session's damping loop as a PyRPL board's IIR module would hold it: parallel
+    /// sections at 125 MHz / loops, rounded to the board's fixed point, checked for
+    /// range and stability, with the designed against the rounded poles and response.
+    Board(cli::board::BoardArgs),
 }
 
 fn main() -> ExitCode {
@@ -89,5 +93,6 @@ fn run(cli: Cli) -> Result<()> {
         Some(Command::Bench(a)) => a.run(),
         Some(Command::Synth(a)) => a.run(),
         Some(Command::Tune(a)) => a.run(),
+        Some(Command::Board(a)) => a.run(),
     }
 }

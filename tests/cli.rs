@@ -779,3 +779,60 @@ fn track_airborne_streams_its_run_to_out_with_the_residual_and_the_bound() {
         "{file_rms} vs {reported}"
     );
 }
+
+/// A session with PPF damping of the given ratio on both axes, written to `dir`.
+fn ppf_session(dir: &std::path::Path, damping_ratio: f64) -> String {
+    let path = dir.join("ppf.json");
+    piezo_workbench::session::Session::paper_platform()
+        .unwrap()
+        .save(&path)
+        .unwrap();
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    v["control"]["structure"] = "ppf".into();
+    for key in ["damping_x", "damping_y"] {
+        v["control"][key] = serde_json::json!({
+            "kind": "ppf", "freq_hz": 420.0, "damping_ratio": damping_ratio, "gain_v_per_um": 1.0
+        });
+    }
+    std::fs::write(&path, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+    path.to_string_lossy().into_owned()
+}
+
+#[test]
+fn board_rounds_the_damping_loop_to_the_boards_fixed_point_and_refuses_an_unstable_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = ppf_session(dir.path(), 0.3);
+    let v = json(&["board", "--session", &session, "--json"]);
+    assert_eq!(v["loops"], 1023);
+    assert!(
+        (v["module_rate_hz"].as_f64().unwrap() - 125e6 / 1023.0).abs() < 1e-6,
+        "{v}"
+    );
+    for axis in v["axes"].as_array().unwrap() {
+        // The resonant low-pass splits into a constant path and one section.
+        assert_eq!(axis["quantised"].as_array().unwrap().len(), 2, "{axis}");
+        assert_eq!(axis["poles"].as_array().unwrap().len(), 2, "{axis}");
+        for p in axis["poles"].as_array().unwrap() {
+            assert!(p["radius"].as_f64().unwrap() < 1.0, "{p}");
+            assert!(p["moved"].as_f64().unwrap() < 1e-7, "{p}");
+        }
+        assert!(
+            axis["worst_gain_change_db"].as_f64().unwrap() < 0.01,
+            "{axis}"
+        );
+        // Stored integers are the designed values in steps of 2^-29.
+        let b0 = axis["designed"][1]["b1"].as_f64().unwrap();
+        let stored = axis["stored"][1][1].as_i64().unwrap();
+        assert!((stored as f64 / 2f64.powi(29) - b0).abs() <= 0.5 / 2f64.powi(29));
+    }
+    // Nearly undamped at 25 MHz: rounding puts the poles on the unit circle.
+    let bad = ppf_session(dir.path(), 2e-6);
+    let out = workbench(&["board", "--session", &bad, "--loops", "5"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("would not be stable on the board"), "{err}");
+    // A structure without damping is told so.
+    let out = workbench(&["board"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no damping block"));
+}

@@ -10,6 +10,7 @@ macro_rules! outln {
 }
 
 pub mod bench;
+pub mod board;
 pub mod emulate;
 pub mod experiment;
 pub mod fit;
