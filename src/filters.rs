@@ -49,6 +49,11 @@ impl FirstOrderLowPass {
         self.y
     }
 
+    /// The update's coefficient `a` in `y ← y + a (x − y)`.
+    pub fn coefficient(&self) -> f64 {
+        self.a
+    }
+
     /// Sets vanishingly small state to zero (see [`flush_tiny`]).
     pub fn flush(&mut self) {
         self.y = flush_tiny(self.y);
@@ -167,6 +172,11 @@ impl Biquad {
     /// The coefficients `[b0, b1, b2, a1, a2]` (a0 = 1).
     pub fn coefficients(&self) -> [f64; 5] {
         [self.b0, self.b1, self.b2, self.a1, self.a2]
+    }
+
+    /// The state: the last two inputs and outputs, `[x₋₁, x₋₂, y₋₁, y₋₂]`.
+    pub fn state(&self) -> [f64; 4] {
+        [self.x1, self.x2, self.y1, self.y2]
     }
 
     /// The complex gain at `freq_hz` for sample period `dt_s`, as (magnitude, phase rad).

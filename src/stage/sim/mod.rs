@@ -68,6 +68,7 @@ use crate::filters::{Biquad, FirstOrderLowPass};
 use crate::hysteresis::BoucWenParams;
 use crate::validate::{ConfigErrors, Validate};
 mod config;
+mod pair;
 pub use config::*;
 
 /// The dynamic state of one axis.
@@ -144,9 +145,11 @@ impl AxisModel {
         }
     }
 
-    /// One plant sample: command voltage and two standard-normal draws (amplifier noise)
-    /// in, mechanical displacement out.
-    #[inline(always)]
+    /// One plant sample: command voltage and a standard-normal draw (amplifier noise)
+    /// in, mechanical displacement out. The stage steps both axes at once in
+    /// [`pair::AxisPair`], whose arithmetic is this, operation for operation; this one
+    /// stays as the reference its test compares against.
+    #[cfg(test)]
     fn step(&mut self, command_v: f64, amp_noise: f64) -> f64 {
         let target = command_v.clamp(self.min_v, self.max_v);
         self.cmd_v += (target - self.cmd_v).clamp(-self.slew_v_per_sample, self.slew_v_per_sample);
@@ -175,36 +178,13 @@ impl AxisModel {
         (1.0 - self.rot_share) * self.own_mode.step(x_qs)
             + self.rot_share * self.rot_mode.step(x_qs)
     }
-
-    /// Flushes vanishing filter states to zero (no subnormal arithmetic at rest).
-    fn flush(&mut self) {
-        self.amp.flush();
-        self.rate.flush();
-        for c in &mut self.creep {
-            c.flush();
-        }
-        self.own_mode.flush();
-        self.rot_mode.flush();
-        self.h_um = crate::filters::flush_tiny(self.h_um);
-    }
-
-    fn applied_v(&self) -> f64 {
-        self.amp.value().clamp(self.min_v, self.max_v)
-    }
-
-    fn is_finite(&self) -> bool {
-        self.h_um.is_finite()
-            && self.amp.value().is_finite()
-            && self.creep.iter().all(|c| c.value().is_finite())
-    }
 }
 
 /// The simulated stage. Build it from a validated [`SimStageConfig`].
 #[derive(Debug, Clone)]
 pub struct SimStage {
     config: SimStageConfig,
-    x: AxisModel,
-    y: AxisModel,
+    axes: pair::AxisPair,
     coupling_x_to_y: f64,
     coupling_y_to_x: f64,
     noise_x_um: f64,
@@ -233,8 +213,7 @@ impl SimStage {
         ConfigErrors::check(config.errors("stage"))?;
         let fs = config.sample_rate_hz;
         Ok(Self {
-            x: AxisModel::new(&config.x, &config.rotation_mode, fs),
-            y: AxisModel::new(&config.y, &config.rotation_mode, fs),
+            axes: Self::axes(&config),
             coupling_x_to_y: config.coupling_x_to_y_pct / 100.0,
             coupling_y_to_x: config.coupling_y_to_x_pct / 100.0,
             noise_x_um: config.x.sensor.noise_nm_rms * 1e-3,
@@ -250,6 +229,15 @@ impl SimStage {
         })
     }
 
+    /// Both axes at rest, as built from `config`.
+    fn axes(config: &SimStageConfig) -> pair::AxisPair {
+        let fs = config.sample_rate_hz;
+        pair::AxisPair::of(
+            &AxisModel::new(&config.x, &config.rotation_mode, fs),
+            &AxisModel::new(&config.y, &config.rotation_mode, fs),
+        )
+    }
+
     /// The configuration this stage was built from.
     pub fn config(&self) -> &SimStageConfig {
         &self.config
@@ -260,8 +248,8 @@ impl SimStage {
     /// effects the model does not capture.
     pub fn nominal_bouc_wen(&self, axis: Axis) -> BoucWenParams {
         match axis {
-            Axis::X => self.x.bw,
-            Axis::Y => self.y.bw,
+            Axis::X => self.axes.bouc_wen(0),
+            Axis::Y => self.axes.bouc_wen(1),
         }
     }
 
@@ -295,8 +283,7 @@ impl SimStage {
         let ny = self.normal();
         let sx = self.normal();
         let sy = self.normal();
-        let xm = self.x.step(ux_v, nx);
-        let ym = self.y.step(uy_v, ny);
+        let [xm, ym] = self.axes.step([ux_v, uy_v], [nx, ny]);
         let x_true = xm + self.coupling_y_to_x * ym;
         let y_true = ym + self.coupling_x_to_y * xm;
         self.sample += 1;
@@ -316,10 +303,8 @@ impl SimStage {
 
     fn fault_to_safe(&mut self, err: StageError) -> StageError {
         // Best effort: a non-finite plant cannot be ramped, so reset it to rest at 0 V.
-        if !(self.x.is_finite() && self.y.is_finite()) {
-            let fs = self.config.sample_rate_hz;
-            self.x = AxisModel::new(&self.config.x, &self.config.rotation_mode, fs);
-            self.y = AxisModel::new(&self.config.y, &self.config.rotation_mode, fs);
+        if !(self.axes.is_finite(0) && self.axes.is_finite(1)) {
+            self.axes = Self::axes(&self.config);
         } else {
             let _ = self.go_safe();
         }
@@ -377,8 +362,7 @@ impl Stage for SimStage {
             // Flushing follows the stage's own clock, not the position in the block, so
             // the output does not depend on how a waveform is cut into blocks.
             if self.sample % 64 == 63 {
-                self.x.flush();
-                self.y.flush();
+                self.axes.flush();
             }
             let t = self.time_s();
             let (x, y) = self.step(ux, uy);
@@ -386,7 +370,10 @@ impl Stage for SimStage {
             out.x_um.push(x);
             out.y_um.push(y);
         }
-        for (axis, ok) in [(Axis::X, self.x.is_finite()), (Axis::Y, self.y.is_finite())] {
+        for (axis, ok) in [
+            (Axis::X, self.axes.is_finite(0)),
+            (Axis::Y, self.axes.is_finite(1)),
+        ] {
             if !ok {
                 out.clear();
                 return Err(self.fault_to_safe(StageError::Diverged { axis }));
@@ -408,13 +395,15 @@ impl Stage for SimStage {
         let mut last = [0.0, 0.0];
         for _ in 0..samples {
             if self.sample % 64 == 63 {
-                self.x.flush();
-                self.y.flush();
+                self.axes.flush();
             }
             let (x, y) = self.step(x_v, y_v);
             last = [x, y];
         }
-        for (axis, ok) in [(Axis::X, self.x.is_finite()), (Axis::Y, self.y.is_finite())] {
+        for (axis, ok) in [
+            (Axis::X, self.axes.is_finite(0)),
+            (Axis::Y, self.axes.is_finite(1)),
+        ] {
             if !ok {
                 return Err(self.fault_to_safe(StageError::Diverged { axis }));
             }
@@ -439,14 +428,12 @@ impl Stage for SimStage {
             }
             self.step(0.0, 0.0);
         }
-        for axis in [&mut self.x, &mut self.y] {
-            axis.cmd_v = 0.0;
-            axis.amp.reset_to(0.0);
-        }
+        self.axes.zero_amplifier(0);
+        self.axes.zero_amplifier(1);
         Ok(())
     }
 
     fn applied_voltage_v(&self) -> [f64; 2] {
-        [self.x.applied_v(), self.y.applied_v()]
+        [self.axes.applied_v(0), self.axes.applied_v(1)]
     }
 }
