@@ -8,9 +8,14 @@
 //! `red_pitaya_iir_block.v`; the board reports its own at registers 0x200, 0x204 and
 //! 0x208, and a loader must use those).
 //!
-//! So far: [`iir`], which turns the designed loop's sections into the board's parallel
-//! sections, quantises them as the board stores them, refuses what would not fit or be
-//! stable after rounding, and reports the quantised loop against the designed one. The
-//! `pyrpl://` stage, its monitor-protocol link and the board-side emulator build on it.
+//! So far:
+//! - [`iir`] turns the designed loop's sections into the board's parallel sections,
+//!   quantises them as the board stores them, refuses what would not fit or be stable
+//!   after rounding, and reports the quantised loop against the designed one;
+//! - [`monitor`] speaks PyRPL's monitor protocol (register reads and writes over TCP),
+//!   as a client and as a server over any register map.
+//!
+//! The `pyrpl://` stage and the board-side emulator build on them.
 
 pub mod iir;
+pub mod monitor;
