@@ -36,7 +36,8 @@ pub struct Section {
 }
 
 impl Section {
-    fn of(b: &Biquad) -> Self {
+    /// The section of a biquad.
+    pub fn of(b: &Biquad) -> Self {
         let [b0, b1, b2, a1, a2] = b.coefficients();
         Self {
             b: [b0, b1, b2],

@@ -446,14 +446,6 @@ mod tests {
     use super::*;
     use crate::filters::Biquad;
 
-    fn section_of(b: &Biquad) -> Section {
-        let [b0, b1, b2, a1, a2] = b.coefficients();
-        Section {
-            b: [b0, b1, b2],
-            a: [1.0, a1, a2],
-        }
-    }
-
     #[test]
     fn words_hold_the_boards_fixed_point_and_read_back() {
         let f = IirFormat::PYRPL;
@@ -486,7 +478,7 @@ mod tests {
             Biquad::resonant_low_pass(420.0, 0.05, dt),
             Biquad::notch(357.0, 0.3, dt),
         ] {
-            let parts = parallel_of(&section_of(&b)).unwrap();
+            let parts = parallel_of(&Section::of(&b)).unwrap();
             assert_eq!(parts.len(), 2);
             for f in [1.0, 100.0, 420.0, 5000.0] {
                 let (mag, phase) = b.response(f, dt);
@@ -515,7 +507,7 @@ mod tests {
         // At 25 MHz a 400 Hz pole with ζ = 2e-6 sits ζωT = 2e-10 inside the unit
         // circle: rounding a2 (steps of 1.9e-9) puts it on the circle.
         let dt = module_period_s(MIN_LOOPS).unwrap();
-        let bad = parallel_of(&section_of(&Biquad::resonant_low_pass(400.0, 2e-6, dt))).unwrap();
+        let bad = parallel_of(&Section::of(&Biquad::resonant_low_pass(400.0, 2e-6, dt))).unwrap();
         match quantise(&bad, &f, dt, &[100.0]) {
             Err(IirError::Unstable {
                 radius,
@@ -532,7 +524,7 @@ mod tests {
         // At 122 kHz (loops 1023) with the damping a PPF uses, rounding moves the poles
         // by some 1e-8 of the unit disc and the response by far less than 0.01 dB.
         let dt = module_period_s(MAX_LOOPS).unwrap();
-        let good = parallel_of(&section_of(&Biquad::resonant_low_pass(400.0, 0.3, dt))).unwrap();
+        let good = parallel_of(&Section::of(&Biquad::resonant_low_pass(400.0, 0.3, dt))).unwrap();
         let q = quantise(&good, &f, dt, &[10.0, 100.0, 400.0, 1000.0]).unwrap();
         assert_eq!(q.poles.len(), 2);
         for p in &q.poles {
