@@ -84,7 +84,7 @@ fn pass(simd: V3, l: ExactLanes<'_>) -> [f64; LANES] {
     let mut nc = [zero; VECTORS];
     let mut dir = 0.0;
     let mut c_max = f64::NAN;
-    for (((&u, &du), &x), pw) in l.u_v.iter().zip(l.du_v).zip(l.x_um).zip(l.powers) {
+    for (((&u, &du), &x), pw_raw) in l.u_v.iter().zip(l.du_v).zip(l.x_um).zip(l.powers) {
         let s = if du > 0.0 { 1.0 } else { -1.0 };
         if du != 0.0 && s != dir {
             dir = s;
@@ -101,7 +101,7 @@ fn pass(simd: V3, l: ExactLanes<'_>) -> [f64; LANES] {
         let mut h1 = h;
         if !turned {
             // |Δu|'s powers are v's: v = |Δu| (and ±0 for a pause gives R = 0 either way).
-            let pw = pw.map(|p| simd.splat_f64x4(p));
+            let pw = pw_raw.map(|p| simd.splat_f64x4(p));
             let mut bad: m64x4 = bytemuck::cast([0u64; 4]);
             for i in 0..VECTORS {
                 let fma = |x, y, z| simd.mul_add_f64x4(x, y, z);
@@ -126,7 +126,7 @@ fn pass(simd: V3, l: ExactLanes<'_>) -> [f64; LANES] {
                 &mut nc_s,
                 (&sa_s, &a, &b, &g),
                 dir,
-                v,
+                (v, pw_raw),
                 du,
             );
             (h, nc) = (split(hs), split(nc_s));

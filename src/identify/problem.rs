@@ -284,16 +284,15 @@ pub(super) fn lanes_general_step<const L: usize, const FUSED: bool>(
     nc: &mut [f64; L],
     (sa, a, b, g): (&[f64; L], &[f64; L], &[f64; L], &[f64; L]),
     s: f64,
-    v: f64,
+    (v, pw): (f64, &[f64; 5]),
     du: f64,
 ) -> f64 {
     if du == 0.0 {
         return largest_abs(nc);
     }
-    let pw = relax_powers(v);
     for j in 0..L {
         if (nc[j] * v).abs() < RELAX_SERIES_LIMIT {
-            let h1 = lane_series_step::<FUSED>(h[j], nc[j], sa[j], &pw);
+            let h1 = lane_series_step::<FUSED>(h[j], nc[j], sa[j], pw);
             if h[j] * h1 > 0.0 {
                 h[j] = h1;
                 continue;
@@ -325,7 +324,7 @@ pub fn lanes_instruction_set() -> &'static str {
 pub struct BoucWenProblem {
     u_v: Vec<f64>,
     du_v: Vec<f64>,
-    /// [`relax_powers`] of each |Δu|, for the AVX2 pass (they depend on the record alone).
+    /// [`relax_powers`] of each |Δu|, for the lane passes (they depend on the record alone).
     powers: Vec<[f64; 5]>,
     x_um: Vec<f64>,
     form: Discretisation,
@@ -599,7 +598,8 @@ impl BoucWenProblem {
                 let mut c_max = f64::NAN;
                 // A pause (Δu = 0) takes the same arithmetic with v = 0, where R = 0 and
                 // h stays as it is, so the loop has no branch but the rare turn.
-                for ((&u, &du), &x) in self.u_v.iter().zip(&self.du_v).zip(&self.x_um) {
+                let record = self.u_v.iter().zip(&self.du_v).zip(&self.x_um);
+                for (((&u, &du), &x), pw) in record.zip(&self.powers) {
                     let s = if du > 0.0 { 1.0 } else { -1.0 };
                     if du != 0.0 && s != dir {
                         dir = s;
@@ -615,9 +615,9 @@ impl BoucWenProblem {
                     let mut h1 = [0.0f64; L];
                     let mut turned = !in_series(c_max, v);
                     if !turned {
-                        let pw = relax_powers(v);
+                        // |Δu|'s powers are v's (a pause's ±0 gives R = 0 either way).
                         for j in 0..L {
-                            h1[j] = lane_series_step::<FUSED>(h[j], nc[j], sa[j], &pw);
+                            h1[j] = lane_series_step::<FUSED>(h[j], nc[j], sa[j], pw);
                             turned |= !same_side(h[j], h1[j]);
                         }
                     }
@@ -628,7 +628,7 @@ impl BoucWenProblem {
                             &mut nc_each,
                             (&sa, &a, &b, &g),
                             dir,
-                            v,
+                            (v, pw),
                             du,
                         );
                         (h, nc) = (h_each, nc_each);
