@@ -90,3 +90,28 @@ fn timestamps_run_at_50_khz_without_gaps() {
         assert!((w[1] - w[0] - 2e-5).abs() < 1e-12);
     }
 }
+
+/// Holding a voltage for n samples reads what a block of the same n samples reads at its
+/// last one, bit for bit: the sensor noise a hold skips drawing does not shift the rest.
+#[test]
+fn a_hold_reads_what_a_block_reads_at_its_last_sample() {
+    let mut held = SimStage::new(SimStageConfig::default()).unwrap();
+    let mut blocked = held.clone();
+    let mut block = Measurement::default();
+    for tick in 0..4000 {
+        // Both axes move: a 10 kHz host loop's staircase with 5 samples a step.
+        let t = tick as f64 * 1e-4;
+        let (x_v, y_v) = (
+            75.0 + 60.0 * (2.0 * std::f64::consts::PI * 7.0 * t).sin(),
+            75.0 + 60.0 * (2.0 * std::f64::consts::PI * 3.0 * t).cos(),
+        );
+        let samples = 1 + tick % 7;
+        let reading = held.hold(x_v, y_v, samples).unwrap();
+        blocked
+            .run_block(&vec![x_v; samples], &vec![y_v; samples], &mut block)
+            .unwrap();
+        let last = [block.x_um[samples - 1], block.y_um[samples - 1]];
+        assert_eq!(reading[0].to_bits(), last[0].to_bits(), "x at tick {tick}");
+        assert_eq!(reading[1].to_bits(), last[1].to_bits(), "y at tick {tick}");
+    }
+}

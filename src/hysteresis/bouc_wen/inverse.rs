@@ -98,6 +98,18 @@ impl BoucWenInverse {
         u_min_v: f64,
         u_max_v: f64,
     ) -> Result<f64, InverseError> {
+        self.step_by(x_ref_um, u_min_v, u_max_v, true)
+    }
+
+    /// [`Self::step_within`], by the route on one side ([`Self::step_on_side`]) where
+    /// `on_side` allows it and it applies, else by the bracketed Newton.
+    fn step_by(
+        &mut self,
+        x_ref_um: f64,
+        u_min_v: f64,
+        u_max_v: f64,
+        on_side: bool,
+    ) -> Result<f64, InverseError> {
         if !x_ref_um.is_finite() {
             return Err(InverseError::NonFinite { x_ref_um });
         }
@@ -121,6 +133,12 @@ impl BoucWenInverse {
             // from the explicit step's answer, kept inside a bracket and falling back to
             // bisection where h's slope jumps (h crossing zero), reaches rounding.
             let s = if rising { 1.0 } else { -1.0 };
+            if on_side
+                && p.n == 1.0
+                && let Some(u) = self.step_on_side(r, s, u_prev, u_min_v, u_max_v)
+            {
+                return Ok(u);
+            }
             let residual = |v: f64| {
                 let h1 = p.h_next(self.model.h_um, s * v);
                 (s * (p.k_um_per_v * s * v + h1 - self.model.h_um - r), h1)
@@ -170,9 +188,136 @@ impl BoucWenInverse {
         Ok(u)
     }
 
+    /// The common n = 1 step by a cheaper route. Where the step stays on its side of
+    /// h = 0 and inside [`relax`]'s series, the model's `h₁ − ĥ = s A R(v)` (with
+    /// `A = α − s c ĥ`) makes `F(v) = k v + A R(v) − |r|` a quintic in v = |Δu|:
+    /// `B v + q₂ v² + … + q₅ v⁵ − |r|` with `B = k + A`. Its root is the series reversion
+    /// `v = w − (q₂/B) w² + ((2q₂² − q₃B)/B²) w³` of `w = |r|/B` (error O((cv)³)
+    /// relative) polished by one Newton step (error O((cv)⁷)), then one exact model step
+    /// gives ĥ's new value and checks that the voltage meets the reference. `None`
+    /// (nothing changed) where the check fails or the step leaves the series: the
+    /// bracketed Newton takes over.
+    ///
+    /// The check allows the voltage's own rounding (a few ulp of u times k) on top of
+    /// the bracketed route's 1e-14 relative: no f64 voltage does better. Issue 18: the
+    /// bracketed route made three or four exact model steps a tick where this makes
+    /// one, with two divisions.
+    #[inline]
+    fn step_on_side(
+        &mut self,
+        r: f64,
+        s: f64,
+        u_prev: f64,
+        u_min_v: f64,
+        u_max_v: f64,
+    ) -> Option<f64> {
+        let p = self.model.params;
+        let h = self.model.h_um;
+        let k = p.k_um_per_v;
+        let pos = h > 0.0 || (h == 0.0 && s * p.alpha_um_per_v >= 0.0);
+        let c = if pos {
+            p.beta_per_v + s * p.gamma_per_v
+        } else {
+            p.beta_per_v - s * p.gamma_per_v
+        };
+        let a = p.alpha_um_per_v - s * c * h;
+        let target = r.abs();
+        // A R(v) = A (v − c v²/2 + c² v³/6 − c³ v⁴/24 + c⁴ v⁵/120), as `relax` writes it.
+        let b = k + a;
+        let q2 = -0.5 * a * c;
+        let q3 = a * c * c * (1.0 / 6.0);
+        let q4 = -q3 * c * 0.25;
+        let q5 = -q4 * c * 0.2;
+        let w = target / b;
+        let w2 = w * w;
+        let v0 = w + (-q2 / b) * w2 + ((2.0 * q2 * q2 - q3 * b) / (b * b)) * (w2 * w);
+        let (v02, v03) = (v0 * v0, v0 * v0 * v0);
+        let f = (b * v0 - target + q2 * v02) + v03 * (q3 + q4 * v0 + q5 * v02);
+        let df = (b + 2.0 * q2 * v0) + v02 * (3.0 * q3 + 4.0 * q4 * v0 + 5.0 * q5 * v02);
+        let v = v0 - f / df;
+        let in_series = v.is_finite() && v >= 0.0 && (c * v).abs() < RELAX_SERIES_LIMIT;
+        if !in_series {
+            return None;
+        }
+        let wanted = u_prev + s * v;
+        let u = wanted.clamp(u_min_v, u_max_v);
+        let h1 = p.h_next(h, u - u_prev);
+        if u == wanted {
+            let f = k * (u - u_prev) + h1 - h - r;
+            let tolerance = 1e-14 * (target + k * v + h.abs()) + 4.0 * f64::EPSILON * k * u.abs();
+            let met = f.abs() <= tolerance;
+            if !met {
+                return None;
+            }
+        }
+        self.model.h_um = h1;
+        self.model.u_prev_v = Some(u);
+        Some(u)
+    }
+
     /// Forgets the history.
     pub fn reset(&mut self) {
         self.model.h_um = 0.0;
         self.model.u_prev_v = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The route on one side and the bracketed Newton give the same voltages (to a few
+    /// ulp) along a path that turns, pauses, crawls and jumps, on a stack with either
+    /// loop direction; the route on one side is taken at nearly every sample.
+    #[test]
+    fn the_route_on_one_side_agrees_with_the_bracketed_newton() {
+        let reference = BoucWenParams::REFERENCE;
+        let counter_clockwise = BoucWenParams {
+            alpha_um_per_v: -0.15,
+            beta_per_v: 0.015,
+            gamma_per_v: -0.005,
+            ..reference
+        };
+        for p in [reference, counter_clockwise] {
+            let mut fast = BoucWenInverse::conditioned(p, 0.0, 150.0, 0.0);
+            let mut bracketed = fast.clone();
+            let mut taken = 0;
+            let samples = 20_000;
+            for i in 0..samples {
+                let t = i as f64 * 1e-4;
+                // Slow and fast sines, a hold and a 5 µm jump every 0.25 s.
+                let x_ref_um = 20.0
+                    + 15.0 * (2.0 * std::f64::consts::PI * t).sin()
+                    + 2.0 * (2.0 * std::f64::consts::PI * 40.0 * t).sin()
+                    + if (i / 2500) % 2 == 0 { 0.0 } else { 5.0 }
+                    + if (i / 700) % 5 == 0 {
+                        0.0
+                    } else {
+                        1e-9 * i as f64
+                    };
+                let before = fast.clone();
+                let u_fast = fast.step_by(x_ref_um, 0.0, 150.0, true).unwrap();
+                let u_bracketed = bracketed.step_by(x_ref_um, 0.0, 150.0, false).unwrap();
+                let scale = 1.0 + u_bracketed.abs();
+                assert!(
+                    (u_fast - u_bracketed).abs() <= 1e-12 * scale,
+                    "sample {i}: {u_fast} V against {u_bracketed} V"
+                );
+                // Keep both on the same state, so each sample is compared on its own.
+                bracketed = fast.clone();
+                let mut probe = before;
+                let p = probe.model.params;
+                let u_prev = probe.model.u_prev_v.unwrap_or(0.0);
+                let r = x_ref_um - p.x0_um - p.k_um_per_v * u_prev - probe.model.h_um;
+                let s = if r > 0.0 { 1.0 } else { -1.0 };
+                if r != 0.0 && probe.step_on_side(r, s, u_prev, 0.0, 150.0).is_some() {
+                    taken += 1;
+                }
+            }
+            assert!(
+                taken > samples * 99 / 100,
+                "the route on one side took {taken} of {samples}"
+            );
+        }
     }
 }

@@ -55,13 +55,16 @@
 //! 6. **Sensor**: white noise and quantisation at 50 kHz (the paper's laser heads),
 //!    giving the paper's 30 nm (6σ) resolution.
 //!
-//! Fixed-step at the configured rate (50 kHz by default); the noise comes from a seeded
-//! xoshiro256++ generator drawn in a fixed order, so a given seed gives the same output
-//! bit for bit on every run.
+//! Fixed-step at the configured rate (50 kHz by default). The amplifier noise comes from
+//! a seeded xoshiro256++ generator drawn in a fixed order, one pair a sample; the sensor
+//! noise of sample i from a small generator keyed by (seed, i), so it is drawn only for
+//! the samples that are read (a host loop that holds a voltage for five samples reads
+//! one: issue 18) and still does not depend on how the samples are read. A given seed
+//! gives the same output bit for bit on every run.
 
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
-use rand_xoshiro::Xoshiro256PlusPlus;
+use rand_xoshiro::{SplitMix64, Xoshiro256PlusPlus};
 
 use super::{Axis, Capabilities, Measurement, Stage, StageError};
 use crate::filters::{Biquad, FirstOrderLowPass};
@@ -194,8 +197,21 @@ pub struct SimStage {
     inv_quantum_x: f64,
     inv_quantum_y: f64,
     rng: Xoshiro256PlusPlus,
+    /// The sensor noise's key (from the seed; see [`SimStage::read`]).
+    sensor_key: u64,
     sample: u64,
     dt_s: f64,
+}
+
+/// Separates the sensor noise's key from the amplifier stream's seed.
+const SENSOR_STREAM: u64 = 0x5345_4e53_4f52_2d6e;
+
+/// SplitMix64's output mix (Steele, Lea and Flood 2014): a bijection of u64 whose
+/// outputs for neighbouring inputs look independent.
+fn mix64(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
 }
 
 fn inv_or_zero(v: f64) -> f64 {
@@ -223,6 +239,7 @@ impl SimStage {
             inv_quantum_x: inv_or_zero(config.x.sensor.quantum_nm * 1e-3),
             inv_quantum_y: inv_or_zero(config.y.sensor.quantum_nm * 1e-3),
             rng: Xoshiro256PlusPlus::seed_from_u64(config.seed),
+            sensor_key: mix64(config.seed ^ SENSOR_STREAM),
             sample: 0,
             dt_s: 1.0 / fs,
             config,
@@ -259,11 +276,6 @@ impl SimStage {
     }
 
     #[inline(always)]
-    fn normal(&mut self) -> f64 {
-        StandardNormal.sample(&mut self.rng)
-    }
-
-    #[inline(always)]
     fn quantise(value: f64, inv_quantum: f64, quantum: f64) -> f64 {
         // Round to nearest (ties to even) by the 1.5·2^52 trick: exact for |v| < 2^51
         // and a plain add/subtract, where `f64::round` is a library call on baseline
@@ -276,17 +288,38 @@ impl SimStage {
         }
     }
 
-    /// Advances one sample and returns the measured (x, y), µm.
+    /// Advances one sample and returns each axis's mechanical displacement, µm (what
+    /// [`Self::read`] turns into the sensors' readings of that sample).
     #[inline(always)]
-    fn step(&mut self, ux_v: f64, uy_v: f64) -> (f64, f64) {
-        let nx = self.normal();
-        let ny = self.normal();
-        let sx = self.normal();
-        let sy = self.normal();
-        let [xm, ym] = self.axes.step([ux_v, uy_v], [nx, ny]);
+    fn advance(&mut self, ux_v: f64, uy_v: f64) -> [f64; 2] {
+        self.advance_for(ux_v, uy_v, 1)
+    }
+
+    /// [`Self::advance`] `samples` times at one command (at least once); returns the
+    /// last sample's displacements.
+    #[inline(always)]
+    fn advance_for(&mut self, ux_v: f64, uy_v: f64, samples: usize) -> [f64; 2] {
+        let rng = &mut self.rng;
+        // Flushing follows the stage's own clock, not the position in a block, so the
+        // output does not depend on how a waveform is cut into blocks.
+        let motion = self.axes.run([ux_v, uy_v], samples, self.sample, || {
+            [StandardNormal.sample(rng), StandardNormal.sample(rng)]
+        });
+        self.sample += samples as u64;
+        motion
+    }
+
+    /// The sensors' readings (x, y), µm, of the sample just advanced, whose mechanical
+    /// displacements are `motion`: cross-coupling, sensor noise and quantisation. The
+    /// noise is drawn from a generator seeded by the sample's index, so a sample that
+    /// is not read costs no draw and one that is gets the same noise however it is read.
+    #[inline(always)]
+    fn read(&self, [xm, ym]: [f64; 2]) -> (f64, f64) {
+        let mut sensor = SplitMix64::seed_from_u64(mix64(self.sensor_key ^ self.sample));
+        let sx: f64 = StandardNormal.sample(&mut sensor);
+        let sy: f64 = StandardNormal.sample(&mut sensor);
         let x_true = xm + self.coupling_y_to_x * ym;
         let y_true = ym + self.coupling_x_to_y * xm;
-        self.sample += 1;
         (
             Self::quantise(
                 x_true + self.noise_x_um * sx,
@@ -359,13 +392,9 @@ impl Stage for SimStage {
         out.x_um.reserve(x_v.len());
         out.y_um.reserve(x_v.len());
         for (&ux, &uy) in x_v.iter().zip(y_v) {
-            // Flushing follows the stage's own clock, not the position in the block, so
-            // the output does not depend on how a waveform is cut into blocks.
-            if self.sample % 64 == 63 {
-                self.axes.flush();
-            }
             let t = self.time_s();
-            let (x, y) = self.step(ux, uy);
+            let motion = self.advance(ux, uy);
+            let (x, y) = self.read(motion);
             out.t_s.push(t);
             out.x_um.push(x);
             out.y_um.push(y);
@@ -392,12 +421,11 @@ impl Stage for SimStage {
                 }));
             }
         }
+        // Only the last sample is read.
         let mut last = [0.0, 0.0];
-        for _ in 0..samples {
-            if self.sample % 64 == 63 {
-                self.axes.flush();
-            }
-            let (x, y) = self.step(x_v, y_v);
+        if samples > 0 {
+            let motion = self.advance_for(x_v, y_v, samples);
+            let (x, y) = self.read(motion);
             last = [x, y];
         }
         for (axis, ok) in [
@@ -417,7 +445,7 @@ impl Stage for SimStage {
         for i in 1..=n {
             // Raised-cosine ramp: zero slope at both ends, so no mode is kicked.
             let s = 0.5 * (1.0 + (std::f64::consts::PI * i as f64 / n as f64).cos());
-            self.step(x0 * s, y0 * s);
+            self.advance(x0 * s, y0 * s);
         }
         // Hold 0 V until the amplifier has settled there (bounded: 10 ms at most), then
         // take its last nanovolts as zero so the safe state is exactly 0 V.
@@ -426,7 +454,7 @@ impl Stage for SimStage {
             if self.applied_voltage_v().iter().all(|v| v.abs() <= 1e-9) {
                 break;
             }
-            self.step(0.0, 0.0);
+            self.advance(0.0, 0.0);
         }
         self.axes.zero_amplifier(0);
         self.axes.zero_amplifier(1);

@@ -83,7 +83,7 @@ impl BiquadPair {
 }
 
 /// Both axes' models, lane 0 X and lane 1 Y.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Copy)]
 pub(super) struct AxisPair {
     min_v: [f64; 2],
     max_v: [f64; 2],
@@ -168,6 +168,33 @@ impl AxisPair {
             rot_share: each(|a| a.rot_share),
             sample_rate_hz: x.sample_rate_hz,
         }
+    }
+
+    /// `samples` plant samples for both axes at one command, the first being the
+    /// stage's sample `first_sample` (whose clock decides the flushes), with the
+    /// amplifiers' standard normal draws from `noise`; returns the last sample's
+    /// displacements ([`Self::step`]).
+    ///
+    /// The loop runs on a copy held in locals, so its states stay in registers: in
+    /// place, every call the loop might make (the noise's rare slow path, the exact
+    /// step's crossing branch) made the compiler keep them in memory (issue 18).
+    #[inline(always)]
+    pub(super) fn run(
+        &mut self,
+        command_v: [f64; 2],
+        samples: usize,
+        first_sample: u64,
+        mut noise: impl FnMut() -> [f64; 2],
+    ) -> [f64; 2] {
+        let pair = self;
+        let mut out = [0.0; 2];
+        for i in 0..samples as u64 {
+            if (first_sample + i) % 64 == 63 {
+                pair.flush();
+            }
+            out = pair.step(command_v, noise());
+        }
+        out
     }
 
     /// One plant sample for both axes: command voltages and the amplifiers' standard
@@ -264,7 +291,8 @@ impl AxisPair {
     }
 
     /// Flushes vanishing filter states to zero (no subnormal arithmetic at rest).
-    pub(super) fn flush(&mut self) {
+    #[inline(always)]
+    fn flush(&mut self) {
         self.amp_y = self.amp_y.map(flush_tiny);
         self.rate_y = self.rate_y.map(flush_tiny);
         for c in &mut self.creep_y[..self.creep_len] {
