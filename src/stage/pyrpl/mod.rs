@@ -15,7 +15,15 @@
 //! - [`monitor`] speaks PyRPL's monitor protocol (register reads and writes over TCP),
 //!   as a client and as a server over any register map.
 //!
-//! The `pyrpl://` stage and the board-side emulator build on them.
+//! - [`registers`] holds where the modules sit and how their registers scale;
+//! - [`board`] runs PyRPL's PID and IIR modules in their fixed-point arithmetic behind
+//!   that register map, and [`rig`] closes them on the simulated stage through the
+//!   session's wiring: the board side of `emulate --pyrpl`.
+//!
+//! The `pyrpl://` stage builds on them.
 
+pub mod board;
 pub mod iir;
 pub mod monitor;
+pub mod registers;
+pub mod rig;
