@@ -88,9 +88,21 @@ impl PidModule {
         self.integrator >> pid::ISR
     }
 
-    /// Steps the module over `cycles` clock cycles with `input` held; returns the output.
-    pub fn step(&mut self, input: i64, cycles: u64) -> i64 {
-        let error = input - self.setpoint;
+    /// Whether the module is in differential mode (its error is its input minus its
+    /// partner's input; pid0 and pid1 pair).
+    pub fn differential(&self) -> bool {
+        self.pause & 0b1000 != 0
+    }
+
+    /// Steps the module over `cycles` clock cycles with `input` held (and, in
+    /// differential mode, its partner's input `partner`); returns the output.
+    pub fn step(&mut self, input: i64, partner: i64, cycles: u64) -> i64 {
+        let reference = if self.differential() {
+            partner
+        } else {
+            self.setpoint
+        };
+        let error = input - reference;
         let proportional = (error * self.p) >> pid::PSR;
         let top = 1i64 << (pid::INTEGRATOR_BITS - 1);
         // The register saturates at each cycle; with the error held the sum is
@@ -292,14 +304,72 @@ impl IirModule {
     }
 }
 
-/// The board's DSP: three PID modules and the IIR module, routed between the fast ADCs
-/// and DACs as their registers say.
+/// One channel of the arbitrary-signal generator: a 16 384-sample table read by a
+/// phase counter, scaled and offset.
+#[derive(Debug, Clone)]
+pub struct AsgChannel {
+    routing: Routing,
+    scale: u32,
+    counter_wrap: u32,
+    start_phase: u32,
+    counter_step: u32,
+    table: Vec<u32>,
+    counter: u64,
+    output: i64,
+}
+
+impl AsgChannel {
+    fn new() -> Self {
+        Self {
+            routing: Routing::default(),
+            scale: 0,
+            counter_wrap: (1 << 30) - 1,
+            start_phase: 0,
+            counter_step: 0,
+            table: vec![0; registers::asg::TABLE_LEN],
+            counter: 0,
+            output: 0,
+        }
+    }
+
+    /// Steps over `cycles` clock cycles; `config` is this channel's 16 bits of the
+    /// configuration register. Returns the output, counts.
+    fn step(&mut self, config: u32, cycles: u64) -> i64 {
+        let running = config & 0x7 != 0 && config & registers::asg::RESET == 0;
+        if config & registers::asg::RESET != 0 {
+            self.counter = u64::from(self.start_phase);
+        }
+        if running {
+            let wrap = u64::from(self.counter_wrap) + 1;
+            self.counter = (self.counter + u64::from(self.counter_step) * cycles) % wrap;
+        }
+        let index = ((self.counter >> 16) as usize) % self.table.len();
+        let sample = sign_extend(self.table[index], registers::SIGNAL_BITS);
+        let amplitude = i64::from(self.scale & 0x3FFF);
+        let offset = sign_extend(self.scale >> 16, registers::SIGNAL_BITS);
+        self.output = if config & registers::asg::ZERO != 0 || !running {
+            0
+        } else {
+            saturate(
+                ((sample * amplitude) >> 13) + offset,
+                registers::SIGNAL_BITS,
+            )
+        };
+        self.output
+    }
+}
+
+/// The board's DSP: three PID modules, the IIR module and the two generators, routed
+/// between the fast ADCs and DACs as their registers say.
 #[derive(Debug, Clone)]
 pub struct Board {
     /// pid0, pid1, pid2.
     pub pids: [PidModule; 3],
     /// The IIR module.
     pub iir: IirModule,
+    /// The generators' channels A and B (DSP slots asg0 and asg1).
+    pub asg: [AsgChannel; 2],
+    asg_config: u32,
     signals: [i64; slot::COUNT],
 }
 
@@ -315,6 +385,8 @@ impl Board {
         Self {
             pids: [PidModule::new(), PidModule::new(), PidModule::new()],
             iir: IirModule::new(format),
+            asg: [AsgChannel::new(), AsgChannel::new()],
+            asg_config: registers::asg::ZERO | (registers::asg::ZERO << 16),
             signals: [0; slot::COUNT],
         }
     }
@@ -330,6 +402,10 @@ impl Board {
         }
         self.iir.control &= !iir::ON;
         self.iir.routing.output_direct = dsp::OUTPUT_OFF;
+        for a in &mut self.asg {
+            a.routing.output_direct = dsp::OUTPUT_OFF;
+        }
+        self.asg_config |= registers::asg::ZERO | (registers::asg::ZERO << 16);
         self.signals = [0; slot::COUNT];
     }
 
@@ -347,9 +423,17 @@ impl Board {
                 }
             }
         };
+        for k in 0..2 {
+            let out = self.asg[k].step((self.asg_config >> (16 * k)) & 0xFFFF, cycles);
+            self.signals[(slot::ASG0 as usize) + k] = out;
+            route(&self.asg[k].routing, out);
+        }
+        // pid0 and pid1 pair in differential mode: each one's partner is the other's
+        // input.
+        let inputs = [0, 1, 2].map(|k| self.signals[self.pids[k].routing.input as usize]);
+        let partners = [inputs[1], inputs[0], 0];
         for (k, slot_k) in [slot::PID0, slot::PID1, slot::PID2].into_iter().enumerate() {
-            let input = self.signals[self.pids[k].routing.input as usize];
-            let out = self.pids[k].step(input, cycles);
+            let out = self.pids[k].step(inputs[k], partners[k], cycles);
             self.signals[slot_k as usize] = out;
             route(&self.pids[k].routing, out);
         }
@@ -361,6 +445,71 @@ impl Board {
         self.signals[slot::OUT1 as usize] = dac[0];
         self.signals[slot::OUT2 as usize] = dac[1];
         dac
+    }
+
+    /// The generator register at `address`, if it is one: (channel, offset).
+    fn asg_register(address: u32) -> Option<(usize, u32)> {
+        use registers::asg;
+        let offset = address.checked_sub(asg::BASE)?;
+        match offset {
+            asg::SCALE..=asg::COUNTER_STEP => Some((0, offset)),
+            o if (asg::SCALE + asg::CHANNEL_B..=asg::COUNTER_STEP + asg::CHANNEL_B)
+                .contains(&o) =>
+            {
+                Some((1, o - asg::CHANNEL_B))
+            }
+            _ => None,
+        }
+    }
+
+    /// The table word at `address`, if it is one: (channel, index).
+    fn asg_table(address: u32) -> Option<(usize, usize)> {
+        use registers::asg;
+        let offset = address.checked_sub(asg::BASE)?;
+        let len = (asg::TABLE_LEN * 4) as u32;
+        if (asg::TABLE_A..asg::TABLE_A + len).contains(&offset) {
+            Some((0, ((offset - asg::TABLE_A) / 4) as usize))
+        } else if (asg::TABLE_B..asg::TABLE_B + len).contains(&offset) {
+            Some((1, ((offset - asg::TABLE_B) / 4) as usize))
+        } else {
+            None
+        }
+    }
+
+    fn read_asg(&self, address: u32) -> Option<u32> {
+        use registers::asg;
+        if address == asg::BASE + asg::CONFIG {
+            return Some(self.asg_config);
+        }
+        if let Some((k, index)) = Self::asg_table(address) {
+            return Some(self.asg[k].table[index]);
+        }
+        let (k, offset) = Self::asg_register(address)?;
+        let a = &self.asg[k];
+        Some(match offset {
+            asg::SCALE => a.scale,
+            asg::COUNTER_WRAP => a.counter_wrap,
+            asg::START_PHASE => a.start_phase,
+            _ => a.counter_step,
+        })
+    }
+
+    fn write_asg(&mut self, address: u32, value: u32) {
+        use registers::asg;
+        if address == asg::BASE + asg::CONFIG {
+            self.asg_config = value;
+        } else if let Some((k, index)) = Self::asg_table(address) {
+            self.asg[k].table[index] = value & 0x3FFF;
+        } else if let Some((k, offset)) = Self::asg_register(address) {
+            let a = &mut self.asg[k];
+            match offset {
+                asg::SCALE => a.scale = value & 0x3FFF_3FFF,
+                asg::COUNTER_WRAP => a.counter_wrap = value,
+                asg::START_PHASE => a.start_phase = value,
+                asg::COUNTER_STEP => a.counter_step = value,
+                _ => {}
+            }
+        }
     }
 
     fn module(address: u32) -> Option<(u32, u32)> {
@@ -377,6 +526,10 @@ impl RegisterBus for Board {
                 self.pids[s as usize].read(offset)
             }
             Some((slot::IIR, offset)) => self.iir.read(offset),
+            Some((s @ (slot::ASG0 | slot::ASG1), offset)) => {
+                self.asg[(s - slot::ASG0) as usize].routing.read(offset)
+            }
+            None => self.read_asg(address),
             // Registers the emulator does not have read 0, as unmapped ones do on the
             // FPGA (every module acknowledges with 0 by default).
             _ => Some(0),
@@ -392,6 +545,12 @@ impl RegisterBus for Board {
             Some((slot::IIR, offset)) => {
                 self.iir.write(offset, value);
             }
+            Some((s @ (slot::ASG0 | slot::ASG1), offset)) => {
+                self.asg[(s - slot::ASG0) as usize]
+                    .routing
+                    .write(offset, value);
+            }
+            None => self.write_asg(address, value),
             // The FPGA ignores writes it has no register for.
             _ => {}
         }

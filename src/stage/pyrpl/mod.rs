@@ -24,6 +24,7 @@
 
 pub mod board;
 pub mod iir;
+pub mod loader;
 pub mod monitor;
 pub mod registers;
 pub mod rig;

@@ -257,6 +257,16 @@ pub trait RegisterBus {
     fn write(&mut self, address: u32, value: u32) -> Result<(), MonitorError>;
 }
 
+impl<S: Read + Write> RegisterBus for MonitorClient<S> {
+    fn read(&mut self, address: u32) -> Result<u32, MonitorError> {
+        MonitorClient::read(self, address)
+    }
+
+    fn write(&mut self, address: u32, value: u32) -> Result<(), MonitorError> {
+        MonitorClient::write(self, address, value)
+    }
+}
+
 /// Serves one connection until the client closes it (or the stream ends): each request
 /// on `bus`, each answer as the protocol gives it. A malformed request, or a register
 /// the bus refuses, ends the connection with that error, as nothing after it on the

@@ -140,6 +140,38 @@ pub mod iir {
     pub const SIGNAL_BITS: u32 = 32;
 }
 
+/// The two arbitrary-signal generators (`asg.py`): one module at [`asg::BASE`], channel
+/// A's registers at the offsets below and channel B's 0x20 above them (its bits in the
+/// shared configuration register 16 higher).
+pub mod asg {
+    /// The generators' base address.
+    pub const BASE: u32 = 0x4020_0000;
+    /// The shared configuration register: per channel, bits 0–2 the trigger source
+    /// (1: immediately), bit 6 reset, bit 7 output at zero (off).
+    pub const CONFIG: u32 = 0x0;
+    /// Bits 0–13 the amplitude (unsigned, 2^13 = 1), bits 16–29 the offset (14-bit
+    /// counts).
+    pub const SCALE: u32 = 0x4;
+    /// Where the phase counter wraps (`2^16 · 2^14 − 1` for a whole table).
+    pub const COUNTER_WRAP: u32 = 0x8;
+    /// The phase counter's start.
+    pub const START_PHASE: u32 = 0xC;
+    /// The phase counter's step per clock cycle (the table index is counter >> 16).
+    pub const COUNTER_STEP: u32 = 0x10;
+    /// Channel B's registers sit this far above channel A's.
+    pub const CHANNEL_B: u32 = 0x20;
+    /// Channel A's table (16 384 words of 14-bit counts); channel B's at 0x2_0000.
+    pub const TABLE_A: u32 = 0x1_0000;
+    /// Channel B's table.
+    pub const TABLE_B: u32 = 0x2_0000;
+    /// Samples in a table.
+    pub const TABLE_LEN: usize = 16_384;
+    /// Configuration bit: output at zero (per channel, +16 for B).
+    pub const ZERO: u32 = 1 << 7;
+    /// Configuration bit: state machine in reset.
+    pub const RESET: u32 = 1 << 6;
+}
+
 /// Bits of a fast-ADC or DAC sample and of every DSP signal.
 pub const SIGNAL_BITS: u32 = 14;
 

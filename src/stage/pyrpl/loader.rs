@@ -1,0 +1,658 @@
+//! Puts the session's designed loop for one axis onto a PyRPL board and checks that the
+//! board holds what was sent.
+//!
+//! The host's loop is `u = kp (b r − y) + ki ∫(r − y) + Γ F(y)` (PI tracking with
+//! setpoint weight b, PPF damping; [`crate::control::feedback`]). PyRPL's modules
+//! compute `input − setpoint` and sum whatever is routed to a DAC, so the loop is laid
+//! out on the axis's DAC as:
+//!
+//! | module | input | does |
+//! |---|---|---|
+//! | pid0, differential with pid1 | the sensor | `−ki ∫(y − r)`, limited to the amplifier's range |
+//! | pid1 | asg0 (the reference) | `kp b · r` |
+//! | pid2 | the sensor | `−kp · y` |
+//! | iir | the sensor | `Γ F(y)`: the PPF filter's sections with Γ in their numerators |
+//!
+//! every gain scaled from V per µm to DAC counts per ADC count by the wiring. That takes
+//! all three PIDs and the one IIR of PyRPL's bitstream: a board runs one axis's loop.
+//!
+//! Refused before anything is sent: IRC (its integrator acts on `w + y`, a sum the
+//! modules cannot form ahead of the IIR), a derivative gain or notches (not in PyRPL's
+//! PID), a gain that does not fit the 24-bit registers, a limit outside the amplifier's
+//! range, and an IIR whose rounded poles are not inside the unit circle
+//! ([`super::iir::quantise`]). Sending starts by disarming the board; every register
+//! written is then read back, and a mismatch disarms the board and names the register.
+
+use super::iir::{self, BoardSection, IirError, IirFormat, Quantised};
+use super::monitor::{MonitorError, RegisterBus};
+use super::registers::{
+    self, asg, dsp, dsp_base, i_register, p_register, pid, slot, to_word, volts_to_counts,
+};
+use crate::control::ControlConfig;
+use crate::control::feedback::{Damping, Structure};
+use crate::stage::Axis;
+use crate::stage::redpitaya::RedPitayaConfig;
+
+/// Why a loop cannot go onto the board, or did not arrive as sent.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LoadError {
+    /// The structure has no board-side form.
+    #[error("the {structure} structure cannot run on PyRPL's modules: {reason}")]
+    Unsupported {
+        /// The structure.
+        structure: &'static str,
+        /// Why.
+        reason: &'static str,
+    },
+    /// A gain outside its register.
+    #[error("{what} = {value} does not fit the board's 24-bit gain register")]
+    GainRange {
+        /// Which gain.
+        what: &'static str,
+        /// Its board value.
+        value: f64,
+    },
+    /// A limit outside the amplifier's range.
+    #[error("the output limit {value_v} V lies outside the amplifier's {lo_v} … {hi_v} V")]
+    Limit {
+        /// The limit.
+        value_v: f64,
+        /// The amplifier's range.
+        lo_v: f64,
+        /// The amplifier's range.
+        hi_v: f64,
+    },
+    /// The IIR's sections.
+    #[error("the damping loop on the board's IIR: {0}")]
+    Iir(#[from] IirError),
+    /// The board reports other fixed-point constants than the loop was planned for.
+    #[error(
+        "the board's {what} is {found}; the loop was planned for {expected} (another bitstream?)"
+    )]
+    Bitstream {
+        /// Which constant.
+        what: &'static str,
+        /// What the board reports.
+        found: u32,
+        /// What was planned.
+        expected: u32,
+    },
+    /// A register read back other than it was written.
+    #[error(
+        "register {address:#010x} ({what}) reads back {read:#x} after {wrote:#x} was written; the board is disarmed"
+    )]
+    Mismatch {
+        /// Its address.
+        address: u32,
+        /// What it is.
+        what: String,
+        /// What was written.
+        wrote: u32,
+        /// What came back.
+        read: u32,
+    },
+    /// The link.
+    #[error("the board's link: {0}")]
+    Link(String),
+}
+
+impl From<MonitorError> for LoadError {
+    fn from(e: MonitorError) -> Self {
+        LoadError::Link(e.to_string())
+    }
+}
+
+/// One register write of a plan.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Write {
+    /// Byte address.
+    pub address: u32,
+    /// The word.
+    pub value: u32,
+    /// What it sets.
+    pub what: String,
+    /// Whether the board reads it back as written (the integrator's register reads the
+    /// integrator, not what was written).
+    pub verify: bool,
+}
+
+/// One axis's loop as the board will hold it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct BoardLoop {
+    /// The axis.
+    pub axis: &'static str,
+    /// The designed gains in board units (DAC counts per ADC count; per second for the
+    /// integral).
+    pub kp: f64,
+    /// Integral gain, counts per count per second.
+    pub ki_per_s: f64,
+    /// Setpoint weight.
+    pub setpoint_weight: f64,
+    /// The PPF gain Γ, counts per count (0 without damping).
+    pub damping_gain: f64,
+    /// The IIR's sections, designed and rounded (None without damping).
+    pub iir: Option<Quantised>,
+    /// The IIR's decimation.
+    pub loops: u32,
+    /// The output limits, DAC counts.
+    pub limits_counts: [i64; 2],
+    /// The writes that configure the modules, in order.
+    pub writes: Vec<Write>,
+    /// The writes that route the modules to the axis's DAC, sent once the rest reads
+    /// back as written.
+    pub outputs: Vec<Write>,
+}
+
+/// The DAC (0 or 1) and ADC slot of `axis` in `wiring`.
+fn channels(wiring: &RedPitayaConfig, axis: Axis) -> (u32, u32) {
+    let (out, input) = match axis {
+        Axis::X => (wiring.out_x, wiring.in_x),
+        Axis::Y => (wiring.out_y, wiring.in_y),
+    };
+    let dac = if out == 2 {
+        dsp::OUTPUT_OUT2
+    } else {
+        dsp::OUTPUT_OUT1
+    };
+    let adc = if input == 2 { slot::IN2 } else { slot::IN1 };
+    (dac, adc)
+}
+
+/// The loop of `axis` from the session's `control` design, scaled by `wiring`, with
+/// the IIR at `loops` in `format`, and the output limited to `limits_v` at the
+/// amplifier. Checks everything that can be checked before sending.
+pub fn plan(
+    control: &ControlConfig,
+    axis: Axis,
+    wiring: &RedPitayaConfig,
+    loops: u32,
+    format: &IirFormat,
+    limits_v: [f64; 2],
+) -> Result<BoardLoop, LoadError> {
+    let design = control.design(axis);
+    let name = design.structure.name();
+    match design.structure {
+        Structure::Irc => {
+            return Err(LoadError::Unsupported {
+                structure: name,
+                reason: "its integrator acts on w + y, and the modules cannot sum two signals ahead of the IIR",
+            });
+        }
+        Structure::PidNotch => {
+            return Err(LoadError::Unsupported {
+                structure: name,
+                reason: "notches would have to follow the PID in series; the board only sums modules",
+            });
+        }
+        Structure::Pid | Structure::Ppf => {}
+    }
+    let g = design.gains;
+    if g.kd_v_s_per_um != 0.0 {
+        return Err(LoadError::Unsupported {
+            structure: name,
+            reason: "PyRPL's bitstream builds its PID without the derivative path",
+        });
+    }
+    for v in limits_v {
+        if !(v >= wiring.amplifier_min_v && v <= wiring.amplifier_max_v) {
+            return Err(LoadError::Limit {
+                value_v: v,
+                lo_v: wiring.amplifier_min_v,
+                hi_v: wiring.amplifier_max_v,
+            });
+        }
+    }
+    // V at the amplifier per µm at the sensor → DAC counts per ADC count.
+    let scale = wiring.sensor_um_per_v / wiring.amplifier_gain_v_per_v;
+    let kp = g.kp_v_per_um * scale;
+    let ki_per_s = g.ki_v_per_um_s * scale;
+    let b = g.setpoint_weight;
+    let gain = |what: &'static str, value: f64, reg: Option<i64>| {
+        reg.ok_or(LoadError::GainRange { what, value })
+    };
+    let p_ref = gain("kp·b", kp * b, p_register(kp * b))?;
+    let p_y = gain("kp", kp, p_register(-kp))?;
+    let i_err = gain("ki", ki_per_s, i_register(-ki_per_s))?;
+    let counts =
+        |v: f64| volts_to_counts((v - wiring.amplifier_offset_v) / wiring.amplifier_gain_v_per_v);
+    let limits_counts = [counts(limits_v[0]), counts(limits_v[1])];
+    let (dac, adc) = channels(wiring, axis);
+
+    let (iir, damping_gain) = match design.active_damping() {
+        Some(Damping::Ppf { gain_v_per_um, .. }) => {
+            let gamma = gain_v_per_um * scale;
+            let (sections, dt_s) = iir::damping_sections(&design, loops)?;
+            let scaled: Vec<BoardSection> = sections
+                .iter()
+                .map(|s| BoardSection {
+                    b0: s.b0 * gamma,
+                    b1: s.b1 * gamma,
+                    ..*s
+                })
+                .collect();
+            let mut freqs = vec![10.0, 100.0, 1000.0];
+            if let Some(Damping::Ppf { freq_hz, .. }) = design.damping {
+                freqs.push(freq_hz);
+            }
+            (Some(iir::quantise(&scaled, format, dt_s, &freqs)?), gamma)
+        }
+        _ => (None, 0.0),
+    };
+
+    let mut writes = Vec::new();
+    let mut w = |address: u32, value: u32, what: String, verify: bool| {
+        writes.push(Write {
+            address,
+            value,
+            what,
+            verify,
+        });
+    };
+    let sig = registers::SIGNAL_BITS;
+    let full = [-(1i64 << (sig - 1)), (1i64 << (sig - 1)) - 1];
+    for (k, (input, p, i, lim, diff, what)) in [
+        (adc, 0, i_err, limits_counts, true, "integral of y − r"),
+        (slot::ASG0, p_ref, 0, full, false, "kp·b·r"),
+        (adc, p_y, 0, full, false, "−kp·y"),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let base = dsp_base(k as u32);
+        let m = format!("pid{k} ({what})");
+        w(base + dsp::INPUT, input, format!("{m}: input"), true);
+        w(base + pid::SETPOINT, 0, format!("{m}: setpoint"), true);
+        w(
+            base + pid::P,
+            to_word(p, pid::GAINBITS),
+            format!("{m}: p"),
+            true,
+        );
+        w(
+            base + pid::I,
+            to_word(i, pid::GAINBITS),
+            format!("{m}: i"),
+            true,
+        );
+        w(
+            base + pid::INPUT_FILTER,
+            0,
+            format!("{m}: input filter off"),
+            true,
+        );
+        w(
+            base + pid::MIN_VOLTAGE,
+            to_word(lim[0], sig),
+            format!("{m}: lower limit"),
+            true,
+        );
+        w(
+            base + pid::MAX_VOLTAGE,
+            to_word(lim[1], sig),
+            format!("{m}: upper limit"),
+            true,
+        );
+        let mode = if diff { 0b1000 } else { 0 };
+        w(base + pid::PAUSE_GAINS, mode, format!("{m}: mode"), true);
+        w(
+            base + pid::IVAL,
+            0,
+            format!("{m}: integrator emptied"),
+            false,
+        );
+    }
+    let base = dsp_base(slot::IIR);
+    if let Some(q) = &iir {
+        w(base + dsp::INPUT, adc, "iir: input".into(), true);
+        w(base + iir_reg::LOOPS, loops, "iir: loops".into(), true);
+        for (k, word) in q.words().into_iter().enumerate() {
+            let (section, coefficient) = (k / 8, ["b0", "b1", "−a1", "−a2"][(k % 8) / 2]);
+            let half = if k % 2 == 0 { "low" } else { "high" };
+            w(
+                base + iir_reg::COEFFICIENTS + 4 * k as u32,
+                word,
+                format!("iir: section {section} {coefficient} ({half} word)"),
+                true,
+            );
+        }
+        w(
+            base + iir_reg::CONTROL,
+            iir_reg::ON | iir_reg::COPY,
+            "iir: on".into(),
+            true,
+        );
+    }
+    // The outputs last: nothing reaches a DAC until every gain is in place.
+    let mut outputs: Vec<Write> = (0..3u32)
+        .map(|k| Write {
+            address: dsp_base(k) + dsp::OUTPUT_DIRECT,
+            value: dac,
+            what: format!("pid{k}: output"),
+            verify: true,
+        })
+        .collect();
+    if iir.is_some() {
+        outputs.push(Write {
+            address: base + dsp::OUTPUT_DIRECT,
+            value: dac,
+            what: "iir: output".into(),
+            verify: true,
+        });
+    }
+    Ok(BoardLoop {
+        axis: if axis == Axis::X { "x" } else { "y" },
+        kp,
+        ki_per_s,
+        setpoint_weight: b,
+        damping_gain,
+        iir,
+        loops,
+        limits_counts,
+        writes,
+        outputs,
+    })
+}
+
+use registers::iir as iir_reg;
+
+/// Every gain to zero, the integrators emptied, the IIR off and every module off the
+/// DACs: a board whose outputs then read 0 V.
+pub fn disarm(bus: &mut impl RegisterBus) -> Result<(), MonitorError> {
+    for k in 0..3u32 {
+        let base = dsp_base(k);
+        bus.write(base + dsp::OUTPUT_DIRECT, dsp::OUTPUT_OFF)?;
+        bus.write(base + pid::P, 0)?;
+        bus.write(base + pid::I, 0)?;
+        bus.write(base + pid::IVAL, 0)?;
+    }
+    let base = dsp_base(slot::IIR);
+    bus.write(base + dsp::OUTPUT_DIRECT, dsp::OUTPUT_OFF)?;
+    bus.write(base + iir_reg::CONTROL, iir_reg::COPY)?;
+    for k in [slot::ASG0, slot::ASG1] {
+        bus.write(dsp_base(k) + dsp::OUTPUT_DIRECT, dsp::OUTPUT_OFF)?;
+    }
+    bus.write(asg::BASE + asg::CONFIG, asg::ZERO | (asg::ZERO << 16))
+}
+
+/// The fixed-point constants the board must report for a plan made with `format`.
+fn check_bitstream(bus: &mut impl RegisterBus, format: &IirFormat) -> Result<(), LoadError> {
+    let pid0 = dsp_base(slot::PID0);
+    let iir0 = dsp_base(slot::IIR);
+    for (address, what, expected) in [
+        (pid0 + pid::PSR_REG, "PID PSR", pid::PSR),
+        (pid0 + pid::ISR_REG, "PID ISR", pid::ISR),
+        (pid0 + pid::GAINBITS_REG, "PID GAINBITS", pid::GAINBITS),
+        (iir0 + iir_reg::BITS_REG, "IIRBITS", format.bits),
+        (iir0 + iir_reg::SHIFT_REG, "IIRSHIFT", format.shift),
+        (
+            iir0 + iir_reg::STAGES_REG,
+            "IIRSTAGES",
+            format.stages as u32,
+        ),
+    ] {
+        let found = bus.read(address)?;
+        if found != expected {
+            return Err(LoadError::Bitstream {
+                what,
+                found,
+                expected,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The reference generator asg0 held at `reference_counts` (a DC level: the table at
+/// zero, amplitude 0, the offset the reference), routed to no DAC.
+pub fn hold_reference(
+    bus: &mut impl RegisterBus,
+    reference_counts: i64,
+) -> Result<(), MonitorError> {
+    let offset = to_word(reference_counts, registers::SIGNAL_BITS);
+    bus.write(asg::BASE + asg::SCALE, offset << 16)?;
+    let config = bus.read(asg::BASE + asg::CONFIG)?;
+    // Channel A: trigger immediately, running, not at zero.
+    bus.write(asg::BASE + asg::CONFIG, (config & 0xFFFF_0000) | 1)
+}
+
+/// Writes `writes`, then reads back every one that reads as written.
+fn send_and_verify(bus: &mut impl RegisterBus, writes: &[Write]) -> Result<(), LoadError> {
+    for w in writes {
+        bus.write(w.address, w.value)?;
+    }
+    for w in writes.iter().filter(|w| w.verify) {
+        let read = bus.read(w.address)?;
+        if read != w.value {
+            return Err(LoadError::Mismatch {
+                address: w.address,
+                what: w.what.clone(),
+                wrote: w.value,
+                read,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Sends `plan` to the board: disarms it, checks its fixed-point constants, writes
+/// every register, reads each back, and leaves the loop running. On any failure the
+/// board is disarmed (as far as the link allows) and the error returned.
+pub fn load(
+    bus: &mut impl RegisterBus,
+    plan: &BoardLoop,
+    format: &IirFormat,
+) -> Result<(), LoadError> {
+    let result = (|| {
+        disarm(bus)?;
+        check_bitstream(bus, format)?;
+        send_and_verify(bus, &plan.writes)?;
+        send_and_verify(bus, &plan.outputs)
+    })();
+    if result.is_err() {
+        let _ = disarm(bus);
+    }
+    result
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::PidGains;
+    use crate::stage::SimStageConfig;
+    use crate::stage::pyrpl::rig::BoardRig;
+
+    /// The PPF loop `tune --controller ppf` designs for the default stage (its X axis).
+    fn ppf() -> ControlConfig {
+        ControlConfig {
+            structure: Structure::Ppf,
+            gains_x: PidGains {
+                kp_v_per_um: 0.63,
+                ki_v_per_um_s: 1268.0,
+                kd_v_s_per_um: 0.0,
+                tf_s: 2e-4,
+                setpoint_weight: 0.41,
+            },
+            damping_x: Some(Damping::Ppf {
+                freq_hz: 528.0,
+                damping_ratio: 0.55,
+                gain_v_per_um: 2.04,
+            }),
+            ..ControlConfig::default()
+        }
+    }
+
+    /// A board that answers one address with a bit flipped, as a board with another
+    /// bitstream (or a bad link) might.
+    struct Flipping<'a> {
+        board: &'a mut crate::stage::pyrpl::board::Board,
+        address: u32,
+    }
+
+    impl RegisterBus for Flipping<'_> {
+        fn read(&mut self, address: u32) -> Result<u32, MonitorError> {
+            let v = self.board.read(address)?;
+            Ok(if address == self.address { v ^ 1 } else { v })
+        }
+        fn write(&mut self, address: u32, value: u32) -> Result<(), MonitorError> {
+            self.board.write(address, value)
+        }
+    }
+
+    /// Runs `rig` for `steps` and returns the peak-to-peak of X over the last `tail`.
+    fn ripple(rig: &mut BoardRig, steps: u64, tail: u64) -> f64 {
+        rig.run(steps - tail).unwrap();
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for _ in 0..tail {
+            rig.run(1).unwrap();
+            let x = rig.measured_um()[0];
+            lo = lo.min(x);
+            hi = hi.max(x);
+        }
+        hi - lo
+    }
+
+    #[test]
+    fn the_ppf_loop_goes_onto_the_board_reads_back_and_holds_the_stage() {
+        let wiring = RedPitayaConfig::default();
+        let format = IirFormat::PYRPL;
+        let plan = plan(&ppf(), Axis::X, &wiring, 1000, &format, [0.0, 150.0]).unwrap();
+        // 0.63 V/µm × 60 µm/V ÷ 150 V/V = 0.252 counts per count.
+        assert!((plan.kp - 0.252).abs() < 1e-12, "{}", plan.kp);
+        let q = plan.iir.as_ref().unwrap();
+        assert!(q.worst_gain_change_db < 0.01, "{}", q.worst_gain_change_db);
+
+        let mut rig = BoardRig::new(SimStageConfig::default(), wiring.clone(), 1000).unwrap();
+        load(&mut rig.board, &plan, &format).unwrap();
+        let target_um = 25.0;
+        hold_reference(
+            &mut rig.board,
+            volts_to_counts(target_um / wiring.sensor_um_per_v),
+        )
+        .unwrap();
+        // 0.2 s to settle, then the last 20 ms: held at 25 µm to within the sensor's
+        // noise and the ADC's 7 nm counts.
+        let ripple_um = ripple(&mut rig, 25_000, 2_500);
+        let x = rig.measured_um()[0];
+        assert!((x - target_um).abs() < 0.1, "x at {x} µm");
+        assert!(ripple_um < 0.2, "ripple {ripple_um} µm");
+
+        // The same register read back wrong: refused, named, and the board disarmed.
+        let address = plan.writes[2].address;
+        let mut flipping = Flipping {
+            board: &mut rig.board,
+            address,
+        };
+        match load(&mut flipping, &plan, &format) {
+            Err(LoadError::Mismatch {
+                address: a, what, ..
+            }) => {
+                assert_eq!(a, address);
+                assert!(what.contains("pid0") && what.contains(": p"), "{what}");
+            }
+            other => panic!("not refused: {other:?}"),
+        }
+        rig.run(12_500).unwrap();
+        assert_eq!(rig.applied_voltage_v(), [0.0, 0.0]);
+        // The driver works again after: a clean load holds the stage again.
+        load(&mut rig.board, &plan, &format).unwrap();
+        hold_reference(
+            &mut rig.board,
+            volts_to_counts(target_um / wiring.sensor_um_per_v),
+        )
+        .unwrap();
+        ripple(&mut rig, 25_000, 2_500);
+        assert!((rig.measured_um()[0] - target_um).abs() < 0.1);
+    }
+
+    /// The largest excursion of X from `to_um` between 5 and 50 ms after the reference
+    /// steps there from `from_um`, µm: how much the step rings.
+    fn ringing_after_step(control: &ControlConfig, from_um: f64, to_um: f64) -> f64 {
+        let wiring = RedPitayaConfig::default();
+        let format = IirFormat::PYRPL;
+        let plan = plan(control, Axis::X, &wiring, 1000, &format, [0.0, 150.0]).unwrap();
+        let mut rig = BoardRig::new(SimStageConfig::default(), wiring.clone(), 1000).unwrap();
+        load(&mut rig.board, &plan, &format).unwrap();
+        let counts = |x: f64| volts_to_counts(x / wiring.sensor_um_per_v);
+        hold_reference(&mut rig.board, counts(from_um)).unwrap();
+        rig.run(40_000).unwrap();
+        hold_reference(&mut rig.board, counts(to_um)).unwrap();
+        rig.run(625).unwrap();
+        let mut worst = 0.0f64;
+        for _ in 0..5625 {
+            rig.run(1).unwrap();
+            worst = worst.max((rig.measured_um()[0] - to_um).abs());
+        }
+        worst
+    }
+
+    /// The PI gains the PPF design was tuned with are unstable on their own (a 420 Hz
+    /// mode with ζ ≈ 0.01 allows an integral crossover of a few Hz): without the IIR a
+    /// 2 µm step rings up to the rails; with the board's IIR it has settled to within
+    /// 0.1 µm 5 ms after the step (measured: 0.044 µm against 145 µm).
+    #[test]
+    fn the_boards_ppf_loop_damps_what_the_pi_alone_leaves_ringing() {
+        let damped = ringing_after_step(&ppf(), 20.0, 22.0);
+        let undamped = ringing_after_step(
+            &ControlConfig {
+                structure: Structure::Pid,
+                ..ppf()
+            },
+            20.0,
+            22.0,
+        );
+        assert!(damped < 0.1, "{damped} µm");
+        assert!(undamped > 10.0, "{undamped} µm");
+    }
+
+    #[test]
+    fn loops_the_board_cannot_run_are_refused_before_anything_is_sent() {
+        let wiring = RedPitayaConfig::default();
+        let format = IirFormat::PYRPL;
+        let irc = ControlConfig {
+            structure: Structure::Irc,
+            damping_x: Some(Damping::Irc {
+                gain_per_s: 3000.0,
+                feedthrough_um_per_v: 0.5,
+            }),
+            ..ppf()
+        };
+        let err = plan(&irc, Axis::X, &wiring, 1000, &format, [0.0, 150.0]).unwrap_err();
+        assert!(err.to_string().contains("w + y"), "{err}");
+        let err = plan(&ppf(), Axis::X, &wiring, 1000, &format, [0.0, 200.0]).unwrap_err();
+        assert!(
+            matches!(err, LoadError::Limit { value_v: 200.0, .. }),
+            "{err}"
+        );
+        // A PPF filter so lightly damped at the fastest module rate that rounding puts
+        // its poles on the unit circle.
+        let mut fragile = ppf();
+        fragile.damping_x = Some(Damping::Ppf {
+            freq_hz: 400.0,
+            damping_ratio: 2e-6,
+            gain_v_per_um: 2.0,
+        });
+        let err = plan(&fragile, Axis::X, &wiring, 5, &format, [0.0, 150.0]).unwrap_err();
+        assert!(
+            matches!(err, LoadError::Iir(IirError::Unstable { .. })),
+            "{err}"
+        );
+        // A board reporting other fixed point is refused before any loop register.
+        let plan = plan(&ppf(), Axis::X, &wiring, 1000, &format, [0.0, 150.0]).unwrap();
+        let mut board = crate::stage::pyrpl::board::Board::new(IirFormat {
+            shift: 30,
+            ..format
+        });
+        let err = load(&mut board, &plan, &format).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                LoadError::Bitstream {
+                    what: "IIRSHIFT",
+                    found: 30,
+                    expected: 29
+                }
+            ),
+            "{err}"
+        );
+    }
+}
