@@ -118,14 +118,14 @@ pub struct LoopResponse {
 /// the window holds only a few periods. The component is `c − j·d`, in the convention
 /// of a lock-in's `Σ v·e^{−jφ}`.
 #[derive(Default, Clone, Copy)]
-struct LockIn {
+pub(crate) struct LockIn {
     normal: [[f64; 4]; 4],
     rhs: [f64; 4],
 }
 
 impl LockIn {
     /// Adds sample `v` at phase `phase` and time `t` (0 to 1 across the window).
-    fn push(&mut self, v: f64, phase: f64, t: f64) {
+    pub(crate) fn push(&mut self, v: f64, phase: f64, t: f64) {
         let (s, c) = phase.sin_cos();
         let basis = [1.0, t, c, s];
         for i in 0..4 {
@@ -148,7 +148,7 @@ impl LockIn {
 }
 
 /// Complex ratio a/b of two fitted components as (magnitude, phase rad).
-fn ratio(a: LockIn, b: LockIn) -> (f64, f64) {
+pub(crate) fn ratio(a: LockIn, b: LockIn) -> (f64, f64) {
     let ((ar, ai), (br, bi)) = (a.component(), b.component());
     let den = br * br + bi * bi;
     let re = (ar * br + ai * bi) / den;
@@ -300,6 +300,16 @@ pub fn measure<S: Stage>(lp: &mut ClosedLoop<S>, s: &ResponseSettings) -> LoopRe
     if let Some(reason) = lp.tripped() {
         trips.push(reason.to_string());
     }
+    figures(points, step_metrics, trips)
+}
+
+/// The figures of a measured set of frequencies: bandwidth, peaks and both sets of
+/// margins (those of the loop broken at the plant input where the injection ran).
+pub(crate) fn figures(
+    points: Vec<ResponsePoint>,
+    step_metrics: Option<StepMetrics>,
+    trips: Vec<String>,
+) -> LoopResponse {
     let injected = points.iter().all(|p| p.l_db.is_finite()) && !points.is_empty();
     let input_loop = injected.then(|| {
         let l: Vec<(f64, Complex<f64>)> = points
@@ -351,11 +361,11 @@ pub fn grid(s: &ResponseSettings, dt: f64) -> Vec<f64> {
 }
 
 /// At frequency `f`: the period in ticks (rounded), and the settling and measuring
-/// windows. The loop settles, then measures over (nearly) whole periods: the window is
+/// windows (`pub(crate)`: a board-side measurement sizes its records by them). The loop settles, then measures over (nearly) whole periods: the window is
 /// rounded to the tick, which leaks a fraction of a sample out of thousands. The
 /// frequency itself is not rounded to a whole number of ticks per period, so a fine grid
 /// across a mode stays fine.
-fn windows(f: f64, dt: f64) -> (usize, usize, usize) {
+pub(crate) fn windows(f: f64, dt: f64) -> (usize, usize, usize) {
     let period_ticks = 1.0 / (f * dt);
     let period = period_ticks.round().max(2.0) as usize;
     let settle = (period_ticks * ((0.05 * f).ceil()).max(3.0)).ceil() as usize;

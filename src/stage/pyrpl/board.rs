@@ -15,7 +15,7 @@
 
 use super::iir::IirFormat;
 use super::monitor::{MonitorError, RegisterBus};
-use super::registers::{self, dsp, iir, pid, saturate, sign_extend, slot, to_word};
+use super::registers::{self, dsp, iir, pid, saturate, scope, sign_extend, slot, to_word};
 
 /// The routing every DSP module has.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -315,6 +315,8 @@ pub struct AsgChannel {
     counter_step: u32,
     table: Vec<u32>,
     counter: u64,
+    /// A one-shot table has been played.
+    done: bool,
     output: i64,
 }
 
@@ -328,6 +330,7 @@ impl AsgChannel {
             counter_step: 0,
             table: vec![0; registers::asg::TABLE_LEN],
             counter: 0,
+            done: false,
             output: 0,
         }
     }
@@ -338,10 +341,18 @@ impl AsgChannel {
         let running = config & 0x7 != 0 && config & registers::asg::RESET == 0;
         if config & registers::asg::RESET != 0 {
             self.counter = u64::from(self.start_phase);
+            self.done = false;
         }
-        if running {
+        if running && !self.done {
             let wrap = u64::from(self.counter_wrap) + 1;
-            self.counter = (self.counter + u64::from(self.counter_step) * cycles) % wrap;
+            let next = self.counter + u64::from(self.counter_step) * cycles;
+            if config & registers::asg::ONCE != 0 && next >= wrap {
+                // One table played: hold its last value.
+                self.done = true;
+                self.counter = wrap - 1;
+            } else {
+                self.counter = next % wrap;
+            }
         }
         let index = ((self.counter >> 16) as usize) % self.table.len();
         let sample = sign_extend(self.table[index], registers::SIGNAL_BITS);
@@ -359,6 +370,139 @@ impl AsgChannel {
     }
 }
 
+/// The scope: records two DSP signals into circular buffers at 125 MHz / decimation;
+/// once armed and triggered it writes `trigger_delay` more samples and stops.
+/// Not emulated: trigger edges and thresholds (only "immediately"), averaging.
+#[derive(Debug, Clone)]
+pub struct Scope {
+    control: u32,
+    trigger_source: u32,
+    trigger_delay: u32,
+    decimation: u32,
+    write_pointer: u32,
+    write_pointer_trigger: u32,
+    /// Samples still to write after the trigger (None: not triggered).
+    remaining: Option<u32>,
+    /// The trigger of this acquisition will not come (an injected fault).
+    lost: bool,
+    phase: u64,
+    data: [Vec<u32>; 2],
+}
+
+impl Scope {
+    fn new() -> Self {
+        Self {
+            control: 0,
+            trigger_source: 0,
+            trigger_delay: scope::LEN as u32,
+            decimation: 1,
+            write_pointer: 0,
+            write_pointer_trigger: 0,
+            remaining: None,
+            lost: false,
+            phase: 0,
+            data: [vec![0; scope::LEN], vec![0; scope::LEN]],
+        }
+    }
+
+    /// Whether an acquisition is under way.
+    pub fn armed(&self) -> bool {
+        self.control & scope::ARMED != 0
+    }
+
+    /// Makes the acquisition under way (or the next) wait for a trigger that never
+    /// comes, as when a trigger is lost.
+    pub fn lose_trigger(&mut self) {
+        self.lost = true;
+    }
+
+    /// Whether the trigger of this acquisition was lost.
+    pub fn trigger_lost(&self) -> bool {
+        self.lost
+    }
+
+    /// Clock cycles until the acquisition under way ends (0 if none).
+    pub fn cycles_to_go(&self) -> u64 {
+        if !self.armed() {
+            return 0;
+        }
+        let samples = self.remaining.unwrap_or(self.trigger_delay);
+        u64::from(samples) * u64::from(self.decimation.max(1))
+    }
+
+    fn step(&mut self, inputs: [i64; 2], cycles: u64) {
+        if !self.armed() {
+            return;
+        }
+        if self.remaining.is_none() && self.trigger_source == scope::TRIGGER_NOW && !self.lost {
+            // As on the FPGA, the pointer at the trigger is the last sample before it
+            // (PyRPL's client reads the trace from the one after).
+            self.write_pointer_trigger =
+                (self.write_pointer + scope::LEN as u32 - 1) % scope::LEN as u32;
+            self.remaining = Some(self.trigger_delay);
+        }
+        self.phase += cycles;
+        let d = u64::from(self.decimation.max(1));
+        while self.phase >= d {
+            self.phase -= d;
+            let at = self.write_pointer as usize % scope::LEN;
+            for (buffer, v) in self.data.iter_mut().zip(inputs) {
+                buffer[at] = to_word(v, registers::SIGNAL_BITS);
+            }
+            self.write_pointer = (self.write_pointer + 1) % scope::LEN as u32;
+            if let Some(r) = &mut self.remaining {
+                *r = r.saturating_sub(1);
+                if *r == 0 {
+                    self.control &= !scope::ARMED;
+                    self.remaining = None;
+                    self.phase = 0;
+                    return;
+                }
+            }
+        }
+    }
+
+    fn read(&self, offset: u32) -> Option<u32> {
+        let len = (scope::LEN * 4) as u32;
+        Some(match offset {
+            scope::CONTROL => self.control,
+            scope::TRIGGER_SOURCE => self.trigger_source,
+            scope::TRIGGER_DELAY => self.trigger_delay,
+            scope::DECIMATION => self.decimation,
+            scope::WRITE_POINTER => self.write_pointer,
+            scope::WRITE_POINTER_TRIGGER => self.write_pointer_trigger,
+            o if (scope::DATA_CH1..scope::DATA_CH1 + len).contains(&o) => {
+                self.data[0][((o - scope::DATA_CH1) / 4) as usize]
+            }
+            o if (scope::DATA_CH2..scope::DATA_CH2 + len).contains(&o) => {
+                self.data[1][((o - scope::DATA_CH2) / 4) as usize]
+            }
+            _ => return None,
+        })
+    }
+
+    fn write(&mut self, offset: u32, value: u32) {
+        match offset {
+            scope::CONTROL => {
+                if value & scope::RESET != 0 {
+                    self.write_pointer = 0;
+                    self.remaining = None;
+                    self.phase = 0;
+                    self.lost = false;
+                }
+                self.control = value & scope::ARMED;
+            }
+            scope::TRIGGER_SOURCE => self.trigger_source = value & 0xF,
+            scope::TRIGGER_DELAY => self.trigger_delay = value.max(1),
+            // PyRPL offers powers of two from 1 to 65 536.
+            scope::DECIMATION if value.is_power_of_two() && value <= 65_536 => {
+                self.decimation = value;
+            }
+            _ => {}
+        }
+    }
+}
+
 /// The board's DSP: three PID modules, the IIR module and the two generators, routed
 /// between the fast ADCs and DACs as their registers say.
 #[derive(Debug, Clone)]
@@ -370,6 +514,8 @@ pub struct Board {
     /// The generators' channels A and B (DSP slots asg0 and asg1).
     pub asg: [AsgChannel; 2],
     asg_config: u32,
+    /// The scope (its channels read the signals asg0's and asg1's input selects name).
+    pub scope: Scope,
     signals: [i64; slot::COUNT],
 }
 
@@ -387,6 +533,7 @@ impl Board {
             iir: IirModule::new(format),
             asg: [AsgChannel::new(), AsgChannel::new()],
             asg_config: registers::asg::ZERO | (registers::asg::ZERO << 16),
+            scope: Scope::new(),
             signals: [0; slot::COUNT],
         }
     }
@@ -444,6 +591,8 @@ impl Board {
         let dac = dac.map(|v| saturate(v, registers::SIGNAL_BITS));
         self.signals[slot::OUT1 as usize] = dac[0];
         self.signals[slot::OUT2 as usize] = dac[1];
+        let recorded = [0, 1].map(|k| self.signals[self.asg[k].routing.input as usize]);
+        self.scope.step(recorded, cycles);
         dac
     }
 
@@ -522,12 +671,18 @@ impl Board {
 impl RegisterBus for Board {
     fn read(&mut self, address: u32) -> Result<u32, MonitorError> {
         let value = match Self::module(address) {
+            Some((s, dsp::CURRENT_OUTPUT)) => {
+                Some(to_word(self.signals[s as usize], registers::SIGNAL_BITS))
+            }
             Some((s @ (slot::PID0 | slot::PID1 | slot::PID2), offset)) => {
                 self.pids[s as usize].read(offset)
             }
             Some((slot::IIR, offset)) => self.iir.read(offset),
             Some((s @ (slot::ASG0 | slot::ASG1), offset)) => {
                 self.asg[(s - slot::ASG0) as usize].routing.read(offset)
+            }
+            None if (scope::BASE..scope::BASE + 0x3_0000).contains(&address) => {
+                self.scope.read(address - scope::BASE)
             }
             None => self.read_asg(address),
             // Registers the emulator does not have read 0, as unmapped ones do on the
@@ -549,6 +704,9 @@ impl RegisterBus for Board {
                 self.asg[(s - slot::ASG0) as usize]
                     .routing
                     .write(offset, value);
+            }
+            None if (scope::BASE..scope::BASE + 0x3_0000).contains(&address) => {
+                self.scope.write(address - scope::BASE, value);
             }
             None => self.write_asg(address, value),
             // The FPGA ignores writes it has no register for.

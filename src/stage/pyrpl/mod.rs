@@ -23,8 +23,11 @@
 //! The `pyrpl://` stage builds on them.
 
 pub mod board;
+pub mod client;
+pub mod emulator;
 pub mod iir;
 pub mod loader;
 pub mod monitor;
 pub mod registers;
+pub mod response;
 pub mod rig;

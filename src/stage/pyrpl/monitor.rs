@@ -255,6 +255,11 @@ pub trait RegisterBus {
     fn read(&mut self, address: u32) -> Result<u32, MonitorError>;
     /// Sets the register at `address`.
     fn write(&mut self, address: u32, value: u32) -> Result<(), MonitorError>;
+    /// Called by [`serve`] as each request arrives, before its words: a server that
+    /// models time (or faults) per request does it here.
+    fn request(&mut self, _command: Command, _words: usize) -> Result<(), MonitorError> {
+        Ok(())
+    }
 }
 
 impl<S: Read + Write> RegisterBus for MonitorClient<S> {
@@ -284,6 +289,7 @@ pub fn serve<S: Read + Write, B: RegisterBus>(
         }
         let header = Header::parse(bytes)?;
         let words = usize::from(header.words);
+        bus.request(header.command, words)?;
         match header.command {
             Command::Close => return Ok(()),
             Command::Read => {

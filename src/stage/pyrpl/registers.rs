@@ -61,6 +61,8 @@ pub mod dsp {
     pub const OUTPUT_DIRECT: u32 = 0x4;
     /// Bit 0: out1 saturated; bit 1: out2 saturated.
     pub const SATURATED: u32 = 0x8;
+    /// Read-only: the module's present output, 14-bit counts.
+    pub const CURRENT_OUTPUT: u32 = 0x10;
     /// Not sent to a DAC.
     pub const OUTPUT_OFF: u32 = 0;
     /// Summed into out1.
@@ -170,6 +172,40 @@ pub mod asg {
     pub const ZERO: u32 = 1 << 7;
     /// Configuration bit: state machine in reset.
     pub const RESET: u32 = 1 << 6;
+    /// Configuration bit: play the table once and hold its last value.
+    pub const ONCE: u32 = 1 << 5;
+}
+
+/// The scope (`scope.py`): two channels of 16 384 samples at 125 MHz / decimation, whose
+/// inputs are the input selects of DSP slots asg0 (channel 1) and asg1 (channel 2).
+pub mod scope {
+    /// The scope's base address.
+    pub const BASE: u32 = 0x4010_0000;
+    /// Bit 0: arm the trigger (reads 1 until the acquisition has ended); bit 1: reset
+    /// the write state machine.
+    pub const CONTROL: u32 = 0x0;
+    /// The trigger source: 1 immediately (others: edges of a channel, the generators).
+    pub const TRIGGER_SOURCE: u32 = 0x4;
+    /// Samples written after the trigger (16 384 for a whole buffer after it).
+    pub const TRIGGER_DELAY: u32 = 0x10;
+    /// The decimation: a power of two, 1 … 65 536.
+    pub const DECIMATION: u32 = 0x14;
+    /// Where the next sample goes.
+    pub const WRITE_POINTER: u32 = 0x18;
+    /// Where the write pointer was at the trigger.
+    pub const WRITE_POINTER_TRIGGER: u32 = 0x1C;
+    /// Channel 1's buffer.
+    pub const DATA_CH1: u32 = 0x1_0000;
+    /// Channel 2's buffer.
+    pub const DATA_CH2: u32 = 0x2_0000;
+    /// Samples in a buffer.
+    pub const LEN: usize = 16_384;
+    /// Control bit: armed.
+    pub const ARMED: u32 = 1;
+    /// Control bit: reset.
+    pub const RESET: u32 = 2;
+    /// Trigger source: at once.
+    pub const TRIGGER_NOW: u32 = 1;
 }
 
 /// Bits of a fast-ADC or DAC sample and of every DSP signal.

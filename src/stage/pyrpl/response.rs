@@ -1,0 +1,131 @@
+//! The closed-loop measurement of [`crate::control::response`], run on a board-side loop:
+//! the board's generators make the stimulus and its scope records the response, so the
+//! loop measured is the one on the FPGA, with nothing of the host in it.
+//!
+//! At each frequency:
+//! - **T and S**: asg0 (the reference the loaded loop follows, see [`super::loader`])
+//!   plays `centre + a sin(2π f t)`; the scope records the sensor and asg0. The record
+//!   (16 384 samples, its decimation the shortest that holds the settling and measuring
+//!   periods the host measurement uses) is fitted by the same lock-in over its tail.
+//! - **L at the plant input**: asg0 holds the centre and asg1 adds a sine d to the axis's
+//!   DAC; the scope records the DAC (u = d + the loop's own output) and asg1, and
+//!   `L = d/u − 1`.
+
+use std::f64::consts::TAU;
+
+use nalgebra::Complex;
+
+use super::client::{BoardError, PyrplBoard};
+use super::loader::BoardLoop;
+use super::registers::{COUNTS_PER_V, dsp, scope, slot, volts_to_counts};
+use crate::control::response::{
+    LockIn, LoopResponse, ResponsePoint, ResponseSettings, figures, grid, ratio,
+};
+
+/// The DAC test signal for the loop gain, counts (0.3 V at the amplifier with the
+/// default wiring: enough above the DAC's 18 mV steps for the lock-in).
+const INJECTION_COUNTS: i64 = 16;
+
+/// Settling and measuring periods at `f` (those of the host measurement).
+fn periods(f: f64) -> (f64, f64) {
+    ((0.05 * f).ceil().max(3.0), (0.1 * f).ceil().max(5.0))
+}
+
+/// The shortest decimation (a power of two) whose record holds `seconds`.
+fn decimation_for(seconds: f64) -> u32 {
+    let needed = seconds / (scope::LEN as f64 * super::registers::CYCLE_S);
+    let mut d = 1u32;
+    while f64::from(d) < needed && d < 65_536 {
+        d *= 2;
+    }
+    d
+}
+
+/// The lock-in components of two channels at `f` over the record's samples from
+/// `from`, each about `centre` (counts).
+fn lock_in(record: &super::client::Record, f: f64, from: usize, centre: [f64; 2]) -> [LockIn; 2] {
+    let mut sums = [LockIn::default(); 2];
+    let n = record.channels[0].len();
+    let span = (n - from).max(1) as f64;
+    for i in from..n {
+        let phase = TAU * f * i as f64 * record.dt_s;
+        let t = (i - from) as f64 / span;
+        for k in 0..2 {
+            sums[k].push(record.channels[k][i] as f64 - centre[k], phase, t);
+        }
+    }
+    sums
+}
+
+/// Measures the loaded loop of `plan`'s axis about `s.center_um` (`progress` sees the
+/// fraction done). Leaves the reference at the centre and the test signal off.
+pub fn measure_on_board(
+    board: &mut PyrplBoard,
+    plan: &BoardLoop,
+    s: &ResponseSettings,
+    progress: &mut dyn FnMut(f64),
+) -> Result<LoopResponse, BoardError> {
+    let w = board.wiring.clone();
+    let (adc, dac_slot, dac_code) = match (plan.axis, w.in_x, w.in_y, w.out_x, w.out_y) {
+        ("x", i, _, o, _) | ("y", _, i, _, o) => (
+            if i == 2 { slot::IN2 } else { slot::IN1 },
+            if o == 2 { slot::OUT2 } else { slot::OUT1 },
+            if o == 2 {
+                dsp::OUTPUT_OUT2
+            } else {
+                dsp::OUTPUT_OUT1
+            },
+        ),
+        _ => (slot::IN1, slot::OUT1, dsp::OUTPUT_OUT1),
+    };
+    let counts_per_um = COUNTS_PER_V / w.sensor_um_per_v;
+    let centre = volts_to_counts((s.center_um - w.sensor_offset_um) / w.sensor_um_per_v);
+    let amplitude = (s.amplitude_um * counts_per_um).round() as i64;
+    let freqs = grid(s, 1.0 / 125e3);
+    let mut points = Vec::new();
+    // Settle at the centre.
+    board.play_sine(0, 1.0, 0, centre, dsp::OUTPUT_OFF)?;
+    board.play_sine(1, 1.0, 0, 0, dsp::OUTPUT_OFF)?;
+    board.record([adc, slot::ASG0], decimation_for(0.3))?;
+    for (j, &f) in freqs.iter().enumerate() {
+        let (settle, measure) = periods(f);
+        let decimation = decimation_for((settle + measure) / f);
+        // T: the reference's sine, the sensor against the reference.
+        board.play_sine(0, f, amplitude, centre, dsp::OUTPUT_OFF)?;
+        let rec = board.record([adc, slot::ASG0], decimation)?;
+        let from = ((settle / f) / rec.dt_s).ceil() as usize;
+        let c = centre as f64;
+        let [y, r] = lock_in(&rec, f, from.min(rec.channels[0].len() - 2), [c, c]);
+        let (t_mag, t_ph) = ratio(y, r);
+        // S = e/r = 1 − T.
+        let t = Complex::from_polar(t_mag, t_ph);
+        let s_mag = (Complex::new(1.0, 0.0) - t).norm();
+        // L: the test signal on the DAC, the reference held.
+        board.play_sine(0, 1.0, 0, centre, dsp::OUTPUT_OFF)?;
+        board.play_sine(1, f, INJECTION_COUNTS, 0, dac_code)?;
+        let rec = board.record([dac_slot, slot::ASG1], decimation)?;
+        board.play_sine(1, 1.0, 0, 0, dsp::OUTPUT_OFF)?;
+        let [u, d] = lock_in(&rec, f, from.min(rec.channels[0].len() - 2), [0.0, 0.0]);
+        let (m, ph) = ratio(d, u);
+        let l = Complex::from_polar(m, ph) - 1.0;
+        points.push(ResponsePoint {
+            freq_hz: f,
+            t_db: 20.0 * t_mag.log10(),
+            t_deg: t_ph.to_degrees(),
+            s_db: 20.0 * s_mag.log10(),
+            l_db: 20.0 * l.norm().log10(),
+            l_deg: l.arg().to_degrees(),
+            s_loop_db: -20.0 * (l + 1.0).norm().log10(),
+        });
+        progress((j + 1) as f64 / freqs.len() as f64);
+    }
+    let mut trips = Vec::new();
+    let overflow =
+        board.read(super::registers::dsp_base(slot::IIR) + super::registers::iir::OVERFLOW)?;
+    if overflow != 0 {
+        trips.push(format!(
+            "the board's IIR overflowed during the measurement (flags {overflow:#x})"
+        ));
+    }
+    Ok(figures(points, None, trips))
+}

@@ -1,0 +1,184 @@
+//! The board-side loop over PyRPL's monitor protocol, against `emulate --pyrpl`'s
+//! emulator: the session's PPF loop loaded, read back, measured on the board beside the
+//! same loop on the simulated stage; every injected fault ends disarmed and recoverable.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::time::Duration;
+
+use piezo_workbench::control::response::{ResponseSettings, measure};
+use piezo_workbench::control::{ClosedLoop, ControlConfig, Damping, Mode, PidGains, Structure};
+use piezo_workbench::stage::pyrpl::client::{BoardError, PyrplBoard};
+use piezo_workbench::stage::pyrpl::emulator::{PyrplEmulator, PyrplEmulatorConfig};
+use piezo_workbench::stage::pyrpl::iir::IirFormat;
+use piezo_workbench::stage::pyrpl::loader;
+use piezo_workbench::stage::pyrpl::response::measure_on_board;
+use piezo_workbench::stage::redpitaya::RedPitayaConfig;
+use piezo_workbench::stage::redpitaya::emulator::Fault;
+use piezo_workbench::stage::{Axis, SimStage, SimStageConfig};
+
+/// The PPF loop `tune --controller ppf` designs for the default stage (X).
+fn ppf() -> ControlConfig {
+    ControlConfig {
+        structure: Structure::Ppf,
+        gains_x: PidGains {
+            kp_v_per_um: 0.63,
+            ki_v_per_um_s: 1268.0,
+            kd_v_s_per_um: 0.0,
+            tf_s: 2e-4,
+            setpoint_weight: 0.41,
+        },
+        damping_x: Some(Damping::Ppf {
+            freq_hz: 528.0,
+            damping_ratio: 0.55,
+            gain_v_per_um: 2.04,
+        }),
+        ..ControlConfig::default()
+    }
+}
+
+fn emulator() -> PyrplEmulator {
+    PyrplEmulator::start(
+        "127.0.0.1:0",
+        PyrplEmulatorConfig {
+            stage: SimStageConfig::default(),
+            wiring: RedPitayaConfig::default(),
+            cycles_per_step: 1000,
+            real_time: false,
+        },
+    )
+    .unwrap()
+}
+
+fn settings() -> ResponseSettings {
+    ResponseSettings {
+        points: 40,
+        freq_range_hz: (5.0, 2000.0),
+        ..ResponseSettings::default()
+    }
+}
+
+#[test]
+fn the_ppf_loop_on_the_board_has_the_bandwidth_of_the_same_loop_on_the_host() {
+    let emulator = emulator();
+    let wiring = RedPitayaConfig::default();
+    let plan = loader::plan(
+        &ppf(),
+        Axis::X,
+        &wiring,
+        1000,
+        &IirFormat::PYRPL,
+        [0.0, 150.0],
+    )
+    .unwrap();
+    let mut board = PyrplBoard::connect(&emulator.addr.to_string(), wiring).unwrap();
+    board.load(&plan).unwrap();
+    let on_board = measure_on_board(&mut board, &plan, &settings(), &mut |_| {}).unwrap();
+    board.disarm().unwrap();
+
+    let session = piezo_workbench::session::Session::paper_platform().unwrap();
+    let models = [session.model.x.unwrap(), session.model.y.unwrap()];
+    let mut stage = SimStage::new(SimStageConfig::default()).unwrap();
+    let config = ControlConfig {
+        mode: Mode::Feedback,
+        ..ppf()
+    };
+    let mut lp = ClosedLoop::new(&mut stage, config, models).unwrap();
+    let host = measure(
+        &mut lp,
+        &ResponseSettings {
+            injection_v: 0.1,
+            ..settings()
+        },
+    );
+    eprintln!(
+        "board: {} Hz, GM_t {} dB, host GM_t {} dB; input loop: GM {} dB, PM {}; host: {} Hz, GM {} dB",
+        on_board.bandwidth_hz,
+        on_board.gain_margin_db,
+        host.gain_margin_db,
+        on_board.input_loop.map_or(f64::NAN, |l| l.gain_margin_db),
+        on_board.input_loop.map_or(f64::NAN, |l| l.phase_margin_deg),
+        host.bandwidth_hz,
+        host.input_loop.map_or(f64::NAN, |l| l.gain_margin_db)
+    );
+    // Measured: 257.6 Hz on the board against 236.3 Hz on the host's 10 kHz loop (the
+    // board runs the same continuous design at 125 kHz, without the host's tick of
+    // delay); the tracking loop's gain margin 13.2 dB against 13.6 dB.
+    let ratio = on_board.bandwidth_hz / host.bandwidth_hz;
+    assert!(
+        (ratio - 1.0).abs() < 0.1,
+        "board {} Hz against host {} Hz",
+        on_board.bandwidth_hz,
+        host.bandwidth_hz
+    );
+    assert!(
+        on_board.gain_margin_db >= 6.0,
+        "gain margin {} dB",
+        on_board.gain_margin_db
+    );
+    assert!(on_board.trips.is_empty(), "{:?}", on_board.trips);
+}
+
+/// Gains zero and no module on a DAC: what a fault must leave.
+fn assert_disarmed(emulator: &PyrplEmulator) {
+    emulator.with_rig(|rig| {
+        rig.run(2000).unwrap();
+        let v = rig.applied_voltage_v();
+        assert!(v[0].abs() < 1e-6 && v[1].abs() < 1e-6, "{v:?} V");
+        for k in 0..3u32 {
+            let base = piezo_workbench::stage::pyrpl::registers::dsp_base(k);
+            use piezo_workbench::stage::pyrpl::monitor::RegisterBus;
+            use piezo_workbench::stage::pyrpl::registers::{dsp, pid};
+            assert_eq!(rig.board.read(base + pid::P).unwrap(), 0);
+            assert_eq!(rig.board.read(base + pid::I).unwrap(), 0);
+            assert_eq!(rig.board.read(base + dsp::OUTPUT_DIRECT).unwrap(), 0);
+        }
+    });
+}
+
+/// Every injected fault ends with a clear error, the board disarmed and the stage at
+/// 0 V; the driver loads and records again afterwards.
+#[test]
+fn each_injected_fault_ends_disarmed_at_zero_volts_and_the_driver_works_after() {
+    let emulator = emulator();
+    let wiring = RedPitayaConfig {
+        timeout_ms: 300,
+        ..RedPitayaConfig::default()
+    };
+    let plan = loader::plan(
+        &ppf(),
+        Axis::X,
+        &wiring,
+        1000,
+        &IirFormat::PYRPL,
+        [0.0, 150.0],
+    )
+    .unwrap();
+    let mut board = PyrplBoard::connect(&emulator.addr.to_string(), wiring).unwrap();
+    use piezo_workbench::stage::pyrpl::registers::slot;
+    for (fault, expect) in [
+        (Fault::DropAfter(3), "link"),
+        (Fault::DelayNextReply(Duration::from_millis(1500)), "link"),
+        (Fault::GarbageNextReply, "out of step"),
+        (Fault::LoseNextTrigger, "did not end"),
+    ] {
+        board.load(&plan).unwrap();
+        board.play_sine(0, 1.0, 0, 3000, 0).unwrap();
+        emulator.inject(fault);
+        // A record: arming, polling, reading; each fault hits one of them.
+        let err = board.record([slot::IN1, slot::ASG0], 64).unwrap_err();
+        let text = err.to_string();
+        assert!(text.contains(expect), "{fault:?}: {text}");
+        assert!(text.contains("disarmed"), "{fault:?}: {text}");
+        assert!(matches!(
+            err,
+            BoardError::Link { .. } | BoardError::Timeout { .. }
+        ));
+        assert_disarmed(&emulator);
+        // The driver works again.
+        board.load(&plan).unwrap();
+        let rec = board.record([slot::IN1, slot::ASG0], 64).unwrap();
+        assert_eq!(rec.channels[0].len(), 16_384);
+        board.disarm().unwrap();
+    }
+}
