@@ -182,3 +182,59 @@ fn each_injected_fault_ends_disarmed_at_zero_volts_and_the_driver_works_after() 
         board.disarm().unwrap();
     }
 }
+
+/// The fast-tracking sine (48 µm, 36 Hz) on the board-side loop: its error beside the
+/// same loop run by the host on the simulated stage (measured: RMS 4.59 µm on the board
+/// against 4.42 µm on the host; the feedback loop alone lags some 13° at 36 Hz).
+#[test]
+fn the_fast_sine_on_the_board_side_loop_matches_the_host_side_loop() {
+    let emulator = emulator();
+    let wiring = RedPitayaConfig::default();
+    let plan = loader::plan(
+        &ppf(),
+        Axis::X,
+        &wiring,
+        1000,
+        &IirFormat::PYRPL,
+        [0.0, 150.0],
+    )
+    .unwrap();
+    let mut board = PyrplBoard::connect(&emulator.addr.to_string(), wiring).unwrap();
+    board.load(&plan).unwrap();
+    // 6 … 54 µm: inside the sensor channel's ±1 V (0 … 60 µm with the default wiring).
+    let (stroke, centre, f) = (48.0, 30.0, 36.0);
+    let t = piezo_workbench::stage::pyrpl::response::track_sine_on_board(
+        &mut board, &plan, f, stroke, centre, 3.0,
+    )
+    .unwrap();
+    board.park().unwrap();
+    assert!(t.cycles >= 3.0, "{t:?}");
+
+    let session = piezo_workbench::session::Session::paper_platform().unwrap();
+    let models = [session.model.x.unwrap(), session.model.y.unwrap()];
+    let mut stage = SimStage::new(SimStageConfig::default()).unwrap();
+    let config = ControlConfig {
+        mode: Mode::Feedback,
+        ..ppf()
+    };
+    let mut lp = ClosedLoop::new(&mut stage, config, models).unwrap();
+    // The path `track --trajectory sine --freq-hz 36` runs (its ramp-in, three cycles),
+    // X only, about the same centre.
+    let mut path = piezo_workbench::control::trajectory::standard(
+        piezo_workbench::control::trajectory::Kind::Sine,
+        stroke,
+        Some(f),
+        Some(3.0),
+        2.0 * centre,
+    )
+    .unwrap();
+    path.axes = piezo_workbench::control::trajectory::Axes::X;
+    let host = piezo_workbench::control::closed_loop::run_trajectory(&mut lp, &path, stroke);
+    let host_rms = host.metrics.rms_err_x_um;
+    assert!(
+        (t.rms_err_um / host_rms - 1.0).abs() < 0.15,
+        "board {} µm against host {host_rms} µm",
+        t.rms_err_um
+    );
+    assert!(t.phase_lag_deg > 5.0 && t.phase_lag_deg < 25.0, "{t:?}");
+}

@@ -40,6 +40,10 @@ pub struct ExperimentArgs {
     /// `closed-loop` only: the loop measured.
     #[arg(long, value_parser = choice::<LoopController>(), default_value = "feedback")]
     pub controller: LoopController,
+    /// `closed-loop` on `pyrpl://` only: the IIR module's decimation from 125 MHz (the
+    /// damping loop runs at 125 MHz / loops).
+    #[arg(long, default_value_t = 1000)]
+    pub loops: u32,
 }
 
 impl ExperimentArgs {
@@ -56,6 +60,15 @@ impl ExperimentArgs {
             );
         }
         if let Which::ClosedLoop = self.which {
+            if self.stage.stage.starts_with("pyrpl://") {
+                return closed_loop_on_board(
+                    self.controller,
+                    self.session.session.as_deref(),
+                    self.json.json,
+                    &self.stage.stage,
+                    self.loops,
+                );
+            }
             return closed_loop(
                 self.controller,
                 self.session.session.as_deref(),
@@ -394,6 +407,163 @@ struct PredictedJson {
     phase_margin_deg: f64,
     ms_db: f64,
     peak_t_db: f64,
+}
+
+/// `experiment closed-loop --stage pyrpl://…`: the board's measurement beside the same
+/// loop on the simulated stage (host side) and the prediction.
+#[derive(Serialize)]
+struct BoardClosedLoopJson<'a> {
+    controller: &'static str,
+    stage: &'a str,
+    #[serde(flatten)]
+    measured: &'a piezo_workbench::control::response::LoopResponse,
+    /// What went onto the board: gains in board units, the IIR's rounding.
+    board: &'a piezo_workbench::stage::pyrpl::loader::BoardLoop,
+    /// The same loop run by the host on the simulated stage at the session's rate.
+    host_side: PredictedJson,
+    /// The same figures predicted on the session's measured plant (absent without one).
+    predicted: Option<PredictedJson>,
+}
+
+impl PredictedJson {
+    fn measured(r: &piezo_workbench::control::response::LoopResponse) -> Self {
+        Self {
+            bandwidth_hz: r.bandwidth_hz,
+            gain_margin_db: r.gain_margin_db,
+            phase_margin_deg: r.phase_margin_deg,
+            ms_db: r.ms_db,
+            peak_t_db: r.peak_t_db,
+        }
+    }
+}
+
+/// Loads the session's X loop onto the board, measures it there with the board's own
+/// generators and scope, parks and disarms the board, and sets the figures beside the
+/// same loop on the simulated stage.
+fn closed_loop_on_board(
+    controller: LoopController,
+    session_path: Option<&Path>,
+    json: bool,
+    url: &str,
+    loops: u32,
+) -> Result<()> {
+    use piezo_workbench::control::response::{ResponseSettings, measure, mode_grid};
+    use piezo_workbench::control::{ClosedLoop, Mode};
+    use piezo_workbench::stage::pyrpl::{client, iir::IirFormat, loader, response};
+    if let LoopController::Composite = controller {
+        anyhow::bail!(
+            "PyRPL's modules run the feedback loop only (feedforward needs the host): use --controller feedback"
+        );
+    }
+    let session = load_session(session_path)?;
+    let address = client::parse_url(url)?;
+    let hw = &session.hardware;
+    let plan = loader::plan(
+        &session.control,
+        Axis::X,
+        hw,
+        loops,
+        &IirFormat::PYRPL,
+        [hw.amplifier_min_v, hw.amplifier_max_v],
+    )?;
+    let mut board = client::PyrplBoard::connect(&address, hw.clone())?;
+    let extra = |rate_hz: f64| {
+        session
+            .plant
+            .as_ref()
+            .map_or_else(Vec::new, |p| mode_grid(&p.x, rate_hz, 15))
+    };
+    let settings = ResponseSettings {
+        extra_freqs_hz: extra(piezo_workbench::stage::pyrpl::iir::CLOCK_HZ / f64::from(loops)),
+        ..ResponseSettings::default()
+    };
+    let measured = (|| -> Result<_> {
+        board.load(&plan)?;
+        eprintln!("loaded the X loop onto {address}; measuring on the board");
+        let r = response::measure_on_board(&mut board, &plan, &settings, &mut |_| {})?;
+        board.park()?;
+        Ok(r)
+    })();
+    let measured = match measured {
+        Ok(r) => r,
+        Err(e) => {
+            let _ = board.disarm();
+            return Err(e);
+        }
+    };
+    // The same loop on the simulated stage, run by the host.
+    let models = super::track::session_models(&session)?;
+    let mut stage = sim_stage(&session)?;
+    let config = piezo_workbench::control::ControlConfig {
+        mode: Mode::Feedback,
+        ..session.control.clone()
+    };
+    let host = {
+        let mut lp = ClosedLoop::new(&mut stage, config.clone(), models)?;
+        lp.set_plant(session.plant.clone());
+        measure(
+            &mut lp,
+            &ResponseSettings {
+                extra_freqs_hz: extra(config.control_rate_hz),
+                ..ResponseSettings::default()
+            },
+        )
+    };
+    let predicted = session.plant.as_ref().map(|plant| {
+        let a = piezo_workbench::control::tuning::analyse(
+            &plant.x,
+            &config.design(Axis::X),
+            config.control_rate_hz,
+            400,
+        );
+        PredictedJson {
+            bandwidth_hz: a.figures.bandwidth_hz,
+            gain_margin_db: a.figures.gain_margin_db,
+            phase_margin_deg: a.figures.phase_margin_deg,
+            ms_db: a.figures.ms_db,
+            peak_t_db: a.figures.peak_t_db,
+        }
+    });
+    let host_side = PredictedJson::measured(&host);
+    let r = &measured;
+    emit(
+        json,
+        &BoardClosedLoopJson {
+            controller: controller.name(),
+            stage: url,
+            measured: r,
+            board: &plan,
+            host_side,
+            predicted,
+        },
+        &format!(
+            "Closed loop on the board ({}, X axis), measured with the board's generators and scope",
+            controller.name()
+        ),
+        &[
+            row("bandwidth (−3 dB)", r.bandwidth_hz, 2, "Hz", ""),
+            row("  same loop, host side", host.bandwidth_hz, 2, "Hz", ""),
+            row("peak |T|", r.peak_t_db, 2, "dB", ""),
+            row("max |S| (e/r)", r.ms_db, 2, "dB", ""),
+            row("gain margin", r.gain_margin_db, 2, "dB", ""),
+            row("  same loop, host side", host.gain_margin_db, 2, "dB", ""),
+            row("phase margin", r.phase_margin_deg, 1, "°", ""),
+            row(
+                "gain margin at the plant input",
+                r.input_loop.map_or(f64::NAN, |l| l.gain_margin_db),
+                2,
+                "dB",
+                "",
+            ),
+            row(
+                "IIR response change after rounding",
+                plan.iir.as_ref().map_or(0.0, |q| q.worst_gain_change_db),
+                6,
+                "dB",
+                "",
+            ),
+        ],
+    )
 }
 
 /// Measures the session's loop in closed loop on the stage.

@@ -193,6 +193,15 @@ impl PyrplBoard {
         self.with_link(|bus| loader::disarm(bus).map_err(Into::into))
     }
 
+    /// The normal end of a run: the reference ramped to rest ([`RAMP_S`]) with the loop
+    /// still running, then the board disarmed.
+    pub fn park(&mut self) -> Result<(), BoardError> {
+        self.with_link(|bus| {
+            ramp_reference_to_rest(bus)?;
+            loader::disarm(bus).map_err(Into::into)
+        })
+    }
+
     /// Loads `plan` (disarming first; see [`loader::load`]).
     pub fn load(&mut self, plan: &BoardLoop) -> Result<(), BoardError> {
         let format = self.format;

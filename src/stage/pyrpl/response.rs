@@ -129,3 +129,82 @@ pub fn measure_on_board(
     }
     Ok(figures(points, None, trips))
 }
+
+/// A sine tracked by the board-side loop.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct BoardTracking {
+    /// Frequency, Hz.
+    pub freq_hz: f64,
+    /// Stroke (peak to peak), µm.
+    pub stroke_um: f64,
+    /// RMS of reference − position over the measured cycles, µm.
+    pub rms_err_um: f64,
+    /// Largest |reference − position|, µm.
+    pub max_err_um: f64,
+    /// The RMS error as % of the stroke.
+    pub e_rms_pct: f64,
+    /// The largest error as % of the stroke.
+    pub err_pct: f64,
+    /// The position's lag behind the reference at the sine's frequency, degrees.
+    pub phase_lag_deg: f64,
+    /// Cycles measured (after three to settle).
+    pub cycles: f64,
+    /// Samples measured.
+    pub samples: usize,
+}
+
+/// The board-side loop of `plan` follows `centre ± stroke/2` at `freq_hz`, played by the
+/// reference generator; the scope records it. Three cycles settle, then at least
+/// `cycles` are measured (as many as the record holds). Leaves the reference at the
+/// centre.
+pub fn track_sine_on_board(
+    board: &mut PyrplBoard,
+    plan: &BoardLoop,
+    freq_hz: f64,
+    stroke_um: f64,
+    centre_um: f64,
+    cycles: f64,
+) -> Result<BoardTracking, BoardError> {
+    let w = board.wiring.clone();
+    let adc = match (plan.axis, w.in_x, w.in_y) {
+        ("x", 2, _) | ("y", _, 2) => slot::IN2,
+        _ => slot::IN1,
+    };
+    let um_per_count = w.sensor_um_per_v / COUNTS_PER_V;
+    let centre = volts_to_counts((centre_um - w.sensor_offset_um) / w.sensor_um_per_v);
+    let amplitude = (0.5 * stroke_um / um_per_count).round() as i64;
+    board.play_sine(0, 1.0, 0, centre, dsp::OUTPUT_OFF)?;
+    board.record([adc, slot::ASG0], decimation_for(0.2))?;
+    board.play_sine(0, freq_hz, amplitude, centre, dsp::OUTPUT_OFF)?;
+    let settle = 3.0;
+    let rec = board.record(
+        [adc, slot::ASG0],
+        decimation_for((settle + cycles) / freq_hz),
+    )?;
+    board.play_sine(0, 1.0, 0, centre, dsp::OUTPUT_OFF)?;
+    let from = ((settle / freq_hz) / rec.dt_s).ceil() as usize;
+    let n = rec.channels[0].len();
+    let from = from.min(n - 2);
+    let (mut sum2, mut worst) = (0.0f64, 0.0f64);
+    for i in from..n {
+        let e = (rec.channels[1][i] - rec.channels[0][i]) as f64 * um_per_count;
+        sum2 += e * e;
+        worst = worst.max(e.abs());
+    }
+    let samples = n - from;
+    let rms = (sum2 / samples as f64).sqrt();
+    let c = centre as f64;
+    let [y, r] = lock_in(&rec, freq_hz, from, [c, c]);
+    let (_, phase) = ratio(y, r);
+    Ok(BoardTracking {
+        freq_hz,
+        stroke_um,
+        rms_err_um: rms,
+        max_err_um: worst,
+        e_rms_pct: 100.0 * rms / stroke_um,
+        err_pct: 100.0 * worst / stroke_um,
+        phase_lag_deg: -phase.to_degrees(),
+        cycles: samples as f64 * rec.dt_s * freq_hz,
+        samples,
+    })
+}
