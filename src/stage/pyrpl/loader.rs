@@ -355,6 +355,60 @@ pub fn plan(
 
 use registers::iir as iir_reg;
 
+/// The loop's margins predicted on a measured plant, with the IIR as designed and as the
+/// board holds it after rounding.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct BoardMargins {
+    /// With the designed sections.
+    pub designed: crate::control::tuning::LoopMargins,
+    /// With the rounded sections.
+    pub quantised: crate::control::tuning::LoopMargins,
+}
+
+/// The loop broken at the plant input, `L = K_y · G_zoh` at the IIR's rate, on the
+/// session's measured `plant` (µm/V): `K_y = kp + ki T/(1 − z⁻¹) − Γ F(z)` in board
+/// units, scaled back to V/µm by the wiring, with `F` designed and rounded.
+pub fn predicted_margins(
+    plan: &BoardLoop,
+    wiring: &RedPitayaConfig,
+    plant: &crate::plant::AxisPlant,
+) -> BoardMargins {
+    use crate::control::tuning::{figures_of_loop, sampled_plant};
+    use nalgebra::Complex;
+    let dt = f64::from(plan.loops) / iir::CLOCK_HZ;
+    let scale = wiring.sensor_um_per_v / wiring.amplifier_gain_v_per_v;
+    let f_max = 0.45 / dt;
+    let mut grid: Vec<f64> = (0..600)
+        .map(|i| 1e-2 * (f_max / 1e-2).powf(f64::from(i) / 599.0))
+        .collect();
+    for m in &plant.modes {
+        grid.extend((0..200).map(|i| m.freq_hz * (0.8 + 0.4 * f64::from(i) / 199.0)));
+    }
+    grid.retain(|f| *f > 0.0 && *f < f_max);
+    grid.sort_by(f64::total_cmp);
+    let loop_with = |sections: &[BoardSection]| {
+        let points: Vec<(f64, Complex<f64>)> = grid
+            .iter()
+            .map(|&f| {
+                let zinv = Complex::from_polar(1.0, -std::f64::consts::TAU * f * dt);
+                let pi = plan.kp + plan.ki_per_s * dt / (Complex::new(1.0, 0.0) - zinv);
+                let k_y = (pi - iir::sum_response(sections, f, dt)) / scale;
+                let (re, im) = sampled_plant(plant, f, dt);
+                (f, k_y * Complex::new(re, im))
+            })
+            .collect();
+        figures_of_loop(&points)
+    };
+    let (designed, quantised) = match &plan.iir {
+        Some(q) => (loop_with(&q.designed), loop_with(&q.quantised)),
+        None => (loop_with(&[]), loop_with(&[])),
+    };
+    BoardMargins {
+        designed,
+        quantised,
+    }
+}
+
 /// Every gain to zero, the integrators emptied, the IIR off and every module off the
 /// DACs: a board whose outputs then read 0 V.
 pub fn disarm(bus: &mut impl RegisterBus) -> Result<(), MonitorError> {
@@ -602,6 +656,34 @@ mod tests {
         );
         assert!(damped < 0.1, "{damped} µm");
         assert!(undamped > 10.0, "{undamped} µm");
+    }
+
+    /// The margins on the default session's measured plant hardly move with rounding
+    /// (predicted: gain margin 6.21 dB, phase margin 58.1° at the plant input, against
+    /// 5.9 dB and 58.1° measured on the emulated board).
+    #[test]
+    fn the_margins_after_rounding_are_the_designed_ones() {
+        let wiring = RedPitayaConfig::default();
+        let session = crate::session::Session::paper_platform().unwrap();
+        let plant = &session.plant.as_ref().unwrap().x;
+        let plan = plan(
+            &ppf(),
+            Axis::X,
+            &wiring,
+            1000,
+            &IirFormat::PYRPL,
+            [0.0, 150.0],
+        )
+        .unwrap();
+        let m = predicted_margins(&plan, &wiring, plant);
+        let (d, q) = (m.designed, m.quantised);
+        assert!((d.gain_margin_db - 6.21).abs() < 0.05, "{m:?}");
+        assert!((d.phase_margin_deg - 58.1).abs() < 0.5, "{m:?}");
+        assert!((d.gain_margin_db - q.gain_margin_db).abs() < 0.01, "{m:?}");
+        assert!(
+            (d.phase_margin_deg - q.phase_margin_deg).abs() < 0.05,
+            "{m:?}"
+        );
     }
 
     #[test]
