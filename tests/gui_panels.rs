@@ -816,3 +816,77 @@ fn auto_tune_designs_the_chosen_structure_and_the_loop_is_measured() {
     h.step();
     assert_eq!(h.state().session.control.structure, Structure::Pid);
 }
+
+/// The hardware window's PyRPL part: the session's PPF loop as the board would hold it
+/// (the IIR's rounding, the margins both ways), then "Load loop onto board" on the
+/// emulated board, every register read back.
+#[test]
+fn the_hardware_window_shows_the_boards_loop_and_loads_it() {
+    use piezo_workbench::control::{ControlConfig, Damping, PidGains, Structure};
+    use piezo_workbench::stage::pyrpl::emulator::{PyrplEmulator, PyrplEmulatorConfig};
+    use piezo_workbench::stage::pyrpl::monitor::RegisterBus;
+    use piezo_workbench::stage::pyrpl::registers::{dsp_base, pid, slot};
+    use piezo_workbench::stage::redpitaya::RedPitayaConfig;
+    let emu = PyrplEmulator::start(
+        "127.0.0.1:0",
+        PyrplEmulatorConfig {
+            stage: piezo_workbench::session::Session::paper_platform()
+                .unwrap()
+                .stage,
+            wiring: RedPitayaConfig::default(),
+            cycles_per_step: 1000,
+            real_time: false,
+        },
+    )
+    .unwrap();
+    let mut h = harness(PanelKind::Hysteresis);
+    h.state_mut().session.control = ControlConfig {
+        structure: Structure::Ppf,
+        gains_x: PidGains {
+            kp_v_per_um: 0.63,
+            ki_v_per_um_s: 1268.0,
+            kd_v_s_per_um: 0.0,
+            tf_s: 2e-4,
+            setpoint_weight: 0.41,
+        },
+        damping_x: Some(Damping::Ppf {
+            freq_hz: 528.0,
+            damping_ratio: 0.55,
+            gain_v_per_um: 2.04,
+        }),
+        ..ControlConfig::default()
+    };
+    // The changed session marks itself unsaved, which moves the top bar's widgets.
+    h.step();
+    h.get_by_label("Hardware...").click_accesskit();
+    h.step();
+    assert!(h.state().hardware.open, "the window did not open");
+    h.state_mut().hardware.pyrpl_address = emu.addr.to_string();
+    for _ in 0..4 {
+        h.step();
+    }
+    h.get_by_label("Check loop").click_accesskit();
+    h.step();
+    h.step();
+    let margins = label_text(&h, "Margins at the plant input");
+    assert!(margins.contains("after rounding 6.2"), "{margins}");
+    assert!(label_text(&h, "IIR: 2 sections").contains("125000 Hz"));
+    h.get_by_label("Load loop onto board").click_accesskit();
+    assert!(
+        step_until(&mut h, Duration::from_secs(20), |a| a
+            .hardware
+            .loaded
+            .is_some()),
+        "no load outcome"
+    );
+    let loaded = h.state().hardware.loaded.clone().unwrap();
+    assert!(
+        loaded
+            .as_ref()
+            .is_ok_and(|m| m.contains("read back as written")),
+        "{loaded:?}"
+    );
+    // The integral gain is on the board.
+    let i = emu.with_rig(|rig| rig.board.read(dsp_base(slot::PID0) + pid::I).unwrap());
+    assert_ne!(i, 0);
+}

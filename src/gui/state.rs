@@ -75,6 +75,8 @@ pub enum JobOwner {
     Export,
     /// The hardware window's link check.
     Link,
+    /// The hardware window's load of a loop onto a PyRPL board.
+    BoardLoad,
     /// A change of stage.
     UseStage,
     /// The geometry panel's off-thread recompute.
@@ -244,6 +246,7 @@ impl WorkbenchApp {
                     }
                     JobOwner::Plant => self.view.status = format!("plant not measured: {message}"),
                     JobOwner::Link => self.hardware.last = Some(Err(message)),
+                    JobOwner::BoardLoad => self.hardware.loaded = Some(Err(message)),
                     JobOwner::Geometry => self.geometry.error = Some(message),
                     JobOwner::StepTest(_) => {
                         self.view.error = Some(format!("open-loop step test: {message}"))
@@ -276,6 +279,7 @@ impl WorkbenchApp {
             JobOwner::Import { .. } => {}
             JobOwner::Fit => self.identification.job = None,
             JobOwner::Link => self.hardware.checking = None,
+            JobOwner::BoardLoad => self.hardware.loading = None,
             JobOwner::Geometry => {
                 if let Some((_, g)) = self.geometry.job.take() {
                     self.geometry.computed_for = Some(g);
@@ -435,6 +439,13 @@ impl WorkbenchApp {
                 self.view.status = format!("wrote {rows} rows to {}", path.display())
             }
             Output::Link(report) => self.hardware.last = Some(Ok(*report)),
+            Output::BoardLoaded { address, registers } => {
+                let text = format!(
+                    "The loop runs on the board at {address}: {registers} registers read back as written"
+                );
+                self.view.status = text.clone();
+                self.hardware.loaded = Some(Ok(text));
+            }
             Output::StageInUse {
                 name,
                 simulated,
@@ -490,6 +501,7 @@ fn owner_name(owner: &JobOwner) -> &'static str {
         JobOwner::Import { .. } => "import",
         JobOwner::Export => "export",
         JobOwner::Link => "link check",
+        JobOwner::BoardLoad => "board load",
         JobOwner::UseStage => "stage change",
         JobOwner::Geometry => "geometry analysis",
     }

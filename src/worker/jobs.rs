@@ -541,3 +541,26 @@ pub(super) fn cancel_where(flags: &mut Vec<CancelFlag>, hit: impl Fn(&CancelFlag
         !hit
     });
 }
+
+/// Loads `plan` onto the PyRPL board at `address`: the loop then runs on the board (the
+/// link is closed after; a failure leaves the board disarmed, as the error says).
+pub(super) fn board_load_job(
+    address: &str,
+    wiring: crate::stage::redpitaya::RedPitayaConfig,
+    plan: &crate::stage::pyrpl::loader::BoardLoop,
+) -> Outcome {
+    use crate::stage::pyrpl::client::PyrplBoard;
+    let loaded = PyrplBoard::connect(address, wiring).and_then(|mut board| board.load(plan));
+    match loaded {
+        Ok(()) => Outcome::Done(Output::BoardLoaded {
+            address: address.to_owned(),
+            registers: plan
+                .writes
+                .iter()
+                .chain(&plan.outputs)
+                .filter(|w| w.verify)
+                .count(),
+        }),
+        Err(e) => Outcome::failed(e.to_string()),
+    }
+}

@@ -152,6 +152,16 @@ pub enum Job {
     },
     /// Analyse a mechanism (closed form, FE statics and modes) on a job thread.
     AnalyseGeometry(Box<Geometry>),
+    /// Load a planned loop onto a PyRPL board at `address` (`HOST:PORT`), reading back
+    /// every register, on a job thread; the loop then runs on the board.
+    LoadBoardLoop {
+        /// The board.
+        address: String,
+        /// The wiring around it.
+        wiring: Box<RedPitayaConfig>,
+        /// The loop, planned and checked.
+        plan: Box<crate::stage::pyrpl::loader::BoardLoop>,
+    },
 }
 
 impl Job {
@@ -173,6 +183,7 @@ impl Job {
             Job::CheckLink(_) => "link check",
             Job::UseStage { .. } => "stage change",
             Job::AnalyseGeometry(_) => "geometry analysis",
+            Job::LoadBoardLoop { .. } => "board load",
         }
     }
 }
@@ -337,6 +348,13 @@ pub enum Output {
     },
     /// A link check's figures (the board is kept for [`StageChoice::CheckedBoard`]).
     Link(Box<LinkReport>),
+    /// A loop is running on the PyRPL board at this address (every register read back).
+    BoardLoaded {
+        /// The board.
+        address: String,
+        /// Registers written and read back.
+        registers: usize,
+    },
     /// The stage in use now.
     StageInUse {
         /// Its name ("simulated", a board's identity).

@@ -363,6 +363,16 @@ impl State {
                 let outcome = self.use_stage(stage, *setup);
                 self.finish(id, outcome)
             }
+            Job::LoadBoardLoop {
+                address,
+                wiring,
+                plan,
+            } => {
+                jobs::spawn(&self.reporter, id, "board", move |_| {
+                    jobs::board_load_job(&address, *wiring, &plan)
+                });
+                true
+            }
             Job::AnalyseGeometry(geometry) => {
                 jobs::spawn(&self.reporter, id, "geometry", move |_| {
                     jobs::geometry_job(*geometry)
