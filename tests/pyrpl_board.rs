@@ -101,9 +101,9 @@ fn the_ppf_loop_on_the_board_has_the_bandwidth_of_the_same_loop_on_the_host() {
         host.bandwidth_hz,
         host.input_loop.map_or(f64::NAN, |l| l.gain_margin_db)
     );
-    // Measured: 257.6 Hz on the board against 236.3 Hz on the host's 10 kHz loop (the
+    // Measured: 255.8 Hz on the board against 236.3 Hz on the host's 10 kHz loop (the
     // board runs the same continuous design at 125 kHz, without the host's tick of
-    // delay); the tracking loop's gain margin 13.2 dB against 13.6 dB.
+    // delay); the tracking loop's gain margin 13.1 dB against 13.6 dB.
     let ratio = on_board.bandwidth_hz / host.bandwidth_hz;
     assert!(
         (ratio - 1.0).abs() < 0.1,
@@ -237,4 +237,58 @@ fn the_fast_sine_on_the_board_side_loop_matches_the_host_side_loop() {
         t.rms_err_um
     );
     assert!(t.phase_lag_deg > 5.0 && t.phase_lag_deg < 25.0, "{t:?}");
+}
+
+/// Open-loop work through the board's generators and scope: a block played on the
+/// `pyrpl://` stage moves the stage as the same block moves the simulated stage, blocks
+/// join without a gap on the stage's clock, and `go_safe` ends at 0 V.
+#[test]
+fn open_loop_blocks_play_through_the_generators_and_record_through_the_scope() {
+    use piezo_workbench::stage::pyrpl::stage::PyrplStage;
+    use piezo_workbench::stage::{Measurement, Stage, run_waveform};
+    let emulator = emulator();
+    let mut board =
+        PyrplStage::connect(&emulator.addr.to_string(), RedPitayaConfig::default()).unwrap();
+    let caps = board.capabilities();
+    assert_eq!(caps.max_block_len, Some(16_384));
+    let fs = caps.sample_rate_hz;
+    assert!((fs - 125e6 / 2048.0).abs() < 1e-6, "{fs}");
+    // 0.5 s of a 4 Hz sine from 20 to 100 V: two blocks and a bit.
+    let n = (0.5 * fs) as usize;
+    let wave: Vec<f64> = (0..n)
+        .map(|i| 60.0 - 40.0 * (std::f64::consts::TAU * 4.0 * i as f64 / fs).cos())
+        .collect();
+    let ramp_in: Vec<f64> = (0..2000).map(|i| 20.0 * i as f64 / 2000.0).collect();
+    let mut m = Measurement::default();
+    board.run_block(&ramp_in, &vec![0.0; 2000], &mut m).unwrap();
+    let on_board = run_waveform(&mut board, &wave, &vec![0.0; n]).unwrap();
+    assert_eq!(on_board.len(), n);
+    let dt = on_board.t_s[1] - on_board.t_s[0];
+    assert!((dt * fs - 1.0).abs() < 1e-9);
+    assert!(
+        on_board
+            .t_s
+            .windows(2)
+            .all(|w| (w[1] - w[0] - dt).abs() < 1e-9)
+    );
+
+    let mut sim = SimStage::new(SimStageConfig {
+        sample_rate_hz: fs,
+        ..SimStageConfig::default()
+    })
+    .unwrap();
+    sim.run_block(&ramp_in, &vec![0.0; 2000], &mut m).unwrap();
+    let on_sim = run_waveform(&mut sim, &wave, &vec![0.0; n]).unwrap();
+    let span = |x: &[f64]| {
+        let tail = &x[x.len() / 2..];
+        tail.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+            - tail.iter().copied().fold(f64::INFINITY, f64::min)
+    };
+    let (a, b) = (span(&on_board.x_um), span(&on_sim.x_um));
+    assert!(
+        a > 20.0 && (a / b - 1.0).abs() < 0.02,
+        "board {a} µm against sim {b} µm"
+    );
+    board.go_safe().unwrap();
+    assert_disarmed(&emulator);
 }

@@ -52,8 +52,10 @@ pub struct JsonOpt {
 /// `--stage`, shared by every subcommand that can run on a board.
 #[derive(Debug, Clone, clap::Args)]
 pub struct StageOpt {
-    /// `sim` or `redpitaya://HOST:PORT` (a board plays and records whole segments, so
-    /// only open-loop work and the open and ff controllers run on it).
+    /// `sim`, `redpitaya://HOST:PORT` (a board plays and records whole segments, so
+    /// only open-loop work and the open and ff controllers run on it) or
+    /// `pyrpl://HOST:PORT` (PyRPL's bitstream: open-loop work through its generators and
+    /// scope; `experiment closed-loop` and a `track` sine on the board-side loop).
     #[arg(long, default_value = "sim")]
     pub stage: String,
 }
@@ -107,16 +109,32 @@ pub fn load_session(path: Option<&Path>) -> Result<Session> {
     })
 }
 
-/// The stage a job runs on: `sim` (the session's simulated stage) or
-/// `redpitaya://HOST:PORT` (the session's wiring, at that address). A board's identity
+/// The stage a job runs on: `sim` (the session's simulated stage),
+/// `redpitaya://HOST:PORT` or `pyrpl://HOST:PORT` (the session's wiring, at that address). A board's identity
 /// and link figures go to stderr.
 pub fn open_stage(spec: &str, session: &Session) -> Result<Box<dyn piezo_workbench::stage::Stage>> {
     use piezo_workbench::stage::redpitaya::{RedPitayaConfig, RedPitayaStage, parse_url};
     if spec == "sim" {
         return Ok(Box::new(sim_stage(session)?));
     }
+    if spec.starts_with("pyrpl://") {
+        let address = piezo_workbench::stage::pyrpl::client::parse_url(spec)?;
+        use piezo_workbench::stage::Stage as _;
+        let stage = piezo_workbench::stage::pyrpl::stage::PyrplStage::connect(
+            &address,
+            session.hardware.clone(),
+        )?;
+        eprintln!(
+            "connected: {} — open loop at {:.0} Hz through its generators and scope",
+            stage.name(),
+            stage.capabilities().sample_rate_hz
+        );
+        return Ok(Box::new(stage));
+    }
     let address = parse_url(spec).ok_or_else(|| {
-        anyhow!("unknown stage `{spec}`: expected `sim` or `redpitaya://HOST:PORT`")
+        anyhow!(
+            "unknown stage `{spec}`: expected `sim`, `redpitaya://HOST:PORT` or `pyrpl://HOST:PORT`"
+        )
     })?;
     let config = RedPitayaConfig {
         address,

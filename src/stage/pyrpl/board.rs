@@ -317,6 +317,8 @@ pub struct AsgChannel {
     counter: u64,
     /// A one-shot table has been played.
     done: bool,
+    /// Whether it ran at the last step (its start triggers the scope).
+    running: bool,
     output: i64,
 }
 
@@ -331,6 +333,7 @@ impl AsgChannel {
             table: vec![0; registers::asg::TABLE_LEN],
             counter: 0,
             done: false,
+            running: false,
             output: 0,
         }
     }
@@ -358,7 +361,9 @@ impl AsgChannel {
         let sample = sign_extend(self.table[index], registers::SIGNAL_BITS);
         let amplitude = i64::from(self.scale & 0x3FFF);
         let offset = sign_extend(self.scale >> 16, registers::SIGNAL_BITS);
-        self.output = if config & registers::asg::ZERO != 0 || !running {
+        // Stopped, in reset or done, a channel outputs the sample its counter is at; only
+        // the zero bit silences it.
+        self.output = if config & registers::asg::ZERO != 0 {
             0
         } else {
             saturate(
@@ -430,17 +435,24 @@ impl Scope {
         u64::from(samples) * u64::from(self.decimation.max(1))
     }
 
-    fn step(&mut self, inputs: [i64; 2], cycles: u64) {
-        if !self.armed() {
-            return;
-        }
-        if self.remaining.is_none() && self.trigger_source == scope::TRIGGER_NOW && !self.lost {
+    /// The trigger `source` (a trigger code) fired: an armed scope waiting for it starts
+    /// its acquisition's last `trigger_delay` samples.
+    fn trigger(&mut self, source: u32) {
+        if self.armed() && self.remaining.is_none() && self.trigger_source == source && !self.lost {
             // As on the FPGA, the pointer at the trigger is the last sample before it
             // (PyRPL's client reads the trace from the one after).
             self.write_pointer_trigger =
                 (self.write_pointer + scope::LEN as u32 - 1) % scope::LEN as u32;
             self.remaining = Some(self.trigger_delay);
+            self.phase = 0;
         }
+    }
+
+    fn step(&mut self, inputs: [i64; 2], cycles: u64) {
+        if !self.armed() {
+            return;
+        }
+        self.trigger(scope::TRIGGER_NOW);
         self.phase += cycles;
         let d = u64::from(self.decimation.max(1));
         while self.phase >= d {
@@ -571,7 +583,14 @@ impl Board {
             }
         };
         for k in 0..2 {
-            let out = self.asg[k].step((self.asg_config >> (16 * k)) & 0xFFFF, cycles);
+            let config = (self.asg_config >> (16 * k)) & 0xFFFF;
+            let running = config & 0x7 != 0 && config & registers::asg::RESET == 0;
+            if running && !self.asg[k].running {
+                // A generator's start triggers a scope waiting for it.
+                self.scope.trigger(scope::TRIGGER_ASG0 + k as u32);
+            }
+            self.asg[k].running = running;
+            let out = self.asg[k].step(config, cycles);
             self.signals[(slot::ASG0 as usize) + k] = out;
             route(&self.asg[k].routing, out);
         }

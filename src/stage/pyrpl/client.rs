@@ -218,9 +218,7 @@ impl PyrplBoard {
         offset_counts: i64,
         output_direct: u32,
     ) -> Result<(), BoardError> {
-        let k = channel.min(1);
-        let regs = asg::BASE + if k == 0 { 0 } else { asg::CHANNEL_B };
-        let table_base = asg::BASE + if k == 0 { asg::TABLE_A } else { asg::TABLE_B };
+        let k = channel.min(1) as u32;
         let table: Vec<u32> = (0..asg::TABLE_LEN)
             .map(|i| {
                 let v = (std::f64::consts::TAU * i as f64 / asg::TABLE_LEN as f64).sin();
@@ -232,30 +230,20 @@ impl PyrplBoard {
         let amplitude = amplitude_counts.clamp(0, 1 << 13) as u32;
         let offset = to_word(offset_counts, registers::SIGNAL_BITS);
         self.with_link(|bus| {
-            let shift = 16 * k as u32;
-            let config = bus.read(asg::BASE + asg::CONFIG)?;
-            // Hold the channel in reset while its table and settings change.
-            bus.write(
-                asg::BASE + asg::CONFIG,
-                (config & !(0xFFFF << shift)) | ((asg::RESET | asg::ZERO) << shift),
-            )?;
-            bus.writes(table_base, &table)?;
-            bus.write(regs + asg::SCALE, (offset << 16) | amplitude)?;
-            bus.write(regs + asg::COUNTER_WRAP, (1 << 30) - 1)?;
-            bus.write(regs + asg::START_PHASE, 0)?;
-            bus.write(regs + asg::COUNTER_STEP, step)?;
-            bus.write(
-                dsp_base(slot::ASG0 + k as u32) + dsp::OUTPUT_DIRECT,
-                output_direct,
-            )?;
-            let config = bus.read(asg::BASE + asg::CONFIG)?;
-            // Trigger immediately, running.
-            bus.write(
-                asg::BASE + asg::CONFIG,
-                (config & !(0xFFFF << shift)) | (1 << shift),
-            )?;
+            load_generator(bus, k, &table, (offset << 16) | amplitude, step)?;
+            bus.write(dsp_base(slot::ASG0 + k) + dsp::OUTPUT_DIRECT, output_direct)?;
+            start_generators(bus, [k == 0, k == 1], 1)?;
             Ok(())
         })
+    }
+
+    /// Runs `f` on the link's register map (see [`Self::with_link`]: a failure
+    /// disarms the board).
+    pub(super) fn with_bus<T>(
+        &mut self,
+        f: impl FnOnce(&mut MonitorClient<TcpStream>) -> Result<T, MonitorError>,
+    ) -> Result<T, BoardError> {
+        self.with_link(|bus| f(bus).map_err(Into::into))
     }
 
     /// Records the DSP signals `inputs` (slots) for 16 384 samples at 125 MHz /
@@ -265,6 +253,19 @@ impl PyrplBoard {
     /// The scope's channels take their inputs from the input selects of slots asg0 and
     /// asg1 (as in PyRPL); those are set here.
     pub fn record(&mut self, inputs: [u32; 2], decimation: u32) -> Result<Record, BoardError> {
+        self.record_triggered(inputs, decimation, scope::TRIGGER_NOW, None)
+    }
+
+    /// [`Self::record`] triggered by `trigger_source` (a [`scope`] trigger code); once
+    /// the scope is armed, `start` (if any) is written to the generators' configuration
+    /// register (to start them, and with them a generator-triggered record).
+    pub(super) fn record_triggered(
+        &mut self,
+        inputs: [u32; 2],
+        decimation: u32,
+        trigger_source: u32,
+        start: Option<u32>,
+    ) -> Result<Record, BoardError> {
         let decimation = decimation.clamp(1, 65_536).next_power_of_two();
         let dt_s = f64::from(decimation) * registers::CYCLE_S;
         let wait = Duration::from_secs_f64(dt_s * scope::LEN as f64)
@@ -276,8 +277,11 @@ impl PyrplBoard {
             bus.write(scope::BASE + scope::DECIMATION, decimation)?;
             bus.write(scope::BASE + scope::TRIGGER_DELAY, scope::LEN as u32)?;
             bus.write(scope::BASE + scope::CONTROL, scope::RESET)?;
-            bus.write(scope::BASE + scope::TRIGGER_SOURCE, scope::TRIGGER_NOW)?;
+            bus.write(scope::BASE + scope::TRIGGER_SOURCE, trigger_source)?;
             bus.write(scope::BASE + scope::CONTROL, scope::ARMED)?;
+            if let Some(config) = start {
+                bus.write(asg::BASE + asg::CONFIG, config)?;
+            }
             let start = Instant::now();
             while bus.read(scope::BASE + scope::CONTROL)? & scope::ARMED != 0 {
                 if start.elapsed() > wait {
@@ -323,40 +327,48 @@ impl From<MonitorError> for BoardError {
 /// How long the ramp to rest takes, s (a raised cosine: no step to ring the modes).
 pub const RAMP_S: f64 = 0.05;
 
-/// Plays the reference generator (asg0) once along a raised cosine from where it is to
-/// 0 counts (the sensor's zero: the stage's rest at 0 V) over [`RAMP_S`], and waits for
-/// it to end (by the generator's own output, so a board that runs faster or slower than
-/// the wall clock is waited for all the same).
+/// Plays both generators once along a raised cosine from where each is to 0 counts
+/// over [`RAMP_S`] (asg0 is the loaded loop's reference, so the loop takes the stage to
+/// the sensor's zero, its rest at 0 V; in open-loop work the generators drive the DACs
+/// themselves), and waits for them to end (by their own outputs, so a board that runs
+/// faster or slower than the wall clock is waited for all the same).
 fn ramp_reference_to_rest(bus: &mut MonitorClient<TcpStream>) -> Result<(), MonitorError> {
-    let from = sign_extend(
-        bus.read(dsp_base(slot::ASG0) + dsp::CURRENT_OUTPUT)?,
-        registers::SIGNAL_BITS,
-    );
     let n = asg::TABLE_LEN;
-    let table: Vec<u32> = (0..n)
-        .map(|i| {
-            let shape = 0.5 * (1.0 + (std::f64::consts::PI * i as f64 / (n - 1) as f64).cos());
-            to_word((from as f64 * shape).round() as i64, registers::SIGNAL_BITS)
-        })
-        .collect();
     let config = bus.read(asg::BASE + asg::CONFIG)?;
-    let b_bits = config & 0xFFFF_0000;
-    bus.write(asg::BASE + asg::CONFIG, b_bits | asg::RESET | asg::ZERO)?;
-    bus.writes(asg::BASE + asg::TABLE_A, &table)?;
-    // Amplitude 1 (2^13), no offset: the output is the table.
-    bus.write(asg::BASE + asg::SCALE, 1 << 13)?;
-    bus.write(asg::BASE + asg::COUNTER_WRAP, (1 << 30) - 1)?;
-    bus.write(asg::BASE + asg::START_PHASE, 0)?;
-    let step = ((1u64 << 30) as f64 * registers::CYCLE_S / RAMP_S).round() as u32;
-    bus.write(asg::BASE + asg::COUNTER_STEP, step)?;
-    bus.write(asg::BASE + asg::CONFIG, b_bits | asg::ONCE | 1)?;
-    let deadline = Instant::now() + Duration::from_secs_f64(10.0 * RAMP_S + 1.0);
-    loop {
-        let now = sign_extend(
-            bus.read(dsp_base(slot::ASG0) + dsp::CURRENT_OUTPUT)?,
+    let mut which = [false; 2];
+    for k in 0..2u32 {
+        let from = sign_extend(
+            bus.read(dsp_base(slot::ASG0 + k) + dsp::CURRENT_OUTPUT)?,
             registers::SIGNAL_BITS,
         );
-        if now == 0 || Instant::now() > deadline {
+        // A channel that is off and at 0 stays so.
+        let on = (config >> (16 * k)) & asg::ZERO == 0;
+        if !on && from == 0 {
+            continue;
+        }
+        which[k as usize] = true;
+        let table: Vec<u32> = (0..n)
+            .map(|i| {
+                let shape = 0.5 * (1.0 + (std::f64::consts::PI * i as f64 / (n - 1) as f64).cos());
+                to_word((from as f64 * shape).round() as i64, registers::SIGNAL_BITS)
+            })
+            .collect();
+        let step = ((1u64 << 30) as f64 * registers::CYCLE_S / RAMP_S).round() as u32;
+        // Amplitude 1 (2^13), no offset: the output is the table.
+        load_generator(bus, k, &table, 1 << 13, step)?;
+    }
+    start_generators(bus, which, asg::ONCE | 1)?;
+    let deadline = Instant::now() + Duration::from_secs_f64(10.0 * RAMP_S + 1.0);
+    loop {
+        let mut at_rest = true;
+        for k in 0..2u32 {
+            let now = sign_extend(
+                bus.read(dsp_base(slot::ASG0 + k) + dsp::CURRENT_OUTPUT)?,
+                registers::SIGNAL_BITS,
+            );
+            at_rest &= now == 0;
+        }
+        if at_rest || Instant::now() > deadline {
             break;
         }
         std::thread::sleep(Duration::from_micros(200));
@@ -369,4 +381,56 @@ fn ramp_reference_to_rest(bus: &mut MonitorClient<TcpStream>) -> Result<(), Moni
         std::thread::sleep(Duration::from_micros(500));
     }
     Ok(())
+}
+
+/// Loads generator `k` (0: asg0, 1: asg1) with `table`, `scale` (the amplitude in bits
+/// 0–13, the offset in 16–29) and `step` without a jump at its output: it holds its
+/// present output (as an offset over a zero amplitude) while the table changes, then
+/// sits in reset at the new table's first sample until [`start_generators`].
+pub(super) fn load_generator(
+    bus: &mut MonitorClient<TcpStream>,
+    k: u32,
+    table: &[u32],
+    scale: u32,
+    step: u32,
+) -> Result<(), MonitorError> {
+    let regs = asg::BASE + if k == 0 { 0 } else { asg::CHANNEL_B };
+    let data = asg::BASE + if k == 0 { asg::TABLE_A } else { asg::TABLE_B };
+    let shift = 16 * k;
+    let now = bus.read(dsp_base(slot::ASG0 + k) + dsp::CURRENT_OUTPUT)? & 0x3FFF;
+    bus.write(regs + asg::SCALE, now << 16)?;
+    let config = bus.read(asg::BASE + asg::CONFIG)?;
+    bus.write(
+        asg::BASE + asg::CONFIG,
+        (config & !(0xFFFF << shift)) | (asg::RESET << shift),
+    )?;
+    bus.writes(data, table)?;
+    bus.write(regs + asg::COUNTER_WRAP, (1 << 30) - 1)?;
+    bus.write(regs + asg::START_PHASE, 0)?;
+    bus.write(regs + asg::COUNTER_STEP, step)?;
+    bus.write(regs + asg::SCALE, scale)
+}
+
+/// Starts the generators marked in `which` in one write (so together), each with the
+/// configuration `bits` (1: at once, periodic; add [`asg::ONCE`] to play the table once).
+pub(super) fn start_generators(
+    bus: &mut MonitorClient<TcpStream>,
+    which: [bool; 2],
+    bits: u32,
+) -> Result<(), MonitorError> {
+    let config = bus.read(asg::BASE + asg::CONFIG)?;
+    bus.write(asg::BASE + asg::CONFIG, start_word(config, which, bits))
+}
+
+/// The configuration word that starts the channels marked in `which` with `bits` and
+/// leaves the others as in `config`.
+pub(super) fn start_word(config: u32, which: [bool; 2], bits: u32) -> u32 {
+    let mut word = config;
+    for (k, on) in which.into_iter().enumerate() {
+        if on {
+            let shift = 16 * k as u32;
+            word = (word & !(0xFFFF << shift)) | (bits << shift);
+        }
+    }
+    word
 }

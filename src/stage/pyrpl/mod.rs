@@ -31,3 +31,4 @@ pub mod monitor;
 pub mod registers;
 pub mod response;
 pub mod rig;
+pub mod stage;

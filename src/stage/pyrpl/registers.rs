@@ -206,6 +206,10 @@ pub mod scope {
     pub const RESET: u32 = 2;
     /// Trigger source: at once.
     pub const TRIGGER_NOW: u32 = 1;
+    /// Trigger source: the first generator's start (PyRPL's "asg1").
+    pub const TRIGGER_ASG0: u32 = 8;
+    /// Trigger source: the second generator's start ("asg2").
+    pub const TRIGGER_ASG1: u32 = 9;
 }
 
 /// Bits of a fast-ADC or DAC sample and of every DSP signal.

@@ -208,7 +208,19 @@ impl RedPitayaConfig {
     /// Checks one axis' amplifier voltages (range, and slew from `from_v`), naming the
     /// first bad sample.
     pub fn check_waveform(&self, axis: Axis, from_v: f64, v: &[f64]) -> Result<(), StageError> {
-        let max_step = self.slew_v_per_s / self.sample_rate_hz() * (1.0 + 1e-9) + 1e-12;
+        self.check_waveform_at(axis, from_v, v, self.sample_rate_hz())
+    }
+
+    /// [`Self::check_waveform`] for a waveform at `sample_rate_hz` (a board that plays
+    /// at another rate than `decimation` gives).
+    pub fn check_waveform_at(
+        &self,
+        axis: Axis,
+        from_v: f64,
+        v: &[f64],
+        sample_rate_hz: f64,
+    ) -> Result<(), StageError> {
+        let max_step = self.slew_v_per_s / sample_rate_hz * (1.0 + 1e-9) + 1e-12;
         let mut previous = from_v;
         for (index, &value) in v.iter().enumerate() {
             if !value.is_finite() {
@@ -224,7 +236,7 @@ impl RedPitayaConfig {
                 return Err(StageError::Fault(format!(
                     "refused before sending: {axis:?} sample {index} steps {:.3} V in one sample ({:.0} V/s), over the {} V/s slew limit",
                     value - previous,
-                    (value - previous).abs() * self.sample_rate_hz(),
+                    (value - previous).abs() * sample_rate_hz,
                     self.slew_v_per_s
                 )));
             }
