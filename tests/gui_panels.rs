@@ -10,6 +10,7 @@ use egui_kittest::Harness;
 use egui_kittest::kittest::{NodeT, Queryable};
 use piezo_workbench::gui::{PanelKind, WorkbenchApp};
 
+mod fixtures;
 mod support;
 use support::step_until;
 
@@ -822,7 +823,6 @@ fn auto_tune_designs_the_chosen_structure_and_the_loop_is_measured() {
 /// emulated board, every register read back.
 #[test]
 fn the_hardware_window_shows_the_boards_loop_and_loads_it() {
-    use piezo_workbench::control::{ControlConfig, Damping, PidGains, Structure};
     use piezo_workbench::stage::pyrpl::emulator::{PyrplEmulator, PyrplEmulatorConfig};
     use piezo_workbench::stage::pyrpl::monitor::RegisterBus;
     use piezo_workbench::stage::pyrpl::registers::{dsp_base, pid, slot};
@@ -840,22 +840,7 @@ fn the_hardware_window_shows_the_boards_loop_and_loads_it() {
     )
     .unwrap();
     let mut h = harness(PanelKind::Hysteresis);
-    h.state_mut().session.control = ControlConfig {
-        structure: Structure::Ppf,
-        gains_x: PidGains {
-            kp_v_per_um: 0.63,
-            ki_v_per_um_s: 1268.0,
-            kd_v_s_per_um: 0.0,
-            tf_s: 2e-4,
-            setpoint_weight: 0.41,
-        },
-        damping_x: Some(Damping::Ppf {
-            freq_hz: 528.0,
-            damping_ratio: 0.55,
-            gain_v_per_um: 2.04,
-        }),
-        ..ControlConfig::default()
-    };
+    h.state_mut().session.control = fixtures::ppf();
     // The changed session marks itself unsaved, which moves the top bar's widgets.
     h.step();
     h.get_by_label("Hardware...").click_accesskit();

@@ -7,7 +7,7 @@
 use std::time::Duration;
 
 use piezo_workbench::control::response::{ResponseSettings, measure};
-use piezo_workbench::control::{ClosedLoop, ControlConfig, Damping, Mode, PidGains, Structure};
+use piezo_workbench::control::{ClosedLoop, ControlConfig, Mode};
 use piezo_workbench::stage::pyrpl::client::{BoardError, PyrplBoard};
 use piezo_workbench::stage::pyrpl::emulator::{PyrplEmulator, PyrplEmulatorConfig};
 use piezo_workbench::stage::pyrpl::iir::IirFormat;
@@ -17,25 +17,8 @@ use piezo_workbench::stage::redpitaya::RedPitayaConfig;
 use piezo_workbench::stage::redpitaya::emulator::Fault;
 use piezo_workbench::stage::{Axis, SimStage, SimStageConfig};
 
-/// The PPF loop `tune --controller ppf` designs for the default stage (X).
-fn ppf() -> ControlConfig {
-    ControlConfig {
-        structure: Structure::Ppf,
-        gains_x: PidGains {
-            kp_v_per_um: 0.63,
-            ki_v_per_um_s: 1268.0,
-            kd_v_s_per_um: 0.0,
-            tf_s: 2e-4,
-            setpoint_weight: 0.41,
-        },
-        damping_x: Some(Damping::Ppf {
-            freq_hz: 528.0,
-            damping_ratio: 0.55,
-            gain_v_per_um: 2.04,
-        }),
-        ..ControlConfig::default()
-    }
-}
+mod fixtures;
+use fixtures::ppf;
 
 fn emulator() -> PyrplEmulator {
     PyrplEmulator::start(
@@ -50,17 +33,19 @@ fn emulator() -> PyrplEmulator {
     .unwrap()
 }
 
-fn settings() -> ResponseSettings {
-    ResponseSettings {
-        points: 40,
-        freq_range_hz: (5.0, 2000.0),
-        ..ResponseSettings::default()
-    }
+/// The same loop, run by the host at the session's 10 kHz on `stage` (feedback only).
+fn host_loop(stage: &mut SimStage) -> ClosedLoop<&mut SimStage> {
+    let session = piezo_workbench::session::Session::paper_platform().unwrap();
+    let models = [session.model.x.unwrap(), session.model.y.unwrap()];
+    let config = ControlConfig {
+        mode: Mode::Feedback,
+        ..ppf()
+    };
+    ClosedLoop::new(stage, config, models).unwrap()
 }
 
-#[test]
-fn the_ppf_loop_on_the_board_has_the_bandwidth_of_the_same_loop_on_the_host() {
-    let emulator = emulator();
+/// The PPF loop planned (IIR at loops 1000) and loaded onto `emulator`'s board.
+fn loaded(emulator: &PyrplEmulator) -> (PyrplBoard, loader::BoardLoop) {
     let wiring = RedPitayaConfig::default();
     let plan = loader::plan(
         &ppf(),
@@ -73,17 +58,26 @@ fn the_ppf_loop_on_the_board_has_the_bandwidth_of_the_same_loop_on_the_host() {
     .unwrap();
     let mut board = PyrplBoard::connect(&emulator.addr.to_string(), wiring).unwrap();
     board.load(&plan).unwrap();
+    (board, plan)
+}
+
+fn settings() -> ResponseSettings {
+    ResponseSettings {
+        points: 40,
+        freq_range_hz: (5.0, 2000.0),
+        ..ResponseSettings::default()
+    }
+}
+
+#[test]
+fn the_ppf_loop_on_the_board_has_the_bandwidth_of_the_same_loop_on_the_host() {
+    let emulator = emulator();
+    let (mut board, plan) = loaded(&emulator);
     let on_board = measure_on_board(&mut board, &plan, &settings(), &mut |_| {}).unwrap();
     board.disarm().unwrap();
 
-    let session = piezo_workbench::session::Session::paper_platform().unwrap();
-    let models = [session.model.x.unwrap(), session.model.y.unwrap()];
     let mut stage = SimStage::new(SimStageConfig::default()).unwrap();
-    let config = ControlConfig {
-        mode: Mode::Feedback,
-        ..ppf()
-    };
-    let mut lp = ClosedLoop::new(&mut stage, config, models).unwrap();
+    let mut lp = host_loop(&mut stage);
     let host = measure(
         &mut lp,
         &ResponseSettings {
@@ -189,18 +183,7 @@ fn each_injected_fault_ends_disarmed_at_zero_volts_and_the_driver_works_after() 
 #[test]
 fn the_fast_sine_on_the_board_side_loop_matches_the_host_side_loop() {
     let emulator = emulator();
-    let wiring = RedPitayaConfig::default();
-    let plan = loader::plan(
-        &ppf(),
-        Axis::X,
-        &wiring,
-        1000,
-        &IirFormat::PYRPL,
-        [0.0, 150.0],
-    )
-    .unwrap();
-    let mut board = PyrplBoard::connect(&emulator.addr.to_string(), wiring).unwrap();
-    board.load(&plan).unwrap();
+    let (mut board, plan) = loaded(&emulator);
     // 6 … 54 µm: inside the sensor channel's ±1 V (0 … 60 µm with the default wiring).
     let (stroke, centre, f) = (48.0, 30.0, 36.0);
     let t = piezo_workbench::stage::pyrpl::response::track_sine_on_board(
@@ -210,14 +193,8 @@ fn the_fast_sine_on_the_board_side_loop_matches_the_host_side_loop() {
     board.park().unwrap();
     assert!(t.cycles >= 3.0, "{t:?}");
 
-    let session = piezo_workbench::session::Session::paper_platform().unwrap();
-    let models = [session.model.x.unwrap(), session.model.y.unwrap()];
     let mut stage = SimStage::new(SimStageConfig::default()).unwrap();
-    let config = ControlConfig {
-        mode: Mode::Feedback,
-        ..ppf()
-    };
-    let mut lp = ClosedLoop::new(&mut stage, config, models).unwrap();
+    let mut lp = host_loop(&mut stage);
     // The path `track --trajectory sine --freq-hz 36` runs (its ramp-in, three cycles),
     // X only, about the same centre.
     let mut path = piezo_workbench::control::trajectory::standard(

@@ -426,6 +426,29 @@ struct BoardClosedLoopJson<'a> {
 }
 
 impl PredictedJson {
+    /// The X loop of `config` predicted on the session's measured plant (None without
+    /// one).
+    fn on_plant(
+        session: &piezo_workbench::session::Session,
+        config: &piezo_workbench::control::ControlConfig,
+    ) -> Option<Self> {
+        session.plant.as_ref().map(|plant| {
+            let a = piezo_workbench::control::tuning::analyse(
+                &plant.x,
+                &config.design(Axis::X),
+                config.control_rate_hz,
+                400,
+            );
+            Self {
+                bandwidth_hz: a.figures.bandwidth_hz,
+                gain_margin_db: a.figures.gain_margin_db,
+                phase_margin_deg: a.figures.phase_margin_deg,
+                ms_db: a.figures.ms_db,
+                peak_t_db: a.figures.peak_t_db,
+            }
+        })
+    }
+
     fn measured(r: &piezo_workbench::control::response::LoopResponse) -> Self {
         Self {
             bandwidth_hz: r.bandwidth_hz,
@@ -509,21 +532,7 @@ fn closed_loop_on_board(
             },
         )
     };
-    let predicted = session.plant.as_ref().map(|plant| {
-        let a = piezo_workbench::control::tuning::analyse(
-            &plant.x,
-            &config.design(Axis::X),
-            config.control_rate_hz,
-            400,
-        );
-        PredictedJson {
-            bandwidth_hz: a.figures.bandwidth_hz,
-            gain_margin_db: a.figures.gain_margin_db,
-            phase_margin_deg: a.figures.phase_margin_deg,
-            ms_db: a.figures.ms_db,
-            peak_t_db: a.figures.peak_t_db,
-        }
-    });
+    let predicted = PredictedJson::on_plant(&session, &config);
     let host_side = PredictedJson::measured(&host);
     let r = &measured;
     emit(
@@ -587,21 +596,7 @@ fn closed_loop(
         LoopController::Feedback => Mode::Feedback,
         LoopController::Composite => Mode::Composite,
     };
-    let predicted = session.plant.as_ref().map(|plant| {
-        let a = piezo_workbench::control::tuning::analyse(
-            &plant.x,
-            &config.design(piezo_workbench::stage::Axis::X),
-            config.control_rate_hz,
-            400,
-        );
-        PredictedJson {
-            bandwidth_hz: a.figures.bandwidth_hz,
-            gain_margin_db: a.figures.gain_margin_db,
-            phase_margin_deg: a.figures.phase_margin_deg,
-            ms_db: a.figures.ms_db,
-            peak_t_db: a.figures.peak_t_db,
-        }
-    });
+    let predicted = PredictedJson::on_plant(&session, &config);
     let config_rate = config.control_rate_hz;
     let result = (|| -> Result<_> {
         let settings = ResponseSettings {

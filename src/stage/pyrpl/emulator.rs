@@ -10,7 +10,7 @@
 //! figures on every run.
 
 use std::io::{Read, Write};
-use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::net::{SocketAddr, TcpStream};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
@@ -20,7 +20,7 @@ use super::registers::scope;
 use super::rig::BoardRig;
 use crate::stage::SimStageConfig;
 use crate::stage::redpitaya::RedPitayaConfig;
-use crate::stage::redpitaya::emulator::{EmulatorError, Fault};
+use crate::stage::redpitaya::emulator::{EmulatorError, Fault, accept_thread, listen};
 
 /// How the board emulator behaves.
 #[derive(Debug, Clone)]
@@ -83,13 +83,7 @@ pub struct PyrplEmulator {
 impl PyrplEmulator {
     /// Binds (`127.0.0.1:0` picks a free port) and serves connections, one thread each.
     pub fn start(bind: &str, config: PyrplEmulatorConfig) -> Result<Self, EmulatorError> {
-        let io = |e: std::io::Error| EmulatorError::Listen {
-            bind: bind.to_owned(),
-            message: e.to_string(),
-        };
-        let listener = TcpListener::bind(bind).map_err(io)?;
-        let addr = listener.local_addr().map_err(io)?;
-        listener.set_nonblocking(true).map_err(io)?;
+        let (listener, addr) = listen(bind)?;
         let rig = BoardRig::new(config.stage, config.wiring, config.cycles_per_step)?;
         let dt_s = rig.dt_s();
         let shared = Arc::new(Mutex::new(Shared {
@@ -99,36 +93,21 @@ impl PyrplEmulator {
             last_fault: None,
         }));
         let stop = Arc::new(AtomicBool::new(false));
-        let thread = |name: &str, f: Box<dyn FnOnce() + Send>| {
-            std::thread::Builder::new()
-                .name(name.into())
-                .spawn(f)
-                .map_err(|e| EmulatorError::Thread(e.to_string()))
-        };
         let mut threads = Vec::new();
-        let (sh, st) = (shared.clone(), stop.clone());
+        let sh = shared.clone();
         let real_time = config.real_time;
-        threads.push(thread(
+        let st = stop.clone();
+        threads.push(accept_thread(
+            listener,
+            stop.clone(),
             "pyrpl-emulator",
-            Box::new(move || {
-                while !st.load(Ordering::Relaxed) {
-                    match listener.accept() {
-                        Ok((stream, _)) => {
-                            let (sh, st) = (sh.clone(), st.clone());
-                            let _ = std::thread::Builder::new()
-                                .name("pyrpl-emulator-conn".into())
-                                .spawn(move || connection(stream, sh, st, real_time, dt_s));
-                        }
-                        Err(_) => std::thread::sleep(Duration::from_millis(5)),
-                    }
-                }
-            }),
+            move |stream| connection(stream, sh.clone(), st.clone(), real_time, dt_s),
         )?);
         if real_time {
             let (sh, st) = (shared.clone(), stop.clone());
-            threads.push(thread(
-                "pyrpl-emulator-clock",
-                Box::new(move || {
+            let clock = std::thread::Builder::new()
+                .name("pyrpl-emulator-clock".into())
+                .spawn(move || {
                     let start = Instant::now();
                     let mut done = 0u64;
                     while !st.load(Ordering::Relaxed) {
@@ -137,8 +116,9 @@ impl PyrplEmulator {
                         lock(&sh).advance(due.saturating_sub(done));
                         done = due.max(done);
                     }
-                }),
-            )?);
+                })
+                .map_err(|e| EmulatorError::Thread(e.to_string()))?;
+            threads.push(clock);
         }
         Ok(Self {
             addr,

@@ -92,32 +92,13 @@ pub struct Emulator {
 impl Emulator {
     /// Binds (`127.0.0.1:0` picks a free port) and serves connections on a thread each.
     pub fn start(bind: &str, config: EmulatorConfig) -> Result<Self, EmulatorError> {
-        let io = |e: std::io::Error| EmulatorError::Listen {
-            bind: bind.to_owned(),
-            message: e.to_string(),
-        };
-        let listener = TcpListener::bind(bind).map_err(io)?;
-        let addr = listener.local_addr().map_err(io)?;
-        listener.set_nonblocking(true).map_err(io)?;
+        let (listener, addr) = listen(bind)?;
         let board = Arc::new(Mutex::new(Board::new(config)?));
         let stop = Arc::new(AtomicBool::new(false));
         let (b, s) = (board.clone(), stop.clone());
-        let thread = std::thread::Builder::new()
-            .name("rp-emulator".into())
-            .spawn(move || {
-                while !s.load(Ordering::Relaxed) {
-                    match listener.accept() {
-                        Ok((stream, _)) => {
-                            let (b, s) = (b.clone(), s.clone());
-                            let _ = std::thread::Builder::new()
-                                .name("rp-emulator-conn".into())
-                                .spawn(move || serve(stream, &b, &s));
-                        }
-                        Err(_) => std::thread::sleep(Duration::from_millis(5)),
-                    }
-                }
-            })
-            .map_err(|e| EmulatorError::Thread(e.to_string()))?;
+        let thread = accept_thread(listener, stop.clone(), "rp-emulator", move |stream| {
+            serve(stream, &b, &s)
+        })?;
         Ok(Self {
             addr,
             board,
@@ -146,6 +127,45 @@ impl Drop for Emulator {
             let _ = t.join();
         }
     }
+}
+
+/// Binds `bind` for an emulator (non-blocking, so its accept loop can see a stop).
+pub(crate) fn listen(bind: &str) -> Result<(TcpListener, SocketAddr), EmulatorError> {
+    let io = |e: std::io::Error| EmulatorError::Listen {
+        bind: bind.to_owned(),
+        message: e.to_string(),
+    };
+    let listener = TcpListener::bind(bind).map_err(io)?;
+    let addr = listener.local_addr().map_err(io)?;
+    listener.set_nonblocking(true).map_err(io)?;
+    Ok((listener, addr))
+}
+
+/// A thread that accepts connections on `listener` until `stop`, each served by
+/// `handle` on a thread of its own.
+pub(crate) fn accept_thread(
+    listener: TcpListener,
+    stop: Arc<AtomicBool>,
+    name: &str,
+    handle: impl Fn(TcpStream) + Clone + Send + 'static,
+) -> Result<std::thread::JoinHandle<()>, EmulatorError> {
+    let conn_name = format!("{name}-conn");
+    std::thread::Builder::new()
+        .name(name.into())
+        .spawn(move || {
+            while !stop.load(Ordering::Relaxed) {
+                match listener.accept() {
+                    Ok((stream, _)) => {
+                        let handle = handle.clone();
+                        let _ = std::thread::Builder::new()
+                            .name(conn_name.clone())
+                            .spawn(move || handle(stream));
+                    }
+                    Err(_) => std::thread::sleep(Duration::from_millis(5)),
+                }
+            }
+        })
+        .map_err(|e| EmulatorError::Thread(e.to_string()))
 }
 
 fn lock(board: &Mutex<Board>) -> MutexGuard<'_, Board> {
