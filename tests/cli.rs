@@ -825,6 +825,20 @@ fn board_rounds_the_damping_loop_to_the_boards_fixed_point_and_refuses_an_unstab
         let b0 = axis["designed"][1]["b1"].as_f64().unwrap();
         let stored = axis["stored"][1][1].as_i64().unwrap();
         assert!((stored as f64 / 2f64.powi(29) - b0).abs() <= 0.5 / 2f64.powi(29));
+        // The whole loop's margins on the measured plant, before and after rounding.
+        let m = &axis["margins"];
+        let (d, q) = (
+            m["designed"]["gain_margin_db"].as_f64().unwrap(),
+            m["quantised"]["gain_margin_db"].as_f64().unwrap(),
+        );
+        assert!(d.is_finite() && (d - q).abs() < 0.01, "{m}");
+        assert!(
+            m["quantised"]["phase_margin_deg"]
+                .as_f64()
+                .unwrap()
+                .is_finite(),
+            "{m}"
+        );
     }
     // Nearly undamped at 25 MHz: rounding puts the poles on the unit circle.
     let bad = ppf_session(dir.path(), 2e-6);

@@ -36,6 +36,14 @@ struct AxisReport {
     damping_gain: f64,
     #[serde(flatten)]
     quantised: Quantised,
+    /// The whole loop (PI and damping, as the loader lays it onto the modules) broken at
+    /// the plant input, on the session's measured plant, with the IIR designed and
+    /// rounded (absent without a measured plant, or for a loop the modules cannot run:
+    /// `margins_note` says which).
+    margins: Option<piezo_workbench::stage::pyrpl::loader::BoardMargins>,
+    /// Why `margins` is absent.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    margins_note: Option<String>,
 }
 
 #[derive(Serialize)]
@@ -119,12 +127,50 @@ impl BoardArgs {
                 "°",
                 "",
             ));
+            use piezo_workbench::stage::pyrpl::loader;
+            let hw = &session.hardware;
+            let (margins, margins_note) = match (
+                loader::plan(
+                    &session.control,
+                    axis,
+                    hw,
+                    self.loops,
+                    &format,
+                    [hw.amplifier_min_v, hw.amplifier_max_v],
+                ),
+                &session.plant,
+            ) {
+                (Ok(plan), Some(plant)) => {
+                    let m = loader::predicted_margins(&plan, hw, plant.axis(axis));
+                    for (what, l) in [("designed", m.designed), ("rounded", m.quantised)] {
+                        rows.push(row(
+                            format!("{name}: gain margin at the plant input, {what}"),
+                            l.gain_margin_db,
+                            3,
+                            "dB",
+                            "",
+                        ));
+                        rows.push(row(
+                            format!("{name}: phase margin at the plant input, {what}"),
+                            l.phase_margin_deg,
+                            2,
+                            "°",
+                            "",
+                        ));
+                    }
+                    (Some(m), None)
+                }
+                (Ok(_), None) => (None, Some("the session has no measured plant".to_owned())),
+                (Err(e), _) => (None, Some(e.to_string())),
+            };
             axes.push(AxisReport {
                 axis: name,
                 damping_gain: piezo_workbench::control::export::export_axis(name, &design, dt)
                     .damping
                     .gain,
                 quantised: q,
+                margins,
+                margins_note,
             });
         }
         let report = BoardReport {
