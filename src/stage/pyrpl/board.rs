@@ -240,9 +240,6 @@ impl IirModule {
 
     /// Steps the module over `cycles` clock cycles with `input` held; returns the output.
     pub fn step(&mut self, input: i64, cycles: u64) -> i64 {
-        if self.control & iir::COPY != 0 {
-            self.copy_coefficients();
-        }
         if self.control & iir::ON == 0 {
             self.state.iter_mut().for_each(|s| *s = [0; 3]);
             self.overflow = 0;
@@ -262,6 +259,9 @@ impl IirModule {
         }
     }
 
+    /// The running coefficients from the words. The FPGA copies them on every cycle
+    /// while the copy bit is set; copying when a word or the bit changes gives the same
+    /// running coefficients at every step.
     fn copy_coefficients(&mut self) {
         let bits = self.format.bits;
         for (k, w) in self.words.chunks_exact(8).enumerate() {
@@ -299,6 +299,9 @@ impl IirModule {
                 }
             }
             other => return self.routing.write(other, value),
+        }
+        if self.control & iir::COPY != 0 {
+            self.copy_coefficients();
         }
         true
     }

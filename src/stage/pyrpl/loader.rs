@@ -143,8 +143,21 @@ pub struct BoardLoop {
     pub outputs: Vec<Write>,
 }
 
-/// The DAC (0 or 1) and ADC slot of `axis` in `wiring`.
-fn channels(wiring: &RedPitayaConfig, axis: Axis) -> (u32, u32) {
+impl BoardLoop {
+    /// The axis the loop runs.
+    pub fn axis(&self) -> Axis {
+        if self.axis == "y" { Axis::Y } else { Axis::X }
+    }
+}
+
+/// A controller gain's factor from V at the amplifier per µm at the sensor to DAC
+/// counts per ADC count, by `wiring`.
+fn board_units(wiring: &RedPitayaConfig) -> f64 {
+    wiring.sensor_um_per_v / wiring.amplifier_gain_v_per_v
+}
+
+/// The direct-output code of `axis`'s DAC and the slot of its ADC in `wiring`.
+pub(super) fn channels(wiring: &RedPitayaConfig, axis: Axis) -> (u32, u32) {
     let (out, input) = match axis {
         Axis::X => (wiring.out_x, wiring.in_x),
         Axis::Y => (wiring.out_y, wiring.in_y),
@@ -202,8 +215,7 @@ pub fn plan(
             });
         }
     }
-    // V at the amplifier per µm at the sensor → DAC counts per ADC count.
-    let scale = wiring.sensor_um_per_v / wiring.amplifier_gain_v_per_v;
+    let scale = board_units(wiring);
     let kp = g.kp_v_per_um * scale;
     let ki_per_s = g.ki_v_per_um_s * scale;
     let b = g.setpoint_weight;
@@ -213,8 +225,7 @@ pub fn plan(
     let p_ref = gain("kp·b", kp * b, p_register(kp * b))?;
     let p_y = gain("kp", kp, p_register(-kp))?;
     let i_err = gain("ki", ki_per_s, i_register(-ki_per_s))?;
-    let counts =
-        |v: f64| volts_to_counts((v - wiring.amplifier_offset_v) / wiring.amplifier_gain_v_per_v);
+    let counts = |v: f64| volts_to_counts(wiring.dac_v(v));
     let limits_counts = [counts(limits_v[0]), counts(limits_v[1])];
     let (dac, adc) = channels(wiring, axis);
 
@@ -376,7 +387,7 @@ pub fn predicted_margins(
     use crate::control::tuning::{figures_of_loop, sampled_plant};
     use nalgebra::Complex;
     let dt = f64::from(plan.loops) / iir::CLOCK_HZ;
-    let scale = wiring.sensor_um_per_v / wiring.amplifier_gain_v_per_v;
+    let scale = board_units(wiring);
     let f_max = 0.45 / dt;
     let mut grid: Vec<f64> = (0..600)
         .map(|i| 1e-2 * (f_max / 1e-2).powf(f64::from(i) / 599.0))
@@ -578,11 +589,7 @@ mod tests {
         let mut rig = BoardRig::new(SimStageConfig::default(), wiring.clone(), 1000).unwrap();
         load(&mut rig.board, &plan, &format).unwrap();
         let target_um = 25.0;
-        hold_reference(
-            &mut rig.board,
-            volts_to_counts(target_um / wiring.sensor_um_per_v),
-        )
-        .unwrap();
+        hold_reference(&mut rig.board, volts_to_counts(wiring.sensor_v(target_um))).unwrap();
         // 0.2 s to settle, then the last 20 ms: held at 25 µm to within the sensor's
         // noise and the ADC's 7 nm counts.
         let ripple_um = ripple(&mut rig, 25_000, 2_500);
@@ -609,11 +616,7 @@ mod tests {
         assert_eq!(rig.applied_voltage_v(), [0.0, 0.0]);
         // The driver works again after: a clean load holds the stage again.
         load(&mut rig.board, &plan, &format).unwrap();
-        hold_reference(
-            &mut rig.board,
-            volts_to_counts(target_um / wiring.sensor_um_per_v),
-        )
-        .unwrap();
+        hold_reference(&mut rig.board, volts_to_counts(wiring.sensor_v(target_um))).unwrap();
         ripple(&mut rig, 25_000, 2_500);
         assert!((rig.measured_um()[0] - target_um).abs() < 0.1);
     }
@@ -626,7 +629,7 @@ mod tests {
         let plan = plan(control, Axis::X, &wiring, 1000, &format, [0.0, 150.0]).unwrap();
         let mut rig = BoardRig::new(SimStageConfig::default(), wiring.clone(), 1000).unwrap();
         load(&mut rig.board, &plan, &format).unwrap();
-        let counts = |x: f64| volts_to_counts(x / wiring.sensor_um_per_v);
+        let counts = |x: f64| volts_to_counts(wiring.sensor_v(x));
         hold_reference(&mut rig.board, counts(from_um)).unwrap();
         rig.run(40_000).unwrap();
         hold_reference(&mut rig.board, counts(to_um)).unwrap();

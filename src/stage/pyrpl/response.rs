@@ -66,20 +66,14 @@ pub fn measure_on_board(
     progress: &mut dyn FnMut(f64),
 ) -> Result<LoopResponse, BoardError> {
     let w = board.wiring.clone();
-    let (adc, dac_slot, dac_code) = match (plan.axis, w.in_x, w.in_y, w.out_x, w.out_y) {
-        ("x", i, _, o, _) | ("y", _, i, _, o) => (
-            if i == 2 { slot::IN2 } else { slot::IN1 },
-            if o == 2 { slot::OUT2 } else { slot::OUT1 },
-            if o == 2 {
-                dsp::OUTPUT_OUT2
-            } else {
-                dsp::OUTPUT_OUT1
-            },
-        ),
-        _ => (slot::IN1, slot::OUT1, dsp::OUTPUT_OUT1),
+    let (dac_code, adc) = super::loader::channels(&w, plan.axis());
+    let dac_slot = if dac_code == dsp::OUTPUT_OUT2 {
+        slot::OUT2
+    } else {
+        slot::OUT1
     };
     let counts_per_um = COUNTS_PER_V / w.sensor_um_per_v;
-    let centre = volts_to_counts((s.center_um - w.sensor_offset_um) / w.sensor_um_per_v);
+    let centre = volts_to_counts(w.sensor_v(s.center_um));
     let amplitude = (s.amplitude_um * counts_per_um).round() as i64;
     let freqs = grid(s, 1.0 / 125e3);
     let mut points = Vec::new();
@@ -166,12 +160,9 @@ pub fn track_sine_on_board(
     cycles: f64,
 ) -> Result<BoardTracking, BoardError> {
     let w = board.wiring.clone();
-    let adc = match (plan.axis, w.in_x, w.in_y) {
-        ("x", 2, _) | ("y", _, 2) => slot::IN2,
-        _ => slot::IN1,
-    };
+    let (_, adc) = super::loader::channels(&w, plan.axis());
     let um_per_count = w.sensor_um_per_v / COUNTS_PER_V;
-    let centre = volts_to_counts((centre_um - w.sensor_offset_um) / w.sensor_um_per_v);
+    let centre = volts_to_counts(w.sensor_v(centre_um));
     let amplitude = (0.5 * stroke_um / um_per_count).round() as i64;
     board.play_sine(0, 1.0, 0, centre, dsp::OUTPUT_OFF)?;
     board.record([adc, slot::ASG0], decimation_for(0.2))?;

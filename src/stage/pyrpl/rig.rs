@@ -9,9 +9,9 @@
 //! whose modules are off or disarmed leaves the stage at 0 V.
 
 use super::board::Board;
-use super::registers::{COUNTS_PER_V, counts_to_volts, volts_to_counts};
+use super::registers::{counts_to_volts, volts_to_counts};
 use crate::stage::redpitaya::RedPitayaConfig;
-use crate::stage::{Axis, SimStage, SimStageConfig, Stage, StageError};
+use crate::stage::{SimStage, SimStageConfig, Stage, StageError};
 use crate::validate::ConfigErrors;
 
 /// The board on the twin.
@@ -67,13 +67,12 @@ impl BoardRig {
 
     /// The ADC counts a sensor reading gives.
     fn adc_counts(&self, x_um: f64) -> i64 {
-        volts_to_counts((x_um - self.wiring.sensor_offset_um) / self.wiring.sensor_um_per_v)
+        volts_to_counts(self.wiring.sensor_v(x_um))
     }
 
     /// The amplifier's output for a DAC's counts, V.
     fn amplifier_v(&self, counts: i64) -> f64 {
-        self.wiring.amplifier_offset_v
-            + self.wiring.amplifier_gain_v_per_v * counts_to_volts(counts)
+        self.wiring.amplifier_v(counts_to_volts(counts))
     }
 
     /// Runs `steps` steps. On a fault of the twin the board is disarmed (every gain 0,
@@ -111,25 +110,6 @@ impl BoardRig {
         self.board.disarm();
         let _ = self.stage.go_safe();
     }
-
-    /// A designed controller's gain (V at the amplifier per µm at the sensor) as the
-    /// board's (DAC counts per ADC count) for `axis`'s channels.
-    pub fn counts_per_count(&self, v_per_um: f64) -> f64 {
-        v_per_um * self.wiring.sensor_um_per_v / self.wiring.amplifier_gain_v_per_v
-    }
-
-    /// The ADC counts of a sensor reading of `x_um` on `axis` (for setpoints).
-    pub fn setpoint_counts(&self, _axis: Axis, x_um: f64) -> i64 {
-        self.adc_counts(x_um)
-    }
-
-    /// The DAC counts that command `v` at the amplifier (for output limits).
-    pub fn output_counts(&self, v: f64) -> i64 {
-        volts_to_counts((v - self.wiring.amplifier_offset_v) / self.wiring.amplifier_gain_v_per_v)
-    }
-
-    /// Counts per volt at the converters.
-    pub const COUNTS_PER_V: f64 = COUNTS_PER_V;
 }
 
 #[cfg(test)]
@@ -147,8 +127,12 @@ mod tests {
         let mut rig =
             BoardRig::new(SimStageConfig::default(), RedPitayaConfig::default(), 1000).unwrap();
         let target_um = 20.0;
-        let sp = rig.setpoint_counts(Axis::X, target_um);
-        let (lo, hi) = (rig.output_counts(0.0), rig.output_counts(150.0));
+        let wiring = RedPitayaConfig::default();
+        let sp = volts_to_counts(wiring.sensor_v(target_um));
+        let (lo, hi) = (
+            volts_to_counts(wiring.dac_v(0.0)),
+            volts_to_counts(wiring.dac_v(150.0)),
+        );
         let bus = &mut rig.board;
         let base = dsp_base(slot::PID0);
         // A board's PID computes input − setpoint: negative gains close a negative

@@ -61,10 +61,7 @@ impl PyrplStage {
         let w = &self.board.wiring;
         let mut t: Vec<u32> = v
             .iter()
-            .map(|&x| {
-                let c = volts_to_counts((x - w.amplifier_offset_v) / w.amplifier_gain_v_per_v);
-                to_word(c, registers::SIGNAL_BITS)
-            })
+            .map(|&x| to_word(volts_to_counts(w.dac_v(x)), registers::SIGNAL_BITS))
             .collect();
         let last = t.last().copied().unwrap_or(0);
         t.resize(asg::TABLE_LEN, last);
@@ -75,16 +72,9 @@ impl PyrplStage {
     fn play(&mut self, x_v: &[f64], y_v: &[f64]) -> Result<[Vec<i64>; 2], BoardError> {
         let w = self.board.wiring.clone();
         let (tx, ty) = (self.table(x_v), self.table(y_v));
-        let code = |out: u8| {
-            if out == 2 {
-                dsp::OUTPUT_OUT2
-            } else {
-                dsp::OUTPUT_OUT1
-            }
-        };
-        let adc = |input: u8| if input == 2 { slot::IN2 } else { slot::IN1 };
-        let (out_x, out_y) = (code(w.out_x), code(w.out_y));
-        let inputs = [adc(w.in_x), adc(w.in_y)];
+        let (out_x, in_x) = super::loader::channels(&w, Axis::X);
+        let (out_y, in_y) = super::loader::channels(&w, Axis::Y);
+        let inputs = [in_x, in_y];
         let decimation = self.decimation;
         // One table index every `decimation` cycles: the counter wraps at 2^30 = 2^14
         // indices of 2^16.
@@ -153,7 +143,7 @@ impl Stage for PyrplStage {
             x_v.last().copied().unwrap_or(0.0),
             y_v.last().copied().unwrap_or(0.0),
         ];
-        let um = |c: i64| w.sensor_offset_um + w.sensor_um_per_v * counts_to_volts(c);
+        let um = |c: i64| w.position_um(counts_to_volts(c));
         let dt = 1.0 / rate;
         for i in 0..x_v.len() {
             out.t_s.push(self.t_s + i as f64 * dt);
