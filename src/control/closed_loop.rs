@@ -392,14 +392,15 @@ impl<S: Stage> ClosedLoop<S> {
     pub fn tick_injected(&mut self, reference_um: [f64; 2], injection_v: [f64; 2]) -> Sample {
         let mut voltage_v = [0.0, 0.0];
         if self.tripped.is_none() {
-            for i in 0..2 {
-                voltage_v[i] = self.axes[i].step_injected(
-                    self.mode,
-                    reference_um[i],
-                    self.measured_um[i],
-                    injection_v[i],
-                );
-            }
+            voltage_v = AxisController::step_both(
+                &mut self.axes,
+                self.mode,
+                reference_um,
+                [&reference_um[..1], &reference_um[1..]],
+                [0.0, 0.0],
+                self.measured_um,
+                injection_v,
+            );
             self.hold_and_check(reference_um, &mut voltage_v);
         }
         self.finish_tick(reference_um, voltage_v)
@@ -468,30 +469,30 @@ fn planned_step(
     measured_um: [f64; 2],
 ) -> [f64; 2] {
     let now = reference(0.0);
-    let mut voltage_v = [0.0, 0.0];
+    let mut ahead = [[0.0; MAX_PREVIEW_TICKS + 1]; 2];
+    let mut len = [1; 2];
     for i in 0..2 {
-        let mut ahead = [now[i]; MAX_PREVIEW_TICKS + 1];
-        let mut len = 1;
+        ahead[i] = [now[i]; MAX_PREVIEW_TICKS + 1];
         if mode.is_dynamic()
             && let Some(d) = axes[i].dynamic()
         {
-            len = (d.preview_ticks() + 1).min(ahead.len());
+            len[i] = (d.preview_ticks() + 1).min(ahead[i].len());
             let advance = d.advance_s();
-            for (j, a) in ahead.iter_mut().enumerate().take(len) {
+            for (j, a) in ahead[i].iter_mut().enumerate().take(len[i]) {
                 let r = reference(advance + j as f64 * dt_s);
                 *a = decoupling[i][0] * r[0] + decoupling[i][1] * r[1];
             }
         }
-        voltage_v[i] = axes[i].step_planned(
-            mode,
-            now[i],
-            &ahead[..len],
-            correction_um[i],
-            measured_um[i],
-            0.0,
-        );
     }
-    voltage_v
+    AxisController::step_both(
+        axes,
+        mode,
+        now,
+        [&ahead[0][..len[0]], &ahead[1][..len[1]]],
+        correction_um,
+        measured_um,
+        [0.0, 0.0],
+    )
 }
 
 fn stage_message(e: &StageError) -> String {

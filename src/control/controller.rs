@@ -392,7 +392,62 @@ impl AxisController {
         injection_v: f64,
     ) -> f64 {
         let (lo, hi) = self.limiter.range_v();
-        let target_um = match mode {
+        let target_um = self.feedforward_target(mode, reference_um, ahead_um, correction_um);
+        let inverse = target_um.map(|p_um| self.inverse.step_within(p_um, lo, hi));
+        self.finish_step(mode, reference_um, inverse, measured_um, injection_v)
+    }
+
+    /// [`Self::step_planned`] for both axes at once (`axes[0]` X, `axes[1]` Y): the
+    /// same answers, with the two Bouc–Wen inverses stepped side by side
+    /// ([`BoucWenInverse::step_within_both`]).
+    pub fn step_both(
+        axes: &mut [AxisController; 2],
+        mode: Mode,
+        reference_um: [f64; 2],
+        ahead_um: [&[f64]; 2],
+        correction_um: [f64; 2],
+        measured_um: [f64; 2],
+        injection_v: [f64; 2],
+    ) -> [f64; 2] {
+        let [x, y] = axes;
+        let ranges = [x.limiter.range_v(), y.limiter.range_v()];
+        let targets = [
+            x.feedforward_target(mode, reference_um[0], ahead_um[0], correction_um[0]),
+            y.feedforward_target(mode, reference_um[1], ahead_um[1], correction_um[1]),
+        ];
+        let inverses = match targets {
+            [Some(tx), Some(ty)] => {
+                let [ux, uy] = BoucWenInverse::step_within_both(
+                    [&mut x.inverse, &mut y.inverse],
+                    [tx, ty],
+                    [ranges[0].0, ranges[1].0],
+                    [ranges[0].1, ranges[1].1],
+                );
+                [Some(ux), Some(uy)]
+            }
+            _ => [
+                targets[0].map(|t| x.inverse.step_within(t, ranges[0].0, ranges[0].1)),
+                targets[1].map(|t| y.inverse.step_within(t, ranges[1].0, ranges[1].1)),
+            ],
+        };
+        let [ix, iy] = inverses;
+        [
+            x.finish_step(mode, reference_um[0], ix, measured_um[0], injection_v[0]),
+            y.finish_step(mode, reference_um[1], iy, measured_um[1], injection_v[1]),
+        ]
+    }
+
+    /// The displacement the static inverse is asked for: the reference (or the dynamic
+    /// inverse's answer) with the learned correction, through the creep compensation;
+    /// `None` for the modes without a Bouc–Wen feedforward.
+    fn feedforward_target(
+        &mut self,
+        mode: Mode,
+        reference_um: f64,
+        ahead_um: &[f64],
+        correction_um: f64,
+    ) -> Option<f64> {
+        match mode {
             // The static inverse compensates creep too, where it was measured.
             Mode::Feedforward | Mode::Composite => Some(match &mut self.creep {
                 Some(c) => c.step(reference_um + correction_um),
@@ -411,14 +466,25 @@ impl AxisController {
                 })
             }
             Mode::Open | Mode::Feedback => None,
-        };
-        let ff_v = match (mode, target_um) {
+        }
+    }
+
+    /// The rest of a step once the inverse has answered (`inverse`, `None` without a
+    /// Bouc–Wen feedforward): the feedforward voltage, the feedback and the limiter.
+    fn finish_step(
+        &mut self,
+        mode: Mode,
+        reference_um: f64,
+        inverse: Option<Result<f64, crate::hysteresis::InverseError>>,
+        measured_um: f64,
+        injection_v: f64,
+    ) -> f64 {
+        let (lo, hi) = self.limiter.range_v();
+        let ff_v = match (mode, inverse) {
             (Mode::Open, _) => reference_um / self.open_gain_um_per_v,
-            (_, Some(p_um)) => match self.inverse.step_within(p_um, lo, hi) {
-                Ok(u) => u,
-                // A locally non-invertible model: hold the last feedforward voltage.
-                Err(_) => self.last_ff_v,
-            },
+            (_, Some(Ok(u))) => u,
+            // A locally non-invertible model: hold the last feedforward voltage.
+            (_, Some(Err(_))) => self.last_ff_v,
             (_, None) => 0.0,
         };
         self.last_ff_v = ff_v;

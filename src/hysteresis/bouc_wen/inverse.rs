@@ -54,6 +54,48 @@ pub struct BoucWenInverse {
     model: BoucWen,
 }
 
+/// The common route's setup for one step ([`BoucWenInverse::route_on_side`]): the
+/// residual r and its sign s, the last voltage, the side's c and the quintic's
+/// coefficients.
+#[derive(Debug, Clone, Copy)]
+struct OnSide {
+    r: f64,
+    s: f64,
+    u_prev: f64,
+    c: f64,
+    b: f64,
+    inv_b: f64,
+    q2: f64,
+    q3: f64,
+    q4: f64,
+    q5: f64,
+}
+
+impl OnSide {
+    /// The quintic's root v = |Δu|: the series reversion, then one Newton step.
+    #[inline(always)]
+    fn root(&self) -> f64 {
+        let Self {
+            r,
+            b,
+            inv_b,
+            q2,
+            q3,
+            q4,
+            q5,
+            ..
+        } = *self;
+        let target = r.abs();
+        let w = target * inv_b;
+        let w2 = w * w;
+        let v0 = w + (-q2 * inv_b) * w2 + ((2.0 * q2 * q2 - q3 * b) * (inv_b * inv_b)) * (w2 * w);
+        let (v02, v03) = (v0 * v0, v0 * v0 * v0);
+        let f = (b * v0 - target + q2 * v02) + v03 * (q3 + q4 * v0 + q5 * v02);
+        let df = (b + 2.0 * q2 * v0) + v02 * (3.0 * q3 + 4.0 * q4 * v0 + 5.0 * q5 * v02);
+        v0 - f / df
+    }
+}
+
 impl BoucWenInverse {
     /// An inverse at rest (ĥ = 0, no previous command).
     pub fn new(params: BoucWenParams) -> Self {
@@ -110,6 +152,49 @@ impl BoucWenInverse {
         u_max_v: f64,
         on_side: bool,
     ) -> Result<f64, InverseError> {
+        if on_side
+            && let Some(route) = self.route_on_side(x_ref_um)
+            && let Some(u) = self.finish_on_side(&route, route.root(), u_min_v, u_max_v)
+        {
+            return Ok(u);
+        }
+        self.step_bracketed(x_ref_um, u_min_v, u_max_v)
+    }
+
+    /// Both axes' inverses stepped at once: [`Self::step_within`] for each, with the
+    /// common route's two chains of dependent operations side by side, so that the
+    /// processor runs them together (issue 18: the inverse is a chain of divisions,
+    /// so each one alone left the processor mostly waiting). The answers are each
+    /// inverse's own, bit for bit.
+    pub fn step_within_both(
+        inverses: [&mut Self; 2],
+        x_ref_um: [f64; 2],
+        u_min_v: [f64; 2],
+        u_max_v: [f64; 2],
+    ) -> [Result<f64, InverseError>; 2] {
+        let [a, b] = inverses;
+        let routes = [a.route_on_side(x_ref_um[0]), b.route_on_side(x_ref_um[1])];
+        let roots = [routes[0].map(|r| r.root()), routes[1].map(|r| r.root())];
+        let finish = |inverse: &mut Self, j: usize| {
+            let done = match (&routes[j], roots[j]) {
+                (Some(route), Some(v)) => inverse.finish_on_side(route, v, u_min_v[j], u_max_v[j]),
+                _ => None,
+            };
+            match done {
+                Some(u) => Ok(u),
+                None => inverse.step_bracketed(x_ref_um[j], u_min_v[j], u_max_v[j]),
+            }
+        };
+        [finish(a, 0), finish(b, 1)]
+    }
+
+    /// The general step: Newton on the exact step inside a bracket.
+    fn step_bracketed(
+        &mut self,
+        x_ref_um: f64,
+        u_min_v: f64,
+        u_max_v: f64,
+    ) -> Result<f64, InverseError> {
         if !x_ref_um.is_finite() {
             return Err(InverseError::NonFinite { x_ref_um });
         }
@@ -133,12 +218,6 @@ impl BoucWenInverse {
             // from the explicit step's answer, kept inside a bracket and falling back to
             // bisection where h's slope jumps (h crossing zero), reaches rounding.
             let s = if rising { 1.0 } else { -1.0 };
-            if on_side
-                && p.n == 1.0
-                && let Some(u) = self.step_on_side(r, s, u_prev, u_min_v, u_max_v)
-            {
-                return Ok(u);
-            }
             let residual = |v: f64| {
                 let h1 = p.h_next(self.model.h_um, s * v);
                 (s * (p.k_um_per_v * s * v + h1 - self.model.h_um - r), h1)
@@ -194,47 +273,79 @@ impl BoucWenInverse {
     /// `B v + q₂ v² + … + q₅ v⁵ − |r|` with `B = k + A`. Its root is the series reversion
     /// `v = w − (q₂/B) w² + ((2q₂² − q₃B)/B²) w³` of `w = |r|/B` (error O((cv)³)
     /// relative) polished by one Newton step (error O((cv)⁷)), then one exact model step
-    /// gives ĥ's new value and checks that the voltage meets the reference. `None`
-    /// (nothing changed) where the check fails or the step leaves the series: the
-    /// bracketed Newton takes over.
+    /// gives ĥ's new value and checks that the voltage meets the reference.
+    ///
+    /// This is its setup: `None` where the step is not the common case (the first
+    /// call, a non-finite or met reference, a non-monotone model, n ≠ 1), which the
+    /// bracketed route then handles, errors included.
+    #[inline(always)]
+    fn route_on_side(&self, x_ref_um: f64) -> Option<OnSide> {
+        let p = self.model.params;
+        let u_prev = self.model.u_prev_v?;
+        let h = self.model.h_um;
+        let r = x_ref_um - p.x0_um - p.k_um_per_v * u_prev - h;
+        if p.n != 1.0 || !r.is_finite() || r == 0.0 {
+            return None;
+        }
+        // Each direction's side, c, A and 1/B from ĥ alone, so that the divisions run
+        // while r (which waits for the reference) is still being formed.
+        let side = |s: f64| {
+            let pos = h > 0.0 || (h == 0.0 && s * p.alpha_um_per_v >= 0.0);
+            let c = if pos {
+                p.beta_per_v + s * p.gamma_per_v
+            } else {
+                p.beta_per_v - s * p.gamma_per_v
+            };
+            let a = p.alpha_um_per_v - s * c * h;
+            let b = p.k_um_per_v + a;
+            (c, a, b, 1.0 / b)
+        };
+        let (up, down) = (side(1.0), side(-1.0));
+        let rising = r > 0.0;
+        let slope = p.k_um_per_v + p.h_slope(h, rising);
+        if slope <= 0.0 || !slope.is_finite() {
+            return None;
+        }
+        let (s, (c, a, b, inv_b)) = if rising { (1.0, up) } else { (-1.0, down) };
+        // A R(v) = A (v − c v²/2 + c² v³/6 − c³ v⁴/24 + c⁴ v⁵/120), as `relax` writes it.
+        let q3 = a * c * c * (1.0 / 6.0);
+        let q4 = -q3 * c * 0.25;
+        Some(OnSide {
+            r,
+            s,
+            u_prev,
+            c,
+            b,
+            inv_b,
+            q2: -0.5 * a * c,
+            q3,
+            q4,
+            q5: -q4 * c * 0.2,
+        })
+    }
+
+    /// The common route's end: the voltage for the root `v`, ĥ stepped with it and the
+    /// reference checked. `None` (nothing changed) where the root leaves the series or
+    /// the check fails: the bracketed Newton takes over.
     ///
     /// The check allows the voltage's own rounding (a few ulp of u times k) on top of
     /// the bracketed route's 1e-14 relative: no f64 voltage does better. Issue 18: the
     /// bracketed route made three or four exact model steps a tick where this makes
-    /// one, with two divisions.
-    #[inline]
-    fn step_on_side(
+    /// one, with one division on the way from the reference to the voltage.
+    #[inline(always)]
+    fn finish_on_side(
         &mut self,
-        r: f64,
-        s: f64,
-        u_prev: f64,
+        route: &OnSide,
+        v: f64,
         u_min_v: f64,
         u_max_v: f64,
     ) -> Option<f64> {
         let p = self.model.params;
         let h = self.model.h_um;
         let k = p.k_um_per_v;
-        let pos = h > 0.0 || (h == 0.0 && s * p.alpha_um_per_v >= 0.0);
-        let c = if pos {
-            p.beta_per_v + s * p.gamma_per_v
-        } else {
-            p.beta_per_v - s * p.gamma_per_v
-        };
-        let a = p.alpha_um_per_v - s * c * h;
-        let target = r.abs();
-        // A R(v) = A (v − c v²/2 + c² v³/6 − c³ v⁴/24 + c⁴ v⁵/120), as `relax` writes it.
-        let b = k + a;
-        let q2 = -0.5 * a * c;
-        let q3 = a * c * c * (1.0 / 6.0);
-        let q4 = -q3 * c * 0.25;
-        let q5 = -q4 * c * 0.2;
-        let w = target / b;
-        let w2 = w * w;
-        let v0 = w + (-q2 / b) * w2 + ((2.0 * q2 * q2 - q3 * b) / (b * b)) * (w2 * w);
-        let (v02, v03) = (v0 * v0, v0 * v0 * v0);
-        let f = (b * v0 - target + q2 * v02) + v03 * (q3 + q4 * v0 + q5 * v02);
-        let df = (b + 2.0 * q2 * v0) + v02 * (3.0 * q3 + 4.0 * q4 * v0 + 5.0 * q5 * v02);
-        let v = v0 - f / df;
+        let OnSide {
+            r, s, u_prev, c, ..
+        } = *route;
         let in_series = v.is_finite() && v >= 0.0 && (c * v).abs() < RELAX_SERIES_LIMIT;
         if !in_series {
             return None;
@@ -244,7 +355,7 @@ impl BoucWenInverse {
         let h1 = p.h_next(h, u - u_prev);
         if u == wanted {
             let f = k * (u - u_prev) + h1 - h - r;
-            let tolerance = 1e-14 * (target + k * v + h.abs()) + 4.0 * f64::EPSILON * k * u.abs();
+            let tolerance = 1e-14 * (r.abs() + k * v + h.abs()) + 4.0 * f64::EPSILON * k * u.abs();
             let met = f.abs() <= tolerance;
             if !met {
                 return None;
@@ -306,11 +417,11 @@ mod tests {
                 // Keep both on the same state, so each sample is compared on its own.
                 bracketed = fast.clone();
                 let mut probe = before;
-                let p = probe.model.params;
-                let u_prev = probe.model.u_prev_v.unwrap_or(0.0);
-                let r = x_ref_um - p.x0_um - p.k_um_per_v * u_prev - probe.model.h_um;
-                let s = if r > 0.0 { 1.0 } else { -1.0 };
-                if r != 0.0 && probe.step_on_side(r, s, u_prev, 0.0, 150.0).is_some() {
+                if let Some(route) = probe.route_on_side(x_ref_um)
+                    && probe
+                        .finish_on_side(&route, route.root(), 0.0, 150.0)
+                        .is_some()
+                {
                     taken += 1;
                 }
             }

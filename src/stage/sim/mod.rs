@@ -71,6 +71,7 @@ use crate::filters::{Biquad, FirstOrderLowPass};
 use crate::hysteresis::BoucWenParams;
 use crate::validate::{ConfigErrors, Validate};
 mod config;
+mod lanes;
 mod pair;
 pub use config::*;
 
@@ -149,9 +150,9 @@ impl AxisModel {
     }
 
     /// One plant sample: command voltage and a standard-normal draw (amplifier noise)
-    /// in, mechanical displacement out. The stage steps both axes at once in
-    /// [`pair::AxisPair`], whose arithmetic is this, operation for operation; this one
-    /// stays as the reference its test compares against.
+    /// in, mechanical displacement out: the model as the module's doc states it. The
+    /// stage runs it in [`pair::AxisPair`], both axes at once in a form that costs
+    /// fewer operations; this one stays as the reference its test compares against.
     #[cfg(test)]
     fn step(&mut self, command_v: f64, amp_noise: f64) -> f64 {
         let target = command_v.clamp(self.min_v, self.max_v);
@@ -249,10 +250,10 @@ impl SimStage {
     /// Both axes at rest, as built from `config`.
     fn axes(config: &SimStageConfig) -> pair::AxisPair {
         let fs = config.sample_rate_hz;
-        pair::AxisPair::of(
+        pair::AxisPair::of(&[
             &AxisModel::new(&config.x, &config.rotation_mode, fs),
             &AxisModel::new(&config.y, &config.rotation_mode, fs),
-        )
+        ])
     }
 
     /// The configuration this stage was built from.
@@ -302,11 +303,13 @@ impl SimStage {
         let rng = &mut self.rng;
         // Flushing follows the stage's own clock, not the position in a block, so the
         // output does not depend on how a waveform is cut into blocks.
-        let motion = self.axes.run([ux_v, uy_v], samples, self.sample, || {
-            [StandardNormal.sample(rng), StandardNormal.sample(rng)]
-        });
+        let motion = self
+            .axes
+            .run(lanes::F2::new([ux_v, uy_v]), samples, self.sample, || {
+                lanes::F2::new([StandardNormal.sample(rng), StandardNormal.sample(rng)])
+            });
         self.sample += samples as u64;
-        motion
+        motion.get()
     }
 
     /// The sensors' readings (x, y), µm, of the sample just advanced, whose mechanical

@@ -1,320 +1,361 @@
-//! Both axes' models in two lanes: every state and coefficient of [`AxisModel`] as a
-//! `[X, Y]` pair, stepped together so the compiler can put the two axes in one vector
-//! register (issue 18: the plant was 80 % of the closed loop's time).
+//! The plant's sample loop, written once over [`Lanes`]: both axes in the two lanes of
+//! an SSE2 register ([`F2`], what the stage runs), or one axis in an `f64` (what its
+//! test compares against).
 //!
-//! The arithmetic is [`AxisModel::step`]'s, operation for operation and in the same
-//! order (Rust does not fuse or reorder floating-point operations), so a pair gives the
-//! bits the two axes gave one at a time; a test holds them to that. The exact Bouc–Wen
-//! step runs branch-free in both lanes while both stay inside the relaxation's series
-//! and on their side of h = 0; a lane that leaves either takes `exact_step_n1` itself.
+//! It is the model of [`AxisModel`] in a form that costs fewer floating-point
+//! operations a sample (issue 18: the plant was most of the closed loop's time, and its
+//! loop was bound by the processor's two floating-point ports):
+//!
+//! - constants folded: the drive-rate filter runs in units of its corner, the level
+//!   factor is `α₀ + α₁ u`, the stroke `u (k + q u)`;
+//! - the two mechanical modes' bilinear sections share their input and its history
+//!   (their numerators are `g (1 + 2z⁻¹ + z⁻²)`), and carry their participation in
+//!   their gains;
+//! - the exact Bouc–Wen step's side of h = 0 is carried from the last step instead of
+//!   being read from h, so h → h is one multiply and one add; a step whose h is not on
+//!   that side, that would cross 0, or that leaves the relaxation's series goes lane by
+//!   lane through [`exact_step_n1`], which also sets the side anew;
+//! - the creep lags (time constants of 0.1 s and more by default) update on a slower
+//!   clock of `creep_every` samples with the mean of their input over it, each with the
+//!   exact coefficient for that interval, `1 − (1 − a)^D`: at most one thousandth of
+//!   the fastest lag's time constant, so the held creep term differs from a
+//!   sample-by-sample chain by far less than the sensor's quantum.
+//!
+//! A test holds this to the model as [`AxisModel::step`] writes it, sample by sample.
 
 use super::AxisModel;
-use crate::filters::flush_tiny;
-use crate::hysteresis::bouc_wen::{RELAX_SERIES_LIMIT, side_step};
+use super::lanes::{F2, Lanes};
+use crate::hysteresis::bouc_wen::RELAX_SERIES_LIMIT;
 use crate::hysteresis::{BoucWenParams, exact_step_n1};
 
 /// The creep chain's longest length (the configuration allows up to 8 decades).
 pub(super) const MAX_CREEP: usize = 8;
 
-/// `f64::clamp` without its check that `lo ≤ hi` (the configuration guarantees it),
-/// so the two lanes compile to selects: the same value for every input.
-#[inline(always)]
-fn clamp(x: f64, lo: f64, hi: f64) -> f64 {
-    if x < lo {
-        lo
-    } else if x > hi {
-        hi
-    } else {
-        x
-    }
-}
+/// Samples whose amplifier noise is drawn ahead of their steps (see [`Plant::run`]).
+const CHUNK: usize = 8;
 
-/// One second-order section per lane, direct form I (as [`crate::filters::Biquad`]).
-#[derive(Debug, Clone, Copy, Default)]
-struct BiquadPair {
-    b0: [f64; 2],
-    b1: [f64; 2],
-    b2: [f64; 2],
-    a1: [f64; 2],
-    a2: [f64; 2],
-    x1: [f64; 2],
-    x2: [f64; 2],
-    y1: [f64; 2],
-    y2: [f64; 2],
-}
+/// The creep lags' update interval, at most, in samples.
+const MAX_CREEP_EVERY: u32 = 8;
 
-impl BiquadPair {
-    fn of(x: &crate::filters::Biquad, y: &crate::filters::Biquad) -> Self {
-        let (cx, cy) = (x.coefficients(), y.coefficients());
-        let (sx, sy) = (x.state(), y.state());
-        Self {
-            b0: [cx[0], cy[0]],
-            b1: [cx[1], cy[1]],
-            b2: [cx[2], cy[2]],
-            a1: [cx[3], cy[3]],
-            a2: [cx[4], cy[4]],
-            x1: [sx[0], sy[0]],
-            x2: [sx[1], sy[1]],
-            y1: [sx[2], sy[2]],
-            y2: [sx[3], sy[3]],
-        }
-    }
-
-    #[inline(always)]
-    fn step(&mut self, x: [f64; 2]) -> [f64; 2] {
-        let mut y = [0.0; 2];
-        for j in 0..2 {
-            y[j] = self.b0[j] * x[j] + self.b1[j] * self.x1[j] + self.b2[j] * self.x2[j]
-                - self.a1[j] * self.y1[j]
-                - self.a2[j] * self.y2[j];
-        }
-        self.x2 = self.x1;
-        self.x1 = x;
-        self.y2 = self.y1;
-        self.y1 = y;
-        y
-    }
-
-    fn flush(&mut self) {
-        for v in [&mut self.x1, &mut self.x2, &mut self.y1, &mut self.y2] {
-            *v = v.map(flush_tiny);
-        }
-    }
-}
-
-/// Both axes' models, lane 0 X and lane 1 Y.
+/// Every coefficient of the model, per lane.
 #[derive(Debug, Clone, Copy)]
-pub(super) struct AxisPair {
-    min_v: [f64; 2],
-    max_v: [f64; 2],
-    slew_v_per_sample: [f64; 2],
-    noise_gain_um: [f64; 2],
-    cmd_v: [f64; 2],
-    amp_a: [f64; 2],
-    amp_y: [f64; 2],
-    bw: [BoucWenParams; 2],
-    k: [f64; 2],
-    alpha: [f64; 2],
-    beta: [f64; 2],
-    gamma: [f64; 2],
-    /// Both axes have n = 1 (the exact step; else each lane takes `h_next`).
-    exact_n1: bool,
-    quadratic: [f64; 2],
-    rate_gain: [f64; 2],
-    inv_rate_corner: [f64; 2],
-    level_slope: [f64; 2],
-    inv_max_v: [f64; 2],
-    rate_a: [f64; 2],
-    rate_y: [f64; 2],
-    u_prev_v: [f64; 2],
-    h_um: [f64; 2],
-    creep_weight: [f64; 2],
-    /// Creep lags per lane; a lane with fewer decades than the other has lags with a = 0
-    /// and y = 0 past its own, which add exactly 0.
-    creep_a: [[f64; 2]; MAX_CREEP],
-    creep_y: [[f64; 2]; MAX_CREEP],
-    creep_len: usize,
-    x_rest_um: [f64; 2],
-    own: BiquadPair,
-    rot: BiquadPair,
-    rot_share: [f64; 2],
-    sample_rate_hz: f64,
+struct Coefficients<L> {
+    min_v: L,
+    max_v: L,
+    slew_v_per_sample: L,
+    neg_slew_v_per_sample: L,
+    amp_a: L,
+    /// The rate filter in units of its corner: `r ← r·keep + input·Δu`.
+    rate_keep: L,
+    rate_input: L,
+    rate_gain: L,
+    /// α at 0 V and its slope with the drive: the level asymmetry.
+    alpha_0: L,
+    alpha_per_v: L,
+    beta: L,
+    gamma: L,
+    k: L,
+    quadratic: L,
+    /// Each creep lag's coefficient over the update interval (0 past a lane's chain).
+    creep_a: [L; MAX_CREEP],
+    /// The creep weight over the interval's length: its mean input times the weight.
+    creep_input_scale: L,
+    /// The displacement at rest, subtracted with the creep term.
+    neg_x_rest_um: L,
+    noise_gain_um: L,
+    /// The two modes: gain (with the participation), a1, a2.
+    own: [L; 3],
+    rot: [L; 3],
 }
 
-impl AxisPair {
-    /// The pair of two axis models (their states as they are).
-    pub(super) fn of(x: &AxisModel, y: &AxisModel) -> Self {
-        let m = [x, y];
-        let each = |f: fn(&AxisModel) -> f64| [f(x), f(y)];
-        let creep_len = x.creep.len().max(y.creep.len()).min(MAX_CREEP);
-        let mut creep_a = [[0.0; 2]; MAX_CREEP];
-        let mut creep_y = [[0.0; 2]; MAX_CREEP];
-        for (j, axis) in m.iter().enumerate() {
-            for (i, c) in axis.creep.iter().take(MAX_CREEP).enumerate() {
-                creep_a[i][j] = c.coefficient();
-                creep_y[i][j] = c.value();
-            }
-        }
-        Self {
-            min_v: each(|a| a.min_v),
-            max_v: each(|a| a.max_v),
-            slew_v_per_sample: each(|a| a.slew_v_per_sample),
-            noise_gain_um: each(|a| a.small_signal_um_per_v * a.noise_v_rms),
-            cmd_v: each(|a| a.cmd_v),
-            amp_a: each(|a| a.amp.coefficient()),
-            amp_y: each(|a| a.amp.value()),
-            bw: [x.bw, y.bw],
-            k: each(|a| a.bw.k_um_per_v),
-            alpha: each(|a| a.bw.alpha_um_per_v),
-            beta: each(|a| a.bw.beta_per_v),
-            gamma: each(|a| a.bw.gamma_per_v),
-            exact_n1: x.bw.n == 1.0 && y.bw.n == 1.0,
-            quadratic: each(|a| a.quadratic_um_per_v2),
-            rate_gain: each(|a| a.rate_gain),
-            inv_rate_corner: each(|a| a.inv_rate_corner_s_per_v),
-            level_slope: each(|a| a.alpha_level_slope),
-            inv_max_v: each(|a| a.inv_max_v),
-            rate_a: each(|a| a.rate.coefficient()),
-            rate_y: each(|a| a.rate.value()),
-            u_prev_v: each(|a| a.u_prev_v),
-            h_um: each(|a| a.h_um),
-            creep_weight: each(|a| a.creep_weight),
-            creep_a,
-            creep_y,
-            creep_len,
-            x_rest_um: each(|a| a.x_rest_um),
-            own: BiquadPair::of(&x.own_mode, &y.own_mode),
-            rot: BiquadPair::of(&x.rot_mode, &y.rot_mode),
-            rot_share: each(|a| a.rot_share),
-            sample_rate_hz: x.sample_rate_hz,
+/// Every state of the model, per lane.
+#[derive(Debug, Clone, Copy)]
+struct State<L, const N: usize> {
+    cmd_v: L,
+    amp_y: L,
+    u_prev_v: L,
+    /// The filtered drive rate over its corner.
+    rate_r: L,
+    h_um: L,
+    /// The side of h = 0 the last fast step stayed on: −0 where negative, +0 where
+    /// positive (a sign to flip γ and h with).
+    side: L,
+    creep_y: [L; N],
+    /// The sum of the creep input since the last update.
+    creep_input_sum: L,
+    /// The creep term (with the rest displacement taken off) held since then.
+    creep_um: L,
+    /// Samples to the next creep update.
+    creep_countdown: u32,
+    x1: L,
+    x2: L,
+    own_y1: L,
+    own_y2: L,
+    rot_y1: L,
+    rot_y2: L,
+}
+
+impl<L: Lanes, const N: usize> State<L, N> {
+    /// The same states with a creep chain of `M` (the first `min(N, M)` lags kept, the
+    /// rest at 0).
+    #[inline(always)]
+    fn resized<const M: usize>(&self) -> State<L, M> {
+        State {
+            creep_y: std::array::from_fn(|i| {
+                if i < N {
+                    self.creep_y[i]
+                } else {
+                    L::splat(0.0)
+                }
+            }),
+            cmd_v: self.cmd_v,
+            amp_y: self.amp_y,
+            u_prev_v: self.u_prev_v,
+            rate_r: self.rate_r,
+            h_um: self.h_um,
+            side: self.side,
+            creep_input_sum: self.creep_input_sum,
+            creep_um: self.creep_um,
+            creep_countdown: self.creep_countdown,
+            x1: self.x1,
+            x2: self.x2,
+            own_y1: self.own_y1,
+            own_y2: self.own_y2,
+            rot_y1: self.rot_y1,
+            rot_y2: self.rot_y2,
         }
     }
 
-    /// `samples` plant samples for both axes at one command, the first being the
-    /// stage's sample `first_sample` (whose clock decides the flushes), with the
-    /// amplifiers' standard normal draws from `noise`; returns the last sample's
-    /// displacements ([`Self::step`]).
+    /// Flushes vanishing filter states to zero (no subnormal arithmetic at rest), as
+    /// [`crate::filters::flush_tiny`] does.
+    #[inline(always)]
+    fn flush(&mut self) {
+        let flush = |v: &mut L| *v = L::select(v.abs().lt(L::splat(1e-200)), L::splat(0.0), *v);
+        for v in [
+            &mut self.amp_y,
+            &mut self.rate_r,
+            &mut self.x1,
+            &mut self.x2,
+            &mut self.own_y1,
+            &mut self.own_y2,
+            &mut self.rot_y1,
+            &mut self.rot_y2,
+            &mut self.h_um,
+        ] {
+            flush(v);
+        }
+        for c in &mut self.creep_y {
+            flush(c);
+        }
+    }
+}
+
+/// The model over lanes `L` (see the module's doc).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Plant<L> {
+    c: Coefficients<L>,
+    s: State<L, MAX_CREEP>,
+    creep_len: usize,
+    creep_every: u32,
+    bw: [BoucWenParams; 2],
+    /// Every lane has n = 1 (the exact step; else each lane takes `h_next`).
+    exact_n1: bool,
+}
+
+/// Both axes, lane 0 X and lane 1 Y: what the stage runs.
+pub(super) type AxisPair = Plant<F2>;
+
+impl<L: Lanes> Plant<L> {
+    /// The model of `axes` (one per lane, their states as they are).
+    pub(super) fn of(axes: &[&AxisModel]) -> Self {
+        assert_eq!(axes.len(), L::WIDTH, "one axis per lane");
+        let each = |f: &dyn Fn(&AxisModel) -> f64| L::from_fn(|j| f(axes[j]));
+        let creep_len = axes
+            .iter()
+            .map(|a| a.creep.len())
+            .max()
+            .unwrap_or(0)
+            .min(MAX_CREEP);
+        // The update interval: at most a thousandth of the fastest lag's time constant
+        // (1/(1 − ln(1 − a)) samples per a), and 1 where that is under two samples.
+        let fastest_a = axes
+            .iter()
+            .flat_map(|a| a.creep.iter().map(|c| c.coefficient()))
+            .fold(0.0, f64::max);
+        let creep_every = if fastest_a > 0.0 {
+            let tau_samples = -1.0 / (1.0 - fastest_a).ln();
+            ((tau_samples / 1000.0).floor() as u32).clamp(1, MAX_CREEP_EVERY)
+        } else {
+            MAX_CREEP_EVERY
+        };
+        let lag = |j: usize, i: usize| axes[j].creep.get(i);
+        let creep_a = std::array::from_fn(|i| {
+            L::from_fn(|j| {
+                lag(j, i).map_or(0.0, |c| {
+                    1.0 - (1.0 - c.coefficient()).powi(creep_every as i32)
+                })
+            })
+        });
+        let creep_y: [L; MAX_CREEP] =
+            std::array::from_fn(|i| L::from_fn(|j| lag(j, i).map_or(0.0, |c| c.value())));
+        let creep_um = L::from_fn(|j| {
+            axes[j].creep.iter().map(|c| c.value()).sum::<f64>() - axes[j].x_rest_um
+        });
+        // A mode's bilinear section: b = g (1, 2, 1), scaled by its participation.
+        let section = |j: usize, rot: bool| {
+            let a = axes[j];
+            let (m, share) = if rot {
+                (&a.rot_mode, a.rot_share)
+            } else {
+                (&a.own_mode, 1.0 - a.rot_share)
+            };
+            let c = m.coefficients();
+            let state = m.state();
+            ([share * c[0], c[3], c[4]], state, share)
+        };
+        let sections =
+            |rot: bool| -> [L; 3] { std::array::from_fn(|i| L::from_fn(|j| section(j, rot).0[i])) };
+        let history = |rot: bool, i: usize| {
+            L::from_fn(|j| {
+                let (_, state, share) = section(j, rot);
+                if i < 2 { state[i] } else { share * state[i] }
+            })
+        };
+        Self {
+            c: Coefficients {
+                min_v: each(&|a| a.min_v),
+                max_v: each(&|a| a.max_v),
+                slew_v_per_sample: each(&|a| a.slew_v_per_sample),
+                neg_slew_v_per_sample: each(&|a| -a.slew_v_per_sample),
+                amp_a: each(&|a| a.amp.coefficient()),
+                rate_keep: each(&|a| 1.0 - a.rate.coefficient()),
+                rate_input: each(&|a| {
+                    a.rate.coefficient() * a.sample_rate_hz * a.inv_rate_corner_s_per_v
+                }),
+                rate_gain: each(&|a| a.rate_gain),
+                alpha_0: each(&|a| a.bw.alpha_um_per_v * (1.0 - a.alpha_level_slope)),
+                alpha_per_v: each(&|a| {
+                    a.bw.alpha_um_per_v * 2.0 * a.alpha_level_slope * a.inv_max_v
+                }),
+                beta: each(&|a| a.bw.beta_per_v),
+                gamma: each(&|a| a.bw.gamma_per_v),
+                k: each(&|a| a.bw.k_um_per_v),
+                quadratic: each(&|a| a.quadratic_um_per_v2),
+                creep_a,
+                creep_input_scale: each(&|a| a.creep_weight / f64::from(creep_every)),
+                neg_x_rest_um: each(&|a| -a.x_rest_um),
+                noise_gain_um: each(&|a| a.small_signal_um_per_v * a.noise_v_rms),
+                own: sections(false),
+                rot: sections(true),
+            },
+            s: State {
+                cmd_v: each(&|a| a.cmd_v),
+                amp_y: each(&|a| a.amp.value()),
+                u_prev_v: each(&|a| a.u_prev_v),
+                rate_r: each(&|a| a.rate.value() * a.inv_rate_corner_s_per_v),
+                h_um: each(&|a| a.h_um),
+                side: each(&|a| if a.h_um < 0.0 { -0.0 } else { 0.0 }),
+                creep_y,
+                creep_input_sum: L::splat(0.0),
+                creep_um,
+                creep_countdown: creep_every,
+                // Both sections have the same input, so its history is the own mode's.
+                x1: history(false, 0),
+                x2: history(false, 1),
+                own_y1: history(false, 2),
+                own_y2: history(false, 3),
+                rot_y1: history(true, 2),
+                rot_y2: history(true, 3),
+            },
+            creep_len,
+            creep_every,
+            bw: std::array::from_fn(|j| axes[j.min(axes.len() - 1)].bw),
+            exact_n1: axes.iter().all(|a| a.bw.n == 1.0),
+        }
+    }
+
+    /// `samples` plant samples at one command, the first being the stage's sample
+    /// `first_sample` (whose clock decides the flushes), with the amplifiers' standard
+    /// normal draws from `noise`, one per sample in order; returns the last sample's
+    /// displacements (0 for no samples).
     ///
-    /// The loop runs on a copy held in locals, so its states stay in registers: in
-    /// place, every call the loop might make (the noise's rare slow path, the exact
-    /// step's crossing branch) made the compiler keep them in memory (issue 18).
+    /// The loop is compiled for the creep chain's length and runs on the states held in
+    /// locals, with each chunk's draws made ahead of its steps: a call inside the loop
+    /// would force every state out of the registers (issue 18).
     #[inline(always)]
     pub(super) fn run(
         &mut self,
-        command_v: [f64; 2],
+        command_v: L,
         samples: usize,
         first_sample: u64,
-        mut noise: impl FnMut() -> [f64; 2],
-    ) -> [f64; 2] {
-        let pair = self;
-        let mut out = [0.0; 2];
-        for i in 0..samples as u64 {
-            if (first_sample + i) % 64 == 63 {
-                pair.flush();
-            }
-            out = pair.step(command_v, noise());
+        noise: impl FnMut() -> L,
+    ) -> L {
+        match self.creep_len {
+            0 => self.run_with::<0>(command_v, samples, first_sample, noise),
+            1 => self.run_with::<1>(command_v, samples, first_sample, noise),
+            2 => self.run_with::<2>(command_v, samples, first_sample, noise),
+            3 => self.run_with::<3>(command_v, samples, first_sample, noise),
+            4 => self.run_with::<4>(command_v, samples, first_sample, noise),
+            5 => self.run_with::<5>(command_v, samples, first_sample, noise),
+            6 => self.run_with::<6>(command_v, samples, first_sample, noise),
+            7 => self.run_with::<7>(command_v, samples, first_sample, noise),
+            _ => self.run_with::<MAX_CREEP>(command_v, samples, first_sample, noise),
         }
-        out
     }
 
-    /// One plant sample for both axes: command voltages and the amplifiers' standard
-    /// normal draws in, each axis's mechanical displacement out ([`AxisModel::step`]).
     #[inline(always)]
-    pub(super) fn step(&mut self, command_v: [f64; 2], amp_noise: [f64; 2]) -> [f64; 2] {
-        let mut u = [0.0; 2];
-        let mut du = [0.0; 2];
-        let mut alpha = [0.0; 2];
-        for j in 0..2 {
-            let target = clamp(command_v[j], self.min_v[j], self.max_v[j]);
-            self.cmd_v[j] += clamp(
-                target - self.cmd_v[j],
-                -self.slew_v_per_sample[j],
-                self.slew_v_per_sample[j],
-            );
-            self.amp_y[j] += self.amp_a[j] * (self.cmd_v[j] - self.amp_y[j]);
-            u[j] = clamp(self.amp_y[j], self.min_v[j], self.max_v[j]);
-            du[j] = u[j] - self.u_prev_v[j];
-            self.u_prev_v[j] = u[j];
-            self.rate_y[j] += self.rate_a[j] * (du[j] * self.sample_rate_hz - self.rate_y[j]);
-            let r = self.rate_y[j].abs() * self.inv_rate_corner[j];
-            let rate_factor = 1.0 + self.rate_gain[j] * r / (1.0 + r);
-            let level_factor = 1.0 + self.level_slope[j] * (2.0 * u[j] * self.inv_max_v[j] - 1.0);
-            alpha[j] = self.alpha[j] * rate_factor * level_factor;
-        }
-        self.h_um = if self.exact_n1 {
-            self.exact_step(alpha, du)
-        } else {
-            std::array::from_fn(|j| {
-                BoucWenParams {
-                    alpha_um_per_v: alpha[j],
-                    ..self.bw[j]
+    fn run_with<const N: usize>(
+        &mut self,
+        command_v: L,
+        samples: usize,
+        first_sample: u64,
+        mut noise: impl FnMut() -> L,
+    ) -> L {
+        let Self {
+            c,
+            s: stored,
+            creep_every,
+            bw,
+            exact_n1,
+            ..
+        } = self;
+        let mut s: State<L, N> = stored.resized();
+        let target = command_v.clamp(c.min_v, c.max_v);
+        let mut out = L::splat(0.0);
+        let mut done = 0;
+        while done < samples {
+            let n = (samples - done).min(CHUNK);
+            let mut draws = [L::splat(0.0); CHUNK];
+            for d in &mut draws[..n] {
+                *d = noise();
+            }
+            for (i, &d) in draws[..n].iter().enumerate() {
+                if (first_sample + (done + i) as u64) % 64 == 63 {
+                    s.flush();
                 }
-                .h_next(self.h_um[j], du[j])
-            })
-        };
-        let mut x_qs = [0.0; 2];
-        let mut creep_in = [0.0; 2];
-        for j in 0..2 {
-            let x_inst = self.k[j] * u[j] + self.quadratic[j] * u[j] * u[j] + self.h_um[j];
-            creep_in[j] = self.creep_weight[j] * x_inst;
-            x_qs[j] = x_inst - self.x_rest_um[j];
-        }
-        for i in 0..self.creep_len {
-            for j in 0..2 {
-                let c = &mut self.creep_y[i][j];
-                *c += self.creep_a[i][j] * (creep_in[j] - *c);
-                x_qs[j] += *c;
+                out = step(c, &mut s, target, d, *exact_n1, bw, *creep_every);
             }
+            done += n;
         }
-        for j in 0..2 {
-            x_qs[j] += self.noise_gain_um[j] * amp_noise[j];
-        }
-        let own = self.own.step(x_qs);
-        let rot = self.rot.step(x_qs);
-        std::array::from_fn(|j| (1.0 - self.rot_share[j]) * own[j] + self.rot_share[j] * rot[j])
-    }
-
-    /// [`exact_step_n1`] in both lanes: branch-free while both are inside the series and
-    /// stay on their side of 0, else lane by lane.
-    #[inline(always)]
-    fn exact_step(&self, alpha: [f64; 2], du: [f64; 2]) -> [f64; 2] {
-        const THIRD: f64 = 1.0 / 3.0;
-        let h = self.h_um;
-        let mut h1 = [0.0; 2];
-        let mut fast = true;
-        for j in 0..2 {
-            let (s, v) = if du[j] > 0.0 {
-                (1.0, du[j])
-            } else {
-                (-1.0, -du[j])
-            };
-            let a = s * alpha[j];
-            let pos = h[j] > 0.0 || (h[j] == 0.0 && a >= 0.0);
-            let sg = s * self.gamma[j];
-            let c = if pos {
-                self.beta[j] + sg
-            } else {
-                self.beta[j] - sg
-            };
-            // `relax`'s series, written out as it is there.
-            let x = c * v;
-            let r = v * (1.0 - 0.5 * x * (1.0 - THIRD * x * (1.0 - 0.25 * x * (1.0 - 0.2 * x))));
-            let stepped = side_step(h[j], a, c, r);
-            fast &= x.abs() < RELAX_SERIES_LIMIT && h[j] * stepped >= 0.0;
-            // A pause leaves h as it is (exactly: −0 stays −0).
-            h1[j] = if du[j] == 0.0 { h[j] } else { stepped };
-        }
-        if fast {
-            return h1;
-        }
-        std::array::from_fn(|j| exact_step_n1(alpha[j], self.beta[j], self.gamma[j], h[j], du[j]))
-    }
-
-    /// Flushes vanishing filter states to zero (no subnormal arithmetic at rest).
-    #[inline(always)]
-    fn flush(&mut self) {
-        self.amp_y = self.amp_y.map(flush_tiny);
-        self.rate_y = self.rate_y.map(flush_tiny);
-        for c in &mut self.creep_y[..self.creep_len] {
-            *c = c.map(flush_tiny);
-        }
-        self.own.flush();
-        self.rot.flush();
-        self.h_um = self.h_um.map(flush_tiny);
+        *stored = s.resized();
+        out
     }
 
     /// The voltage lane `j`'s amplifier applies, V.
     pub(super) fn applied_v(&self, j: usize) -> f64 {
-        self.amp_y[j].clamp(self.min_v[j], self.max_v[j])
+        self.s
+            .amp_y
+            .lane(j)
+            .clamp(self.c.min_v.lane(j), self.c.max_v.lane(j))
     }
 
     /// Whether lane `j`'s states are finite.
     pub(super) fn is_finite(&self, j: usize) -> bool {
-        self.h_um[j].is_finite()
-            && self.amp_y[j].is_finite()
-            && self.creep_y[..self.creep_len]
-                .iter()
-                .all(|c| c[j].is_finite())
+        self.s.h_um.lane(j).is_finite()
+            && self.s.amp_y.lane(j).is_finite()
+            && self.s.creep_um.lane(j).is_finite()
+            && self.s.own_y1.lane(j).is_finite()
+            && self.s.rot_y1.lane(j).is_finite()
     }
 
     /// Lane `j`'s Bouc–Wen parameters (with the derived k).
@@ -324,9 +365,137 @@ impl AxisPair {
 
     /// Puts lane `j`'s command and amplifier at 0 V.
     pub(super) fn zero_amplifier(&mut self, j: usize) {
-        self.cmd_v[j] = 0.0;
-        self.amp_y[j] = 0.0;
+        let zero_at = |v: L| L::from_fn(|i| if i == j { 0.0 } else { v.lane(i) });
+        self.s.cmd_v = zero_at(self.s.cmd_v);
+        self.s.amp_y = zero_at(self.s.amp_y);
     }
+
+    /// Lane `j`'s hysteresis state, µm.
+    #[cfg(test)]
+    fn h_um(&self, j: usize) -> f64 {
+        self.s.h_um.lane(j)
+    }
+}
+
+/// One plant sample: the clamped command and the amplifiers' standard normal draws in,
+/// the mechanical displacement out.
+#[inline(always)]
+fn step<L: Lanes, const N: usize>(
+    c: &Coefficients<L>,
+    s: &mut State<L, N>,
+    target: L,
+    amp_noise: L,
+    exact_n1: bool,
+    bw: &[BoucWenParams; 2],
+    creep_every: u32,
+) -> L {
+    // The amplifier: slew limit, bandwidth, rails.
+    s.cmd_v = s.cmd_v + (target - s.cmd_v).clamp(c.neg_slew_v_per_sample, c.slew_v_per_sample);
+    s.amp_y = s.amp_y + c.amp_a * (s.cmd_v - s.amp_y);
+    let u = s.amp_y.clamp(c.min_v, c.max_v);
+    let du = u - s.u_prev_v;
+    s.u_prev_v = u;
+    // α with the level asymmetry and the rate dependence `1 + g r/(1 + r)`.
+    s.rate_r = s.rate_r * c.rate_keep + c.rate_input * du;
+    let r = s.rate_r.abs();
+    let alpha_level = c.alpha_0 + c.alpha_per_v * u;
+    let alpha = alpha_level + alpha_level * (c.rate_gain * r / (L::splat(1.0) + r));
+    s.h_um = if exact_n1 {
+        exact_step(c, s, alpha, du)
+    } else {
+        general_step(bw, alpha, s.h_um, du)
+    };
+    let x_inst = u * (c.k + c.quadratic * u) + s.h_um;
+    // Creep, on its slower clock.
+    s.creep_input_sum = s.creep_input_sum + x_inst;
+    s.creep_countdown -= 1;
+    if s.creep_countdown == 0 {
+        let input = s.creep_input_sum * c.creep_input_scale;
+        let mut creep = c.neg_x_rest_um;
+        for (y, &a) in s.creep_y.iter_mut().zip(&c.creep_a) {
+            *y = *y + a * (input - *y);
+            creep = creep + *y;
+        }
+        s.creep_um = creep;
+        s.creep_input_sum = L::splat(0.0);
+        s.creep_countdown = creep_every;
+    }
+    let x_qs = x_inst + s.creep_um + c.noise_gain_um * amp_noise;
+    // The two modes, sharing their input's history.
+    let w = x_qs + s.x1 + s.x1 + s.x2;
+    let [g, a1, a2] = c.own;
+    let own = g * w - a2 * s.own_y2 - a1 * s.own_y1;
+    let [g, a1, a2] = c.rot;
+    let rot = g * w - a2 * s.rot_y2 - a1 * s.rot_y1;
+    s.x2 = s.x1;
+    s.x1 = x_qs;
+    s.own_y2 = s.own_y1;
+    s.own_y1 = own;
+    s.rot_y2 = s.rot_y1;
+    s.rot_y1 = rot;
+    own + rot
+}
+
+/// The exact n = 1 step ([`exact_step_n1`]) on the side the last step stayed on, in
+/// every lane at once; lane by lane where a lane is not on it, would cross h = 0, or
+/// leaves the relaxation's series.
+#[inline(always)]
+fn exact_step<L: Lanes, const N: usize>(
+    c: &Coefficients<L>,
+    s: &mut State<L, N>,
+    alpha: L,
+    du: L,
+) -> L {
+    let (zero, one) = (L::splat(0.0), L::splat(1.0));
+    let h = s.h_um;
+    // The direction's sign: −0 where falling (a pause steps nothing either way).
+    let falling = L::select(du.gt(zero), zero, L::splat(-0.0));
+    let v = du.abs();
+    let a = alpha.xor_sign(falling);
+    let cc = c.beta + c.gamma.xor_sign(s.side).xor_sign(falling);
+    let x = cc * v;
+    // R(v) = (1 − e^(−c v))/c by its series, which holds to 5e-12 relative here.
+    let r = v
+        * (one
+            + x * (L::splat(-0.5)
+                + x * (L::splat(1.0 / 6.0)
+                    + x * (L::splat(-1.0 / 24.0) + x * L::splat(1.0 / 120.0)))));
+    let stepped = h * (one - cc * r) + a * r;
+    // On the side, strictly, before and after; inside the series.
+    let kept = h.xor_sign(s.side).min(stepped.xor_sign(s.side)).gt(zero);
+    if L::all(L::and(kept, x.abs().lt(L::splat(RELAX_SERIES_LIMIT)))) {
+        return stepped;
+    }
+    let h1 = exact_lanes(c.beta, c.gamma, alpha, h, du);
+    s.side = L::select(h1.lt(zero), L::splat(-0.0), zero);
+    h1
+}
+
+/// [`exact_step_n1`] lane by lane.
+#[cold]
+#[inline(never)]
+fn exact_lanes<L: Lanes>(beta: L, gamma: L, alpha: L, h: L, du: L) -> L {
+    L::from_fn(|j| {
+        exact_step_n1(
+            alpha.lane(j),
+            beta.lane(j),
+            gamma.lane(j),
+            h.lane(j),
+            du.lane(j),
+        )
+    })
+}
+
+/// The Bouc–Wen step for n ≠ 1, lane by lane.
+#[inline(never)]
+fn general_step<L: Lanes>(bw: &[BoucWenParams; 2], alpha: L, h: L, du: L) -> L {
+    L::from_fn(|j| {
+        BoucWenParams {
+            alpha_um_per_v: alpha.lane(j),
+            ..bw[j]
+        }
+        .h_next(h.lane(j), du.lane(j))
+    })
 }
 
 #[cfg(test)]
@@ -334,53 +503,80 @@ mod tests {
     use super::*;
     use crate::stage::sim::SimStageConfig;
 
-    /// Drives a pair and the two axis models one at a time with the same commands and
-    /// noise, and requires the same bits from both at every sample.
-    fn same_bits(config: &SimStageConfig, samples: usize) {
+    /// A drive that sweeps the whole range with jumps (slew-limited), pauses and rail
+    /// clipping, different on each axis.
+    fn drive(i: usize, fs: f64) -> ([f64; 2], [f64; 2]) {
+        let t = i as f64 / fs;
+        let cx = if (i / 3000) % 5 == 4 {
+            160.0
+        } else {
+            75.0 + 80.0 * (2.0 * std::f64::consts::PI * 3.0 * t).sin()
+        };
+        let cy = if (i / 700) % 3 == 0 {
+            20.0
+        } else {
+            140.0 * ((i / 50) % 2) as f64
+        };
+        let noise = [
+            ((i * 7919) % 1000) as f64 / 500.0 - 1.0,
+            ((i * 104_729) % 997) as f64 / 498.5 - 1.0,
+        ];
+        ([cx, cy], noise)
+    }
+
+    /// Drives the pair and each axis alone (an `f64` lane) with the same commands and
+    /// noise and requires the same bits from both at every sample, flushes included.
+    /// And holds both to the model as [`AxisModel::step`] writes it (per-sample creep,
+    /// the sections as the filters crate runs them, the side read from h) within
+    /// `tolerance_um`, over a drive that takes h across 0.
+    fn check(config: &SimStageConfig, samples: usize, tolerance_um: f64) {
         let fs = config.sample_rate_hz;
         let mut x = AxisModel::new(&config.x, &config.rotation_mode, fs);
         let mut y = AxisModel::new(&config.y, &config.rotation_mode, fs);
-        let mut pair = AxisPair::of(&x, &y);
+        let mut pair = AxisPair::of(&[&x, &y]);
+        let mut one = [Plant::<f64>::of(&[&x]), Plant::<f64>::of(&[&y])];
         let mut crossings = 0;
-        let mut h_prev = pair.h_um;
+        let mut h_prev = [pair.h_um(0), pair.h_um(1)];
+        let mut worst: f64 = 0.0;
         for i in 0..samples {
-            let t = i as f64 / fs;
-            // A slow sweep over the whole range with jumps (slew-limited), pauses and
-            // rail clipping, different on each axis.
-            let cx = if (i / 3000) % 5 == 4 {
-                160.0
-            } else {
-                75.0 + 80.0 * (2.0 * std::f64::consts::PI * 3.0 * t).sin()
-            };
-            let cy = if (i / 700) % 3 == 0 {
-                20.0
-            } else {
-                140.0 * ((i / 50) % 2) as f64
-            };
-            let noise = [
-                ((i * 7919) % 1000) as f64 / 500.0 - 1.0,
-                ((i * 104_729) % 997) as f64 / 498.5 - 1.0,
-            ];
-            let both = pair.step([cx, cy], noise);
-            let one = [x.step(cx, noise[0]), y.step(cy, noise[1])];
-            assert_eq!(both[0].to_bits(), one[0].to_bits(), "x at sample {i}");
-            assert_eq!(both[1].to_bits(), one[1].to_bits(), "y at sample {i}");
-            assert_eq!(pair.h_um[0].to_bits(), x.h_um.to_bits(), "h_x at {i}");
-            assert_eq!(pair.h_um[1].to_bits(), y.h_um.to_bits(), "h_y at {i}");
-            crossings += (0..2).filter(|&j| h_prev[j] * pair.h_um[j] < 0.0).count();
-            h_prev = pair.h_um;
+            let (command, noise) = drive(i, fs);
+            let both = pair.run(F2::new(command), 1, i as u64, || F2::new(noise));
+            for j in 0..2 {
+                let alone = one[j].run(command[j], 1, i as u64, || noise[j]);
+                assert_eq!(both.lane(j).to_bits(), alone.to_bits(), "axis {j} at {i}");
+                assert_eq!(pair.h_um(j).to_bits(), one[j].h_um(0).to_bits());
+            }
+            let reference = [x.step(command[0], noise[0]), y.step(command[1], noise[1])];
+            for j in 0..2 {
+                worst = worst.max((both.lane(j) - reference[j]).abs());
+            }
+            let h = [pair.h_um(0), pair.h_um(1)];
+            crossings += (0..2).filter(|&j| h_prev[j] * h[j] < 0.0).count();
+            h_prev = h;
         }
         assert!(crossings > 0, "the drive never took h across 0");
+        println!("{worst:e} µm from the model as written");
+        assert!(worst < tolerance_um, "{worst} µm from the model as written");
     }
 
     #[test]
-    fn both_axes_in_two_lanes_give_the_bits_of_each_axis_alone() {
+    fn both_axes_in_two_lanes_are_each_axis_alone_and_the_model_as_written() {
+        // The creep term held over its update interval differs from a per-sample chain
+        // by its change over that interval, at most a 1/1000 of the fastest lag's
+        // relaxation: a fraction of a nanometre under this drive's 140 V jumps, where
+        // the sensor's quantum is 2 nm and its noise 4.3 nm.
         let config = SimStageConfig::default();
-        same_bits(&config, 60_000);
+        check(&config, 60_000, 5e-4);
         // Different creep chains (the shorter one padded) and an axis with n ≠ 1.
         let mut other = config.clone();
         other.y.pzt.creep_decades = 2;
         other.x.pzt.n = 1.5;
-        same_bits(&other, 20_000);
+        check(&other, 20_000, 5e-4);
+        // Fast creep, so updated every sample, at a higher rate: rounding only.
+        let mut fast = config.clone();
+        fast.x.pzt.creep_tau_min_s = 0.002;
+        fast.y.pzt.creep_tau_min_s = 0.002;
+        fast.sample_rate_hz = 100_000.0;
+        check(&fast, 20_000, 1e-9);
     }
 }
