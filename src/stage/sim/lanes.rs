@@ -469,7 +469,7 @@ mod tests {
                     let pick = |m: M2| m.select(F2::splat(1.0), F2::splat(0.0)).lane(j) == 1.0;
                     assert_eq!(pick(x.lt(y)), p < q, "{p} < {q}");
                     assert_eq!(pick(x.gt(y)), p > q, "{p} > {q}");
-                    assert_eq!(pick(x.lt(y).and(x.gt(y))), false);
+                    assert!(!pick(x.lt(y).and(x.gt(y))));
                     assert_eq!(pick(y.gt(x).and(y.gt(x))), q > p);
                 }
                 for (lo, hi) in [(0.0, 150.0), (-0.0, 0.0), (0.0, 0.0), (-2.25, 1.5)] {

@@ -15,11 +15,17 @@
 //!   being read from h, so h → h is one multiply and one add; a step whose h is not on
 //!   that side, that would cross 0, or that leaves the relaxation's series goes lane by
 //!   lane through [`exact_step_n1`], which also sets the side anew;
-//! - the creep lags (time constants of 0.1 s and more by default) update on a slower
-//!   clock of `creep_every` samples with the mean of their input over it, each with the
-//!   exact coefficient for that interval, `1 − (1 − a)^D`: at most one thousandth of
-//!   the fastest lag's time constant, so the held creep term differs from a
-//!   sample-by-sample chain by far less than the sensor's quantum.
+//! - a slower clock of D samples ([`Plant::slow_every`]) carries what varies slowly:
+//!   - the creep lags (time constants of 0.1 s and more by default) update once an
+//!     interval with the mean of their input over it, each with the exact coefficient
+//!     for that interval, `1 − (1 − a)^D`. D is at most a thousandth of the fastest
+//!     lag's time constant, so the held creep term differs from a sample-by-sample
+//!     chain by a fraction of a nanometre, under the sensor's 2 nm quantum.
+//!   - the amplifier's noise is drawn once an interval and held. The amplifier's own
+//!     bandwidth limits its noise: D keeps the clock at three times that bandwidth or
+//!     more, and each draw has `1/√D` of the white noise's rms, so the noise density
+//!     in the band is the same. It also means two normal draws an interval instead of
+//!     2D, a quarter of the plant's time before.
 //!
 //! A test holds this to the model as [`AxisModel::step`] writes it, sample by sample.
 
@@ -31,11 +37,8 @@ use crate::hysteresis::{BoucWenParams, exact_step_n1};
 /// The creep chain's longest length (the configuration allows up to 8 decades).
 pub(super) const MAX_CREEP: usize = 8;
 
-/// Samples whose amplifier noise is drawn ahead of their steps (see [`Plant::run`]).
-const CHUNK: usize = 8;
-
-/// The creep lags' update interval, at most, in samples.
-const MAX_CREEP_EVERY: u32 = 8;
+/// The slower clock's interval, at most, in samples.
+const MAX_SLOW_EVERY: u32 = 8;
 
 /// Every coefficient of the model, per lane.
 #[derive(Debug, Clone, Copy)]
@@ -62,6 +65,8 @@ struct Coefficients<L> {
     creep_input_scale: L,
     /// The displacement at rest, subtracted with the creep term.
     neg_x_rest_um: L,
+    /// A standard normal draw's displacement, µm: the small-signal gain times the
+    /// held noise's rms.
     noise_gain_um: L,
     /// The two modes: gain (with the participation), a1, a2.
     own: [L; 3],
@@ -85,8 +90,10 @@ struct State<L, const N: usize> {
     creep_input_sum: L,
     /// The creep term (with the rest displacement taken off) held since then.
     creep_um: L,
-    /// Samples to the next creep update.
-    creep_countdown: u32,
+    /// The amplifier's noise held since then, as displacement, µm.
+    noise_um: L,
+    /// Samples to the slower clock's next tick.
+    countdown: u32,
     x1: L,
     x2: L,
     own_y1: L,
@@ -116,7 +123,8 @@ impl<L: Lanes, const N: usize> State<L, N> {
             side: self.side,
             creep_input_sum: self.creep_input_sum,
             creep_um: self.creep_um,
-            creep_countdown: self.creep_countdown,
+            noise_um: self.noise_um,
+            countdown: self.countdown,
             x1: self.x1,
             x2: self.x2,
             own_y1: self.own_y1,
@@ -156,7 +164,8 @@ pub(super) struct Plant<L> {
     c: Coefficients<L>,
     s: State<L, MAX_CREEP>,
     creep_len: usize,
-    creep_every: u32,
+    /// The slower clock's interval D, samples.
+    slow_every: u32,
     bw: [BoucWenParams; 2],
     /// Every lane has n = 1 (the exact step; else each lane takes `h_next`).
     exact_n1: bool,
@@ -176,23 +185,28 @@ impl<L: Lanes> Plant<L> {
             .max()
             .unwrap_or(0)
             .min(MAX_CREEP);
-        // The update interval: at most a thousandth of the fastest lag's time constant
-        // (1/(1 − ln(1 − a)) samples per a), and 1 where that is under two samples.
+        // The slower clock: at most a thousandth of the fastest creep lag's time
+        // constant (−1/ln(1 − a) samples), and at least three ticks per period of the
+        // amplifier's bandwidth.
         let fastest_a = axes
             .iter()
             .flat_map(|a| a.creep.iter().map(|c| c.coefficient()))
             .fold(0.0, f64::max);
-        let creep_every = if fastest_a > 0.0 {
-            let tau_samples = -1.0 / (1.0 - fastest_a).ln();
-            ((tau_samples / 1000.0).floor() as u32).clamp(1, MAX_CREEP_EVERY)
+        let creep_limit = if fastest_a > 0.0 {
+            -1.0 / (1.0 - fastest_a).ln() / 1000.0
         } else {
-            MAX_CREEP_EVERY
+            f64::INFINITY
         };
+        let noise_limit = axes
+            .iter()
+            .map(|a| a.sample_rate_hz / (3.0 * a.amp_bandwidth_hz))
+            .fold(f64::INFINITY, f64::min);
+        let slow_every = (creep_limit.min(noise_limit).floor().max(1.0) as u32).min(MAX_SLOW_EVERY);
         let lag = |j: usize, i: usize| axes[j].creep.get(i);
         let creep_a = std::array::from_fn(|i| {
             L::from_fn(|j| {
                 lag(j, i).map_or(0.0, |c| {
-                    1.0 - (1.0 - c.coefficient()).powi(creep_every as i32)
+                    1.0 - (1.0 - c.coefficient()).powi(slow_every as i32)
                 })
             })
         });
@@ -242,9 +256,11 @@ impl<L: Lanes> Plant<L> {
                 k: each(&|a| a.bw.k_um_per_v),
                 quadratic: each(&|a| a.quadratic_um_per_v2),
                 creep_a,
-                creep_input_scale: each(&|a| a.creep_weight / f64::from(creep_every)),
+                creep_input_scale: each(&|a| a.creep_weight / f64::from(slow_every)),
                 neg_x_rest_um: each(&|a| -a.x_rest_um),
-                noise_gain_um: each(&|a| a.small_signal_um_per_v * a.noise_v_rms),
+                noise_gain_um: each(&|a| {
+                    a.small_signal_um_per_v * a.noise_v_rms / f64::from(slow_every).sqrt()
+                }),
                 own: sections(false),
                 rot: sections(true),
             },
@@ -258,7 +274,8 @@ impl<L: Lanes> Plant<L> {
                 creep_y,
                 creep_input_sum: L::splat(0.0),
                 creep_um,
-                creep_countdown: creep_every,
+                noise_um: L::splat(0.0),
+                countdown: 0,
                 // Both sections have the same input, so its history is the own mode's.
                 x1: history(false, 0),
                 x2: history(false, 1),
@@ -268,7 +285,7 @@ impl<L: Lanes> Plant<L> {
                 rot_y2: history(true, 3),
             },
             creep_len,
-            creep_every,
+            slow_every,
             bw: std::array::from_fn(|j| axes[j.min(axes.len() - 1)].bw),
             exact_n1: axes.iter().all(|a| a.bw.n == 1.0),
         }
@@ -276,12 +293,12 @@ impl<L: Lanes> Plant<L> {
 
     /// `samples` plant samples at one command, the first being the stage's sample
     /// `first_sample` (whose clock decides the flushes), with the amplifiers' standard
-    /// normal draws from `noise`, one per sample in order; returns the last sample's
-    /// displacements (0 for no samples).
+    /// normal draws from `noise`, one per tick of the slower clock in order; returns the
+    /// last sample's displacements (0 for no samples).
     ///
     /// The loop is compiled for the creep chain's length and runs on the states held in
-    /// locals, with each chunk's draws made ahead of its steps: a call inside the loop
-    /// would force every state out of the registers (issue 18).
+    /// locals, between the slower clock's ticks: a call inside it would force every
+    /// state out of the registers (issue 18).
     #[inline(always)]
     pub(super) fn run(
         &mut self,
@@ -314,7 +331,7 @@ impl<L: Lanes> Plant<L> {
         let Self {
             c,
             s: stored,
-            creep_every,
+            slow_every,
             bw,
             exact_n1,
             ..
@@ -324,16 +341,17 @@ impl<L: Lanes> Plant<L> {
         let mut out = L::splat(0.0);
         let mut done = 0;
         while done < samples {
-            let n = (samples - done).min(CHUNK);
-            let mut draws = [L::splat(0.0); CHUNK];
-            for d in &mut draws[..n] {
-                *d = noise();
+            if s.countdown == 0 {
+                // The interval's start: its noise.
+                s.noise_um = c.noise_gain_um * noise();
+                s.countdown = *slow_every;
             }
-            for (i, &d) in draws[..n].iter().enumerate() {
-                if (first_sample + (done + i) as u64) % 64 == 63 {
+            let n = (samples - done).min(s.countdown as usize);
+            for i in done..done + n {
+                if (first_sample + i as u64) % 64 == 63 {
                     s.flush();
                 }
-                out = step(c, &mut s, target, d, *exact_n1, bw, *creep_every);
+                out = step(c, &mut s, target, *exact_n1, bw);
             }
             done += n;
         }
@@ -377,17 +395,28 @@ impl<L: Lanes> Plant<L> {
     }
 }
 
-/// One plant sample: the clamped command and the amplifiers' standard normal draws in,
-/// the mechanical displacement out.
+/// The end of the slower clock's interval: the creep lags take the mean of their input
+/// over it.
+#[inline(always)]
+fn creep_tick<L: Lanes, const N: usize>(c: &Coefficients<L>, s: &mut State<L, N>) {
+    let input = s.creep_input_sum * c.creep_input_scale;
+    let mut creep = c.neg_x_rest_um;
+    for (y, &a) in s.creep_y.iter_mut().zip(&c.creep_a) {
+        *y = *y + a * (input - *y);
+        creep = creep + *y;
+    }
+    s.creep_um = creep;
+    s.creep_input_sum = L::splat(0.0);
+}
+
+/// One plant sample: the clamped command in, the mechanical displacement out.
 #[inline(always)]
 fn step<L: Lanes, const N: usize>(
     c: &Coefficients<L>,
     s: &mut State<L, N>,
     target: L,
-    amp_noise: L,
     exact_n1: bool,
     bw: &[BoucWenParams; 2],
-    creep_every: u32,
 ) -> L {
     // The amplifier: slew limit, bandwidth, rails.
     s.cmd_v = s.cmd_v + (target - s.cmd_v).clamp(c.neg_slew_v_per_sample, c.slew_v_per_sample);
@@ -406,21 +435,14 @@ fn step<L: Lanes, const N: usize>(
         general_step(bw, alpha, s.h_um, du)
     };
     let x_inst = u * (c.k + c.quadratic * u) + s.h_um;
-    // Creep, on its slower clock.
+    // Creep and the amplifier's noise, held over the slower clock's interval; at its
+    // last sample the creep lags take the interval's mean input.
     s.creep_input_sum = s.creep_input_sum + x_inst;
-    s.creep_countdown -= 1;
-    if s.creep_countdown == 0 {
-        let input = s.creep_input_sum * c.creep_input_scale;
-        let mut creep = c.neg_x_rest_um;
-        for (y, &a) in s.creep_y.iter_mut().zip(&c.creep_a) {
-            *y = *y + a * (input - *y);
-            creep = creep + *y;
-        }
-        s.creep_um = creep;
-        s.creep_input_sum = L::splat(0.0);
-        s.creep_countdown = creep_every;
+    s.countdown -= 1;
+    if s.countdown == 0 {
+        creep_tick(c, s);
     }
-    let x_qs = x_inst + s.creep_um + c.noise_gain_um * amp_noise;
+    let x_qs = x_inst + s.creep_um + s.noise_um;
     // The two modes, sharing their input's history.
     let w = x_qs + s.x1 + s.x1 + s.x2;
     let [g, a1, a2] = c.own;
@@ -512,7 +534,7 @@ mod tests {
         } else {
             75.0 + 80.0 * (2.0 * std::f64::consts::PI * 3.0 * t).sin()
         };
-        let cy = if (i / 700) % 3 == 0 {
+        let cy = if (i / 700).is_multiple_of(3) {
             20.0
         } else {
             140.0 * ((i / 50) % 2) as f64
@@ -526,35 +548,43 @@ mod tests {
 
     /// Drives the pair and each axis alone (an `f64` lane) with the same commands and
     /// noise and requires the same bits from both at every sample, flushes included.
-    /// And holds both to the model as [`AxisModel::step`] writes it (per-sample creep,
-    /// the sections as the filters crate runs them, the side read from h) within
-    /// `tolerance_um`, over a drive that takes h across 0.
+    /// And holds a quiet pair to the model as [`AxisModel::step`] writes it without
+    /// noise (per-sample creep, the sections as the filters crate runs them, the side
+    /// read from h) within `tolerance_um`, over a drive that takes h across 0.
     fn check(config: &SimStageConfig, samples: usize, tolerance_um: f64) {
         let fs = config.sample_rate_hz;
         let mut x = AxisModel::new(&config.x, &config.rotation_mode, fs);
         let mut y = AxisModel::new(&config.y, &config.rotation_mode, fs);
         let mut pair = AxisPair::of(&[&x, &y]);
+        let mut quiet = pair;
         let mut one = [Plant::<f64>::of(&[&x]), Plant::<f64>::of(&[&y])];
         let mut crossings = 0;
         let mut h_prev = [pair.h_um(0), pair.h_um(1)];
         let mut worst: f64 = 0.0;
+        let mut draws = 0;
         for i in 0..samples {
             let (command, noise) = drive(i, fs);
-            let both = pair.run(F2::new(command), 1, i as u64, || F2::new(noise));
+            let both = pair.run(F2::new(command), 1, i as u64, || {
+                draws += 1;
+                F2::new(noise)
+            });
             for j in 0..2 {
                 let alone = one[j].run(command[j], 1, i as u64, || noise[j]);
                 assert_eq!(both.lane(j).to_bits(), alone.to_bits(), "axis {j} at {i}");
                 assert_eq!(pair.h_um(j).to_bits(), one[j].h_um(0).to_bits());
             }
-            let reference = [x.step(command[0], noise[0]), y.step(command[1], noise[1])];
+            let calm = quiet.run(F2::new(command), 1, i as u64, || F2::splat(0.0));
+            let reference = [x.step(command[0], 0.0), y.step(command[1], 0.0)];
             for j in 0..2 {
-                worst = worst.max((both.lane(j) - reference[j]).abs());
+                worst = worst.max((calm.lane(j) - reference[j]).abs());
             }
             let h = [pair.h_um(0), pair.h_um(1)];
             crossings += (0..2).filter(|&j| h_prev[j] * h[j] < 0.0).count();
             h_prev = h;
         }
         assert!(crossings > 0, "the drive never took h across 0");
+        let every = pair.slow_every as usize;
+        assert_eq!(draws, samples.div_ceil(every), "one draw per {every} samples");
         println!("{worst:e} µm from the model as written");
         assert!(worst < tolerance_um, "{worst} µm from the model as written");
     }
