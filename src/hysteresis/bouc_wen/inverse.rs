@@ -301,12 +301,12 @@ impl BoucWenInverse {
             (c, a, b, 1.0 / b)
         };
         let (up, down) = (side(1.0), side(-1.0));
-        let rising = r > 0.0;
-        let slope = p.k_um_per_v + p.h_slope(h, rising);
-        if slope <= 0.0 || !slope.is_finite() {
+        let (s, (c, a, b, inv_b)) = if r > 0.0 { (1.0, up) } else { (-1.0, down) };
+        // B = k + α − s c ĥ is the model's slope k + dh/du on this side: the route
+        // needs it positive (monotone), as the bracketed route checks it.
+        if b <= 0.0 || !b.is_finite() {
             return None;
         }
-        let (s, (c, a, b, inv_b)) = if rising { (1.0, up) } else { (-1.0, down) };
         // A R(v) = A (v − c v²/2 + c² v³/6 − c³ v⁴/24 + c⁴ v⁵/120), as `relax` writes it.
         let q3 = a * c * c * (1.0 / 6.0);
         let q4 = -q3 * c * 0.25;
@@ -352,7 +352,13 @@ impl BoucWenInverse {
         }
         let wanted = u_prev + s * v;
         let u = wanted.clamp(u_min_v, u_max_v);
-        let h1 = p.h_next(h, u - u_prev);
+        // The model's exact step on this side (what `h_next` gives where the step does
+        // not cross 0): the limits only shorten it, so it keeps the direction.
+        let step_v = s * (u - u_prev);
+        let h1 = side_step(h, s * p.alpha_um_per_v, c, relax(c, step_v));
+        if h * h1 < 0.0 || step_v < 0.0 {
+            return None;
+        }
         if u == wanted {
             let f = k * (u - u_prev) + h1 - h - r;
             let tolerance = 1e-14 * (r.abs() + k * v + h.abs()) + 4.0 * f64::EPSILON * k * u.abs();

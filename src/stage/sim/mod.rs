@@ -404,10 +404,8 @@ impl Stage for SimStage {
             out.x_um.push(x);
             out.y_um.push(y);
         }
-        for (axis, ok) in [
-            (Axis::X, self.axes.is_finite(0)),
-            (Axis::Y, self.axes.is_finite(1)),
-        ] {
+        let finite = self.axes.finite().get();
+        for (axis, ok) in [(Axis::X, finite[0] == 1.0), (Axis::Y, finite[1] == 1.0)] {
             if !ok {
                 out.clear();
                 return Err(self.fault_to_safe(StageError::Diverged { axis }));
@@ -433,10 +431,8 @@ impl Stage for SimStage {
             let (x, y) = self.read(motion);
             last = [x, y];
         }
-        for (axis, ok) in [
-            (Axis::X, self.axes.is_finite(0)),
-            (Axis::Y, self.axes.is_finite(1)),
-        ] {
+        let finite = self.axes.finite().get();
+        for (axis, ok) in [(Axis::X, finite[0] == 1.0), (Axis::Y, finite[1] == 1.0)] {
             if !ok {
                 return Err(self.fault_to_safe(StageError::Diverged { axis }));
             }

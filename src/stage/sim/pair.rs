@@ -75,7 +75,7 @@ struct Coefficients<L> {
 
 /// Every state of the model, per lane.
 #[derive(Debug, Clone, Copy)]
-struct State<L, const N: usize> {
+struct State<L> {
     cmd_v: L,
     amp_y: L,
     u_prev_v: L,
@@ -85,7 +85,7 @@ struct State<L, const N: usize> {
     /// The side of h = 0 the last fast step stayed on: −0 where negative, +0 where
     /// positive (a sign to flip γ and h with).
     side: L,
-    creep_y: [L; N],
+    creep_y: [L; MAX_CREEP],
     /// The sum of the creep input since the last update.
     creep_input_sum: L,
     /// The creep term (with the rest displacement taken off) held since then.
@@ -102,42 +102,11 @@ struct State<L, const N: usize> {
     rot_y2: L,
 }
 
-impl<L: Lanes, const N: usize> State<L, N> {
-    /// The same states with a creep chain of `M` (the first `min(N, M)` lags kept, the
-    /// rest at 0).
-    #[inline(always)]
-    fn resized<const M: usize>(&self) -> State<L, M> {
-        State {
-            creep_y: std::array::from_fn(|i| {
-                if i < N {
-                    self.creep_y[i]
-                } else {
-                    L::splat(0.0)
-                }
-            }),
-            cmd_v: self.cmd_v,
-            amp_y: self.amp_y,
-            u_prev_v: self.u_prev_v,
-            rate_r: self.rate_r,
-            h_um: self.h_um,
-            side: self.side,
-            creep_input_sum: self.creep_input_sum,
-            creep_um: self.creep_um,
-            noise_um: self.noise_um,
-            countdown: self.countdown,
-            x1: self.x1,
-            x2: self.x2,
-            own_y1: self.own_y1,
-            own_y2: self.own_y2,
-            rot_y1: self.rot_y1,
-            rot_y2: self.rot_y2,
-        }
-    }
-
+impl<L: Lanes> State<L> {
     /// Flushes vanishing filter states to zero (no subnormal arithmetic at rest), as
     /// [`crate::filters::flush_tiny`] does.
     #[inline(always)]
-    fn flush(&mut self) {
+    fn flush<const N: usize>(&mut self) {
         let flush = |v: &mut L| *v = L::select(v.abs().lt(L::splat(1e-200)), L::splat(0.0), *v);
         for v in [
             &mut self.amp_y,
@@ -152,7 +121,7 @@ impl<L: Lanes, const N: usize> State<L, N> {
         ] {
             flush(v);
         }
-        for c in &mut self.creep_y {
+        for c in &mut self.creep_y[..N] {
             flush(c);
         }
     }
@@ -162,7 +131,7 @@ impl<L: Lanes, const N: usize> State<L, N> {
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Plant<L> {
     c: Coefficients<L>,
-    s: State<L, MAX_CREEP>,
+    s: State<L>,
     creep_len: usize,
     /// The slower clock's interval D, samples.
     slow_every: u32,
@@ -336,7 +305,7 @@ impl<L: Lanes> Plant<L> {
             exact_n1,
             ..
         } = self;
-        let mut s: State<L, N> = stored.resized();
+        let s = stored;
         let target = command_v.clamp(c.min_v, c.max_v);
         let mut out = L::splat(0.0);
         let mut done = 0;
@@ -349,13 +318,12 @@ impl<L: Lanes> Plant<L> {
             let n = (samples - done).min(s.countdown as usize);
             for i in done..done + n {
                 if (first_sample + i as u64) % 64 == 63 {
-                    s.flush();
+                    s.flush::<N>();
                 }
-                out = step(c, &mut s, target, *exact_n1, bw);
+                out = step::<L, N>(c, s, target, *exact_n1, bw);
             }
             done += n;
         }
-        *stored = s.resized();
         out
     }
 
@@ -369,11 +337,18 @@ impl<L: Lanes> Plant<L> {
 
     /// Whether lane `j`'s states are finite.
     pub(super) fn is_finite(&self, j: usize) -> bool {
-        self.s.h_um.lane(j).is_finite()
-            && self.s.amp_y.lane(j).is_finite()
-            && self.s.creep_um.lane(j).is_finite()
-            && self.s.own_y1.lane(j).is_finite()
-            && self.s.rot_y1.lane(j).is_finite()
+        self.finite().lane(j) == 1.0
+    }
+
+    /// 1 in each lane whose states are finite, else 0: in one pass, since the stage
+    /// asks after every block (x·0 is ±0 for a finite x and NaN for any other).
+    #[inline(always)]
+    pub(super) fn finite(&self) -> L {
+        let s = &self.s;
+        let zero = L::splat(0.0);
+        let sum =
+            s.h_um * zero + s.amp_y * zero + s.creep_um * zero + s.own_y1 * zero + s.rot_y1 * zero;
+        L::select(sum.abs().lt(L::splat(1.0)), L::splat(1.0), zero)
     }
 
     /// Lane `j`'s Bouc–Wen parameters (with the derived k).
@@ -398,10 +373,10 @@ impl<L: Lanes> Plant<L> {
 /// The end of the slower clock's interval: the creep lags take the mean of their input
 /// over it.
 #[inline(always)]
-fn creep_tick<L: Lanes, const N: usize>(c: &Coefficients<L>, s: &mut State<L, N>) {
+fn creep_tick<L: Lanes, const N: usize>(c: &Coefficients<L>, s: &mut State<L>) {
     let input = s.creep_input_sum * c.creep_input_scale;
     let mut creep = c.neg_x_rest_um;
-    for (y, &a) in s.creep_y.iter_mut().zip(&c.creep_a) {
+    for (y, &a) in s.creep_y[..N].iter_mut().zip(&c.creep_a[..N]) {
         *y = *y + a * (input - *y);
         creep = creep + *y;
     }
@@ -413,7 +388,7 @@ fn creep_tick<L: Lanes, const N: usize>(c: &Coefficients<L>, s: &mut State<L, N>
 #[inline(always)]
 fn step<L: Lanes, const N: usize>(
     c: &Coefficients<L>,
-    s: &mut State<L, N>,
+    s: &mut State<L>,
     target: L,
     exact_n1: bool,
     bw: &[BoucWenParams; 2],
@@ -440,7 +415,7 @@ fn step<L: Lanes, const N: usize>(
     s.creep_input_sum = s.creep_input_sum + x_inst;
     s.countdown -= 1;
     if s.countdown == 0 {
-        creep_tick(c, s);
+        creep_tick::<L, N>(c, s);
     }
     let x_qs = x_inst + s.creep_um + s.noise_um;
     // The two modes, sharing their input's history.
@@ -462,12 +437,7 @@ fn step<L: Lanes, const N: usize>(
 /// every lane at once; lane by lane where a lane is not on it, would cross h = 0, or
 /// leaves the relaxation's series.
 #[inline(always)]
-fn exact_step<L: Lanes, const N: usize>(
-    c: &Coefficients<L>,
-    s: &mut State<L, N>,
-    alpha: L,
-    du: L,
-) -> L {
+fn exact_step<L: Lanes>(c: &Coefficients<L>, s: &mut State<L>, alpha: L, du: L) -> L {
     let (zero, one) = (L::splat(0.0), L::splat(1.0));
     let h = s.h_um;
     // The direction's sign: −0 where falling (a pause steps nothing either way).
@@ -584,7 +554,11 @@ mod tests {
         }
         assert!(crossings > 0, "the drive never took h across 0");
         let every = pair.slow_every as usize;
-        assert_eq!(draws, samples.div_ceil(every), "one draw per {every} samples");
+        assert_eq!(
+            draws,
+            samples.div_ceil(every),
+            "one draw per {every} samples"
+        );
         println!("{worst:e} µm from the model as written");
         assert!(worst < tolerance_um, "{worst} µm from the model as written");
     }
