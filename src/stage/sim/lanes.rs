@@ -117,6 +117,12 @@ impl M2 {
     pub(super) fn all(self) -> bool {
         move_mask_m128d(self.0) == 0b11
     }
+
+    /// −0 where it did not hold, +0 where it did: a sign to flip values with.
+    #[inline(always)]
+    pub(super) fn sign_unless(self) -> F2 {
+        F2(bitandnot_m128d(self.0, set_splat_m128d(-0.0)))
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -236,6 +242,12 @@ impl M2 {
     pub(super) fn all(self) -> bool {
         self.0[0] && self.0[1]
     }
+
+    /// −0 where it did not hold, +0 where it did: a sign to flip values with.
+    #[inline(always)]
+    pub(super) fn sign_unless(self) -> F2 {
+        F2(self.0.map(|m| if m { 0.0 } else { -0.0 }))
+    }
 }
 
 #[cfg(not(target_arch = "x86_64"))]
@@ -306,6 +318,8 @@ pub(super) trait Lanes:
     fn and(a: Self::Mask, b: Self::Mask) -> Self::Mask;
     /// Whether `m` holds in every lane.
     fn all(m: Self::Mask) -> bool;
+    /// −0 where `m` does not hold, +0 where it does.
+    fn sign_unless(m: Self::Mask) -> Self;
 }
 
 impl Lanes for F2 {
@@ -358,6 +372,10 @@ impl Lanes for F2 {
     #[inline(always)]
     fn all(m: M2) -> bool {
         m.all()
+    }
+    #[inline(always)]
+    fn sign_unless(m: M2) -> Self {
+        m.sign_unless()
     }
 }
 
@@ -418,6 +436,10 @@ impl Lanes for f64 {
     fn all(m: bool) -> bool {
         m
     }
+    #[inline(always)]
+    fn sign_unless(m: bool) -> Self {
+        if m { 0.0 } else { -0.0 }
+    }
 }
 
 #[cfg(test)]
@@ -470,6 +492,8 @@ mod tests {
                     assert_eq!(pick(x.lt(y)), p < q, "{p} < {q}");
                     assert_eq!(pick(x.gt(y)), p > q, "{p} > {q}");
                     assert!(!pick(x.lt(y).and(x.gt(y))));
+                    let sign = x.gt(y).sign_unless().lane(j);
+                    assert!(same(sign, if p > q { 0.0 } else { -0.0 }), "sign {p} > {q}");
                     assert_eq!(pick(y.gt(x).and(y.gt(x))), q > p);
                 }
                 for (lo, hi) in [(0.0, 150.0), (-0.0, 0.0), (0.0, 0.0), (-2.25, 1.5)] {

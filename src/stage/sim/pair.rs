@@ -85,6 +85,8 @@ struct State<L> {
     /// The side of h = 0 the last fast step stayed on: −0 where negative, +0 where
     /// positive (a sign to flip γ and h with).
     side: L,
+    /// γ with the side's sign.
+    side_gamma: L,
     creep_y: [L; MAX_CREEP],
     /// The sum of the creep input since the last update.
     creep_input_sum: L,
@@ -92,6 +94,8 @@ struct State<L> {
     creep_um: L,
     /// The amplifier's noise held since then, as displacement, µm.
     noise_um: L,
+    /// The two together: what the held terms add to each sample, µm.
+    held_um: L,
     /// Samples to the slower clock's next tick.
     countdown: u32,
     x1: L,
@@ -240,10 +244,18 @@ impl<L: Lanes> Plant<L> {
                 rate_r: each(&|a| a.rate.value() * a.inv_rate_corner_s_per_v),
                 h_um: each(&|a| a.h_um),
                 side: each(&|a| if a.h_um < 0.0 { -0.0 } else { 0.0 }),
+                side_gamma: each(&|a| {
+                    if a.h_um < 0.0 {
+                        -a.bw.gamma_per_v
+                    } else {
+                        a.bw.gamma_per_v
+                    }
+                }),
                 creep_y,
                 creep_input_sum: L::splat(0.0),
                 creep_um,
                 noise_um: L::splat(0.0),
+                held_um: creep_um,
                 countdown: 0,
                 // Both sections have the same input, so its history is the own mode's.
                 x1: history(false, 0),
@@ -313,6 +325,7 @@ impl<L: Lanes> Plant<L> {
             if s.countdown == 0 {
                 // The interval's start: its noise.
                 s.noise_um = c.noise_gain_um * noise();
+                s.held_um = s.creep_um + s.noise_um;
                 s.countdown = *slow_every;
             }
             let n = (samples - done).min(s.countdown as usize);
@@ -381,6 +394,7 @@ fn creep_tick<L: Lanes, const N: usize>(c: &Coefficients<L>, s: &mut State<L>) {
         creep = creep + *y;
     }
     s.creep_um = creep;
+    s.held_um = creep + s.noise_um;
     s.creep_input_sum = L::splat(0.0);
 }
 
@@ -417,7 +431,7 @@ fn step<L: Lanes, const N: usize>(
     if s.countdown == 0 {
         creep_tick::<L, N>(c, s);
     }
-    let x_qs = x_inst + s.creep_um + s.noise_um;
+    let x_qs = x_inst + s.held_um;
     // The two modes, sharing their input's history.
     let w = x_qs + s.x1 + s.x1 + s.x2;
     let [g, a1, a2] = c.own;
@@ -441,10 +455,10 @@ fn exact_step<L: Lanes>(c: &Coefficients<L>, s: &mut State<L>, alpha: L, du: L) 
     let (zero, one) = (L::splat(0.0), L::splat(1.0));
     let h = s.h_um;
     // The direction's sign: −0 where falling (a pause steps nothing either way).
-    let falling = L::select(du.gt(zero), zero, L::splat(-0.0));
+    let falling = L::sign_unless(du.gt(zero));
     let v = du.abs();
     let a = alpha.xor_sign(falling);
-    let cc = c.beta + c.gamma.xor_sign(s.side).xor_sign(falling);
+    let cc = c.beta + s.side_gamma.xor_sign(falling);
     let x = cc * v;
     // R(v) = (1 − e^(−c v))/c by its series, which holds to 5e-12 relative here.
     let r = v
@@ -460,6 +474,7 @@ fn exact_step<L: Lanes>(c: &Coefficients<L>, s: &mut State<L>, alpha: L, du: L) 
     }
     let h1 = exact_lanes(c.beta, c.gamma, alpha, h, du);
     s.side = L::select(h1.lt(zero), L::splat(-0.0), zero);
+    s.side_gamma = c.gamma.xor_sign(s.side);
     h1
 }
 
