@@ -186,9 +186,12 @@ pub fn fit(t_s: &[f64], x_um: &[f64]) -> Result<CreepModel, CreepError> {
 #[derive(Debug, Clone)]
 pub struct CreepInverse {
     a: Vec<f64>,
-    w: Vec<f64>,
+    /// Each lag's weight times `1 − a`: its share of the held creep.
+    held_w: Vec<f64>,
     lag: Vec<f64>,
-    gain: f64,
+    /// 1 over the instantaneous gain `1 + Σ w a` (formed once: the division sat on the
+    /// way from the reference to the voltage).
+    inv_gain: f64,
 }
 
 impl CreepInverse {
@@ -202,22 +205,21 @@ impl CreepInverse {
         let gain = 1.0 + model.weight.iter().zip(&a).map(|(w, a)| w * a).sum::<f64>();
         Self {
             lag: vec![0.0; a.len()],
-            w: model.weight.clone(),
+            held_w: model
+                .weight
+                .iter()
+                .zip(&a)
+                .map(|(w, a)| w * (1.0 - a))
+                .collect(),
             a,
-            gain,
+            inv_gain: 1.0 / gain,
         }
     }
 
     /// The displacement the stack must make now for the position `p_um`.
     pub fn step(&mut self, p_um: f64) -> f64 {
-        let held: f64 = self
-            .w
-            .iter()
-            .zip(&self.a)
-            .zip(&self.lag)
-            .map(|((w, a), l)| w * (1.0 - a) * l)
-            .sum();
-        let h = (p_um - held) / self.gain;
+        let held: f64 = self.held_w.iter().zip(&self.lag).map(|(w, l)| w * l).sum();
+        let h = (p_um - held) * self.inv_gain;
         for (l, a) in self.lag.iter_mut().zip(&self.a) {
             *l += a * (h - *l);
         }

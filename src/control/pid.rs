@@ -102,6 +102,10 @@ impl Validate for PidGains {
 pub struct Pid {
     gains: PidGains,
     dt_s: f64,
+    /// 1/dt and the derivative filter's pole `Tf/(Tf + dt)`, formed once (issue 18: two
+    /// divisions a tick sat on the way from the measurement to the voltage).
+    inv_dt_per_s: f64,
+    deriv_pole: f64,
     integral_v: f64,
     deriv_um_per_s: f64,
     prev_tracked_um: Option<f64>,
@@ -128,6 +132,8 @@ impl Pid {
         Self {
             gains,
             dt_s,
+            inv_dt_per_s: 1.0 / dt_s,
+            deriv_pole: gains.tf_s / (gains.tf_s + dt_s),
             integral_v: 0.0,
             deriv_um_per_s: 0.0,
             prev_tracked_um: None,
@@ -168,6 +174,7 @@ impl Pid {
             self.integral_v += old - new;
         }
         self.gains = gains;
+        self.deriv_pole = gains.tf_s / (gains.tf_s + self.dt_s);
     }
 
     /// One control step: reference, measurement and what the feedforward is expected
@@ -195,9 +202,9 @@ impl Pid {
         let tracked = measured_um - expected_um;
         let rate = self
             .prev_tracked_um
-            .map_or(0.0, |p| (tracked - p) / self.dt_s);
+            .map_or(0.0, |p| (tracked - p) * self.inv_dt_per_s);
         self.prev_tracked_um = Some(tracked);
-        let a = g.tf_s / (g.tf_s + self.dt_s);
+        let a = self.deriv_pole;
         self.deriv_um_per_s = a * self.deriv_um_per_s + (1.0 - a) * rate;
         g.proportional_derivative_v(reference_um, measured_um, expected_um, self.deriv_um_per_s)
             + self.integral_v

@@ -201,7 +201,12 @@ pub struct Detector {
     /// `growth_windows` of the configured window's time (a slow loop's longer windows
     /// need fewer), two at least.
     sustain_windows: u32,
+    /// Ticks within which a visit to the other rail counts as a swing.
+    swing_ticks: usize,
     ticks: usize,
+    /// Ticks to the end of the present window (a countdown: a division a tick would
+    /// cost more than the rest of the check).
+    window_left: usize,
     axes: [AxisWatch; 2],
 }
 
@@ -350,7 +355,9 @@ impl Detector {
             dt_s,
             window_ticks,
             sustain_windows,
+            swing_ticks: ((4.0 * config.saturation_s / dt_s).ceil() as usize).max(4),
             ticks: 0,
+            window_left: window_ticks,
             axes: [watch(Axis::X), watch(Axis::Y)],
         }
     }
@@ -375,7 +382,7 @@ impl Detector {
         feedback: bool,
     ) -> Option<TripReason> {
         let c = self.config;
-        let swing_ticks = ((4.0 * c.saturation_s / self.dt_s).ceil() as usize).max(4);
+        let swing_ticks = self.swing_ticks;
         for (i, axis) in Axis::BOTH.into_iter().enumerate() {
             for (what, v) in [
                 ("reference", reference_um[i]),
@@ -447,7 +454,12 @@ impl Detector {
             }
         }
         self.ticks += 1;
-        if feedback && self.ticks.is_multiple_of(self.window_ticks) {
+        self.window_left -= 1;
+        let window_ends = self.window_left == 0;
+        if window_ends {
+            self.window_left = self.window_ticks;
+        }
+        if feedback && window_ends {
             let n = self.window_ticks as f64;
             for (i, axis) in Axis::BOTH.into_iter().enumerate() {
                 let w = &mut self.axes[i];
