@@ -92,6 +92,8 @@ struct AxisModel {
     alpha_level_slope: f64,
     inv_max_v: f64,
     rate: FirstOrderLowPass,
+    /// The last applied voltage (the reference step's; the pair carries du instead).
+    #[cfg(test)]
     u_prev_v: f64,
     h_um: f64,
     creep_weight: f64,
@@ -138,6 +140,7 @@ impl AxisModel {
             alpha_level_slope: cfg.pzt.alpha_level_slope,
             inv_max_v: 1.0 / cfg.amplifier.max_v,
             rate: FirstOrderLowPass::with_time_constant(cfg.pzt.rate_tau_s, dt_s, 0.0),
+            #[cfg(test)]
             u_prev_v: 0.0,
             h_um: h_rest,
             creep_weight,

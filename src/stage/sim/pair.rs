@@ -78,7 +78,6 @@ struct Coefficients<L> {
 struct State<L> {
     cmd_v: L,
     amp_y: L,
-    u_prev_v: L,
     /// The filtered drive rate over its corner.
     rate_r: L,
     h_um: L,
@@ -240,7 +239,6 @@ impl<L: Lanes> Plant<L> {
             s: State {
                 cmd_v: each(&|a| a.cmd_v),
                 amp_y: each(&|a| a.amp.value()),
-                u_prev_v: each(&|a| a.u_prev_v),
                 rate_r: each(&|a| a.rate.value() * a.inv_rate_corner_s_per_v),
                 h_um: each(&|a| a.h_um),
                 side: each(&|a| if a.h_um < 0.0 { -0.0 } else { 0.0 }),
@@ -407,12 +405,13 @@ fn step<L: Lanes, const N: usize>(
     exact_n1: bool,
     bw: &[BoucWenParams; 2],
 ) -> L {
-    // The amplifier: slew limit, bandwidth, rails.
+    // The amplifier: rails (the target is clamped), slew limit, bandwidth. Its output
+    // moves by du toward a command inside the rails, so it stays inside them (as
+    // [`AxisModel::step`]'s clamp of it says) and du is the step itself.
     s.cmd_v = s.cmd_v + (target - s.cmd_v).clamp(c.neg_slew_v_per_sample, c.slew_v_per_sample);
-    s.amp_y = s.amp_y + c.amp_a * (s.cmd_v - s.amp_y);
-    let u = s.amp_y.clamp(c.min_v, c.max_v);
-    let du = u - s.u_prev_v;
-    s.u_prev_v = u;
+    let du = c.amp_a * (s.cmd_v - s.amp_y);
+    s.amp_y = s.amp_y + du;
+    let u = s.amp_y;
     // α with the level asymmetry and the rate dependence `1 + g r/(1 + r)`.
     s.rate_r = s.rate_r * c.rate_keep + c.rate_input * du;
     let r = s.rate_r.abs();
