@@ -7,6 +7,8 @@
 
 use std::f64::consts::PI;
 
+use crate::lanes::F2;
+
 /// Values this small are set to zero by the filters' `flush`. A filter decaying toward
 /// a zero input would otherwise reach subnormal numbers, which cost about a hundred
 /// cycles per operation on x86: a stage resting at 0 V ran three times slower before
@@ -62,6 +64,37 @@ impl FirstOrderLowPass {
     /// Sets the state (and so the output) to `y`.
     pub fn reset_to(&mut self, y: f64) {
         self.y = y;
+    }
+}
+
+/// One second-order section run over two signals in the two lanes of an [`F2`]
+/// ([`Biquad::lanes`]): [`Biquad::step`]'s arithmetic, so each lane gives the bits the
+/// section gives alone (issue 18: the safety detector's band filters, two per band).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct BiquadLanes {
+    b0: F2,
+    b1: F2,
+    b2: F2,
+    a1: F2,
+    a2: F2,
+    x1: F2,
+    x2: F2,
+    y1: F2,
+    y2: F2,
+}
+
+impl BiquadLanes {
+    /// Advances both lanes one sample and returns their outputs.
+    #[inline(always)]
+    pub(crate) fn step(&mut self, x: F2) -> F2 {
+        let y = self.b0 * x + self.b1 * self.x1 + self.b2 * self.x2
+            - self.a1 * self.y1
+            - self.a2 * self.y2;
+        self.x2 = self.x1;
+        self.x1 = x;
+        self.y2 = self.y1;
+        self.y1 = y;
+        y
     }
 }
 
@@ -150,6 +183,23 @@ impl Biquad {
         self.y2 = self.y1;
         self.y1 = y;
         y
+    }
+
+    /// Two copies of this section (its state as it is), one per lane of an [`F2`]: for
+    /// two signals through the same filter at once.
+    pub(crate) fn lanes(&self) -> BiquadLanes {
+        let both = F2::splat;
+        BiquadLanes {
+            b0: both(self.b0),
+            b1: both(self.b1),
+            b2: both(self.b2),
+            a1: both(self.a1),
+            a2: both(self.a2),
+            x1: both(self.x1),
+            x2: both(self.x2),
+            y1: both(self.y1),
+            y2: both(self.y2),
+        }
     }
 
     /// Sets vanishingly small state to zero (see [`flush_tiny`]); call it every few

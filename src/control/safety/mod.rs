@@ -33,7 +33,8 @@ use std::fmt;
 
 use serde::{Deserialize, Serialize};
 
-use crate::filters::Biquad;
+use crate::filters::{Biquad, BiquadLanes};
+use crate::lanes::F2;
 use crate::stage::Axis;
 use crate::validate::{FieldError, Validate, check_positive, check_range};
 mod config;
@@ -63,10 +64,10 @@ struct Band {
     /// Expected amplitude ratio of free ringing from one window to the next (the
     /// predicted closed loop's, or the open-loop mode's without a controller to predict).
     decay_per_window: f64,
-    error: Biquad,
-    reference: Biquad,
-    error_sse: f64,
-    reference_sse: f64,
+    /// The notch on the error (lane 0) and on the reference (lane 1).
+    notches: BiquadLanes,
+    /// Their band-passed squares summed over the window, the same lanes.
+    sse: F2,
     /// The band's RMS in the last `span` windows, newest last.
     history: std::collections::VecDeque<f64>,
     /// Windows decay is judged over: enough for free ringing to fall by a fifth (so a
@@ -322,10 +323,8 @@ impl Detector {
                     floor_um: config.resonance_rms_um
                         * (REFERENCE_DAMPING / zeta.max(1e-4)).max(1.0),
                     decay_per_window: decay,
-                    error: Biquad::notch(fa, band_zeta, dt_s),
-                    reference: Biquad::notch(fa, band_zeta, dt_s),
-                    error_sse: 0.0,
-                    reference_sse: 0.0,
+                    notches: Biquad::notch(fa, band_zeta, dt_s).lanes(),
+                    sse: F2::splat(0.0),
                     history: std::collections::VecDeque::with_capacity(span + 1),
                     span,
                     last_ref_rms: 0.0,
@@ -404,10 +403,9 @@ impl Detector {
             let y_loop = w.loop_model.as_mut().map(|m| m.hold(feedback_v[i]));
             for b in &mut w.bands {
                 // Band-pass = input − notch(input).
-                let be = e - b.error.step(e);
-                let br = reference_um[i] - b.reference.step(reference_um[i]);
-                b.error_sse += be * be;
-                b.reference_sse += br * br;
+                let signals = F2::new([e, reference_um[i]]);
+                let passed = signals - b.notches.step(signals);
+                b.sse = b.sse + passed * passed;
                 if let Some(y) = y_loop {
                     let bl = y - b.loop_part.step(y);
                     b.loop_sse += bl * bl;
@@ -466,16 +464,16 @@ impl Detector {
                 let rms = (w.window_sse / n).sqrt();
                 w.window_sse = 0.0;
                 for b in &mut w.bands {
-                    let band_rms = (b.error_sse / n).sqrt();
-                    let ref_rms = (b.reference_sse / n).sqrt();
+                    let [error_sse, reference_sse] = b.sse.get();
+                    let band_rms = (error_sse / n).sqrt();
+                    let ref_rms = (reference_sse / n).sqrt();
                     // Without a plant model the loop's share cannot be told: assume 1.
                     let loop_share = if w.loop_model.is_some() {
                         (b.loop_sse / n).sqrt() / band_rms.max(1e-12)
                     } else {
                         1.0
                     };
-                    b.error_sse = 0.0;
-                    b.reference_sse = 0.0;
+                    b.sse = F2::splat(0.0);
                     b.loop_sse = 0.0;
                     // Free ringing decays by `decay_per_window`; anything holding above
                     // halfway between that and 1 is being sustained by the loop.

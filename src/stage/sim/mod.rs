@@ -71,7 +71,6 @@ use crate::filters::{Biquad, FirstOrderLowPass};
 use crate::hysteresis::BoucWenParams;
 use crate::validate::{ConfigErrors, Validate};
 mod config;
-mod lanes;
 mod pair;
 pub use config::*;
 
@@ -308,11 +307,12 @@ impl SimStage {
         let rng = &mut self.rng;
         // Flushing follows the stage's own clock, not the position in a block, so the
         // output does not depend on how a waveform is cut into blocks.
-        let motion = self
-            .axes
-            .run(lanes::F2::new([ux_v, uy_v]), samples, self.sample, || {
-                lanes::F2::new([StandardNormal.sample(rng), StandardNormal.sample(rng)])
-            });
+        let motion = self.axes.run(
+            crate::lanes::F2::new([ux_v, uy_v]),
+            samples,
+            self.sample,
+            || crate::lanes::F2::new([StandardNormal.sample(rng), StandardNormal.sample(rng)]),
+        );
         self.sample += samples as u64;
         motion.get()
     }

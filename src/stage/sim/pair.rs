@@ -30,9 +30,9 @@
 //! A test holds this to the model as [`AxisModel::step`] writes it, sample by sample.
 
 use super::AxisModel;
-use super::lanes::{F2, Lanes};
 use crate::hysteresis::bouc_wen::RELAX_SERIES_LIMIT;
 use crate::hysteresis::{BoucWenParams, exact_step_n1};
+use crate::lanes::{F2, Lanes};
 
 /// The creep chain's longest length (the configuration allows up to 8 decades).
 pub(super) const MAX_CREEP: usize = 8;

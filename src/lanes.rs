@@ -1,7 +1,8 @@
-//! Two `f64` lanes, lane 0 the X axis and lane 1 the Y axis, in one SSE2 register on
-//! x86-64 (baseline there, so no run-time detection is needed; `safe_arch` keeps the
-//! intrinsics' `unsafe` inside itself) and as a plain pair elsewhere (issue 18: the plant's pair step, written in these, keeps its states in
-//! registers where the compiler's own vectorisation of `[f64; 2]` kept them in memory).
+//! Two `f64` lanes in one SSE2 register on x86-64 (baseline there, so no run-time
+//! detection is needed; `safe_arch` keeps the intrinsics' `unsafe` inside itself) and
+//! as a plain pair elsewhere. Issue 18: the simulated stage's plant steps both axes at
+//! once in these (lane 0 X, lane 1 Y), from code written once over [`Lanes`] whose
+//! `f64` instance is one axis; the safety detector runs a band's two filters in them.
 //!
 //! Every operation gives, lane by lane, the bits its scalar counterpart gives:
 //! IEEE add, subtract, multiply and divide are exact-rounded in both, nothing is fused,
@@ -19,64 +20,64 @@ use std::ops::{Add, Div, Mul, Sub};
 /// Two lanes of `f64`.
 #[cfg(target_arch = "x86_64")]
 #[derive(Debug, Clone, Copy)]
-pub(super) struct F2(m128d);
+pub(crate) struct F2(m128d);
 
 /// Two lanes of `f64`.
 #[cfg(not(target_arch = "x86_64"))]
 #[derive(Debug, Clone, Copy)]
-pub(super) struct F2([f64; 2]);
+pub(crate) struct F2([f64; 2]);
 
 /// A lane-wise comparison's result: all bits set in a lane where it held.
 #[cfg(target_arch = "x86_64")]
 #[derive(Debug, Clone, Copy)]
-pub(super) struct M2(m128d);
+pub(crate) struct M2(m128d);
 
 /// A lane-wise comparison's result.
 #[cfg(not(target_arch = "x86_64"))]
 #[derive(Debug, Clone, Copy)]
-pub(super) struct M2([bool; 2]);
+pub(crate) struct M2([bool; 2]);
 
 #[cfg(target_arch = "x86_64")]
 impl F2 {
     /// Both lanes `v`.
     #[inline(always)]
-    pub(super) fn splat(v: f64) -> Self {
+    pub(crate) fn splat(v: f64) -> Self {
         Self(set_splat_m128d(v))
     }
 
     /// Lane 0 `v[0]`, lane 1 `v[1]`.
     #[inline(always)]
-    pub(super) fn new(v: [f64; 2]) -> Self {
+    pub(crate) fn new(v: [f64; 2]) -> Self {
         Self(m128d::from_array(v))
     }
 
     /// The lanes as an array.
     #[inline(always)]
-    pub(super) fn get(self) -> [f64; 2] {
+    pub(crate) fn get(self) -> [f64; 2] {
         self.0.to_array()
     }
 
     /// `|x|` per lane (the sign bit cleared, as `f64::abs`).
     #[inline(always)]
-    pub(super) fn abs(self) -> Self {
+    pub(crate) fn abs(self) -> Self {
         Self(bitandnot_m128d(set_splat_m128d(-0.0), self.0))
     }
 
     /// `x` with its sign bit flipped where `signs`' is set (`signs` holds ±0).
     #[inline(always)]
-    pub(super) fn xor_sign(self, signs: Self) -> Self {
+    pub(crate) fn xor_sign(self, signs: Self) -> Self {
         Self(bitxor_m128d(self.0, signs.0))
     }
 
     /// `if a < b { a } else { b }` per lane.
     #[inline(always)]
-    pub(super) fn min(self, other: Self) -> Self {
+    pub(crate) fn min(self, other: Self) -> Self {
         Self(min_m128d(self.0, other.0))
     }
 
     /// `if x < lo { lo } else if x > hi { hi } else { x }` per lane (for `lo ≤ hi`).
     #[inline(always)]
-    pub(super) fn clamp(self, lo: Self, hi: Self) -> Self {
+    pub(crate) fn clamp(self, lo: Self, hi: Self) -> Self {
         // MAXPD a, b gives `a > b ? a : b` and MINPD `a < b ? a : b`: with the bound
         // first, an equal or NaN x comes back as it is.
         Self(min_m128d(hi.0, max_m128d(lo.0, self.0)))
@@ -84,13 +85,13 @@ impl F2 {
 
     /// Lanes where `self < other`.
     #[inline(always)]
-    pub(super) fn lt(self, other: Self) -> M2 {
+    pub(crate) fn lt(self, other: Self) -> M2 {
         M2(cmp_lt_mask_m128d(self.0, other.0))
     }
 
     /// Lanes where `self > other`.
     #[inline(always)]
-    pub(super) fn gt(self, other: Self) -> M2 {
+    pub(crate) fn gt(self, other: Self) -> M2 {
         M2(cmp_gt_mask_m128d(self.0, other.0))
     }
 }
@@ -99,7 +100,7 @@ impl F2 {
 impl M2 {
     /// `if m { a } else { b }` per lane.
     #[inline(always)]
-    pub(super) fn select(self, a: F2, b: F2) -> F2 {
+    pub(crate) fn select(self, a: F2, b: F2) -> F2 {
         F2(bitor_m128d(
             bitand_m128d(self.0, a.0),
             bitandnot_m128d(self.0, b.0),
@@ -108,19 +109,19 @@ impl M2 {
 
     /// Both conditions.
     #[inline(always)]
-    pub(super) fn and(self, other: Self) -> Self {
+    pub(crate) fn and(self, other: Self) -> Self {
         Self(bitand_m128d(self.0, other.0))
     }
 
     /// Whether it held in both lanes.
     #[inline(always)]
-    pub(super) fn all(self) -> bool {
+    pub(crate) fn all(self) -> bool {
         move_mask_m128d(self.0) == 0b11
     }
 
     /// −0 where it did not hold, +0 where it did: a sign to flip values with.
     #[inline(always)]
-    pub(super) fn sign_unless(self) -> F2 {
+    pub(crate) fn sign_unless(self) -> F2 {
         F2(bitandnot_m128d(self.0, set_splat_m128d(-0.0)))
     }
 }
@@ -151,31 +152,31 @@ lane_op!(Div, div, div_m128d);
 impl F2 {
     /// Both lanes `v`.
     #[inline(always)]
-    pub(super) fn splat(v: f64) -> Self {
+    pub(crate) fn splat(v: f64) -> Self {
         Self([v, v])
     }
 
     /// Lane 0 `v[0]`, lane 1 `v[1]`.
     #[inline(always)]
-    pub(super) fn new(v: [f64; 2]) -> Self {
+    pub(crate) fn new(v: [f64; 2]) -> Self {
         Self(v)
     }
 
     /// The lanes as an array.
     #[inline(always)]
-    pub(super) fn get(self) -> [f64; 2] {
+    pub(crate) fn get(self) -> [f64; 2] {
         self.0
     }
 
     /// `|x|` per lane.
     #[inline(always)]
-    pub(super) fn abs(self) -> Self {
+    pub(crate) fn abs(self) -> Self {
         Self(self.0.map(f64::abs))
     }
 
     /// `x` with its sign bit flipped where `signs`' is set (`signs` holds ±0).
     #[inline(always)]
-    pub(super) fn xor_sign(self, signs: Self) -> Self {
+    pub(crate) fn xor_sign(self, signs: Self) -> Self {
         Self(std::array::from_fn(|j| {
             f64::from_bits(self.0[j].to_bits() ^ signs.0[j].to_bits())
         }))
@@ -183,7 +184,7 @@ impl F2 {
 
     /// `if a < b { a } else { b }` per lane.
     #[inline(always)]
-    pub(super) fn min(self, other: Self) -> Self {
+    pub(crate) fn min(self, other: Self) -> Self {
         Self(std::array::from_fn(|j| {
             if self.0[j] < other.0[j] {
                 self.0[j]
@@ -195,7 +196,7 @@ impl F2 {
 
     /// `if x < lo { lo } else if x > hi { hi } else { x }` per lane.
     #[inline(always)]
-    pub(super) fn clamp(self, lo: Self, hi: Self) -> Self {
+    pub(crate) fn clamp(self, lo: Self, hi: Self) -> Self {
         Self(std::array::from_fn(|j| {
             let x = self.0[j];
             if x < lo.0[j] {
@@ -210,13 +211,13 @@ impl F2 {
 
     /// Lanes where `self < other`.
     #[inline(always)]
-    pub(super) fn lt(self, other: Self) -> M2 {
+    pub(crate) fn lt(self, other: Self) -> M2 {
         M2(std::array::from_fn(|j| self.0[j] < other.0[j]))
     }
 
     /// Lanes where `self > other`.
     #[inline(always)]
-    pub(super) fn gt(self, other: Self) -> M2 {
+    pub(crate) fn gt(self, other: Self) -> M2 {
         M2(std::array::from_fn(|j| self.0[j] > other.0[j]))
     }
 }
@@ -225,7 +226,7 @@ impl F2 {
 impl M2 {
     /// `if m { a } else { b }` per lane.
     #[inline(always)]
-    pub(super) fn select(self, a: F2, b: F2) -> F2 {
+    pub(crate) fn select(self, a: F2, b: F2) -> F2 {
         F2(std::array::from_fn(
             |j| if self.0[j] { a.0[j] } else { b.0[j] },
         ))
@@ -233,19 +234,19 @@ impl M2 {
 
     /// Both conditions.
     #[inline(always)]
-    pub(super) fn and(self, other: Self) -> Self {
+    pub(crate) fn and(self, other: Self) -> Self {
         Self([self.0[0] && other.0[0], self.0[1] && other.0[1]])
     }
 
     /// Whether it held in both lanes.
     #[inline(always)]
-    pub(super) fn all(self) -> bool {
+    pub(crate) fn all(self) -> bool {
         self.0[0] && self.0[1]
     }
 
     /// −0 where it did not hold, +0 where it did: a sign to flip values with.
     #[inline(always)]
-    pub(super) fn sign_unless(self) -> F2 {
+    pub(crate) fn sign_unless(self) -> F2 {
         F2(self.0.map(|m| if m { 0.0 } else { -0.0 }))
     }
 }
@@ -275,14 +276,14 @@ lane_op!(Div, div, /);
 impl F2 {
     /// Lane `j`.
     #[inline(always)]
-    pub(super) fn lane(self, j: usize) -> f64 {
+    pub(crate) fn lane(self, j: usize) -> f64 {
         self.get()[j]
     }
 }
 
 /// What the plant's step needs of its lanes: one axis ([`f64`], the reference its test
 /// compares against) or both ([`F2`]), with the same arithmetic.
-pub(super) trait Lanes:
+pub(crate) trait Lanes:
     Copy
     + std::fmt::Debug
     + Add<Output = Self>
