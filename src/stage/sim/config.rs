@@ -55,7 +55,8 @@ pub struct AmplifierConfig {
     pub bandwidth_hz: f64,
     /// Largest output slew rate, V/s.
     pub slew_v_per_s: f64,
-    /// Output voltage noise, V rms over the plant bandwidth.
+    /// Output voltage noise, V rms as white noise at the stage's sample rate (its density
+    /// in band; the simulated amplifier band-limits it, see the module's doc).
     pub noise_v_rms: f64,
 }
 

@@ -55,12 +55,17 @@
 //! 6. **Sensor**: white noise and quantisation at 50 kHz (the paper's laser heads),
 //!    giving the paper's 30 nm (6σ) resolution.
 //!
-//! Fixed-step at the configured rate (50 kHz by default). The amplifier noise comes from
-//! a seeded xoshiro256++ generator drawn in a fixed order, one pair a sample; the sensor
-//! noise of sample i from a small generator keyed by (seed, i), so it is drawn only for
-//! the samples that are read (a host loop that holds a voltage for five samples reads
-//! one: issue 18) and still does not depend on how the samples are read. A given seed
-//! gives the same output bit for bit on every run.
+//! Fixed-step at the configured rate (50 kHz by default). The amplifier's noise is
+//! band-limited by the amplifier itself: it is drawn once every D samples (D keeps at
+//! least three draws per period of the amplifier's bandwidth, 5 at the defaults) and held,
+//! each draw with `1/√D` of `noise_v_rms`, so its density in band is that of white noise
+//! of `noise_v_rms` per sample. The draws come from a seeded xoshiro256++ generator, one
+//! pair an interval, in a fixed order. The sensor noise of sample i comes from a small
+//! generator keyed by (seed, i), so it is drawn only for the samples that are read (a host
+//! loop that holds a voltage for five samples reads one: issue 18) and still does not
+//! depend on how the samples are read. A given seed gives the same output bit for bit on
+//! every run. How the samples are computed, and what that changes (nothing beyond
+//! rounding, and the creep term's hold over the same interval), is the `pair` module's doc.
 
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
