@@ -7,7 +7,7 @@
 
 use std::f64::consts::PI;
 
-use crate::lanes::F2;
+use crate::lanes::{F2, Lanes};
 
 /// Values this small are set to zero by the filters' `flush`. A filter decaying toward
 /// a zero input would otherwise reach subnormal numbers, which cost about a hundred
@@ -87,15 +87,26 @@ impl BiquadLanes {
     /// Advances both lanes one sample and returns their outputs.
     #[inline(always)]
     pub(crate) fn step(&mut self, x: F2) -> F2 {
-        let y = self.b0 * x + self.b1 * self.x1 + self.b2 * self.x2
-            - self.a1 * self.y1
-            - self.a2 * self.y2;
-        self.x2 = self.x1;
-        self.x1 = x;
-        self.y2 = self.y1;
-        self.y1 = y;
-        y
+        let b = [self.b0, self.b1, self.b2, self.a1, self.a2];
+        direct_form_1(
+            b,
+            [&mut self.x1, &mut self.x2, &mut self.y1, &mut self.y2],
+            x,
+        )
     }
+}
+
+/// One step of a section in direct form I, `b = [b0, b1, b2, a1, a2]` and `state =
+/// [x₋₁, x₋₂, y₋₁, y₋₂]`, in one lane or two.
+#[inline(always)]
+fn direct_form_1<L: Lanes>(b: [L; 5], state: [&mut L; 4], x: L) -> L {
+    let [x1, x2, y1, y2] = state;
+    let y = b[0] * x + b[1] * *x1 + b[2] * *x2 - b[3] * *y1 - b[4] * *y2;
+    *x2 = *x1;
+    *x1 = x;
+    *y2 = *y1;
+    *y1 = y;
+    y
 }
 
 /// A second-order section in direct form I:
@@ -175,14 +186,12 @@ impl Biquad {
     /// Advances one sample and returns the output.
     #[inline(always)]
     pub fn step(&mut self, x: f64) -> f64 {
-        let y = self.b0 * x + self.b1 * self.x1 + self.b2 * self.x2
-            - self.a1 * self.y1
-            - self.a2 * self.y2;
-        self.x2 = self.x1;
-        self.x1 = x;
-        self.y2 = self.y1;
-        self.y1 = y;
-        y
+        let b = [self.b0, self.b1, self.b2, self.a1, self.a2];
+        direct_form_1(
+            b,
+            [&mut self.x1, &mut self.x2, &mut self.y1, &mut self.y2],
+            x,
+        )
     }
 
     /// Two copies of this section (its state as it is), one per lane of an [`F2`]: for
