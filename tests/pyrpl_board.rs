@@ -44,18 +44,24 @@ fn host_loop(stage: &mut SimStage) -> ClosedLoop<&mut SimStage> {
     ClosedLoop::new(stage, config, models).unwrap()
 }
 
-/// The PPF loop planned (IIR at loops 1000) and loaded onto `emulator`'s board.
-fn loaded(emulator: &PyrplEmulator) -> (PyrplBoard, loader::BoardLoop) {
-    let wiring = RedPitayaConfig::default();
-    let plan = loader::plan(
+/// The PPF loop planned for X through `wiring` (IIR at loops 1000, the amplifier's
+/// 0–150 V).
+fn ppf_plan(wiring: &RedPitayaConfig) -> loader::BoardLoop {
+    loader::plan(
         &ppf(),
         Axis::X,
-        &wiring,
+        wiring,
         1000,
         &IirFormat::PYRPL,
         [0.0, 150.0],
     )
-    .unwrap();
+    .unwrap()
+}
+
+/// The PPF loop planned (IIR at loops 1000) and loaded onto `emulator`'s board.
+fn loaded(emulator: &PyrplEmulator) -> (PyrplBoard, loader::BoardLoop) {
+    let wiring = RedPitayaConfig::default();
+    let plan = ppf_plan(&wiring);
     let mut board = PyrplBoard::connect(&emulator.addr.to_string(), wiring).unwrap();
     board.load(&plan).unwrap();
     (board, plan)
@@ -139,15 +145,7 @@ fn each_injected_fault_ends_disarmed_at_zero_volts_and_the_driver_works_after() 
         timeout_ms: 300,
         ..RedPitayaConfig::default()
     };
-    let plan = loader::plan(
-        &ppf(),
-        Axis::X,
-        &wiring,
-        1000,
-        &IirFormat::PYRPL,
-        [0.0, 150.0],
-    )
-    .unwrap();
+    let plan = ppf_plan(&wiring);
     let mut board = PyrplBoard::connect(&emulator.addr.to_string(), wiring).unwrap();
     use piezo_workbench::stage::pyrpl::registers::slot;
     for (fault, expect) in [

@@ -347,9 +347,22 @@ impl SimStage {
         )
     }
 
+    /// After a block: a plant whose state is no longer finite is a fault on that axis
+    /// (the stage is reset to rest at 0 V).
+    #[inline(always)]
+    fn check_diverged(&mut self) -> Result<(), StageError> {
+        match self.axes.diverged_lane() {
+            None => Ok(()),
+            Some(j) => {
+                let axis = if j == 0 { Axis::X } else { Axis::Y };
+                Err(self.fault_to_safe(StageError::Diverged { axis }))
+            }
+        }
+    }
+
     fn fault_to_safe(&mut self, err: StageError) -> StageError {
         // Best effort: a non-finite plant cannot be ramped, so reset it to rest at 0 V.
-        if !(self.axes.is_finite(0) && self.axes.is_finite(1)) {
+        if self.axes.diverged_lane().is_some() {
             self.axes = Self::axes(&self.config);
         } else {
             let _ = self.go_safe();
@@ -412,12 +425,9 @@ impl Stage for SimStage {
             out.x_um.push(x);
             out.y_um.push(y);
         }
-        let finite = self.axes.finite().get();
-        for (axis, ok) in [(Axis::X, finite[0] == 1.0), (Axis::Y, finite[1] == 1.0)] {
-            if !ok {
-                out.clear();
-                return Err(self.fault_to_safe(StageError::Diverged { axis }));
-            }
+        if let Err(e) = self.check_diverged() {
+            out.clear();
+            return Err(e);
         }
         Ok(())
     }
@@ -439,12 +449,7 @@ impl Stage for SimStage {
             let (x, y) = self.read(motion);
             last = [x, y];
         }
-        let finite = self.axes.finite().get();
-        for (axis, ok) in [(Axis::X, finite[0] == 1.0), (Axis::Y, finite[1] == 1.0)] {
-            if !ok {
-                return Err(self.fault_to_safe(StageError::Diverged { axis }));
-            }
-        }
+        self.check_diverged()?;
         Ok(last)
     }
 

@@ -346,20 +346,20 @@ impl<L: Lanes> Plant<L> {
             .clamp(self.c.min_v.lane(j), self.c.max_v.lane(j))
     }
 
-    /// Whether lane `j`'s states are finite.
-    pub(super) fn is_finite(&self, j: usize) -> bool {
-        self.finite().lane(j) == 1.0
-    }
-
-    /// 1 in each lane whose states are finite, else 0: in one pass, since the stage
+    /// The first lane whose states are not finite, if any: in one pass, since the stage
     /// asks after every block (x·0 is ±0 for a finite x and NaN for any other).
     #[inline(always)]
-    pub(super) fn finite(&self) -> L {
+    pub(super) fn diverged_lane(&self) -> Option<usize> {
         let s = &self.s;
         let zero = L::splat(0.0);
         let sum =
             s.h_um * zero + s.amp_y * zero + s.creep_um * zero + s.own_y1 * zero + s.rot_y1 * zero;
-        L::select(sum.abs().lt(L::splat(1.0)), L::splat(1.0), zero)
+        let finite = sum.abs().lt(L::splat(1.0));
+        if L::all(finite) {
+            return None;
+        }
+        let flags = L::select(finite, L::splat(1.0), zero);
+        (0..L::WIDTH).find(|&j| flags.lane(j) != 1.0)
     }
 
     /// Lane `j`'s Bouc–Wen parameters (with the derived k).
