@@ -37,7 +37,7 @@ fn bench(c: &mut Criterion) {
     group.throughput(Throughput::Elements(u.len() as u64));
     let p = BoucWenParams::REFERENCE;
     group.bench_function("single_candidate_cost", |b| {
-        b.iter(|| problem.rmse(black_box(&p)))
+        b.iter(|| problem.rmse(black_box(&p), problem.conditioned_h_um(&p)))
     });
     group.finish();
 

@@ -17,6 +17,7 @@ use serde::{Deserialize, Serialize};
 use crate::atomic_file;
 use crate::control::ControlConfig;
 use crate::hysteresis::BoucWenParams;
+use crate::hysteresis::class::{ClassModel, HysteresisClass};
 use crate::stage::SimStageConfig;
 use crate::validate::{ConfigErrors, FieldError, Validate};
 
@@ -106,6 +107,34 @@ pub struct HysteresisModels {
     /// the dynamic feedforward compensates it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub creep: Option<crate::control::creep::CreepModels>,
+    /// The hysteresis class the feedforward inverts: `bouc-wen` (the models above, the
+    /// default) or a richer one whose per-axis models are `x_class`/`y_class`.
+    #[serde(default, skip_serializing_if = "is_bouc_wen")]
+    pub class: HysteresisClass,
+    /// The X axis's model of the richer class.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub x_class: Option<ClassModel>,
+    /// The Y axis's model of the richer class.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub y_class: Option<ClassModel>,
+}
+
+fn is_bouc_wen(c: &HysteresisClass) -> bool {
+    *c == HysteresisClass::BoucWen
+}
+
+impl HysteresisModels {
+    /// The richer class's models the feedforward inverts, per axis: each axis that has a
+    /// model of the session's class uses it; the others (and every axis when the class
+    /// is Bouc–Wen) invert `x`/`y`.
+    pub fn class_models(&self) -> [Option<ClassModel>; 2] {
+        let pick = |m: &Option<ClassModel>| {
+            m.as_ref()
+                .filter(|m| self.class != HysteresisClass::BoucWen && m.class() == self.class)
+                .cloned()
+        };
+        [pick(&self.x_class), pick(&self.y_class)]
+    }
 }
 
 impl Validate for HysteresisModels {
@@ -123,6 +152,23 @@ impl Validate for HysteresisModels {
         }
         if let Some(c) = &self.creep {
             c.validate(&crate::validate::join(path, "creep"), errors);
+        }
+        for (name, model) in [("x_class", &self.x_class), ("y_class", &self.y_class)] {
+            if let Some(m) = model {
+                if !m.is_valid() {
+                    errors.push(FieldError {
+                        field: crate::validate::join(path, name),
+                        value: format!("{m:?}"),
+                        expected: "finite parameters (positive, increasing thresholds and non-negative weights for prandtl-ishlinskii; n = 1 for asymmetric-bouc-wen)".into(),
+                    });
+                } else if self.class != HysteresisClass::BoucWen && m.class() != self.class {
+                    errors.push(FieldError {
+                        field: crate::validate::join(path, name),
+                        value: m.class().name().into(),
+                        expected: format!("a model of the session's class `{}`", self.class.name()),
+                    });
+                }
+            }
         }
     }
 }

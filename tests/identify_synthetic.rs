@@ -8,7 +8,7 @@ use std::f64::consts::PI;
 
 use piezo_workbench::hysteresis::BoucWenParams;
 use piezo_workbench::identify::synth::synthetic_displacement;
-use piezo_workbench::identify::{FitSettings, Method, fit, problem_for};
+use piezo_workbench::identify::{FitSettings, Method, Problem, fit, problem_for};
 
 const N: usize = 40_000;
 const SIGMA_UM: f64 = 0.01;
@@ -231,4 +231,64 @@ fn the_default_fit_reaches_the_noise_floor_from_every_seed() {
         }
     }
     assert!(worst.0 < 1.05, "seed {}: J = {:.3} σ", worst.1, worst.0);
+}
+
+/// The search box is where the search starts, not a wall (issue 29). A stack whose loop
+/// closes within a few volts (β = 0.25 /V, against the default box's 20/U = 0.15 /V for
+/// this 130 V record) has its best point outside the default box. The fit says that β
+/// ended on its upper bound, widens the box, and reaches the noise floor;
+/// `--strict-bounds` keeps the wall and says where the best point stuck.
+#[test]
+fn a_best_point_outside_the_default_box_is_named_and_reached_by_widening_it() {
+    let truth = bw(0.36, 0.3, 0.25, 0.05);
+    let u = cosine();
+    let x = synthetic_displacement(&truth, &u, SIGMA_UM, 4242);
+    let settings = FitSettings::default();
+    let problem = problem_for(&u, &x, &settings).unwrap();
+    let beta_upper = problem.bounds().upper()[2];
+    assert!(
+        beta_upper < truth.beta_per_v,
+        "the default box holds β: {beta_upper}"
+    );
+    let r = fit(&problem, &settings, &mut [], None).unwrap();
+    println!(
+        "widened: {:?}; rmse {} µm; {:?}",
+        r.bound_warnings, r.rmse_um, r.params
+    );
+    assert!(
+        r.bound_warnings
+            .iter()
+            .any(|w| w.starts_with("beta ended on its upper bound")),
+        "{:?}",
+        r.bound_warnings
+    );
+    assert!(
+        r.rmse_um <= 1.05 * SIGMA_UM,
+        "widened fit: {} µm",
+        r.rmse_um
+    );
+    assert!(
+        (r.params.beta_per_v / truth.beta_per_v - 1.0).abs() < 0.1,
+        "{:?}",
+        r.params
+    );
+    assert!(
+        r.bounds[2].1 > truth.beta_per_v,
+        "the reported box is the widened one"
+    );
+
+    let strict = FitSettings {
+        strict_bounds: true,
+        ..FitSettings::default()
+    };
+    let r = fit(&problem, &strict, &mut [], None).unwrap();
+    println!("strict: {:?}; rmse {} µm", r.bound_warnings, r.rmse_um);
+    assert!(r.rmse_um > 1.5 * SIGMA_UM, "strict fit: {} µm", r.rmse_um);
+    assert!(
+        r.bound_warnings
+            .iter()
+            .any(|w| w.starts_with("beta sits on the upper bound")),
+        "{:?}",
+        r.bound_warnings
+    );
 }

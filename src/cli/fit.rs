@@ -9,7 +9,8 @@ use piezo_workbench::drive_file::Drive;
 use piezo_workbench::hysteresis::BoucWenParams;
 use piezo_workbench::identify::synth::synthetic_displacement_in;
 use piezo_workbench::identify::{
-    Bounds, FitResult, FitSettings, FreeParams, Method, Observer, Progress, fit, problem_for,
+    Bounds, FitResult, FitSettings, FreeParams, InitialState, Method, Observer, Progress, fit,
+    problem_for,
 };
 use piezo_workbench::session::Session;
 use piezo_workbench::stage::Axis;
@@ -19,6 +20,9 @@ use serde::Serialize;
 use super::table::{emit, row};
 use super::{JsonOpt, choice};
 use piezo_workbench::hysteresis::Discretisation;
+use piezo_workbench::hysteresis::class::HysteresisClass;
+use piezo_workbench::identify::classes::{ClassFit, fit_class};
+use piezo_workbench::identify::prandtl_ishlinskii::PiFit;
 
 /// `fit`: the Bouc–Wen model fitted to a recorded sweep.
 #[derive(Debug, clap::Args)]
@@ -60,6 +64,22 @@ pub struct FitArgs {
     /// Override the search box, e.g. k=0.1:1,alpha=-0.5:0.5.
     #[arg(long)]
     pub bounds: Option<String>,
+    /// Keep the search box as a wall (by default a bound the best point ends on is
+    /// widened and the fit run again, at most twice).
+    #[arg(long)]
+    pub strict_bounds: bool,
+    /// The hysteretic state at the first sample: `free` (searched as h0), `rest` (h = 0,
+    /// a virgin stack) or `conditioned` (cycled over the record's range, SPEC §3).
+    #[arg(long, value_parser = choice::<InitialState>(), default_value = "free")]
+    pub initial_state: InitialState,
+    /// The hysteresis class: `bouc-wen` (SPEC §3), `asymmetric-bouc-wen` (with a δ·u²
+    /// input term) or `prandtl-ishlinskii` (twelve play operators and a quadratic input
+    /// function).
+    #[arg(long, value_parser = choice::<HysteresisClass>(), default_value = "bouc-wen")]
+    pub model: HysteresisClass,
+    /// Fit every class and list them side by side (RMSE, parameter count, wall time).
+    #[arg(long, conflicts_with_all = ["save_session", "out"])]
+    pub compare: bool,
     #[command(flatten)]
     pub json: JsonOpt,
     /// Store the fitted model in this session file (created from the default if absent).
@@ -129,10 +149,15 @@ struct ParamsJson {
     gamma: f64,
     n: f64,
     x0: f64,
+    /// The asymmetric class's δ, µm/V² (absent for classic Bouc–Wen).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    delta: Option<f64>,
 }
 
 #[derive(Serialize)]
 struct FitJson<'a> {
+    /// The hysteresis class fitted.
+    model: &'static str,
     params: ParamsJson,
     rmse_um: f64,
     evaluations: usize,
@@ -156,8 +181,30 @@ struct FitJson<'a> {
     correlation: Vec<Vec<f64>>,
     /// The rows and columns of `correlation`.
     correlation_params: Vec<&'static str>,
-    /// Residual standard deviation behind the errors, µm.
+    /// The hysteretic state at the first sample, µm (searched, or as assumed).
+    h0_um: f64,
+    /// Its standard error, µm (absent unless searched).
+    h0_std_err_um: Option<f64>,
+    /// The range of states the fitted model can reach, µm.
+    h0_range_um: [f64; 2],
+    /// How the first sample's state was taken: free, rest or conditioned.
+    initial_state: &'static str,
+    /// Residual standard deviation, µm.
     sigma_um: Option<f64>,
+    /// Independent residuals' worth of samples the record holds (its length for white
+    /// residuals), from the residual's autocorrelation.
+    effective_samples: Option<f64>,
+    /// The Bartlett kernel's lag behind the standard errors, samples.
+    hac_lag: Option<usize>,
+    /// The classical standard errors (right only for white residuals), for comparison.
+    std_err_white: StdErrJson,
+    /// Variance inflation factor of each searched parameter.
+    vif: std::collections::BTreeMap<&'static str, f64>,
+    /// What 10 % of each searched parameter does to the model with the others refitted
+    /// (rms, as a share of the record's range): what `identifiable` rests on.
+    effect_10pct: std::collections::BTreeMap<&'static str, f64>,
+    /// Condition number of the scaled normal matrix.
+    condition: Option<f64>,
     /// Whether every searched parameter is determined on its own by this record.
     identifiable: Option<bool>,
     /// What is not, in words.
@@ -179,6 +226,10 @@ struct StdErrJson {
     n: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     x0: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    h0: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    delta: Option<f64>,
 }
 
 /// The fit's uncertainty in the JSON's shapes: standard errors by name, and the
@@ -189,24 +240,11 @@ fn uncertainty_json(
     let Some(u) = u else {
         return (StdErrJson::default(), Vec::new(), Vec::new());
     };
-    let order: Vec<usize> = ["k", "alpha", "beta", "gamma", "n", "x0"]
+    let order: Vec<usize> = ["k", "alpha", "beta", "gamma", "n", "x0", "h0", "delta"]
         .iter()
         .filter_map(|n| u.names.iter().position(|m| m == n))
         .collect();
-    let se = |name: &str| {
-        u.names
-            .iter()
-            .position(|m| *m == name)
-            .map(|i| u.std_err[i])
-    };
-    let std_err = StdErrJson {
-        k: se("k"),
-        alpha: se("alpha"),
-        beta: se("beta"),
-        gamma: se("gamma"),
-        n: se("n"),
-        x0: se("x0"),
-    };
+    let std_err = std_err_json(&u.names, &u.std_err);
     let correlation = order
         .iter()
         .map(|&i| order.iter().map(|&j| u.correlation[i][j]).collect())
@@ -216,6 +254,21 @@ fn uncertainty_json(
         correlation,
         order.iter().map(|&i| u.names[i]).collect(),
     )
+}
+
+/// Standard errors by name.
+fn std_err_json(names: &[&str], values: &[f64]) -> StdErrJson {
+    let se = |name: &str| names.iter().position(|m| *m == name).map(|i| values[i]);
+    StdErrJson {
+        k: se("k"),
+        alpha: se("alpha"),
+        beta: se("beta"),
+        gamma: se("gamma"),
+        n: se("n"),
+        x0: se("x0"),
+        h0: se("h0"),
+        delta: se("delta"),
+    }
 }
 
 fn parse_bounds(spec: &str, free: &FreeParams, defaults: &Bounds) -> Result<Bounds> {
@@ -274,9 +327,11 @@ pub fn run_fit(args: &FitArgs) -> Result<()> {
         free: FreeParams {
             fit_x0: !args.fix_x0,
             fit_n: args.fit_n,
+            initial: args.initial_state,
             ..FreeParams::default()
         },
         discretisation: args.discretisation,
+        strict_bounds: args.strict_bounds,
         ..FitSettings::default()
     };
     if let Some(g) = args.generations {
@@ -300,6 +355,45 @@ pub fn run_fit(args: &FitArgs) -> Result<()> {
         .map_err(|e| anyhow!("{}: {e}", args.sweep.display()))?;
         settings.bounds = Some(parse_bounds(spec, &settings.free, &defaults)?);
     }
+    if args.compare {
+        return compare(args, record, &settings);
+    }
+    if args.model == HysteresisClass::PrandtlIshlinskii {
+        let r = fit_class(
+            &record.voltage_v,
+            &record.displacement_um,
+            args.model,
+            &settings,
+            &mut [],
+            None,
+        )
+        .map_err(|e| anyhow!("{}: {e}", args.sweep.display()))?;
+        let ClassFit::PrandtlIshlinskii(r) = r else {
+            bail!("internal: the Prandtl–Ishlinskii fit returned another class");
+        };
+        if let Some(out) = &args.out {
+            let model = ClassFit::PrandtlIshlinskii(r.clone()).model_over(&record.voltage_v);
+            write_model_vs_measured(out, sweep.t_s.as_deref(), record, &model)?;
+        }
+        if let Some(path) = &args.save_session {
+            save_class_model(path, args, &ClassFit::PrandtlIshlinskii(r.clone()), None)?;
+        }
+        return print_pi(args, &r, record.voltage_v.len());
+    }
+    settings.free.asymmetric = args.model == HysteresisClass::AsymmetricBoucWen;
+    if settings.free.asymmetric
+        && let Some(b) = &settings.bounds
+        && b.dim() != settings.free.names().len()
+    {
+        let defaults = piezo_workbench::identify::problem::default_bounds(
+            &record.voltage_v,
+            &record.displacement_um,
+            &settings.free,
+        )
+        .map_err(|e| anyhow!("{}: {e}", args.sweep.display()))?;
+        let spec = args.bounds.as_deref().unwrap_or("");
+        settings.bounds = Some(parse_bounds(spec, &settings.free, &defaults)?);
+    }
     let problem = problem_for(&record.voltage_v, &record.displacement_um, &settings)
         .map_err(|e| anyhow!("{}: {e}", args.sweep.display()))?;
     let bar = ProgressBar::new(settings.stop.max_generations as u64);
@@ -313,11 +407,13 @@ pub fn run_fit(args: &FitArgs) -> Result<()> {
     let result = fit(&problem, &settings, &mut [&mut observer], None)?;
     bar.finish_and_clear();
 
+    let class_fit = ClassFit::BoucWen(result.clone());
     if let Some(out) = &args.out {
-        write_model_vs_measured(out, sweep.t_s.as_deref(), record, &result.params)?;
+        let model = class_fit.model_over(&record.voltage_v);
+        write_model_vs_measured(out, sweep.t_s.as_deref(), record, &model)?;
     }
     if let Some(path) = &args.save_session {
-        save_model(path, args, &result)?;
+        save_class_model(path, args, &class_fit, Some(&result))?;
     }
     print_fit(args, &result, record.voltage_v.len())
 }
@@ -325,17 +421,42 @@ pub fn run_fit(args: &FitArgs) -> Result<()> {
 fn print_fit(args: &FitArgs, r: &FitResult, samples: usize) -> Result<()> {
     let p = r.params;
     let (std_err, correlation, correlation_params) = uncertainty_json(r.uncertainty.as_ref());
+    let unc = r.uncertainty.as_ref();
     let json = FitJson {
+        h0_std_err_um: std_err.h0,
         std_err,
         correlation,
         correlation_params,
-        sigma_um: r.uncertainty.as_ref().map(|u| u.sigma_um),
-        identifiable: r.uncertainty.as_ref().map(|u| u.identifiable),
-        warnings: r
-            .uncertainty
-            .as_ref()
-            .map(|u| u.warnings.clone())
+        h0_um: r.h0_um,
+        h0_range_um: [r.h0_range_um.0, r.h0_range_um.1],
+        initial_state: r.initial_state.name(),
+        sigma_um: unc.map(|u| u.sigma_um),
+        effective_samples: unc.map(|u| u.effective_samples),
+        hac_lag: unc.map(|u| u.hac_lag),
+        std_err_white: unc
+            .map(|u| std_err_json(&u.names, &u.std_err_white))
             .unwrap_or_default(),
+        vif: unc
+            .map(|u| u.names.iter().copied().zip(u.vif.iter().copied()).collect())
+            .unwrap_or_default(),
+        effect_10pct: unc
+            .map(|u| {
+                u.names
+                    .iter()
+                    .copied()
+                    .zip(u.effect_10pct.iter().copied())
+                    .collect()
+            })
+            .unwrap_or_default(),
+        condition: unc.map(|u| u.condition),
+        identifiable: unc.map(|u| u.identifiable),
+        warnings: unc
+            .map(|u| u.warnings.clone())
+            .unwrap_or_default()
+            .into_iter()
+            .chain(r.bound_warnings.iter().cloned())
+            .collect(),
+        model: args.model.name(),
         params: ParamsJson {
             k: p.k_um_per_v,
             alpha: p.alpha_um_per_v,
@@ -343,6 +464,7 @@ fn print_fit(args: &FitArgs, r: &FitResult, samples: usize) -> Result<()> {
             gamma: p.gamma_per_v,
             n: p.n,
             x0: p.x0_um,
+            delta: r.names.contains(&"delta").then_some(r.delta_um_per_v2),
         },
         rmse_um: r.rmse_um,
         evaluations: r.evaluations,
@@ -380,6 +502,7 @@ fn print_fit(args: &FitArgs, r: &FitResult, samples: usize) -> Result<()> {
             row("gamma", p.gamma_per_v, 6, "1/V", ""),
             row("n", p.n, 4, "", ""),
             row("x0", p.x0_um, 4, "µm", ""),
+            row("h0", r.h0_um, 4, "µm", ""),
             row("RMSE", r.rmse_um * 1e3, 2, "nm", ""),
             row("evaluations", r.evaluations as f64, 0, "", ""),
             row("generations", r.generations as f64, 0, "", ""),
@@ -392,12 +515,9 @@ fn write_model_vs_measured(
     out: &Path,
     t_s: Option<&[f64]>,
     record: &AxisRecord,
-    p: &BoucWenParams,
+    model: &[f64],
 ) -> Result<()> {
     use std::fmt::Write as _;
-    let mut model = vec![0.0; record.voltage_v.len()];
-    let h0 = piezo_workbench::identify::synth::conditioned_start(p, &record.voltage_v);
-    p.simulate_into(&record.voltage_v, h0, &mut model);
     let mut text = String::from("t_s,u_v,measured_um,model_um,residual_um\n");
     for i in 0..model.len() {
         let t = t_s.map_or(i as f64, |t| t[i]);
@@ -414,24 +534,44 @@ fn write_model_vs_measured(
         .with_context(|| format!("writing {}", out.display()))
 }
 
-fn save_model(path: &Path, args: &FitArgs, r: &FitResult) -> Result<()> {
+/// Stores the fit in the session: classic Bouc–Wen in `model.x`/`model.y` (and the
+/// session's class back to Bouc–Wen), a richer class in `model.x_class`/`model.y_class`
+/// with `model.class` naming it (the Bouc–Wen model, where the session has one, stays
+/// for the tools that need that class).
+fn save_class_model(
+    path: &Path,
+    args: &FitArgs,
+    fit: &ClassFit,
+    bouc_wen: Option<&FitResult>,
+) -> Result<()> {
     let mut session = if path.exists() {
         Session::load(path)?
     } else {
         Session::paper_platform()?
     };
-    match args.axis {
-        Axis::X => session.model.x = Some(r.params),
-        Axis::Y => session.model.y = Some(r.params),
+    let class_model = fit.class_model();
+    if class_model.is_none()
+        && let Some(r) = bouc_wen
+    {
+        match args.axis {
+            Axis::X => session.model.x = Some(r.params),
+            Axis::Y => session.model.y = Some(r.params),
+        }
     }
+    match args.axis {
+        Axis::X => session.model.x_class = class_model,
+        Axis::Y => session.model.y_class = class_model,
+    }
+    session.model.class = fit.class();
     // Keep the other axis's part of the provenance.
     let this = format!(
-        "{}: fitted to {} by {} (seed {}), RMSE {:.2} nm",
+        "{}: {} fitted to {} by {} (seed {}), RMSE {:.2} nm",
         args.axis.name().to_uppercase(),
+        fit.class().name(),
         args.sweep.display(),
-        r.method.name(),
-        r.seed,
-        r.rmse_um * 1e3
+        args.method.name(),
+        args.seed,
+        fit.rmse_um() * 1e3
     );
     let other_prefix = format!("{}:", args.axis.other().name().to_uppercase());
     let other: Vec<&str> = session
@@ -458,6 +598,161 @@ fn save_model(path: &Path, args: &FitArgs, r: &FitResult) -> Result<()> {
         path.display()
     );
     Ok(())
+}
+
+/// The Prandtl–Ishlinskii fit's JSON.
+#[derive(Serialize)]
+struct PiJson<'a> {
+    model: &'static str,
+    params: &'a piezo_workbench::hysteresis::prandtl_ishlinskii::PrandtlIshlinskii,
+    rmse_um: f64,
+    parameter_count: usize,
+    evaluations: usize,
+    wall_s: f64,
+    initial_state: &'static str,
+    /// The plays' states at the first sample, V.
+    z0_v: &'a [f64],
+    /// Where the free start found the stack at rest, V.
+    rest_v: Option<f64>,
+    /// Whether every branch rises with the voltage over the record (the inverse is
+    /// unique).
+    monotone: bool,
+    method: &'static str,
+    seed: u64,
+    axis: &'static str,
+    samples: usize,
+    sweep: &'a str,
+    warnings: Vec<String>,
+}
+
+fn print_pi(args: &FitArgs, r: &PiFit, samples: usize) -> Result<()> {
+    let mut warnings = Vec::new();
+    if !r.monotone {
+        warnings.push(
+            "a branch falls with rising voltage somewhere in the record's range: the inverse is not unique there".to_owned(),
+        );
+    }
+    let json = PiJson {
+        model: HysteresisClass::PrandtlIshlinskii.name(),
+        params: &r.model,
+        rmse_um: r.rmse_um,
+        parameter_count: ClassFit::PrandtlIshlinskii(r.clone()).parameter_count(),
+        evaluations: r.evaluations,
+        wall_s: r.wall_s,
+        initial_state: args.initial_state.name(),
+        z0_v: &r.z0_v,
+        rest_v: r.rest_v,
+        monotone: r.monotone,
+        method: args.method.name(),
+        seed: args.seed,
+        axis: args.axis.name(),
+        samples,
+        sweep: args.sweep.to_str().unwrap_or(""),
+        warnings,
+    };
+    let mut rows = vec![
+        row("a1 (linear)", r.model.linear_um_per_v, 6, "µm/V", ""),
+        row(
+            "a2 (quadratic)",
+            r.model.quadratic_um_per_v2 * 1e3,
+            6,
+            "nm/V²",
+            "",
+        ),
+        row("x0", r.model.x0_um, 4, "µm", ""),
+    ];
+    for (t, w) in r.model.thresholds_v.iter().zip(&r.model.weights_um_per_v) {
+        rows.push(row(format!("w at r = {t:.1} V"), *w, 6, "µm/V", ""));
+    }
+    rows.push(row("RMSE", r.rmse_um * 1e3, 2, "nm", ""));
+    rows.push(row("wall time", r.wall_s * 1e3, 1, "ms", ""));
+    emit(
+        args.json.json,
+        &json,
+        &format!(
+            "Prandtl–Ishlinskii fit of {} ({} axis, {} samples)",
+            args.sweep.display(),
+            args.axis.name().to_uppercase(),
+            samples
+        ),
+        &rows,
+    )
+}
+
+/// One class of the comparison.
+#[derive(Serialize)]
+struct ClassRowJson {
+    model: &'static str,
+    rmse_um: f64,
+    parameter_count: usize,
+    wall_s: f64,
+    /// RMSE relative to classic Bouc–Wen's on the same record.
+    relative_to_bouc_wen: f64,
+}
+
+#[derive(Serialize)]
+struct CompareJson<'a> {
+    sweep: &'a str,
+    axis: &'static str,
+    samples: usize,
+    initial_state: &'static str,
+    seed: u64,
+    classes: Vec<ClassRowJson>,
+}
+
+/// Every class on the record, side by side.
+fn compare(args: &FitArgs, record: &AxisRecord, settings: &FitSettings) -> Result<()> {
+    let fits = piezo_workbench::identify::classes::compare(
+        &record.voltage_v,
+        &record.displacement_um,
+        settings,
+    )
+    .map_err(|e| anyhow!("{}: {e}", args.sweep.display()))?;
+    let base = fits
+        .iter()
+        .find(|f| f.class() == HysteresisClass::BoucWen)
+        .map_or(f64::NAN, ClassFit::rmse_um);
+    let classes: Vec<ClassRowJson> = fits
+        .iter()
+        .map(|f| ClassRowJson {
+            model: f.class().name(),
+            rmse_um: f.rmse_um(),
+            parameter_count: f.parameter_count(),
+            wall_s: f.wall_s(),
+            relative_to_bouc_wen: f.rmse_um() / base,
+        })
+        .collect();
+    let rows: Vec<_> = classes
+        .iter()
+        .map(|c| {
+            row(
+                format!(
+                    "{} ({} parameters, {:.0} ms)",
+                    c.model,
+                    c.parameter_count,
+                    c.wall_s * 1e3
+                ),
+                c.rmse_um * 1e3,
+                2,
+                "nm",
+                "",
+            )
+        })
+        .collect();
+    let json = CompareJson {
+        sweep: args.sweep.to_str().unwrap_or(""),
+        axis: args.axis.name(),
+        samples: record.voltage_v.len(),
+        initial_state: args.initial_state.name(),
+        seed: args.seed,
+        classes,
+    };
+    emit(
+        args.json.json,
+        &json,
+        &format!("Hysteresis classes on {} (RMSE)", args.sweep.display()),
+        &rows,
+    )
 }
 
 /// Parses `k=..,alpha=..,beta=..,gamma=..[,n=..][,x0=..]`.

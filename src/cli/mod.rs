@@ -117,6 +117,9 @@ pub fn open_stage(spec: &str, session: &Session) -> Result<Box<dyn piezo_workben
     if spec == "sim" {
         return Ok(Box::new(sim_stage(session)?));
     }
+    if let Some(path) = spec.strip_prefix("class:") {
+        return Ok(Box::new(class_stage(std::path::Path::new(path), session)?));
+    }
     if spec.starts_with("pyrpl://") {
         let address = piezo_workbench::stage::pyrpl::client::parse_url(spec)?;
         use piezo_workbench::stage::Stage as _;
@@ -133,7 +136,7 @@ pub fn open_stage(spec: &str, session: &Session) -> Result<Box<dyn piezo_workben
     }
     let address = parse_url(spec).ok_or_else(|| {
         anyhow!(
-            "unknown stage `{spec}`: expected `sim`, `redpitaya://HOST:PORT` or `pyrpl://HOST:PORT`"
+            "unknown stage `{spec}`: expected `sim`, `class:SESSION.json`, `redpitaya://HOST:PORT` or `pyrpl://HOST:PORT`"
         )
     })?;
     let config = RedPitayaConfig {
@@ -149,6 +152,36 @@ pub fn open_stage(spec: &str, session: &Session) -> Result<Box<dyn piezo_workben
         s.host_loop_rate_hz()
     );
     Ok(Box::new(stage))
+}
+
+/// The quasi-static stage whose hysteresis is the richer class stored in the session at
+/// `path` (`model.x_class`, and `model.y_class` or else X's for Y), over the running
+/// session's amplifier range and sample rate, with 10 nm of sensor noise.
+pub fn class_stage(
+    path: &std::path::Path,
+    session: &Session,
+) -> Result<piezo_workbench::stage::hysteretic::HystereticStage> {
+    let source = Session::load(path)?;
+    let x = source.model.x_class.clone().ok_or_else(|| {
+        anyhow!(
+            "{}: has no model.x_class; fit a record with `fit FILE --model prandtl-ishlinskii --save-session {}`",
+            path.display(),
+            path.display()
+        )
+    })?;
+    let y = source.model.y_class.clone().unwrap_or_else(|| x.clone());
+    let stage = &session.stage;
+    let rails_v = (
+        stage.x.amplifier.min_v.max(stage.y.amplifier.min_v),
+        stage.x.amplifier.max_v.min(stage.y.amplifier.max_v),
+    );
+    Ok(piezo_workbench::stage::hysteretic::HystereticStage::new(
+        [x, y],
+        rails_v,
+        stage.sample_rate_hz,
+        0.01,
+        1,
+    ))
 }
 
 /// The simulated stage of a session.

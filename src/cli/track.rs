@@ -251,6 +251,7 @@ fn stream<S: piezo_workbench::stage::Stage>(
         session.plant.clone(),
         session.model.creep.as_ref(),
     )?;
+    lp.set_class_models(session.model.class_models());
     let lp = &mut lp;
     let mut kept = Vec::new();
     let mut record = run_trajectory_with(lp, traj, stroke_um, corrections, &mut |s| {

@@ -304,15 +304,25 @@ impl<S: Stage> ClosedLoop<S> {
         for i in 0..2 {
             let at = self.axes[i].output_v();
             let design = self.axes[i].design().clone();
-            let (dynamic, creep) = (
+            let (dynamic, creep, class) = (
                 self.axes[i].dynamic().cloned(),
                 self.axes[i].creep().cloned(),
+                self.axes[i].class().cloned(),
             );
             self.axes[i] = AxisController::new(models[i], design, &self.config, self.rails_v);
             self.axes[i].set_dynamic(dynamic);
             self.axes[i].set_creep(creep);
+            self.axes[i].set_class(class);
             self.axes[i].reset(&self.config, self.rails_v, at);
         }
+    }
+
+    /// Puts in (or takes out) a richer hysteresis class for each axis's feedforward
+    /// (the session's `model.class_models()`); an axis without one inverts Bouc–Wen.
+    pub fn set_class_models(&mut self, models: [Option<crate::hysteresis::class::ClassModel>; 2]) {
+        let [x, y] = models;
+        self.axes[0].set_class(x);
+        self.axes[1].set_class(y);
     }
 
     /// The stage.

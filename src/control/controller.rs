@@ -13,6 +13,7 @@ use super::inverse::DynamicInverse;
 use super::limiter::VoltageLimiter;
 use super::pid::PidGains;
 use super::safety::SafetyConfig;
+use crate::hysteresis::class::{ClassInverse, ClassModel};
 use crate::hysteresis::{BoucWenInverse, BoucWenParams};
 use crate::stage::Axis;
 use crate::validate::{FieldError, Validate, check_positive, join};
@@ -263,6 +264,9 @@ pub struct AxisController {
     limiter: VoltageLimiter,
     dynamic: Option<DynamicInverse>,
     creep: Option<CreepInverse>,
+    /// A richer hysteresis class the feedforward inverts instead of Bouc–Wen, with its
+    /// inverse's state.
+    class: Option<(ClassModel, ClassInverse)>,
     last_ff_v: f64,
     last_fb_v: f64,
 }
@@ -291,9 +295,26 @@ impl AxisController {
             limiter: VoltageLimiter::new(rails_v.0, rails_v.1, config.slew_v_per_s, dt_s, 0.0),
             dynamic: None,
             creep: None,
+            class: None,
             last_ff_v: 0.0,
             last_fb_v: 0.0,
         }
+    }
+
+    /// Puts in (or takes out) a richer hysteresis class for the feedforward to invert
+    /// instead of the Bouc–Wen model; its inverse starts at the conditioned rest at the
+    /// lower rail, where the sensor reads 0.
+    pub fn set_class(&mut self, model: Option<ClassModel>) {
+        let (lo, hi) = self.limiter.range_v();
+        self.class = model.map(|m| {
+            let inverse = m.inverse_at_rest(lo, hi);
+            (m, inverse)
+        });
+    }
+
+    /// The richer class in use, if any.
+    pub fn class(&self) -> Option<&ClassModel> {
+        self.class.as_ref().map(|(m, _)| m)
     }
 
     /// The gains in use.
@@ -393,7 +414,10 @@ impl AxisController {
     ) -> f64 {
         let (lo, hi) = self.limiter.range_v();
         let target_um = self.feedforward_target(mode, reference_um, ahead_um, correction_um);
-        let inverse = target_um.map(|p_um| self.inverse.step_within(p_um, lo, hi));
+        let inverse = target_um.map(|p_um| match &mut self.class {
+            Some((_, c)) => Ok(c.step_within(p_um, lo, hi)),
+            None => self.inverse.step_within(p_um, lo, hi),
+        });
         self.finish_step(mode, reference_um, inverse, measured_um, injection_v)
     }
 
@@ -416,7 +440,7 @@ impl AxisController {
             y.feedforward_target(mode, reference_um[1], ahead_um[1], correction_um[1]),
         ];
         let inverses = match targets {
-            [Some(tx), Some(ty)] => {
+            [Some(tx), Some(ty)] if x.class.is_none() && y.class.is_none() => {
                 let [ux, uy] = BoucWenInverse::step_within_both(
                     [&mut x.inverse, &mut y.inverse],
                     [tx, ty],
@@ -425,10 +449,17 @@ impl AxisController {
                 );
                 [Some(ux), Some(uy)]
             }
-            _ => [
-                targets[0].map(|t| x.inverse.step_within(t, ranges[0].0, ranges[0].1)),
-                targets[1].map(|t| y.inverse.step_within(t, ranges[1].0, ranges[1].1)),
-            ],
+            _ => {
+                let one = |a: &mut AxisController, t: f64, (lo, hi): (f64, f64)| match &mut a.class
+                {
+                    Some((_, c)) => Ok(c.step_within(t, lo, hi)),
+                    None => a.inverse.step_within(t, lo, hi),
+                };
+                [
+                    targets[0].map(|t| one(x, t, ranges[0])),
+                    targets[1].map(|t| one(y, t, ranges[1])),
+                ]
+            }
         };
         let [ix, iy] = inverses;
         [
@@ -520,9 +551,11 @@ impl AxisController {
         let design = self.feedback.design().clone();
         let dynamic = self.dynamic.take();
         let creep = self.creep.take();
+        let class = self.class.take().map(|(m, _)| m);
         *self = Self::new(self.model, design, config, rails_v);
         self.dynamic = dynamic;
         self.creep = creep;
+        self.set_class(class);
         if let Some(d) = &mut self.dynamic {
             d.reset_to(0.0);
         }

@@ -10,7 +10,7 @@ use super::panel::{Panel, PanelCx};
 use super::plot::{export_menu, min_max_decimate};
 use super::state::JobOwner;
 use crate::hysteresis::BoucWenParams;
-use crate::identify::{FitResult, FitSettings, Method};
+use crate::identify::{FitResult, FitSettings, InitialState, Method};
 use crate::stage::Axis;
 use crate::worker::{Command, FitProgress, Job, JobId};
 
@@ -72,6 +72,19 @@ fn draw(p: &mut IdentificationPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
         ui.add(egui::DragValue::new(&mut s.seed)).labelled_by(l.id);
         ui.checkbox(&mut s.refine, "refine (Levenberg–Marquardt)");
         ui.checkbox(&mut s.free.fit_x0, "fit x0");
+        egui::ComboBox::from_label("initial state")
+            .selected_text(s.free.initial.name())
+            .show_ui(ui, |ui| {
+                for i in InitialState::ALL {
+                    ui.selectable_value(&mut s.free.initial, i, i.name());
+                }
+            })
+            .response
+            .on_hover_text(
+                "free: the state at the first sample is searched (h0); rest: h = 0 (a virgin stack); conditioned: cycled over the record's range (SPEC §3)",
+            );
+        ui.checkbox(&mut s.strict_bounds, "strict bounds")
+            .on_hover_text("keep the search box as a wall instead of widening a bound the best point ends on");
         if p.running() {
             if ui.button("Cancel").clicked()
                 && let Some(id) = p.job
@@ -131,7 +144,7 @@ fn draw(p: &mut IdentificationPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
     if let (false, Some(r)) = (p.running(), p.result.as_ref()) {
         let p = r.params;
         ui.label(format!(
-            "result after refinement: RMSE {:.2} nm (global search {:.2} nm) · k {:.5} µm/V · α {:.5} µm/V · β {:.5} 1/V · γ {:.5} 1/V · n {:.2} · x0 {:.4} µm",
+            "result after refinement: RMSE {:.2} nm (global search {:.2} nm) · k {:.5} µm/V · α {:.5} µm/V · β {:.5} 1/V · γ {:.5} 1/V · n {:.2} · x0 {:.4} µm · h0 {:.4} µm ({})",
             r.rmse_um * 1e3,
             r.global_rmse_um * 1e3,
             p.k_um_per_v,
@@ -139,10 +152,15 @@ fn draw(p: &mut IdentificationPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
             p.beta_per_v,
             p.gamma_per_v,
             p.n,
-            p.x0_um
+            p.x0_um,
+            r.h0_um,
+            r.initial_state.name()
         ));
         if let Some(u) = &r.uncertainty {
-            uncertainty_view(ui, u, &p);
+            uncertainty_view(ui, u, &p, r.h0_um);
+        }
+        for w in &r.bound_warnings {
+            ui.colored_label(ui.visuals().warn_fg_color, format!("search box: {w}"));
         }
     } else if let Some(last) = h.last() {
         ui.label(format!(
@@ -188,15 +206,23 @@ fn draw(p: &mut IdentificationPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
         Axis::X => cx.session.model.x,
         Axis::Y => cx.session.model.y,
     };
-    // While a fit runs, its best so far; once done, the refined result.
-    let finished = p.result.as_ref().filter(|_| !p.running()).map(|r| r.params);
-    let model = finished.or(h.last().map(|p| p.best)).or(session_model);
-    let key = model.map(|m| (sweep.version, sweep.axis, m));
+    // While a fit runs, its best so far; once done, the refined result from the state it
+    // found at the first sample (the others from the conditioned one).
+    let finished = p
+        .result
+        .as_ref()
+        .filter(|_| !p.running())
+        .map(|r| (r.params, Some(r.h0_um)));
+    let model = finished
+        .or(h.last().map(|p| (p.best, None)))
+        .or(session_model.map(|m| (m, None)));
+    let key = model.map(|(m, _)| (sweep.version, sweep.axis, m));
     if key.is_some() && p.loops.as_ref().map(|(k, _)| *k) != key {
-        p.loops = key.zip(model).and_then(|(k, m)| {
+        p.loops = key.zip(model).and_then(|(k, (m, h0))| {
             let (u, x) = sweep.record_of_axis()?;
             let mut xm = vec![0.0; u.len()];
-            m.simulate_into(u, crate::identify::synth::conditioned_start(&m, u), &mut xm);
+            let h0 = h0.unwrap_or_else(|| crate::identify::synth::conditioned_start(&m, u));
+            m.simulate_into(u, h0, &mut xm);
             Some((
                 k,
                 (min_max_decimate(u, x, 1500), min_max_decimate(u, &xm, 1500)),
@@ -291,13 +317,19 @@ fn draw(p: &mut IdentificationPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
 
 /// Each searched parameter with its standard error, and what the record cannot tell
 /// apart (the fit's identifiability flag).
-fn uncertainty_view(ui: &mut egui::Ui, u: &crate::identify::Uncertainty, p: &BoucWenParams) {
+fn uncertainty_view(
+    ui: &mut egui::Ui,
+    u: &crate::identify::Uncertainty,
+    p: &BoucWenParams,
+    h0_um: f64,
+) {
     let value = |name: &str| match name {
         "k" => p.k_um_per_v,
         "alpha" => p.alpha_um_per_v,
         "beta" => p.beta_per_v,
         "gamma" => p.gamma_per_v,
         "n" => p.n,
+        "h0" => h0_um,
         _ => p.x0_um,
     };
     let text: Vec<String> = u
@@ -307,8 +339,10 @@ fn uncertainty_view(ui: &mut egui::Ui, u: &crate::identify::Uncertainty, p: &Bou
         .map(|(n, se)| format!("{n} {:.5} ± {se:.2e}", value(n)))
         .collect();
     ui.label(format!(
-        "standard errors (noise σ {:.2} nm, white-noise assumption): {}",
+        "standard errors (residual σ {:.2} nm, allowing for its correlation: {:.0} effective samples, Bartlett lag {}): {}",
         u.sigma_um * 1e3,
+        u.effective_samples,
+        u.hac_lag,
         text.join(" · ")
     ));
     if u.identifiable {

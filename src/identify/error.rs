@@ -53,6 +53,9 @@ pub enum IdentifyError {
         /// The value.
         value: f64,
     },
+    /// A least-squares system has no unique solution on this record.
+    #[error("{0} are singular on this record: it does not excite the model's terms apart")]
+    Singular(&'static str),
     /// A stop rule is out of range.
     #[error("{rule} must be {expected}, got {value}")]
     StopRule {

@@ -5,10 +5,11 @@
 //! record that carries the forward sensitivities of the hysteretic state
 //! ([`crate::hysteresis::bouc_wen::sensitivity`]): the model is `x = k u + h + x0`, so a
 //! row of J is `(u, ∂h/∂α, ∂h/∂β, ∂h/∂γ[, 1])`, and `JᵀJ` and `Jᵀr` are summed as the pass
-//! goes, without storing J (memory independent of the record's length). The starting
-//! state (the conditioned h, SPEC §3) depends on (α, β, γ) too; its derivatives are
-//! central differences of that one short computation. Where n is searched or is not 1,
-//! J is taken by forward differences (one pass per parameter).
+//! goes, without storing J (memory independent of the record's length). A searched start
+//! h0 adds the column `∂h/∂h0`, carried by the same chain rule from 1 at the first
+//! sample. The conditioned start (SPEC §3) depends on (α, β, γ) too; its
+//! derivatives are central differences of that one short computation. Where n is
+//! searched or is not 1, J is taken by forward differences (one pass per parameter).
 //!
 //! The damping follows Marquardt (1963): `(JᵀJ + λ diag JᵀJ) δ = Jᵀr`, λ cut after a
 //! step that lowers the cost and raised after one that does not, so the result is never
@@ -16,6 +17,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
+use super::initial_state::InitialState;
 use super::problem::{BoucWenProblem, Problem};
 use crate::hysteresis::BoucWenParams;
 use crate::hysteresis::bouc_wen::sensitivity::step_n1_partials;
@@ -51,10 +53,26 @@ pub fn normal_equations(problem: &BoucWenProblem, theta: &[f64]) -> Normal {
     }
 }
 
+/// The starting state, its derivatives over (α, β, γ) and over a searched h0.
+fn initial_state(
+    problem: &BoucWenProblem,
+    p: &BoucWenParams,
+    theta: &[f64],
+) -> (f64, [f64; 3], f64) {
+    match problem.free().initial {
+        InitialState::Free => (problem.free().h0_um(theta).unwrap_or(0.0), [0.0; 3], 1.0),
+        InitialState::Rest => (0.0, [0.0; 3], 0.0),
+        InitialState::Conditioned => {
+            let (h, dh) = conditioned_state(problem, p);
+            (h, dh, 0.0)
+        }
+    }
+}
+
 /// The conditioned starting state and its central-difference derivatives over
 /// (α, β, γ).
-fn initial_state(problem: &BoucWenProblem, p: &BoucWenParams) -> (f64, [f64; 3]) {
-    let h = problem.initial_h_um(p);
+fn conditioned_state(problem: &BoucWenProblem, p: &BoucWenParams) -> (f64, [f64; 3]) {
+    let h = problem.conditioned_h_um(p);
     let mut dh = [0.0; 3];
     for (j, d) in dh.iter_mut().enumerate() {
         let at = |delta: f64| {
@@ -64,7 +82,7 @@ fn initial_state(problem: &BoucWenProblem, p: &BoucWenParams) -> (f64, [f64; 3])
                 1 => q.beta_per_v += delta,
                 _ => q.gamma_per_v += delta,
             }
-            problem.initial_h_um(&q)
+            problem.conditioned_h_um(&q)
         };
         let value = [p.alpha_um_per_v, p.beta_per_v, p.gamma_per_v][j];
         let step = 1e-6 * value.abs().max(1e-3 * problem.bounds().width(j + 1));
@@ -73,19 +91,28 @@ fn initial_state(problem: &BoucWenProblem, p: &BoucWenParams) -> (f64, [f64; 3])
     (h, dh)
 }
 
-fn by_sensitivities(problem: &BoucWenProblem, theta: &[f64]) -> Normal {
-    const P_MAX: usize = 5;
+/// Most searched coordinates the one-pass sensitivities carry (k, α, β, γ, x0, h0, δ).
+const P_MAX: usize = 7;
+
+/// One pass over the record carrying the forward sensitivities: `f(row, r)` sees each
+/// sample's row of J (its first `theta.len()` entries) and residual. Returns whether the
+/// state stayed finite.
+fn sensitivity_pass(
+    problem: &BoucWenProblem,
+    theta: &[f64],
+    mut f: impl FnMut(&[f64; P_MAX], f64),
+) -> bool {
     let free = problem.free();
-    let p = theta.len().min(P_MAX);
     let params = free.params(theta);
     let (alpha, beta, gamma) = (params.alpha_um_per_v, params.beta_per_v, params.gamma_per_v);
     let form = problem.discretisation();
-    let (mut h, mut dh) = initial_state(problem, &params);
+    let (mut h, mut dh, mut dh_h0) = initial_state(problem, &params, theta);
+    // After (k, α, β, γ): x0's column (1) where searched, then h0's, then δ's (u²).
+    let h0_slot = 4 + usize::from(free.fit_x0);
+    let delta_slot = free.delta_index();
+    let delta = free.delta_um_per_v2(theta);
     let (u, x) = (problem.u_v(), problem.x_um());
     let mut u_prev = u.first().copied().unwrap_or(0.0);
-    let mut jtj = [[0.0; P_MAX]; P_MAX];
-    let mut jtr = [0.0; P_MAX];
-    let mut sse = 0.0;
     for (&ui, &xi) in u.iter().zip(x) {
         let (h1, d) = step_n1_partials(form, alpha, beta, gamma, h, ui - u_prev);
         dh = [
@@ -93,10 +120,26 @@ fn by_sensitivities(problem: &BoucWenProblem, theta: &[f64]) -> Normal {
             d[0] * dh[1] + d[2],
             d[0] * dh[2] + d[3],
         ];
+        dh_h0 *= d[0];
         h = h1;
         u_prev = ui;
-        let r = params.k_um_per_v * ui + h + params.x0_um - xi;
-        let row = [ui, dh[0], dh[1], dh[2], 1.0];
+        let r = params.k_um_per_v * ui + delta * ui * ui + h + params.x0_um - xi;
+        let mut row = [ui, dh[0], dh[1], dh[2], 1.0, 0.0, 0.0];
+        row[h0_slot] = dh_h0;
+        if let Some(d) = delta_slot {
+            row[d] = ui * ui;
+        }
+        f(&row, r);
+    }
+    h.is_finite()
+}
+
+fn by_sensitivities(problem: &BoucWenProblem, theta: &[f64]) -> Normal {
+    let p = theta.len().min(P_MAX);
+    let mut jtj = [[0.0; P_MAX]; P_MAX];
+    let mut jtr = [0.0; P_MAX];
+    let mut sse = 0.0;
+    let finite = sensitivity_pass(problem, theta, |row, r| {
         for i in 0..p {
             jtr[i] += row[i] * r;
             for j in i..p {
@@ -104,42 +147,69 @@ fn by_sensitivities(problem: &BoucWenProblem, theta: &[f64]) -> Normal {
             }
         }
         sse += r * r;
-    }
+    });
     Normal {
         jtj: DMatrix::from_fn(p, p, |i, j| jtj[i.min(j)][i.max(j)]),
         jtr: DVector::from_fn(p, |i, _| jtr[i]),
-        sse: if h.is_finite() { sse } else { f64::INFINITY },
+        sse: if finite { sse } else { f64::INFINITY },
         passes: 1,
     }
 }
 
-/// The model's residuals over the record for `p`.
-fn residuals(problem: &BoucWenProblem, p: &BoucWenParams, out: &mut [f64]) {
-    problem.model_into(p, out);
+/// Every sample's row of the Jacobian J (row-major, `theta.len()` values a sample) and
+/// residual at `theta`: what a covariance that allows for correlated residuals needs.
+pub fn jacobian_rows(problem: &BoucWenProblem, theta: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    let p = theta.len();
+    let n = problem.len();
+    let mut rows = Vec::with_capacity(n * p);
+    let mut res = Vec::with_capacity(n);
+    if has_sensitivities(problem) && p <= P_MAX {
+        sensitivity_pass(problem, theta, |row, r| {
+            rows.extend_from_slice(&row[..p]);
+            res.push(r);
+        });
+        return (rows, res);
+    }
+    let mut r0 = vec![0.0; n];
+    residuals(problem, theta, &mut r0);
+    let mut cols = vec![vec![0.0; n]; p];
+    let mut plus = vec![0.0; n];
+    let bounds = problem.bounds();
+    for (j, col) in cols.iter_mut().enumerate() {
+        let step = 1e-6 * theta[j].abs().max(1e-3 * bounds.width(j));
+        let mut t = theta.to_vec();
+        t[j] = theta[j] + step;
+        residuals(problem, &t, &mut plus);
+        for (c, (a, b)) in col.iter_mut().zip(plus.iter().zip(&r0)) {
+            *c = (a - b) / step;
+        }
+    }
+    for i in 0..n {
+        rows.extend(cols.iter().map(|c| c[i]));
+    }
+    (rows, r0)
+}
+
+/// The model's residuals over the record for the search vector `theta`.
+pub fn residuals(problem: &BoucWenProblem, theta: &[f64], out: &mut [f64]) {
+    let (p, h) = problem.decode(theta);
+    problem.model_into(&p, h, out);
+    let delta = problem.free().delta_um_per_v2(theta);
+    if delta != 0.0 {
+        for (o, u) in out.iter_mut().zip(problem.u_v()) {
+            *o += delta * u * u;
+        }
+    }
     for (r, x) in out.iter_mut().zip(problem.x_um()) {
         *r -= x;
     }
 }
 
 fn by_differences(problem: &BoucWenProblem, theta: &[f64]) -> Normal {
-    let free = problem.free();
-    let n = problem.len();
     let p = theta.len();
-    let mut r0 = vec![0.0; n];
-    residuals(problem, &free.params(theta), &mut r0);
-    let mut jac = DMatrix::zeros(n, p);
-    let mut plus = vec![0.0; n];
-    let bounds = problem.bounds();
-    for j in 0..p {
-        let step = 1e-6 * theta[j].abs().max(1e-3 * bounds.width(j));
-        let mut t = theta.to_vec();
-        t[j] = theta[j] + step;
-        residuals(problem, &free.params(&t), &mut plus);
-        for (i, (a, b)) in plus.iter().zip(&r0).enumerate() {
-            jac[(i, j)] = (a - b) / step;
-        }
-    }
-    let r = DVector::from_vec(r0);
+    let (rows, r) = jacobian_rows(problem, theta);
+    let jac = DMatrix::from_row_slice(r.len(), p, &rows);
+    let r = DVector::from_vec(r);
     Normal {
         jtj: jac.transpose() * &jac,
         jtr: jac.transpose() * &r,
@@ -295,7 +365,7 @@ mod tests {
                 n: 1.0,
                 x0_um: 0.4,
             };
-            let theta = problem.free().vector(&p);
+            let theta = problem.free().vector(&p, 1.5);
             let fast = by_sensitivities(&problem, &theta);
             // Central differences, column by column.
             let n = problem.len();
@@ -306,8 +376,8 @@ mod tests {
                 let (mut tp, mut tm) = (theta.clone(), theta.clone());
                 tp[j] += step;
                 tm[j] -= step;
-                residuals(&problem, &problem.free().params(&tp), &mut plus);
-                residuals(&problem, &problem.free().params(&tm), &mut minus);
+                residuals(&problem, &tp, &mut plus);
+                residuals(&problem, &tm, &mut minus);
                 cols.push(
                     plus.iter()
                         .zip(&minus)
@@ -316,7 +386,7 @@ mod tests {
                 );
             }
             let mut r = vec![0.0; n];
-            residuals(&problem, &p, &mut r);
+            residuals(&problem, &theta, &mut r);
             let sse: f64 = r.iter().map(|v| v * v).sum();
             assert!((fast.sse - sse).abs() < 1e-9 * sse, "{form:?} sse");
             for i in 0..theta.len() {
@@ -356,7 +426,8 @@ mod tests {
             gamma_per_v: truth.gamma_per_v * 0.5,
             ..truth
         };
-        let polished = polish(&problem, &problem.free().vector(&start));
+        let h0 = problem.conditioned_h_um(&truth);
+        let polished = polish(&problem, &problem.free().vector(&start, h0));
         assert!(polished.rmse_um < 1.05 * 0.01, "{}", polished.rmse_um);
         assert!(
             polished.iterations < MAX_ITERATIONS,

@@ -12,10 +12,14 @@
 #[cfg(target_arch = "x86_64")]
 pub mod avx2;
 pub mod baselines;
+pub mod classes;
 pub mod error;
 pub mod fit;
 pub mod hgapso;
+pub mod initial_state;
 pub mod levenberg;
+pub mod nnls;
+pub mod prandtl_ishlinskii;
 pub mod problem;
 pub mod refine;
 pub mod solver;
@@ -24,6 +28,7 @@ pub mod uncertainty;
 
 pub use error::IdentifyError;
 pub use fit::{FitResult, FitSettings, Method, fit, problem_for};
+pub use initial_state::InitialState;
 pub use problem::{BoucWenProblem, BoundaryHandling, Bounds, FreeParams, Problem};
 pub use solver::{Executor, Observer, Outcome, Progress, Solver, StopRules, Termination};
 pub use uncertainty::Uncertainty;

@@ -5,6 +5,7 @@ use super::error::IdentifyError;
 use rand::RngExt;
 use rayon::prelude::*;
 
+use super::initial_state::InitialState;
 use crate::hysteresis::bouc_wen::{RELAX_SERIES_LIMIT, relax_powers};
 #[cfg(doc)]
 use crate::hysteresis::bouc_wen::{relax_series, side_step};
@@ -138,48 +139,89 @@ pub struct FreeParams {
     pub x0_um: f64,
     /// n when not searched.
     pub n: f64,
+    /// The hysteretic state at the first sample: searched (`h0`, the default) or assumed.
+    pub initial: InitialState,
+    /// The asymmetric Bouc–Wen class: an input-function term δ·u² beside k·u, searched
+    /// as `delta` (µm/V²); see [`super::classes`].
+    pub asymmetric: bool,
 }
 
 impl Default for FreeParams {
-    /// k, α, β, γ and x0 searched, n = 1. x0 is searched because a conditioned rig's
-    /// sensor is zeroed at rest, where the model's h is not 0 (SPEC §3).
+    /// k, α, β, γ, x0 and the starting state h0 searched, n = 1. x0 is searched because a
+    /// rig's sensor is zeroed wherever it was zeroed, and h0 because a record can begin
+    /// in any state the stack can be in (issue 29).
     fn default() -> Self {
         Self {
             fit_x0: true,
             fit_n: false,
             x0_um: 0.0,
             n: 1.0,
+            initial: InitialState::Free,
+            asymmetric: false,
         }
     }
 }
 
 impl FreeParams {
-    /// Names of the searched coordinates, in order.
+    /// Names of the searched coordinates, in order: k, alpha, beta, gamma, then x0, h0,
+    /// n and delta where searched.
     pub fn names(&self) -> Vec<&'static str> {
         let mut names = vec!["k", "alpha", "beta", "gamma"];
         if self.fit_x0 {
             names.push("x0");
         }
+        if self.initial == InitialState::Free {
+            names.push("h0");
+        }
         if self.fit_n {
             names.push("n");
+        }
+        if self.asymmetric {
+            names.push("delta");
         }
         names
     }
 
-    /// The full parameter set a search vector stands for.
+    /// Where delta sits in a search vector (`None` unless asymmetric).
+    pub fn delta_index(&self) -> Option<usize> {
+        self.asymmetric.then(|| {
+            4 + usize::from(self.fit_x0)
+                + usize::from(self.initial == InitialState::Free)
+                + usize::from(self.fit_n)
+        })
+    }
+
+    /// The asymmetry δ of a search vector, µm/V² (0 unless asymmetric).
+    pub fn delta_um_per_v2(&self, v: &[f64]) -> f64 {
+        self.delta_index()
+            .and_then(|i| v.get(i).copied())
+            .unwrap_or(0.0)
+    }
+
+    /// Where h0 sits in a search vector (`None` unless it is searched).
+    pub fn h0_index(&self) -> Option<usize> {
+        (self.initial == InitialState::Free).then_some(4 + usize::from(self.fit_x0))
+    }
+
+    /// The searched starting state of a search vector, µm (`None` unless searched).
+    pub fn h0_um(&self, v: &[f64]) -> Option<f64> {
+        self.h0_index().and_then(|i| v.get(i).copied())
+    }
+
+    /// The full parameter set a search vector stands for (the start aside: see
+    /// [`Self::h0_um`]).
     pub fn params(&self, v: &[f64]) -> BoucWenParams {
-        let mut i = 4;
-        let mut next = |fixed: f64, free: bool| {
-            if free {
-                let value = v.get(i).copied().unwrap_or(fixed);
-                i += 1;
-                value
-            } else {
-                fixed
-            }
+        let x0_um = if self.fit_x0 {
+            v.get(4).copied().unwrap_or(self.x0_um)
+        } else {
+            self.x0_um
         };
-        let x0_um = next(self.x0_um, self.fit_x0);
-        let n = next(self.n, self.fit_n);
+        let n_index = 4 + usize::from(self.fit_x0) + usize::from(self.h0_index().is_some());
+        let n = if self.fit_n {
+            v.get(n_index).copied().unwrap_or(self.n)
+        } else {
+            self.n
+        };
         BoucWenParams {
             k_um_per_v: v[0],
             alpha_um_per_v: v[1],
@@ -190,14 +232,26 @@ impl FreeParams {
         }
     }
 
-    /// The search vector of a parameter set.
-    pub fn vector(&self, p: &BoucWenParams) -> Vec<f64> {
+    /// The search vector of a parameter set starting at `h0_um` (ignored unless h0 is
+    /// searched).
+    pub fn vector(&self, p: &BoucWenParams, h0_um: f64) -> Vec<f64> {
+        self.vector_with(p, h0_um, 0.0)
+    }
+
+    /// [`Self::vector`] with the asymmetry `delta_um_per_v2` (ignored unless asymmetric).
+    pub fn vector_with(&self, p: &BoucWenParams, h0_um: f64, delta_um_per_v2: f64) -> Vec<f64> {
         let mut v = vec![p.k_um_per_v, p.alpha_um_per_v, p.beta_per_v, p.gamma_per_v];
         if self.fit_x0 {
             v.push(p.x0_um);
         }
+        if self.initial == InitialState::Free {
+            v.push(h0_um);
+        }
         if self.fit_n {
             v.push(p.n);
+        }
+        if self.asymmetric {
+            v.push(delta_um_per_v2);
         }
         v
     }
@@ -317,9 +371,9 @@ pub fn lanes_instruction_set() -> &'static str {
 /// The identification problem of SPEC §4: J = RMSE between a measured displacement
 /// record and the Bouc–Wen model's response to the same voltage record.
 ///
-/// The model starts where a conditioned rig starts (SPEC §3): cycled over the record's
-/// voltage range and brought down to its first voltage
-/// ([`BoucWenParams::conditioned_h_um`]), so the first rise is not the virgin curve.
+/// The model starts in the state [`FreeParams::initial`] says: searched (the default),
+/// at rest, or where a conditioned rig starts (SPEC §3: cycled over the record's voltage
+/// range and brought down to its first voltage, [`BoucWenParams::conditioned_h_um`]).
 #[derive(Debug)]
 pub struct BoucWenProblem {
     u_v: Vec<f64>,
@@ -339,8 +393,10 @@ pub struct BoucWenProblem {
 ///
 /// From the least-squares line `x ≈ s u + b` and the ranges U of u and X of x:
 /// k ∈ [0.2 s, 2 s], α ∈ [−s, s], β ∈ [0, 20/U], γ ∈ [−20/U, 20/U],
-/// x0 ∈ [b − X/4, b + X/4], n ∈ [1, 3]. The hysteretic part then ranges up to
-/// |α|/(β ± γ), which covers loops from a sliver to the whole stroke.
+/// x0 ∈ [b − X/4, b + X/4], h0 ∈ [−X/4, X/4], n ∈ [1, 3]. The hysteretic part then
+/// ranges up to |α|/(β ± γ), which covers loops from a sliver to the whole stroke. The box
+/// is where the search starts, not a wall: [`crate::identify::fit`] widens a bound the
+/// best point ends on.
 pub fn default_bounds(
     u_v: &[f64],
     x_um: &[f64],
@@ -383,9 +439,20 @@ pub fn default_bounds(
         lower.push(intercept - w);
         upper.push(intercept + w);
     }
+    if free.initial == InitialState::Free {
+        let w = (0.25 * x_range).max(1e-9);
+        lower.push(-w);
+        upper.push(w);
+    }
     if free.fit_n {
         lower.push(1.0);
         upper.push(3.0);
+    }
+    if free.asymmetric {
+        // δ U² up to twice the linear part's stroke s U, either way.
+        let d = 2.0 * s / u_range;
+        lower.push(-d);
+        upper.push(d);
     }
     Bounds::new(lower, upper)
 }
@@ -447,6 +514,14 @@ impl BoucWenProblem {
         })
     }
 
+    /// The same record and model over another search box.
+    pub fn rebounded(&self, bounds: Bounds) -> Result<Self, IdentifyError> {
+        Ok(
+            Self::new(self.u_v.clone(), self.x_um.clone(), self.free, bounds)?
+                .with_discretisation(self.form),
+        )
+    }
+
     /// The same problem with the model stepped in `form` (exact by default).
     pub fn with_discretisation(mut self, form: Discretisation) -> Self {
         self.form = form;
@@ -458,11 +533,30 @@ impl BoucWenProblem {
         self.form
     }
 
-    /// The model's state at the record's first sample: conditioned over the record's
-    /// voltage range and resting at its first voltage.
-    pub fn initial_h_um(&self, p: &BoucWenParams) -> f64 {
+    /// The model's state at the record's first sample, as the problem takes it
+    /// ([`FreeParams::initial`]): the searched `h0_um`, 0 at rest, or conditioned over the
+    /// record's voltage range and resting at its first voltage. `h0_um` is read only when
+    /// h0 is searched.
+    pub fn start_h_um(&self, p: &BoucWenParams, h0_um: Option<f64>) -> f64 {
+        match self.free.initial {
+            InitialState::Free => h0_um.unwrap_or(0.0),
+            InitialState::Rest => 0.0,
+            InitialState::Conditioned => self.conditioned_h_um(p),
+        }
+    }
+
+    /// The conditioned state at the first sample (SPEC §3): cycled over the record's
+    /// voltage range and brought down to its first voltage.
+    pub fn conditioned_h_um(&self, p: &BoucWenParams) -> f64 {
         let first = self.u_v.first().copied().unwrap_or(0.0);
         p.conditioned_h_um(self.u_range_v.0, self.u_range_v.1, first)
+    }
+
+    /// The parameters and the model's starting state a search vector stands for.
+    pub fn decode(&self, theta: &[f64]) -> (BoucWenParams, f64) {
+        let p = self.free.params(theta);
+        let h = self.start_h_um(&p, self.free.h0_um(theta));
+        (p, h)
     }
 
     /// Which parameters are searched.
@@ -515,8 +609,8 @@ impl BoucWenProblem {
         sums
     }
 
-    /// RMSE of `L` parameter sets in one pass over the data (n = 1 for all of them), on
-    /// the CPU's vector units where it has them.
+    /// RMSE of `L` parameter sets, each from its starting state `h_start_um`, in one pass
+    /// over the data (n = 1 for all of them), on the CPU's vector units where it has them.
     ///
     /// Each lane runs the arithmetic of [`BoucWenParams::h_next_n1`] (or of the explicit
     /// step, for [`Discretisation::Paper`]), and takes its own route through a sample, so
@@ -527,10 +621,15 @@ impl BoucWenProblem {
     /// rounding each, and a shorter h → h chain); anything else on the build's baseline
     /// ([`Self::rmse_lanes_n1_portable`]), unfused as in the serial step. The two differ
     /// only by rounding; a test holds them to 1e-12 relative.
-    pub fn rmse_lanes_n1<const L: usize>(&self, p: &[BoucWenParams; L]) -> [f64; L] {
+    pub fn rmse_lanes_n1<const L: usize>(
+        &self,
+        p: &[BoucWenParams; L],
+        h_start_um: &[f64; L],
+    ) -> [f64; L] {
         #[cfg(target_arch = "x86_64")]
         if self.form == Discretisation::Exact
             && let Ok(params) = <&[BoucWenParams; super::avx2::LANES]>::try_from(p.as_slice())
+            && let Ok(h0_um) = <&[f64; super::avx2::LANES]>::try_from(h_start_um.as_slice())
             && let Some(simd) = pulp::x86::V3::try_new()
         {
             let sse = super::avx2::sse(
@@ -541,12 +640,12 @@ impl BoucWenProblem {
                     powers: &self.powers,
                     x_um: &self.x_um,
                     params,
-                    h0_um: params.map(|p| self.initial_h_um(&p)),
+                    h0_um: *h0_um,
                 },
             );
             return std::array::from_fn(|j| self.rmse_of_sse(sse[j]));
         }
-        self.rmse_lanes_pass::<L, false>(p)
+        self.rmse_lanes_pass::<L, false>(p, h_start_um)
     }
 
     /// RMSE from a sum of squared errors over the record (non-finite → the worst cost).
@@ -558,21 +657,30 @@ impl BoucWenProblem {
     /// [`Self::rmse_lanes_n1`]'s pass with the multiply-adds fused as the AVX2 pass
     /// fuses them, in portable code: the same bits, for the test that checks it.
     #[doc(hidden)]
-    pub fn rmse_lanes_n1_fused<const L: usize>(&self, p: &[BoucWenParams; L]) -> [f64; L] {
-        self.rmse_lanes_pass::<L, true>(p)
+    pub fn rmse_lanes_n1_fused<const L: usize>(
+        &self,
+        p: &[BoucWenParams; L],
+        h_start_um: &[f64; L],
+    ) -> [f64; L] {
+        self.rmse_lanes_pass::<L, true>(p, h_start_um)
     }
 
     /// [`Self::rmse_lanes_n1`] compiled for the build's baseline instruction set only.
-    pub fn rmse_lanes_n1_portable<const L: usize>(&self, p: &[BoucWenParams; L]) -> [f64; L] {
-        self.rmse_lanes_pass::<L, false>(p)
+    pub fn rmse_lanes_n1_portable<const L: usize>(
+        &self,
+        p: &[BoucWenParams; L],
+        h_start_um: &[f64; L],
+    ) -> [f64; L] {
+        self.rmse_lanes_pass::<L, false>(p, h_start_um)
     }
 
     /// The portable lane pass, fused (as the AVX2 pass) or not.
     fn rmse_lanes_pass<const L: usize, const FUSED: bool>(
         &self,
         p: &[BoucWenParams; L],
+        h_start_um: &[f64; L],
     ) -> [f64; L] {
-        let mut h: [f64; L] = std::array::from_fn(|j| self.initial_h_um(&p[j]));
+        let mut h: [f64; L] = *h_start_um;
         let mut sse = [0.0f64; L];
         let k: [f64; L] = std::array::from_fn(|j| p[j].k_um_per_v);
         let a: [f64; L] = std::array::from_fn(|j| p[j].alpha_um_per_v);
@@ -655,10 +763,10 @@ impl BoucWenProblem {
         std::array::from_fn(|j| self.rmse_of_sse(sse[j]))
     }
 
-    /// The model's displacement over the record for `p`, stepped as the problem steps it
-    /// (from the conditioned start), into `out` (as long as the record).
-    pub fn model_into(&self, p: &BoucWenParams, out: &mut [f64]) {
-        let mut h = self.initial_h_um(p);
+    /// The model's displacement over the record for `p` from the state `h_start_um`,
+    /// stepped as the problem steps it, into `out` (as long as the record).
+    pub fn model_into(&self, p: &BoucWenParams, h_start_um: f64, out: &mut [f64]) {
+        let mut h = h_start_um;
         for ((o, &u), &du) in out.iter_mut().zip(&self.u_v).zip(&self.du_v) {
             h = match self.form {
                 Discretisation::Exact => p.h_next(h, du),
@@ -668,12 +776,25 @@ impl BoucWenProblem {
         }
     }
 
-    /// RMSE of one parameter set (any n).
-    pub fn rmse(&self, p: &BoucWenParams) -> f64 {
+    /// RMSE of the asymmetric class, `x = k u + δ u² + h + x0`, from the state
+    /// `h_start_um` (one candidate at a time, in the serial step).
+    pub fn rmse_asymmetric(&self, p: &BoucWenParams, h_start_um: f64, delta_um_per_v2: f64) -> f64 {
+        let mut h = h_start_um;
+        let mut sse = 0.0;
+        for ((&u, &du), &x) in self.u_v.iter().zip(&self.du_v).zip(&self.x_um) {
+            h = p.h_next_in(self.form, h, du);
+            let e = p.k_um_per_v * u + delta_um_per_v2 * u * u + h + p.x0_um - x;
+            sse += e * e;
+        }
+        self.rmse_of_sse(sse)
+    }
+
+    /// RMSE of one parameter set (any n) from the state `h_start_um`.
+    pub fn rmse(&self, p: &BoucWenParams, h_start_um: f64) -> f64 {
         if p.n == 1.0 {
-            self.rmse_lanes_n1(&[*p])[0]
+            self.rmse_lanes_n1(&[*p], &[h_start_um])[0]
         } else {
-            sanitize(p.rmse_um(&self.u_v, self.initial_h_um(p), &self.x_um))
+            sanitize(p.rmse_um(&self.u_v, h_start_um, &self.x_um))
         }
     }
 }
@@ -684,12 +805,16 @@ impl Problem for BoucWenProblem {
     }
 
     fn cost(&self, x: &[f64]) -> f64 {
-        self.rmse(&self.free.params(x))
+        let (p, h) = self.decode(x);
+        if self.free.asymmetric {
+            return self.rmse_asymmetric(&p, h, self.free.delta_um_per_v2(x));
+        }
+        self.rmse(&p, h)
     }
 
     fn costs(&self, xs: &[f64], out: &mut [f64]) {
         let dim = self.bounds.dim();
-        if self.free.fit_n {
+        if self.free.fit_n || self.free.asymmetric {
             out.par_iter_mut()
                 .zip(xs.par_chunks(dim))
                 .for_each(|(c, x)| *c = self.cost(x));
@@ -707,11 +832,10 @@ impl Problem for BoucWenProblem {
                     }
                     return;
                 }
-                let params: [BoucWenParams; LANES] = std::array::from_fn(|j| {
-                    self.free
-                        .params(x.chunks(dim).nth(j.min(count - 1)).unwrap_or(&x[..dim]))
+                let decoded: [(BoucWenParams, f64); LANES] = std::array::from_fn(|j| {
+                    self.decode(x.chunks(dim).nth(j.min(count - 1)).unwrap_or(&x[..dim]))
                 });
-                let r = self.rmse_lanes_n1(&params);
+                let r = self.rmse_lanes_n1(&decoded.map(|d| d.0), &decoded.map(|d| d.1));
                 c.copy_from_slice(&r[..count]);
             });
     }
@@ -742,7 +866,10 @@ mod tests {
         for (i, xi) in x.iter_mut().enumerate() {
             *xi += 0.01 * ((i as f64) * 0.37).sin();
         }
-        let free = FreeParams::default();
+        let free = FreeParams {
+            initial: InitialState::Conditioned,
+            ..FreeParams::default()
+        };
         let bounds = Bounds::new(vec![-1.0; 5], vec![1.0; 5]).expect("bounds");
         BoucWenProblem::new(u, x, free, bounds).expect("problem")
     }
@@ -772,9 +899,10 @@ mod tests {
     fn the_vector_pass_agrees_with_the_portable_pass_and_with_one_lane_at_a_time() {
         let problem = awkward_problem();
         let p = lanes();
-        let fast = problem.rmse_lanes_n1(&p);
-        let portable = problem.rmse_lanes_n1_portable(&p);
-        let fused = problem.rmse_lanes_n1_fused(&p);
+        let h = p.map(|q| problem.conditioned_h_um(&q));
+        let fast = problem.rmse_lanes_n1(&p, &h);
+        let portable = problem.rmse_lanes_n1_portable(&p, &h);
+        let fused = problem.rmse_lanes_n1_fused(&p, &h);
         for j in 0..LANES {
             assert!(
                 fast[j].is_finite() && fast[j] > 0.01,
@@ -789,7 +917,7 @@ mod tests {
                 portable[j]
             );
             // One candidate alone, in the baseline pass: the serial arithmetic.
-            let alone = problem.rmse_lanes_n1_portable(&[p[j]])[0];
+            let alone = problem.rmse_lanes_n1_portable(&[p[j]], &[h[j]])[0];
             assert_eq!(alone.to_bits(), portable[j].to_bits(), "lane {j}");
         }
         if lanes_instruction_set() == "avx2+fma" {
@@ -798,9 +926,10 @@ mod tests {
                 assert_eq!(fast[j].to_bits(), fused[j].to_bits(), "lane {j}");
             }
             // A lane's cost does not depend on its neighbours.
-            let mut shuffled = p;
+            let (mut shuffled, mut h_shuffled) = (p, h);
             shuffled.reverse();
-            let back = problem.rmse_lanes_n1(&shuffled);
+            h_shuffled.reverse();
+            let back = problem.rmse_lanes_n1(&shuffled, &h_shuffled);
             for j in 0..LANES {
                 assert_eq!(back[LANES - 1 - j].to_bits(), fast[j].to_bits(), "lane {j}");
             }
@@ -812,14 +941,15 @@ mod tests {
         let problem = awkward_problem();
         for p in lanes() {
             let mut out = vec![0.0; problem.len()];
-            problem.model_into(&p, &mut out);
+            let h = problem.conditioned_h_um(&p);
+            problem.model_into(&p, h, &mut out);
             let sse: f64 = out
                 .iter()
                 .zip(problem.x_um())
                 .map(|(m, x)| (m - x).powi(2))
                 .sum();
             let serial = (sse / problem.len() as f64).sqrt();
-            let lanes = problem.rmse_lanes_n1_portable(&[p])[0];
+            let lanes = problem.rmse_lanes_n1_portable(&[p], &[h])[0];
             assert!(
                 (lanes - serial).abs() < 1e-12 * serial,
                 "{lanes} vs {serial}"

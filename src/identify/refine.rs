@@ -10,6 +10,7 @@
 //! For other n it searches the full parameter vector. Nelder–Mead runs in coordinates
 //! scaled to the search box, with the box as a hard wall.
 
+use super::initial_state::InitialState;
 use super::problem::{BoucWenProblem, FreeParams, Problem};
 use crate::hysteresis::BoucWenParams;
 
@@ -18,6 +19,8 @@ use crate::hysteresis::BoucWenParams;
 pub struct Refined {
     /// The refined parameters.
     pub params: BoucWenParams,
+    /// The refined search vector (the parameters and, where searched, h0).
+    pub theta: Vec<f64>,
     /// Their RMSE, µm (computed directly, not from the normal equations).
     pub rmse_um: f64,
     /// Passes over the data used.
@@ -206,7 +209,8 @@ pub fn profile_n1(
     // The sums that do not involve g are the same for every (β, γ): computed once.
     let [suu, su, sux, sx, sxx] = problem.data_sums(x0_fixed);
     let (mut sug, mut sgg, mut sg, mut sgx) = (0.0, 0.0, 0.0, 0.0);
-    let mut h = problem.initial_h_um(&basis);
+    // The profile path runs only where the start does not depend on a searched h0.
+    let mut h = problem.start_h_um(&basis, None);
     let mut u_prev = u.first().copied()?;
     let form = problem.discretisation();
     for (&ui, &xi) in u.iter().zip(x) {
@@ -265,7 +269,7 @@ pub fn refine(problem: &BoucWenProblem, start: &[f64], nm: &NelderMead) -> Refin
     let free = *problem.free();
     let bounds = problem.bounds().clone();
     let start_params = free.params(start);
-    if !free.fit_n && free.n == 1.0 {
+    if !free.fit_n && free.n == 1.0 && free.initial != InitialState::Free && !free.asymmetric {
         // Search (β, γ) only, scaled to their intervals.
         let (lb, ub) = (bounds.lower(), bounds.upper());
         let scale = |v: f64, i: usize| (v - lb[i]) / (ub[i] - lb[i]);
@@ -294,18 +298,20 @@ pub fn refine(problem: &BoucWenProblem, start: &[f64], nm: &NelderMead) -> Refin
         )
         .map(|(p, _)| p);
         let params = refined.unwrap_or(start_params);
-        let rmse_um = problem.rmse(&params);
+        let rmse_um = problem.rmse(&params, problem.start_h_um(&params, None));
         // Never hand back something worse than the start.
-        let start_rmse = problem.rmse(&start_params);
+        let start_rmse = problem.rmse(&start_params, problem.start_h_um(&start_params, None));
         if rmse_um <= start_rmse {
             return Refined {
                 params,
+                theta: free.vector(&params, 0.0),
                 rmse_um,
                 evaluations: evals + 2,
             };
         }
         return Refined {
             params: start_params,
+            theta: start.to_vec(),
             rmse_um: start_rmse,
             evaluations: evals + 2,
         };
@@ -322,14 +328,17 @@ pub fn refine(problem: &BoucWenProblem, start: &[f64], nm: &NelderMead) -> Refin
     let (best, cost, evals) = nm.minimise(&s0, |s| problem.cost(&to_x(s)));
     let start_cost = problem.cost(start);
     if cost <= start_cost {
+        let theta = to_x(&best);
         Refined {
-            params: free.params(&to_x(&best)),
+            params: free.params(&theta),
+            theta,
             rmse_um: cost,
             evaluations: evals + 1,
         }
     } else {
         Refined {
             params: start_params,
+            theta: start.to_vec(),
             rmse_um: start_cost,
             evaluations: evals + 1,
         }

@@ -11,6 +11,7 @@
 //! 50 kHz plant sends blocks of 5); a hardware link may cap the block length, which
 //! [`Capabilities::max_block_len`] reports and [`run_waveform`] honours.
 
+pub mod hysteretic;
 pub mod pyrpl;
 pub mod redpitaya;
 pub mod sim;
