@@ -1,6 +1,7 @@
 #!/bin/bash
 # Issue 18's fit comparison, in one run: `piezo-workbench fit` and scipy's differential
-# evolution with a numba cost (benches/scipy_de_reference.py), seeds 1-5, on the same
+# evolution with a numba cost (benches/scipy_de_reference.py), seeds 1-5, both with the
+# starting state h0 searched (issue 29; both sides' default), on the same
 # 40 000-sample sweep of the discrete model (0-130 V, two periods at 0.5 Hz, 10 kHz,
 # sigma = 0.01 um). Needs `pip install scipy numba`. Usage:
 #   cargo build --release && bash benches/fit_vs_scipy.sh [WORKDIR]

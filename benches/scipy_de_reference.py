@@ -3,11 +3,12 @@
 numba-compiled cost, on the same sweep file `piezo-workbench fit` reads.
 
 The cost is the workbench's: the exact n = 1 Bouc-Wen step (closed form over each
-input increment, crossing h = 0 at most once), started from the conditioned state
-(8 cycles over the record's voltage range, then down to its first voltage), RMSE
-against the record. The search box is the workbench's default (k in [0.2 s, 2 s],
-alpha in [-s, s], beta in [0, 20/U], gamma in [-20/U, 20/U], x0 in [b - X/4, b + X/4]
-from the least-squares line x = s u + b).
+input increment, crossing h = 0 at most once), started from a searched state h0 (the
+workbench's default since issue 29; `--conditioned` starts from the conditioned state
+instead: 8 cycles over the record's voltage range, then down to its first voltage),
+RMSE against the record. The search box is the workbench's default (k in [0.2 s, 2 s],
+alpha in [-s, s], beta in [0, 20/U], gamma in [-20/U, 20/U], x0 in [b - X/4, b + X/4],
+h0 in [-X/4, X/4], from the least-squares line x = s u + b).
 
 The clock runs from the call to `differential_evolution` until the callback first
 sees a best cost below `--target` times the noise sigma (numba's compile is done
@@ -73,15 +74,18 @@ def step(alpha, beta, gamma, h0, du):
 @njit(cache=True, fastmath=False)
 def rmse(theta, u, x, u_lo, u_hi):
     k, alpha, beta, gamma, x0 = theta[0], theta[1], theta[2], theta[3], theta[4]
-    span = u_hi - u_lo
-    h = 0.0
-    for _ in range(8):
+    if theta.shape[0] > 5:
+        h = theta[5]
+    else:
+        span = u_hi - u_lo
+        h = 0.0
+        for _ in range(8):
+            h = step(alpha, beta, gamma, h, span)
+            h = step(alpha, beta, gamma, h, -span)
         h = step(alpha, beta, gamma, h, span)
-        h = step(alpha, beta, gamma, h, -span)
-    h = step(alpha, beta, gamma, h, span)
-    down = min(max(u[0], u_lo), u_hi) - u_hi
-    if down < 0.0:
-        h = step(alpha, beta, gamma, h, down)
+        down = min(max(u[0], u_lo), u_hi) - u_hi
+        if down < 0.0:
+            h = step(alpha, beta, gamma, h, down)
     u_prev = u[0]
     acc = 0.0
     for i in range(u.shape[0]):
@@ -95,7 +99,7 @@ def rmse(theta, u, x, u_lo, u_hi):
 
 @njit(cache=True, parallel=True)
 def rmse_population(thetas, u, x, u_lo, u_hi):
-    # thetas: (5, S), scipy's layout for a vectorized cost.
+    # thetas: (5 or 6, S), scipy's layout for a vectorized cost.
     out = np.empty(thetas.shape[1])
     for j in prange(thetas.shape[1]):
         out[j] = rmse(thetas[:, j].copy(), u, x, u_lo, u_hi)
@@ -110,12 +114,15 @@ def read_sweep(path):
     return u, x
 
 
-def default_bounds(u, x):
+def default_bounds(u, x, conditioned):
     slope, intercept = np.polyfit(u, x, 1)
     s = max(abs(slope), 1e-12)
     b = 20.0 / (u.max() - u.min())
     w = max(0.25 * (x.max() - x.min()), 1e-9)
-    return [(0.2 * s, 2.0 * s), (-s, s), (0.0, b), (-b, b), (intercept - w, intercept + w)]
+    box = [(0.2 * s, 2.0 * s), (-s, s), (0.0, b), (-b, b), (intercept - w, intercept + w)]
+    if not conditioned:
+        box.append((-w, w))
+    return box
 
 
 class Reached(Exception):
@@ -169,9 +176,15 @@ def main():
         help="a vectorised cost over the population on every core (numba prange); "
         "scipy then updates the population once per generation",
     )
+    ap.add_argument(
+        "--conditioned",
+        action="store_true",
+        help="start from the conditioned state instead of searching h0 (the fit's "
+        "--initial-state conditioned)",
+    )
     args = ap.parse_args()
     u, x = read_sweep(args.sweep)
-    bounds = default_bounds(u, x)
+    bounds = default_bounds(u, x, args.conditioned)
     # Compile (and check) before any clock starts.
     lo = np.array([b[0] for b in bounds])
     rmse(lo, u, x, float(u.min()), float(u.max()))
@@ -184,6 +197,7 @@ def main():
         "reached": sum(r["reached"] for r in runs),
         "samples": int(len(u)),
         "parallel": args.parallel,
+        "h0_free": not args.conditioned,
     }
     json.dump(out, sys.stdout, indent=1)
     print()

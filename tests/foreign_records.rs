@@ -270,3 +270,105 @@ fn a_two_tone_record_made_by_rk4_after_a_history_is_fitted_from_the_state_it_sta
         "the record does not start near rest: {h0_truth}"
     );
 }
+
+/// `not-bouc-wen.csv` is an asymmetric Prandtl–Ishlinskii material with creep (issue 29):
+/// no Bouc–Wen reproduces it. Every class is fitted; the best richer class must leave at
+/// least 30 % less than classic Bouc–Wen. Then each class's inverse drives a 40 µm,
+/// 0.5 Hz sine (feedforward alone) on a quasi-static stage whose hysteresis is the
+/// record's own class (a Prandtl–Ishlinskii on the truth's grid), through the same loop
+/// `track` runs.
+#[test]
+fn the_non_bouc_wen_record_is_fitted_better_by_a_richer_class_and_its_inverse_tracks_better() {
+    use piezo_workbench::control::trajectory::{Kind, standard};
+    use piezo_workbench::control::{ClosedLoop, Mode, run_trajectory};
+    use piezo_workbench::hysteresis::class::HysteresisClass;
+    use piezo_workbench::identify::classes::compare;
+    use piezo_workbench::session::Session;
+    use piezo_workbench::stage::hysteretic::HystereticStage;
+
+    let sweep = import(&record("not-bouc-wen.csv"), &ImportOptions::default()).unwrap();
+    let r = sweep.x.as_ref().unwrap();
+    let fits = compare(&r.voltage_v, &r.displacement_um, &FitSettings::default()).unwrap();
+    for f in &fits {
+        println!(
+            "{:22} rmse {:.4} µm, {} parameters, {:.0} ms",
+            f.class().name(),
+            f.rmse_um(),
+            f.parameter_count(),
+            f.wall_s() * 1e3
+        );
+    }
+    let rmse = |c: HysteresisClass| fits.iter().find(|f| f.class() == c).unwrap().rmse_um();
+    let bw = rmse(HysteresisClass::BoucWen);
+    let best =
+        rmse(HysteresisClass::AsymmetricBoucWen).min(rmse(HysteresisClass::PrandtlIshlinskii));
+    assert!(
+        best <= 0.7 * bw,
+        "best richer {best} µm vs Bouc–Wen {bw} µm"
+    );
+
+    // The stage: the record's class on the grid its truth file names (plays at 10, 20, …
+    // 110 V, r = 0 being the linear term), fitted to the record — not the model the
+    // Prandtl–Ishlinskii class fits (its twelve plays sit at multiples of 140/13 V), so
+    // that no inverse is the stage's own.
+    let grid: Vec<f64> = (1..=11).map(|i| 10.0 * i as f64).collect();
+    let (stage_model, stage_rmse) = piezo_workbench::identify::prandtl_ishlinskii::PiProblem::new(
+        &r.voltage_v,
+        &r.displacement_um,
+        InitialState::Rest,
+    )
+    .unwrap()
+    .with_thresholds(grid)
+    .solve_at_start()
+    .unwrap();
+    println!("stage: plays at 10…110 V, {stage_rmse:.4} µm on the record");
+    let truth =
+        piezo_workbench::hysteresis::class::ClassModel::PrandtlIshlinskii { model: stage_model };
+    let bouc_wen = match &fits[0] {
+        piezo_workbench::identify::classes::ClassFit::BoucWen(r) => r.params,
+        _ => unreachable!(),
+    };
+    let session = Session::paper_platform().unwrap();
+    let mut config = session.control.clone();
+    config.mode = Mode::Feedforward;
+    let track = |class: Option<HysteresisClass>| {
+        let stage = HystereticStage::new(
+            [truth.clone(), truth.clone()],
+            (0.0, 150.0),
+            50_000.0,
+            0.01,
+            1,
+        );
+        let mut lp = ClosedLoop::new(stage, config.clone(), [bouc_wen; 2]).unwrap();
+        let model = class.and_then(|c| fits.iter().find(|f| f.class() == c).unwrap().class_model());
+        lp.set_class_models([model.clone(), model]);
+        let travel =
+            piezo_workbench::control::controller::common_travel_um(&[bouc_wen; 2], 150.0).unwrap();
+        // 40 µm: from the conditioned rest this material reaches about 45 µm at 150 V, so
+        // a 48 µm sine clips at its top whatever the inverse.
+        let mut t = standard(Kind::Sine, 40.0, Some(0.5), Some(1.0), travel).unwrap();
+        t.axes = piezo_workbench::control::trajectory::Axes::X;
+        run_trajectory(&mut lp, &t, 40.0).metrics
+    };
+    let m_bw = track(None);
+    let m_asym = track(Some(HysteresisClass::AsymmetricBoucWen));
+    let m_pi = track(Some(HysteresisClass::PrandtlIshlinskii));
+    for (name, m) in [
+        ("bouc-wen", &m_bw),
+        ("asymmetric-bouc-wen", &m_asym),
+        ("prandtl-ishlinskii", &m_pi),
+    ] {
+        println!(
+            "ff with the {name:20} inverse: rms {:.4} µm, max {:.4} µm",
+            m.rms_err_x_um, m.max_err_x_um
+        );
+    }
+    assert!(
+        m_pi.rms_err_x_um < 0.2 * m_bw.rms_err_x_um,
+        "{m_pi:?} vs {m_bw:?}"
+    );
+    assert!(
+        m_asym.rms_err_x_um < m_bw.rms_err_x_um,
+        "{m_asym:?} vs {m_bw:?}"
+    );
+}

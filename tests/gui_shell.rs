@@ -166,7 +166,7 @@ fn applying_a_fit_changes_the_session() {
     h.step();
     // The result shows each parameter's standard error and the identifiability verdict.
     assert!(
-        h.query_by_label_contains("standard errors (noise σ")
+        h.query_by_label_contains("standard errors (residual σ")
             .is_some(),
         "no standard errors shown"
     );
@@ -195,6 +195,56 @@ fn applying_a_fit_changes_the_session() {
     assert_ne!(Some(after), before);
     assert_eq!(after, app.identification.result.as_ref().unwrap().params);
     assert!(app.dirty());
+}
+
+/// The identification panel fits every hysteresis class to the loaded record on the
+/// worker and lists them side by side; "Use for feedforward" stores a class in the
+/// session (issue 29).
+#[test]
+fn comparing_classes_lists_every_class_and_one_can_be_chosen_for_the_feedforward() {
+    use piezo_workbench::hysteresis::class::HysteresisClass;
+    let mut h = harness();
+    h.step();
+    load_example(&mut h);
+    h.state_mut().panel = PanelKind::Identification;
+    h.step();
+    h.get_by_label("Compare classes").click();
+    assert!(
+        step_until(&mut h, Duration::from_secs(60), |a| a
+            .identification
+            .classes
+            .len()
+            == 3),
+        "the comparison did not finish"
+    );
+    h.step();
+    for class in HysteresisClass::ALL {
+        assert!(
+            h.query_by_label(class.name()).is_some(),
+            "{} not listed",
+            class.name()
+        );
+    }
+    let rows = h.state().identification.classes.clone();
+    assert!(
+        rows.iter()
+            .all(|r| r.rmse_um.is_finite() && r.rmse_um > 0.0),
+        "{rows:?}"
+    );
+    // Choose Prandtl–Ishlinskii (the last row) for the X feedforward.
+    let buttons = h.query_all_by_label("Use for feedforward").count();
+    assert_eq!(buttons, 3);
+    h.query_all_by_label("Use for feedforward")
+        .last()
+        .unwrap()
+        .click();
+    h.step();
+    let m = &h.state().session.model;
+    assert_eq!(m.class, HysteresisClass::PrandtlIshlinskii);
+    assert_eq!(
+        m.x_class.as_ref().map(|c| c.class()),
+        Some(HysteresisClass::PrandtlIshlinskii)
+    );
 }
 
 #[test]

@@ -310,8 +310,17 @@ fn a_block_run_of_feedforward_gives_the_closed_loop_runs_figures() {
         let mut lp = ClosedLoop::new(&mut a, config.clone(), models).unwrap();
         let looped = run_trajectory(&mut lp, &traj, 48.0);
         let mut b = SimStage::new(session.stage.clone()).unwrap();
-        let blocks =
-            run_trajectory_blocks(&mut b, &config, models, None, None, &traj, 48.0).unwrap();
+        let blocks = run_trajectory_blocks(
+            &mut b,
+            &config,
+            models,
+            None,
+            None,
+            &[None, None],
+            &traj,
+            48.0,
+        )
+        .unwrap();
         let (x, y) = (looped.metrics.max_err_x_um, blocks.metrics.max_err_x_um);
         assert!(
             (x - y).abs() < 1e-6 * x.max(1.0),
@@ -322,9 +331,18 @@ fn a_block_run_of_feedforward_gives_the_closed_loop_runs_figures() {
     config.mode = Mode::Feedback;
     let mut c = SimStage::new(session.stage.clone()).unwrap();
     assert!(
-        run_trajectory_blocks(&mut c, &config, models, None, None, &traj, 48.0)
-            .unwrap_err()
-            .to_string()
-            .contains("host closed loop")
+        run_trajectory_blocks(
+            &mut c,
+            &config,
+            models,
+            None,
+            None,
+            &[None, None],
+            &traj,
+            48.0
+        )
+        .unwrap_err()
+        .to_string()
+        .contains("host closed loop")
     );
 }

@@ -218,6 +218,7 @@ pub fn run(
             models,
             session.plant.as_ref(),
             session.model.creep.as_ref(),
+            &session.model.class_models(),
             &traj,
             args.amplitude_um,
         )

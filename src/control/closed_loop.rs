@@ -691,6 +691,7 @@ pub fn run_trajectory_blocks(
     models: [BoucWenParams; 2],
     plant: Option<&crate::plant::PlantModel>,
     creep: Option<&super::creep::CreepModels>,
+    classes: &[Option<crate::hysteresis::class::ClassModel>; 2],
     trajectory: &Trajectory,
     stroke_um: f64,
 ) -> Result<RunRecord, LoopError> {
@@ -724,6 +725,9 @@ pub fn run_trajectory_blocks(
     if let Some(c) = creep {
         axes[0].set_creep(Some(super::creep::CreepInverse::new(&c.x, dt)));
         axes[1].set_creep(Some(super::creep::CreepInverse::new(&c.y, dt)));
+    }
+    for (a, class) in axes.iter_mut().zip(classes) {
+        a.set_class(class.clone());
     }
     let ticks = (trajectory.duration_s() / dt).round() as usize;
     let mut refs = Vec::with_capacity(ticks);

@@ -12,6 +12,7 @@ use super::state::JobOwner;
 use crate::hysteresis::BoucWenParams;
 use crate::identify::{FitResult, FitSettings, InitialState, Method};
 use crate::stage::Axis;
+use crate::worker::messages::ClassSummary;
 use crate::worker::{Command, FitProgress, Job, JobId};
 
 /// The panel's state.
@@ -27,6 +28,10 @@ pub struct IdentificationPanel {
     pub result: Option<FitResult>,
     /// How the last fit ended.
     pub outcome: String,
+    /// The class comparison running, if any.
+    pub comparing: Option<JobId>,
+    /// The last class comparison, on the record it ran on.
+    pub classes: Vec<ClassSummary>,
     /// The measured and model loops, decimated, and what they were drawn for (the sweep's
     /// version, the axis, the model): the model is simulated over the record only when
     /// one of those changes, not every frame.
@@ -132,6 +137,7 @@ fn draw(p: &mut IdentificationPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
     if !have_data {
         ui.label("Load or record a sweep in the Hysteresis panel first.");
     }
+    classes_view(p, cx, ui, have_data);
     let budget = p.settings.stop.max_generations.max(1);
     let h = &p.history;
     let generation = h.last().map_or(0, |p| p.generation);
@@ -351,5 +357,90 @@ fn uncertainty_view(
         for w in &u.warnings {
             ui.colored_label(ui.visuals().warn_fg_color, format!("not identifiable: {w}"));
         }
+    }
+}
+
+/// The hysteresis classes side by side on the loaded record: RMSE, parameter count and
+/// fit time, with "Use for feedforward" to store a class in the session.
+fn classes_view(
+    p: &mut IdentificationPanel,
+    cx: &mut PanelCx<'_>,
+    ui: &mut egui::Ui,
+    have_data: bool,
+) {
+    ui.horizontal(|ui| {
+        if p.comparing.is_some() {
+            ui.spinner();
+            ui.label("fitting every class…");
+            if ui.button("Cancel comparison").clicked()
+                && let Some(id) = p.comparing
+            {
+                cx.send(Command::Cancel(id));
+            }
+        } else if ui
+            .add_enabled(have_data, egui::Button::new("Compare classes"))
+            .on_hover_text("fit Bouc–Wen, asymmetric Bouc–Wen and Prandtl–Ishlinskii to this record with the settings above")
+            .clicked()
+            && let Some((u, x)) = cx.view.sweep.record_of_axis()
+        {
+            let job = Job::CompareClasses {
+                voltage_v: u.to_vec(),
+                displacement_um: x.to_vec(),
+                settings: p.settings.clone(),
+            };
+            p.classes.clear();
+            p.comparing = Some(cx.begin(JobOwner::Classes, job));
+        }
+        let active = cx.session.model.class;
+        ui.label(format!("feedforward class in the session: {}", active.name()));
+    });
+    if p.classes.is_empty() {
+        return;
+    }
+    let base = p
+        .classes
+        .iter()
+        .find(|c| c.class == crate::hysteresis::class::HysteresisClass::BoucWen)
+        .map_or(f64::NAN, |c| c.rmse_um);
+    let mut chosen = None;
+    egui::Grid::new("class_comparison")
+        .striped(true)
+        .num_columns(6)
+        .show(ui, |ui| {
+            for h in ["class", "RMSE [nm]", "vs Bouc–Wen", "parameters", "fit time [ms]", ""] {
+                ui.strong(h);
+            }
+            ui.end_row();
+            for c in &p.classes {
+                ui.label(c.class.name());
+                ui.label(format!("{:.2}", c.rmse_um * 1e3));
+                ui.label(format!("{:+.0} %", 100.0 * (c.rmse_um / base - 1.0)));
+                ui.label(c.parameter_count.to_string());
+                ui.label(format!("{:.0}", c.wall_s * 1e3));
+                if ui
+                    .button("Use for feedforward")
+                    .on_hover_text("store this class's model for this axis in the session; the feedforward inverts it")
+                    .clicked()
+                {
+                    chosen = Some(c.clone());
+                }
+                ui.end_row();
+            }
+        });
+    if let Some(c) = chosen {
+        let axis = cx.view.sweep.axis;
+        let m = &mut cx.session.model;
+        match axis {
+            Axis::X => m.x_class = c.model.clone(),
+            Axis::Y => m.y_class = c.model.clone(),
+        }
+        m.class = c.class;
+        let models = m.class_models();
+        cx.send(Command::LoadClassModels(Box::new(models)));
+        cx.view.status = format!(
+            "the {} feedforward now inverts the {} model",
+            axis.name().to_uppercase(),
+            c.class.name()
+        );
     }
 }

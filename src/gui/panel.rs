@@ -126,6 +126,9 @@ impl PanelCx<'_> {
         if let (Some(x), Some(y)) = (self.session.model.x, self.session.model.y) {
             self.send(Command::LoadModels([x, y]));
         }
+        self.send(Command::LoadClassModels(Box::new(
+            self.session.model.class_models(),
+        )));
         let c = self.session.control.clone();
         self.send(Command::SetGains([c.gains_x, c.gains_y]));
         self.send(Command::SetMode(c.mode));

@@ -61,6 +61,8 @@ pub enum JobOwner {
     Airborne,
     /// The identification panel's fit.
     Fit,
+    /// The identification panel's class comparison.
+    Classes,
     /// A sweep import; `restoring` is the session's reference when it reloads its own.
     Import {
         /// The file.
@@ -244,6 +246,9 @@ impl WorkbenchApp {
                         self.identification.outcome = format!("failed: {message}");
                         self.view.status = format!("fit failed: {message}");
                     }
+                    JobOwner::Classes => {
+                        self.view.status = format!("class comparison failed: {message}");
+                    }
                     JobOwner::Plant => self.view.status = format!("plant not measured: {message}"),
                     JobOwner::Link => self.hardware.last = Some(Err(message)),
                     JobOwner::BoardLoad => self.hardware.loaded = Some(Err(message)),
@@ -278,6 +283,7 @@ impl WorkbenchApp {
             }
             JobOwner::Import { .. } => {}
             JobOwner::Fit => self.identification.job = None,
+            JobOwner::Classes => self.identification.comparing = None,
             JobOwner::Link => self.hardware.checking = None,
             JobOwner::BoardLoad => self.hardware.loading = None,
             JobOwner::Geometry => {
@@ -435,6 +441,17 @@ impl WorkbenchApp {
                 self.identification.result = Some(*result);
                 self.view.status = line;
             }
+            Output::Classes(rows) => {
+                self.identification.comparing = None;
+                self.view.status = format!(
+                    "classes compared: {}",
+                    rows.iter()
+                        .map(|r| format!("{} {:.1} nm", r.class.name(), r.rmse_um * 1e3))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                );
+                self.identification.classes = rows;
+            }
             Output::Exported { path, rows } => {
                 self.view.status = format!("wrote {rows} rows to {}", path.display())
             }
@@ -498,6 +515,7 @@ fn owner_name(owner: &JobOwner) -> &'static str {
         JobOwner::Learn => "learning",
         JobOwner::Airborne => "airborne run",
         JobOwner::Fit => "fit",
+        JobOwner::Classes => "class comparison",
         JobOwner::Import { .. } => "import",
         JobOwner::Export => "export",
         JobOwner::Link => "link check",

@@ -109,12 +109,25 @@ impl PiProblem {
         })
     }
 
+    /// The same record over another grid of thresholds (positive, increasing), V.
+    pub fn with_thresholds(mut self, thresholds_v: Vec<f64>) -> Self {
+        self.thresholds_v = thresholds_v;
+        self
+    }
+
+    /// The best model from the start the problem's initial state gives (at rest, or
+    /// conditioned; from rest at 0 V when free), and its RMSE, µm.
+    pub fn solve_at_start(&self) -> Option<(PrandtlIshlinskii, f64)> {
+        let (model, sse) = self.solve(&self.start(0.0))?;
+        Some((model, (sse / self.u_v.len() as f64).sqrt()))
+    }
+
     /// The plays' states at the first sample for a rest voltage (used when free).
     fn start(&self, rest_v: f64) -> Vec<f64> {
         let u0 = self.u_v[0];
         let template = PrandtlIshlinskii {
             thresholds_v: self.thresholds_v.clone(),
-            weights_um_per_v: vec![0.0; PLAYS],
+            weights_um_per_v: vec![0.0; self.thresholds_v.len()],
             linear_um_per_v: 0.0,
             quadratic_um_per_v2: 0.0,
             x0_um: 0.0,
@@ -131,7 +144,8 @@ impl PiProblem {
     /// The best model from the plays' states `z0_v`, and its sum of squared errors.
     fn solve(&self, z0_v: &[f64]) -> Option<(PrandtlIshlinskii, f64)> {
         // Columns: u, u², the plays, 1.
-        let p = PLAYS + 3;
+        let plays = self.thresholds_v.len();
+        let p = plays + 3;
         let mut ata = DMatrix::<f64>::zeros(p, p);
         let mut atb = DVector::<f64>::zeros(p);
         let mut z = z0_v.to_vec();
@@ -166,7 +180,7 @@ impl PiProblem {
         let sse = (xx - 2.0 * theta.dot(&atb) + (&ata * &theta).dot(&theta)).max(0.0);
         let model = PrandtlIshlinskii {
             thresholds_v: self.thresholds_v.clone(),
-            weights_um_per_v: (0..PLAYS).map(|i| theta[2 + i].max(0.0)).collect(),
+            weights_um_per_v: (0..plays).map(|i| theta[2 + i].max(0.0)).collect(),
             linear_um_per_v: theta[0],
             quadratic_um_per_v2: theta[1],
             x0_um: theta[p - 1],

@@ -275,6 +275,40 @@ pub(super) fn fit_job(
     }
 }
 
+/// The class comparison: every class fitted in turn, the cancel flag read between them.
+pub(super) fn compare_classes_job(
+    voltage_v: &[f64],
+    displacement_um: &[f64],
+    settings: &crate::identify::FitSettings,
+    cancel: &AtomicBool,
+) -> Outcome {
+    use crate::hysteresis::class::HysteresisClass;
+    let mut rows = Vec::new();
+    for class in HysteresisClass::ALL {
+        if cancel.load(Ordering::Relaxed) {
+            return Outcome::Stopped { played_s: 0.0 };
+        }
+        match crate::identify::classes::fit_class(
+            voltage_v,
+            displacement_um,
+            class,
+            settings,
+            &mut [],
+            None,
+        ) {
+            Ok(f) => rows.push(super::messages::ClassSummary {
+                class,
+                rmse_um: f.rmse_um(),
+                parameter_count: f.parameter_count(),
+                wall_s: f.wall_s(),
+                model: f.class_model(),
+            }),
+            Err(e) => return Outcome::failed(format!("{}: {e}", class.name())),
+        }
+    }
+    Outcome::Done(Output::Classes(rows))
+}
+
 /// The auto-tune job: progress as the tuner moves on, a cancel flag polled between its
 /// evaluations.
 pub(super) fn tune_job(

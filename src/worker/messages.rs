@@ -130,6 +130,16 @@ pub enum Job {
         /// How to fit.
         settings: FitSettings,
     },
+    /// Fit every hysteresis class to a record and report them side by side (on a job
+    /// thread; cancellable between classes).
+    CompareClasses {
+        /// Drive voltage, V.
+        voltage_v: Vec<f64>,
+        /// Measured displacement, µm.
+        displacement_um: Vec<f64>,
+        /// How to fit (the start, method, seed and budget apply to every class).
+        settings: FitSettings,
+    },
     /// Import a sweep file (on a job thread: a file of millions of rows takes seconds).
     ImportSweep {
         /// The file.
@@ -178,6 +188,7 @@ impl Job {
             Job::Learn(_) => "learning",
             Job::Airborne(_) => "airborne run",
             Job::Fit { .. } => "fit",
+            Job::CompareClasses { .. } => "class comparison",
             Job::ImportSweep { .. } => "import",
             Job::ExportRecording(_) => "export",
             Job::CheckLink(_) => "link check",
@@ -213,6 +224,9 @@ pub enum Command {
     SetMode(Mode),
     /// Replace the feedforward models.
     LoadModels([BoucWenParams; 2]),
+    /// Put in (or take out) a richer hysteresis class per axis for the feedforward to
+    /// invert (the session's `model.class_models()`).
+    LoadClassModels(Box<[Option<crate::hysteresis::class::ClassModel>; 2]>),
     /// Replace the feedback of both axes live: the structure, gains, notches and damping
     /// loops of this control section (its rates, limits and thresholds are ignored).
     SetFeedback(Box<ControlConfig>),
@@ -330,6 +344,8 @@ pub enum Output {
     Airborne(Box<crate::control::airborne::AirborneReport>),
     /// A fit's result.
     Fitted(Box<FitResult>),
+    /// Every hysteresis class on one record, in [`crate::hysteresis::class::HysteresisClass::ALL`]'s order.
+    Classes(Vec<ClassSummary>),
     /// An imported sweep file.
     Imported {
         /// The file.
@@ -491,4 +507,19 @@ pub struct TelemetryBatch {
     pub gains: [PidGains; 2],
     /// Batches dropped so far because nobody read them.
     pub dropped_total: u64,
+}
+
+/// One class of a comparison.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClassSummary {
+    /// The class.
+    pub class: crate::hysteresis::class::HysteresisClass,
+    /// RMSE on the record, µm.
+    pub rmse_um: f64,
+    /// Coefficients the model has.
+    pub parameter_count: usize,
+    /// Wall time of its fit, s.
+    pub wall_s: f64,
+    /// Its model for the session's feedforward (`None` for classic Bouc–Wen).
+    pub model: Option<crate::hysteresis::class::ClassModel>,
 }

@@ -212,6 +212,10 @@ impl State {
                 self.lp.set_models(m);
                 self.emit(Event::ModelsLoaded)
             }
+            Command::LoadClassModels(m) => {
+                self.lp.set_class_models(*m);
+                self.emit(Event::ModelsLoaded)
+            }
             Command::SetFeedback(c) => {
                 self.lp.set_feedback(&c);
                 self.emit(Event::FeedbackApplied(Box::new(self.lp.config().clone())))
@@ -262,6 +266,22 @@ impl State {
                     self.lp.set_plant(Some((**plant).clone()));
                 }
                 self.finish(id, outcome)
+            }
+            Job::CompareClasses {
+                voltage_v,
+                displacement_um,
+                settings,
+            } => {
+                let cancel = Arc::new(AtomicBool::new(false));
+                self.cancel_flags.push(jobs::CancelFlag {
+                    id,
+                    kind: jobs::ComputeKind::Fit,
+                    flag: cancel.clone(),
+                });
+                jobs::spawn(&self.reporter, id, "classes", move |_| {
+                    jobs::compare_classes_job(&voltage_v, &displacement_um, &settings, &cancel)
+                });
+                true
             }
             Job::Fit {
                 voltage_v,
