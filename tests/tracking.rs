@@ -21,6 +21,12 @@ fn session() -> Session {
 /// Records a sweep from a fresh simulated stage and fits Bouc–Wen to it, as a user
 /// would: X with nested minor loops, Y with a plain 0–130 V sine.
 fn fitted_models() -> [BoucWenParams; 2] {
+    fitted_models_from(piezo_workbench::identify::InitialState::Free)
+}
+
+/// The models fitted to sweeps the twin records (it starts them conditioned), with the
+/// fit's starting state taken as `initial`.
+fn fitted_models_from(initial: piezo_workbench::identify::InitialState) -> [BoucWenParams; 2] {
     let mut out = [BoucWenParams::REFERENCE; 2];
     for (slot, (axis, shape)) in out
         .iter_mut()
@@ -37,7 +43,8 @@ fn fitted_models() -> [BoucWenParams; 2] {
         )
         .unwrap();
         let rec = sweep.axis(axis).unwrap();
-        let settings = FitSettings::default();
+        let mut settings = FitSettings::default();
+        settings.free.initial = initial;
         let problem = problem_for(&rec.voltage_v, &rec.displacement_um, &settings).unwrap();
         *slot = fit(&problem, &settings, &mut [], None).unwrap().params;
     }
@@ -115,8 +122,11 @@ fn fig_8_feedforward_composite_and_open_loop_on_a_48_um_sine() {
 fn the_default_session_carries_a_fitted_model_so_ff_works_out_of_the_box() {
     let s = session();
     let models = [s.model.x.unwrap(), s.model.y.unwrap()];
-    // The stored models are what fitting the shipped example sweeps gives.
-    let refit = fitted_models();
+    // The stored models are what fitting the shipped example sweeps gives under the
+    // convention they were recorded in (the twin's recorder starts conditioned; the
+    // session's provenance says so). With h0 searched instead the fit moves k by 3.5 %
+    // and the run below holds all the same.
+    let refit = fitted_models_from(piezo_workbench::identify::InitialState::Conditioned);
     for (a, b) in models.iter().zip(&refit) {
         assert!(
             (a.k_um_per_v - b.k_um_per_v).abs() < 1e-3 * b.k_um_per_v,

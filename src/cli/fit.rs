@@ -407,7 +407,7 @@ pub fn run_fit(args: &FitArgs) -> Result<()> {
     let result = fit(&problem, &settings, &mut [&mut observer], None)?;
     bar.finish_and_clear();
 
-    let class_fit = ClassFit::BoucWen(result.clone());
+    let class_fit = ClassFit::BoucWen(Box::new(result.clone()));
     if let Some(out) = &args.out {
         let model = class_fit.model_over(&record.voltage_v);
         write_model_vs_measured(out, sweep.t_s.as_deref(), record, &model)?;

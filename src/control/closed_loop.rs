@@ -685,6 +685,8 @@ fn record_of(
 /// the control rate (neither mode uses the measurement), held for each control period,
 /// played through [`crate::stage::run_waveform`], and the measurement at the end of each
 /// period becomes that tick's sample — the same figures [`run_trajectory`] gives.
+// Issue 30 gathers these into one track job spec; until then each is its own argument.
+#[allow(clippy::too_many_arguments)]
 pub fn run_trajectory_blocks(
     stage: &mut dyn Stage,
     config: &ControlConfig,

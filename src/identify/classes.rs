@@ -30,7 +30,7 @@ pub use crate::hysteresis::class::HysteresisClass;
 #[derive(Debug, Clone, PartialEq)]
 pub enum ClassFit {
     /// Either Bouc–Wen class (the asymmetric one has its δ in the result).
-    BoucWen(FitResult),
+    BoucWen(Box<FitResult>),
     /// The Prandtl–Ishlinskii class.
     PrandtlIshlinskii(PiFit),
 }
@@ -127,7 +127,9 @@ pub fn fit_class(
                 s.bounds = s.bounds.filter(|b| b.dim() == s.free.names().len());
             }
             let problem = problem_for(u_v, x_um, &s)?;
-            Ok(ClassFit::BoucWen(fit(&problem, &s, observers, cancel)?))
+            Ok(ClassFit::BoucWen(Box::new(fit(
+                &problem, &s, observers, cancel,
+            )?)))
         }
         HysteresisClass::PrandtlIshlinskii => Ok(ClassFit::PrandtlIshlinskii(fit_pi(
             u_v, x_um, settings, observers, cancel,

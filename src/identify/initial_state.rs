@@ -56,7 +56,7 @@ crate::choice::named_choice!(InitialState, "initial state", &InitialState::ALL);
 pub fn envelope_um(p: &BoucWenParams) -> f64 {
     let a = p.alpha_um_per_v;
     let c = p.beta_per_v + a.signum() * p.gamma_per_v;
-    if !(c > 0.0) || !a.is_finite() {
+    if c.is_nan() || c <= 0.0 || !a.is_finite() {
         return f64::INFINITY;
     }
     let h = a.abs() / c;

@@ -92,7 +92,7 @@ impl PiProblem {
                 (a.min(u), b.max(u))
             });
         let span = hi - lo;
-        if !(span > 0.0) {
+        if span.is_nan() || span <= 0.0 {
             return Err(IdentifyError::ConstantVoltage);
         }
         let thresholds_v = (1..=PLAYS)

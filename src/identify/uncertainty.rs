@@ -199,7 +199,7 @@ pub fn uncertainty(problem: &BoucWenProblem, theta: &[f64]) -> Uncertainty {
         })
         .collect();
     let undetermined: Vec<usize> = (0..p)
-        .filter(|&j| !(effect_10pct[j] >= EFFECT_LIMIT))
+        .filter(|&j| effect_10pct[j].is_nan() || effect_10pct[j] < EFFECT_LIMIT)
         .collect();
     let mut warnings = Vec::new();
     let mut paired: Vec<(usize, usize)> = Vec::new();
@@ -256,7 +256,7 @@ fn andrews_lag(g: &[f64], p: usize) -> usize {
             sxy += g[t * p + a] * g[(t - 1) * p + a];
             sxx += g[(t - 1) * p + a] * g[(t - 1) * p + a];
         }
-        if !(sxx > 0.0) {
+        if sxx.is_nan() || sxx <= 0.0 {
             continue;
         }
         // Kept inside the unit circle, so a near-unit root gives a long lag, not ∞.
@@ -270,7 +270,7 @@ fn andrews_lag(g: &[f64], p: usize) -> usize {
         num += 4.0 * rho * rho * s4 / ((1.0 - rho).powi(6) * (1.0 + rho).powi(2));
         den += s4 / (1.0 - rho).powi(4);
     }
-    if !(den > 0.0) {
+    if den.is_nan() || den <= 0.0 {
         return 0;
     }
     let lag = 1.1447 * (num / den * n as f64).cbrt();
