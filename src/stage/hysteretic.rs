@@ -103,11 +103,9 @@ impl Stage for HystereticStage {
     ) -> Result<(), StageError> {
         out.clear();
         super::check_lengths(x_v, y_v)?;
-        for (axis, block) in [(Axis::X, x_v), (Axis::Y, y_v)] {
-            if let Some((index, &value)) = block.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-                self.reset_to_rest();
-                return Err(StageError::NonFiniteVoltage { axis, index, value });
-            }
+        if let Err(e) = super::check_finite(x_v, y_v) {
+            self.reset_to_rest();
+            return Err(e);
         }
         let (lo, hi) = self.rails_v;
         for (&ux, &uy) in x_v.iter().zip(y_v) {
@@ -153,5 +151,58 @@ impl Stage for HystereticStage {
 
     fn applied_voltage_v(&self) -> [f64; 2] {
         self.applied_v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hysteresis::prandtl_ishlinskii::PrandtlIshlinskii;
+
+    fn stage() -> HystereticStage {
+        let thresholds_v: Vec<f64> = (1..=6).map(|i| 20.0 * i as f64).collect();
+        let model = ClassModel::PrandtlIshlinskii {
+            model: PrandtlIshlinskii {
+                weights_um_per_v: vec![0.02; 6],
+                thresholds_v,
+                linear_um_per_v: 0.1,
+                quadratic_um_per_v2: 3e-4,
+                x0_um: 0.0,
+            },
+        };
+        HystereticStage::new([model.clone(), model], (0.0, 150.0), 10_000.0, 0.0, 1)
+    }
+
+    #[test]
+    fn it_reads_zero_at_rest_rises_with_the_drive_and_a_fault_leaves_it_at_zero_volts() {
+        let mut s = stage();
+        let mut out = Measurement::default();
+        s.run_block(&[0.0], &[0.0], &mut out).unwrap();
+        assert_eq!((out.x_um[0], out.y_um[0]), (0.0, 0.0));
+        let ramp: Vec<f64> = (0..=100).map(|i| i as f64).collect();
+        s.run_block(&ramp, &ramp, &mut out).unwrap();
+        assert!(
+            out.x_um.windows(2).all(|w| w[1] >= w[0]),
+            "monotone on a rising ramp"
+        );
+        assert!(out.x_um[100] > 10.0, "{}", out.x_um[100]);
+        let e = s
+            .run_block(&[10.0, f64::NAN], &[0.0, 0.0], &mut out)
+            .unwrap_err();
+        assert!(
+            matches!(
+                e,
+                StageError::NonFiniteVoltage {
+                    axis: Axis::X,
+                    index: 1,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert_eq!(s.applied_voltage_v(), [0.0, 0.0]);
+        s.run_block(&[80.0], &[80.0], &mut out).unwrap();
+        s.go_safe().unwrap();
+        assert_eq!(s.applied_voltage_v(), [0.0, 0.0]);
     }
 }

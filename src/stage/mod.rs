@@ -215,6 +215,17 @@ pub fn check_lengths(x_v: &[f64], y_v: &[f64]) -> Result<(), StageError> {
     }
 }
 
+/// Every drive voltage of a block must be finite: the first that is not, as the error a
+/// stage returns (after going to 0 V).
+pub fn check_finite(x_v: &[f64], y_v: &[f64]) -> Result<(), StageError> {
+    for (axis, block) in [(Axis::X, x_v), (Axis::Y, y_v)] {
+        if let Some((index, &value)) = block.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(StageError::NonFiniteVoltage { axis, index, value });
+        }
+    }
+    Ok(())
+}
+
 /// A borrowed or boxed stage is a stage: every call goes to the stage inside.
 macro_rules! forward_stage {
     ($($ty:ty),*) => {$(

@@ -405,14 +405,8 @@ impl Stage for SimStage {
     ) -> Result<(), StageError> {
         out.clear();
         super::check_lengths(x_v, y_v)?;
-        for (axis, block) in [(Axis::X, x_v), (Axis::Y, y_v)] {
-            if let Some((index, &value)) = block.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-                return Err(self.fault_to_safe(StageError::NonFiniteVoltage {
-                    axis,
-                    index,
-                    value,
-                }));
-            }
+        if let Err(e) = super::check_finite(x_v, y_v) {
+            return Err(self.fault_to_safe(e));
         }
         out.t_s.reserve(x_v.len());
         out.x_um.reserve(x_v.len());
