@@ -347,3 +347,74 @@ fn a_fit_on_the_worker_streams_progress_and_cancels_with_a_terminal_event() {
     );
     w.shutdown();
 }
+
+/// A run through the worker, as the GUI starts it, drives the same stepper as `track`
+/// (issue 30): under the dynamic controller that includes the internal model at the
+/// reference's harmonics, which the worker's own copy of the loop used to leave out (a
+/// 36 Hz circle: 0.86 µm radial in the tracking panel against 0.23 µm from `track`).
+/// The worker's loop has been idling before the run, so its stage is not in the CLI's
+/// exact state: the figures agree to 2 %, not to the digit (they do to four).
+#[test]
+fn a_dynamic_circle_through_the_worker_gets_the_figures_track_gets() {
+    use piezo_workbench::control::trajectory::{Kind, standard};
+    use piezo_workbench::control::{ClosedLoop, Mode, run_trajectory};
+    let s = Session::paper_platform().unwrap();
+    let models = [s.model.x.unwrap(), s.model.y.unwrap()];
+    let travel = piezo_workbench::control::controller::common_travel_um(&models, 150.0).unwrap();
+    let traj = standard(Kind::Circle, 40.0, Some(36.0), Some(3.0), travel).unwrap();
+    // The PPF loop `tune --controller ppf` designs for the default stage, on both axes:
+    // a damping structure, so the dynamic mode takes its internal model.
+    let ppf_gains = piezo_workbench::control::PidGains {
+        kp_v_per_um: 0.63,
+        ki_v_per_um_s: 1268.0,
+        kd_v_s_per_um: 0.0,
+        tf_s: 2e-4,
+        setpoint_weight: 0.41,
+    };
+    let ppf = piezo_workbench::control::Damping::Ppf {
+        freq_hz: 528.0,
+        damping_ratio: 0.55,
+        gain_v_per_um: 2.04,
+    };
+    for mode in [Mode::Dynamic, Mode::Composite] {
+        // The command line's path.
+        let mut control = s.control.clone();
+        control.structure = piezo_workbench::control::Structure::Ppf;
+        control.gains_x = ppf_gains;
+        control.gains_y = ppf_gains;
+        control.damping_x = Some(ppf.clone());
+        control.damping_y = Some(ppf.clone());
+        control.mode = mode;
+        let stage = SimStage::new(s.stage.clone()).unwrap();
+        let mut lp =
+            ClosedLoop::measured(stage, control.clone(), models, s.plant.clone(), None).unwrap();
+        let record = run_trajectory(&mut lp, &traj, 40.0);
+        assert!(record.warnings.is_empty(), "{:?}", record.warnings);
+        let cli = record.metrics;
+        // The worker's, as the tracking panel drives it.
+        let stage = Box::new(SimStage::new(s.stage.clone()).unwrap());
+        let mut config = WorkerConfig::new(control, models);
+        config.pacing = Pacing::AsFastAsPossible;
+        config.plant = s.plant.clone();
+        let w = Worker::spawn(stage, config, Box::new(|| {})).unwrap();
+        let id = start(&w, traj.clone(), 40.0);
+        let e = wait_for(
+            &w,
+            Duration::from_secs(60),
+            |e| matches!(e, Event::Finished { id: i, .. } if *i == id),
+        );
+        let Event::Finished {
+            outcome: Outcome::Done(Output::Run { metrics, .. }),
+            ..
+        } = e
+        else {
+            panic!("{e:?}")
+        };
+        let (a, b) = (cli.radial_rms_um.unwrap(), metrics.radial_rms_um.unwrap());
+        println!("{mode:?}: track {a:.4} µm radial rms, worker {b:.4} µm");
+        assert!(
+            (b / a - 1.0).abs() < 0.02,
+            "{mode:?}: worker {b} vs track {a}"
+        );
+    }
+}

@@ -22,7 +22,7 @@ pub mod trajectory;
 pub mod tuning;
 
 pub use closed_loop::{
-    ClosedLoop, LoopError, RunRecord, Sample, link_rate_config, run_trajectory,
+    ClosedLoop, LoopError, RunRecord, Sample, TrajectoryRun, link_rate_config, run_trajectory,
     run_trajectory_blocks, run_trajectory_into, run_trajectory_with,
 };
 pub use controller::{ControlConfig, Mode};

@@ -15,15 +15,17 @@ use super::messages::{
     TelemetryBatch,
 };
 use super::{Recorder, TRACE_POINTS, WorkerConfig};
-use crate::control::metrics::{StepMetrics, TrackingMetrics, tracking};
-use crate::control::{ClosedLoop, Sample, Shape, Trajectory};
+use crate::control::metrics::StepMetrics;
+use crate::control::{ClosedLoop, Sample, Shape, Trajectory, TrajectoryRun};
 use crate::stage::{SimStage, Stage};
 
 /// A trajectory in progress.
 struct Run {
     id: JobId,
+    /// The run itself: the same stepper `track` drives (controller, internal model,
+    /// figures), a batch at a time.
+    stepper: TrajectoryRun,
     trajectory: Trajectory,
-    stroke_um: f64,
     tick: usize,
     ticks: usize,
     paused: bool,
@@ -419,10 +421,11 @@ impl State {
         let ticks = (trajectory.duration_s() / self.lp.dt_s()).round() as usize;
         let mut trajectory = trajectory;
         trajectory.start_um = self.hold_um;
+        let stepper = TrajectoryRun::new(&self.lp, &trajectory, stroke_um, corrections.is_some());
         self.run = Some(Run {
             id,
+            stepper,
             trajectory,
-            stroke_um,
             tick: 0,
             ticks,
             paused: false,
@@ -574,14 +577,13 @@ impl State {
                 Some(r) if !r.paused => {
                     let t = r.tick as f64 * self.lp.dt_s();
                     r.tick += 1;
-                    let trajectory = &r.trajectory;
-                    self.hold_um = trajectory.reference(t);
+                    self.hold_um = r.trajectory.reference(t);
                     let c = r
                         .corrections
                         .as_ref()
                         .and_then(|c| c.get(r.tick - 1).copied())
                         .unwrap_or([0.0, 0.0]);
-                    self.lp.tick_planned(&|d| trajectory.reference(t + d), c)
+                    r.stepper.step(&mut self.lp, c)
                 }
                 _ => self.lp.tick(self.hold_um),
             };
@@ -608,8 +610,9 @@ impl State {
         if self.run.as_ref().is_some_and(|r| r.tick >= r.ticks)
             && let Some(r) = self.run.take()
         {
-            let metrics = run_metrics(&r);
             let (step, trace) = run_step_and_trace(&r);
+            // The figures the stepper computed as the ticks came, as `track` reports them.
+            let metrics = r.stepper.finish(&self.lp).metrics;
             self.finish(
                 r.id,
                 Outcome::Done(Output::Run {
@@ -674,29 +677,4 @@ fn run_step_and_trace(r: &Run) -> (Option<[StepMetrics; 2]>, Vec<Sample>) {
     let stride = path.len().div_ceil(TRACE_POINTS).max(1);
     let trace = path.iter().step_by(stride).copied().collect();
     (step, trace)
-}
-
-fn run_metrics(r: &Run) -> TrackingMetrics {
-    let ramp = r.trajectory.ramp_in_s;
-    let path: Vec<&Sample> = r
-        .samples
-        .iter()
-        .filter(|s| {
-            let t = s.t_s - r.samples[0].t_s;
-            t >= ramp && r.trajectory.on_path(t + 1e-12)
-        })
-        .collect();
-    let t0 = r.samples.first().map_or(0.0, |s| s.t_s);
-    let t: Vec<f64> = path.iter().map(|s| s.t_s - t0 - ramp).collect();
-    let col = |f: &dyn Fn(&Sample) -> f64| path.iter().map(|s| f(s)).collect::<Vec<f64>>();
-    let (rx, ry) = (col(&|s| s.reference_um[0]), col(&|s| s.reference_um[1]));
-    let (mx, my) = (col(&|s| s.measured_um[0]), col(&|s| s.measured_um[1]));
-    tracking(
-        &t,
-        [&rx, &ry],
-        [&mx, &my],
-        r.stroke_um,
-        r.trajectory.center_um(),
-        r.trajectory.freq_hz(),
-    )
 }
