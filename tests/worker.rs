@@ -382,8 +382,8 @@ fn a_dynamic_circle_through_the_worker_gets_the_figures_track_gets() {
         control.structure = piezo_workbench::control::Structure::Ppf;
         control.gains_x = ppf_gains;
         control.gains_y = ppf_gains;
-        control.damping_x = Some(ppf.clone());
-        control.damping_y = Some(ppf.clone());
+        control.damping_x = Some(ppf);
+        control.damping_y = Some(ppf);
         control.mode = mode;
         let stage = SimStage::new(s.stage.clone()).unwrap();
         let mut lp =
