@@ -32,9 +32,18 @@ fn tune_default(s: &Session, structure: Structure) -> piezo_workbench::control::
     .unwrap()
 }
 
+/// [`tune_default`] for each structure, computed once per test binary: the tests that
+/// need a tuned loop share it (issue 30: the suite re-ran the same auto-tunes).
+fn tuned_once(structure: Structure) -> &'static piezo_workbench::control::autotune::Tuned {
+    static CACHE: [std::sync::OnceLock<piezo_workbench::control::autotune::Tuned>; 4] =
+        [const { std::sync::OnceLock::new() }; 4];
+    let i = Structure::ALL.iter().position(|s| *s == structure).unwrap();
+    CACHE[i].get_or_init(|| tune_default(&Session::paper_platform().unwrap(), structure))
+}
+
 fn tuned(structure: Structure) -> (Session, ControlConfig) {
     let s = Session::paper_platform().unwrap();
-    let t = tune_default(&s, structure);
+    let t = tuned_once(structure);
     let mut control = s.control.clone();
     t.apply(&mut control);
     (s, control)
@@ -340,7 +349,7 @@ proptest! {
 #[test]
 fn tuning_twice_gives_the_same_design() {
     let s = Session::paper_platform().unwrap();
-    let a = tune_default(&s, Structure::Ppf);
+    let a = tuned_once(Structure::Ppf);
     let b = tune_default(&s, Structure::Ppf);
     for k in 0..2 {
         assert_eq!(a.axes[k].design, b.axes[k].design);
