@@ -323,3 +323,23 @@ fn recent_sessions_persist_across_restarts_when_a_recent_file_is_set() {
         .with_recent_file(recent);
     assert_eq!(again.recent, vec![session]);
 }
+
+/// The top bar stays one line whatever the status says (issue 30): a status longer than
+/// the window is cut, not wrapped, so the panels below do not move while the user is
+/// about to click; the full text is still the label's.
+#[test]
+fn a_long_status_does_not_wrap_the_top_bar_or_move_the_panels() {
+    let mut h = harness();
+    h.step();
+    let before = h.get_by_label("Panels").rect();
+    let long = "a status that goes on and on ".repeat(20);
+    h.state_mut().view.status = long.clone();
+    h.step();
+    h.step();
+    let after = h.get_by_label("Panels").rect();
+    assert_eq!(
+        before.min.y, after.min.y,
+        "the panels moved: {before:?} → {after:?}"
+    );
+    assert!(h.query_by_label_contains("a status that goes on").is_some());
+}

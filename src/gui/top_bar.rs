@@ -8,7 +8,7 @@ use crate::worker::Command;
 
 /// Draws the top bar.
 pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
-    ui.horizontal_wrapped(|ui| {
+    ui.horizontal(|ui| {
         ui.strong("Session");
         if ui.button("New").clicked() {
             app.new_session();
@@ -83,14 +83,22 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
             app.view.send(Command::Reset);
         }
         ui.separator();
-        ui.label(&app.view.status);
+        // One line, whatever the text: a long status is cut at the bar's end (the full
+        // text in its tooltip and the log), so the panels below never move (issue 30).
+        let mut status = app.view.status.clone();
         let dropped = app.dropped_batches();
         if dropped > 0 {
-            ui.label(format!("· {dropped} telemetry batches dropped"));
+            status.push_str(&format!(" · {dropped} telemetry batches dropped"));
         }
         if let Some(last) = app.view.trips.last() {
-            ui.colored_label(ui.visuals().warn_fg_color, last);
+            ui.add(
+                egui::Label::new(egui::RichText::new(last).color(ui.visuals().warn_fg_color))
+                    .truncate(),
+            )
+            .on_hover_text(last);
         }
+        ui.add(egui::Label::new(&status).truncate())
+            .on_hover_text(&status);
     });
 }
 
