@@ -273,18 +273,9 @@ impl State {
                 voltage_v,
                 displacement_um,
                 settings,
-            } => {
-                let cancel = Arc::new(AtomicBool::new(false));
-                self.cancel_flags.push(jobs::CancelFlag {
-                    id,
-                    kind: jobs::ComputeKind::Fit,
-                    flag: cancel.clone(),
-                });
-                jobs::spawn(&self.reporter, id, "classes", move |_| {
-                    jobs::compare_classes_job(&voltage_v, &displacement_um, &settings, &cancel)
-                });
-                true
-            }
+            } => self.spawn_cancellable(id, jobs::ComputeKind::Fit, "classes", move |_, cancel| {
+                jobs::compare_classes_job(&voltage_v, &displacement_um, &settings, cancel)
+            }),
             Job::Fit {
                 voltage_v,
                 displacement_um,
@@ -292,33 +283,17 @@ impl State {
             } => {
                 // One fit at a time: a new one cancels the one running.
                 jobs::cancel_where(&mut self.cancel_flags, |f| f.kind == jobs::ComputeKind::Fit);
-                let cancel = Arc::new(AtomicBool::new(false));
-                self.cancel_flags.push(jobs::CancelFlag {
-                    id,
-                    kind: jobs::ComputeKind::Fit,
-                    flag: cancel.clone(),
-                });
-                jobs::spawn(&self.reporter, id, "fit", move |r| {
-                    jobs::fit_job(id, voltage_v, displacement_um, settings, cancel, r)
-                });
-                true
+                self.spawn_cancellable(id, jobs::ComputeKind::Fit, "fit", move |r, cancel| {
+                    jobs::fit_job(id, voltage_v, displacement_um, settings, cancel.clone(), r)
+                })
             }
             Job::Tune {
                 plant,
                 control,
                 settings,
-            } => {
-                let cancel = Arc::new(AtomicBool::new(false));
-                self.cancel_flags.push(jobs::CancelFlag {
-                    id,
-                    kind: jobs::ComputeKind::Tune,
-                    flag: cancel.clone(),
-                });
-                jobs::spawn(&self.reporter, id, "tune", move |r| {
-                    jobs::tune_job(id, &plant, &control, &settings, &cancel, r)
-                });
-                true
-            }
+            } => self.spawn_cancellable(id, jobs::ComputeKind::Tune, "tune", move |r, cancel| {
+                jobs::tune_job(id, &plant, &control, &settings, cancel, r)
+            }),
             Job::Learn(setup) => {
                 if !setup.control.mode.uses_feedforward() {
                     self.emit(Event::Started { id });
@@ -330,29 +305,16 @@ impl State {
                         )),
                     );
                 }
-                let cancel = Arc::new(AtomicBool::new(false));
-                self.cancel_flags.push(jobs::CancelFlag {
-                    id,
-                    kind: jobs::ComputeKind::Learn,
-                    flag: cancel.clone(),
-                });
-                jobs::spawn(&self.reporter, id, "learn", move |r| {
-                    jobs::learn_job(id, &setup, &cancel, r)
-                });
-                true
+                self.spawn_cancellable(id, jobs::ComputeKind::Learn, "learn", move |r, cancel| {
+                    jobs::learn_job(id, &setup, cancel, r)
+                })
             }
-            Job::Airborne(setup) => {
-                let cancel = Arc::new(AtomicBool::new(false));
-                self.cancel_flags.push(jobs::CancelFlag {
-                    id,
-                    kind: jobs::ComputeKind::Airborne,
-                    flag: cancel.clone(),
-                });
-                jobs::spawn(&self.reporter, id, "airborne", move |r| {
-                    jobs::airborne_job(id, &setup, &cancel, r)
-                });
-                true
-            }
+            Job::Airborne(setup) => self.spawn_cancellable(
+                id,
+                jobs::ComputeKind::Airborne,
+                "airborne",
+                move |r, cancel| jobs::airborne_job(id, &setup, cancel, r),
+            ),
             Job::ImportSweep { path, columns } => {
                 jobs::spawn(&self.reporter, id, "import", move |_| {
                     jobs::import_job(path, columns)
@@ -402,6 +364,25 @@ impl State {
                 true
             }
         }
+    }
+
+    /// Runs `body` on a job thread (one Started, one Finished) with a cancel flag that
+    /// `Command::Cancel(id)` sets, filed under `kind`.
+    fn spawn_cancellable(
+        &mut self,
+        id: JobId,
+        kind: jobs::ComputeKind,
+        name: &str,
+        body: impl FnOnce(&Reporter, &Arc<AtomicBool>) -> Outcome + Send + 'static,
+    ) -> bool {
+        let cancel = Arc::new(AtomicBool::new(false));
+        self.cancel_flags.push(jobs::CancelFlag {
+            id,
+            kind,
+            flag: cancel.clone(),
+        });
+        jobs::spawn(&self.reporter, id, name, move |r| body(r, &cancel));
+        true
     }
 
     fn start_run(
