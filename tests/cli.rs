@@ -850,3 +850,95 @@ fn board_rounds_the_damping_loop_to_the_boards_fixed_point_and_refuses_an_unstab
     let out = workbench(&["board"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("no damping block"));
 }
+
+/// Issue 29 on the command line: `fit --json` has the start and class keys; a record's
+/// richer class stored with `--save-session` is what `track` inverts, on the feedforward
+/// block path and the host loop, on a quasi-static stage of that class
+/// (`--stage class:SESSION.json`); `--compare` lists every class.
+#[test]
+fn a_fitted_class_is_stored_and_inverted_by_track_on_a_stage_of_that_class() {
+    let record = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/records/not-bouc-wen.csv"
+    );
+    let v = json(&["fit", record, "--seed", "1", "--json"]);
+    for key in [
+        "h0_um",
+        "h0_std_err_um",
+        "h0_range_um",
+        "initial_state",
+        "effective_samples",
+        "hac_lag",
+        "effect_10pct",
+        "model",
+    ] {
+        assert!(!v[key].is_null(), "{key} missing in {v}");
+    }
+    assert_eq!(v["model"], "bouc-wen");
+    let c = json(&["fit", record, "--compare", "--json"]);
+    let classes = c["classes"].as_array().unwrap();
+    assert_eq!(classes.len(), 3);
+    let dir = tempfile::tempdir().unwrap();
+    let base = concat!(env!("CARGO_MANIFEST_DIR"), "/sessions/paper-platform.json");
+    let bw = dir.path().join("bw.json");
+    let pi = dir.path().join("pi.json");
+    std::fs::copy(base, &bw).unwrap();
+    std::fs::copy(base, &pi).unwrap();
+    let (bw_s, pi_s) = (bw.to_str().unwrap(), pi.to_str().unwrap());
+    json(&["fit", record, "--save-session", bw_s, "--json"]);
+    json(&["fit", record, "--save-session", pi_s, "--json"]);
+    let p = json(&[
+        "fit",
+        record,
+        "--model",
+        "prandtl-ishlinskii",
+        "--save-session",
+        pi_s,
+        "--json",
+    ]);
+    assert_eq!(p["model"], "prandtl-ishlinskii");
+    assert_eq!(
+        p["params"]["weights_um_per_v"].as_array().unwrap().len(),
+        12
+    );
+    let stored: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&pi).unwrap()).unwrap();
+    assert_eq!(stored["model"]["class"], "prandtl-ishlinskii");
+    assert_eq!(stored["model"]["x_class"]["class"], "prandtl-ishlinskii");
+    let stage = format!("class:{pi_s}");
+    for controller in ["ff", "composite"] {
+        let run = |session: &str| {
+            let v = json(&[
+                "track",
+                "--session",
+                session,
+                "--stage",
+                &stage,
+                "--trajectory",
+                "sine",
+                "--amplitude-um",
+                "40",
+                "--freq-hz",
+                "0.5",
+                "--cycles",
+                "1",
+                "--axes",
+                "x",
+                "--controller",
+                controller,
+                "--json",
+            ]);
+            v["metrics"]["rms_err_x_um"]
+                .as_f64()
+                .unwrap_or_else(|| v["rms_err_x_um"].as_f64().unwrap())
+        };
+        let (with_bw, with_pi) = (run(bw_s), run(pi_s));
+        println!(
+            "{controller}: Bouc–Wen inverse {with_bw:.4} µm rms, Prandtl–Ishlinskii {with_pi:.4} µm"
+        );
+        assert!(
+            with_pi < 0.2 * with_bw,
+            "{controller}: {with_pi} vs {with_bw}"
+        );
+    }
+}
