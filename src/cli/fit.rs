@@ -359,7 +359,7 @@ pub fn run_fit(args: &FitArgs) -> Result<()> {
         return compare(args, record, &settings);
     }
     if args.model == HysteresisClass::PrandtlIshlinskii {
-        let r = fit_class(
+        let fitted = fit_class(
             &record.voltage_v,
             &record.displacement_um,
             args.model,
@@ -368,17 +368,17 @@ pub fn run_fit(args: &FitArgs) -> Result<()> {
             None,
         )
         .map_err(|e| anyhow!("{}: {e}", args.sweep.display()))?;
-        let ClassFit::PrandtlIshlinskii(r) = r else {
-            bail!("internal: the Prandtl–Ishlinskii fit returned another class");
-        };
         if let Some(out) = &args.out {
-            let model = ClassFit::PrandtlIshlinskii(r.clone()).model_over(&record.voltage_v);
+            let model = fitted.model_over(&record.voltage_v);
             write_model_vs_measured(out, sweep.t_s.as_deref(), record, &model)?;
         }
         if let Some(path) = &args.save_session {
-            save_class_model(path, args, &ClassFit::PrandtlIshlinskii(r.clone()), None)?;
+            save_class_model(path, args, &fitted, None)?;
         }
-        return print_pi(args, &r, record.voltage_v.len());
+        let ClassFit::PrandtlIshlinskii(r) = &fitted else {
+            bail!("internal: the Prandtl–Ishlinskii fit returned another class");
+        };
+        return print_pi(args, r, fitted.parameter_count(), record.voltage_v.len());
     }
     settings.free.asymmetric = args.model == HysteresisClass::AsymmetricBoucWen;
     if settings.free.asymmetric
@@ -625,7 +625,7 @@ struct PiJson<'a> {
     warnings: Vec<String>,
 }
 
-fn print_pi(args: &FitArgs, r: &PiFit, samples: usize) -> Result<()> {
+fn print_pi(args: &FitArgs, r: &PiFit, parameter_count: usize, samples: usize) -> Result<()> {
     let mut warnings = Vec::new();
     if !r.monotone {
         warnings.push(
@@ -636,7 +636,7 @@ fn print_pi(args: &FitArgs, r: &PiFit, samples: usize) -> Result<()> {
         model: HysteresisClass::PrandtlIshlinskii.name(),
         params: &r.model,
         rmse_um: r.rmse_um,
-        parameter_count: ClassFit::PrandtlIshlinskii(r.clone()).parameter_count(),
+        parameter_count,
         evaluations: r.evaluations,
         wall_s: r.wall_s,
         initial_state: args.initial_state.name(),

@@ -143,8 +143,22 @@ pub fn compare(
     x_um: &[f64],
     settings: &FitSettings,
 ) -> Result<Vec<ClassFit>, IdentifyError> {
-    HysteresisClass::ALL
-        .iter()
-        .map(|&c| fit_class(u_v, x_um, c, settings, &mut [], None))
-        .collect()
+    Ok(compare_until(u_v, x_um, settings, &|| false)?.unwrap_or_default())
+}
+
+/// [`compare`], asking `cancelled` before each class: `None` once it says so.
+pub fn compare_until(
+    u_v: &[f64],
+    x_um: &[f64],
+    settings: &FitSettings,
+    cancelled: &dyn Fn() -> bool,
+) -> Result<Option<Vec<ClassFit>>, IdentifyError> {
+    let mut fits = Vec::with_capacity(HysteresisClass::ALL.len());
+    for class in HysteresisClass::ALL {
+        if cancelled() {
+            return Ok(None);
+        }
+        fits.push(fit_class(u_v, x_um, class, settings, &mut [], None)?);
+    }
+    Ok(Some(fits))
 }

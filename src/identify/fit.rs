@@ -351,7 +351,7 @@ fn fit_round(
             };
         let passes = nm_passes + polished.passes;
         if polished.rmse_um < start_rmse {
-            let unc = super::uncertainty::uncertainty_after(problem, &polished);
+            let unc = super::uncertainty::uncertainty(problem, &polished.theta);
             (polished.theta, polished.rmse_um, passes, Some(unc))
         } else {
             let unc = super::uncertainty::uncertainty(problem, &start_theta);

@@ -240,8 +240,6 @@ pub struct Polished {
     pub iterations: usize,
     /// Whether it stopped on its own (no further gain) rather than at its iteration cap.
     pub converged: bool,
-    /// The last normal equations, taken at `theta` (or one accepted step before it).
-    pub last: Option<Normal>,
 }
 
 /// Iterations each start of [`race`] gets before the best is carried on.
@@ -285,7 +283,6 @@ fn polish_for(problem: &BoucWenProblem, theta: &[f64], max_iterations: usize) ->
     let mut cost = sse(problem, &theta);
     let mut lambda = 1e-3;
     let mut passes = 1;
-    let mut last = None;
     let mut iterations = 0;
     let mut stopped = false;
     while iterations < max_iterations {
@@ -323,7 +320,6 @@ fn polish_for(problem: &BoucWenProblem, theta: &[f64], max_iterations: usize) ->
             }
             lambda *= 10.0;
         }
-        last = Some(normal);
         if !improved || converged {
             stopped = true;
             break;
@@ -335,7 +331,6 @@ fn polish_for(problem: &BoucWenProblem, theta: &[f64], max_iterations: usize) ->
         passes,
         iterations,
         converged: stopped,
-        last,
     }
 }
 

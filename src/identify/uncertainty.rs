@@ -43,7 +43,7 @@
 use nalgebra::{DMatrix, SymmetricEigen};
 use serde::Serialize;
 
-use super::levenberg::{Polished, jacobian_rows};
+use super::levenberg::jacobian_rows;
 use super::problem::{BoucWenProblem, Problem};
 
 /// The rms change of the model, as a share of the record's displacement range, below
@@ -91,11 +91,6 @@ pub struct Uncertainty {
     pub identifiable: bool,
     /// What is not, in words.
     pub warnings: Vec<String>,
-}
-
-/// [`uncertainty`] at the polish's result.
-pub fn uncertainty_after(problem: &BoucWenProblem, polished: &Polished) -> Uncertainty {
-    uncertainty(problem, &polished.theta)
 }
 
 /// Standard errors, correlations and identifiability of the fit at `theta`.

@@ -282,31 +282,23 @@ pub(super) fn compare_classes_job(
     settings: &crate::identify::FitSettings,
     cancel: &AtomicBool,
 ) -> Outcome {
-    use crate::hysteresis::class::HysteresisClass;
-    let mut rows = Vec::new();
-    for class in HysteresisClass::ALL {
-        if cancel.load(Ordering::Relaxed) {
-            return Outcome::Stopped { played_s: 0.0 };
-        }
-        match crate::identify::classes::fit_class(
-            voltage_v,
-            displacement_um,
-            class,
-            settings,
-            &mut [],
-            None,
-        ) {
-            Ok(f) => rows.push(super::messages::ClassSummary {
-                class,
-                rmse_um: f.rmse_um(),
-                parameter_count: f.parameter_count(),
-                wall_s: f.wall_s(),
-                model: f.class_model(),
-            }),
-            Err(e) => return Outcome::failed(format!("{}: {e}", class.name())),
-        }
+    let cancelled = || cancel.load(Ordering::Relaxed);
+    match crate::identify::classes::compare_until(voltage_v, displacement_um, settings, &cancelled)
+    {
+        Ok(Some(fits)) => Outcome::Done(Output::Classes(
+            fits.iter()
+                .map(|f| super::messages::ClassSummary {
+                    class: f.class(),
+                    rmse_um: f.rmse_um(),
+                    parameter_count: f.parameter_count(),
+                    wall_s: f.wall_s(),
+                    model: f.class_model(),
+                })
+                .collect(),
+        )),
+        Ok(None) => Outcome::Stopped { played_s: 0.0 },
+        Err(e) => Outcome::failed(e.to_string()),
     }
-    Outcome::Done(Output::Classes(rows))
 }
 
 /// The auto-tune job: progress as the tuner moves on, a cancel flag polled between its

@@ -25,9 +25,6 @@ struct Run {
     /// The run itself: the same stepper `track` drives (controller, internal model,
     /// figures), a batch at a time.
     stepper: TrajectoryRun,
-    trajectory: Trajectory,
-    tick: usize,
-    ticks: usize,
     paused: bool,
     samples: Vec<Sample>,
     corrections: Option<Arc<Vec<[f64; 2]>>>,
@@ -160,7 +157,7 @@ impl State {
         }
         jobs::cancel_where(&mut self.cancel_flags, |_| true);
         if let Some(r) = self.run.take() {
-            let played_s = r.tick as f64 * self.lp.dt_s();
+            let played_s = r.stepper.tick() as f64 * self.lp.dt_s();
             self.finish(r.id, Outcome::Stopped { played_s });
         }
         let _ = self.lp.stage_mut().go_safe();
@@ -173,7 +170,7 @@ impl State {
             let _ = self.lp.stage_mut().go_safe();
             self.lp.rearm();
             self.hold_um = [0.0, 0.0];
-            let played_s = r.tick as f64 * self.lp.dt_s();
+            let played_s = r.stepper.tick() as f64 * self.lp.dt_s();
             return self.finish(r.id, Outcome::Stopped { played_s });
         }
         true
@@ -399,18 +396,15 @@ impl State {
         if self.lp.tripped().is_some() {
             return self.finish(id, Outcome::failed("the loop is tripped: reset it first"));
         }
-        let ticks = (trajectory.duration_s() / self.lp.dt_s()).round() as usize;
         let mut trajectory = trajectory;
         trajectory.start_um = self.hold_um;
         let stepper = TrajectoryRun::new(&self.lp, &trajectory, stroke_um, corrections.is_some());
+        let samples = Vec::with_capacity(stepper.ticks().min(2_000_000));
         self.run = Some(Run {
             id,
             stepper,
-            trajectory,
-            tick: 0,
-            ticks,
             paused: false,
-            samples: Vec::with_capacity(ticks.min(2_000_000)),
+            samples,
             corrections,
         });
         self.reset_pacing();
@@ -556,13 +550,11 @@ impl State {
             // modes' preview) and pairs each sample with the reference at its instant.
             let sample = match self.run.as_mut() {
                 Some(r) if !r.paused => {
-                    let t = r.tick as f64 * self.lp.dt_s();
-                    r.tick += 1;
-                    self.hold_um = r.trajectory.reference(t);
+                    self.hold_um = r.stepper.next_reference_um();
                     let c = r
                         .corrections
                         .as_ref()
-                        .and_then(|c| c.get(r.tick - 1).copied())
+                        .and_then(|c| c.get(r.stepper.tick()).copied())
                         .unwrap_or([0.0, 0.0]);
                     r.stepper.step(&mut self.lp, c)
                 }
@@ -583,12 +575,12 @@ impl State {
                 }
                 return;
             }
-            if self.run.as_ref().is_some_and(|r| r.tick >= r.ticks) {
+            if self.run.as_ref().is_some_and(|r| r.stepper.done()) {
                 break;
             }
         }
         self.publish(run, batch);
-        if self.run.as_ref().is_some_and(|r| r.tick >= r.ticks)
+        if self.run.as_ref().is_some_and(|r| r.stepper.done())
             && let Some(r) = self.run.take()
         {
             let (step, trace) = run_step_and_trace(&r);
@@ -633,14 +625,15 @@ impl State {
 /// Step figures (for a step trajectory) and the thinned trace of a finished run.
 fn run_step_and_trace(r: &Run) -> (Option<[StepMetrics; 2]>, Vec<Sample>) {
     let first = r.samples.first().map_or(0.0, |s| s.t_s);
-    let t0 = first + r.trajectory.ramp_in_s;
+    let trajectory = r.stepper.trajectory();
+    let t0 = first + trajectory.ramp_in_s;
     let path: Vec<Sample> = r
         .samples
         .iter()
-        .filter(|s| s.t_s >= t0 && r.trajectory.on_path(s.t_s - first + 1e-12))
+        .filter(|s| s.t_s >= t0 && trajectory.on_path(s.t_s - first + 1e-12))
         .copied()
         .collect();
-    let step = match r.trajectory.shape {
+    let step = match trajectory.shape {
         Shape::Step {
             from_um,
             to_um,
