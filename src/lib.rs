@@ -47,6 +47,7 @@ pub mod geometry;
 pub mod gui;
 pub mod hysteresis;
 pub mod identify;
+pub mod jobs;
 pub(crate) mod lanes;
 pub mod plant;
 pub mod session;

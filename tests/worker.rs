@@ -6,6 +6,7 @@
 use std::time::{Duration, Instant};
 
 use piezo_workbench::control::{PidGains, Shape, Trajectory};
+use piezo_workbench::jobs::TrackSpec;
 use piezo_workbench::session::Session;
 use piezo_workbench::stage::SimStage;
 use piezo_workbench::worker::{
@@ -21,14 +22,21 @@ fn worker(pacing: Pacing, telemetry_capacity: usize) -> Worker {
     Worker::spawn(stage, config, Box::new(|| {})).unwrap()
 }
 
-/// Starts a trajectory run.
+/// Starts a trajectory run: the job layer's spec on the paper platform's session.
 fn start(w: &Worker, trajectory: Trajectory, stroke_um: f64) -> JobId {
-    w.begin(Job::Track {
+    start_with(
+        w,
+        &Session::paper_platform().unwrap(),
         trajectory,
         stroke_um,
-        corrections: None,
-    })
-    .expect("the worker is up")
+    )
+}
+
+/// Starts a trajectory run with `session`'s loop.
+fn start_with(w: &Worker, session: &Session, trajectory: Trajectory, stroke_um: f64) -> JobId {
+    let spec = TrackSpec::new(session, trajectory, stroke_um, session.control.mode).unwrap();
+    w.begin(Job::Track(Box::new(spec)))
+        .expect("the worker is up")
 }
 
 /// Whether `e` ends job `id`'s run with its figures.
@@ -87,7 +95,11 @@ fn jitter(v: &[f64]) -> f64 {
 #[test]
 fn a_gain_change_takes_effect_within_one_telemetry_batch() {
     let w = worker(Pacing::RealTime, 64);
-    start(&w, hold(20.0, 30.0), 20.0);
+    // Without a measured plant the gate has nothing to predict from and lets the stiff
+    // gains through (with it, they are predicted unstable and refused: see below).
+    let mut unmeasured = Session::paper_platform().unwrap();
+    unmeasured.plant = None;
+    start_with(&w, &unmeasured, hold(20.0, 30.0), 20.0);
     wait_for(&w, Duration::from_secs(5), |e| {
         matches!(e, Event::Started { .. })
     });
@@ -171,8 +183,13 @@ fn an_unstable_gain_set_trips_and_reports_why() {
         ki_v_per_um_s: 2000.0,
         ..PidGains::default()
     };
-    w.send(Command::SetGains([hot, hot]));
-    start(&w, hold(20.0, 2.0), 20.0);
+    // The session has no plant to predict from, so the gate lets the gains through
+    // (with a warning) and the detector catches them.
+    let mut hot_session = Session::paper_platform().unwrap();
+    hot_session.plant = None;
+    hot_session.control.gains_x = hot;
+    hot_session.control.gains_y = hot;
+    start_with(&w, &hot_session, hold(20.0, 2.0), 20.0);
     let e = wait_for(&w, Duration::from_secs(10), |e| {
         matches!(e, Event::Finished { .. })
     });
@@ -352,18 +369,11 @@ fn a_fit_on_the_worker_streams_progress_and_cancels_with_a_terminal_event() {
 /// (issue 30): under the dynamic controller that includes the internal model at the
 /// reference's harmonics, which the worker's own copy of the loop used to leave out (a
 /// 36 Hz circle: 0.86 µm radial in the tracking panel against 0.23 µm from `track`).
-/// The worker's loop has been idling before the run, so its stage is not in the CLI's
-/// exact state: the figures agree to 2 %, not to the digit (they do to four).
-#[test]
-fn a_dynamic_circle_through_the_worker_gets_the_figures_track_gets() {
-    use piezo_workbench::control::trajectory::{Kind, standard};
-    use piezo_workbench::control::{ClosedLoop, Mode, run_trajectory};
-    let s = Session::paper_platform().unwrap();
-    let models = [s.model.x.unwrap(), s.model.y.unwrap()];
-    let travel = piezo_workbench::control::controller::common_travel_um(&models, 150.0).unwrap();
-    let traj = standard(Kind::Circle, 40.0, Some(36.0), Some(3.0), travel).unwrap();
-    // The PPF loop `tune --controller ppf` designs for the default stage, on both axes:
-    // a damping structure, so the dynamic mode takes its internal model.
+/// The PPF loop `tune --controller ppf` designs for the default stage, on both axes
+/// (a damping structure, so the dynamic mode takes its internal model), in the paper
+/// platform's session with its measured plant.
+fn ppf_session() -> Session {
+    let mut s = Session::paper_platform().unwrap();
     let ppf_gains = piezo_workbench::control::PidGains {
         kp_v_per_um: 0.63,
         ki_v_per_um_s: 1268.0,
@@ -376,28 +386,55 @@ fn a_dynamic_circle_through_the_worker_gets_the_figures_track_gets() {
         damping_ratio: 0.55,
         gain_v_per_um: 2.04,
     };
-    for mode in [Mode::Dynamic, Mode::Composite] {
+    s.control.structure = piezo_workbench::control::Structure::Ppf;
+    s.control.gains_x = ppf_gains;
+    s.control.gains_y = ppf_gains;
+    s.control.damping_x = Some(ppf);
+    s.control.damping_y = Some(ppf);
+    s
+}
+
+/// One path (issue 30): the same track spec run by the job layer as `track` runs it and
+/// through the worker as the tracking panel drives it (a fresh worker on a fresh stage,
+/// a batch at a time) gives the same figures to every digit, for every controller. The
+/// 36 Hz dynamic circle is the issue's case (CLI 0.229 µm against the panel's 0.860 µm
+/// before).
+#[test]
+fn the_cli_and_the_worker_run_one_track_spec_to_the_same_digit_for_every_controller() {
+    use piezo_workbench::control::Mode;
+    use piezo_workbench::control::trajectory::Kind;
+    use piezo_workbench::jobs::TrackRequest;
+    let s = ppf_session();
+    for mode in Mode::ALL {
+        let request = TrackRequest {
+            kind: Kind::Circle,
+            amplitude_um: 40.0,
+            freq_hz: Some(36.0),
+            cycles: Some(3.0),
+            mode,
+            axes: piezo_workbench::control::trajectory::Axes::Both,
+            hold_s: None,
+        };
+        let spec = TrackSpec::from_request(&s, &request).unwrap();
         // The command line's path.
-        let mut control = s.control.clone();
-        control.structure = piezo_workbench::control::Structure::Ppf;
-        control.gains_x = ppf_gains;
-        control.gains_y = ppf_gains;
-        control.damping_x = Some(ppf);
-        control.damping_y = Some(ppf);
-        control.mode = mode;
-        let stage = SimStage::new(s.stage.clone()).unwrap();
-        let mut lp =
-            ClosedLoop::measured(stage, control.clone(), models, s.plant.clone(), None).unwrap();
-        let record = run_trajectory(&mut lp, &traj, 40.0);
-        assert!(record.warnings.is_empty(), "{:?}", record.warnings);
-        let cli = record.metrics;
-        // The worker's, as the tracking panel drives it.
+        let mut stage = SimStage::new(s.stage.clone()).unwrap();
+        let cli = piezo_workbench::jobs::track::run(
+            &spec,
+            &mut stage,
+            &mut piezo_workbench::jobs::unobserved,
+        )
+        .unwrap()
+        .record
+        .metrics;
+        // The worker's.
         let stage = Box::new(SimStage::new(s.stage.clone()).unwrap());
-        let mut config = WorkerConfig::new(control, models);
+        let mut config = WorkerConfig::new(
+            Session::paper_platform().unwrap().control,
+            [s.model.x.unwrap(), s.model.y.unwrap()],
+        );
         config.pacing = Pacing::AsFastAsPossible;
-        config.plant = s.plant.clone();
         let w = Worker::spawn(stage, config, Box::new(|| {})).unwrap();
-        let id = start(&w, traj.clone(), 40.0);
+        let id = w.begin(Job::Track(Box::new(spec))).unwrap();
         let e = wait_for(
             &w,
             Duration::from_secs(60),
@@ -408,13 +445,143 @@ fn a_dynamic_circle_through_the_worker_gets_the_figures_track_gets() {
             ..
         } = e
         else {
-            panic!("{e:?}")
+            panic!("{mode:?}: {e:?}")
         };
-        let (a, b) = (cli.radial_rms_um.unwrap(), metrics.radial_rms_um.unwrap());
-        println!("{mode:?}: track {a:.4} µm radial rms, worker {b:.4} µm");
-        assert!(
-            (b / a - 1.0).abs() < 0.02,
-            "{mode:?}: worker {b} vs track {a}"
+        println!(
+            "{:>10}: radial rms CLI {:.6} µm, worker {:.6} µm",
+            mode.name(),
+            cli.radial_rms_um.unwrap(),
+            metrics.radial_rms_um.unwrap()
         );
+        assert_eq!(metrics, cli, "{mode:?}");
+        w.shutdown();
     }
+}
+
+/// The gate lives in the worker: gains the measured plant predicts unstable never reach
+/// the stage, whichever path asks — a run's spec, a live gain or feedback change, a
+/// stage change, and the hand-over of a loop to a PyRPL board (refused before any
+/// connection is tried).
+#[test]
+fn the_worker_refuses_predicted_unstable_gains_on_every_path() {
+    use piezo_workbench::control::tuning::GateError;
+    use piezo_workbench::jobs::{JobError, SetupError};
+    use piezo_workbench::worker::{LoopSetup, StageChoice};
+    let s = Session::paper_platform().unwrap();
+    assert!(
+        s.plant.is_some(),
+        "the paper platform's session has its measured plant"
+    );
+    let hot = PidGains {
+        kp_v_per_um: 2.0,
+        ki_v_per_um_s: 2000.0,
+        ..PidGains::default()
+    };
+    let mut hot_session = s.clone();
+    hot_session.control.gains_x = hot;
+    hot_session.control.gains_y = hot;
+    let refused_by_gate = |e: &Event| {
+        matches!(
+            e,
+            Event::Finished {
+                outcome: Outcome::Failed {
+                    error: JobError::Setup(SetupError::Gate(GateError::Unstable { .. })),
+                    ..
+                },
+                ..
+            }
+        )
+    };
+    let w = worker(Pacing::AsFastAsPossible, 1024);
+    // 1. A run's spec.
+    let id = start_with(&w, &hot_session, hold(20.0, 0.5), 20.0);
+    let e = wait_for(
+        &w,
+        Duration::from_secs(10),
+        |e| matches!(e, Event::Finished { id: i, .. } if *i == id),
+    );
+    assert!(refused_by_gate(&e), "run: {e:?}");
+    // 2. Live gains, then 3. live feedback, during a stable run.
+    let id = start_with(&w, &s, hold(20.0, 30.0), 20.0);
+    wait_for(&w, Duration::from_secs(10), |e| {
+        matches!(e, Event::Started { .. })
+    });
+    w.send(Command::SetGains([hot, hot]));
+    let e = wait_for(&w, Duration::from_secs(10), |e| {
+        matches!(e, Event::Refused { .. } | Event::GainsApplied { .. })
+    });
+    assert!(
+        matches!(e, Event::Refused { what: "gains", .. }),
+        "gains: {e:?}"
+    );
+    w.send(Command::SetFeedback(Box::new(hot_session.control.clone())));
+    let e = wait_for(&w, Duration::from_secs(10), |e| {
+        matches!(e, Event::Refused { .. } | Event::FeedbackApplied(_))
+    });
+    assert!(
+        matches!(
+            e,
+            Event::Refused {
+                what: "feedback",
+                ..
+            }
+        ),
+        "feedback: {e:?}"
+    );
+    w.send(Command::Stop);
+    wait_for(
+        &w,
+        Duration::from_secs(10),
+        |e| matches!(e, Event::Finished { id: i, .. } if *i == id),
+    );
+    // 4. A stage change.
+    let id = w
+        .begin(Job::UseStage {
+            stage: StageChoice::Simulated(Box::new(s.stage.clone())),
+            setup: Box::new(LoopSetup {
+                control: hot_session.control.clone(),
+                models: [s.model.x.unwrap(), s.model.y.unwrap()],
+                plant: s.plant.clone(),
+                link_slew_v_per_s: s.hardware.slew_v_per_s,
+            }),
+        })
+        .unwrap();
+    let e = wait_for(
+        &w,
+        Duration::from_secs(10),
+        |e| matches!(e, Event::Finished { id: i, .. } if *i == id),
+    );
+    assert!(refused_by_gate(&e), "stage change: {e:?}");
+    // 5. The board hand-over: nobody listens at the address, so anything but the gate's
+    // refusal would be a link error. The hot loop with a hundred times its integral gain:
+    // unstable at any rate by Routh's test on the measured mode (2ζω(1 + G₀k_p) < G₀k_i).
+    use piezo_workbench::stage::pyrpl::{iir::IirFormat, loader};
+    let hw = &s.hardware;
+    let mut board_hot = hot_session.control.clone();
+    board_hot.gains_x.ki_v_per_um_s *= 100.0;
+    let plan = loader::plan(
+        &board_hot,
+        piezo_workbench::stage::Axis::X,
+        hw,
+        1000,
+        &IirFormat::PYRPL,
+        [hw.amplifier_min_v, hw.amplifier_max_v],
+    )
+    .unwrap();
+    let id = w
+        .begin(Job::LoadBoardLoop {
+            address: "127.0.0.1:9".into(),
+            control: Box::new(board_hot.clone()),
+            plant: s.plant.clone().map(Box::new),
+            wiring: Box::new(hw.clone()),
+            plan: Box::new(plan),
+        })
+        .unwrap();
+    let e = wait_for(
+        &w,
+        Duration::from_secs(10),
+        |e| matches!(e, Event::Finished { id: i, .. } if *i == id),
+    );
+    assert!(refused_by_gate(&e), "board hand-over: {e:?}");
+    w.shutdown();
 }

@@ -510,8 +510,12 @@ fn closed_loop_on_board(
     let measured = match measured {
         Ok(r) => r,
         Err(e) => {
-            let _ = board.disarm();
-            return Err(e);
+            return Err(match board.disarm() {
+                Ok(()) => e,
+                Err(d) => e.context(format!(
+                    "disarming the board failed too ({d}): its outputs may still be driven"
+                )),
+            });
         }
     };
     // The same loop on the simulated stage, run by the host.

@@ -2,15 +2,14 @@
 
 use std::path::{Path, PathBuf};
 
+use std::ops::ControlFlow;
+
 use anyhow::{Result, anyhow};
-use piezo_workbench::control::controller::common_travel_um;
 use piezo_workbench::control::learning::{Iteration, LearnedTable};
 use piezo_workbench::control::metrics::{StepMetrics, step};
-use piezo_workbench::control::{
-    ClosedLoop, Mode, RunRecord, Sample, Shape, Trajectory, run_trajectory_blocks,
-    run_trajectory_with,
-};
+use piezo_workbench::control::{Mode, RunRecord, Sample, Shape, Trajectory};
 use piezo_workbench::hysteresis::BoucWenParams;
+use piezo_workbench::jobs::{TrackRequest, TrackSpec};
 use piezo_workbench::session::Session;
 use serde::Serialize;
 
@@ -89,47 +88,33 @@ impl TrackArgs {
     }
 }
 
-/// The feedforward models of a session, or a clear error.
-pub fn session_models(session: &Session) -> Result<[BoucWenParams; 2]> {
-    let need = |m: Option<BoucWenParams>, axis: &str| {
-        m.ok_or_else(|| anyhow!("the session has no {axis} hysteresis model; fit one with `piezo-workbench fit SWEEP.csv --axis {} --save-session FILE`", axis.to_lowercase()))
-    };
-    Ok([need(session.model.x, "X")?, need(session.model.y, "Y")?])
+pub use piezo_workbench::jobs::spec::session_models;
+
+impl TrackArgs {
+    /// What the flags ask for.
+    pub fn request(&self) -> TrackRequest {
+        TrackRequest {
+            kind: self.kind,
+            amplitude_um: self.amplitude_um,
+            freq_hz: self.freq_hz,
+            cycles: self.cycles,
+            mode: self.mode,
+            axes: self.axes,
+            hold_s: self.hold_s,
+        }
+    }
 }
 
 /// The trajectory `track` runs, centred in the models' travel range.
 pub fn trajectory(args: &TrackArgs, models: &[BoucWenParams; 2]) -> Result<Trajectory> {
-    let a = args.amplitude_um;
-    let travel = common_travel_um(models, 150.0).unwrap_or(f64::INFINITY);
-    let mut t = piezo_workbench::control::trajectory::standard(
-        args.kind,
-        a,
-        args.freq_hz,
-        args.cycles,
-        travel,
-    )?;
-    t.axes = args.axes;
-    if let Some(hold) = args.hold_s {
-        match &mut t.shape {
-            // The step's path lasts `at_s + cycles`: the hold is the part after the step.
-            Shape::Step { .. } => t.cycles = hold,
-            Shape::Ramp { hold_s, .. } => *hold_s = hold,
-            _ => {
-                return Err(anyhow!(
-                    "--hold-s holds a step or a ramp at its end, not a {}",
-                    t.shape.name()
-                ));
-            }
-        }
-        t.validate()?;
-    }
-    Ok(t)
+    Ok(args.request().trajectory(models)?)
 }
 
-/// Runs a trajectory under a controller on a session's simulated stage, handing every
-/// tick to `sink` as it happens. A host loop keeps no ticks (its figures are computed
-/// as it goes), so memory stays flat however long the run; `keep` also keeps them in the
-/// record (a step run needs them for its step figures).
+/// Runs a trajectory under a controller on a session's stage through the job layer
+/// ([`piezo_workbench::jobs::track`]), handing every tick to `sink` as it happens. The
+/// figures are computed as the run goes, so memory stays flat however long it is; `keep`
+/// also keeps the ticks in the record (a step run needs them for its step figures).
+/// What the gate predicted goes to stderr (not for learning trials, which run quietly).
 pub fn run(
     session: &Session,
     args: &TrackArgs,
@@ -138,164 +123,20 @@ pub fn run(
     corrections: &[[f64; 2]],
     sink: &mut dyn FnMut(&Sample),
 ) -> Result<RunRecord> {
-    let models = session_models(session)?;
-    let traj = trajectory(args, &models)?;
+    let mut spec = TrackSpec::from_request(session, &args.request())?;
+    spec.keep_samples = keep;
+    if !corrections.is_empty() {
+        spec.corrections = Some(std::sync::Arc::new(corrections.to_vec()));
+    }
     let mut stage = open_stage(stage, session)?;
-    let mut config = session.control.clone();
-    config.mode = args.mode;
-    let caps = stage.capabilities();
-    let feedback = args.mode.uses_feedback();
-    if args.mode.is_dynamic() && session.plant.is_none() {
-        return Err(anyhow!(
-            "the {} controller inverts the measured plant, and the session has none: measure it with `piezo-workbench experiment sweep --save-session FILE`",
-            args.mode.name()
-        ));
-    }
-    // A host loop (its configuration), or none: a board plays whole segments.
-    let host = if caps.host_closed_loop
-        && feedback
-        && caps
-            .host_loop_max_rate_hz
-            .is_some_and(|m| m < config.control_rate_hz)
-    {
-        let max_hz = caps.host_loop_max_rate_hz.unwrap_or(0.0);
-        Some(link_rate_loop(session, &caps, config.clone(), max_hz)?)
-    } else if caps.host_closed_loop && feedback {
-        // Both axes' gains are gated on the measured plant; without one, the run goes
-        // ahead on the simulated stage with a warning (the detector still watches it).
-        match piezo_workbench::control::tuning::gate(session.plant.as_ref(), &config) {
-            // Learning trials (with a correction) run quietly.
-            Ok(_) if !corrections.is_empty() => {}
-            Ok([ax, ay]) => eprintln!(
-                "predicted on the measured plant at {:.0} Hz: gain margin X {:.1} / Y {:.1} dB, phase margin X {:.1} / Y {:.1}°, bandwidth X {:.1} / Y {:.1} Hz",
-                config.control_rate_hz,
-                ax.figures.gain_margin_db,
-                ay.figures.gain_margin_db,
-                ax.figures.phase_margin_deg,
-                ay.figures.phase_margin_deg,
-                ax.figures.bandwidth_hz,
-                ay.figures.bandwidth_hz
-            ),
-            Err(e @ piezo_workbench::control::tuning::GateError::NoPlant) => {
-                eprintln!("warning: {e}")
-            }
-            Err(e) => return Err(e.into()),
-        }
-        Some(config.clone())
-    } else if !corrections.is_empty()
-        && caps.host_closed_loop
-        && caps
-            .host_loop_max_rate_hz
-            .is_none_or(|m| m >= config.control_rate_hz)
-    {
-        // A learned correction is applied tick by tick: a feedforward run with one goes
-        // through the host loop too (it reads no measurement).
-        Some(config.clone())
-    } else if !corrections.is_empty() {
-        return Err(anyhow!(
-            "a learned correction is applied tick by tick, at the session's control rate, which this link cannot keep"
-        ));
-    } else {
-        None
-    };
-    let record = if let Some(config) = host {
-        stream(
-            &mut stage,
-            config,
-            models,
-            session,
-            &traj,
-            args.amplitude_um,
-            keep,
-            corrections,
-            sink,
-        )
-    } else {
-        // A board plays whole segments: the run is in memory anyway.
-        run_trajectory_blocks(
-            stage.as_mut(),
-            &config,
-            models,
-            session.plant.as_ref(),
-            session.model.creep.as_ref(),
-            &session.model.class_models(),
-            &traj,
-            args.amplitude_um,
-        )
-        .inspect(|r| r.samples.iter().for_each(&mut *sink))
-        .map_err(anyhow::Error::from)
-    };
-    let safe = stage.go_safe();
-    let record = record?;
-    safe.map_err(|e| anyhow!("returning the stage to 0 V: {e}"))?;
-    Ok(record)
-}
-
-/// A host loop over `stage` with the session's measured plant and creep, run through
-/// [`run_trajectory_with`], keeping the ticks only if asked.
-#[allow(clippy::too_many_arguments)]
-fn stream<S: piezo_workbench::stage::Stage>(
-    stage: S,
-    config: piezo_workbench::control::ControlConfig,
-    models: [BoucWenParams; 2],
-    session: &Session,
-    traj: &Trajectory,
-    stroke_um: f64,
-    keep: bool,
-    corrections: &[[f64; 2]],
-    sink: &mut dyn FnMut(&Sample),
-) -> Result<RunRecord> {
-    let mut lp = ClosedLoop::measured(
-        stage,
-        config,
-        models,
-        session.plant.clone(),
-        session.model.creep.as_ref(),
-    )?;
-    lp.set_class_models(session.model.class_models());
-    let lp = &mut lp;
-    let mut kept = Vec::new();
-    let mut record = run_trajectory_with(lp, traj, stroke_um, corrections, &mut |s| {
-        if keep {
-            kept.push(*s);
-        }
+    let out = piezo_workbench::jobs::track::run(&spec, &mut stage, &mut |s: &Sample| {
         sink(s);
-    });
-    record.samples = kept;
-    Ok(record)
-}
-
-/// A host loop over a slow link: the control rate drops to what the link keeps (a whole
-/// divisor of the stage's rate), each tick's voltage step to one sample's slew, and the
-/// user is told what the session's gains do at that rate (the linear model's margins);
-/// an unstable prediction is refused. Returns the loop's configuration at that rate.
-fn link_rate_loop(
-    session: &Session,
-    caps: &piezo_workbench::stage::Capabilities,
-    mut config: piezo_workbench::control::ControlConfig,
-    max_hz: f64,
-) -> Result<piezo_workbench::control::ControlConfig> {
-    if max_hz.is_nan() || max_hz < 1.0 {
-        return Err(anyhow!(
-            "the link allows no host loop (measured rate {max_hz:.1} Hz)"
-        ));
+        ControlFlow::Continue(())
+    })?;
+    for note in &out.notes {
+        eprintln!("{note}");
     }
-    let session_rate = config.control_rate_hz;
-    config =
-        piezo_workbench::control::link_rate_config(config, caps, session.hardware.slew_v_per_s);
-    let rate = config.control_rate_hz;
-    let [ax, ay] = piezo_workbench::control::tuning::gate(session.plant.as_ref(), &config)?;
-    eprintln!(
-        "host loop over the link at {rate:.1} Hz (the session's gains were set for {session_rate:.0} Hz), on the measured plant: predicted gain margin X {:.1} / Y {:.1} dB, phase margin X {:.1} / Y {:.1}°, bandwidth X {:.1} / Y {:.1} Hz; voltage slew held to {:.0} V/s so each tick is one sample's step",
-        ax.figures.gain_margin_db,
-        ay.figures.gain_margin_db,
-        ax.figures.phase_margin_deg,
-        ay.figures.phase_margin_deg,
-        ax.figures.bandwidth_hz,
-        ay.figures.bandwidth_hz,
-        config.slew_v_per_s
-    );
-    Ok(config)
+    Ok(out.record)
 }
 
 #[derive(Serialize)]
@@ -658,67 +499,42 @@ fn stream_csv<T>(
 }
 
 /// Learns a correction for this trajectory and controller over `iterations` updates
-/// (ILC, [`piezo_workbench::control::learning`]), each trial from rest; on the simulated
-/// stage each trial draws fresh noise (its seed moves on), as repeated runs on a rig
-/// would. Prints each trial's figures to stderr.
+/// through the job layer ([`piezo_workbench::jobs::learn`]), each trial from rest; on the
+/// simulated stage each trial draws fresh noise (its seed moves on), as repeated runs on
+/// a rig would. Prints each trial's figures to stderr.
 fn learn(
     session: &Session,
     args: &TrackArgs,
     stage: &str,
     iterations: usize,
 ) -> Result<LearnedTable> {
-    use piezo_workbench::control::learning::{Learner, LearningConfig, learn};
-    if !args.mode.uses_feedforward() {
-        return Err(anyhow!(
-            "--learn corrects the feedforward: use a controller with one (ff, composite, dynamic-ff or dynamic), not {}",
-            args.mode.name()
-        ));
-    }
-    let plant = session.plant.as_ref().ok_or_else(|| {
-        anyhow!(
-            "learning inverts the measured plant, and the session has none: measure it with `piezo-workbench experiment sweep --save-session FILE`"
-        )
-    })?;
-    let traj = trajectory(args, &session_models(session)?)?;
-    let dt = 1.0 / session.control.control_rate_hz;
-    let ticks = (traj.duration_s() / dt).round() as usize;
-    let learner = Learner::new(
-        plant,
-        &session.control.designs(),
-        args.mode,
-        dt,
-        ticks,
-        &LearningConfig::default(),
-    );
+    use piezo_workbench::jobs::JobError;
+    use piezo_workbench::jobs::learn::{LearnSpec, Trial, run_learning};
+    let spec = LearnSpec::new(
+        TrackSpec::from_request(session, &args.request())?,
+        iterations,
+    )?;
     eprintln!(
-        "learning over {iterations} iterations ({ticks} ticks a trial, Q-filter corner {:.0} Hz)",
-        learner.q_corner_hz()
+        "learning over {iterations} iterations ({} ticks a trial, Q-filter corner {:.0} Hz)",
+        spec.ticks(),
+        spec.learner()?.q_corner_hz()
     );
-    let mut trial_no = 0u64;
-    let mut trial = |c: &[[f64; 2]]| -> Result<(Iteration, Vec<[f64; 2]>)> {
+    let mut stage_for = |trial: u64| {
         let mut s = session.clone();
-        s.stage.seed = s.stage.seed.wrapping_add(trial_no);
-        trial_no += 1;
-        let mut errors = Vec::with_capacity(ticks);
-        let r = run(&s, args, stage, false, c, &mut |x| errors.push(x.error_um))?;
-        if !r.trips.is_empty() {
-            return Err(anyhow!(
-                "trial {} tripped: {}",
-                trial_no - 1,
-                r.trips.join("; ")
-            ));
-        }
-        Ok((Iteration::of(&r.metrics), errors))
+        s.stage.seed = s.stage.seed.wrapping_add(trial);
+        open_stage(stage, &s).map_err(|e| JobError::failed("learning", format!("{e:#}")))
     };
-    let out = learn(&learner, ticks, iterations, &mut trial, &mut |j, it| {
+    let out = run_learning(&spec, &mut stage_for, &mut |t: &Trial| {
         eprintln!(
-            "  trial {j:>2}: rms {:.4} µm, max {:.4} µm",
-            it.e_rms_um, it.e_max_um
-        )
+            "  trial {:>2}: rms {:.4} µm, max {:.4} µm",
+            t.trial, t.iteration.e_rms_um, t.iteration.e_max_um
+        );
+        ControlFlow::Continue(())
     })?;
     if let Some(why) = &out.stopped {
         eprintln!("{why}");
     }
+    let traj = spec.track.trajectory.clone();
     Ok(out.into_table(traj, args.mode, session.control.control_rate_hz))
 }
 
@@ -847,49 +663,33 @@ fn airborne_to_file(
 /// predictor and the stage's loop; the residual is the true shift minus the stage's
 /// position, the bound what a perfect stage fed the same predictor would leave.
 fn airborne(session: &Session, args: &TrackArgs, json: bool, stage: &str) -> Result<()> {
-    use piezo_workbench::control::airborne::{
-        Airborne, AirborneConfig, AirborneRun, AirborneTick, run_airborne,
-    };
-    let models = session_models(session)?;
-    if args.mode.is_dynamic() && session.plant.is_none() {
-        return Err(anyhow!(
-            "the {} controller inverts the measured plant, and the session has none: measure it with `piezo-workbench experiment sweep --save-session FILE`",
-            args.mode.name()
-        ));
-    }
-    let travel = common_travel_um(&models, 150.0).unwrap_or(50.0);
+    use piezo_workbench::control::airborne::{AirborneConfig, AirborneRun, AirborneTick};
+    use piezo_workbench::jobs::airborne::AirborneSpec;
     let config = AirborneConfig {
         seed: args.seed.unwrap_or(1),
         duration_s: args.duration_s.unwrap_or(10.0),
         pixel_um: args.pixel_um,
         ..AirborneConfig::default()
     };
-    let mut control = session.control.clone();
-    control.mode = args.mode;
-    let dt = 1.0 / control.control_rate_hz;
-    let mut air = Airborne::new(config, dt, [0.5 * travel; 2])?;
+    let spec = AirborneSpec::new(session, args.mode, config)?;
     let mut st = open_stage(stage, session)?;
-    if !st.capabilities().host_closed_loop {
-        return Err(anyhow!(
-            "the airborne preset needs a host loop (its reference is predicted as it happens)"
-        ));
-    }
     let mut run_with = |sink: &mut dyn FnMut(&AirborneTick) -> bool| -> Result<AirborneRun> {
-        let mut lp = ClosedLoop::measured(
+        Ok(piezo_workbench::jobs::airborne::run(
+            &spec,
             &mut st,
-            control.clone(),
-            models,
-            session.plant.clone(),
-            session.model.creep.as_ref(),
-        )?;
-        Ok(run_airborne(&mut lp, &mut air, sink))
+            &mut |t: &AirborneTick| {
+                if sink(t) {
+                    ControlFlow::Continue(())
+                } else {
+                    ControlFlow::Break(())
+                }
+            },
+        )?)
     };
     let run = match args.out.as_deref() {
         None => run_with(&mut |_| true)?,
         Some(path) => airborne_to_file(path, args, &mut run_with)?,
     };
-    st.go_safe()
-        .map_err(|e| anyhow!("returning the stage to 0 V: {e}"))?;
     eprintln!(
         "airborne (synthetic) seed {}, {} s: residual {:.3} µm rms, {:.3} µm peak ({:.4} px rms at {} µm); bound {:.3} µm rms (a perfect stage in this loop; {:.3} µm for a loop that takes no time)",
         config.seed,
@@ -959,8 +759,12 @@ fn track_on_board(session: &Session, args: &TrackArgs, json: bool, url: &str) ->
     let on_board = match on_board {
         Ok(t) => t,
         Err(e) => {
-            let _ = board.disarm();
-            return Err(e);
+            return Err(match board.disarm() {
+                Ok(()) => e,
+                Err(d) => e.context(format!(
+                    "disarming the board failed too ({d}): its outputs may still be driven"
+                )),
+            });
         }
     };
     // The same loop, run by the host on the simulated stage, X only.

@@ -148,6 +148,9 @@ impl Default for AirborneConfig {
     }
 }
 
+/// How long the motion fades in before it counts, s.
+pub const RAMP_IN_S: f64 = 0.25;
+
 /// Why the preset cannot run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum AirborneError {
@@ -217,7 +220,7 @@ impl Airborne {
         let [lo_hz, hi_hz] = config.random_band_hz;
         check("random_band_hz[0]", lo_hz, 1e-3, 0.45 / dt_s)?;
         check("random_band_hz[1]", hi_hz, lo_hz, 0.45 / dt_s)?;
-        let ramp_in_s = 0.25;
+        let ramp_in_s = RAMP_IN_S;
         let latency_ticks = config.latency_s / dt_s;
         let history = PREDICTOR_TAPS + latency_ticks.ceil() as usize + 2;
         let ticks = history + ((ramp_in_s + config.duration_s) / dt_s).ceil() as usize + 16;

@@ -50,6 +50,14 @@ pub enum LoopError {
     /// The stage cannot close a loop on the host.
     #[error("this stage cannot close a loop sample by sample on the host")]
     NoHostLoop,
+    /// A loop was asked to take a controller made for another rate.
+    #[error("the loop runs at {loop_hz} Hz; a controller set for {spec_hz} Hz cannot be put in it")]
+    RateChanged {
+        /// The loop's rate, Hz.
+        loop_hz: f64,
+        /// The controller's, Hz.
+        spec_hz: f64,
+    },
     /// A feedback controller was asked of a stage that only plays whole segments.
     #[error(
         "the {mode} controller needs a host closed loop, which this stage cannot run (it plays and records whole segments); use open or ff"
@@ -89,6 +97,8 @@ pub struct ClosedLoop<S: Stage> {
     rails_v: (f64, f64),
     plant: Option<crate::plant::PlantModel>,
     decoupling: [[f64; 2]; 2],
+    /// The stage's answer when a trip could not bring it to 0 V.
+    not_safe: Option<StageError>,
 }
 
 const IDENTITY: [[f64; 2]; 2] = [[1.0, 0.0], [0.0, 1.0]];
@@ -160,6 +170,7 @@ impl<S: Stage> ClosedLoop<S> {
             rails_v,
             plant: None,
             decoupling: IDENTITY,
+            not_safe: None,
         })
     }
 
@@ -291,9 +302,34 @@ impl<S: Stage> ClosedLoop<S> {
     /// Clears a trip so the loop can run again (the controllers restart from rest).
     pub fn rearm(&mut self) {
         self.tripped = None;
+        self.not_safe = None;
         self.tripped_at_s = None;
         for a in &mut self.axes {
             a.reset(&self.config, self.rails_v, 0.0);
+        }
+        self.detector = Detector::for_loop(&self.config, self.plant.as_ref());
+    }
+
+    /// Replaces the control section (at the loop's rate) and the models: both axes'
+    /// controllers are built anew from rest and continue from the present voltage; the
+    /// detector follows the new feedback. Dynamic inverse, creep and class come after
+    /// (see [`super::loop_spec::LoopSpec`]).
+    pub(super) fn replace_controllers(
+        &mut self,
+        config: ControlConfig,
+        models: [BoucWenParams; 2],
+    ) {
+        self.mode = config.mode;
+        self.config = config;
+        for (i, axis) in [Axis::X, Axis::Y].into_iter().enumerate() {
+            let at = self.axes[i].output_v();
+            self.axes[i] = AxisController::new(
+                models[i],
+                self.config.design(axis),
+                &self.config,
+                self.rails_v,
+            );
+            self.axes[i].reset(&self.config, self.rails_v, at);
         }
         self.detector = Detector::for_loop(&self.config, self.plant.as_ref());
     }
@@ -325,6 +361,11 @@ impl<S: Stage> ClosedLoop<S> {
         self.axes[1].set_class(y);
     }
 
+    /// Why the stage did not confirm 0 V after a trip, if it did not.
+    pub fn not_safe(&self) -> Option<&StageError> {
+        self.not_safe.as_ref()
+    }
+
     /// The stage.
     pub fn stage_mut(&mut self) -> &mut S {
         &mut self.stage
@@ -354,8 +395,11 @@ impl<S: Stage> ClosedLoop<S> {
         if self.tripped.is_none() {
             self.tripped = Some(reason);
             self.tripped_at_s = Some(self.t_s + self.dt_s);
-            // The stage ramps its own outputs to 0 V; the controllers follow.
-            let _ = self.stage.go_safe();
+            // The stage ramps its own outputs to 0 V; the controllers follow. A stage
+            // that cannot confirm it is kept as the trip's second word.
+            if let Err(e) = self.stage.go_safe() {
+                self.not_safe = Some(e);
+            }
             for a in &mut self.axes {
                 a.reset(&self.config, self.rails_v, 0.0);
             }
@@ -698,10 +742,10 @@ impl TrajectoryRun {
     /// The run's record: its figures, the loop's trips and what the run changed on its
     /// own. The samples are the caller's to keep.
     pub fn finish<S: Stage>(self, lp: &ClosedLoop<S>) -> RunRecord {
-        let trips = lp
-            .tripped()
-            .map(|r| vec![r.to_string()])
-            .unwrap_or_default();
+        let mut trips: Vec<String> = lp.tripped().map(|r| r.to_string()).into_iter().collect();
+        if let Some(e) = lp.not_safe() {
+            trips.push(format!("the stage did not confirm 0 V after the trip: {e}"));
+        }
         RunRecord {
             samples: Vec::new(),
             metrics: self.metrics.finish(),

@@ -14,6 +14,7 @@ pub mod internal_model;
 pub mod inverse;
 pub mod learning;
 pub mod limiter;
+pub mod loop_spec;
 pub mod metrics;
 pub mod pid;
 pub mod response;
@@ -27,6 +28,7 @@ pub use closed_loop::{
 };
 pub use controller::{ControlConfig, Mode};
 pub use feedback::{AxisDesign, Damping, NotchConfig, Structure};
+pub use loop_spec::LoopSpec;
 pub use pid::PidGains;
 pub use safety::{SafetyConfig, TripReason};
 pub use trajectory::{Shape, Trajectory, TrajectoryError};

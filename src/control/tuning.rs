@@ -85,7 +85,7 @@ pub fn step_test(
         Axis::X => run_waveform(stage, &drive, &zeros),
         Axis::Y => run_waveform(stage, &zeros, &drive),
     }?;
-    let _ = stage.go_safe();
+    stage.go_safe()?;
     let y = match axis {
         Axis::X => &m.x_um,
         Axis::Y => &m.y_um,

@@ -126,6 +126,8 @@ fn load_board(p: &mut HardwareWindow, cx: &mut PanelCx<'_>) {
         JobOwner::BoardLoad,
         Job::LoadBoardLoop {
             address: p.pyrpl_address.trim().to_owned(),
+            control: Box::new(cx.session.control.clone()),
+            plant: cx.session.plant.clone().map(Box::new),
             wiring: Box::new(cx.session.hardware.clone()),
             plan: Box::new(view.plan.clone()),
         },

@@ -199,6 +199,14 @@ impl WorkbenchApp {
                 self.view.error = Some(format!("the worker could not start: {message}"))
             }
             Event::ResetDone => self.view.status = "trip cleared; stage at rest".into(),
+            Event::NotSafe { error } => {
+                let line = format!("the stage did not confirm 0 V: {error}");
+                self.view.error = Some(line.clone());
+                self.view.trips.push(line);
+            }
+            Event::Refused { what, error } => {
+                self.view.error = Some(format!("the worker refused the {what}: {error}"));
+            }
             Event::FeedbackApplied(c) => self.tuning.worker_gains = [c.gains_x, c.gains_y],
             Event::ModeChanged(_) | Event::ModelsLoaded | Event::Paused(_) | Event::ShutDown => {}
         }
@@ -231,10 +239,11 @@ impl WorkbenchApp {
             (
                 owner,
                 Outcome::Failed {
-                    message,
+                    error,
                     needs_mapping,
                 },
             ) => {
+                let message = error.to_string();
                 self.clear_busy(&owner);
                 match owner {
                     JobOwner::Import { path, .. } => {
@@ -308,7 +317,11 @@ impl WorkbenchApp {
                 metrics,
                 step,
                 trace,
+                notes,
             }) => {
+                for note in notes {
+                    self.view.log(note);
+                }
                 // A run that finished without tripping: its gains are stable.
                 self.tuning.last_stable =
                     [self.session.control.gains_x, self.session.control.gains_y];
@@ -351,9 +364,9 @@ impl WorkbenchApp {
                 self.end_ab();
                 self.view.status = format!("run {id} stopped");
             }
-            Outcome::Failed { message, .. } => {
+            Outcome::Failed { error, .. } => {
                 self.end_ab();
-                self.view.error = Some(message);
+                self.view.error = Some(error.to_string());
             }
         }
     }

@@ -76,8 +76,8 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
                 5.0,
             );
             let mode = app.session.control.mode;
-            app.view
-                .start_run(super::state::RunOwner::TopBar, mode, t, 40.0, None);
+            let spec = crate::jobs::TrackSpec::new(&app.session, t, 40.0, mode);
+            app.view.start_run(super::state::RunOwner::TopBar, spec);
         }
         if !app.view.trips.is_empty() && ui.button("Reset trip").clicked() {
             app.view.send(Command::Reset);

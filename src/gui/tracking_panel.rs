@@ -163,7 +163,11 @@ fn start(p: &mut TrackingPanel, cx: &mut PanelCx<'_>, mode: Mode, owner: RunOwne
                 .filter(|l| l.matches(&t, mode, rate))
                 .map(|l| Arc::new(l.corrections()));
             p.replaying = corrections.is_some();
-            cx.view.start_run(owner, mode, t, stroke, corrections);
+            let spec = crate::jobs::TrackSpec::new(cx.session, t, stroke, mode).map(|mut s| {
+                s.corrections = corrections;
+                s
+            });
+            cx.view.start_run(owner, spec);
         }
         Err(e) => p.failure = Some(e),
     }
@@ -233,36 +237,19 @@ impl TrackingPanel {
 pub fn start_learning(p: &mut TrackingPanel, cx: &mut PanelCx<'_>) {
     let setup = (|| -> Result<LearnSetup, String> {
         let trajectory = trajectory(p, cx)?;
-        let plant = cx.session.plant.clone().ok_or(
-            "learning inverts the measured plant: measure it first (PID tuning, then Measure plant)",
-        )?;
-        let models = [cx.session.model.x, cx.session.model.y];
-        let [Some(x), Some(y)] = models else {
-            return Err("learning needs both axes' hysteresis models".into());
-        };
-        if !p.mode.uses_feedforward() {
-            return Err(format!(
-                "learning corrects the feedforward: {} has none",
-                p.mode.name()
-            ));
-        }
-        let mut control = cx.session.control.clone();
-        control.mode = p.mode;
+        let track = crate::jobs::TrackSpec::new(cx.session, trajectory, p.amplitude_um, p.mode)
+            .map_err(|e| e.to_string())?;
+        let spec = crate::jobs::learn::LearnSpec::new(track, p.learn_iterations)
+            .map_err(|e| e.to_string())?;
         Ok(LearnSetup {
             stage: cx.session.stage.clone(),
-            control,
-            models: [x, y],
-            plant,
-            creep: cx.session.model.creep.clone(),
-            trajectory,
-            stroke_um: p.amplitude_um,
-            iterations: p.learn_iterations,
+            spec,
         })
     })();
     match setup {
         Ok(setup) => {
             p.failure = None;
-            let of = setup.iterations + 1;
+            let of = setup.spec.iterations + 1;
             let job = cx.begin(JobOwner::Learn, Job::Learn(Box::new(setup)));
             p.learning = Some(Learning {
                 job,
@@ -276,29 +263,16 @@ pub fn start_learning(p: &mut TrackingPanel, cx: &mut PanelCx<'_>) {
 
 /// Starts the airborne preset under the panel's controller on the simulated twin.
 pub fn start_airborne(p: &mut TrackingPanel, cx: &mut PanelCx<'_>) {
-    let models = [cx.session.model.x, cx.session.model.y];
-    let [Some(x), Some(y)] = models else {
-        p.failure = Some("the airborne run needs both axes' hysteresis models".into());
-        return;
+    let spec = match crate::jobs::airborne::AirborneSpec::new(cx.session, p.mode, p.air) {
+        Ok(spec) => spec,
+        Err(e) => {
+            p.failure = Some(e.to_string());
+            return;
+        }
     };
-    if p.mode.is_dynamic() && cx.session.plant.is_none() {
-        p.failure = Some(format!(
-            "the {} controller inverts the measured plant: measure it first (PID tuning, then Measure plant)",
-            p.mode.name()
-        ));
-        return;
-    }
-    let travel = common_travel_um(models.iter().flatten(), 150.0).unwrap_or(50.0);
-    let mut control = cx.session.control.clone();
-    control.mode = p.mode;
     let setup = AirborneSetup {
         stage: cx.session.stage.clone(),
-        control,
-        models: [x, y],
-        plant: cx.session.plant.clone(),
-        creep: cx.session.model.creep.clone(),
-        config: p.air,
-        centre_um: [0.5 * travel; 2],
+        spec,
     };
     p.failure = None;
     let job = cx.begin(JobOwner::Airborne, Job::Airborne(Box::new(setup)));

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use super::plot::ExportSink;
 use super::state::{JobOwner, Jobs, RunOwner};
-use crate::control::{Mode, Trajectory};
+
 use crate::session::SweepRef;
 use crate::stage::Axis;
 use crate::sweep::Sweep;
@@ -54,6 +54,9 @@ impl SweepView {
     }
 }
 
+/// Lines the view's log keeps.
+pub const LOG_LINES: usize = 500;
+
 /// What the panels share.
 pub struct ViewState {
     /// A one-line status.
@@ -76,6 +79,9 @@ pub struct ViewState {
     pub session_path: Option<PathBuf>,
     /// Where plot exports report back.
     pub export: ExportSink,
+    /// What the worker said besides the status (the gate's predictions, the runs'
+    /// warnings), newest last, at most [`LOG_LINES`].
+    pub log: std::collections::VecDeque<String>,
     queued: Vec<Command>,
     ids: JobIds,
 }
@@ -94,9 +100,18 @@ impl ViewState {
             sweep: SweepView::default(),
             session_path: None,
             export: ExportSink::default(),
+            log: std::collections::VecDeque::new(),
             queued: Vec::new(),
             ids,
         }
+    }
+
+    /// Keeps a line in the log (the oldest goes past [`LOG_LINES`]).
+    pub fn log(&mut self, line: String) {
+        if self.log.len() == LOG_LINES {
+            self.log.pop_front();
+        }
+        self.log.push_back(line);
     }
 
     /// Starts `job` for `owner` (queued for the end of the frame).
@@ -117,26 +132,26 @@ impl ViewState {
         std::mem::take(&mut self.queued)
     }
 
-    /// Starts a run (a new one replaces the one running; its events no longer matter).
+    /// Starts a run of the job layer's track spec (a new one replaces the one running;
+    /// its events no longer matter). A spec the session could not make is shown as the
+    /// error and nothing starts.
     pub fn start_run(
         &mut self,
         owner: RunOwner,
-        mode: Mode,
-        trajectory: Trajectory,
-        stroke_um: f64,
-        corrections: Option<std::sync::Arc<Vec<[f64; 2]>>>,
-    ) -> JobId {
+        spec: Result<crate::jobs::TrackSpec, crate::jobs::SetupError>,
+    ) -> Option<JobId> {
+        let spec = match spec {
+            Ok(spec) => spec,
+            Err(e) => {
+                self.error = Some(e.to_string());
+                return None;
+            }
+        };
         if let Some((old, ..)) = self.jobs.run() {
             self.jobs.remove(old);
         }
-        self.begin(
-            JobOwner::Run(owner, mode),
-            Job::Track {
-                trajectory,
-                stroke_um,
-                corrections,
-            },
-        )
+        let mode = spec.setup.control.mode;
+        Some(self.begin(JobOwner::Run(owner, mode), Job::Track(Box::new(spec))))
     }
 
     /// Imports a sweep file; `restoring` is the session's reference when it reloads its

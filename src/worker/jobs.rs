@@ -163,7 +163,8 @@ impl Stage for Watched<'_, '_> {
         out.clear();
         for (xs, ys) in x_v.chunks(chunk).zip(y_v.chunks(chunk)) {
             if self.watch.poll(caps.sample_rate_hz).is_break() {
-                let _ = self.stage.go_safe();
+                // Stopped: a stage that cannot confirm 0 V says so instead.
+                self.stage.go_safe()?;
                 return Err(StageError::Interrupted);
             }
             self.stage.run_block(xs, ys, &mut self.part)?;
@@ -238,14 +239,17 @@ pub(super) fn spawn(
         .spawn(move || {
             r.emit(Event::Started { id });
             let outcome = catch_unwind(AssertUnwindSafe(|| body(&r))).unwrap_or_else(|p| {
-                Outcome::failed(format!("job panic: {}", super::panic_message(p.as_ref())))
+                Outcome::failed_in(
+                    "job",
+                    format!("job panic: {}", super::panic_message(p.as_ref())),
+                )
             });
             r.emit(Event::Finished { id, outcome });
         });
     if let Err(e) = spawned {
         reporter.emit(Event::Finished {
             id,
-            outcome: Outcome::failed(format!("could not start the {name} thread: {e}")),
+            outcome: Outcome::failed_in("job", format!("could not start the {name} thread: {e}")),
         });
     }
 }
@@ -261,7 +265,7 @@ pub(super) fn fit_job(
 ) -> Outcome {
     let problem = match problem_for(&voltage_v, &displacement_um, &settings) {
         Ok(p) => p,
-        Err(e) => return Outcome::failed(e.to_string()),
+        Err(e) => return Outcome::failed_in("fit", e.to_string()),
     };
     let mut stream = FitStream {
         id,
@@ -271,7 +275,7 @@ pub(super) fn fit_job(
     match fit(&problem, &settings, &mut [&mut stream], Some(cancel)) {
         Ok(r) if r.termination == Termination::Cancelled => Outcome::Stopped { played_s: 0.0 },
         Ok(r) => Outcome::Done(Output::Fitted(Box::new(r))),
-        Err(e) => Outcome::failed(e.to_string()),
+        Err(e) => Outcome::failed_in("fit", e.to_string()),
     }
 }
 
@@ -297,7 +301,7 @@ pub(super) fn compare_classes_job(
                 .collect(),
         )),
         Ok(None) => Outcome::Stopped { played_s: 0.0 },
-        Err(e) => Outcome::failed(e.to_string()),
+        Err(e) => Outcome::failed_in("class comparison", e.to_string()),
     }
 }
 
@@ -326,7 +330,7 @@ pub(super) fn tune_job(
     {
         Ok(t) => Outcome::Done(Output::Tuned(Box::new(t))),
         Err(crate::control::autotune::TuneError::Cancelled) => Outcome::Stopped { played_s: 0.0 },
-        Err(e) => Outcome::failed(e.to_string()),
+        Err(e) => Outcome::failed_in("auto-tune", e.to_string()),
     }
 }
 
@@ -338,63 +342,42 @@ pub(super) fn learn_job(
     cancel: &AtomicBool,
     reporter: &Reporter,
 ) -> Outcome {
-    use crate::control::learning::{Learned, Learner, LearningConfig, learn, sim_trial};
-    let s = setup;
-    let dt = 1.0 / s.control.control_rate_hz;
-    let ticks = (s.trajectory.duration_s() / dt).round() as usize;
-    let learner = Learner::new(
-        &s.plant,
-        &s.control.designs(),
-        s.control.mode,
-        dt,
-        ticks,
-        &LearningConfig::default(),
-    );
-    let mut trial_no = 0u64;
-    let mut trial = |c: &[[f64; 2]]| {
+    use crate::jobs::JobError;
+    use crate::jobs::learn::{Trial, run_learning};
+    let spec = &setup.spec;
+    let mut stage_for = |trial: u64| {
         if cancel.load(Ordering::Relaxed) {
-            return Err(None);
+            return Err(JobError::Stopped);
         }
-        let r = sim_trial(
-            &s.stage,
-            trial_no,
-            &s.control,
-            s.models,
-            &s.plant,
-            s.creep.as_ref(),
-            &s.trajectory,
-            s.stroke_um,
-            c,
-        )
-        .map_err(Some);
-        trial_no += 1;
-        r
+        let mut config = setup.stage.clone();
+        config.seed = config.seed.wrapping_add(trial);
+        crate::stage::sim::SimStage::new(config)
+            .map_err(|e| JobError::failed("learning", format!("the simulated stage: {e}")))
     };
-    let of = s.iterations + 1;
-    let learned: Result<Learned, Option<String>> = learn(
-        &learner,
-        ticks,
-        s.iterations,
-        &mut trial,
-        &mut |trial, it| {
-            reporter.emit(Event::Progress {
-                id,
-                progress: Progress::Learn {
-                    trial,
-                    of,
-                    iteration: *it,
-                },
-            });
-        },
-    );
+    let learned = run_learning(spec, &mut stage_for, &mut |t: &Trial| {
+        reporter.emit(Event::Progress {
+            id,
+            progress: Progress::Learn {
+                trial: t.trial,
+                of: t.of,
+                iteration: t.iteration,
+            },
+        });
+        if cancel.load(Ordering::Relaxed) {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    });
+    let c = &spec.track.setup.control;
     match learned {
         Ok(out) => Outcome::Done(Output::Learned(Box::new(out.into_table(
-            s.trajectory.clone(),
-            s.control.mode,
-            s.control.control_rate_hz,
+            spec.track.trajectory.clone(),
+            c.mode,
+            c.control_rate_hz,
         )))),
-        Err(None) => Outcome::Stopped { played_s: 0.0 },
-        Err(Some(e)) => Outcome::failed(e),
+        Err(JobError::Stopped) => Outcome::Stopped { played_s: 0.0 },
+        Err(e) => Outcome::error(e),
     }
 }
 
@@ -406,75 +389,50 @@ pub(super) fn airborne_job(
     cancel: &AtomicBool,
     reporter: &Reporter,
 ) -> Outcome {
-    use crate::control::airborne::{Airborne, AirborneRecorder, run_airborne};
-    use crate::control::closed_loop::ClosedLoop;
-    use crate::stage::Stage as _;
-    let s = setup;
-    let dt = 1.0 / s.control.control_rate_hz;
-    let mut air = match Airborne::new(s.config, dt, s.centre_um) {
-        Ok(a) => a,
-        Err(e) => return Outcome::failed(e.to_string()),
-    };
-    let mut stage = match crate::stage::sim::SimStage::new(s.stage.clone()) {
+    use crate::control::airborne::{AirborneRecorder, AirborneTick};
+    let spec = &setup.spec;
+    let dt = 1.0 / spec.setup.control.control_rate_hz;
+    let mut stage = match crate::stage::sim::SimStage::new(setup.stage.clone()) {
         Ok(st) => st,
-        Err(e) => return Outcome::failed(e.to_string()),
+        Err(e) => return Outcome::failed_in("airborne run", format!("the simulated stage: {e}")),
     };
-    let total_s = air.ticks() as f64 * dt;
-    let ramp_in_s = air.ramp_in_s();
+    let total_s = spec.config.duration_s;
     let mut recorder = AirborneRecorder::default();
     let mut cancelled = false;
-    let run = {
-        let mut lp = match ClosedLoop::measured(
-            &mut stage,
-            s.control.clone(),
-            s.models,
-            s.plant.clone(),
-            s.creep.as_ref(),
-        ) {
-            Ok(lp) => lp,
-            Err(e) => return Outcome::failed(e.to_string()),
-        };
-        if s.control.mode.is_dynamic() && !lp.has_dynamic_inverse() {
-            return Outcome::failed(format!(
-                "the {} controller inverts the measured plant, and the session has none: measure it first",
-                s.control.mode.name()
-            ));
-        }
-        let progress_every = ((0.1 / dt).round() as usize).max(1);
-        let mut ticks = 0usize;
-        run_airborne(&mut lp, &mut air, &mut |tick| {
-            recorder.push(tick, ramp_in_s);
-            ticks += 1;
-            if ticks.is_multiple_of(progress_every) {
-                if cancel.load(Ordering::Relaxed) {
-                    cancelled = true;
-                    return false;
-                }
-                reporter.emit(Event::Progress {
-                    id,
-                    progress: Progress::Stage {
-                        done_s: ticks as f64 * dt,
-                        total_s,
-                    },
-                });
+    let progress_every = ((0.1 / dt).round() as usize).max(1);
+    let mut ticks = 0usize;
+    let run = crate::jobs::airborne::run(spec, &mut stage, &mut |tick: &AirborneTick| {
+        recorder.push(tick, crate::control::airborne::RAMP_IN_S);
+        ticks += 1;
+        if ticks.is_multiple_of(progress_every) {
+            if cancel.load(Ordering::Relaxed) {
+                cancelled = true;
+                return ControlFlow::Break(());
             }
-            true
-        })
-    };
-    let _ = stage.go_safe();
-    if cancelled {
-        return Outcome::Stopped {
+            reporter.emit(Event::Progress {
+                id,
+                progress: Progress::Stage {
+                    done_s: ticks as f64 * dt,
+                    total_s,
+                },
+            });
+        }
+        ControlFlow::Continue(())
+    });
+    match run {
+        Err(e) => Outcome::error(e),
+        Ok(_) if cancelled => Outcome::Stopped {
             played_s: recorder.len() as f64 * dt,
-        };
+        },
+        Ok(run) => Outcome::Done(Output::Airborne(Box::new(recorder.report(&run, dt)))),
     }
-    Outcome::Done(Output::Airborne(Box::new(recorder.report(&run, dt))))
 }
 
 /// Imports a sweep file and hashes it.
 pub(super) fn import_job(path: PathBuf, columns: Option<String>) -> Outcome {
     use crate::sweep::{ColumnMap, ImportOptions, SweepError, import};
     let failed = |message: String, needs_mapping: bool| Outcome::Failed {
-        message,
+        error: crate::jobs::JobError::failed("import", message),
         needs_mapping,
     };
     let columns = match columns.as_deref().map(ColumnMap::parse).transpose() {
@@ -511,11 +469,11 @@ pub(super) fn link_job(
         Ok((report, board)) => {
             match slot.lock() {
                 Ok(mut s) => *s = Some(Box::new(board)),
-                Err(_) => return Outcome::failed("the board slot is poisoned"),
+                Err(_) => return Outcome::failed_in("link check", "the board slot is poisoned"),
             }
             Outcome::Done(Output::Link(Box::new(report)))
         }
-        Err(e) => Outcome::failed(e.to_string()),
+        Err(e) => Outcome::failed_in("link check", e.to_string()),
     }
 }
 
@@ -528,7 +486,10 @@ pub(super) fn geometry_job(geometry: crate::geometry::Geometry) -> Outcome {
             analysis: Box::new(a),
             compute_ms: t.elapsed().as_secs_f64() * 1e3,
         }),
-        Err(e) => Outcome::failed(format!("the FE model could not be solved: {e}")),
+        Err(e) => Outcome::failed_in(
+            "geometry analysis",
+            format!("the FE model could not be solved: {e}"),
+        ),
     }
 }
 
@@ -569,13 +530,29 @@ pub(super) fn cancel_where(flags: &mut Vec<CancelFlag>, hit: impl Fn(&CancelFlag
 }
 
 /// Loads `plan` onto the PyRPL board at `address`: the loop then runs on the board (the
-/// link is closed after; a failure leaves the board disarmed, as the error says).
+/// link is closed after; a failure leaves the board disarmed, as the error says). The
+/// gate first: the loop `control` describes (the one `plan` was made from), at the
+/// board's rate on the session's measured plant, must be predicted stable, or nothing
+/// is sent.
 pub(super) fn board_load_job(
     address: &str,
     wiring: crate::stage::redpitaya::RedPitayaConfig,
     plan: &crate::stage::pyrpl::loader::BoardLoop,
+    control: &crate::control::ControlConfig,
+    plant: Option<&crate::plant::PlantModel>,
 ) -> Outcome {
+    use crate::control::tuning::{GateError, gate};
     use crate::stage::pyrpl::client::PyrplBoard;
+    let Some(plant) = plant else {
+        return Outcome::error(crate::jobs::SetupError::Gate(GateError::NoPlant));
+    };
+    // The session's loop at the rate the board runs it, on the measured plant: the
+    // same prediction the host loop's gate makes (the rounding is the plan's own check).
+    let mut at_board = control.clone();
+    at_board.control_rate_hz = crate::stage::pyrpl::iir::CLOCK_HZ / f64::from(plan.loops);
+    if let Err(e) = gate(Some(plant), &at_board) {
+        return Outcome::error(crate::jobs::SetupError::Gate(e));
+    }
     let loaded = PyrplBoard::connect(address, wiring).and_then(|mut board| board.load(plan));
     match loaded {
         Ok(()) => Outcome::Done(Output::BoardLoaded {
@@ -587,6 +564,6 @@ pub(super) fn board_load_job(
                 .filter(|w| w.verify)
                 .count(),
         }),
-        Err(e) => Outcome::failed(e.to_string()),
+        Err(e) => Outcome::failed_in("board load", e.to_string()),
     }
 }

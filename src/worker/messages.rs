@@ -13,7 +13,7 @@ use crate::control::autotune::{TuneSettings, Tuned};
 use crate::control::metrics::{StepMetrics, TrackingMetrics};
 use crate::control::response::{LoopResponse, ResponseSettings};
 use crate::control::tuning::StepIdentification;
-use crate::control::{ControlConfig, Mode, PidGains, Sample, Trajectory, TripReason};
+use crate::control::{ControlConfig, Mode, PidGains, Sample, TripReason};
 use crate::experiments::record::RecordSettings;
 use crate::experiments::sweep::{SweepProgress, SweepSettings};
 use crate::geometry::{Analysis, Geometry};
@@ -69,17 +69,10 @@ pub struct LoopSetup {
 /// Work the worker does and reports on by id.
 #[derive(Debug, Clone)]
 pub enum Job {
-    /// Track a trajectory; `stroke_um` is what error percentages refer to. A new one
-    /// stops the one running.
-    Track {
-        /// The path.
-        trajectory: Trajectory,
-        /// Stroke for the error percentage, µm.
-        stroke_um: f64,
-        /// A learned correction of each stack's displacement per tick, replayed (see
-        /// [`crate::control::learning`]); `None` for none.
-        corrections: Option<Arc<Vec<[f64; 2]>>>,
-    },
+    /// Track a trajectory: the job layer's spec ([`crate::jobs::track`]), the loop put
+    /// in the state it describes and gated on the stage in use, then run a batch at a
+    /// time (it starts where the stage rests). A new one stops the one running.
+    Track(Box<crate::jobs::TrackSpec>),
     /// Record an identification sweep from the stage.
     RecordSweep(RecordSettings),
     /// Record the same sweep driven through the inverse of `model` (feedforward).
@@ -163,10 +156,15 @@ pub enum Job {
     /// Analyse a mechanism (closed form, FE statics and modes) on a job thread.
     AnalyseGeometry(Box<Geometry>),
     /// Load a planned loop onto a PyRPL board at `address` (`HOST:PORT`), reading back
-    /// every register, on a job thread; the loop then runs on the board.
+    /// every register, on a job thread; the loop then runs on the board. The loop must
+    /// be predicted stable on the measured plant (after rounding) or it is refused.
     LoadBoardLoop {
         /// The board.
         address: String,
+        /// The control section the plan was made from (the gate predicts it).
+        control: Box<ControlConfig>,
+        /// The session's measured plant (the gate predicts the loop on it).
+        plant: Option<Box<PlantModel>>,
         /// The wiring around it.
         wiring: Box<RedPitayaConfig>,
         /// The loop, planned and checked.
@@ -178,7 +176,7 @@ impl Job {
     /// A short name for status lines.
     pub fn name(&self) -> &'static str {
         match self {
-            Job::Track { .. } => "run",
+            Job::Track(_) => "run",
             Job::RecordSweep(_) => "record",
             Job::RecordCompensated { .. } => "compensated record",
             Job::StepTest { .. } => "step test",
@@ -271,22 +269,10 @@ pub enum Progress {
 /// What [`Job::Learn`] learns on.
 #[derive(Debug, Clone)]
 pub struct LearnSetup {
-    /// The simulated stage the trials copy.
+    /// The simulated stage each trial copies (its seed moved on per trial).
     pub stage: crate::stage::sim::SimStageConfig,
-    /// The controller (its mode must have feedforward).
-    pub control: ControlConfig,
-    /// The feedforward models.
-    pub models: [BoucWenParams; 2],
-    /// The measured plant (the learning filter's model).
-    pub plant: PlantModel,
-    /// The measured creep, if any.
-    pub creep: Option<crate::control::creep::CreepModels>,
-    /// The trajectory.
-    pub trajectory: Trajectory,
-    /// Stroke for the error percentage, µm.
-    pub stroke_um: f64,
-    /// Updates (trials: one more).
-    pub iterations: usize,
+    /// The job.
+    pub spec: crate::jobs::learn::LearnSpec,
 }
 
 /// What [`Job::Airborne`] runs on.
@@ -294,18 +280,8 @@ pub struct LearnSetup {
 pub struct AirborneSetup {
     /// The simulated stage the run copies.
     pub stage: crate::stage::sim::SimStageConfig,
-    /// The controller.
-    pub control: ControlConfig,
-    /// The feedforward models.
-    pub models: [BoucWenParams; 2],
-    /// The measured plant, if any (the dynamic controllers need it).
-    pub plant: Option<PlantModel>,
-    /// The measured creep, if any.
-    pub creep: Option<crate::control::creep::CreepModels>,
-    /// The preset's knobs.
-    pub config: crate::control::airborne::AirborneConfig,
-    /// Where the motion is centred, µm.
-    pub centre_um: [f64; 2],
+    /// The job.
+    pub spec: crate::jobs::airborne::AirborneSpec,
 }
 
 /// What a job that completed produced.
@@ -320,6 +296,8 @@ pub enum Output {
         /// The run's ticks after the ramp-in, thinned to at most
         /// [`super::TRACE_POINTS`] evenly spaced ones.
         trace: Arc<Vec<Sample>>,
+        /// What the gate predicted before the run and what the run changed on its own.
+        notes: Vec<String>,
     },
     /// A sweep recorded from the stage.
     Recorded(Box<Sweep>),
@@ -408,21 +386,35 @@ pub enum Outcome {
         /// Loop time of the trip, s.
         at_s: f64,
     },
-    /// It could not start or failed; the stage is at 0 V.
+    /// It could not start or failed; the stage is at 0 V unless the error says it is
+    /// not ([`crate::jobs::JobError::NotSafe`]).
     Failed {
-        /// Why.
-        message: String,
+        /// Why, typed.
+        error: crate::jobs::JobError,
         /// For an import: whether an explicit column mapping would help.
         needs_mapping: bool,
     },
 }
 
 impl Outcome {
-    /// A failure with a message.
-    pub fn failed(message: impl Into<String>) -> Self {
+    /// A failure of job `job` with a message.
+    pub fn failed_in(job: &'static str, message: impl Into<String>) -> Self {
+        Self::error(crate::jobs::JobError::failed(job, message))
+    }
+
+    /// A failure with its typed error.
+    pub fn error(error: impl Into<crate::jobs::JobError>) -> Self {
         Outcome::Failed {
-            message: message.into(),
+            error: error.into(),
             needs_mapping: false,
+        }
+    }
+
+    /// The failure's message, if it failed.
+    pub fn failure(&self) -> Option<String> {
+        match self {
+            Outcome::Failed { error, .. } => Some(error.to_string()),
+            _ => None,
         }
     }
 }
@@ -449,6 +441,14 @@ pub enum Event {
         /// How.
         outcome: Outcome,
     },
+    /// A live change was refused (the gate predicted it unstable on the measured plant);
+    /// the loop keeps what it had.
+    Refused {
+        /// What was asked ("gains", "feedback").
+        what: &'static str,
+        /// Why.
+        error: crate::control::tuning::GateError,
+    },
     /// New gains are in effect from `at_s`.
     GainsApplied {
         /// The gains.
@@ -466,6 +466,12 @@ pub enum Event {
     Paused(bool),
     /// The trip is cleared.
     ResetDone,
+    /// The stage did not confirm 0 V when the worker sent it there (outside a job, or
+    /// after one): its actuators may still be driven.
+    NotSafe {
+        /// What the stage answered.
+        error: crate::stage::StageError,
+    },
     /// A panic was caught inside the worker; the stage went to 0 V.
     Panicked {
         /// The panic message.

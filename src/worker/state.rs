@@ -16,7 +16,7 @@ use super::messages::{
 };
 use super::{Recorder, TRACE_POINTS, WorkerConfig};
 use crate::control::metrics::StepMetrics;
-use crate::control::{ClosedLoop, Sample, Shape, Trajectory, TrajectoryRun};
+use crate::control::{ClosedLoop, Sample, Shape, TrajectoryRun};
 use crate::stage::{SimStage, Stage};
 
 /// A trajectory in progress.
@@ -27,7 +27,10 @@ struct Run {
     stepper: TrajectoryRun,
     paused: bool,
     samples: Vec<Sample>,
-    corrections: Option<Arc<Vec<[f64; 2]>>>,
+    /// The job (its learned correction per tick).
+    spec: Box<crate::jobs::TrackSpec>,
+    /// What the gate predicted before the run.
+    notes: Vec<String>,
 }
 
 /// Everything the worker thread owns.
@@ -143,11 +146,16 @@ impl State {
                 Ok(false) => break,
                 Err(payload) => {
                     let message = panic_message(payload.as_ref());
-                    let _ = self.lp.stage_mut().go_safe();
+                    if !self.go_safe_or_say() {
+                        break;
+                    }
                     self.lp.rearm();
                     let ended = self.run.take().map(|r| r.id).or(self.stage_job.take());
                     if let Some(id) = ended {
-                        self.finish(id, Outcome::failed(format!("worker panic: {message}")));
+                        self.finish(
+                            id,
+                            Outcome::failed_in("worker", format!("worker panic: {message}")),
+                        );
                     }
                     if !self.emit(Event::Panicked { message }) {
                         break;
@@ -160,18 +168,32 @@ impl State {
             let played_s = r.stepper.tick() as f64 * self.lp.dt_s();
             self.finish(r.id, Outcome::Stopped { played_s });
         }
-        let _ = self.lp.stage_mut().go_safe();
-        let _ = self.emit(Event::ShutDown);
+        self.go_safe_or_say();
+        // The GUI may be gone already: nobody is left to tell.
+        self.emit(Event::ShutDown);
+    }
+
+    /// Sends the stage to 0 V; a stage that does not confirm it is reported
+    /// ([`Event::NotSafe`]). False if the GUI has gone.
+    fn go_safe_or_say(&mut self) -> bool {
+        match self.lp.stage_mut().go_safe() {
+            Ok(()) => true,
+            Err(error) => self.emit(Event::NotSafe { error }),
+        }
     }
 
     /// Ends the run in progress, if any, with Stopped and the stage at 0 V.
     fn stop_run(&mut self) -> bool {
         if let Some(r) = self.run.take() {
-            let _ = self.lp.stage_mut().go_safe();
+            let safe = self.lp.stage_mut().go_safe();
             self.lp.rearm();
             self.hold_um = [0.0, 0.0];
             let played_s = r.stepper.tick() as f64 * self.lp.dt_s();
-            return self.finish(r.id, Outcome::Stopped { played_s });
+            let outcome = match safe {
+                Ok(()) => Outcome::Stopped { played_s },
+                Err(safe) => Outcome::error(crate::jobs::JobError::NotSafe { safe, after: None }),
+            };
+            return self.finish(r.id, outcome);
         }
         true
     }
@@ -197,6 +219,15 @@ impl State {
                 self.emit(Event::Paused(pause))
             }
             Command::SetGains(g) => {
+                let mut asked = self.lp.config().clone();
+                asked.gains_x = g[0];
+                asked.gains_y = g[1];
+                if let Err(error) = self.gate(&asked) {
+                    return self.emit(Event::Refused {
+                        what: "gains",
+                        error,
+                    });
+                }
                 self.lp.set_gains(g);
                 self.emit(Event::GainsApplied {
                     gains: g,
@@ -216,6 +247,14 @@ impl State {
                 self.emit(Event::ModelsLoaded)
             }
             Command::SetFeedback(c) => {
+                let mut asked = self.lp.config().clone();
+                asked.take_feedback(&c);
+                if let Err(error) = self.gate(&asked) {
+                    return self.emit(Event::Refused {
+                        what: "feedback",
+                        error,
+                    });
+                }
                 self.lp.set_feedback(&c);
                 self.emit(Event::FeedbackApplied(Box::new(self.lp.config().clone())))
             }
@@ -224,12 +263,15 @@ impl State {
                 self.reset_pacing();
                 true
             }
-            Command::Reset => {
-                let _ = self.lp.stage_mut().go_safe();
-                self.lp.rearm();
-                self.hold_um = [0.0, 0.0];
-                self.emit(Event::ResetDone)
-            }
+            Command::Reset => match self.lp.stage_mut().go_safe() {
+                Ok(()) => {
+                    self.lp.rearm();
+                    self.hold_um = [0.0, 0.0];
+                    self.emit(Event::ResetDone)
+                }
+                // The trip stays: the stage did not confirm 0 V.
+                Err(error) => self.emit(Event::NotSafe { error }),
+            },
             #[cfg(test)]
             Command::InjectPanic => panic!("fault injection: panic requested by a test"),
             Command::Shutdown => false,
@@ -239,11 +281,7 @@ impl State {
     /// Starts job `id`.
     fn begin(&mut self, id: JobId, job: Job) -> bool {
         match job {
-            Job::Track {
-                trajectory,
-                stroke_um,
-                corrections,
-            } => self.start_run(id, trajectory, stroke_um, corrections),
+            Job::Track(spec) => self.start_run(id, spec),
             Job::RecordSweep(_)
             | Job::RecordCompensated { .. }
             | Job::StepTest { .. }
@@ -252,7 +290,7 @@ impl State {
                 if self.run.is_some() {
                     return self.finish(
                         id,
-                        Outcome::failed("a trajectory is running: stop it first"),
+                        Outcome::failed_in(job.name(), "a trajectory is running: stop it first"),
                     );
                 }
                 self.emit(Event::Started { id });
@@ -292,16 +330,6 @@ impl State {
                 jobs::tune_job(id, &plant, &control, &settings, cancel, r)
             }),
             Job::Learn(setup) => {
-                if !setup.control.mode.uses_feedforward() {
-                    self.emit(Event::Started { id });
-                    return self.finish(
-                        id,
-                        Outcome::failed(format!(
-                            "learning corrects the feedforward: the {} controller has none",
-                            setup.control.mode.name()
-                        )),
-                    );
-                }
                 self.spawn_cancellable(id, jobs::ComputeKind::Learn, "learn", move |r, cancel| {
                     jobs::learn_job(id, &setup, cancel, r)
                 })
@@ -327,7 +355,7 @@ impl State {
                 );
                 let outcome = match self.recorder.export_csv(&path, &header) {
                     Ok(rows) => Outcome::Done(Output::Exported { path, rows }),
-                    Err(e) => Outcome::failed(format!("{}: {e}", path.display())),
+                    Err(e) => Outcome::failed_in("export", format!("{}: {e}", path.display())),
                 };
                 self.finish(id, outcome)
             }
@@ -346,11 +374,13 @@ impl State {
             }
             Job::LoadBoardLoop {
                 address,
+                control,
+                plant,
                 wiring,
                 plan,
             } => {
                 jobs::spawn(&self.reporter, id, "board", move |_| {
-                    jobs::board_load_job(&address, *wiring, &plan)
+                    jobs::board_load_job(&address, *wiring, &plan, &control, plant.as_deref())
                 });
                 true
             }
@@ -382,30 +412,40 @@ impl State {
         true
     }
 
-    fn start_run(
-        &mut self,
-        id: JobId,
-        trajectory: Trajectory,
-        stroke_um: f64,
-        corrections: Option<Arc<Vec<[f64; 2]>>>,
-    ) -> bool {
+    /// Starts a track job on the loop: the spec is planned for the stage in use (its
+    /// rate and the gate: predicted-unstable gains never reach the stage), the loop is
+    /// put in the state the spec describes, and the job layer's stepper runs it.
+    fn start_run(&mut self, id: JobId, mut spec: Box<crate::jobs::TrackSpec>) -> bool {
         self.stop_run();
-        if let Err(e) = trajectory.validate() {
-            return self.finish(id, Outcome::failed(e.to_string()));
-        }
         if self.lp.tripped().is_some() {
-            return self.finish(id, Outcome::failed("the loop is tripped: reset it first"));
+            return self.finish(
+                id,
+                Outcome::failed_in("run", "the loop is tripped: reset it first"),
+            );
         }
-        let mut trajectory = trajectory;
-        trajectory.start_um = self.hold_um;
-        let stepper = TrajectoryRun::new(&self.lp, &trajectory, stroke_um, corrections.is_some());
+        let caps = self.lp.stage_mut().capabilities();
+        let plan = match spec.plan(&caps) {
+            Ok(plan) => plan,
+            Err(e) => return self.finish(id, Outcome::error(e)),
+        };
+        if let Err(e) = self.lp.configure(&spec.planned(&plan)) {
+            return self.finish(id, Outcome::error(crate::jobs::SetupError::from(e)));
+        }
+        spec.trajectory.start_um = self.hold_um;
+        let stepper = TrajectoryRun::new(
+            &self.lp,
+            &spec.trajectory,
+            spec.stroke_um,
+            spec.corrections.is_some(),
+        );
         let samples = Vec::with_capacity(stepper.ticks().min(2_000_000));
         self.run = Some(Run {
             id,
             stepper,
             paused: false,
             samples,
-            corrections,
+            spec,
+            notes: plan.notes,
         });
         self.reset_pacing();
         self.emit(Event::Started { id })
@@ -413,7 +453,11 @@ impl State {
 
     /// Runs a stage job from rest through [`Watched`]; ends at 0 V.
     fn stage_job(&mut self, id: JobId, job: Job) -> Outcome {
-        let _ = self.lp.stage_mut().go_safe();
+        use crate::jobs::JobError;
+        if let Err(safe) = self.lp.stage_mut().go_safe() {
+            return Outcome::error(JobError::NotSafe { safe, after: None });
+        }
+        let name = job.name();
         let fs = self.lp.stage_mut().capabilities().sample_rate_hz;
         let total = match &job {
             Job::RecordSweep(s) | Job::RecordCompensated { settings: s, .. } => {
@@ -436,17 +480,17 @@ impl State {
         let commands = self.commands.clone();
         let reporter = self.reporter.clone();
         let mut watch = Watch::new(id, &commands, &reporter, total);
-        type JobError = Box<dyn std::error::Error + Send + Sync>;
+        let failed = |e: &dyn std::fmt::Display| JobError::failed(name, e.to_string());
         let result: Result<Output, JobError> = {
             let mut stage = Watched::new(self.lp.stage_mut(), &mut watch);
             match job {
                 Job::RecordSweep(s) => crate::experiments::record::record_sweep(&mut stage, &s)
                     .map(|w| Output::Recorded(Box::new(w)))
-                    .map_err(JobError::from),
+                    .map_err(|e| failed(&e)),
                 Job::RecordCompensated { settings, model } => {
                     crate::experiments::record::record_compensated(&mut stage, &settings, &model)
                         .map(|w| Output::Compensated(Box::new(w)))
-                        .map_err(JobError::from)
+                        .map_err(|e| failed(&e))
                 }
                 Job::StepTest {
                     axis,
@@ -454,7 +498,7 @@ impl State {
                     step_v,
                 } => crate::control::tuning::step_test(&mut stage, axis, bias_v, step_v)
                     .map(|s| Output::StepIdentified { axis, id: s })
-                    .map_err(JobError::from),
+                    .map_err(|e| failed(&e)),
                 Job::MeasureLoop(settings) => {
                     let (mut config, models, plant) = loop_setup;
                     // The feedback loop alone, so that what is measured is what the
@@ -465,11 +509,11 @@ impl State {
                             lp.set_plant(plant);
                             let r = crate::control::response::measure(&mut lp, &settings);
                             match lp.tripped() {
-                                Some(reason) => Err(format!("the loop tripped: {reason}").into()),
+                                Some(reason) => Err(failed(&format!("the loop tripped: {reason}"))),
                                 None => Ok(Output::Loop(Box::new(r))),
                             }
                         }
-                        Err(e) => Err(JobError::from(e.to_string())),
+                        Err(e) => Err(crate::jobs::SetupError::from(e).into()),
                     }
                 }
                 Job::MeasurePlant(settings) => {
@@ -482,18 +526,33 @@ impl State {
                     };
                     crate::experiments::sweep::run_observed(&mut stage, &settings, &mut observe)
                         .map(|m| Output::Plant(Box::new(m.plant)))
-                        .map_err(JobError::from)
+                        .map_err(|e| failed(&e))
                 }
-                other => Err(format!("{} is not a stage job", other.name()).into()),
+                other => Err(failed(&format!("{} is not a stage job", other.name()))),
             }
         };
-        let _ = self.lp.stage_mut().go_safe();
+        let safe = self.lp.stage_mut().go_safe();
         self.deferred.extend(watch.deferred.drain(..));
         let played_s = watch.played as f64 / fs;
-        match result {
+        match crate::jobs::safe_end(result, safe) {
+            Err(e) if e.is_unsafe() => Outcome::error(e),
             _ if watch.stopped => Outcome::Stopped { played_s },
             Ok(output) => Outcome::Done(output),
-            Err(e) => Outcome::failed(e.to_string()),
+            Err(e) => Outcome::error(e),
+        }
+    }
+
+    /// The gate on a live change: feedback the measured plant predicts unstable at the
+    /// loop's rate is refused, whatever asks for it (the loop keeps what it had). Without
+    /// a measured plant there is nothing to predict from, and the detector watches.
+    fn gate(
+        &self,
+        asked: &crate::control::ControlConfig,
+    ) -> Result<(), crate::control::tuning::GateError> {
+        use crate::control::tuning::{GateError, gate};
+        match gate(self.lp.plant(), asked) {
+            Ok(_) | Err(GateError::NoPlant) => Ok(()),
+            Err(e) => Err(e),
         }
     }
 
@@ -502,13 +561,20 @@ impl State {
         let (stage, simulated): (Box<dyn Stage>, bool) = match choice {
             StageChoice::Simulated(config) => match SimStage::new(*config) {
                 Ok(s) => (Box::new(s), true),
-                Err(e) => return Outcome::failed(format!("the simulated stage: {e}")),
+                Err(e) => {
+                    return Outcome::failed_in("stage change", format!("the simulated stage: {e}"));
+                }
             },
             StageChoice::CheckedBoard => {
                 let board = self.checked_board.lock().ok().and_then(|mut b| b.take());
                 match board {
                     Some(b) => (b, false),
-                    None => return Outcome::failed("no board is connected: check the link first"),
+                    None => {
+                        return Outcome::failed_in(
+                            "stage change",
+                            "no board is connected: check the link first",
+                        );
+                    }
                 }
             }
         };
@@ -516,11 +582,23 @@ impl State {
         let control =
             crate::control::link_rate_config(setup.control, &caps, setup.link_slew_v_per_s);
         let rate = control.control_rate_hz;
+        // The gate at the rate the loop will run: gains that the measured plant predicts
+        // unstable over this link never reach its stage.
+        if control.mode.uses_feedback()
+            && let Err(e) = crate::control::tuning::gate(setup.plant.as_ref(), &control)
+            && e != crate::control::tuning::GateError::NoPlant
+        {
+            return Outcome::error(crate::jobs::SetupError::Gate(e));
+        }
         let name = stage.name();
         match ClosedLoop::new(stage, control, setup.models) {
             Ok(mut lp) => {
                 lp.set_plant(setup.plant);
-                let _ = self.lp.stage_mut().go_safe();
+                // The stage left behind goes to 0 V first; one that cannot is kept (and
+                // said), so that it is not dropped while driven.
+                if let Err(safe) = self.lp.stage_mut().go_safe() {
+                    return Outcome::error(crate::jobs::JobError::NotSafe { safe, after: None });
+                }
                 self.lp = lp;
                 self.batch_ticks = ((self.batch_s * rate).round() as usize).max(1);
                 self.recorder = Recorder::new(self.recorder_s, rate);
@@ -532,7 +610,7 @@ impl State {
                     control_rate_hz: rate,
                 })
             }
-            Err(e) => Outcome::failed(format!("the loop on {name}: {e}")),
+            Err(e) => Outcome::failed_in("stage change", format!("the loop on {name}: {e}")),
         }
     }
 
@@ -551,11 +629,7 @@ impl State {
             let sample = match self.run.as_mut() {
                 Some(r) if !r.paused => {
                     self.hold_um = r.stepper.next_reference_um();
-                    let c = r
-                        .corrections
-                        .as_ref()
-                        .and_then(|c| c.get(r.stepper.tick()).copied())
-                        .unwrap_or([0.0, 0.0]);
+                    let c = r.spec.correction(r.stepper.tick());
                     r.stepper.step(&mut self.lp, c)
                 }
                 _ => self.lp.tick(self.hold_um),
@@ -585,13 +659,16 @@ impl State {
         {
             let (step, trace) = run_step_and_trace(&r);
             // The figures the stepper computed as the ticks came, as `track` reports them.
-            let metrics = r.stepper.finish(&self.lp).metrics;
+            let record = r.stepper.finish(&self.lp);
+            let mut notes = r.notes;
+            notes.extend(record.warnings);
             self.finish(
                 r.id,
                 Outcome::Done(Output::Run {
-                    metrics,
+                    metrics: record.metrics,
                     step,
                     trace: Arc::new(trace),
+                    notes,
                 }),
             );
         }

@@ -44,11 +44,15 @@ fn a_panic_inside_the_worker_is_an_event_not_a_crash() {
         100.0,
     );
     let id = w
-        .begin(Job::Track {
-            trajectory: hold,
-            stroke_um: 5.0,
-            corrections: None,
-        })
+        .begin(Job::Track(Box::new(
+            crate::jobs::TrackSpec::new(
+                &Session::paper_platform().unwrap(),
+                hold,
+                5.0,
+                Mode::Composite,
+            )
+            .unwrap(),
+        )))
         .unwrap();
     wait_for(&w, |e| matches!(e, Event::Started { .. }));
     w.send(Command::InjectPanic);

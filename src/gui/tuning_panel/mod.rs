@@ -163,13 +163,13 @@ pub fn start_step_test(p: &mut TuningPanel, cx: &mut PanelCx<'_>) {
         0.2,
     );
     let mode = cx.session.control.mode;
-    cx.view.start_run(
-        RunOwner::StepTest,
-        mode,
+    let spec = crate::jobs::TrackSpec::new(
+        cx.session,
         trajectory,
         (to_um - from_um).abs().max(1.0),
-        None,
+        mode,
     );
+    cx.view.start_run(RunOwner::StepTest, spec);
 }
 
 impl Panel for TuningPanel {

@@ -513,10 +513,15 @@ pub fn load(
         send_and_verify(bus, &plan.writes)?;
         send_and_verify(bus, &plan.outputs)
     })();
-    if result.is_err() {
-        let _ = disarm(bus);
+    match result {
+        Err(e) => Err(match disarm(bus) {
+            Ok(()) => e,
+            Err(d) => LoadError::Link(format!(
+                "{e}; disarming the board after it failed too ({d}): its outputs may still be driven"
+            )),
+        }),
+        ok => ok,
     }
-    result
 }
 
 #[cfg(test)]

@@ -96,8 +96,12 @@ impl BoardRig {
                 Ok(m) => self.measured_um = m,
                 Err(e) => {
                     self.board.disarm();
-                    let _ = self.stage.go_safe();
-                    return Err(e);
+                    // The fault, unless the ramp to 0 V failed after it: that one says
+                    // the outputs may still be driven, and comes first.
+                    return Err(match self.stage.go_safe() {
+                        Ok(()) => e,
+                        Err(safe) => safe,
+                    });
                 }
             }
             self.steps += 1;
@@ -106,9 +110,9 @@ impl BoardRig {
     }
 
     /// Disarms the board and ramps the stage to 0 V: what the emulator does on a fault.
-    pub fn go_safe(&mut self) {
+    pub fn go_safe(&mut self) -> Result<(), StageError> {
         self.board.disarm();
-        let _ = self.stage.go_safe();
+        self.stage.go_safe()
     }
 }
 
@@ -157,7 +161,7 @@ mod tests {
         assert!((x - target_um).abs() < 0.05, "x at {x} µm");
         let [vx, vy] = rig.applied_voltage_v();
         assert!(vx > 10.0 && vx < 150.0 && vy.abs() < 1e-9, "{vx} V, {vy} V");
-        rig.go_safe();
+        rig.go_safe().unwrap();
         rig.run(10).unwrap();
         assert_eq!(rig.applied_voltage_v(), [0.0, 0.0]);
     }

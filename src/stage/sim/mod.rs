@@ -362,10 +362,9 @@ impl SimStage {
 
     fn fault_to_safe(&mut self, err: StageError) -> StageError {
         // Best effort: a non-finite plant cannot be ramped, so reset it to rest at 0 V.
-        if self.axes.diverged_lane().is_some() {
+        // A ramp that fails (its own fault) leaves the same reset to rest.
+        if self.axes.diverged_lane().is_some() || self.go_safe().is_err() {
             self.axes = Self::axes(&self.config);
-        } else {
-            let _ = self.go_safe();
         }
         err
     }
