@@ -175,12 +175,58 @@ fn changing_kp_reaches_the_worker_and_changes_the_response() {
 }
 
 #[test]
+fn gains_the_measured_plant_predicts_unstable_are_refused_and_the_session_keeps_its_own() {
+    let mut h = harness(PanelKind::Tuning);
+    let stable = [
+        h.state().session.control.gains_x,
+        h.state().session.control.gains_y,
+    ];
+    assert!(h.state().session.plant.is_some());
+    h.get_by_label("Kp").set_value_accesskit(2.0);
+    assert!(
+        step_until(&mut h, Duration::from_secs(5), |a| a
+            .view
+            .error
+            .as_deref()
+            .is_some_and(|e| e.contains("predicted unstable"))),
+        "the refusal is shown: {:?}",
+        h.state().view.error
+    );
+    let s = h.state();
+    assert_eq!(
+        [s.session.control.gains_x, s.session.control.gains_y],
+        stable,
+        "the session goes back to the gains the worker runs"
+    );
+    assert_eq!(s.tuning.worker_gains, stable);
+}
+
+/// A plant model that no longer fits the stage (measured before the stage changed: here
+/// its modes twenty times better damped than they are) lets gains through that the real
+/// stage cannot take, and the detector trips the loop.
+#[test]
 fn an_unstable_gain_set_trips_with_its_reason_and_the_last_stable_gains_come_back() {
     let mut h = harness(PanelKind::Tuning);
     let stable = [
         h.state().session.control.gains_x,
         h.state().session.control.gains_y,
     ];
+    // A step test on the stale model puts the worker's loop in its state.
+    if let Some(p) = h.state_mut().session.plant.as_mut() {
+        for m in p.x.modes.iter_mut().chain(p.y.modes.iter_mut()) {
+            m.damping_ratio = (20.0 * m.damping_ratio).min(0.9);
+        }
+    }
+    h.get_by_label("Step test").click_accesskit();
+    assert!(
+        step_until(&mut h, Duration::from_secs(20), |a| a
+            .tuning
+            .step_metrics
+            .is_some()),
+        "the first step test did not finish: {:?} / {}",
+        h.state().view.error,
+        h.state().view.status
+    );
     h.get_by_label("Kp").set_value_accesskit(2.0);
     h.step();
     h.get_by_label("Step test").click_accesskit();

@@ -147,30 +147,53 @@ fn a_gain_change_takes_effect_within_one_telemetry_batch() {
     w.shutdown();
 }
 
+/// Nobody reads telemetry for a while (a long frame, a run as fast as possible): the
+/// loop never waits for the GUI, and when the GUI reads again it gets every tick — the
+/// waiting ones merged into fewer batches — with nothing dropped. Only past the
+/// recorder's length of waiting ticks do the oldest go (counted), so memory stays
+/// bounded.
 #[test]
-fn telemetry_keeps_flowing_while_nobody_reads_it_with_memory_bounded() {
+fn telemetry_keeps_every_tick_while_nobody_reads_it_with_memory_bounded() {
     let capacity = 4;
     let w = worker(Pacing::AsFastAsPossible, capacity);
     start(&w, hold(10.0, 3.0), 10.0);
-    // Nobody reads telemetry; the run still completes, batches are dropped and counted.
     let e = wait_for(&w, Duration::from_secs(20), |e| {
         matches!(e, Event::Finished { .. })
     });
     assert!(completed(&e), "{e:?}");
     assert!(w.telemetry().len() <= capacity);
-    // 3.25 s at 1/60 s per batch: about 195 batches, all but `capacity` dropped.
-    let dropped = w.dropped_batches();
-    assert!(dropped >= 150, "dropped {dropped}");
-    // The queue holds the oldest batches; once a reader drains it, new batches flow
-    // again and carry the count of what was dropped meanwhile.
-    let queued: Vec<_> = w.telemetry().try_iter().collect();
-    assert_eq!(queued.len(), capacity);
-    start(&w, hold(10.0, 0.1), 10.0);
-    let next = w.telemetry().recv_timeout(Duration::from_secs(5)).unwrap();
+    assert_eq!(
+        w.dropped_batches(),
+        0,
+        "nothing dropped within the recorder's length"
+    );
+    // 3.25 s of ticks at 10 kHz, every one of them, in order.
+    let mut ticks = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while ticks.len() < 32_500 && Instant::now() < deadline {
+        if let Ok(b) = w.telemetry().recv_timeout(Duration::from_millis(200)) {
+            ticks.extend(b.samples.iter().map(|s| s.t_s));
+        }
+    }
+    assert_eq!(ticks.len(), 32_500);
     assert!(
-        next.dropped_total >= dropped,
-        "{} < {dropped}",
-        next.dropped_total
+        ticks.windows(2).all(|p| p[1] > p[0]),
+        "in order, none twice"
+    );
+    // 15 s unread: more than the 10 s recorder; the oldest waiting ticks go, counted.
+    start(&w, hold(10.0, 15.0), 10.0);
+    wait_for(&w, Duration::from_secs(60), |e| {
+        matches!(e, Event::Finished { .. })
+    });
+    assert!(w.dropped_batches() > 0);
+    let mut held = 0;
+    while let Ok(b) = w.telemetry().recv_timeout(Duration::from_millis(500)) {
+        held += b.samples.len();
+    }
+    // The recorder's 10 s, and the few batches that went before the channel filled.
+    assert!(
+        (100_000..=100_000 + capacity * 200).contains(&held),
+        "{held} ticks held"
     );
     w.shutdown();
 }

@@ -206,6 +206,12 @@ impl WorkbenchApp {
             }
             Event::Refused { what, error } => {
                 self.view.error = Some(format!("the worker refused the {what}: {error}"));
+                // The session shows what the loop runs, not what was refused.
+                if what == "gains" {
+                    let [x, y] = self.tuning.worker_gains;
+                    self.session.control.gains_x = x;
+                    self.session.control.gains_y = y;
+                }
             }
             Event::FeedbackApplied(c) => self.tuning.worker_gains = [c.gains_x, c.gains_y],
             Event::ModeChanged(_) | Event::ModelsLoaded | Event::Paused(_) | Event::ShutDown => {}

@@ -511,7 +511,8 @@ pub struct TelemetryBatch {
     pub samples: Vec<Sample>,
     /// Gains in effect at the end of the batch.
     pub gains: [PidGains; 2],
-    /// Batches dropped so far because nobody read them.
+    /// How often waiting ticks were dropped so far: the GUI fell more than the
+    /// recorder's length behind (until then every tick arrives, in larger batches).
     pub dropped_total: u64,
 }
 

@@ -58,6 +58,9 @@ pub(super) struct State {
     commands: Receiver<Command>,
     /// Commands a stage job read but did not act on; served before the channel.
     deferred: VecDeque<Command>,
+    /// Telemetry the channel had no room for yet, oldest first (a batch per run, merged):
+    /// the GUI gets every tick, in fewer and larger batches when it falls behind.
+    pending: VecDeque<TelemetryBatch>,
 }
 
 /// A panic payload as text.
@@ -100,6 +103,7 @@ impl State {
             checked_board: Arc::new(Mutex::new(None)),
             commands,
             deferred: VecDeque::new(),
+            pending: VecDeque::new(),
         })
     }
 
@@ -138,6 +142,9 @@ impl State {
                 }
                 if self.run.is_some() {
                     self.step_batch();
+                } else if !self.pending.is_empty() {
+                    // Idle: what the GUI had no room for goes as it makes room.
+                    self.flush_telemetry();
                 }
                 true
             }));
@@ -683,18 +690,61 @@ impl State {
         }
     }
 
-    fn publish(&self, run: Option<JobId>, samples: Vec<Sample>) {
-        let batch = TelemetryBatch {
-            run,
-            samples,
-            gains: self.lp.gains(),
-            dropped_total: self.dropped.load(Ordering::Relaxed),
-        };
-        match self.telemetry.try_send(batch) {
-            Ok(()) => (self.reporter.wake)(),
-            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
-                self.dropped.fetch_add(1, Ordering::Relaxed);
+    /// Hands a batch to the GUI. What the channel has no room for waits and is merged
+    /// with what follows (per run), so a GUI that falls behind — a frame that takes long,
+    /// a run as fast as possible — still gets every tick. Only past the recorder's length
+    /// of waiting ticks do the oldest go, and they are counted as dropped batches.
+    fn publish(&mut self, run: Option<JobId>, samples: Vec<Sample>) {
+        let gains = self.lp.gains();
+        match self.pending.back_mut() {
+            Some(b) if b.run == run => {
+                b.samples.extend(samples);
+                b.gains = gains;
             }
+            _ => self.pending.push_back(TelemetryBatch {
+                run,
+                samples,
+                gains,
+                dropped_total: 0,
+            }),
+        }
+        self.flush_telemetry();
+        let limit = self.recorder.capacity();
+        let mut waiting: usize = self.pending.iter().map(|b| b.samples.len()).sum();
+        while waiting > limit {
+            let Some(front) = self.pending.front_mut() else {
+                break;
+            };
+            let excess = (waiting - limit).min(front.samples.len());
+            front.samples.drain(..excess);
+            waiting -= excess;
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+            if front.samples.is_empty() {
+                self.pending.pop_front();
+            }
+        }
+    }
+
+    /// Sends the waiting telemetry the channel has room for, oldest first.
+    fn flush_telemetry(&mut self) {
+        let mut sent = false;
+        while let Some(mut b) = self.pending.pop_front() {
+            b.dropped_total = self.dropped.load(Ordering::Relaxed);
+            match self.telemetry.try_send(b) {
+                Ok(()) => sent = true,
+                Err(TrySendError::Full(b)) => {
+                    self.pending.push_front(b);
+                    break;
+                }
+                // Nobody is listening any more.
+                Err(TrySendError::Disconnected(_)) => {
+                    self.pending.clear();
+                    break;
+                }
+            }
+        }
+        if sent {
+            (self.reporter.wake)();
         }
     }
 }
