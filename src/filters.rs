@@ -7,6 +7,8 @@
 
 use std::f64::consts::PI;
 
+use serde::Serialize;
+
 use crate::lanes::{F2, Lanes};
 
 /// Values this small are set to zero by the filters' `flush`. A filter decaying toward
@@ -251,6 +253,26 @@ impl Biquad {
         let mag = (num_re.hypot(num_im)) / den_re.hypot(den_im);
         let phase = num_im.atan2(num_re) - den_im.atan2(den_re);
         (mag, phase)
+    }
+}
+
+/// One second-order section.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Section {
+    /// Numerator b0, b1, b2.
+    pub b: [f64; 3],
+    /// Denominator 1, a1, a2.
+    pub a: [f64; 3],
+}
+
+impl Section {
+    /// The section of a biquad.
+    pub fn of(b: &Biquad) -> Self {
+        let [b0, b1, b2, a1, a2] = b.coefficients();
+        Self {
+            b: [b0, b1, b2],
+            a: [1.0, a1, a2],
+        }
     }
 }
 

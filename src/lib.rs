@@ -37,6 +37,7 @@
 //! value is to blame.
 
 pub mod atomic_file;
+pub mod board;
 pub mod choice;
 pub mod control;
 pub mod drive_file;

@@ -6,13 +6,13 @@
 
 use std::time::Duration;
 
+use piezo_workbench::board::response::measure_on_board;
 use piezo_workbench::control::response::{ResponseSettings, measure};
 use piezo_workbench::control::{ClosedLoop, ControlConfig, Mode};
 use piezo_workbench::stage::pyrpl::client::{BoardError, PyrplBoard};
 use piezo_workbench::stage::pyrpl::emulator::{PyrplEmulator, PyrplEmulatorConfig};
 use piezo_workbench::stage::pyrpl::iir::IirFormat;
 use piezo_workbench::stage::pyrpl::loader;
-use piezo_workbench::stage::pyrpl::response::measure_on_board;
 use piezo_workbench::stage::redpitaya::RedPitayaConfig;
 use piezo_workbench::stage::redpitaya::emulator::Fault;
 use piezo_workbench::stage::{Axis, SimStage, SimStageConfig};
@@ -47,7 +47,7 @@ fn host_loop(stage: &mut SimStage) -> ClosedLoop<&mut SimStage> {
 /// The PPF loop planned for X through `wiring` (IIR at loops 1000, the amplifier's
 /// 0–150 V).
 fn ppf_plan(wiring: &RedPitayaConfig) -> loader::BoardLoop {
-    loader::plan(
+    piezo_workbench::board::plan::plan(
         &ppf(),
         Axis::X,
         wiring,
@@ -184,7 +184,7 @@ fn the_fast_sine_on_the_board_side_loop_matches_the_host_side_loop() {
     let (mut board, plan) = loaded(&emulator);
     // 6 … 54 µm: inside the sensor channel's ±1 V (0 … 60 µm with the default wiring).
     let (stroke, centre, f) = (48.0, 30.0, 36.0);
-    let t = piezo_workbench::stage::pyrpl::response::track_sine_on_board(
+    let t = piezo_workbench::board::response::track_sine_on_board(
         &mut board, &plan, f, stroke, centre, 3.0,
     )
     .unwrap();

@@ -578,11 +578,11 @@ fn the_worker_refuses_predicted_unstable_gains_on_every_path() {
     // 5. The board hand-over: nobody listens at the address, so anything but the gate's
     // refusal would be a link error. The hot loop with a hundred times its integral gain:
     // unstable at any rate by Routh's test on the measured mode (2ζω(1 + G₀k_p) < G₀k_i).
-    use piezo_workbench::stage::pyrpl::{iir::IirFormat, loader};
+    use piezo_workbench::stage::pyrpl::iir::IirFormat;
     let hw = &s.hardware;
     let mut board_hot = hot_session.control.clone();
     board_hot.gains_x.ki_v_per_um_s *= 100.0;
-    let plan = loader::plan(
+    let plan = piezo_workbench::board::plan::plan(
         &board_hot,
         piezo_workbench::stage::Axis::X,
         hw,

@@ -40,7 +40,7 @@ struct AxisReport {
     /// the plant input, on the session's measured plant, with the IIR designed and
     /// rounded (absent without a measured plant, or for a loop the modules cannot run:
     /// `margins_note` says which).
-    margins: Option<piezo_workbench::stage::pyrpl::loader::BoardMargins>,
+    margins: Option<piezo_workbench::board::plan::BoardMargins>,
     /// Why `margins` is absent.
     #[serde(skip_serializing_if = "Option::is_none")]
     margins_note: Option<String>,
@@ -75,7 +75,8 @@ impl BoardArgs {
         let mut dt_s = 0.0;
         for (name, axis) in [("x", Axis::X), ("y", Axis::Y)] {
             let design = session.control.design(axis);
-            let (sections, dt) = iir::damping_sections(&design, self.loops)?;
+            let (sections, dt) =
+                piezo_workbench::board::plan::damping_sections(&design, self.loops)?;
             dt_s = dt;
             if sections.is_empty() {
                 return Err(anyhow!(
@@ -127,10 +128,9 @@ impl BoardArgs {
                 "°",
                 "",
             ));
-            use piezo_workbench::stage::pyrpl::loader;
             let hw = &session.hardware;
             let (margins, margins_note) = match (
-                loader::plan(
+                piezo_workbench::board::plan::plan(
                     &session.control,
                     axis,
                     hw,
@@ -141,7 +141,11 @@ impl BoardArgs {
                 &session.plant,
             ) {
                 (Ok(plan), Some(plant)) => {
-                    let m = loader::predicted_margins(&plan, hw, plant.axis(axis));
+                    let m = piezo_workbench::board::plan::predicted_margins(
+                        &plan,
+                        hw,
+                        plant.axis(axis),
+                    );
                     for (what, l) in [("designed", m.designed), ("rounded", m.quantised)] {
                         rows.push(row(
                             format!("{name}: gain margin at the plant input, {what}"),

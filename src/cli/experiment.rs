@@ -470,9 +470,10 @@ fn closed_loop_on_board(
     url: &str,
     loops: u32,
 ) -> Result<()> {
+    use piezo_workbench::board::{plan as loader, response};
     use piezo_workbench::control::response::{ResponseSettings, measure, mode_grid};
     use piezo_workbench::control::{ClosedLoop, Mode};
-    use piezo_workbench::stage::pyrpl::{client, iir::IirFormat, loader, response};
+    use piezo_workbench::stage::pyrpl::{client, iir::IirFormat};
     if let LoopController::Composite = controller {
         anyhow::bail!(
             "PyRPL's modules run the feedback loop only (feedforward needs the host): use --controller feedback"

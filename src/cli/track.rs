@@ -715,7 +715,8 @@ fn airborne(session: &Session, args: &TrackArgs, json: bool, stage: &str) -> Res
 /// `track --stage pyrpl://…`: a sine on the board-side loop (the session's X loop loaded
 /// onto the board), beside the same loop run by the host on the simulated stage.
 fn track_on_board(session: &Session, args: &TrackArgs, json: bool, url: &str) -> Result<()> {
-    use piezo_workbench::stage::pyrpl::{client, iir::IirFormat, loader, response};
+    use piezo_workbench::board::{plan as loader, response};
+    use piezo_workbench::stage::pyrpl::{client, iir::IirFormat};
     if args.kind != Kind::Sine || args.mode != piezo_workbench::control::Mode::Feedback {
         return Err(anyhow!(
             "on a PyRPL board, `track` runs a sine under the board-side feedback loop: use --trajectory sine --controller feedback"
@@ -779,7 +780,7 @@ fn track_on_board(session: &Session, args: &TrackArgs, json: bool, url: &str) ->
         controller: &'static str,
         board: response::BoardTracking,
         host_side: &'a piezo_workbench::control::metrics::TrackingMetrics,
-        loaded: &'a loader::BoardLoop,
+        loaded: &'a piezo_workbench::stage::pyrpl::loader::BoardLoop,
     }
     let m = &host.metrics;
     emit(

@@ -195,7 +195,12 @@ impl<S: Stage> ClosedLoop<S> {
     /// The dynamic modes invert its linear dynamics and take out its cross-axis
     /// coupling.
     pub fn set_plant(&mut self, plant: Option<crate::plant::PlantModel>) {
-        self.detector = Detector::for_loop(&self.config, plant.as_ref());
+        self.detector = Detector::for_loop(
+            self.config.safety,
+            self.config.control_rate_hz,
+            &self.config.designs(),
+            plant.as_ref(),
+        );
         for (i, axis) in [Axis::X, Axis::Y].into_iter().enumerate() {
             let inverse = plant
                 .as_ref()
@@ -245,7 +250,12 @@ impl<S: Stage> ClosedLoop<S> {
         self.config.gains_x = gains[0];
         self.config.gains_y = gains[1];
         // New gains, new expectations of how the loop rings.
-        self.detector = Detector::for_loop(&self.config, self.plant.as_ref());
+        self.detector = Detector::for_loop(
+            self.config.safety,
+            self.config.control_rate_hz,
+            &self.config.designs(),
+            self.plant.as_ref(),
+        );
     }
 
     /// Changes the feedback of both axes live (structure, gains, notches, damping loop,
@@ -256,7 +266,12 @@ impl<S: Stage> ClosedLoop<S> {
         for (a, d) in self.axes.iter_mut().zip(self.config.designs()) {
             a.set_design(d);
         }
-        self.detector = Detector::for_loop(&self.config, self.plant.as_ref());
+        self.detector = Detector::for_loop(
+            self.config.safety,
+            self.config.control_rate_hz,
+            &self.config.designs(),
+            self.plant.as_ref(),
+        );
     }
 
     /// The feedforward models in use (X, Y).
@@ -307,7 +322,12 @@ impl<S: Stage> ClosedLoop<S> {
         for a in &mut self.axes {
             a.reset(&self.config, self.rails_v, 0.0);
         }
-        self.detector = Detector::for_loop(&self.config, self.plant.as_ref());
+        self.detector = Detector::for_loop(
+            self.config.safety,
+            self.config.control_rate_hz,
+            &self.config.designs(),
+            self.plant.as_ref(),
+        );
     }
 
     /// Replaces the control section (at the loop's rate) and the models: both axes'
@@ -331,7 +351,12 @@ impl<S: Stage> ClosedLoop<S> {
             );
             self.axes[i].reset(&self.config, self.rails_v, at);
         }
-        self.detector = Detector::for_loop(&self.config, self.plant.as_ref());
+        self.detector = Detector::for_loop(
+            self.config.safety,
+            self.config.control_rate_hz,
+            &self.config.designs(),
+            self.plant.as_ref(),
+        );
     }
 
     /// Replaces the feedforward models (the controllers restart from the present

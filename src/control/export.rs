@@ -26,25 +26,7 @@ use super::feedback::{AxisDesign, Damping};
 use crate::filters::Biquad;
 use crate::stage::Axis;
 
-/// One second-order section.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Section {
-    /// Numerator b0, b1, b2.
-    pub b: [f64; 3],
-    /// Denominator 1, a1, a2.
-    pub a: [f64; 3],
-}
-
-impl Section {
-    /// The section of a biquad.
-    pub fn of(b: &Biquad) -> Self {
-        let [b0, b1, b2, a1, a2] = b.coefficients();
-        Self {
-            b: [b0, b1, b2],
-            a: [1.0, a1, a2],
-        }
-    }
-}
+pub use crate::filters::Section;
 
 /// The tracking PID's discrete gains.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

@@ -27,9 +27,8 @@ use serde::Serialize;
 use nalgebra::Complex;
 
 use super::controller::ControlConfig;
-use super::feedback::{AxisDesign, Feedback};
+use super::feedback::AxisDesign;
 use super::pid::PidGains;
-use crate::filters::Biquad;
 use crate::plant::AxisPlant;
 use crate::stage::{Axis, Stage, StageError, run_waveform};
 
@@ -674,65 +673,4 @@ pub fn gate(
         }
     }
     Ok([ax, ay])
-}
-
-/// How fast ringing near `band_hz` dies away in the closed loop the measured plant and
-/// `config`'s controller for one axis (`gains`) predict: the linear loop is simulated (the
-/// plant's modes, feed-through and delay, held for each control period; the PID and
-/// notch as they run), the reference steps by 1 µm, and the error through a band-pass at
-/// `band_hz` (damping `band_zeta`, as the detector filters it) is read in windows of
-/// `window_ticks`. Returns the fitted ratio of one window's RMS to the last's (1 if it does
-/// not decay), or `None` if the simulation gives nothing to read.
-///
-/// Integral action at a lightly damped mode takes damping away (its phase is −90° there
-/// on top of the mode's −90°), so the closed loop may ring far longer than the open-loop
-/// ζ says; this is what the detector expects of a healthy loop.
-pub fn predicted_band_decay(
-    plant: &AxisPlant,
-    design: &AxisDesign,
-    config: &ControlConfig,
-    band_hz: f64,
-    band_zeta: f64,
-    window_ticks: usize,
-) -> Option<f64> {
-    let dt = 1.0 / config.control_rate_hz;
-    let mut model = crate::plant::DiscretePlant::new(plant, dt);
-    let mut feedback = Feedback::new(design.clone(), dt);
-    let mut band = Biquad::notch(band_hz, band_zeta, dt);
-    let ticks = (0.3 / dt).ceil() as usize;
-    let window_ticks = window_ticks.max(1);
-    let mut rms = Vec::with_capacity(ticks / window_ticks + 1);
-    let (mut y, mut sse) = (0.0, 0.0);
-    for k in 0..ticks {
-        let u = feedback.step(1.0, y, 0.0, false, false);
-        y = model.hold(u);
-        let e = 1.0 - y;
-        let b = e - band.step(e);
-        sse += b * b;
-        if (k + 1) % window_ticks == 0 {
-            rms.push((sse / window_ticks as f64).sqrt());
-            sse = 0.0;
-        }
-    }
-    // A log-linear fit over the ringing: from the third window while it stays above a
-    // thousandth of its peak.
-    let peak = rms.iter().copied().fold(0.0, f64::max);
-    let pts: Vec<(f64, f64)> = rms
-        .iter()
-        .enumerate()
-        .skip(2)
-        .take_while(|(_, r)| **r > 1e-3 * peak)
-        .map(|(i, r)| (i as f64, r.ln()))
-        .collect();
-    if pts.len() < 3 || !peak.is_finite() {
-        return None;
-    }
-    let n = pts.len() as f64;
-    let (sx, sy) = pts.iter().fold((0.0, 0.0), |a, p| (a.0 + p.0, a.1 + p.1));
-    let (mx, my) = (sx / n, sy / n);
-    let (num, den) = pts.iter().fold((0.0, 0.0), |a, p| {
-        (a.0 + (p.0 - mx) * (p.1 - my), a.1 + (p.0 - mx) * (p.0 - mx))
-    });
-    let d = (num / den).exp();
-    d.is_finite().then_some(d.min(1.0))
 }

@@ -13,7 +13,8 @@ use eframe::egui;
 
 use super::panel::PanelCx;
 use super::state::JobOwner;
-use crate::stage::pyrpl::loader::{self, BoardLoop, BoardMargins};
+use crate::board::plan::{self as loader, BoardMargins};
+use crate::stage::pyrpl::loader::BoardLoop;
 use crate::stage::redpitaya::{LinkReport, RedPitayaConfig};
 use crate::worker::{Job, JobId};
 

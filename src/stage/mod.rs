@@ -99,6 +99,14 @@ impl Axis {
     /// Both axes, X first.
     pub const BOTH: [Axis; 2] = [Axis::X, Axis::Y];
 
+    /// Its index in an `[X, Y]` pair.
+    pub fn index(self) -> usize {
+        match self {
+            Axis::X => 0,
+            Axis::Y => 1,
+        }
+    }
+
     /// The other axis.
     pub fn other(self) -> Axis {
         match self {

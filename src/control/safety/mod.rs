@@ -33,6 +33,7 @@ use std::fmt;
 
 use serde::{Deserialize, Serialize};
 
+use super::feedback::{AxisDesign, Feedback};
 use crate::filters::{Biquad, BiquadLanes};
 use crate::lanes::F2;
 use crate::stage::Axis;
@@ -235,25 +236,23 @@ impl Detector {
     }
 
     /// The detector of a running loop: bands at the measured plant's modes, and the
-    /// decay each band expects predicted from the plant and the loop's own controller
-    /// ([`crate::control::tuning::predicted_band_decay`]).
+    /// decay each band expects predicted from the plant and the loop's own feedback
+    /// (`designs`, X and Y, at `control_rate_hz`; [`predicted_band_decay`]). Takes the
+    /// loop's parts, not its control section, so that safety sits below the controller.
     pub fn for_loop(
-        control: &super::ControlConfig,
+        config: SafetyConfig,
+        control_rate_hz: f64,
+        designs: &[AxisDesign; 2],
         plant: Option<&crate::plant::PlantModel>,
     ) -> Self {
-        Self::build(
-            control.safety,
-            1.0 / control.control_rate_hz,
-            plant,
-            Some(control),
-        )
+        Self::build(config, 1.0 / control_rate_hz, plant, Some(designs))
     }
 
     fn build(
         config: SafetyConfig,
         dt_s: f64,
         plant: Option<&crate::plant::PlantModel>,
-        control: Option<&super::ControlConfig>,
+        designs: Option<&[AxisDesign; 2]>,
     ) -> Self {
         let fs = 1.0 / dt_s;
         // At least three ticks a window, so a slow host loop still averages something.
@@ -283,11 +282,11 @@ impl Detector {
                 }
                 let band_zeta = 0.5 / config.resonance_q;
                 let open_loop = (-zeta.max(1e-4) * 2.0 * std::f64::consts::PI * f * window_s).exp();
-                let predicted = match (plant, control) {
-                    (Some(p), Some(c)) => crate::control::tuning::predicted_band_decay(
+                let predicted = match (plant, designs) {
+                    (Some(p), Some(d)) => predicted_band_decay(
                         p.axis(axis),
-                        &c.design(axis),
-                        c,
+                        &d[axis.index()],
+                        fs,
                         fa,
                         band_zeta,
                         window_ticks,
@@ -529,4 +528,65 @@ impl Detector {
         }
         None
     }
+}
+
+/// How fast ringing near `band_hz` dies away in the closed loop the measured plant and
+/// the axis's feedback `design` at `control_rate_hz` predict: the linear loop is simulated (the
+/// plant's modes, feed-through and delay, held for each control period; the PID and
+/// notch as they run), the reference steps by 1 µm, and the error through a band-pass at
+/// `band_hz` (damping `band_zeta`, as the detector filters it) is read in windows of
+/// `window_ticks`. Returns the fitted ratio of one window's RMS to the last's (1 if it does
+/// not decay), or `None` if the simulation gives nothing to read.
+///
+/// Integral action at a lightly damped mode takes damping away (its phase is −90° there
+/// on top of the mode's −90°), so the closed loop may ring far longer than the open-loop
+/// ζ says; this is what the detector expects of a healthy loop.
+pub fn predicted_band_decay(
+    plant: &crate::plant::AxisPlant,
+    design: &AxisDesign,
+    control_rate_hz: f64,
+    band_hz: f64,
+    band_zeta: f64,
+    window_ticks: usize,
+) -> Option<f64> {
+    let dt = 1.0 / control_rate_hz;
+    let mut model = crate::plant::DiscretePlant::new(plant, dt);
+    let mut feedback = Feedback::new(design.clone(), dt);
+    let mut band = Biquad::notch(band_hz, band_zeta, dt);
+    let ticks = (0.3 / dt).ceil() as usize;
+    let window_ticks = window_ticks.max(1);
+    let mut rms = Vec::with_capacity(ticks / window_ticks + 1);
+    let (mut y, mut sse) = (0.0, 0.0);
+    for k in 0..ticks {
+        let u = feedback.step(1.0, y, 0.0, false, false);
+        y = model.hold(u);
+        let e = 1.0 - y;
+        let b = e - band.step(e);
+        sse += b * b;
+        if (k + 1) % window_ticks == 0 {
+            rms.push((sse / window_ticks as f64).sqrt());
+            sse = 0.0;
+        }
+    }
+    // A log-linear fit over the ringing: from the third window while it stays above a
+    // thousandth of its peak.
+    let peak = rms.iter().copied().fold(0.0, f64::max);
+    let pts: Vec<(f64, f64)> = rms
+        .iter()
+        .enumerate()
+        .skip(2)
+        .take_while(|(_, r)| **r > 1e-3 * peak)
+        .map(|(i, r)| (i as f64, r.ln()))
+        .collect();
+    if pts.len() < 3 || !peak.is_finite() {
+        return None;
+    }
+    let n = pts.len() as f64;
+    let (sx, sy) = pts.iter().fold((0.0, 0.0), |a, p| (a.0 + p.0, a.1 + p.1));
+    let (mx, my) = (sx / n, sy / n);
+    let (num, den) = pts.iter().fold((0.0, 0.0), |a, p| {
+        (a.0 + (p.0 - mx) * (p.1 - my), a.1 + (p.0 - mx) * (p.0 - mx))
+    });
+    let d = (num / den).exp();
+    d.is_finite().then_some(d.min(1.0))
 }

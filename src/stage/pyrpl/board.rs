@@ -809,7 +809,7 @@ mod tests {
         let loops = 1000;
         let dt = module_period_s(loops).unwrap();
         let designed = Biquad::resonant_low_pass(400.0, 0.2, dt);
-        let sections = parallel_of(&crate::control::export::Section::of(&designed)).unwrap();
+        let sections = parallel_of(&crate::filters::Section::of(&designed)).unwrap();
         let q = quantise(&sections, &IirFormat::PYRPL, dt, &[100.0]).unwrap();
         let mut board = Board::default();
         for (k, w) in q.words().iter().enumerate() {

@@ -18,7 +18,7 @@
 use nalgebra::Complex;
 use serde::Serialize;
 
-use crate::control::export::Section;
+use crate::filters::Section;
 
 /// PyRPL's module clock, Hz: the IIR runs at this rate divided by `loops`.
 pub const CLOCK_HZ: f64 = 125e6;
@@ -423,22 +423,6 @@ pub fn module_period_s(loops: u32) -> Result<f64, IirError> {
     } else {
         Err(IirError::Loops { loops })
     }
-}
-
-/// The designed damping block of one axis as the board's parallel sections at
-/// `loops`: the design re-discretised at the module's rate (its continuous parameters
-/// are what was designed), then split into first-order numerators.
-pub fn damping_sections(
-    design: &crate::control::feedback::AxisDesign,
-    loops: u32,
-) -> Result<(Vec<BoardSection>, f64), IirError> {
-    let dt_s = module_period_s(loops)?;
-    let export = crate::control::export::export_axis("x", design, dt_s);
-    let mut sections = Vec::new();
-    for s in &export.damping.sections {
-        sections.extend(parallel_of(s)?);
-    }
-    Ok((sections, dt_s))
 }
 
 #[cfg(test)]

@@ -29,6 +29,5 @@ pub mod iir;
 pub mod loader;
 pub mod monitor;
 pub mod registers;
-pub mod response;
 pub mod rig;
 pub mod stage;

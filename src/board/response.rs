@@ -15,12 +15,12 @@ use std::f64::consts::TAU;
 
 use nalgebra::Complex;
 
-use super::client::{BoardError, PyrplBoard};
-use super::loader::BoardLoop;
-use super::registers::{COUNTS_PER_V, dsp, scope, slot, volts_to_counts};
 use crate::control::response::{
     LockIn, LoopResponse, ResponsePoint, ResponseSettings, figures, grid, ratio,
 };
+use crate::stage::pyrpl::client::{BoardError, PyrplBoard};
+use crate::stage::pyrpl::loader::BoardLoop;
+use crate::stage::pyrpl::registers::{COUNTS_PER_V, dsp, scope, slot, volts_to_counts};
 
 /// The DAC test signal for the loop gain, counts (0.3 V at the amplifier with the
 /// default wiring: enough above the DAC's 18 mV steps for the lock-in).
@@ -33,7 +33,7 @@ fn periods(f: f64) -> (f64, f64) {
 
 /// The shortest decimation (a power of two) whose record holds `seconds`.
 fn decimation_for(seconds: f64) -> u32 {
-    let needed = seconds / (scope::LEN as f64 * super::registers::CYCLE_S);
+    let needed = seconds / (scope::LEN as f64 * crate::stage::pyrpl::registers::CYCLE_S);
     let mut d = 1u32;
     while f64::from(d) < needed && d < 65_536 {
         d *= 2;
@@ -43,7 +43,12 @@ fn decimation_for(seconds: f64) -> u32 {
 
 /// The lock-in components of two channels at `f` over the record's samples from
 /// `from`, each about `centre` (counts).
-fn lock_in(record: &super::client::Record, f: f64, from: usize, centre: [f64; 2]) -> [LockIn; 2] {
+fn lock_in(
+    record: &crate::stage::pyrpl::client::Record,
+    f: f64,
+    from: usize,
+    centre: [f64; 2],
+) -> [LockIn; 2] {
     let mut sums = [LockIn::default(); 2];
     let n = record.channels[0].len();
     let span = (n - from).max(1) as f64;
@@ -66,7 +71,7 @@ pub fn measure_on_board(
     progress: &mut dyn FnMut(f64),
 ) -> Result<LoopResponse, BoardError> {
     let w = board.wiring.clone();
-    let (dac_code, adc) = super::loader::channels(&w, plan.axis());
+    let (dac_code, adc) = crate::stage::pyrpl::loader::channels(&w, plan.axis());
     let dac_slot = if dac_code == dsp::OUTPUT_OUT2 {
         slot::OUT2
     } else {
@@ -114,8 +119,10 @@ pub fn measure_on_board(
         progress((j + 1) as f64 / freqs.len() as f64);
     }
     let mut trips = Vec::new();
-    let overflow =
-        board.read(super::registers::dsp_base(slot::IIR) + super::registers::iir::OVERFLOW)?;
+    let overflow = board.read(
+        crate::stage::pyrpl::registers::dsp_base(slot::IIR)
+            + crate::stage::pyrpl::registers::iir::OVERFLOW,
+    )?;
     if overflow != 0 {
         trips.push(format!(
             "the board's IIR overflowed during the measurement (flags {overflow:#x})"
@@ -160,7 +167,7 @@ pub fn track_sine_on_board(
     cycles: f64,
 ) -> Result<BoardTracking, BoardError> {
     let w = board.wiring.clone();
-    let (_, adc) = super::loader::channels(&w, plan.axis());
+    let (_, adc) = crate::stage::pyrpl::loader::channels(&w, plan.axis());
     let um_per_count = w.sensor_um_per_v / COUNTS_PER_V;
     let centre = volts_to_counts(w.sensor_v(centre_um));
     let amplitude = (0.5 * stroke_um / um_per_count).round() as i64;
