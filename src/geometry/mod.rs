@@ -21,9 +21,11 @@ pub use mesh::{Part, StageMesh};
 use crate::stage::SimStageConfig;
 use crate::validate::{FieldError, Validate, check_range};
 mod analysis;
-pub use analysis::*;
+pub use analysis::{
+    Analysis, FemResults, GeometryReport, Masses, ModeKind, Target, analyse, apply_to_stage,
+};
 mod params;
-pub use params::*;
+pub use params::{PARAMS, ParamError, ParamSpec, param};
 
 /// The mechanism's parameters (SPEC Tables 2–4 and the roles given in [`mesh`]). Lengths
 /// in mm; the in-plane thickness of guides and push rods equals the hinge thickness `t`

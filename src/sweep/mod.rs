@@ -23,11 +23,12 @@ use std::path::{Path, PathBuf};
 use crate::stage::Axis;
 
 mod columns;
-pub use columns::*;
+pub use columns::{ColumnMap, MappingError, Role};
+use columns::{map_from_header, role_names};
 mod import;
-pub use import::*;
+pub use import::{import, import_reader, write};
 mod units;
-pub use units::*;
+pub use units::{Quantity, Unit};
 
 /// One recorded axis: the drive voltage and the measured displacement.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -226,6 +227,7 @@ pub enum SweepError {
 
 #[cfg(test)]
 mod tests {
+    use super::columns::read_header;
     use super::*;
 
     #[test]

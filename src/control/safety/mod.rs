@@ -39,7 +39,7 @@ use crate::lanes::F2;
 use crate::stage::Axis;
 use crate::validate::{FieldError, Validate, check_positive, check_range};
 mod config;
-pub use config::*;
+pub use config::SafetyConfig;
 
 /// The damping ratio `resonance_rms_um` is stated for; lighter modes scale it up.
 pub const REFERENCE_DAMPING: f64 = 0.015;

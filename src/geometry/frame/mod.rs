@@ -17,7 +17,8 @@ use nalgebra::{DMatrix, DVector, SymmetricEigen};
 use nalgebra_sparse::{CooMatrix, CscMatrix, factorization::CscCholesky};
 use thiserror::Error;
 mod solver;
-pub use solver::*;
+use solver::Assembled;
+pub use solver::FrameSolver;
 
 /// A 6×6 element matrix (two nodes × three DOF).
 type Matrix6 = [[f64; 6]; 6];

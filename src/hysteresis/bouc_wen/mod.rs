@@ -41,7 +41,7 @@
 use serde::{Deserialize, Serialize};
 mod inverse;
 pub mod sensitivity;
-pub use inverse::*;
+pub use inverse::{BoucWenInverse, InverseError};
 
 /// Parameters of the Bouc–Wen model, in the units of the stage output (µm) and the PZT
 /// drive voltage (V).

@@ -77,7 +77,9 @@ use crate::hysteresis::BoucWenParams;
 use crate::validate::{ConfigErrors, Validate};
 mod config;
 mod pair;
-pub use config::*;
+pub use config::{
+    AmplifierConfig, AxisConfig, ModeConfig, PztConfig, SensorConfig, SimStageConfig,
+};
 
 /// The dynamic state of one axis.
 #[derive(Debug, Clone)]
