@@ -102,6 +102,8 @@ fn apply_to_stage_restarts_the_worker_on_the_new_stage() {
 #[test]
 fn a_step_test_reports_its_metrics() {
     let mut h = harness(PanelKind::Tuning);
+    // The hard step under the session's composite controller.
+    h.state_mut().tuning.step_kind = piezo_workbench::gui::tuning_panel::StepKind::Hard;
     h.get_by_label("Step test").click_accesskit();
     assert!(
         step_until(&mut h, Duration::from_secs(20), |a| a
@@ -920,4 +922,96 @@ fn the_hardware_window_shows_the_boards_loop_and_loads_it() {
     // The integral gain is on the board.
     let i = emu.with_rig(|rig| rig.board.read(dsp_base(slot::PID0) + pid::I).unwrap());
     assert_ne!(i, 0);
+}
+
+/// The step test is shaped as the tuner judges by default (issue 30): the tuner's
+/// raised-cosine step under the feedback alone, with its prediction on the measured
+/// plant beside the measurement, and the two agree.
+#[test]
+fn the_default_step_test_is_the_tuners_shaped_step_and_matches_its_prediction() {
+    use piezo_workbench::gui::tuning_panel::StepKind;
+    let mut h = harness(PanelKind::Tuning);
+    assert_eq!(h.state().tuning.step_kind, StepKind::Shaped);
+    h.get_by_label("Step test").click_accesskit();
+    assert!(
+        step_until(&mut h, Duration::from_secs(20), |a| a
+            .tuning
+            .step_metrics
+            .is_some()),
+        "the step test did not finish: {:?}",
+        h.state().view.error
+    );
+    let s = h.state();
+    let measured = s.tuning.step_metrics.clone().unwrap();
+    let predicted = s
+        .tuning
+        .step_predicted
+        .clone()
+        .expect("the session has a measured plant");
+    for k in 0..2 {
+        let (m, p) = (&measured[k], &predicted[k].figures);
+        println!(
+            "axis {k}: overshoot measured {:.2} %, predicted {:.2} %; settling measured {:.2} ms, predicted {:.2} ms",
+            m.overshoot_pct,
+            p.overshoot_pct,
+            1e3 * m.settling_time_s,
+            1e3 * p.settling_s
+        );
+        assert!(
+            (m.overshoot_pct - p.overshoot_pct).abs() < 2.0,
+            "axis {k}: overshoot {} vs {}",
+            m.overshoot_pct,
+            p.overshoot_pct
+        );
+        assert!(
+            (m.settling_time_s / p.settling_s - 1.0).abs() < 0.15,
+            "axis {k}: settling {} vs {} s",
+            m.settling_time_s,
+            p.settling_s
+        );
+    }
+    assert!(predicted[0].trace.len() > 100);
+    // The PPF design `tune --controller ppf` makes for this stage: the tuner promised
+    // ≤ 5 % and ≤ 5 ms, and the shaped step measured on the stage keeps it.
+    {
+        let c = &mut h.state_mut().session.control;
+        let g = piezo_workbench::control::PidGains {
+            kp_v_per_um: 0.63,
+            ki_v_per_um_s: 1268.0,
+            kd_v_s_per_um: 0.0,
+            tf_s: 2e-4,
+            setpoint_weight: 0.41,
+        };
+        let d = piezo_workbench::control::Damping::Ppf {
+            freq_hz: 528.0,
+            damping_ratio: 0.55,
+            gain_v_per_um: 2.04,
+        };
+        c.structure = piezo_workbench::control::Structure::Ppf;
+        (c.gains_x, c.gains_y, c.damping_x, c.damping_y) = (g, g, Some(d), Some(d));
+    }
+    h.state_mut().tuning.step_metrics = None;
+    h.get_by_label("Step test").click_accesskit();
+    assert!(step_until(&mut h, Duration::from_secs(20), |a| a
+        .tuning
+        .step_metrics
+        .is_some()));
+    let s = h.state();
+    let measured = s.tuning.step_metrics.clone().unwrap();
+    let predicted = s.tuning.step_predicted.clone().unwrap();
+    for k in 0..2 {
+        let (m, p) = (&measured[k], &predicted[k].figures);
+        println!(
+            "PPF axis {k}: overshoot measured {:.2} %, predicted {:.2} %; settling measured {:.2} ms, predicted {:.2} ms",
+            m.overshoot_pct,
+            p.overshoot_pct,
+            1e3 * m.settling_time_s,
+            1e3 * p.settling_s
+        );
+        assert!(p.meets_spec, "the tuner's own promise: {p:?}");
+        assert!(
+            m.overshoot_pct <= 5.0 && m.settling_time_s <= 5e-3,
+            "axis {k}: {m:?}"
+        );
+    }
 }

@@ -134,9 +134,29 @@ pub fn predicted_step(
     dt_s: f64,
     spec: &StepSpec,
 ) -> Option<StepPrediction> {
+    let (t, y) = predicted_step_trace(plant, design, dt_s, spec, STEP_WINDOW_S)?;
+    let m = super::metrics::step(&t, &y, 0.0, spec.height_um, 0.0, spec.band_pct)?;
+    Some(StepPrediction {
+        overshoot_pct: m.overshoot_pct,
+        settling_s: m.settling_time_s,
+        meets_spec: m.overshoot_pct <= spec.overshoot_pct && m.settling_time_s <= spec.settling_s,
+    })
+}
+
+/// The shaped step [`predicted_step`] judges, as a trace over `window_s`: times from the
+/// start of the rise, s, and the predicted position above the starting level, µm (`None`
+/// if the linear model diverges). What the tuning panel draws beside a measured shaped
+/// step.
+pub fn predicted_step_trace(
+    plant: &AxisPlant,
+    design: &AxisDesign,
+    dt_s: f64,
+    spec: &StepSpec,
+    window_s: f64,
+) -> Option<(Vec<f64>, Vec<f64>)> {
     let mut model = crate::plant::DiscretePlant::new(plant, dt_s);
     let mut fb = super::feedback::Feedback::new(design.clone(), dt_s);
-    let n = (STEP_WINDOW_S / dt_s) as usize;
+    let n = (window_s / dt_s) as usize;
     let n_shape = (spec.shape_s / dt_s).round().max(1.0);
     let mut t = Vec::with_capacity(n);
     let mut y = Vec::with_capacity(n);
@@ -152,12 +172,7 @@ pub fn predicted_step(
         t.push(i as f64 * dt_s);
         y.push(meas);
     }
-    let m = super::metrics::step(&t, &y, 0.0, spec.height_um, 0.0, spec.band_pct)?;
-    Some(StepPrediction {
-        overshoot_pct: m.overshoot_pct,
-        settling_s: m.settling_time_s,
-        meets_spec: m.overshoot_pct <= spec.overshoot_pct && m.settling_time_s <= spec.settling_s,
-    })
+    Some((t, y))
 }
 
 /// The family of plants the constraints must hold on.

@@ -56,6 +56,19 @@ pub enum Shape {
         /// Step time after the ramp-in, s.
         at_s: f64,
     },
+    /// Both axes at `from_um` until `at_s`, then a raised-cosine rise over `rise_s` to
+    /// `to_um`: the shaped step the auto-tuner judges a design by
+    /// ([`super::autotune::StepSpec`]).
+    ShapedStep {
+        /// Level before the step, µm.
+        from_um: f64,
+        /// Level after the step, µm.
+        to_um: f64,
+        /// When the rise starts after the ramp-in, s.
+        at_s: f64,
+        /// Rise time of the raised cosine, s.
+        rise_s: f64,
+    },
     /// Both axes climb `steps` equal steps of `step_um`, each held `hold_s`, then back.
     Staircase {
         /// Step height, µm.
@@ -103,6 +116,7 @@ impl Shape {
             Shape::Triangle { .. } => "triangle",
             Shape::Ramp { .. } => "ramp",
             Shape::Step { .. } => "step",
+            Shape::ShapedStep { .. } => "shaped step",
             Shape::Staircase { .. } => "staircase",
             Shape::Circle { .. } => "circle",
             Shape::Spiral { .. } => "spiral",
@@ -268,6 +282,10 @@ impl Trajectory {
                 }
             }
             Shape::Step { at_s, .. } => pos("at_s", *at_s + 1e-300),
+            Shape::ShapedStep { at_s, rise_s, .. } => {
+                pos("at_s", *at_s + 1e-300)?;
+                pos("rise_s", *rise_s)
+            }
             Shape::Staircase { steps, hold_s, .. } => {
                 pos("steps", *steps as f64)?;
                 pos("hold_s", *hold_s)
@@ -302,6 +320,7 @@ impl Trajectory {
                 ..
             } => pass_s + blend_s + hold_s,
             Shape::Step { at_s, .. } => at_s + self.cycles,
+            Shape::ShapedStep { at_s, rise_s, .. } => at_s + rise_s + self.cycles,
             Shape::Staircase { steps, hold_s, .. } => (2 * steps + 1) as f64 * hold_s,
             Shape::Points { t_s, .. } => t_s.last().copied().unwrap_or(0.0),
         }
@@ -391,6 +410,17 @@ impl Trajectory {
                 at_s,
             } => {
                 let v = if t < *at_s { *from_um } else { *to_um };
+                [v, v]
+            }
+            Shape::ShapedStep {
+                from_um,
+                to_um,
+                at_s,
+                rise_s,
+            } => {
+                let x = ((t - at_s) / rise_s).clamp(0.0, 1.0);
+                let v =
+                    from_um + (to_um - from_um) * 0.5 * (1.0 - (std::f64::consts::PI * x).cos());
                 [v, v]
             }
             Shape::Staircase {

@@ -765,6 +765,12 @@ fn run_step_and_trace(r: &Run) -> (Option<[StepMetrics; 2]>, Vec<Sample>) {
             from_um,
             to_um,
             at_s,
+        }
+        | Shape::ShapedStep {
+            from_um,
+            to_um,
+            at_s,
+            ..
         } => {
             let t: Vec<f64> = path.iter().map(|s| s.t_s - t0).collect();
             let axis = |k: usize| {

@@ -14,10 +14,10 @@ use egui_plot::{Legend, Line, Plot, PlotPoints};
 
 use super::panel::{Panel, PanelCx};
 use super::plot::min_max_decimate;
-use super::state::{JobOwner, RunOwner};
+use super::state::JobOwner;
 use crate::control::metrics::StepMetrics;
 use crate::control::tuning::{LoopAnalysis, StepIdentification, analyse, gains_from_step};
-use crate::control::{AxisDesign, ControlConfig, PidGains, Sample, Shape, Trajectory};
+use crate::control::{AxisDesign, ControlConfig, PidGains, Sample};
 use crate::experiments::sweep::SweepProgress;
 use crate::plant::AxisPlant;
 use crate::stage::Axis;
@@ -26,6 +26,8 @@ mod plots;
 use plots::*;
 mod plant;
 use plant::*;
+mod step;
+pub use step::{PredictedStep, StepKind, start_step_test};
 mod structure;
 pub use structure::{StructureState, on_tuned};
 
@@ -42,6 +44,11 @@ pub struct TuningPanel {
     pub step_um: [f64; 2],
     /// The last step test's figures (X, Y).
     pub step_metrics: Option<[StepMetrics; 2]>,
+    /// Which step the test runs: shaped as the tuner judges (the default) or hard.
+    pub step_kind: StepKind,
+    /// What the tuner's model predicts for the last shaped step (X, Y), if the session
+    /// has a measured plant.
+    pub step_predicted: Option<[PredictedStep; 2]>,
     /// Gain margin the tuning rule aims for.
     pub gain_margin: f64,
     /// What the last open-loop step test found, and the rule's gains.
@@ -78,6 +85,8 @@ impl TuningPanel {
             both_axes: true,
             step_um: [20.0, 25.0],
             step_metrics: None,
+            step_kind: StepKind::Shaped,
+            step_predicted: None,
             gain_margin: 2.5,
             identified: None,
             identifying: false,
@@ -151,27 +160,6 @@ pub fn restore_last_stable(p: &mut TuningPanel, cx: &mut PanelCx<'_>) {
     cx.view.status = "back to the last stable gains; stage at rest".into();
 }
 
-/// Starts the closed-loop step test in the session's controller mode.
-pub fn start_step_test(p: &mut TuningPanel, cx: &mut PanelCx<'_>) {
-    let [from_um, to_um] = p.step_um;
-    let trajectory = Trajectory::new(
-        Shape::Step {
-            from_um,
-            to_um,
-            at_s: 0.1,
-        },
-        0.2,
-    );
-    let mode = cx.session.control.mode;
-    let spec = crate::jobs::TrackSpec::new(
-        cx.session,
-        trajectory,
-        (to_um - from_um).abs().max(1.0),
-        mode,
-    );
-    cx.view.start_run(RunOwner::StepTest, spec);
-}
-
 impl Panel for TuningPanel {
     fn ui(&mut self, ui: &mut egui::Ui, cx: &mut PanelCx<'_>) {
         draw(self, cx, ui);
@@ -194,7 +182,7 @@ fn draw(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
             cx.session.control.mode = mode;
             cx.send(Command::SetMode(mode));
         }
-        ui.label("(step tests run under this controller; a step through feedforward rings the resonance)");
+        ui.label("(the hard step test runs under this controller; the shaped one under its feedback, as the tuner judges it)");
     });
     if let Some(reason) = p.trip.clone() {
         ui.horizontal(|ui| {
@@ -273,70 +261,7 @@ fn controls(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
         p.worker_gains[0].kp_v_per_um, p.worker_gains[0].ki_v_per_um_s
     ));
     ui.separator();
-    ui.strong("Step test (closed loop)");
-    ui.horizontal(|ui| {
-        let label = ui.label("Step from");
-        ui.add(
-            egui::DragValue::new(&mut p.step_um[0])
-                .range(0.0..=50.0)
-                .suffix(" µm"),
-        )
-        .labelled_by(label.id);
-        let label = ui.label("Step to");
-        ui.add(
-            egui::DragValue::new(&mut p.step_um[1])
-                .range(0.0..=50.0)
-                .suffix(" µm"),
-        )
-        .labelled_by(label.id);
-        if ui
-            .add_enabled(!cx.view.stage_busy(), egui::Button::new("Step test"))
-            .clicked()
-        {
-            start_step_test(p, cx);
-        }
-    });
-    match &p.step_metrics {
-        Some(m) => {
-            egui::Grid::new("step_metrics")
-                .num_columns(3)
-                .striped(true)
-                .show(ui, |ui| {
-                    for h in ["", "X", "Y"] {
-                        ui.strong(h);
-                    }
-                    ui.end_row();
-                    let mut row = |name: &str, v: [f64; 2], scale: f64, unit: &str| {
-                        ui.label(name);
-                        ui.label(format!("{:.3} {unit}", v[0] * scale));
-                        ui.label(format!("{:.3} {unit}", v[1] * scale));
-                        ui.end_row();
-                    };
-                    row("rise time", [m[0].rise_time_s, m[1].rise_time_s], 1e3, "ms");
-                    row(
-                        "overshoot",
-                        [m[0].overshoot_pct, m[1].overshoot_pct],
-                        1.0,
-                        "%",
-                    );
-                    row(
-                        "settling (2 %)",
-                        [m[0].settling_time_s, m[1].settling_time_s],
-                        1e3,
-                        "ms",
-                    );
-                    row(
-                        "steady-state error",
-                        [m[0].steady_state_error_um, m[1].steady_state_error_um],
-                        1e3,
-                        "nm",
-                    );
-                });
-        }
-        None => {
-            ui.label("no step test yet");
-        }
-    }
+    step::step_section(p, cx, ui);
     ui.separator();
     ui.strong("Tuning rule (resonance-limited PI at a gain margin)");
     ui.horizontal(|ui| {

@@ -183,9 +183,16 @@ pub(super) fn plots(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui
             .height(height)
             .legend(Legend::default().position(egui_plot::Corner::RightBottom))
             .y_axis_label("µm")
-            .show(ui, |p| {
-                p.line(Line::new("reference", PlotPoints::new(reference)));
-                p.line(Line::new("position", PlotPoints::new(position)));
+            .show(ui, |pl| {
+                pl.line(Line::new("reference", PlotPoints::new(reference)));
+                pl.line(Line::new("position", PlotPoints::new(position)));
+                // The tuner's prediction on the measured plant, on the path's clock.
+                if let Some(pred) = &p.step_predicted {
+                    let t0 = trace.first().map_or(0.0, |s| s.t_s);
+                    let shifted: Vec<[f64; 2]> =
+                        pred[k].trace.iter().map(|q| [t0 + q[0], q[1]]).collect();
+                    pl.line(Line::new("predicted (tuner)", PlotPoints::new(shifted)));
+                }
             });
     }
     // Live plots.

@@ -1,0 +1,208 @@
+//! The closed-loop step test: shaped as the auto-tuner judges a design (the default: a
+//! raised-cosine rise of the tuner's length under the structure's feedback alone, with
+//! the tuner's predicted step on the measured plant drawn and tabled beside the measured
+//! one), or hard (a jump under the session's controller, which through a feedforward
+//! rings the resonance: not what the tuner promises anything about).
+
+use eframe::egui;
+
+use super::TuningPanel;
+use crate::control::autotune::{StepPrediction, StepSpec, predicted_step_trace};
+use crate::control::{Mode, Shape, Trajectory};
+use crate::gui::panel::PanelCx;
+use crate::gui::state::RunOwner;
+use crate::stage::Axis;
+
+/// Which step the test runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StepKind {
+    /// The tuner's shaped step under the feedback alone.
+    Shaped,
+    /// A jump under the session's controller.
+    Hard,
+}
+
+impl StepKind {
+    fn label(self) -> &'static str {
+        match self {
+            StepKind::Shaped => "shaped (as the tuner judges)",
+            StepKind::Hard => "hard",
+        }
+    }
+}
+
+/// The tuner's prediction of a shaped step on one axis: its trace (s from the path's
+/// start, µm) and figures.
+#[derive(Debug, Clone)]
+pub struct PredictedStep {
+    /// (t, position) points.
+    pub trace: Vec<[f64; 2]>,
+    /// Overshoot and settling.
+    pub figures: StepPrediction,
+}
+
+/// When the step starts after the path's start, s; how long it is held after, s.
+const AT_S: f64 = 0.1;
+const HOLD_S: f64 = 0.2;
+
+/// Starts the step test the panel's choice describes.
+pub fn start_step_test(p: &mut TuningPanel, cx: &mut PanelCx<'_>) {
+    let [from_um, to_um] = p.step_um;
+    let stroke = (to_um - from_um).abs().max(1.0);
+    let (trajectory, mode) = match p.step_kind {
+        StepKind::Hard => (
+            Trajectory::new(
+                Shape::Step {
+                    from_um,
+                    to_um,
+                    at_s: AT_S,
+                },
+                HOLD_S,
+            ),
+            cx.session.control.mode,
+        ),
+        StepKind::Shaped => (
+            Trajectory::new(
+                Shape::ShapedStep {
+                    from_um,
+                    to_um,
+                    at_s: AT_S,
+                    rise_s: StepSpec::default().shape_s,
+                },
+                HOLD_S,
+            ),
+            Mode::Feedback,
+        ),
+    };
+    p.step_predicted = match p.step_kind {
+        StepKind::Shaped => predicted(cx, from_um, to_um),
+        StepKind::Hard => None,
+    };
+    let spec = crate::jobs::TrackSpec::new(cx.session, trajectory, stroke, mode);
+    cx.view.start_run(RunOwner::StepTest, spec);
+}
+
+/// The tuner's prediction on the session's measured plant for both axes, if measured.
+fn predicted(cx: &PanelCx<'_>, from_um: f64, to_um: f64) -> Option<[PredictedStep; 2]> {
+    let plant = cx.session.plant.as_ref()?;
+    let control = &cx.session.control;
+    let dt = 1.0 / control.control_rate_hz;
+    let spec = StepSpec {
+        height_um: to_um - from_um,
+        ..StepSpec::default()
+    };
+    let axis = |a: Axis| -> Option<PredictedStep> {
+        let design = control.design(a);
+        // Over the test's whole hold (a slow loop settles after the tuner's window).
+        let window_s = spec.shape_s + HOLD_S;
+        let (t, y) = predicted_step_trace(plant.axis(a), &design, dt, &spec, window_s)?;
+        let m = crate::control::metrics::step(&t, &y, 0.0, spec.height_um, 0.0, spec.band_pct)?;
+        let figures = StepPrediction {
+            overshoot_pct: m.overshoot_pct,
+            settling_s: m.settling_time_s,
+            meets_spec: m.overshoot_pct <= spec.overshoot_pct
+                && m.settling_time_s <= spec.settling_s,
+        };
+        let trace = t
+            .iter()
+            .zip(&y)
+            .map(|(t, y)| [AT_S + t, from_um + y])
+            .take_while(|p| p[0] <= AT_S + spec.shape_s + HOLD_S)
+            .collect();
+        Some(PredictedStep { trace, figures })
+    };
+    Some([axis(Axis::X)?, axis(Axis::Y)?])
+}
+
+/// The step test's controls and figures.
+pub fn step_section(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
+    ui.strong("Step test (closed loop)");
+    ui.horizontal(|ui| {
+        let label = ui.label("Step from");
+        ui.add(
+            egui::DragValue::new(&mut p.step_um[0])
+                .range(0.0..=50.0)
+                .suffix(" µm"),
+        )
+        .labelled_by(label.id);
+        let label = ui.label("Step to");
+        ui.add(
+            egui::DragValue::new(&mut p.step_um[1])
+                .range(0.0..=50.0)
+                .suffix(" µm"),
+        )
+        .labelled_by(label.id);
+        egui::ComboBox::from_label("Step kind")
+            .selected_text(p.step_kind.label())
+            .show_ui(ui, |ui| {
+                for k in [StepKind::Shaped, StepKind::Hard] {
+                    ui.selectable_value(&mut p.step_kind, k, k.label());
+                }
+            });
+        if ui
+            .add_enabled(!cx.view.stage_busy(), egui::Button::new("Step test"))
+            .clicked()
+        {
+            start_step_test(p, cx);
+        }
+    });
+    let Some(m) = &p.step_metrics else {
+        ui.label("no step test yet");
+        return;
+    };
+    let predicted = p.step_predicted.as_ref();
+    egui::Grid::new("step_metrics")
+        .num_columns(if predicted.is_some() { 5 } else { 3 })
+        .striped(true)
+        .show(ui, |ui| {
+            let mut heads = vec!["", "X", "Y"];
+            if predicted.is_some() {
+                heads.extend(["X predicted", "Y predicted"]);
+            }
+            for h in heads {
+                ui.strong(h);
+            }
+            ui.end_row();
+            let mut row = |name: &str, v: [f64; 2], pred: Option<[f64; 2]>, unit: &str| {
+                ui.label(name);
+                ui.label(format!("{:.3} {unit}", v[0]));
+                ui.label(format!("{:.3} {unit}", v[1]));
+                if predicted.is_some() {
+                    for k in 0..2 {
+                        ui.label(pred.map_or("—".into(), |p| format!("{:.3} {unit}", p[k])));
+                    }
+                }
+                ui.end_row();
+            };
+            let pick = |f: &dyn Fn(&StepPrediction) -> f64| {
+                predicted.map(|p| [f(&p[0].figures), f(&p[1].figures)])
+            };
+            row(
+                "rise time",
+                [1e3 * m[0].rise_time_s, 1e3 * m[1].rise_time_s],
+                None,
+                "ms",
+            );
+            row(
+                "overshoot",
+                [m[0].overshoot_pct, m[1].overshoot_pct],
+                pick(&|f| f.overshoot_pct),
+                "%",
+            );
+            row(
+                "settling (2 %)",
+                [1e3 * m[0].settling_time_s, 1e3 * m[1].settling_time_s],
+                pick(&|f| 1e3 * f.settling_s),
+                "ms",
+            );
+            row(
+                "steady-state error",
+                [
+                    1e3 * m[0].steady_state_error_um,
+                    1e3 * m[1].steady_state_error_um,
+                ],
+                None,
+                "nm",
+            );
+        });
+}
