@@ -194,11 +194,19 @@ pub struct BenchArgs {
     /// Fewer, shorter runs (under ten seconds).
     #[arg(long)]
     pub quick: bool,
+    /// Instead of speed: every tracking goal on every stage of the family (modes ±10 %,
+    /// damping halved), each re-measured and re-tuned — the sweep the test suite keeps
+    /// one stage of (minutes).
+    #[arg(long, conflicts_with = "quick")]
+    pub robustness: bool,
 }
 
 impl BenchArgs {
     /// Measures and prints.
     pub fn run(&self) -> Result<()> {
+        if self.robustness {
+            return super::robustness::run(self.json.json);
+        }
         print(&run(self.quick)?, self.json.json)
     }
 }

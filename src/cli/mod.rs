@@ -15,6 +15,7 @@ pub mod emulate;
 pub mod experiment;
 pub mod fit;
 pub mod geometry;
+pub mod robustness;
 pub mod table;
 pub mod track;
 pub mod tune;

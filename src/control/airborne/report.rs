@@ -1,0 +1,223 @@
+//! What an airborne run leaves: the residual's figures as the ticks arrive, the
+//! recorder and the report (trace and spectrum per band) the GUI draws.
+
+use super::*;
+
+/// What an airborne run left.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct AirborneFigures {
+    /// The stage's residual (true shift − position), rms, the worse axis, µm.
+    pub residual_rms_um: f64,
+    /// Its peak, either axis, µm.
+    pub residual_peak_um: f64,
+    /// The rms residual in pixels.
+    pub residual_px_rms: f64,
+    /// The bound: a perfect stage in this loop fed the best linear predictor (see
+    /// [`Airborne::bound_residuals_um`]), rms, the worse axis, µm.
+    pub bound_rms_um: f64,
+    /// The bound's peak, µm.
+    pub bound_peak_um: f64,
+    /// The same for a loop that takes no time (the gyro's latency alone), rms, µm.
+    pub bound_instant_rms_um: f64,
+    /// Share of the time either axis's residual is over 0.1 pixel, %.
+    pub above_tenth_px_pct: f64,
+}
+
+/// Accumulates an airborne run's residuals as the ticks arrive.
+#[derive(Debug, Clone, Default)]
+pub struct AirborneAccumulator {
+    n: usize,
+    sum_sq: [f64; 2],
+    bound_sq: [f64; 2],
+    instant_sq: [f64; 2],
+    peak: f64,
+    bound_peak: f64,
+    above: usize,
+    pixel_um: f64,
+}
+
+impl AirborneAccumulator {
+    /// An empty accumulator for pixels of `pixel_um`.
+    pub fn new(pixel_um: f64) -> Self {
+        Self {
+            pixel_um,
+            ..Self::default()
+        }
+    }
+
+    /// One measured tick: the stage's residual and the bound's two, µm.
+    pub fn push(&mut self, residual_um: [f64; 2], bound_um: [f64; 2], instant_um: [f64; 2]) {
+        self.n += 1;
+        for i in 0..2 {
+            self.sum_sq[i] += residual_um[i] * residual_um[i];
+            self.bound_sq[i] += bound_um[i] * bound_um[i];
+            self.instant_sq[i] += instant_um[i] * instant_um[i];
+        }
+        let worst = residual_um[0].abs().max(residual_um[1].abs());
+        self.peak = self.peak.max(worst);
+        self.bound_peak = self
+            .bound_peak
+            .max(bound_um[0].abs().max(bound_um[1].abs()));
+        if worst > 0.1 * self.pixel_um {
+            self.above += 1;
+        }
+    }
+
+    /// The figures.
+    pub fn finish(&self) -> AirborneFigures {
+        let n = self.n.max(1) as f64;
+        let rms = |s: [f64; 2]| (s[0] / n).sqrt().max((s[1] / n).sqrt());
+        let residual_rms_um = rms(self.sum_sq);
+        AirborneFigures {
+            residual_rms_um,
+            residual_peak_um: self.peak,
+            residual_px_rms: residual_rms_um / self.pixel_um,
+            bound_rms_um: rms(self.bound_sq),
+            bound_peak_um: self.bound_peak,
+            bound_instant_rms_um: rms(self.instant_sq),
+            above_tenth_px_pct: 100.0 * self.above as f64 / n,
+        }
+    }
+}
+
+/// One band of a residual's spectrum.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SpectrumBand {
+    /// The band's centre (geometric), Hz.
+    pub freq_hz: f64,
+    /// The residual's rms in the band, the worse axis, µm.
+    pub stage_um: f64,
+    /// The bound's rms in the band, µm.
+    pub bound_um: f64,
+}
+
+/// What the tracking panel shows of an airborne run: its figures, the residual and the
+/// bound over time (thinned) and their spectra.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AirborneReport {
+    /// The figures.
+    pub figures: AirborneFigures,
+    /// The reference predictor's penalty weight, if it was shaped for the stage.
+    pub penalty_weight: Option<f64>,
+    /// Time after the ramp-in, s, residual X, Y and the bound's X, µm, at most
+    /// [`REPORT_POINTS`] evenly spaced ticks.
+    pub trace: Vec<[f64; 4]>,
+    /// The residual's and the bound's spectra in log-spaced bands.
+    pub spectrum: Vec<SpectrumBand>,
+    /// Trips and warnings of the loop.
+    pub notes: Vec<String>,
+}
+
+/// The most points an [`AirborneReport`]'s trace keeps.
+pub const REPORT_POINTS: usize = 4000;
+
+/// Bands per decade of an [`AirborneReport`]'s spectrum.
+pub const BANDS_PER_DECADE: usize = 12;
+
+/// Collects an airborne run's residuals tick by tick for an [`AirborneReport`].
+#[derive(Debug, Clone, Default)]
+pub struct AirborneRecorder {
+    residual: [Vec<f64>; 2],
+    bound: [Vec<f64>; 2],
+    t_s: Vec<f64>,
+}
+
+impl AirborneRecorder {
+    /// Measured ticks kept.
+    pub fn len(&self) -> usize {
+        self.t_s.len()
+    }
+
+    /// Whether none was kept.
+    pub fn is_empty(&self) -> bool {
+        self.t_s.is_empty()
+    }
+
+    /// Keeps a measured tick.
+    pub fn push(&mut self, tick: &AirborneTick, ramp_in_s: f64) {
+        if !tick.measured {
+            return;
+        }
+        self.t_s.push(tick.sample.t_s - ramp_in_s);
+        for i in 0..2 {
+            self.residual[i].push(tick.residual_um[i]);
+            self.bound[i].push(tick.bound_um[i]);
+        }
+    }
+
+    /// The report of a finished run.
+    pub fn report(&self, run: &AirborneRun, dt_s: f64) -> AirborneReport {
+        let n = self.t_s.len();
+        let every = n.div_ceil(REPORT_POINTS).max(1);
+        let trace = (0..n)
+            .step_by(every)
+            .map(|k| {
+                [
+                    self.t_s[k],
+                    self.residual[0][k],
+                    self.residual[1][k],
+                    self.bound[0][k],
+                ]
+            })
+            .collect();
+        let stage = [0, 1].map(|i| band_rms(&self.residual[i], dt_s));
+        let bound = [0, 1].map(|i| band_rms(&self.bound[i], dt_s));
+        let spectrum = stage[0]
+            .iter()
+            .zip(&stage[1])
+            .zip(bound[0].iter().zip(&bound[1]))
+            .map(|((a, b), (c, d))| SpectrumBand {
+                freq_hz: a.0,
+                stage_um: a.1.max(b.1),
+                bound_um: c.1.max(d.1),
+            })
+            .collect();
+        let mut notes = run.record.trips.clone();
+        notes.extend(run.record.warnings.iter().cloned());
+        AirborneReport {
+            figures: run.figures,
+            penalty_weight: run.penalty_weight,
+            trace,
+            spectrum,
+            notes,
+        }
+    }
+}
+
+/// A record's rms in log-spaced bands ([`BANDS_PER_DECADE`]) from its frequency
+/// resolution to Nyquist: (centre Hz, µm). The bands' powers add up to the record's
+/// mean square (Parseval), so the spectrum shows where the rms comes from.
+pub fn band_rms(x: &[f64], dt_s: f64) -> Vec<(f64, f64)> {
+    use rustfft::FftPlanner;
+    use rustfft::num_complex::Complex as C;
+    let n = x.len();
+    if n < 4 {
+        return Vec::new();
+    }
+    let mut buf: Vec<C<f64>> = x.iter().map(|v| C::new(*v, 0.0)).collect();
+    FftPlanner::new().plan_fft_forward(n).process(&mut buf);
+    let df = 1.0 / (n as f64 * dt_s);
+    let nyquist = 0.5 / dt_s;
+    // One-sided power per bin, summing to the mean square.
+    let power = |k: usize| {
+        let p = buf[k].norm_sqr() / (n as f64 * n as f64);
+        if k == 0 || 2 * k == n { p } else { 2.0 * p }
+    };
+    let ratio = 10f64.powf(1.0 / BANDS_PER_DECADE as f64);
+    let mut out = Vec::new();
+    let mut lo = df;
+    let mut k = 1;
+    // DC (the mean) goes with the first band.
+    let mut acc = power(0);
+    while lo < nyquist {
+        let hi = lo * ratio;
+        while k <= n / 2 && (k as f64) * df < hi {
+            acc += power(k);
+            k += 1;
+        }
+        out.push(((lo * hi).sqrt().min(nyquist), acc.sqrt()));
+        acc = 0.0;
+        lo = hi;
+    }
+    out
+}
