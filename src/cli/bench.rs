@@ -333,7 +333,9 @@ pub fn run(quick: bool) -> Result<Report> {
     let session = piezo_workbench::session::Session::paper_platform()?;
     let tune_settings = piezo_workbench::control::autotune::TuneSettings::default();
     let mut tune_error = None;
-    let tune_wall_s = measure(if quick { 1 } else { 3 }, || {
+    // A run of tens of seconds warms every cache in its first second: the quick mode
+    // times one run cold, the full mode three after a warm-up.
+    let mut tune_once = || {
         let t = Instant::now();
         if let Err(e) = piezo_workbench::control::autotune::tune(
             session.plant.as_ref(),
@@ -345,7 +347,12 @@ pub fn run(quick: bool) -> Result<Report> {
             tune_error = Some(e);
         }
         t.elapsed().as_secs_f64()
-    });
+    };
+    let tune_wall_s = if quick {
+        Figure::of(vec![tune_once()])
+    } else {
+        measure(3, tune_once)
+    };
     if let Some(e) = tune_error {
         return Err(anyhow!("the tuner benchmark failed: {e}"));
     }
