@@ -346,16 +346,33 @@ proptest! {
     }
 }
 
-/// The tuner is deterministic: the same plant gives the same design, figure for figure,
-/// and it names the constraint that stopped it.
+/// The tuner is deterministic: the same plant and settings give the same design, figure
+/// for figure (here on a one-start search, which costs a tenth of the default's), and
+/// the default design names the constraint that stopped it and meets the step spec.
 #[test]
 fn tuning_twice_gives_the_same_design() {
     let s = Session::paper_platform().unwrap();
+    let short = TuneSettings {
+        structure: Structure::Ppf,
+        starts: 1,
+        evaluations_per_start: 80,
+        ..TuneSettings::default()
+    };
+    let run = || tune(s.plant.as_ref(), &s.control, &short, &|| false, &mut |_| {});
+    let (b, c) = (run(), run());
+    match (&b, &c) {
+        (Ok(b), Ok(c)) => {
+            for k in 0..2 {
+                assert_eq!(b.axes[k].design, c.axes[k].design);
+                assert_eq!(b.axes[k].active_constraint, c.axes[k].active_constraint);
+                assert_eq!(b.axes[k].evaluations, c.axes[k].evaluations);
+            }
+        }
+        (Err(b), Err(c)) => assert_eq!(b.to_string(), c.to_string()),
+        _ => panic!("one run found a design, the other did not: {b:?} / {c:?}"),
+    }
     let a = tuned_once(Structure::Ppf);
-    let b = tune_default(&s, Structure::Ppf);
     for k in 0..2 {
-        assert_eq!(a.axes[k].design, b.axes[k].design);
-        assert_eq!(a.axes[k].active_constraint, b.axes[k].active_constraint);
         assert!(!a.axes[k].active_constraint.is_empty());
         let step = a.axes[k].step.expect("a step prediction");
         assert!(step.meets_spec, "{step:?}");
