@@ -241,25 +241,8 @@ pub fn track(
         }
         session.learned = Some(table);
     } else if args.replay {
-        let traj = trajectory(args, &session_models(&session)?)?;
-        match &session.learned {
-            Some(t) if t.matches(&traj, args.mode, session.control.control_rate_hz) => {
-                corrections = t.corrections();
-            }
-            Some(t) => {
-                return Err(anyhow!(
-                    "the session's learned table is for a {} run under {} at {} Hz, not this one: learn it with --learn N --save-session FILE",
-                    t.trajectory.shape.name(),
-                    t.mode.name(),
-                    t.control_rate_hz
-                ));
-            }
-            None => {
-                return Err(anyhow!(
-                    "the session has no learned table: learn one with --learn N --save-session FILE"
-                ));
-            }
-        }
+        let spec = TrackSpec::from_request(&session, &args.request())?.replaying(&session)?;
+        corrections = spec.corrections.map(|c| c.to_vec()).unwrap_or_default();
     }
     let r = match out {
         Some(out) => run_to_file(&session, args, stage, keep, &corrections, out, &mut observe)?,

@@ -58,12 +58,21 @@ pub fn predicted_step(
     spec: &StepSpec,
 ) -> Option<StepPrediction> {
     let (t, y) = predicted_step_trace(plant, design, dt_s, spec, STEP_WINDOW_S)?;
-    let m = crate::control::metrics::step(&t, &y, 0.0, spec.height_um, 0.0, spec.band_pct)?;
-    Some(StepPrediction {
-        overshoot_pct: m.overshoot_pct,
-        settling_s: m.settling_time_s,
-        meets_spec: m.overshoot_pct <= spec.overshoot_pct && m.settling_time_s <= spec.settling_s,
-    })
+    StepPrediction::judge(&t, &y, spec)
+}
+
+impl StepPrediction {
+    /// A predicted trace (times from the rise's start, position above the start) read as
+    /// [`crate::control::metrics::step`] reads a measurement, and judged against `spec`.
+    pub fn judge(t: &[f64], y: &[f64], spec: &StepSpec) -> Option<Self> {
+        let m = crate::control::metrics::step(t, y, 0.0, spec.height_um, 0.0, spec.band_pct)?;
+        Some(Self {
+            overshoot_pct: m.overshoot_pct,
+            settling_s: m.settling_time_s,
+            meets_spec: m.overshoot_pct <= spec.overshoot_pct
+                && m.settling_time_s <= spec.settling_s,
+        })
+    }
 }
 
 /// The shaped step [`predicted_step`] judges, as a trace over `window_s`: times from the

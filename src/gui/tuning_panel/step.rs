@@ -96,13 +96,7 @@ fn predicted(cx: &PanelCx<'_>, from_um: f64, to_um: f64) -> Option<[PredictedSte
         // Over the test's whole hold (a slow loop settles after the tuner's window).
         let window_s = spec.shape_s + HOLD_S;
         let (t, y) = predicted_step_trace(plant.axis(a), &design, dt, &spec, window_s)?;
-        let m = crate::control::metrics::step(&t, &y, 0.0, spec.height_um, 0.0, spec.band_pct)?;
-        let figures = StepPrediction {
-            overshoot_pct: m.overshoot_pct,
-            settling_s: m.settling_time_s,
-            meets_spec: m.overshoot_pct <= spec.overshoot_pct
-                && m.settling_time_s <= spec.settling_s,
-        };
+        let figures = StepPrediction::judge(&t, &y, &spec)?;
         let trace = t
             .iter()
             .zip(&y)

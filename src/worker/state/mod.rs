@@ -429,11 +429,7 @@ impl State {
         &self,
         asked: &crate::control::ControlConfig,
     ) -> Result<(), crate::control::tuning::GateError> {
-        use crate::control::tuning::{GateError, gate};
-        match gate(self.lp.plant(), asked) {
-            Ok(_) | Err(GateError::NoPlant) => Ok(()),
-            Err(e) => Err(e),
-        }
+        crate::jobs::spec::gate_loop(self.lp.plant(), asked, true).map(|_| ())
     }
 
     fn reset_pacing(&mut self) {

@@ -126,8 +126,7 @@ impl State {
         // The gate at the rate the loop will run: gains that the measured plant predicts
         // unstable over this link never reach its stage.
         if control.mode.uses_feedback()
-            && let Err(e) = crate::control::tuning::gate(setup.plant.as_ref(), &control)
-            && e != crate::control::tuning::GateError::NoPlant
+            && let Err(e) = crate::jobs::spec::gate_loop(setup.plant.as_ref(), &control, true)
         {
             return Outcome::error(crate::jobs::SetupError::Gate(e));
         }
