@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use piezo_workbench::control::{PidGains, Shape, Trajectory};
 use piezo_workbench::jobs::TrackSpec;
 use piezo_workbench::session::Session;
-use piezo_workbench::stage::SimStage;
+use piezo_workbench::stage::{Axis, SimStage};
 use piezo_workbench::worker::{
     Command, Event, Job, JobId, Outcome, Output, Pacing, Progress, Worker, WorkerConfig,
 };
@@ -310,8 +310,14 @@ fn dropping_the_gui_side_stops_the_worker_cleanly() {
 fn a_fit_on_the_worker_streams_progress_and_cancels_with_a_terminal_event() {
     use piezo_workbench::experiments::record::RecordSettings;
     use piezo_workbench::identify::FitSettings;
+    use piezo_workbench::identify::classes::{ClassFit, HysteresisClass};
+    use piezo_workbench::jobs::fit::FitSpec;
+    use piezo_workbench::jobs::record::RecordSpec;
     let w = worker(Pacing::AsFastAsPossible, 16);
-    w.begin(Job::RecordSweep(RecordSettings::default()));
+    w.begin(Job::Record(Box::new(RecordSpec {
+        settings: RecordSettings::default(),
+        compensate: None,
+    })));
     let e = wait_for(&w, Duration::from_secs(10), |e| {
         matches!(e, Event::Finished { .. })
     });
@@ -326,11 +332,15 @@ fn a_fit_on_the_worker_streams_progress_and_cancels_with_a_terminal_event() {
     assert_eq!(rec.voltage_v.len(), 20_000);
     // A complete fit streams one progress event per generation and completes.
     let fit = w
-        .begin(Job::Fit {
-            voltage_v: rec.voltage_v.clone(),
-            displacement_um: rec.displacement_um.clone(),
-            settings: FitSettings::default(),
-        })
+        .begin(Job::Fit(Box::new(
+            FitSpec::new(
+                rec.voltage_v.clone(),
+                rec.displacement_um.clone(),
+                HysteresisClass::BoucWen,
+                FitSettings::default(),
+            )
+            .unwrap(),
+        )))
         .unwrap();
     let mut generations = Vec::new();
     let done = wait_for(&w, Duration::from_secs(30), |e| {
@@ -352,17 +362,24 @@ fn a_fit_on_the_worker_streams_progress_and_cancels_with_a_terminal_event() {
     else {
         panic!("{done:?}")
     };
+    let ClassFit::BoucWen(result) = *result else {
+        panic!("a Bouc–Wen spec fitted another class")
+    };
     assert_eq!(generations, (0..=result.generations).collect::<Vec<_>>());
     // A long fit is cancelled part-way and ends with FitCancelled.
     let mut long = FitSettings::default();
     long.stop.max_generations = 100_000;
     long.stop.stall_generations = usize::MAX;
     let long_fit = w
-        .begin(Job::Fit {
-            voltage_v: rec.voltage_v,
-            displacement_um: rec.displacement_um,
-            settings: long,
-        })
+        .begin(Job::Fit(Box::new(
+            FitSpec::new(
+                rec.voltage_v,
+                rec.displacement_um,
+                HysteresisClass::BoucWen,
+                long,
+            )
+            .unwrap(),
+        )))
         .unwrap();
     wait_for(
         &w,
@@ -591,14 +608,33 @@ fn the_worker_refuses_predicted_unstable_gains_on_every_path() {
         [hw.amplifier_min_v, hw.amplifier_max_v],
     )
     .unwrap();
+    // The job layer refuses to build the spec from that session, before any connection.
+    let mut board_session = s.clone();
+    board_session.control = board_hot.clone();
+    let built = piezo_workbench::jobs::board::BoardLoadSpec::new(
+        &board_session,
+        "127.0.0.1:9",
+        piezo_workbench::stage::Axis::X,
+        1000,
+    );
+    assert!(
+        matches!(built, Err(SetupError::Gate(GateError::Unstable { .. }))),
+        "board spec: {built:?}"
+    );
+    // A spec put together by hand (or changed after it was built) is gated again by the
+    // worker, at the board's rate on the spec's plant.
+    let mut at_board = board_hot.clone();
+    at_board.control_rate_hz = piezo_workbench::stage::pyrpl::iir::CLOCK_HZ / f64::from(plan.loops);
     let id = w
-        .begin(Job::LoadBoardLoop {
-            address: "127.0.0.1:9".into(),
-            control: Box::new(board_hot.clone()),
-            plant: s.plant.clone().map(Box::new),
-            wiring: Box::new(hw.clone()),
-            plan: Box::new(plan),
-        })
+        .begin(Job::LoadBoardLoop(Box::new(
+            piezo_workbench::jobs::board::BoardLoadSpec {
+                address: "127.0.0.1:9".into(),
+                wiring: hw.clone(),
+                plan,
+                control: at_board,
+                plant: s.plant.clone().unwrap(),
+            },
+        )))
         .unwrap();
     let e = wait_for(
         &w,
@@ -606,5 +642,94 @@ fn the_worker_refuses_predicted_unstable_gains_on_every_path() {
         |e| matches!(e, Event::Finished { id: i, .. } if *i == id),
     );
     assert!(refused_by_gate(&e), "board hand-over: {e:?}");
+    w.shutdown();
+}
+
+/// The closed-loop measurement and the creep identification are the job layer's specs on
+/// every path: the worker (the stage job played in frames through its watched stage; the
+/// creep's holds on fresh copies of the twin) gives the figures the command line's path
+/// gives, to every digit.
+#[test]
+fn the_worker_runs_the_closed_loop_and_creep_specs_as_the_cli_does() {
+    use piezo_workbench::jobs::closed_loop::{ClosedLoopSpec, LoopController};
+    use piezo_workbench::jobs::creep::CreepSpec;
+    use piezo_workbench::worker::CreepSetup;
+    // The shipped session: under PPF the composite controller's 422 Hz point drives the
+    // mode past what the detector allows, and the measurement fails on its trip.
+    let s = Session::paper_platform().unwrap();
+    let spawn = || {
+        let stage = Box::new(SimStage::new(s.stage.clone()).unwrap());
+        let mut config =
+            WorkerConfig::new(s.control.clone(), [s.model.x.unwrap(), s.model.y.unwrap()]);
+        config.pacing = Pacing::AsFastAsPossible;
+        Worker::spawn(stage, config, Box::new(|| {})).unwrap()
+    };
+    let finished = |w: &Worker, id| {
+        let e = wait_for(
+            w,
+            Duration::from_secs(60),
+            |e| matches!(e, Event::Finished { id: i, .. } if *i == id),
+        );
+        match e {
+            Event::Finished {
+                outcome: Outcome::Done(output),
+                ..
+            } => output,
+            other => panic!("{other:?}"),
+        }
+    };
+    // The closed loop, under the feedback alone and under the composite controller.
+    for controller in [LoopController::Feedback, LoopController::Composite] {
+        let spec = ClosedLoopSpec::new(&s, controller, Axis::X).unwrap();
+        let mut stage = SimStage::new(s.stage.clone()).unwrap();
+        let cli = piezo_workbench::jobs::closed_loop::run(&spec, &mut stage).unwrap();
+        let w = spawn();
+        let id = w.begin(Job::MeasureLoop(Box::new(spec))).unwrap();
+        let Output::Loop(worker) = finished(&w, id) else {
+            panic!("not a loop measurement")
+        };
+        println!(
+            "{controller:?}: bandwidth CLI {:.6} Hz, worker {:.6} Hz; GM {:.4} / {:.4} dB",
+            cli.measured.bandwidth_hz,
+            worker.measured.bandwidth_hz,
+            cli.measured.gain_margin_db,
+            worker.measured.gain_margin_db
+        );
+        assert!(cli.measured.bandwidth_hz > 1.0, "{:?}", cli.measured);
+        // Compared through Debug, which prints every f64 to the digit that round-trips
+        // and makes NaN (a figure that has no value) equal to NaN.
+        assert_eq!(format!("{worker:?}"), format!("{cli:?}"), "{controller:?}");
+        w.shutdown();
+    }
+    // The creep, with 2 s holds.
+    let spec = CreepSpec::new(&s, 40.0, 2.0).unwrap();
+    let cli = piezo_workbench::jobs::creep::run(
+        &spec,
+        &mut |_| Ok(Box::new(SimStage::new(s.stage.clone()).unwrap())),
+        &mut piezo_workbench::jobs::unobserved,
+    )
+    .unwrap();
+    let w = spawn();
+    let id = w
+        .begin(Job::Creep(Box::new(CreepSetup {
+            stage: s.stage.clone(),
+            spec,
+        })))
+        .unwrap();
+    let Output::Creep(worker) = finished(&w, id) else {
+        panic!("not a creep identification")
+    };
+    println!(
+        "creep: drift X {:.4} % → compensated {:.4} % (CLI), {:.4} % (worker)",
+        cli.drift_pct[0], cli.compensated_drift_pct[0], worker.compensated_drift_pct[0]
+    );
+    assert!(
+        cli.compensated_drift_pct[0] < 0.5 * cli.drift_pct[0],
+        "{cli:?}"
+    );
+    // The models' provenance carries the time they were made; the figures do not.
+    let mut worker = *worker;
+    worker.models.source = cli.models.source.clone();
+    assert_eq!(format!("{worker:?}"), format!("{cli:?}"));
     w.shutdown();
 }

@@ -4,11 +4,10 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use piezo_workbench::control::Structure;
-use piezo_workbench::control::autotune::{
-    Constraints, Family, Objective, Robust, TuneSettings, tune,
-};
+use piezo_workbench::control::autotune::{Constraints, Family, Objective, Robust, TuneSettings};
 use piezo_workbench::control::feedback::AxisDesign;
 use piezo_workbench::control::tuning::LoopFigures;
+use piezo_workbench::jobs::tune::TuneSpec;
 use serde::Serialize;
 
 use super::table::{emit, row};
@@ -110,13 +109,9 @@ impl TuneArgs {
             objective: self.objective,
             ..TuneSettings::default()
         };
-        let tuned = tune(
-            session.plant.as_ref(),
-            &session.control,
-            &settings,
-            &|| false,
-            &mut |_| {},
-        )?;
+        let spec = TuneSpec::new(&session, settings.clone())?;
+        let tuned =
+            piezo_workbench::jobs::tune::run(&spec, &mut piezo_workbench::jobs::unobserved)?;
         let [x, y] = &tuned.axes;
         let worse = tuned.worse_axis();
         let robust = tuned.robust();

@@ -123,17 +123,25 @@ fn plan_board(p: &mut HardwareWindow, cx: &PanelCx<'_>) {
 fn load_board(p: &mut HardwareWindow, cx: &mut PanelCx<'_>) {
     let Some(Ok(view)) = &p.board else { return };
     p.loaded = None;
-    let id = cx.begin(
-        JobOwner::BoardLoad,
-        Job::LoadBoardLoop {
-            address: p.pyrpl_address.trim().to_owned(),
-            control: Box::new(cx.session.control.clone()),
-            plant: cx.session.plant.clone().map(Box::new),
-            wiring: Box::new(cx.session.hardware.clone()),
-            plan: Box::new(view.plan.clone()),
-        },
+    // The job layer plans the loop again from the session (the same plan the window
+    // shows) and gates it on the measured plant at the board's rate.
+    let spec = crate::jobs::board::BoardLoadSpec::new(
+        cx.session,
+        p.pyrpl_address.trim(),
+        crate::stage::Axis::X,
+        view.plan.loops,
     );
-    p.loading = Some(id);
+    match spec {
+        Ok(spec) => {
+            let id = cx.begin(JobOwner::BoardLoad, Job::LoadBoardLoop(Box::new(spec)));
+            p.loading = Some(id);
+        }
+        Err(e) => {
+            let message = format!("the loop was not sent: {e}");
+            cx.view.log(message.clone());
+            p.loaded = Some(Err(message));
+        }
+    }
 }
 
 /// The PyRPL part of the window.

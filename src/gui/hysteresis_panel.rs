@@ -169,7 +169,11 @@ fn draw(p: &mut HysteresisPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
             .clicked()
         {
             let settings = p.record.clone();
-            let id = cx.begin(JobOwner::Record, Job::RecordSweep(settings));
+            let spec = crate::jobs::record::RecordSpec {
+                settings,
+                compensate: None,
+            };
+            let id = cx.begin(JobOwner::Record, Job::Record(Box::new(spec)));
             p.recording = Some(id);
         }
         let model = match p.record.axis {
@@ -188,10 +192,11 @@ fn draw(p: &mut HysteresisPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
             && let Some(model) = model
         {
             let settings = p.record.clone();
-            let id = cx.begin(
-                JobOwner::Compensated,
-                Job::RecordCompensated { settings, model },
-            );
+            let spec = crate::jobs::record::RecordSpec {
+                settings,
+                compensate: Some(model),
+            };
+            let id = cx.begin(JobOwner::Compensated, Job::Record(Box::new(spec)));
             p.recording = Some(id);
         }
     });

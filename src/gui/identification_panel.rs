@@ -101,11 +101,25 @@ fn draw(p: &mut IdentificationPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
             .clicked()
             && let Some((u, x)) = cx.view.sweep.record_of_axis()
         {
-            let job = Job::Fit {
-                voltage_v: u.to_vec(),
-                displacement_um: x.to_vec(),
-                settings: p.settings.clone(),
+            let class = if p.settings.free.asymmetric {
+                crate::identify::classes::HysteresisClass::AsymmetricBoucWen
+            } else {
+                crate::identify::classes::HysteresisClass::BoucWen
             };
+            let spec = match crate::jobs::fit::FitSpec::new(
+                u.to_vec(),
+                x.to_vec(),
+                class,
+                p.settings.clone(),
+            ) {
+                Ok(spec) => spec,
+                Err(e) => {
+                    p.outcome = format!("cannot fit: {e}");
+                    cx.view.log(p.outcome.clone());
+                    return;
+                }
+            };
+            let job = Job::Fit(Box::new(spec));
             p.history.clear();
             p.outcome = "running".into();
             // A new fit supersedes the one running: its events are dropped from now on.

@@ -59,6 +59,8 @@ pub enum JobOwner {
     Learn,
     /// The tracking panel's airborne run.
     Airborne,
+    /// The tracking panel's creep identification.
+    Creep,
     /// The identification panel's fit.
     Fit,
     /// The identification panel's class comparison.
@@ -179,6 +181,11 @@ impl WorkbenchApp {
                 ) => {
                     self.tracking.on_trial(trial, of, iteration);
                 }
+                (Some(JobOwner::Creep), Progress::Creep(c)) => {
+                    if let Some(job) = &mut self.tracking.creep.job {
+                        job.1 = Some(c);
+                    }
+                }
                 (Some(JobOwner::Airborne), Progress::Stage { done_s, total_s }) => {
                     if let Some(a) = &mut self.tracking.airborne_job {
                         a.1 = done_s / total_s.max(1e-9);
@@ -288,6 +295,7 @@ impl WorkbenchApp {
             JobOwner::Tune => self.tuning.structure.tuning = None,
             JobOwner::Learn => self.tracking.learning = None,
             JobOwner::Airborne => self.tracking.airborne_job = None,
+            JobOwner::Creep => self.tracking.creep.job = None,
             JobOwner::StepTest(_) => {
                 self.tuning.identifying = false;
                 self.tuning.step_progress = None;
@@ -437,27 +445,30 @@ impl WorkbenchApp {
                     format!("step response of {axis:?}: ringing {:.1} Hz", id.ringing_hz);
             }
             Output::Plant(plant) => self.tuning.on_plant_measured(&mut cx!(self), *plant),
-            Output::Loop(r) => {
+            Output::Loop(out) => {
                 self.tuning.structure.measuring = None;
+                let r = out.measured;
                 self.view.status = format!(
                     "closed loop measured: bandwidth {:.1} Hz, gain margin {:.1} dB, phase margin {:.1}°",
                     r.bandwidth_hz, r.gain_margin_db, r.phase_margin_deg
                 );
-                self.tuning.structure.measured = Some(*r);
+                self.tuning.structure.measured = Some(r);
             }
             Output::Tuned(t) => {
                 self.tuning.structure.tuning = None;
                 super::tuning_panel::on_tuned(&mut self.tuning, &mut cx!(self), *t);
             }
-            Output::Fitted(result) => {
+            Output::Fitted(fitted) => {
                 let line = format!(
-                    "fit done: RMSE {:.2} nm after {} evaluations in {:.0} ms",
-                    result.rmse_um * 1e3,
-                    result.evaluations,
-                    result.wall_s * 1e3
+                    "fit done ({}): RMSE {:.2} nm in {:.0} ms",
+                    fitted.class().name(),
+                    fitted.rmse_um() * 1e3,
+                    fitted.wall_s() * 1e3
                 );
                 self.identification.outcome = line.clone();
-                self.identification.result = Some(*result);
+                if let crate::identify::classes::ClassFit::BoucWen(result) = *fitted {
+                    self.identification.result = Some(*result);
+                }
                 self.view.status = line;
             }
             Output::Classes(rows) => {
@@ -517,6 +528,17 @@ impl WorkbenchApp {
                 );
                 self.tracking.airborne = Some(*report);
             }
+            Output::Creep(out) => {
+                self.view.log(format!(
+                    "creep identified: drift X {:.3} / Y {:.3} % of the step, compensated {:.3} / {:.3} %; the model is the session's now",
+                    out.drift_pct[0],
+                    out.drift_pct[1],
+                    out.compensated_drift_pct[0],
+                    out.compensated_drift_pct[1]
+                ));
+                self.session.model.creep = Some(out.models.clone());
+                self.tracking.creep.last = Some(*out);
+            }
             Output::Run { .. } => {}
         }
     }
@@ -533,6 +555,7 @@ fn owner_name(owner: &JobOwner) -> &'static str {
         JobOwner::Tune => "auto-tune",
         JobOwner::Learn => "learning",
         JobOwner::Airborne => "airborne run",
+        JobOwner::Creep => "creep identification",
         JobOwner::Fit => "fit",
         JobOwner::Classes => "class comparison",
         JobOwner::Import { .. } => "import",

@@ -39,6 +39,22 @@ pub enum SetupError {
     /// The airborne preset's settings are out of range.
     #[error(transparent)]
     Airborne(#[from] crate::control::airborne::AirborneError),
+    /// The record (or the search box) is not one a fit can start from.
+    #[error(transparent)]
+    Record(crate::identify::IdentifyError),
+    /// The loop cannot be put on the board (its structure, its rounding, its wiring).
+    #[error(transparent)]
+    Board(#[from] crate::stage::pyrpl::loader::LoadError),
+    /// A setting of the job is out of range (`field` = `value`: expected …).
+    #[error("invalid setting `{field}` = {value}: expected {expected}")]
+    Setting {
+        /// The setting's name.
+        field: &'static str,
+        /// Its value.
+        value: f64,
+        /// What was expected.
+        expected: &'static str,
+    },
     /// The job asks what its controller or stage does not do.
     #[error("{0}")]
     Unsupported(String),
@@ -65,6 +81,21 @@ pub enum JobError {
     /// The observer (a cancel, a Stop) ended it before its end.
     #[error("stopped before its end")]
     Stopped,
+    /// An experiment (a sweep, a record, a step test) could not finish.
+    #[error(transparent)]
+    Experiment(crate::experiments::ExperimentError),
+    /// An identification (a fit) could not be set up or run.
+    #[error(transparent)]
+    Identify(#[from] crate::identify::IdentifyError),
+    /// The auto-tuner found no design (or had nothing to tune).
+    #[error(transparent)]
+    Tune(crate::control::autotune::TuneError),
+    /// The creep could not be fitted.
+    #[error(transparent)]
+    Creep(#[from] crate::control::creep::CreepError),
+    /// The board refused or lost the loop (it disarms where it can, as the error says).
+    #[error(transparent)]
+    Board(#[from] crate::stage::pyrpl::client::BoardError),
     /// A job-specific failure (a fit, an import, a link), with the job's name.
     #[error("{message}")]
     Failed {
@@ -87,6 +118,33 @@ impl JobError {
     /// Whether the stage may still be driven (it did not confirm 0 V).
     pub fn is_unsafe(&self) -> bool {
         matches!(self, JobError::NotSafe { .. })
+    }
+}
+
+impl From<crate::experiments::ExperimentError> for JobError {
+    /// A stage fault stays a stage fault, a stop stays a stop: the rest is the
+    /// experiment's own.
+    fn from(e: crate::experiments::ExperimentError) -> Self {
+        use crate::experiments::ExperimentError as E;
+        match e {
+            E::Stage(StageError::Interrupted) | E::Cancelled => JobError::Stopped,
+            E::Stage(s) => JobError::Stage(s),
+            other => JobError::Experiment(other),
+        }
+    }
+}
+
+impl From<crate::control::autotune::TuneError> for JobError {
+    /// A cancelled tune is a stopped job.
+    fn from(e: crate::control::autotune::TuneError) -> Self {
+        use crate::control::autotune::TuneError as E;
+        match e {
+            E::Cancelled => JobError::Stopped,
+            E::NoPlant => JobError::Setup(SetupError::NoPlant {
+                what: "the auto-tuner".into(),
+            }),
+            other => JobError::Tune(other),
+        }
     }
 }
 

@@ -16,10 +16,17 @@
 use std::ops::ControlFlow;
 
 pub mod airborne;
+pub mod board;
+pub mod closed_loop;
+pub mod creep;
 mod error;
+pub mod fit;
 pub mod learn;
+pub mod record;
 pub mod spec;
+pub mod sweep;
 pub mod track;
+pub mod tune;
 
 pub use error::{JobError, SetupError, safe_end};
 pub use spec::loop_spec;

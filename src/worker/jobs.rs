@@ -20,8 +20,6 @@ use std::time::{Duration, Instant};
 use crossbeam_channel::{Receiver, Sender};
 
 use super::messages::{Command, Event, FitProgress, JobId, Outcome, Output, Progress};
-use crate::identify::problem::FreeParams;
-use crate::identify::{Observer, Termination, fit, problem_for};
 use crate::stage::{Capabilities, Measurement, Stage, StageError};
 
 /// Frames per second the chunking of stage jobs is sized for.
@@ -129,6 +127,8 @@ pub(super) struct Watched<'s, 'w> {
     stage: &'s mut dyn Stage,
     watch: &'s mut Watch<'w>,
     part: Measurement,
+    /// Samples held since the watch was last read.
+    held_since_poll: usize,
 }
 
 impl<'s, 'w> Watched<'s, 'w> {
@@ -138,6 +138,7 @@ impl<'s, 'w> Watched<'s, 'w> {
             stage,
             watch,
             part: Measurement::default(),
+            held_since_poll: 0,
         }
     }
 }
@@ -174,54 +175,31 @@ impl Stage for Watched<'_, '_> {
         Ok(())
     }
 
+    /// A control period goes to the stage as it is (a stage may hold without reading
+    /// every sample, and the job must see the stage the command line sees); the watch
+    /// is read once a chunk's worth of samples has been held.
+    fn hold(&mut self, x_v: f64, y_v: f64, samples: usize) -> Result<[f64; 2], StageError> {
+        let caps = self.stage.capabilities();
+        let chunk = chunk_len(&caps);
+        if self.held_since_poll >= chunk {
+            self.held_since_poll = 0;
+            if self.watch.poll(caps.sample_rate_hz).is_break() {
+                self.stage.go_safe()?;
+                return Err(StageError::Interrupted);
+            }
+        }
+        let last = self.stage.hold(x_v, y_v, samples)?;
+        self.held_since_poll += samples;
+        self.watch.played += samples;
+        Ok(last)
+    }
+
     fn go_safe(&mut self) -> Result<(), StageError> {
         self.stage.go_safe()
     }
 
     fn applied_voltage_v(&self) -> [f64; 2] {
         self.stage.applied_voltage_v()
-    }
-}
-
-/// Streams a fit's generations as progress events.
-struct FitStream {
-    id: JobId,
-    free: FreeParams,
-    reporter: Reporter,
-}
-
-impl Observer for FitStream {
-    fn observe(&mut self, p: &crate::identify::Progress<'_>) -> ControlFlow<()> {
-        let population_alpha_beta = p
-            .population
-            .map(|pop| {
-                (0..pop.len())
-                    .map(|i| [pop.get(i)[1], pop.get(i)[2]])
-                    .collect()
-            })
-            .unwrap_or_default();
-        let progress = FitProgress {
-            generation: p.generation,
-            evaluations: p.evaluations,
-            best_cost: p.best_cost,
-            mean_cost: p.mean_cost,
-            diversity: p.diversity,
-            best: self.free.params(p.best),
-            population_alpha_beta,
-        };
-        let sent = self.reporter.emit(Event::Progress {
-            id: self.id,
-            progress: Progress::Fit(Box::new(progress)),
-        });
-        if sent {
-            ControlFlow::Continue(())
-        } else {
-            ControlFlow::Break(())
-        }
-    }
-
-    fn wants_population(&self) -> bool {
-        true
     }
 }
 
@@ -254,28 +232,50 @@ pub(super) fn spawn(
     }
 }
 
-/// The fit job: bounds from the data, the solver, progress per generation.
+/// The fit job ([`crate::jobs::fit`]): progress per generation (the best model and the
+/// population on (α, β)), cancelled between generations.
 pub(super) fn fit_job(
     id: JobId,
-    voltage_v: Vec<f64>,
-    displacement_um: Vec<f64>,
-    settings: crate::identify::FitSettings,
-    cancel: Arc<AtomicBool>,
+    spec: &crate::jobs::fit::FitSpec,
+    cancel: &AtomicBool,
     reporter: &Reporter,
 ) -> Outcome {
-    let problem = match problem_for(&voltage_v, &displacement_um, &settings) {
-        Ok(p) => p,
-        Err(e) => return Outcome::failed_in("fit", e.to_string()),
-    };
-    let mut stream = FitStream {
-        id,
-        free: settings.free,
-        reporter: reporter.clone(),
-    };
-    match fit(&problem, &settings, &mut [&mut stream], Some(cancel)) {
-        Ok(r) if r.termination == Termination::Cancelled => Outcome::Stopped { played_s: 0.0 },
-        Ok(r) => Outcome::Done(Output::Fitted(Box::new(r))),
-        Err(e) => Outcome::failed_in("fit", e.to_string()),
+    use crate::identify::Progress as Generation;
+    let free = spec.settings.free;
+    let mut spec = spec.clone();
+    spec.with_population = true;
+    let fitted = crate::jobs::fit::run(&spec, &mut |p: &Generation<'_>| {
+        let population_alpha_beta = p
+            .population
+            .map(|pop| {
+                (0..pop.len())
+                    .map(|i| [pop.get(i)[1], pop.get(i)[2]])
+                    .collect()
+            })
+            .unwrap_or_default();
+        let progress = FitProgress {
+            generation: p.generation,
+            evaluations: p.evaluations,
+            best_cost: p.best_cost,
+            mean_cost: p.mean_cost,
+            diversity: p.diversity,
+            best: free.params(p.best),
+            population_alpha_beta,
+        };
+        let sent = reporter.emit(Event::Progress {
+            id,
+            progress: Progress::Fit(Box::new(progress)),
+        });
+        if sent && !cancel.load(Ordering::Relaxed) {
+            ControlFlow::Continue(())
+        } else {
+            ControlFlow::Break(())
+        }
+    });
+    match fitted {
+        Ok(f) => Outcome::Done(Output::Fitted(Box::new(f))),
+        Err(crate::jobs::JobError::Stopped) => Outcome::Stopped { played_s: 0.0 },
+        Err(e) => Outcome::error(e),
     }
 }
 
@@ -305,18 +305,16 @@ pub(super) fn compare_classes_job(
     }
 }
 
-/// The auto-tune job: progress as the tuner moves on, a cancel flag polled between its
-/// evaluations.
+/// The auto-tune job ([`crate::jobs::tune`]): progress as the tuner moves on (at most
+/// every 50 ms), cancelled at its next evaluation.
 pub(super) fn tune_job(
     id: JobId,
-    plant: &crate::plant::PlantModel,
-    control: &crate::control::ControlConfig,
-    settings: &crate::control::autotune::TuneSettings,
+    spec: &crate::jobs::tune::TuneSpec,
     cancel: &AtomicBool,
     reporter: &Reporter,
 ) -> Outcome {
     let mut last = Instant::now();
-    let mut progress = |share: f64| {
+    let tuned = crate::jobs::tune::run(spec, &mut |&share: &f64| {
         if last.elapsed().as_secs_f64() >= 0.05 || share >= 1.0 {
             last = Instant::now();
             reporter.emit(Event::Progress {
@@ -324,13 +322,54 @@ pub(super) fn tune_job(
                 progress: Progress::Tune(share),
             });
         }
-    };
-    let cancelled = || cancel.load(Ordering::Relaxed);
-    match crate::control::autotune::tune(Some(plant), control, settings, &cancelled, &mut progress)
-    {
+        if cancel.load(Ordering::Relaxed) {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    });
+    match tuned {
         Ok(t) => Outcome::Done(Output::Tuned(Box::new(t))),
-        Err(crate::control::autotune::TuneError::Cancelled) => Outcome::Stopped { played_s: 0.0 },
-        Err(e) => Outcome::failed_in("auto-tune", e.to_string()),
+        Err(crate::jobs::JobError::Stopped) => Outcome::Stopped { played_s: 0.0 },
+        Err(e) => Outcome::error(e),
+    }
+}
+
+/// The creep job ([`crate::jobs::creep`]): each hold on a fresh copy of the simulated
+/// stage, progress every 0.1 s of stage time, cancelled between ticks.
+pub(super) fn creep_job(
+    id: JobId,
+    setup: &super::CreepSetup,
+    cancel: &AtomicBool,
+    reporter: &Reporter,
+) -> Outcome {
+    use crate::jobs::JobError;
+    let mut stage_for = |_hold: usize| -> Result<Box<dyn Stage>, JobError> {
+        crate::stage::sim::SimStage::new(setup.stage.clone())
+            .map(|s| Box::new(s) as Box<dyn Stage>)
+            .map_err(|e| {
+                JobError::failed("creep identification", format!("the simulated stage: {e}"))
+            })
+    };
+    let found = crate::jobs::creep::run(
+        &setup.spec,
+        &mut stage_for,
+        &mut |p: &crate::jobs::creep::CreepProgress| {
+            reporter.emit(Event::Progress {
+                id,
+                progress: Progress::Creep(*p),
+            });
+            if cancel.load(Ordering::Relaxed) {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        },
+    );
+    match found {
+        Ok(out) => Outcome::Done(Output::Creep(Box::new(out))),
+        Err(JobError::Stopped) => Outcome::Stopped { played_s: 0.0 },
+        Err(e) => Outcome::error(e),
     }
 }
 
@@ -505,6 +544,8 @@ pub(super) enum ComputeKind {
     Learn,
     /// `Job::Airborne`.
     Airborne,
+    /// `Job::Creep`.
+    Creep,
 }
 
 /// A running compute job's cancel flag.
@@ -529,41 +570,16 @@ pub(super) fn cancel_where(flags: &mut Vec<CancelFlag>, hit: impl Fn(&CancelFlag
     });
 }
 
-/// Loads `plan` onto the PyRPL board at `address`: the loop then runs on the board (the
-/// link is closed after; a failure leaves the board disarmed, as the error says). The
-/// gate first: the loop `control` describes (the one `plan` was made from), at the
-/// board's rate on the session's measured plant, must be predicted stable, or nothing
-/// is sent.
-pub(super) fn board_load_job(
-    address: &str,
-    wiring: crate::stage::redpitaya::RedPitayaConfig,
-    plan: &crate::stage::pyrpl::loader::BoardLoop,
-    control: &crate::control::ControlConfig,
-    plant: Option<&crate::plant::PlantModel>,
-) -> Outcome {
-    use crate::control::tuning::{GateError, gate};
-    use crate::stage::pyrpl::client::PyrplBoard;
-    let Some(plant) = plant else {
-        return Outcome::error(crate::jobs::SetupError::Gate(GateError::NoPlant));
-    };
-    // The session's loop at the rate the board runs it, on the measured plant: the
-    // same prediction the host loop's gate makes (the rounding is the plan's own check).
-    let mut at_board = control.clone();
-    at_board.control_rate_hz = crate::stage::pyrpl::iir::CLOCK_HZ / f64::from(plan.loops);
-    if let Err(e) = gate(Some(plant), &at_board) {
-        return Outcome::error(crate::jobs::SetupError::Gate(e));
-    }
-    let loaded = PyrplBoard::connect(address, wiring).and_then(|mut board| board.load(plan));
-    match loaded {
-        Ok(()) => Outcome::Done(Output::BoardLoaded {
-            address: address.to_owned(),
-            registers: plan
-                .writes
-                .iter()
-                .chain(&plan.outputs)
-                .filter(|w| w.verify)
-                .count(),
+/// Loads the spec's loop onto its PyRPL board ([`crate::jobs::board::run`], which
+/// gates the spec's loop at the board's rate on its plant before any connection): the
+/// loop then runs on the board (the link is closed after; a failure leaves the board
+/// disarmed, as the error says).
+pub(super) fn board_load_job(spec: &crate::jobs::board::BoardLoadSpec) -> Outcome {
+    match crate::jobs::board::run(spec) {
+        Ok(loaded) => Outcome::Done(Output::BoardLoaded {
+            address: loaded.address,
+            registers: loaded.registers,
         }),
-        Err(e) => Outcome::failed_in("board load", e.to_string()),
+        Err(e) => Outcome::error(e),
     }
 }

@@ -9,16 +9,14 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use crate::control::autotune::{TuneSettings, Tuned};
+use crate::control::autotune::Tuned;
 use crate::control::metrics::{StepMetrics, TrackingMetrics};
-use crate::control::response::{LoopResponse, ResponseSettings};
 use crate::control::tuning::StepIdentification;
 use crate::control::{ControlConfig, Mode, PidGains, Sample, TripReason};
-use crate::experiments::record::RecordSettings;
-use crate::experiments::sweep::{SweepProgress, SweepSettings};
+use crate::experiments::sweep::SweepProgress;
 use crate::geometry::{Analysis, Geometry};
 use crate::hysteresis::BoucWenParams;
-use crate::identify::{FitResult, FitSettings};
+use crate::identify::FitSettings;
 use crate::plant::PlantModel;
 use crate::stage::redpitaya::{LinkReport, RedPitayaConfig};
 use crate::stage::{Axis, SimStageConfig};
@@ -73,15 +71,9 @@ pub enum Job {
     /// in the state it describes and gated on the stage in use, then run a batch at a
     /// time (it starts where the stage rests). A new one stops the one running.
     Track(Box<crate::jobs::TrackSpec>),
-    /// Record an identification sweep from the stage.
-    RecordSweep(RecordSettings),
-    /// Record the same sweep driven through the inverse of `model` (feedforward).
-    RecordCompensated {
-        /// The sweep's shape and rate.
-        settings: RecordSettings,
-        /// The model whose inverse drives the stage.
-        model: BoucWenParams,
-    },
+    /// Record an identification sweep from the stage, plain or driven through a
+    /// model's inverse ([`crate::jobs::record`]).
+    Record(Box<crate::jobs::record::RecordSpec>),
     /// An open-loop step test on one axis for the step-response tuning rule.
     StepTest {
         /// Which axis.
@@ -91,22 +83,19 @@ pub enum Job {
         /// Step height, V.
         step_v: f64,
     },
-    /// Measure the plant (frequency-response sweep and modal fit). On success the
-    /// worker's detector uses it from then on.
-    MeasurePlant(Box<SweepSettings>),
-    /// Measure the running loop in closed loop (T and S by a stepped sine on the
-    /// reference, the loop gain by injection, a shaped step), under the loop's present
-    /// controller and feedback.
-    MeasureLoop(Box<ResponseSettings>),
-    /// Auto-tune a feedback structure on a measured plant (on a job thread; cancellable).
-    Tune {
-        /// The measured plant.
-        plant: Box<PlantModel>,
-        /// The control section (its rate).
-        control: Box<ControlConfig>,
-        /// How to tune.
-        settings: Box<TuneSettings>,
-    },
+    /// Measure the plant (frequency-response sweep and modal fit;
+    /// [`crate::jobs::sweep`]). On success the worker's detector uses it from then on.
+    MeasurePlant(Box<crate::jobs::sweep::SweepSpec>),
+    /// Measure a loop in closed loop (T and S by a stepped sine on the reference, the
+    /// loop gain by injection, a shaped step; [`crate::jobs::closed_loop`]), gated on
+    /// the stage in use.
+    MeasureLoop(Box<crate::jobs::closed_loop::ClosedLoopSpec>),
+    /// Auto-tune a feedback structure on a measured plant ([`crate::jobs::tune`]; on a
+    /// job thread; cancellable).
+    Tune(Box<crate::jobs::tune::TuneSpec>),
+    /// Identify the stack's creep ([`crate::jobs::creep`]): three holds, each from
+    /// rest on a fresh copy of the simulated stage (on a job thread; cancellable).
+    Creep(Box<CreepSetup>),
     /// Learn a feedforward correction for a trajectory (ILC) on the simulated twin: each
     /// trial from rest on a fresh copy of the stage (on a job thread; cancellable between
     /// trials).
@@ -114,15 +103,9 @@ pub enum Job {
     /// Run the airborne image-shift preset on the simulated twin (a fresh copy, from
     /// rest; on a job thread; cancellable): the residual, its spectrum and the bound.
     Airborne(Box<AirborneSetup>),
-    /// Fit Bouc–Wen to a record (on a job thread; a new fit cancels the running one).
-    Fit {
-        /// Drive voltage, V.
-        voltage_v: Vec<f64>,
-        /// Measured displacement, µm.
-        displacement_um: Vec<f64>,
-        /// How to fit.
-        settings: FitSettings,
-    },
+    /// Fit a hysteresis class to a record ([`crate::jobs::fit`]; on a job thread; a new
+    /// fit cancels the running one).
+    Fit(Box<crate::jobs::fit::FitSpec>),
     /// Fit every hysteresis class to a record and report them side by side (on a job
     /// thread; cancellable between classes).
     CompareClasses {
@@ -155,21 +138,11 @@ pub enum Job {
     },
     /// Analyse a mechanism (closed form, FE statics and modes) on a job thread.
     AnalyseGeometry(Box<Geometry>),
-    /// Load a planned loop onto a PyRPL board at `address` (`HOST:PORT`), reading back
-    /// every register, on a job thread; the loop then runs on the board. The loop must
-    /// be predicted stable on the measured plant (after rounding) or it is refused.
-    LoadBoardLoop {
-        /// The board.
-        address: String,
-        /// The control section the plan was made from (the gate predicts it).
-        control: Box<ControlConfig>,
-        /// The session's measured plant (the gate predicts the loop on it).
-        plant: Option<Box<PlantModel>>,
-        /// The wiring around it.
-        wiring: Box<RedPitayaConfig>,
-        /// The loop, planned and checked.
-        plan: Box<crate::stage::pyrpl::loader::BoardLoop>,
-    },
+    /// Load a planned loop onto a PyRPL board ([`crate::jobs::board`]), reading back
+    /// every register, on a job thread; the loop then runs on the board. The worker
+    /// gates the spec's loop at the board's rate on its measured plant again before any
+    /// connection.
+    LoadBoardLoop(Box<crate::jobs::board::BoardLoadSpec>),
 }
 
 impl Job {
@@ -177,22 +150,23 @@ impl Job {
     pub fn name(&self) -> &'static str {
         match self {
             Job::Track(_) => "run",
-            Job::RecordSweep(_) => "record",
-            Job::RecordCompensated { .. } => "compensated record",
+            Job::Record(s) if s.compensate.is_some() => "compensated record",
+            Job::Record(_) => "record",
             Job::StepTest { .. } => "step test",
             Job::MeasurePlant(_) => "plant measurement",
             Job::MeasureLoop(_) => "closed-loop measurement",
-            Job::Tune { .. } => "auto-tune",
+            Job::Tune(_) => "auto-tune",
+            Job::Creep(_) => "creep identification",
             Job::Learn(_) => "learning",
             Job::Airborne(_) => "airborne run",
-            Job::Fit { .. } => "fit",
+            Job::Fit(_) => "fit",
             Job::CompareClasses { .. } => "class comparison",
             Job::ImportSweep { .. } => "import",
             Job::ExportRecording(_) => "export",
             Job::CheckLink(_) => "link check",
             Job::UseStage { .. } => "stage change",
             Job::AnalyseGeometry(_) => "geometry analysis",
-            Job::LoadBoardLoop { .. } => "board load",
+            Job::LoadBoardLoop(_) => "board load",
         }
     }
 }
@@ -255,6 +229,8 @@ pub enum Progress {
     Fit(Box<FitProgress>),
     /// The auto-tuner's share done (0–1).
     Tune(f64),
+    /// A creep hold moved on.
+    Creep(crate::jobs::creep::CreepProgress),
     /// A learning trial finished: its number (0 without correction) and figures.
     Learn {
         /// The trial.
@@ -273,6 +249,15 @@ pub struct LearnSetup {
     pub stage: crate::stage::sim::SimStageConfig,
     /// The job.
     pub spec: crate::jobs::learn::LearnSpec,
+}
+
+/// What [`Job::Creep`] holds on.
+#[derive(Debug, Clone)]
+pub struct CreepSetup {
+    /// The simulated stage each hold copies.
+    pub stage: crate::stage::sim::SimStageConfig,
+    /// The job.
+    pub spec: crate::jobs::creep::CreepSpec,
 }
 
 /// What [`Job::Airborne`] runs on.
@@ -312,8 +297,10 @@ pub enum Output {
     },
     /// A measured plant.
     Plant(Box<PlantModel>),
-    /// A closed-loop measurement.
-    Loop(Box<LoopResponse>),
+    /// A closed-loop measurement, beside its prediction.
+    Loop(Box<crate::jobs::closed_loop::ClosedLoopOutput>),
+    /// A creep identification.
+    Creep(Box<crate::jobs::creep::CreepOutput>),
     /// An auto-tuner's result.
     Tuned(Box<Tuned>),
     /// A learned table.
@@ -321,7 +308,7 @@ pub enum Output {
     /// An airborne run's report.
     Airborne(Box<crate::control::airborne::AirborneReport>),
     /// A fit's result.
-    Fitted(Box<FitResult>),
+    Fitted(Box<crate::identify::classes::ClassFit>),
     /// Every hysteresis class on one record, in [`crate::hysteresis::class::HysteresisClass::ALL`]'s order.
     Classes(Vec<ClassSummary>),
     /// An imported sweep file.

@@ -35,8 +35,8 @@ use crate::control::ControlConfig;
 use crate::hysteresis::BoucWenParams;
 use crate::stage::Stage;
 pub use messages::{
-    AirborneSetup, Command, Event, FitProgress, Job, JobId, LearnSetup, LoopSetup, Outcome, Output,
-    Pacing, Progress, StageChoice, TelemetryBatch,
+    AirborneSetup, Command, CreepSetup, Event, FitProgress, Job, JobId, LearnSetup, LoopSetup,
+    Outcome, Output, Pacing, Progress, StageChoice, TelemetryBatch,
 };
 pub use recorder::Recorder;
 use state::State;

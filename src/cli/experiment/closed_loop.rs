@@ -41,27 +41,14 @@ pub(super) struct BoardClosedLoopJson<'a> {
 }
 
 impl PredictedJson {
-    /// The X loop of `config` predicted on the session's measured plant (None without
-    /// one).
-    pub(super) fn on_plant(
-        session: &piezo_workbench::session::Session,
-        config: &piezo_workbench::control::ControlConfig,
-    ) -> Option<Self> {
-        session.plant.as_ref().map(|plant| {
-            let a = piezo_workbench::control::tuning::analyse(
-                &plant.x,
-                &config.design(Axis::X),
-                config.control_rate_hz,
-                400,
-            );
-            Self {
-                bandwidth_hz: a.figures.bandwidth_hz,
-                gain_margin_db: a.figures.gain_margin_db,
-                phase_margin_deg: a.figures.phase_margin_deg,
-                ms_db: a.figures.ms_db,
-                peak_t_db: a.figures.peak_t_db,
-            }
-        })
+    fn of(f: &piezo_workbench::control::tuning::LoopFigures) -> Self {
+        Self {
+            bandwidth_hz: f.bandwidth_hz,
+            gain_margin_db: f.gain_margin_db,
+            phase_margin_deg: f.phase_margin_deg,
+            ms_db: f.ms_db,
+            peak_t_db: f.peak_t_db,
+        }
     }
 
     pub(super) fn measured(r: &piezo_workbench::control::response::LoopResponse) -> Self {
@@ -85,10 +72,11 @@ pub(super) fn closed_loop_on_board(
     url: &str,
     loops: u32,
 ) -> Result<()> {
-    use piezo_workbench::board::{plan as loader, response};
-    use piezo_workbench::control::response::{ResponseSettings, measure, mode_grid};
-    use piezo_workbench::control::{ClosedLoop, Mode};
-    use piezo_workbench::stage::pyrpl::{client, iir::IirFormat};
+    use piezo_workbench::board::response;
+    use piezo_workbench::control::response::{ResponseSettings, mode_grid};
+    use piezo_workbench::jobs::board::{BoardLoadSpec, with_loaded};
+    use piezo_workbench::jobs::closed_loop::{ClosedLoopSpec, run};
+    use piezo_workbench::stage::pyrpl::client;
     if let LoopController::Composite = controller {
         anyhow::bail!(
             "PyRPL's modules run the feedback loop only (feedforward needs the host): use --controller feedback"
@@ -96,64 +84,30 @@ pub(super) fn closed_loop_on_board(
     }
     let session = load_session(session_path)?;
     let address = client::parse_url(url)?;
-    let hw = &session.hardware;
-    let plan = loader::plan(
-        &session.control,
-        Axis::X,
-        hw,
-        loops,
-        &IirFormat::PYRPL,
-        [hw.amplifier_min_v, hw.amplifier_max_v],
-    )?;
-    let mut board = client::PyrplBoard::connect(&address, hw.clone())?;
-    let extra = |rate_hz: f64| {
-        session
-            .plant
-            .as_ref()
-            .map_or_else(Vec::new, |p| mode_grid(&p.x, rate_hz, 15))
-    };
+    let load = BoardLoadSpec::new(&session, &address, Axis::X, loops)?;
     let settings = ResponseSettings {
-        extra_freqs_hz: extra(piezo_workbench::stage::pyrpl::iir::CLOCK_HZ / f64::from(loops)),
+        extra_freqs_hz: session.plant.as_ref().map_or_else(Vec::new, |p| {
+            mode_grid(&p.x, load.control.control_rate_hz, 15)
+        }),
         ..ResponseSettings::default()
     };
-    let measured = (|| -> Result<_> {
-        board.load(&plan)?;
+    let measured = with_loaded(&load, |board, plan| {
         eprintln!("loaded the X loop onto {address}; measuring on the board");
-        let r = response::measure_on_board(&mut board, &plan, &settings, &mut |_| {})?;
-        board.park()?;
-        Ok(r)
-    })();
-    let measured = match measured {
-        Ok(r) => r,
-        Err(e) => {
-            return Err(match board.disarm() {
-                Ok(()) => e,
-                Err(d) => e.context(format!(
-                    "disarming the board failed too ({d}): its outputs may still be driven"
-                )),
-            });
-        }
-    };
+        Ok(response::measure_on_board(
+            board,
+            plan,
+            &settings,
+            &mut |_| {},
+        )?)
+    })?;
+    let plan = &load.plan;
     // The same loop on the simulated stage, run by the host.
-    let models = super::super::track::session_models(&session)?;
+    let spec = ClosedLoopSpec::new(&session, LoopController::Feedback, Axis::X)?;
     let mut stage = sim_stage(&session)?;
-    let config = piezo_workbench::control::ControlConfig {
-        mode: Mode::Feedback,
-        ..session.control.clone()
-    };
-    let host = {
-        let mut lp = ClosedLoop::new(&mut stage, config.clone(), models)?;
-        lp.set_plant(session.plant.clone());
-        measure(
-            &mut lp,
-            &ResponseSettings {
-                extra_freqs_hz: extra(config.control_rate_hz),
-                ..ResponseSettings::default()
-            },
-        )
-    };
-    let predicted = PredictedJson::on_plant(&session, &config);
-    let host_side = PredictedJson::measured(&host);
+    let host_run = run(&spec, &mut stage)?;
+    let host = &host_run.measured;
+    let predicted = host_run.predicted.as_ref().map(PredictedJson::of);
+    let host_side = PredictedJson::measured(host);
     let r = &measured;
     emit(
         json,
@@ -161,7 +115,7 @@ pub(super) fn closed_loop_on_board(
             controller: controller.name(),
             stage: url,
             measured: r,
-            board: &plan,
+            board: plan,
             host_side,
             predicted,
         },
@@ -202,53 +156,19 @@ pub(super) fn closed_loop(
     json: bool,
     stage: &str,
 ) -> Result<()> {
-    use piezo_workbench::control::response::{ResponseSettings, measure};
-    use piezo_workbench::control::{ClosedLoop, Mode};
+    use piezo_workbench::jobs::closed_loop::{ClosedLoopSpec, run};
     let session = load_session(session_path)?;
-    let models = super::super::track::session_models(&session)?;
+    let spec = ClosedLoopSpec::new(&session, controller, Axis::X)?;
     let mut stage = open_stage(stage, &session)?;
-    let mut config = piezo_workbench::control::link_rate_config(
-        session.control.clone(),
-        &stage.capabilities(),
-        session.hardware.slew_v_per_s,
-    );
-    config.mode = match controller {
-        LoopController::Feedback => Mode::Feedback,
-        LoopController::Composite => Mode::Composite,
-    };
-    let predicted = PredictedJson::on_plant(&session, &config);
-    let config_rate = config.control_rate_hz;
-    let result = (|| -> Result<_> {
-        let settings = ResponseSettings {
-            extra_freqs_hz: session.plant.as_ref().map_or_else(Vec::new, |p| {
-                piezo_workbench::control::response::mode_grid(&p.x, config_rate, 15)
-            }),
-            ..ResponseSettings::default()
-        };
-        let mut lp = ClosedLoop::new(&mut stage, config.clone(), models)?;
-        lp.set_plant(session.plant.clone());
-        let mut r = measure(&mut lp, &settings);
-        if config.mode == Mode::Composite {
-            // With feedforward, y/r is not the feedback loop's T, so T/(1 − T) says
-            // nothing of its margins: they come from the same loop measured without
-            // feedforward (the injection at the plant input holds either way).
-            lp.set_mode(Mode::Feedback);
-            let fb = measure(&mut lp, &settings);
-            r.gain_margin_db = fb.gain_margin_db;
-            r.phase_margin_deg = fb.phase_margin_deg;
-            r.trips.extend(fb.trips);
-        }
-        Ok(r)
-    })();
-    let safe = stage.go_safe();
-    let r = result?;
-    safe.context("returning the stage to 0 V")?;
+    let out = run(&spec, stage.as_mut())?;
+    let r = &out.measured;
+    let predicted = out.predicted.as_ref().map(PredictedJson::of);
     let step = r.step.as_ref();
     emit(
         json,
         &ClosedLoopJson {
             controller: controller.name(),
-            measured: &r,
+            measured: r,
             predicted,
         },
         &format!(

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use piezo_workbench::drive_file::{Drive, write_positions};
-use piezo_workbench::experiments::record::{RecordSettings, record_sweep};
+use piezo_workbench::experiments::record::RecordSettings;
 use piezo_workbench::experiments::{hysteresis_loop, staircase, sweep, travel};
 use piezo_workbench::stage::{Stage, run_waveform};
 use serde::Serialize;
@@ -171,25 +171,7 @@ pub enum Which {
     Creep,
 }
 
-/// Which loop `experiment closed-loop` measures.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum LoopController {
-    /// The session's feedback alone.
-    Feedback,
-    /// Feedforward plus that feedback.
-    Composite,
-}
-
-impl Choice for LoopController {
-    const WHAT: &'static str = "controller";
-    const ALL: &'static [Self] = &[LoopController::Feedback, LoopController::Composite];
-    fn name(self) -> &'static str {
-        match self {
-            LoopController::Feedback => "feedback",
-            LoopController::Composite => "composite",
-        }
-    }
-}
+pub use piezo_workbench::jobs::closed_loop::LoopController;
 
 impl Choice for Which {
     const WHAT: &'static str = "experiment";
@@ -293,8 +275,12 @@ fn run_experiment(
             )?;
         }
         Which::Sweep => {
-            let r =
-                sweep::run(stage, &sweep::SweepSettings::default()).context("frequency sweep")?;
+            let r = piezo_workbench::jobs::sweep::run(
+                &piezo_workbench::jobs::sweep::SweepSpec::default(),
+                stage,
+                &mut piezo_workbench::jobs::unobserved,
+            )
+            .context("frequency sweep")?;
             let paper = ["356.96", "422.37", "424.00"];
             let mut rows: Vec<Row> = r
                 .modes_hz
@@ -411,7 +397,12 @@ pub fn simulate(session: Option<&Path>, input: &Path, out: &Path) -> Result<()> 
 pub fn record(session: Option<&Path>, settings: &RecordSettings, out: &Path) -> Result<()> {
     let session = load_session(session)?;
     let mut stage = sim_stage(&session)?;
-    let sweep = record_sweep(&mut stage, settings).context("recording the sweep")?;
+    let spec = piezo_workbench::jobs::record::RecordSpec {
+        settings: settings.clone(),
+        compensate: None,
+    };
+    let sweep =
+        piezo_workbench::jobs::record::run(&spec, &mut stage).context("recording the sweep")?;
     piezo_workbench::sweep::write(out, &sweep)?;
     eprintln!("wrote {} rows to {}", sweep.len(), out.display());
     Ok(())

@@ -9,8 +9,7 @@ use piezo_workbench::drive_file::Drive;
 use piezo_workbench::hysteresis::BoucWenParams;
 use piezo_workbench::identify::synth::synthetic_displacement_in;
 use piezo_workbench::identify::{
-    Bounds, FitResult, FitSettings, FreeParams, InitialState, Method, Observer, Progress, fit,
-    problem_for,
+    Bounds, FitResult, FitSettings, FreeParams, InitialState, Method, Progress,
 };
 use piezo_workbench::session::Session;
 use piezo_workbench::stage::Axis;
@@ -21,8 +20,9 @@ use super::table::{emit, row};
 use super::{JsonOpt, choice};
 use piezo_workbench::hysteresis::Discretisation;
 use piezo_workbench::hysteresis::class::HysteresisClass;
-use piezo_workbench::identify::classes::{ClassFit, fit_class};
+use piezo_workbench::identify::classes::ClassFit;
 use piezo_workbench::identify::prandtl_ishlinskii::PiFit;
+use piezo_workbench::jobs::fit::FitSpec;
 
 mod classes;
 mod synth;
@@ -129,20 +129,6 @@ impl SynthArgs {
             self.discretisation,
             &self.out,
         )
-    }
-}
-
-/// The progress bar: one tick per generation, the best cost in the message.
-struct Bar(ProgressBar);
-
-impl Observer for Bar {
-    fn observe(&mut self, p: &Progress<'_>) -> ControlFlow<()> {
-        self.0.set_position(p.generation as u64);
-        self.0.set_message(format!(
-            "best {:.5} µm, mean {:.4} µm, diversity {:.3}",
-            p.best_cost, p.mean_cost, p.diversity
-        ));
-        ControlFlow::Continue(())
     }
 }
 
@@ -363,28 +349,6 @@ pub fn run_fit(args: &FitArgs) -> Result<()> {
     if args.compare {
         return compare(args, record, &settings);
     }
-    if args.model == HysteresisClass::PrandtlIshlinskii {
-        let fitted = fit_class(
-            &record.voltage_v,
-            &record.displacement_um,
-            args.model,
-            &settings,
-            &mut [],
-            None,
-        )
-        .map_err(|e| anyhow!("{}: {e}", args.sweep.display()))?;
-        if let Some(out) = &args.out {
-            let model = fitted.model_over(&record.voltage_v);
-            write_model_vs_measured(out, sweep.t_s.as_deref(), record, &model)?;
-        }
-        if let Some(path) = &args.save_session {
-            save_class_model(path, args, &fitted, None)?;
-        }
-        let ClassFit::PrandtlIshlinskii(r) = &fitted else {
-            bail!("internal: the Prandtl–Ishlinskii fit returned another class");
-        };
-        return print_pi(args, r, fitted.parameter_count(), record.voltage_v.len());
-    }
     settings.free.asymmetric = args.model == HysteresisClass::AsymmetricBoucWen;
     if settings.free.asymmetric
         && let Some(b) = &settings.bounds
@@ -399,8 +363,13 @@ pub fn run_fit(args: &FitArgs) -> Result<()> {
         let spec = args.bounds.as_deref().unwrap_or("");
         settings.bounds = Some(parse_bounds(spec, &settings.free, &defaults)?);
     }
-    let problem = problem_for(&record.voltage_v, &record.displacement_um, &settings)
-        .map_err(|e| anyhow!("{}: {e}", args.sweep.display()))?;
+    let spec = FitSpec::new(
+        record.voltage_v.clone(),
+        record.displacement_um.clone(),
+        args.model,
+        settings.clone(),
+    )
+    .map_err(|e| anyhow!("{}: {e}", args.sweep.display()))?;
     let bar = ProgressBar::new(settings.stop.max_generations as u64);
     bar.set_style(
         ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} generations  {msg}")
@@ -408,19 +377,34 @@ pub fn run_fit(args: &FitArgs) -> Result<()> {
             .progress_chars("=> "),
     );
     bar.set_prefix(args.method.name());
-    let mut observer = Bar(bar.clone());
-    let result = fit(&problem, &settings, &mut [&mut observer], None)?;
+    let fitted = piezo_workbench::jobs::fit::run(&spec, &mut |p: &Progress<'_>| {
+        bar.set_position(p.generation as u64);
+        bar.set_message(format!(
+            "best {:.5} µm, mean {:.4} µm, diversity {:.3}",
+            p.best_cost, p.mean_cost, p.diversity
+        ));
+        ControlFlow::Continue(())
+    })
+    .map_err(|e| anyhow!("{}: {e}", args.sweep.display()))?;
     bar.finish_and_clear();
-
-    let class_fit = ClassFit::BoucWen(Box::new(result.clone()));
     if let Some(out) = &args.out {
-        let model = class_fit.model_over(&record.voltage_v);
+        let model = fitted.model_over(&record.voltage_v);
         write_model_vs_measured(out, sweep.t_s.as_deref(), record, &model)?;
     }
+    let result = match &fitted {
+        ClassFit::BoucWen(r) => Some(r.as_ref().clone()),
+        ClassFit::PrandtlIshlinskii(_) => None,
+    };
     if let Some(path) = &args.save_session {
-        save_class_model(path, args, &class_fit, Some(&result))?;
+        save_class_model(path, args, &fitted, result.as_ref())?;
     }
-    print_fit(args, &result, record.voltage_v.len())
+    match (&fitted, &result) {
+        (_, Some(r)) => print_fit(args, r, record.voltage_v.len()),
+        (ClassFit::PrandtlIshlinskii(r), None) => {
+            print_pi(args, r, fitted.parameter_count(), record.voltage_v.len())
+        }
+        (ClassFit::BoucWen(_), None) => bail!("internal: a Bouc–Wen fit without its result"),
+    }
 }
 
 fn print_fit(args: &FitArgs, r: &FitResult, samples: usize) -> Result<()> {

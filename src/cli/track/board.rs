@@ -11,8 +11,9 @@ pub(super) fn track_on_board(
     json: bool,
     url: &str,
 ) -> Result<()> {
-    use piezo_workbench::board::{plan as loader, response};
-    use piezo_workbench::stage::pyrpl::{client, iir::IirFormat};
+    use piezo_workbench::board::response;
+    use piezo_workbench::jobs::board::{BoardLoadSpec, with_loaded};
+    use piezo_workbench::stage::pyrpl::client;
     if args.kind != Kind::Sine || args.mode != piezo_workbench::control::Mode::Feedback {
         return Err(anyhow!(
             "on a PyRPL board, `track` runs a sine under the board-side feedback loop: use --trajectory sine --controller feedback"
@@ -30,40 +31,18 @@ pub(super) fn track_on_board(
     let centre_um = 0.5 * (lo + hi);
     let cycles = args.cycles.unwrap_or(3.0);
     let address = client::parse_url(url)?;
-    let hw = &session.hardware;
-    let plan = loader::plan(
-        &session.control,
-        piezo_workbench::stage::Axis::X,
-        hw,
-        1000,
-        &IirFormat::PYRPL,
-        [hw.amplifier_min_v, hw.amplifier_max_v],
-    )?;
-    let mut board = client::PyrplBoard::connect(&address, hw.clone())?;
-    let on_board = (|| -> Result<_> {
-        board.load(&plan)?;
-        let t = response::track_sine_on_board(
-            &mut board,
-            &plan,
+    let load = BoardLoadSpec::new(session, &address, piezo_workbench::stage::Axis::X, 1000)?;
+    let on_board = with_loaded(&load, |board, plan| {
+        Ok(response::track_sine_on_board(
+            board,
+            plan,
             freq_hz,
             args.amplitude_um,
             centre_um,
             cycles,
-        )?;
-        board.park()?;
-        Ok(t)
-    })();
-    let on_board = match on_board {
-        Ok(t) => t,
-        Err(e) => {
-            return Err(match board.disarm() {
-                Ok(()) => e,
-                Err(d) => e.context(format!(
-                    "disarming the board failed too ({d}): its outputs may still be driven"
-                )),
-            });
-        }
-    };
+        )?)
+    })?;
+    let plan = &load.plan;
     // The same loop, run by the host on the simulated stage, X only.
     let host_args = TrackArgs {
         axes: piezo_workbench::control::trajectory::Axes::X,
@@ -86,7 +65,7 @@ pub(super) fn track_on_board(
             controller: "feedback",
             board: on_board,
             host_side: m,
-            loaded: &plan,
+            loaded: plan,
         },
         &format!(
             "{:.0} µm sine at {} Hz on the board-side loop (X), beside the host's loop on the simulated stage",

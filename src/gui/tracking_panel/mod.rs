@@ -25,9 +25,12 @@ use crate::control::{Mode, Sample, Trajectory};
 use crate::worker::{AirborneSetup, Command, Job, JobId, LearnSetup, Pacing};
 
 mod airborne;
+mod creep;
 mod learning;
 mod views;
 use airborne::{airborne_knobs, airborne_view, decade_label};
+pub use creep::CreepRow;
+use creep::creep_row;
 use learning::learning_view;
 use views::{ab_view, error_plot, error_series, metrics_table, xy_plot, xy_series};
 
@@ -82,6 +85,8 @@ pub struct TrackingPanel {
     pub airborne_job: Option<(JobId, f64)>,
     /// The last airborne run's report.
     pub airborne: Option<AirborneReport>,
+    /// The creep identification row.
+    pub creep: CreepRow,
 }
 
 /// A learning job in flight.
@@ -121,6 +126,7 @@ impl Default for TrackingPanel {
             air: AirborneConfig::default(),
             airborne_job: None,
             airborne: None,
+            creep: CreepRow::default(),
             ab_queue: VecDeque::new(),
             failure: None,
             xy_cache: SeriesCache::default(),
@@ -423,6 +429,8 @@ fn draw(p: &mut TrackingPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
             ui.colored_label(ui.visuals().error_fg_color, f);
         }
     });
+    let busy = cx.view.running() || p.ab_running() || p.learning.is_some();
+    creep_row(p, cx, busy, ui);
     ui.separator();
     if p.learning.is_some() || p.learned.is_some() {
         learning_view(p, ui);

@@ -5,7 +5,7 @@
 
 use super::*;
 use crate::control::autotune::{Objective, TuneSettings, Tuned};
-use crate::control::response::{LoopResponse, ResponseSettings, mode_grid};
+use crate::control::response::LoopResponse;
 use crate::control::{Damping, Structure};
 use crate::worker::JobId;
 
@@ -113,27 +113,20 @@ pub(super) fn section(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::
                 cx.send(Command::Cancel(id));
             }
         } else {
-            let plant = cx.session.plant.clone();
+            let settings = TuneSettings {
+                structure: p.structure.chosen,
+                objective: p.structure.objective,
+                ..TuneSettings::default()
+            };
+            let spec = crate::jobs::tune::TuneSpec::new(cx.session, settings);
             if ui
-                .add_enabled(plant.is_some(), egui::Button::new("Auto-tune"))
+                .add_enabled(spec.is_ok(), egui::Button::new("Auto-tune"))
                 .on_disabled_hover_text("measure the plant first")
                 .clicked()
-                && let Some(plant) = plant
+                && let Ok(spec) = spec
             {
-                let settings = TuneSettings {
-                    structure: p.structure.chosen,
-                    objective: p.structure.objective,
-                    ..TuneSettings::default()
-                };
                 p.structure.tuning = Some(0.0);
-                p.structure.tune_job = Some(cx.begin(
-                    JobOwner::Tune,
-                    Job::Tune {
-                        plant: Box::new(plant),
-                        control: Box::new(cx.session.control.clone()),
-                        settings: Box::new(settings),
-                    },
-                ));
+                p.structure.tune_job = Some(cx.begin(JobOwner::Tune, Job::Tune(Box::new(spec))));
             }
         }
         if ui
@@ -195,18 +188,16 @@ pub(super) fn section(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::
             .on_hover_text("The feedback loop alone (no feedforward): T and S by a stepped sine on the reference, the loop gain by injection, and a shaped 5 µm step")
             .clicked()
         {
-            let rate = cx.session.control.control_rate_hz;
-            let settings = ResponseSettings {
-                axis: p.axis,
-                extra_freqs_hz: cx
-                    .session
-                    .plant
-                    .as_ref()
-                    .map_or_else(Vec::new, |pl| mode_grid(pl.axis(p.axis), rate, 15)),
-                ..ResponseSettings::default()
-            };
-            p.structure.measuring = Some(0.0);
-            cx.begin(JobOwner::LoopMeasurement, Job::MeasureLoop(Box::new(settings)));
+            // The feedback loop alone, so that what is measured is what the panel
+            // predicts (with feedforward, y/r is not the loop's T).
+            use crate::jobs::closed_loop::{ClosedLoopSpec, LoopController};
+            match ClosedLoopSpec::new(cx.session, LoopController::Feedback, p.axis) {
+                Ok(spec) => {
+                    p.structure.measuring = Some(0.0);
+                    cx.begin(JobOwner::LoopMeasurement, Job::MeasureLoop(Box::new(spec)));
+                }
+                Err(e) => cx.view.log(format!("cannot measure the closed loop: {e}")),
+            }
         }
         if ui.button("Export controller...").clicked() {
             export_dialog(cx);

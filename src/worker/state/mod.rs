@@ -292,11 +292,7 @@ impl State {
     fn begin(&mut self, id: JobId, job: Job) -> bool {
         match job {
             Job::Track(spec) => self.start_run(id, spec),
-            Job::RecordSweep(_)
-            | Job::RecordCompensated { .. }
-            | Job::StepTest { .. }
-            | Job::MeasureLoop(_)
-            | Job::MeasurePlant(_) => {
+            Job::Record(_) | Job::StepTest { .. } | Job::MeasureLoop(_) | Job::MeasurePlant(_) => {
                 if self.run.is_some() {
                     return self.finish(
                         id,
@@ -321,24 +317,23 @@ impl State {
             } => self.spawn_cancellable(id, jobs::ComputeKind::Fit, "classes", move |_, cancel| {
                 jobs::compare_classes_job(&voltage_v, &displacement_um, &settings, cancel)
             }),
-            Job::Fit {
-                voltage_v,
-                displacement_um,
-                settings,
-            } => {
+            Job::Fit(spec) => {
                 // One fit at a time: a new one cancels the one running.
                 jobs::cancel_where(&mut self.cancel_flags, |f| f.kind == jobs::ComputeKind::Fit);
                 self.spawn_cancellable(id, jobs::ComputeKind::Fit, "fit", move |r, cancel| {
-                    jobs::fit_job(id, voltage_v, displacement_um, settings, cancel.clone(), r)
+                    jobs::fit_job(id, &spec, cancel, r)
                 })
             }
-            Job::Tune {
-                plant,
-                control,
-                settings,
-            } => self.spawn_cancellable(id, jobs::ComputeKind::Tune, "tune", move |r, cancel| {
-                jobs::tune_job(id, &plant, &control, &settings, cancel, r)
-            }),
+            Job::Tune(spec) => {
+                self.spawn_cancellable(id, jobs::ComputeKind::Tune, "tune", move |r, cancel| {
+                    jobs::tune_job(id, &spec, cancel, r)
+                })
+            }
+            Job::Creep(setup) => {
+                self.spawn_cancellable(id, jobs::ComputeKind::Creep, "creep", move |r, cancel| {
+                    jobs::creep_job(id, &setup, cancel, r)
+                })
+            }
             Job::Learn(setup) => {
                 self.spawn_cancellable(id, jobs::ComputeKind::Learn, "learn", move |r, cancel| {
                     jobs::learn_job(id, &setup, cancel, r)
@@ -382,15 +377,9 @@ impl State {
                 let outcome = self.use_stage(stage, *setup);
                 self.finish(id, outcome)
             }
-            Job::LoadBoardLoop {
-                address,
-                control,
-                plant,
-                wiring,
-                plan,
-            } => {
+            Job::LoadBoardLoop(spec) => {
                 jobs::spawn(&self.reporter, id, "board", move |_| {
-                    jobs::board_load_job(&address, *wiring, &plan, &control, plant.as_deref())
+                    jobs::board_load_job(&spec)
                 });
                 true
             }

@@ -7,29 +7,22 @@ impl State {
     /// Runs a stage job from rest through [`Watched`]; ends at 0 V.
     pub(super) fn stage_job(&mut self, id: JobId, job: Job) -> Outcome {
         use crate::jobs::JobError;
-        if let Err(safe) = self.lp.stage_mut().go_safe() {
+        // From rest: a stage still driven goes to 0 V first (one at rest is left as it
+        // is, so that the job starts where the command line's would).
+        let at_rest = self.lp.stage_mut().applied_voltage_v() == [0.0, 0.0];
+        if !at_rest && let Err(safe) = self.lp.stage_mut().go_safe() {
             return Outcome::error(JobError::NotSafe { safe, after: None });
         }
         let name = job.name();
         let fs = self.lp.stage_mut().capabilities().sample_rate_hz;
         let total = match &job {
-            Job::RecordSweep(s) | Job::RecordCompensated { settings: s, .. } => {
-                (s.cycles / s.freq_hz * fs).round() as usize
+            Job::Record(spec) => {
+                (spec.settings.cycles / spec.settings.freq_hz * fs).round() as usize
             }
             Job::StepTest { .. } => crate::control::tuning::step_test_samples(fs),
-            Job::MeasureLoop(s) => {
-                (crate::control::response::planned_ticks(s, self.lp.dt_s()) as f64
-                    * self.lp.dt_s()
-                    * fs) as usize
-            }
+            Job::MeasureLoop(spec) => (spec.planned_s(self.lp.dt_s()) * fs) as usize,
             _ => 0,
         };
-        // A closed-loop measurement runs the loop as it is now, on the watched stage.
-        let loop_setup = (
-            self.lp.config().clone(),
-            self.lp.models(),
-            self.lp.plant().cloned(),
-        );
         let commands = self.commands.clone();
         let reporter = self.reporter.clone();
         let mut watch = Watch::new(id, &commands, &reporter, total);
@@ -37,14 +30,13 @@ impl State {
         let result: Result<Output, JobError> = {
             let mut stage = Watched::new(self.lp.stage_mut(), &mut watch);
             match job {
-                Job::RecordSweep(s) => crate::experiments::record::record_sweep(&mut stage, &s)
-                    .map(|w| Output::Recorded(Box::new(w)))
-                    .map_err(|e| failed(&e)),
-                Job::RecordCompensated { settings, model } => {
-                    crate::experiments::record::record_compensated(&mut stage, &settings, &model)
-                        .map(|w| Output::Compensated(Box::new(w)))
-                        .map_err(|e| failed(&e))
-                }
+                Job::Record(spec) => crate::jobs::record::run(&spec, &mut stage).map(|w| {
+                    if spec.compensate.is_some() {
+                        Output::Compensated(Box::new(w))
+                    } else {
+                        Output::Recorded(Box::new(w))
+                    }
+                }),
                 Job::StepTest {
                     axis,
                     bias_v,
@@ -52,34 +44,18 @@ impl State {
                 } => crate::control::tuning::step_test(&mut stage, axis, bias_v, step_v)
                     .map(|s| Output::StepIdentified { axis, id: s })
                     .map_err(|e| failed(&e)),
-                Job::MeasureLoop(settings) => {
-                    let (mut config, models, plant) = loop_setup;
-                    // The feedback loop alone, so that what is measured is what the
-                    // panel predicts (with feedforward, y/r is not the loop's T).
-                    config.mode = crate::control::Mode::Feedback;
-                    match ClosedLoop::new(&mut stage, config, models) {
-                        Ok(mut lp) => {
-                            lp.set_plant(plant);
-                            let r = crate::control::response::measure(&mut lp, &settings);
-                            match lp.tripped() {
-                                Some(reason) => Err(failed(&format!("the loop tripped: {reason}"))),
-                                None => Ok(Output::Loop(Box::new(r))),
-                            }
-                        }
-                        Err(e) => Err(crate::jobs::SetupError::from(e).into()),
-                    }
-                }
-                Job::MeasurePlant(settings) => {
-                    let mut observe = |p| {
+                Job::MeasureLoop(spec) => crate::jobs::closed_loop::run(&spec, &mut stage)
+                    .map(|out| Output::Loop(Box::new(out))),
+                Job::MeasurePlant(spec) => {
+                    let mut observe = |p: &crate::experiments::sweep::SweepProgress| {
                         reporter.emit(Event::Progress {
                             id,
-                            progress: Progress::Plant(p),
+                            progress: Progress::Plant(*p),
                         });
                         std::ops::ControlFlow::Continue(())
                     };
-                    crate::experiments::sweep::run_observed(&mut stage, &settings, &mut observe)
+                    crate::jobs::sweep::run(&spec, &mut stage, &mut observe)
                         .map(|m| Output::Plant(Box::new(m.plant)))
-                        .map_err(|e| failed(&e))
                 }
                 other => Err(failed(&format!("{} is not a stage job", other.name()))),
             }
