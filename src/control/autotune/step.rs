@@ -95,7 +95,12 @@ pub fn predicted_step_trace(
     let mut meas = 0.0;
     for i in 0..n {
         let x = (i as f64 / n_shape).min(1.0);
-        let r = spec.height_um * 0.5 * (1.0 - (PI * x).cos());
+        // 0.5 (1 − cos π) is exactly 1: the shape's end needs no cosine.
+        let r = if x >= 1.0 {
+            spec.height_um
+        } else {
+            spec.height_um * 0.5 * (1.0 - (PI * x).cos())
+        };
         let u = fb.step(r, meas, 0.0, false, false);
         meas = model.hold(u);
         if !meas.is_finite() {

@@ -159,8 +159,9 @@ impl PlantGrid {
     /// tuner's fast path).
     pub fn figures(&self, design: &AxisDesign) -> LoopFigures {
         let mut walk = Walk::default();
+        let k = design.response_plan(self.dt_s);
         for i in 0..self.freq_hz.len() {
-            let (kr, ky) = design.response_at(self.zinv[i], self.dt_s);
+            let (kr, ky) = k.at(self.zinv[i]);
             walk.push(self.freq_hz[i], kr * self.g[i], ky * self.g[i]);
         }
         walk.finish(self.freq_hz.last().copied().unwrap_or(f64::NAN))
@@ -170,12 +171,13 @@ impl PlantGrid {
     /// tuner's `iae` objective).
     pub fn error_in_band(&self, design: &AxisDesign, band_hz: (f64, f64)) -> (f64, usize) {
         let (mut sum, mut n) = (0.0, 0);
+        let k = design.response_plan(self.dt_s);
         for i in 0..self.freq_hz.len() {
             let f = self.freq_hz[i];
             if f < band_hz.0 || f > band_hz.1 {
                 continue;
             }
-            let (kr, ky) = design.response_at(self.zinv[i], self.dt_s);
+            let (kr, ky) = k.at(self.zinv[i]);
             let t = kr * self.g[i] / (ky * self.g[i] + 1.0);
             sum += (Complex::new(1.0, 0.0) - t).norm();
             n += 1;
@@ -196,8 +198,9 @@ impl PlantGrid {
             figures: LoopFigures::NONE,
         };
         let mut prev = 0.0;
+        let k = design.response_plan(self.dt_s);
         for i in 0..n {
-            let (kr, ky) = design.response_at(self.zinv[i], self.dt_s);
+            let (kr, ky) = k.at(self.zinv[i]);
             let (gr, l) = (kr * self.g[i], ky * self.g[i]);
             let (t, s) = walk.push(self.freq_hz[i], gr, l);
             let lt = gr / (l - gr + 1.0);
@@ -253,27 +256,35 @@ pub struct LoopFigures {
     pub stable: bool,
 }
 
-/// The margins of one loop gain, reduced one point at a time.
+/// The margins of one loop gain, reduced one point at a time. Magnitudes are kept
+/// squared and turned into decibels only where a figure is read (a crossing, the end):
+/// the tuner pushes millions of points, and a square root and a logarithm per point
+/// were most of its time.
 #[derive(Default, Clone, Copy)]
 struct Margins {
     started: bool,
     last_f: f64,
     last_l: Complex<f64>,
+    /// |L|² at the last point.
+    last_m2: f64,
     gm_db: Option<f64>,
     pm_deg: Option<f64>,
     crossover_hz: Option<f64>,
-    ms_db: f64,
+    /// The least |1 + L|² so far (Ms is its inverse).
+    min_return_m2: f64,
 }
 
 impl Margins {
     fn push(&mut self, f: f64, l: Complex<f64>) {
-        let s_db = -20.0 * (l + 1.0).norm().log10();
+        let return_m2 = (l + 1.0).norm_sqr();
+        let m2 = l.norm_sqr();
         if !self.started {
             self.started = true;
-            self.ms_db = s_db;
+            self.min_return_m2 = return_m2;
         } else {
-            // Gain crossover.
-            let (m0, m1) = (self.last_l.norm(), l.norm());
+            // Gain crossover (|L| = 1 where |L|² = 1; the log-linear interpolation is the
+            // same on squared magnitudes).
+            let (m0, m1) = (self.last_m2, m2);
             if (m0 >= 1.0) != (m1 >= 1.0) && m0 > 0.0 && m1 > 0.0 {
                 let x = m0.ln() / (m0.ln() - m1.ln());
                 let (p0, mut p1) = (self.last_l.arg(), l.arg());
@@ -300,7 +311,7 @@ impl Margins {
                     self.gm_db = Some(self.gm_db.map_or(gm, |v: f64| v.min(gm)));
                 }
             }
-            self.ms_db = self.ms_db.max(s_db);
+            self.min_return_m2 = self.min_return_m2.min(return_m2);
         }
         // A loop that starts on the negative real axis (positive feedback at DC) has a
         // phase crossover there.
@@ -310,6 +321,16 @@ impl Margins {
         }
         self.last_f = f;
         self.last_l = l;
+        self.last_m2 = m2;
+    }
+
+    /// Max |S| = max 1/|1 + L|, dB.
+    fn ms_db(&self) -> f64 {
+        if self.started {
+            -10.0 * self.min_return_m2.log10()
+        } else {
+            0.0
+        }
     }
 
     /// Whether a point came before `f` (false for the first point).
@@ -359,17 +380,27 @@ struct Walk {
     started: bool,
     last_f: f64,
     last_l: Complex<f64>,
-    last_t_db: f64,
-    /// The unwrapped phase of 1 + L, rad, and its last raw value.
-    arg_f: f64,
-    last_arg: f64,
+    /// |T|² at the last point.
+    last_t2: f64,
+    /// 1 + L at the last point.
+    last_return: Complex<f64>,
+    /// Net turns the phase of 1 + L has wrapped through ±π (counter-clockwise
+    /// positive): its unwrapped phase is its raw phase at the last point plus 2π times
+    /// this. Counted from the sign of Im and of the cross product of successive points,
+    /// which is where the step-by-step unwrap (each step taken the short way round)
+    /// passes ±π, without an arctangent per point.
+    wraps: i64,
     tracking: Margins,
     damping: Margins,
     input: Margins,
     bandwidth_hz: Option<f64>,
-    peak_t_db: f64,
+    /// The largest |T|² so far.
+    peak_t2: f64,
     bad: bool,
 }
+
+/// |T|² at −3 dB.
+const MINUS_3_DB_SQUARED: f64 = 0.501_187_233_627_272_2;
 
 impl Walk {
     /// Adds a point: the reference path G·K_r and the loop L = G·K_y. Returns (T, S).
@@ -379,31 +410,41 @@ impl Walk {
         let ld = l - gr;
         let s = (ld + 1.0) / one_plus;
         let lt = gr / (ld + 1.0);
-        let t_db = 20.0 * t.norm().log10();
+        let t2 = t.norm_sqr();
         if !l.re.is_finite() || !l.im.is_finite() || !gr.re.is_finite() || !gr.im.is_finite() {
             self.bad = true;
         }
         self.tracking.push(f, lt);
         self.damping.push(f, ld);
         self.input.push(f, l);
-        let arg = one_plus.arg();
         if !self.started {
             self.started = true;
-            self.arg_f = arg;
-            self.peak_t_db = t_db;
+            self.peak_t2 = t2;
         } else {
-            self.arg_f += (arg - self.last_arg + PI).rem_euclid(2.0 * PI) - PI;
-            if self.bandwidth_hz.is_none() && self.last_t_db >= -3.0 && t_db < -3.0 {
-                let x = (self.last_t_db + 3.0) / (self.last_t_db - t_db);
+            let a = self.last_return;
+            let cross = a.re * one_plus.im - a.im * one_plus.re;
+            if a.im >= 0.0 && one_plus.im < 0.0 && cross > 0.0 {
+                // From the upper half-plane to the lower one, counter-clockwise: through π.
+                self.wraps += 1;
+            } else if a.im < 0.0 && one_plus.im >= 0.0 && cross < 0.0 {
+                // Back through π, clockwise.
+                self.wraps -= 1;
+            }
+            if self.bandwidth_hz.is_none()
+                && self.last_t2 >= MINUS_3_DB_SQUARED
+                && t2 < MINUS_3_DB_SQUARED
+            {
+                let (last_db, t_db) = (10.0 * self.last_t2.log10(), 10.0 * t2.log10());
+                let x = (last_db + 3.0) / (last_db - t_db);
                 self.bandwidth_hz =
                     Some((self.last_f.ln() + x * (f.ln() - self.last_f.ln())).exp());
             }
-            self.peak_t_db = self.peak_t_db.max(t_db);
+            self.peak_t2 = self.peak_t2.max(t2);
         }
         self.last_f = f;
         self.last_l = l;
-        self.last_t_db = t_db;
-        self.last_arg = arg;
+        self.last_t2 = t2;
+        self.last_return = one_plus;
         (t, s)
     }
 
@@ -414,7 +455,8 @@ impl Walk {
         // integrating loop's phase is its integrator's) to Nyquist, ends where it started
         // counting: the start's own angle and the detour around z = 1 make up the rest
         // (twice the start angle, the contour's two halves being mirror images).
-        let winding = (self.arg_f / PI).round();
+        let unwrapped = self.last_return.arg() + 2.0 * PI * self.wraps as f64;
+        let winding = (unwrapped / PI).round();
         let stable = self.started && !self.bad && winding == 0.0 && self.last_l.re > -1.0;
         // An unstable loop has no margin: its gain margin is given negative, so that
         // "GM < 0" keeps meaning unstable.
@@ -423,18 +465,22 @@ impl Walk {
             gain_margin_db: if stable { gm } else { -gm.abs() },
             phase_margin_deg: self.tracking.phase_margin_deg(),
             crossover_hz: self.tracking.crossover_hz.unwrap_or(f64::NAN),
-            bandwidth_hz: self
-                .bandwidth_hz
-                .unwrap_or(if self.started && self.last_t_db >= -3.0 {
+            bandwidth_hz: self.bandwidth_hz.unwrap_or(
+                if self.started && self.last_t2 >= MINUS_3_DB_SQUARED {
                     f_max
                 } else {
                     f64::NAN
-                }),
-            peak_t_db: self.peak_t_db,
-            ms_db: self.tracking.ms_db,
+                },
+            ),
+            peak_t_db: if self.started {
+                10.0 * self.peak_t2.log10()
+            } else {
+                0.0
+            },
+            ms_db: self.tracking.ms_db(),
             damping_gain_margin_db: self.damping.gain_margin_db(),
             damping_phase_margin_deg: self.damping.phase_margin_deg(),
-            input_ms_db: self.input.ms_db,
+            input_ms_db: self.input.ms_db(),
             stable,
         }
     }
@@ -450,7 +496,7 @@ pub fn figures_of_loop(points: &[(f64, Complex<f64>)]) -> LoopMargins {
     LoopMargins {
         gain_margin_db: m.gain_margin_db(),
         phase_margin_deg: m.phase_margin_deg(),
-        ms_db: if m.started { m.ms_db } else { f64::NAN },
+        ms_db: if m.started { m.ms_db() } else { f64::NAN },
     }
 }
 
