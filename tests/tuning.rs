@@ -192,3 +192,59 @@ fn margins_do_not_depend_on_the_grid() {
         assert!((coarse.figures.phase_margin_deg - fine.figures.phase_margin_deg).abs() < 0.5);
     }
 }
+
+/// The balanced disk margin α = 2 / max |S − T| on loops where it is known in closed form,
+/// and never more generous than the classical margins on the shipped loop.
+#[test]
+fn the_disk_margin_is_the_closed_form_on_known_loops() {
+    use nalgebra::Complex;
+    use piezo_workbench::control::tuning::{disk_gain_phase, figures_of_loop};
+    // An integrator loop L = ω_c/(jω): |1 − L| = |1 + L| at every frequency, so
+    // max |S − T| = 1 and α = 2: every gain (the disk reaches 0 and ∞) and 90° of phase,
+    // which is also its classical phase margin.
+    let integrator: Vec<(f64, Complex<f64>)> = (0..200)
+        .map(|i| {
+            let f = 10f64.powf(-1.0 + 4.0 * i as f64 / 199.0);
+            (f, Complex::new(0.0, -100.0 / f))
+        })
+        .collect();
+    let m = figures_of_loop(&integrator);
+    assert!((m.disk_margin - 2.0).abs() < 1e-12, "{m:?}");
+    assert!((m.disk_phase_margin_deg - 90.0).abs() < 1e-9, "{m:?}");
+    assert!((m.phase_margin_deg - 90.0).abs() < 1e-6, "{m:?}");
+    assert!(m.disk_gain_margin_db.is_infinite(), "{m:?}");
+    // A loop on the unit circle 50° from −1: (1 − L)/(1 + L) = −j·tan(θ/2) for L = e^{jθ},
+    // so α = 2·tan(25°), and the disk's phase margin is the 50° itself; its gain margin is
+    // 20·log10((1 + tan 25°)/(1 − tan 25°)) = 8.78 dB.
+    let theta = -(180.0f64 - 50.0).to_radians();
+    let on_circle: Vec<(f64, Complex<f64>)> = (1..50)
+        .map(|i| (f64::from(i), Complex::from_polar(1.0, theta)))
+        .collect();
+    let m = figures_of_loop(&on_circle);
+    let h = 25f64.to_radians().tan();
+    assert!((m.disk_margin - 2.0 * h).abs() < 1e-12, "{m:?}");
+    assert!((m.disk_phase_margin_deg - 50.0).abs() < 1e-9, "{m:?}");
+    let gain_db = 20.0 * ((1.0 + h) / (1.0 - h)).log10();
+    assert!((m.disk_gain_margin_db - gain_db).abs() < 1e-12, "{m:?}");
+    assert!((gain_db - 8.78).abs() < 0.005, "{gain_db}");
+    assert_eq!(disk_gain_phase(2.0 * h).0, m.disk_gain_margin_db);
+    // The shipped session's X loop on its measured plant: the disk (gain and phase
+    // together) is inside the classical margins (each alone).
+    let s = piezo_workbench::session::Session::paper_platform().unwrap();
+    let plant = s.plant.as_ref().unwrap();
+    let a = analyse(
+        &plant.x,
+        &s.control.design(piezo_workbench::stage::Axis::X),
+        s.control.control_rate_hz,
+        400,
+    );
+    let m = a.figures.plant_input;
+    println!("shipped X loop at the plant input: {m:?}");
+    assert!(m.disk_margin > 0.1 && m.disk_margin.is_finite(), "{m:?}");
+    assert!(m.disk_gain_margin_db <= m.gain_margin_db + 1e-9, "{m:?}");
+    assert!(
+        m.disk_phase_margin_deg <= m.phase_margin_deg + 1e-9,
+        "{m:?}"
+    );
+    assert_eq!(m.ms_db, a.figures.input_ms_db);
+}

@@ -161,6 +161,20 @@ impl BoardArgs {
                             "°",
                             "",
                         ));
+                        rows.push(row(
+                            format!("{name}: Ms at the plant input, {what}"),
+                            l.ms_db,
+                            2,
+                            "dB",
+                            "",
+                        ));
+                        rows.push(row(
+                            format!("{name}: disk margin at the plant input, {what}"),
+                            l.disk_margin,
+                            3,
+                            "",
+                            "",
+                        ));
                     }
                     (Some(m), None)
                 }

@@ -43,6 +43,8 @@ struct Predicted {
     phase_margin_deg: f64,
     ms_db: f64,
     peak_t_db: f64,
+    /// The margins of the physical loop, broken at the plant input.
+    plant_input: piezo_workbench::control::tuning::LoopMargins,
 }
 
 #[derive(Serialize)]
@@ -85,6 +87,7 @@ impl Predicted {
             phase_margin_deg: f.phase_margin_deg,
             ms_db: f.ms_db,
             peak_t_db: f.peak_t_db,
+            plant_input: f.plant_input,
         }
     }
 
@@ -96,6 +99,7 @@ impl Predicted {
             phase_margin_deg: x.phase_margin_deg.min(y.phase_margin_deg),
             ms_db: x.ms_db.max(y.ms_db),
             peak_t_db: x.peak_t_db.max(y.peak_t_db),
+            plant_input: x.plant_input.worse(&y.plant_input),
         }
     }
 }
@@ -190,6 +194,34 @@ impl TuneArgs {
                 ),
                 row("worst Ms", robust.ms_db, 2, "dB", "≤ 4.1"),
                 row("worst peak |T|", robust.peak_t_db, 2, "dB", "≤ 1"),
+                row(
+                    "plant input: worst gain margin",
+                    robust.plant_input.gain_margin_db,
+                    2,
+                    "dB",
+                    "",
+                ),
+                row(
+                    "plant input: worst phase margin",
+                    robust.plant_input.phase_margin_deg,
+                    1,
+                    "°",
+                    "",
+                ),
+                row(
+                    "plant input: worst Ms",
+                    robust.plant_input.ms_db,
+                    2,
+                    "dB",
+                    "",
+                ),
+                row(
+                    "plant input: worst disk margin",
+                    robust.plant_input.disk_margin,
+                    3,
+                    "",
+                    "",
+                ),
                 row(
                     "step overshoot X (model)",
                     x.step.map_or(f64::NAN, |s| s.overshoot_pct),

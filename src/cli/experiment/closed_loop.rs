@@ -13,6 +13,9 @@ pub(super) struct ClosedLoopJson<'a> {
     measured: &'a piezo_workbench::control::response::LoopResponse,
     /// The same figures predicted on the session's measured plant (absent without one).
     predicted: Option<PredictedJson>,
+    /// The margins of the physical loop measured by injection at the plant input (the
+    /// same as `input_loop`, under the name `predicted` uses).
+    plant_input: Option<piezo_workbench::control::tuning::LoopMargins>,
 }
 
 #[derive(Serialize)]
@@ -22,6 +25,9 @@ pub(super) struct PredictedJson {
     phase_margin_deg: f64,
     ms_db: f64,
     peak_t_db: f64,
+    /// The margins of the physical loop, broken at the plant input (measured by
+    /// injection there, or predicted on the measured plant; absent if not injected).
+    plant_input: Option<piezo_workbench::control::tuning::LoopMargins>,
 }
 
 /// `experiment closed-loop --stage pyrpl://…`: the board's measurement beside the same
@@ -38,6 +44,8 @@ pub(super) struct BoardClosedLoopJson<'a> {
     host_side: PredictedJson,
     /// The same figures predicted on the session's measured plant (absent without one).
     predicted: Option<PredictedJson>,
+    /// The margins of the physical loop measured on the board at the plant input.
+    plant_input: Option<piezo_workbench::control::tuning::LoopMargins>,
 }
 
 impl PredictedJson {
@@ -48,6 +56,7 @@ impl PredictedJson {
             phase_margin_deg: f.phase_margin_deg,
             ms_db: f.ms_db,
             peak_t_db: f.peak_t_db,
+            plant_input: Some(f.plant_input),
         }
     }
 
@@ -58,6 +67,7 @@ impl PredictedJson {
             phase_margin_deg: r.phase_margin_deg,
             ms_db: r.ms_db,
             peak_t_db: r.peak_t_db,
+            plant_input: r.input_loop,
         }
     }
 }
@@ -118,6 +128,7 @@ pub(super) fn closed_loop_on_board(
             board: plan,
             host_side,
             predicted,
+            plant_input: r.input_loop,
         },
         &format!(
             "Closed loop on the board ({}, X axis), measured with the board's generators and scope",
@@ -170,6 +181,7 @@ pub(super) fn closed_loop(
             controller: controller.name(),
             measured: r,
             predicted,
+            plant_input: r.input_loop,
         },
         &format!(
             "Closed loop ({}, X axis), measured by stepped sine on the reference",

@@ -193,6 +193,9 @@ pub struct Robust {
     pub peak_t_db: f64,
     /// Least and largest bandwidth, Hz.
     pub bandwidth_hz: (f64, f64),
+    /// The worst margins of the physical loop (`L = K_y·G`, broken at the plant input)
+    /// over the family, figure by figure.
+    pub plant_input: crate::control::tuning::LoopMargins,
 }
 
 /// One axis's result.
@@ -243,6 +246,7 @@ impl Robust {
                 self.bandwidth_hz.0.min(o.bandwidth_hz.0),
                 self.bandwidth_hz.1.max(o.bandwidth_hz.1),
             ),
+            plant_input: self.plant_input.worse(&o.plant_input),
         }
     }
 }

@@ -237,6 +237,14 @@ pub(super) fn judge(design: &AxisDesign, grids: &[PlantGrid], c: &Constraints) -
         ms_db: f64::NEG_INFINITY,
         peak_t_db: f64::NEG_INFINITY,
         bandwidth_hz: (f64::INFINITY, f64::NEG_INFINITY),
+        plant_input: crate::control::tuning::LoopMargins {
+            gain_margin_db: f64::INFINITY,
+            phase_margin_deg: f64::INFINITY,
+            ms_db: f64::NEG_INFINITY,
+            disk_margin: f64::INFINITY,
+            disk_gain_margin_db: f64::INFINITY,
+            disk_phase_margin_deg: f64::INFINITY,
+        },
     };
     let mut tightest = (f64::INFINITY, "stability", 0);
     let mut nominal = None;
@@ -295,6 +303,7 @@ pub(super) fn judge(design: &AxisDesign, grids: &[PlantGrid], c: &Constraints) -
         robust.peak_t_db = robust.peak_t_db.max(f.peak_t_db);
         robust.bandwidth_hz.0 = robust.bandwidth_hz.0.min(f.bandwidth_hz);
         robust.bandwidth_hz.1 = robust.bandwidth_hz.1.max(f.bandwidth_hz);
+        robust.plant_input = robust.plant_input.worse(&f.plant_input);
     }
     Verdict {
         nominal: nominal.unwrap_or(LoopFigures::NONE),

@@ -106,7 +106,7 @@ pub(super) fn plots(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui
         measured.freq_hz.last().copied().unwrap_or(0.0)
     ));
     ui.label(format!(
-        "Gain margin {:.1} dB, phase margin {:.1}°, crossover {:.1} Hz, bandwidth {:.1} Hz{}",
+        "Reference to output: gain margin {:.1} dB, phase margin {:.1}°, crossover {:.1} Hz, bandwidth {:.1} Hz{}",
         a.figures.gain_margin_db,
         a.figures.phase_margin_deg,
         a.figures.crossover_hz,
@@ -117,6 +117,19 @@ pub(super) fn plots(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui
             " — UNSTABLE"
         }
     ));
+    let m = &a.figures.plant_input;
+    ui.label(format!(
+        "At the plant input (L = K_y·G): gain margin {:.1} dB, phase margin {:.1}°, Ms {:.2} dB, disk margin {:.2} (±{:.1} dB, ±{:.1}° together)",
+        m.gain_margin_db,
+        m.phase_margin_deg,
+        m.ms_db,
+        m.disk_margin,
+        m.disk_gain_margin_db,
+        m.disk_phase_margin_deg
+    ))
+    .on_hover_text(
+        "The loop the amplifier and the stage close, broken at the plant input with everything else closed (Skogestad & Postlethwaite §2.4); the disk margin is the balanced one, 2/max|S − T| (Seiler, Packard & Gahinet 2020)",
+    );
     let log_f: Vec<f64> = a.freq_hz[lo..].iter().map(|f| f.log10()).collect();
     let height = (ui.available_height() / 6.0).max(70.0);
     structure::ts_plot(p, &a, ui, height);
