@@ -1015,3 +1015,36 @@ fn the_default_step_test_is_the_tuners_shaped_step_and_matches_its_prediction() 
         );
     }
 }
+
+/// "Measure creep" runs the job layer's creep identification on the worker (three holds
+/// on fresh copies of the twin), shows its figures, and the fitted model becomes the
+/// session's, which the row then says it compensates.
+#[test]
+fn measure_creep_runs_on_the_worker_and_the_model_becomes_the_sessions() {
+    let mut h = harness(PanelKind::Tracking);
+    assert!(h.state().session.model.creep.is_none());
+    h.state_mut().tracking.creep.hold_s = 5.0;
+    h.step();
+    h.get_by_label("Measure creep").click_accesskit();
+    assert!(
+        step_until(&mut h, Duration::from_secs(60), |a| a.tracking.creep.job.is_none()
+            && (a.tracking.creep.last.is_some() || a.tracking.creep.failure.is_some())),
+        "the creep identification did not finish"
+    );
+    h.step();
+    let s = h.state();
+    assert_eq!(s.tracking.creep.failure, None);
+    let last = s.tracking.creep.last.clone().unwrap();
+    println!(
+        "creep, 5 s holds: drift {:?} % → compensated {:?} %",
+        last.drift_pct, last.compensated_drift_pct
+    );
+    for axis in 0..2 {
+        assert!(
+            last.compensated_drift_pct[axis] < 0.25 * last.drift_pct[axis],
+            "{last:?}"
+        );
+    }
+    assert_eq!(s.session.model.creep.as_ref(), Some(&last.models));
+    assert!(h.query_by_label_contains("compensated by the session's model").is_some());
+}

@@ -99,7 +99,7 @@ pub(super) fn creep_row(
                 };
                 ui.add(
                     egui::ProgressBar::new(share as f32)
-                        .desired_width(200.0)
+                        .desired_width(260.0)
                         .text(text),
                 );
                 if ui.button("Cancel creep").clicked() {
