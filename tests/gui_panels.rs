@@ -1027,8 +1027,13 @@ fn measure_creep_runs_on_the_worker_and_the_model_becomes_the_sessions() {
     h.step();
     h.get_by_label("Measure creep").click_accesskit();
     assert!(
-        step_until(&mut h, Duration::from_secs(60), |a| a.tracking.creep.job.is_none()
-            && (a.tracking.creep.last.is_some() || a.tracking.creep.failure.is_some())),
+        step_until(&mut h, Duration::from_secs(60), |a| a
+            .tracking
+            .creep
+            .job
+            .is_none()
+            && (a.tracking.creep.last.is_some()
+                || a.tracking.creep.failure.is_some())),
         "the creep identification did not finish"
     );
     h.step();
@@ -1046,5 +1051,8 @@ fn measure_creep_runs_on_the_worker_and_the_model_becomes_the_sessions() {
         );
     }
     assert_eq!(s.session.model.creep.as_ref(), Some(&last.models));
-    assert!(h.query_by_label_contains("compensated by the session's model").is_some());
+    assert!(
+        h.query_by_label_contains("compensated by the session's model")
+            .is_some()
+    );
 }

@@ -122,16 +122,40 @@ impl TuneArgs {
         let pred = Predicted::worse_of(&x.predicted, &y.predicted);
         tuned.apply(&mut session.control);
         if let Some(path) = &self.export {
-            let e = piezo_workbench::control::export::export(
-                &session.control,
-                (
-                    session.stage.x.amplifier.min_v,
-                    session.stage.x.amplifier.max_v,
-                ),
-            );
-            piezo_workbench::atomic_file::write(path, serde_json::to_string_pretty(&e)?.as_bytes())
+            use piezo_workbench::control::export_script::{ScriptLanguage, script};
+            let name = path.to_string_lossy().to_lowercase();
+            let language = if name.ends_with(".py") {
+                Some(ScriptLanguage::PythonControl)
+            } else if name.ends_with(".m") {
+                Some(ScriptLanguage::Matlab)
+            } else if name.ends_with(".json") && !name.ends_with(".pyrpl.json") {
+                None
+            } else {
+                anyhow::bail!(
+                    "--export {}: the format is chosen by the extension: .json (second-order sections), .py (a python-control script) or .m (a MATLAB script)",
+                    path.display()
+                );
+            };
+            let text = match language {
+                None => serde_json::to_string_pretty(&piezo_workbench::control::export::export(
+                    &session.control,
+                    (
+                        session.stage.x.amplifier.min_v,
+                        session.stage.x.amplifier.max_v,
+                    ),
+                ))?,
+                Some(language) => {
+                    let Some(plant) = session.plant.as_ref() else {
+                        anyhow::bail!(
+                            "--export: the script builds the measured plant, and the session has none"
+                        );
+                    };
+                    script(&session.control, plant, language)
+                }
+            };
+            piezo_workbench::atomic_file::write(path, text.as_bytes())
                 .with_context(|| format!("writing the controller to {}", path.display()))?;
-            eprintln!("wrote the controller's sections to {}", path.display());
+            eprintln!("wrote the controller to {}", path.display());
         }
         if let Some(path) = &self.save_session {
             let mut target = if path.exists() {

@@ -9,6 +9,7 @@ pub mod closed_loop;
 pub mod controller;
 pub mod creep;
 pub mod export;
+pub mod export_script;
 pub mod feedback;
 pub mod internal_model;
 pub mod inverse;
