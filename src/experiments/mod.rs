@@ -13,6 +13,7 @@
 
 pub mod hysteresis_loop;
 pub mod record;
+pub mod response_file;
 pub mod staircase;
 pub mod sweep;
 pub mod travel;

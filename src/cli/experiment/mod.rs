@@ -36,6 +36,11 @@ pub struct ExperimentArgs {
     /// file (updated if it exists).
     #[arg(long)]
     pub save_session: Option<PathBuf>,
+    /// `sweep` only: also write the measured points, per path, to this file: CSV
+    /// (`path,freq_hz,mag_db,phase_deg,re,im`) or, with the `.s2p` extension, a
+    /// Touchstone 2-port (magnitude/angle of the four drive-to-sensor paths).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     /// `creep` only: the step, µm, and how long it is held, s.
     #[arg(long, default_value_t = 40.0)]
     pub step_um: f64,
@@ -87,6 +92,7 @@ impl ExperimentArgs {
             self.json.json,
             &self.stage.stage,
             self.save_session.as_deref(),
+            self.out.as_deref(),
         )
     }
 }
@@ -218,15 +224,21 @@ pub fn experiment(
     json: bool,
     stage: &str,
     save_session: Option<&Path>,
+    out: Option<&Path>,
 ) -> Result<()> {
     if save_session.is_some() && !matches!(which, Which::Sweep | Which::Creep) {
         anyhow::bail!(
             "--save-session stores a measured plant: it only goes with `experiment sweep`"
         );
     }
+    if out.is_some() && !matches!(which, Which::Sweep) {
+        anyhow::bail!(
+            "--out writes a measured frequency response: it only goes with `experiment sweep`"
+        );
+    }
     let session = load_session(session_path)?;
     let mut stage = open_stage(stage, &session)?;
-    let result = run_experiment(which, stage.as_mut(), json);
+    let result = run_experiment(which, stage.as_mut(), json, out);
     let safe = stage.go_safe();
     let plant = result?;
     safe.context("returning the stage to 0 V")?;
@@ -257,6 +269,7 @@ fn run_experiment(
     which: Which,
     stage: &mut dyn Stage,
     json: bool,
+    out: Option<&Path>,
 ) -> Result<Option<piezo_workbench::plant::PlantModel>> {
     match which {
         Which::Travel => {
@@ -281,6 +294,12 @@ fn run_experiment(
                 &mut piezo_workbench::jobs::unobserved,
             )
             .context("frequency sweep")?;
+            if let Some(path) = out {
+                piezo_workbench::experiments::response_file::write(path, &r).with_context(
+                    || format!("writing the measured response to {}", path.display()),
+                )?;
+                eprintln!("wrote the measured points to {}", path.display());
+            }
             let paper = ["356.96", "422.37", "424.00"];
             let mut rows: Vec<Row> = r
                 .modes_hz
