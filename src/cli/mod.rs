@@ -13,6 +13,7 @@ pub mod bench;
 pub mod board;
 pub mod emulate;
 pub mod experiment;
+pub mod figures;
 pub mod fit;
 pub mod geometry;
 pub mod robustness;

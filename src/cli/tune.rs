@@ -6,10 +6,10 @@ use anyhow::{Context, Result};
 use piezo_workbench::control::Structure;
 use piezo_workbench::control::autotune::{Constraints, Family, Objective, Robust, TuneSettings};
 use piezo_workbench::control::feedback::AxisDesign;
-use piezo_workbench::control::tuning::LoopFigures;
 use piezo_workbench::jobs::tune::TuneSpec;
 use serde::Serialize;
 
+use super::figures::FiguresJson;
 use super::table::{emit, row};
 use super::{JsonOpt, SessionOpt, choice};
 
@@ -35,21 +35,9 @@ pub struct TuneArgs {
     pub json: JsonOpt,
 }
 
-/// The figures the note and the checks read.
-#[derive(Serialize)]
-struct Predicted {
-    bandwidth_hz: f64,
-    gain_margin_db: f64,
-    phase_margin_deg: f64,
-    ms_db: f64,
-    peak_t_db: f64,
-    /// The margins of the physical loop, broken at the plant input.
-    plant_input: piezo_workbench::control::tuning::LoopMargins,
-}
-
 #[derive(Serialize)]
 struct AxisJson<'a> {
-    predicted: Predicted,
+    predicted: FiguresJson,
     robust: &'a Robust,
     active_constraint: &'a str,
     step: Option<piezo_workbench::control::autotune::StepPrediction>,
@@ -69,7 +57,7 @@ struct TuneJson<'a> {
     objective: &'static str,
     gains: Gains<'a>,
     /// The worse axis's figures on the measured plant.
-    predicted: Predicted,
+    predicted: FiguresJson,
     /// The worst over both axes and every plant of the family.
     robust: Robust,
     active_constraint: String,
@@ -77,31 +65,6 @@ struct TuneJson<'a> {
     family: Family,
     wall_s: f64,
     axes: [AxisJson<'a>; 2],
-}
-
-impl Predicted {
-    fn of(f: &LoopFigures) -> Self {
-        Self {
-            bandwidth_hz: f.bandwidth_hz,
-            gain_margin_db: f.gain_margin_db,
-            phase_margin_deg: f.phase_margin_deg,
-            ms_db: f.ms_db,
-            peak_t_db: f.peak_t_db,
-            plant_input: f.plant_input,
-        }
-    }
-
-    /// Figure by figure, the worse of the two axes.
-    fn worse_of(x: &LoopFigures, y: &LoopFigures) -> Self {
-        Self {
-            bandwidth_hz: x.bandwidth_hz.min(y.bandwidth_hz),
-            gain_margin_db: x.gain_margin_db.min(y.gain_margin_db),
-            phase_margin_deg: x.phase_margin_deg.min(y.phase_margin_deg),
-            ms_db: x.ms_db.max(y.ms_db),
-            peak_t_db: x.peak_t_db.max(y.peak_t_db),
-            plant_input: x.plant_input.worse(&y.plant_input),
-        }
-    }
 }
 
 impl TuneArgs {
@@ -119,7 +82,7 @@ impl TuneArgs {
         let [x, y] = &tuned.axes;
         let worse = tuned.worse_axis();
         let robust = tuned.robust();
-        let pred = Predicted::worse_of(&x.predicted, &y.predicted);
+        let pred = FiguresJson::worse_of(&x.predicted, &y.predicted);
         tuned.apply(&mut session.control);
         if let Some(path) = &self.export {
             use piezo_workbench::control::export_script::{ScriptLanguage, script};
@@ -181,7 +144,7 @@ impl TuneArgs {
             family: settings.family,
             wall_s: tuned.wall_s,
             axes: [x, y].map(|a| AxisJson {
-                predicted: Predicted::of(&a.predicted),
+                predicted: FiguresJson::of(&a.predicted),
                 robust: &a.robust,
                 active_constraint: &a.active_constraint,
                 step: a.step,

@@ -203,6 +203,15 @@ impl Stage for Watched<'_, '_> {
     }
 }
 
+/// An observer's answer for a job with cancel flag `cancel`: stop once it is set.
+fn until(cancel: &AtomicBool) -> ControlFlow<()> {
+    if cancel.load(Ordering::Relaxed) {
+        ControlFlow::Break(())
+    } else {
+        ControlFlow::Continue(())
+    }
+}
+
 /// Runs `body` on a job thread named `name`: one Started, then exactly one Finished
 /// (a panic in `body` is a failure, not a lost job).
 pub(super) fn spawn(
@@ -322,11 +331,7 @@ pub(super) fn tune_job(
                 progress: Progress::Tune(share),
             });
         }
-        if cancel.load(Ordering::Relaxed) {
-            ControlFlow::Break(())
-        } else {
-            ControlFlow::Continue(())
-        }
+        until(cancel)
     });
     match tuned {
         Ok(t) => Outcome::Done(Output::Tuned(Box::new(t))),
@@ -359,11 +364,7 @@ pub(super) fn creep_job(
                 id,
                 progress: Progress::Creep(*p),
             });
-            if cancel.load(Ordering::Relaxed) {
-                ControlFlow::Break(())
-            } else {
-                ControlFlow::Continue(())
-            }
+            until(cancel)
         },
     );
     match found {
@@ -402,11 +403,7 @@ pub(super) fn learn_job(
                 iteration: t.iteration,
             },
         });
-        if cancel.load(Ordering::Relaxed) {
-            ControlFlow::Break(())
-        } else {
-            ControlFlow::Continue(())
-        }
+        until(cancel)
     });
     let c = &spec.track.setup.control;
     match learned {

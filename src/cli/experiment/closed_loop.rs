@@ -2,6 +2,7 @@
 //! plant input, a shaped step) beside what the measured plant predicts, on the host or on
 //! a PyRPL board.
 
+use super::super::figures::FiguresJson;
 use super::*;
 
 /// `experiment closed-loop`: the figures, measured beside what the session's measured
@@ -12,21 +13,9 @@ pub(super) struct ClosedLoopJson<'a> {
     #[serde(flatten)]
     measured: &'a piezo_workbench::control::response::LoopResponse,
     /// The same figures predicted on the session's measured plant (absent without one).
-    predicted: Option<PredictedJson>,
+    predicted: Option<FiguresJson>,
     /// The margins of the physical loop measured by injection at the plant input (the
     /// same as `input_loop`, under the name `predicted` uses).
-    plant_input: Option<piezo_workbench::control::tuning::LoopMargins>,
-}
-
-#[derive(Serialize)]
-pub(super) struct PredictedJson {
-    bandwidth_hz: f64,
-    gain_margin_db: f64,
-    phase_margin_deg: f64,
-    ms_db: f64,
-    peak_t_db: f64,
-    /// The margins of the physical loop, broken at the plant input (measured by
-    /// injection there, or predicted on the measured plant; absent if not injected).
     plant_input: Option<piezo_workbench::control::tuning::LoopMargins>,
 }
 
@@ -41,35 +30,11 @@ pub(super) struct BoardClosedLoopJson<'a> {
     /// What went onto the board: gains in board units, the IIR's rounding.
     board: &'a piezo_workbench::stage::pyrpl::loader::BoardLoop,
     /// The same loop run by the host on the simulated stage at the session's rate.
-    host_side: PredictedJson,
+    host_side: FiguresJson,
     /// The same figures predicted on the session's measured plant (absent without one).
-    predicted: Option<PredictedJson>,
+    predicted: Option<FiguresJson>,
     /// The margins of the physical loop measured on the board at the plant input.
     plant_input: Option<piezo_workbench::control::tuning::LoopMargins>,
-}
-
-impl PredictedJson {
-    fn of(f: &piezo_workbench::control::tuning::LoopFigures) -> Self {
-        Self {
-            bandwidth_hz: f.bandwidth_hz,
-            gain_margin_db: f.gain_margin_db,
-            phase_margin_deg: f.phase_margin_deg,
-            ms_db: f.ms_db,
-            peak_t_db: f.peak_t_db,
-            plant_input: Some(f.plant_input),
-        }
-    }
-
-    pub(super) fn measured(r: &piezo_workbench::control::response::LoopResponse) -> Self {
-        Self {
-            bandwidth_hz: r.bandwidth_hz,
-            gain_margin_db: r.gain_margin_db,
-            phase_margin_deg: r.phase_margin_deg,
-            ms_db: r.ms_db,
-            peak_t_db: r.peak_t_db,
-            plant_input: r.input_loop,
-        }
-    }
 }
 
 /// Loads the session's X loop onto the board, measures it there with the board's own
@@ -116,8 +81,8 @@ pub(super) fn closed_loop_on_board(
     let mut stage = sim_stage(&session)?;
     let host_run = run(&spec, &mut stage)?;
     let host = &host_run.measured;
-    let predicted = host_run.predicted.as_ref().map(PredictedJson::of);
-    let host_side = PredictedJson::measured(host);
+    let predicted = host_run.predicted.as_ref().map(FiguresJson::of);
+    let host_side = FiguresJson::measured(host);
     let r = &measured;
     emit(
         json,
@@ -173,7 +138,7 @@ pub(super) fn closed_loop(
     let mut stage = open_stage(stage, &session)?;
     let out = run(&spec, stage.as_mut())?;
     let r = &out.measured;
-    let predicted = out.predicted.as_ref().map(PredictedJson::of);
+    let predicted = out.predicted.as_ref().map(FiguresJson::of);
     let step = r.step.as_ref();
     emit(
         json,
