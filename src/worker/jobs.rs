@@ -129,12 +129,18 @@ pub(super) struct Watched<'s, 'w> {
     part: Measurement,
     /// Samples held since the watch was last read.
     held_since_poll: usize,
+    /// The stage's chunk and sample rate, read once: `hold` runs every control period.
+    chunk: usize,
+    sample_rate_hz: f64,
 }
 
 impl<'s, 'w> Watched<'s, 'w> {
     /// Wraps `stage`.
     pub fn new(stage: &'s mut dyn Stage, watch: &'s mut Watch<'w>) -> Self {
+        let caps = stage.capabilities();
         Self {
+            chunk: chunk_len(&caps),
+            sample_rate_hz: caps.sample_rate_hz,
             stage,
             watch,
             part: Measurement::default(),
@@ -179,11 +185,9 @@ impl Stage for Watched<'_, '_> {
     /// every sample, and the job must see the stage the command line sees); the watch
     /// is read once a chunk's worth of samples has been held.
     fn hold(&mut self, x_v: f64, y_v: f64, samples: usize) -> Result<[f64; 2], StageError> {
-        let caps = self.stage.capabilities();
-        let chunk = chunk_len(&caps);
-        if self.held_since_poll >= chunk {
+        if self.held_since_poll >= self.chunk {
             self.held_since_poll = 0;
-            if self.watch.poll(caps.sample_rate_hz).is_break() {
+            if self.watch.poll(self.sample_rate_hz).is_break() {
                 self.stage.go_safe()?;
                 return Err(StageError::Interrupted);
             }

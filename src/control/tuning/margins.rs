@@ -26,7 +26,8 @@ struct Margins {
     /// The least |1 + L|² so far (Ms is its inverse).
     min_return_m2: f64,
     /// The largest |S − T|² = |1 − L|²/|1 + L|² so far (the balanced disk margin is
-    /// 2/|S − T| at its peak).
+    /// 2/|S − T| at its peak), kept by [`Margins::push_with_disk`] only: the tuner's
+    /// tracking and damping loops report no disk margin and skip its division.
     max_balanced2: f64,
 }
 
@@ -34,13 +35,10 @@ impl Margins {
     fn push(&mut self, f: f64, l: Complex<f64>) {
         let return_m2 = (l + 1.0).norm_sqr();
         let m2 = l.norm_sqr();
-        let balanced2 = (Complex::new(1.0, 0.0) - l).norm_sqr() / return_m2;
         if !self.started {
             self.started = true;
             self.min_return_m2 = return_m2;
-            self.max_balanced2 = balanced2;
         } else {
-            self.max_balanced2 = self.max_balanced2.max(balanced2);
             // Gain crossover (|L| = 1 where |L|² = 1; the log-linear interpolation is the
             // same on squared magnitudes).
             let (m0, m1) = (self.last_m2, m2);
@@ -90,6 +88,13 @@ impl Margins {
         } else {
             0.0
         }
+    }
+
+    /// [`Margins::push`], keeping |S − T| for the disk margin too.
+    fn push_with_disk(&mut self, f: f64, l: Complex<f64>) {
+        self.push(f, l);
+        let balanced2 = (Complex::new(1.0, 0.0) - l).norm_sqr() / (l + 1.0).norm_sqr();
+        self.max_balanced2 = self.max_balanced2.max(balanced2);
     }
 
     /// The balanced disk margin α = 2 / max |S − T| (Blight, Dailey & Gangsaas 1994;
@@ -189,7 +194,7 @@ impl Walk {
         }
         self.tracking.push(f, lt);
         self.damping.push(f, ld);
-        self.input.push(f, l);
+        self.input.push_with_disk(f, l);
         if !self.started {
             self.started = true;
             self.peak_t2 = t2;
@@ -272,7 +277,7 @@ impl Walk {
 pub fn figures_of_loop(points: &[(f64, Complex<f64>)]) -> LoopMargins {
     let mut m = Margins::default();
     for &(f, l) in points {
-        m.push(f, l);
+        m.push_with_disk(f, l);
     }
     m.margins()
 }
