@@ -61,6 +61,11 @@ pub const MAX_HARMONICS: usize = 12;
 #[derive(Debug, Clone, Copy)]
 struct Harmonic {
     w_rad_per_s: f64,
+    /// The angle's offset, rad: moved when the oscillator is retuned, so its angle
+    /// `ω t + φ` stays continuous.
+    phase: f64,
+    /// Where it was put, rad/s (a retune stays within 10 % of it).
+    w0_rad_per_s: f64,
     /// 2μ / P̂(ω).
     gain: Complex<f64>,
     a: Complex<f64>,
@@ -174,6 +179,8 @@ impl InternalModel {
                 .zip(&rates)
                 .map(|(&(f, p), &mu)| Harmonic {
                     w_rad_per_s: 2.0 * PI * f,
+                    phase: 0.0,
+                    w0_rad_per_s: 2.0 * PI * f,
                     gain: Complex::new(2.0 * mu, 0.0) / p,
                     a: Complex::new(0.0, 0.0),
                 })
@@ -197,7 +204,7 @@ impl InternalModel {
     pub fn correction(&self, t_s: f64) -> [f64; 2] {
         self.axes.each_ref().map(|hs| {
             hs.iter()
-                .map(|h| (h.a * Complex::new(0.0, h.w_rad_per_s * t_s).exp()).re)
+                .map(|h| (h.a * Complex::new(0.0, h.w_rad_per_s * t_s + h.phase).exp()).re)
                 .sum()
         })
     }
@@ -213,9 +220,59 @@ impl InternalModel {
     pub fn update(&mut self, t_s: f64, error_um: [f64; 2]) {
         for (hs, e) in self.axes.iter_mut().zip(error_um) {
             for h in hs {
-                h.a += h.gain * e * Complex::new(0.0, -h.w_rad_per_s * t_s).exp();
+                h.a += h.gain * e * Complex::new(0.0, -(h.w_rad_per_s * t_s + h.phase)).exp();
             }
         }
+    }
+
+    /// Moves each oscillator to the nearest of `lines_hz` within 10 % of where it was
+    /// put (a line whose frequency drifts, as a tracking estimate follows it), at time
+    /// `t_s`: its angle stays continuous there, and its gain is re-taken from the path
+    /// at the new frequency (the same rate μ). Returns how many moved.
+    pub fn retune(
+        &mut self,
+        plant: &PlantModel,
+        designs: &[AxisDesign; 2],
+        feedback: bool,
+        dt_s: f64,
+        t_s: f64,
+        lines_hz: &[f64],
+    ) -> usize {
+        let mut moved = 0;
+        for (i, hs) in self.axes.iter_mut().enumerate() {
+            let axis = if i == 0 { &plant.x } else { &plant.y };
+            for h in hs.iter_mut() {
+                let f0 = h.w0_rad_per_s / (2.0 * PI);
+                let Some(f) = lines_hz
+                    .iter()
+                    .copied()
+                    .filter(|f| f.is_finite() && (f - f0).abs() <= 0.1 * f0)
+                    .min_by(|a, b| (a - f0).abs().total_cmp(&(b - f0).abs()))
+                else {
+                    continue;
+                };
+                let w = 2.0 * PI * f;
+                if w == h.w_rad_per_s {
+                    continue;
+                }
+                let old = correction_path(
+                    axis,
+                    &designs[i],
+                    feedback,
+                    dt_s,
+                    h.w_rad_per_s / (2.0 * PI),
+                );
+                let new = correction_path(axis, &designs[i], feedback, dt_s, f);
+                if new.norm() == 0.0 || !new.norm().is_finite() {
+                    continue;
+                }
+                h.gain = h.gain * old / new;
+                h.phase = (h.phase + (h.w_rad_per_s - w) * t_s).rem_euclid(2.0 * PI);
+                h.w_rad_per_s = w;
+                moved += 1;
+            }
+        }
+        moved
     }
 }
 

@@ -5,7 +5,9 @@
 
 use super::spec::{loop_spec, plan_loop};
 use super::{JobError, Observer, SetupError, safe_end};
-use crate::control::airborne::{Airborne, AirborneConfig, AirborneRun, AirborneTick, run_airborne};
+use crate::control::airborne::{
+    Airborne, AirborneConfig, AirborneRun, AirborneTick, PredictorKind, run_airborne,
+};
 use crate::control::controller::common_travel_um;
 use crate::control::{LoopSpec, Mode};
 use crate::session::Session;
@@ -22,6 +24,11 @@ pub struct AirborneSpec {
     pub centre_um: [f64; 2],
     /// The link's slew limit, V/s.
     pub link_slew_v_per_s: f64,
+    /// Which predictor the reported run's reference comes from.
+    pub predictor: PredictorKind,
+    /// Whether a second run with the oracle predictor follows a learned one (on the same
+    /// realisation of the motion), for `oracle_rms_um`.
+    pub oracle_beside: bool,
 }
 
 impl AirborneSpec {
@@ -39,6 +46,8 @@ impl AirborneSpec {
             config,
             centre_um,
             link_slew_v_per_s: session.hardware.slew_v_per_s,
+            predictor: PredictorKind::default(),
+            oracle_beside: true,
         })
     }
 }
@@ -46,18 +55,39 @@ impl AirborneSpec {
 /// Runs `spec` on `stage` (a host loop: the reference is predicted as it happens), each
 /// tick to `observer`, which may stop it; ends at 0 V, and a stage that does not get
 /// there fails the job.
+///
+/// With the learned predictor and [`AirborneSpec::oracle_beside`], the same loop then
+/// runs again on the same realisation of the motion with the oracle predictor (from
+/// 0 V, its ticks not observed), and its residual becomes `oracle_rms_um`: what knowing
+/// the disturbance would have been worth, measured, not assumed.
 pub fn run<S: Stage>(
     spec: &AirborneSpec,
     stage: &mut S,
     observer: &mut dyn Observer<AirborneTick>,
 ) -> Result<AirborneRun, JobError> {
-    let result = run_on(spec, stage, observer);
+    let mut stopped = false;
+    let mut watched = |t: &AirborneTick| {
+        let flow = observer.observe(t);
+        stopped |= flow.is_break();
+        flow
+    };
+    let result = run_on(spec, spec.predictor, stage, &mut watched);
     let safe = stage.go_safe();
-    safe_end(result, safe)
+    let mut run = safe_end(result, safe)?;
+    if spec.predictor == PredictorKind::Oracle {
+        run.figures.oracle_rms_um = Some(run.figures.residual_rms_um);
+    } else if spec.oracle_beside && !stopped {
+        let result = run_on(spec, PredictorKind::Oracle, stage, &mut super::unobserved);
+        let safe = stage.go_safe();
+        let oracle = safe_end(result, safe)?;
+        run.figures.oracle_rms_um = Some(oracle.figures.residual_rms_um);
+    }
+    Ok(run)
 }
 
 fn run_on<S: Stage>(
     spec: &AirborneSpec,
+    predictor: PredictorKind,
     stage: &mut S,
     observer: &mut dyn Observer<AirborneTick>,
 ) -> Result<AirborneRun, JobError> {
@@ -79,7 +109,8 @@ fn run_on<S: Stage>(
         1.0 / setup.control.control_rate_hz,
         spec.centre_um,
     )
-    .map_err(SetupError::from)?;
+    .map_err(SetupError::from)?
+    .with_predictor(predictor);
     let mut lp = setup.build(&mut *stage).map_err(SetupError::from)?;
     Ok(run_airborne(&mut lp, &mut air, &mut |t| {
         observer.observe(t).is_continue()

@@ -19,6 +19,10 @@ pub struct LearnSpec {
     pub track: TrackSpec,
     /// Updates (trials: one more).
     pub iterations: usize,
+    /// Whether every trial runs on the one stage, starting where the last trial left it
+    /// (at 0 V, with whatever hysteresis, creep and drift it carries), as on a rig; the
+    /// default. Without it each trial opens a fresh stage at rest.
+    pub continuous: bool,
 }
 
 /// One finished trial: its number (0 without correction), how many are planned, and its
@@ -50,7 +54,11 @@ impl LearnSpec {
                 what: "learning".into(),
             });
         }
-        Ok(Self { track, iterations })
+        Ok(Self {
+            track,
+            iterations,
+            continuous: true,
+        })
     }
 
     /// The learner (its Q-filter) for this run, on the measured plant.
@@ -76,29 +84,55 @@ impl LearnSpec {
     }
 }
 
-/// Runs the learning: trial `k` on the stage `stage_for(k)` opens (fresh, at rest; on a
-/// simulated stage its noise seed moved on by `k`, as repeated runs on a rig draw fresh
-/// noise), each finished trial to `observer` (which may stop the learning: the trials
-/// so far are kept). A trial that trips or faults ends the job with its error.
+/// Runs the learning, each finished trial to `observer` (which may stop the learning:
+/// the trials so far are kept). With [`LearnSpec::continuous`] every trial runs on the
+/// stage `stage_for(0)` opens, each from where the last left it; otherwise trial `k` runs
+/// on the stage `stage_for(k)` opens (fresh, at rest; on a simulated stage its noise
+/// seed moved on by `k`, as repeated runs on a rig draw fresh noise). A trial that trips
+/// or faults ends the job with its error.
 pub fn run_learning<S: Stage>(
     spec: &LearnSpec,
     stage_for: &mut dyn FnMut(u64) -> Result<S, JobError>,
     observer: &mut dyn Observer<Trial>,
 ) -> Result<Learned, JobError> {
+    run_learning_carried(spec, stage_for, observer).map(|(learned, _)| learned)
+}
+
+/// [`run_learning`], handing back the stage the continuous trials ran on (`None` for
+/// fresh trials): the run that replays the table then starts where the last trial left
+/// it, as it would on a rig, not on a stage the learning never saw.
+pub fn run_learning_carried<S: Stage>(
+    spec: &LearnSpec,
+    stage_for: &mut dyn FnMut(u64) -> Result<S, JobError>,
+    observer: &mut dyn Observer<Trial>,
+) -> Result<(Learned, Option<S>), JobError> {
     let learner = spec.learner()?;
     let ticks = spec.ticks();
     let of = spec.iterations + 1;
     let halted = Cell::new(false);
     let mut trial_no = 0u64;
+    let mut shared: Option<S> = None;
     let mut trial = |c: &[[f64; 2]]| -> Result<(Iteration, Vec<[f64; 2]>), JobError> {
         if halted.get() {
             return Err(JobError::Stopped);
         }
         let mut track = spec.track.clone();
         track.corrections = Some(Arc::new(c.to_vec()));
-        let mut stage = stage_for(trial_no)?;
+        let mut fresh;
+        let stage = if spec.continuous {
+            if shared.is_none() {
+                shared = Some(stage_for(0)?);
+            }
+            match shared.as_mut() {
+                Some(s) => s,
+                None => return Err(JobError::failed("learning", "no stage")),
+            }
+        } else {
+            fresh = stage_for(trial_no)?;
+            &mut fresh
+        };
         let mut errors = Vec::with_capacity(ticks);
-        let out = run(&track, &mut stage, &mut |s: &crate::control::Sample| {
+        let out = run(&track, stage, &mut |s: &crate::control::Sample| {
             errors.push(s.error_um);
             ControlFlow::Continue(())
         })?;
@@ -127,8 +161,10 @@ pub fn run_learning<S: Stage>(
             }
         },
     );
+    drop(trial);
     match result {
         Ok(_) if halted.get() => Err(JobError::Stopped),
-        r => r,
+        Ok(learned) => Ok((learned, shared)),
+        Err(e) => Err(e),
     }
 }

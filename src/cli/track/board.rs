@@ -48,7 +48,15 @@ pub(super) fn track_on_board(
         axes: piezo_workbench::control::trajectory::Axes::X,
         ..args.clone()
     };
-    let host = run(session, &host_args, "sim", false, &[], &mut |_| {})?;
+    let host = run(
+        session,
+        &host_args,
+        "sim",
+        &mut None,
+        false,
+        &[],
+        &mut |_| {},
+    )?;
     #[derive(serde::Serialize)]
     struct Report<'a> {
         stage: &'a str,

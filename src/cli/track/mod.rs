@@ -58,6 +58,8 @@ pub struct TrackArgs {
     /// Airborne: the pixel pitch the residual is also given in, µm.
     #[arg(long, default_value_t = 4.6)]
     pub pixel_um: f64,
+    #[command(flatten)]
+    pub air: airborne::AirborneArgs,
     /// How long a step (or a ramp) is held after it, s (reported: `drift_pct`, the
     /// position's change from 0.5 s after it lands to the end, as % of the step).
     #[arg(long)]
@@ -72,6 +74,10 @@ pub struct TrackArgs {
     /// Learn a feedforward correction over N iterations (ILC) before the reported run.
     #[arg(long, value_name = "N")]
     pub learn: Option<usize>,
+    /// Learning: run every trial on the one stage, each from where the last left it, as
+    /// on a rig (`true`, the default), or each on a fresh stage at rest (`false`).
+    #[arg(long, value_name = "BOOL", default_value_t = true, action = clap::ArgAction::Set)]
+    pub learn_continuous: bool,
     /// Replay the correction learned on this trajectory and controller (the session's
     /// `learned` table) without learning.
     #[arg(long, conflicts_with = "learn")]
@@ -128,6 +134,7 @@ pub fn run(
     session: &Session,
     args: &TrackArgs,
     stage: &str,
+    carried: &mut Option<Box<dyn piezo_workbench::stage::Stage>>,
     keep: bool,
     corrections: &[[f64; 2]],
     sink: &mut dyn FnMut(&Sample),
@@ -137,7 +144,11 @@ pub fn run(
     if !corrections.is_empty() {
         spec.corrections = Some(std::sync::Arc::new(corrections.to_vec()));
     }
-    let mut stage = open_stage(stage, session)?;
+    // A stage that continuous learning ran on carries on; otherwise a fresh one.
+    let mut stage = match carried.take() {
+        Some(s) => s,
+        None => open_stage(stage, session)?,
+    };
     let out = piezo_workbench::jobs::track::run(&spec, &mut stage, &mut |s: &Sample| {
         sink(s);
         ControlFlow::Continue(())
@@ -176,8 +187,18 @@ struct TrackJson<'a> {
     bound_instant_rms_um: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     above_tenth_px_pct: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    predictor: Option<&'static str>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    oracle_rms_um: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    convergence_s: Option<f64>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     iterations: Vec<Iteration>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    trial0_rms_um: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    gain_over_trial0: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     radial_max_um: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -225,8 +246,10 @@ pub fn track(
     };
     let mut corrections = Vec::new();
     let mut iterations = Vec::new();
+    let mut carried = None;
     if let Some(n) = args.learn {
-        let table = learn(&session, args, stage, n)?;
+        let (table, stage_after) = learn(&session, args, stage, n)?;
+        carried = stage_after;
         corrections = table.corrections();
         iterations = table.iterations.clone();
         if let Some(path) = &args.save_session {
@@ -245,8 +268,25 @@ pub fn track(
         corrections = spec.corrections.map(|c| c.to_vec()).unwrap_or_default();
     }
     let r = match out {
-        Some(out) => run_to_file(&session, args, stage, keep, &corrections, out, &mut observe)?,
-        None => run(&session, args, stage, keep, &corrections, &mut observe)?,
+        Some(out) => run_to_file(
+            &session,
+            args,
+            stage,
+            &mut carried,
+            keep,
+            &corrections,
+            out,
+            &mut observe,
+        )?,
+        None => run(
+            &session,
+            args,
+            stage,
+            &mut carried,
+            keep,
+            &corrections,
+            &mut observe,
+        )?,
     };
     let drift_pct = drift.as_ref().and_then(Drift::pct);
     report(args, json, &r, Some(&planned), drift_pct, None, iterations)
@@ -317,6 +357,13 @@ fn report(
         bound_peak_um: air.map(|a| a.bound_peak_um),
         bound_instant_rms_um: air.map(|a| a.bound_instant_rms_um),
         above_tenth_px_pct: air.map(|a| a.above_tenth_px_pct),
+        predictor: air.map(|a| piezo_workbench::choice::Choice::name(a.predictor)),
+        oracle_rms_um: air.and_then(|a| a.oracle_rms_um),
+        convergence_s: air.and_then(|a| a.convergence_s),
+        trial0_rms_um: iterations.first().map(|i| i.e_rms_um),
+        gain_over_trial0: iterations
+            .first()
+            .map(|i| i.e_rms_um / m.rms_err_x_um.max(m.rms_err_y_um)),
         iterations,
         radial_max_um: m.radial_max_um,
         radial_rms_um: m.radial_rms_um,
@@ -408,21 +455,23 @@ fn report(
 }
 
 /// Learns a correction for this trajectory and controller over `iterations` updates
-/// through the job layer ([`piezo_workbench::jobs::learn`]), each trial from rest; on the
-/// simulated stage each trial draws fresh noise (its seed moves on), as repeated runs on
-/// a rig would. Prints each trial's figures to stderr.
+/// through the job layer ([`piezo_workbench::jobs::learn`]): by default every trial on the
+/// one stage, from where the last left it; with `--learn-continuous false` each from
+/// rest on a fresh stage whose noise seed moves on. Prints each trial's figures to
+/// stderr.
 fn learn(
     session: &Session,
     args: &TrackArgs,
     stage: &str,
     iterations: usize,
-) -> Result<LearnedTable> {
+) -> Result<(LearnedTable, Option<Box<dyn piezo_workbench::stage::Stage>>)> {
     use piezo_workbench::jobs::JobError;
-    use piezo_workbench::jobs::learn::{LearnSpec, Trial, run_learning};
-    let spec = LearnSpec::new(
+    use piezo_workbench::jobs::learn::{LearnSpec, Trial, run_learning_carried};
+    let mut spec = LearnSpec::new(
         TrackSpec::from_request(session, &args.request())?,
         iterations,
     )?;
+    spec.continuous = args.learn_continuous;
     eprintln!(
         "learning over {iterations} iterations ({} ticks a trial, Q-filter corner {:.0} Hz)",
         spec.ticks(),
@@ -433,7 +482,7 @@ fn learn(
         s.stage.seed = s.stage.seed.wrapping_add(trial);
         open_stage(stage, &s).map_err(|e| JobError::failed("learning", format!("{e:#}")))
     };
-    let out = run_learning(&spec, &mut stage_for, &mut |t: &Trial| {
+    let (out, stage_after) = run_learning_carried(&spec, &mut stage_for, &mut |t: &Trial| {
         eprintln!(
             "  trial {:>2}: rms {:.4} µm, max {:.4} µm",
             t.trial, t.iteration.e_rms_um, t.iteration.e_max_um
@@ -444,5 +493,8 @@ fn learn(
         eprintln!("{why}");
     }
     let traj = spec.track.trajectory.clone();
-    Ok(out.into_table(traj, args.mode, session.control.control_rate_hz))
+    Ok((
+        out.into_table(traj, args.mode, session.control.control_rate_hz),
+        stage_after,
+    ))
 }

@@ -60,9 +60,12 @@ use super::metrics::TrackingAccumulator;
 use crate::filters::Biquad;
 use crate::stage::Stage;
 
+mod learned;
+mod motion;
 mod predictor;
 mod report;
 mod runner;
+pub use learned::{LearnedPredictor, LineEstimate, SampledShape};
 use predictor::{Spectrum, high_pass, noise_power};
 pub use report::{
     AirborneAccumulator, AirborneFigures, AirborneRecorder, AirborneReport, BANDS_PER_DECADE,
@@ -134,6 +137,42 @@ pub struct AirborneConfig {
     pub predictor_noise_um: f64,
     /// Pixel pitch, µm (the residual is also given in pixels).
     pub pixel_um: f64,
+    /// How far the rotor's speed wanders (a slow random walk), ± % of `rotor_hz`.
+    #[serde(default = "default_rotor_wander_pct")]
+    pub rotor_wander_pct: f64,
+    /// How far the structural line drifts over the run (linearly, from − to +), % of
+    /// `line_hz`.
+    #[serde(default = "default_line_drift_pct")]
+    pub line_drift_pct: f64,
+    /// The random band's rms from half way through the measured run, times what it was
+    /// before (`random_rms_um` stays the run's rms: the gust moves power into the second
+    /// half).
+    #[serde(default = "default_gust_factor")]
+    pub gust_factor: f64,
+}
+
+fn default_rotor_wander_pct() -> f64 {
+    2.0
+}
+
+fn default_line_drift_pct() -> f64 {
+    5.0
+}
+
+fn default_gust_factor() -> f64 {
+    2.0
+}
+
+impl AirborneConfig {
+    /// The preset with nothing moving: no rotor wander, no line drift, no gust.
+    pub fn stationary(self) -> Self {
+        Self {
+            rotor_wander_pct: 0.0,
+            line_drift_pct: 0.0,
+            gust_factor: 1.0,
+            ..self
+        }
+    }
 }
 
 impl Default for AirborneConfig {
@@ -154,6 +193,38 @@ impl Default for AirborneConfig {
             gyro_noise_um: 0.001,
             predictor_noise_um: 0.001,
             pixel_um: 4.6,
+            rotor_wander_pct: default_rotor_wander_pct(),
+            line_drift_pct: default_line_drift_pct(),
+            gust_factor: default_gust_factor(),
+        }
+    }
+}
+
+/// Which predictor the stage's reference comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PredictorKind {
+    /// Designed from the gyro's own samples alone ([`LearnedPredictor`]).
+    #[default]
+    Learned,
+    /// Designed from the preset's settings (the lines, their wander, the band): the
+    /// oracle, which gives the bound.
+    Oracle,
+}
+
+impl crate::choice::Choice for PredictorKind {
+    const WHAT: &'static str = "predictor";
+    const ALL: &'static [Self] = &[PredictorKind::Learned, PredictorKind::Oracle];
+    fn name(self) -> &'static str {
+        match self {
+            PredictorKind::Learned => "learned",
+            PredictorKind::Oracle => "oracle",
+        }
+    }
+    fn help(self) -> &'static str {
+        match self {
+            PredictorKind::Learned => "designed from the gyro's samples alone",
+            PredictorKind::Oracle => "designed from the preset's own settings (the bound's)",
         }
     }
 }
@@ -202,6 +273,11 @@ pub struct Airborne {
     spectrum: Spectrum,
     /// Predictor weights per horizon and design noise (their bits, s and µm).
     weights: Mutex<HashMap<WeightKey, std::sync::Arc<Vec<f64>>>>,
+    /// The learned predictor, fed the gyro's readings up to the current tick, when the
+    /// reference comes from it.
+    learned: Option<LearnedPredictor>,
+    /// The readings fed to it so far (ticks from the record's start).
+    fed: usize,
 }
 
 impl Airborne {
@@ -227,6 +303,9 @@ impl Airborne {
         check("pixel_um", config.pixel_um, 1e-3, 1e3)?;
         check("gyro_noise_um", config.gyro_noise_um, 1e-6, 10.0)?;
         check("random_rms_um", config.random_rms_um, 0.0, 100.0)?;
+        check("rotor_wander_pct", config.rotor_wander_pct, 0.0, 20.0)?;
+        check("line_drift_pct", config.line_drift_pct, 0.0, 20.0)?;
+        check("gust_factor", config.gust_factor, 0.0, 10.0)?;
         let [lo_hz, hi_hz] = config.random_band_hz;
         check("random_band_hz[0]", lo_hz, 1e-3, 0.45 / dt_s)?;
         check("random_band_hz[1]", hi_hz, lo_hz, 0.45 / dt_s)?;
@@ -234,96 +313,12 @@ impl Airborne {
         let latency_ticks = config.latency_s / dt_s;
         let history = PREDICTOR_TAPS + latency_ticks.ceil() as usize + 2;
         let ticks = history + ((ramp_in_s + config.duration_s) / dt_s).ceil() as usize + 16;
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
-        let phase = Uniform::new(0.0, 2.0 * PI).map_err(|_| AirborneError::Predictor)?;
-        let lines = |rng: &mut Xoshiro256PlusPlus| -> Vec<(f64, f64, f64)> {
-            let mut v = vec![
-                (config.drift_um, config.drift_hz, phase.sample(rng)),
-                (config.rotor_um, config.rotor_hz, phase.sample(rng)),
-                (
-                    config.rotor_um * config.rotor_harmonics[0],
-                    2.0 * config.rotor_hz,
-                    phase.sample(rng),
-                ),
-                (
-                    config.rotor_um * config.rotor_harmonics[1],
-                    3.0 * config.rotor_hz,
-                    phase.sample(rng),
-                ),
-                (config.line_um, config.line_hz, phase.sample(rng)),
-            ];
-            v.retain(|l| l.0 != 0.0);
-            v
-        };
-        let axis_lines = [lines(&mut rng), lines(&mut rng)];
-        // Band-limited noise per axis, scaled to the rms over the whole record.
-        let band = || {
-            (
-                high_pass(lo_hz, dt_s),
-                Biquad::resonant_low_pass(hi_hz, std::f64::consts::FRAC_1_SQRT_2, dt_s),
-            )
-        };
-        let mut noise = [vec![0.0; ticks], vec![0.0; ticks]];
-        for n in &mut noise {
-            let (mut hp, mut lp) = band();
-            // Settle the filters first.
-            for _ in 0..(2.0 / (lo_hz * dt_s)) as usize {
-                let w: f64 = StandardNormal.sample(&mut rng);
-                lp.step(hp.step(w));
-            }
-            for v in n.iter_mut() {
-                let w: f64 = StandardNormal.sample(&mut rng);
-                *v = lp.step(hp.step(w));
-            }
-            let rms = (n.iter().map(|v| v * v).sum::<f64>() / ticks as f64).sqrt();
-            let k = if rms > 0.0 {
-                config.random_rms_um / rms
-            } else {
-                0.0
-            };
-            n.iter_mut().for_each(|v| *v *= k);
-        }
-        let t0 = -(history as f64) * dt_s;
-        let motion_at = |axis: usize, t: f64, k: usize| {
-            axis_lines[axis]
-                .iter()
-                .map(|(a, f, p)| a * (2.0 * PI * f * t + p).sin())
-                .sum::<f64>()
-                + noise[axis][k]
-        };
-        let motion_um: Vec<[f64; 2]> = (0..ticks)
-            .map(|k| {
-                let t = t0 + k as f64 * dt_s;
-                [motion_at(0, t, k), motion_at(1, t, k)]
-            })
-            .collect();
-        // The gyro: the motion `latency` late (linear between ticks), plus its noise.
-        let gyro_um: Vec<[f64; 2]> = (0..ticks)
-            .map(|k| {
-                let x = k as f64 - latency_ticks;
-                let i = x.floor().max(0.0) as usize;
-                let w = x - x.floor();
-                let at = |axis: usize| {
-                    let a = motion_um[i.min(ticks - 1)][axis];
-                    let b = motion_um[(i + 1).min(ticks - 1)][axis];
-                    a + w * (b - a)
-                };
-                let n0: f64 = StandardNormal.sample(&mut rng);
-                let n1: f64 = StandardNormal.sample(&mut rng);
-                [
-                    at(0) + config.gyro_noise_um * n0,
-                    at(1) + config.gyro_noise_um * n1,
-                ]
-            })
-            .collect();
-        // The motion's spectrum: the lines (the drift's phase aside, all axes alike) and
-        // the noise through its band; the gyro's noise is added in the design.
+        let motion::Realisation {
+            motion_um,
+            gyro_um,
+            spectrum,
+        } = motion::realise(&config, dt_s, history, ticks, ramp_in_s)?;
         let max_lag = PREDICTOR_TAPS + latency_ticks.ceil() as usize + 64;
-        let spectrum = Spectrum {
-            lines: axis_lines[0].iter().map(|(a, f, _)| (*a, *f)).collect(),
-            noise: noise_power(lo_hz, hi_hz, dt_s, config.random_rms_um),
-            dt_s,
-        };
         let autocorrelation = spectrum.autocorrelation(max_lag, &|_| 1.0, 0.0);
         Ok(Self {
             config,
@@ -337,7 +332,54 @@ impl Airborne {
             penalty: vec![0.0; max_lag + 1],
             spectrum,
             weights: Mutex::new(HashMap::new()),
+            learned: None,
+            fed: 0,
         })
+    }
+
+    /// The same realisation with its reference from `kind`. The learned predictor is
+    /// fed the readings before the run (as much history as the oracle's taps need).
+    pub fn with_predictor(mut self, kind: PredictorKind) -> Self {
+        self.learned = match kind {
+            PredictorKind::Oracle => None,
+            PredictorKind::Learned => {
+                let mut p = LearnedPredictor::new(self.dt_s, self.config.latency_s);
+                for g in &self.gyro_um[..self.history] {
+                    p.observe(*g);
+                }
+                p.start();
+                Some(p)
+            }
+        };
+        self.fed = self.history;
+        self
+    }
+
+    /// Which predictor the reference comes from.
+    pub fn predictor(&self) -> PredictorKind {
+        if self.learned.is_some() {
+            PredictorKind::Learned
+        } else {
+            PredictorKind::Oracle
+        }
+    }
+
+    /// The learned predictor, when the reference comes from it.
+    pub fn learned(&self) -> Option<&LearnedPredictor> {
+        self.learned.as_ref()
+    }
+
+    /// Feeds the learned predictor the gyro's readings up to tick `k` (the newest the
+    /// loop may use at that tick); nothing for the oracle.
+    pub fn read_gyro_to(&mut self, k: usize) {
+        let Some(p) = self.learned.as_mut() else {
+            return;
+        };
+        let last = (self.history + k).min(self.gyro_um.len() - 1);
+        while self.fed <= last {
+            p.observe(self.gyro_um[self.fed]);
+            self.fed += 1;
+        }
     }
 
     /// The lines of the motion's spectrum, Hz: the rotor, its harmonics and the
@@ -384,6 +426,11 @@ impl Airborne {
     /// [`AirborneConfig::predictor_noise_um`] (at least the gyro's own), which keeps its
     /// gain above the motion's band low.
     pub fn predicted_um(&self, k: usize, ahead_s: f64) -> [f64; 2] {
+        if let Some(p) = &self.learned {
+            // Fed up to tick k by `read_gyro_to`: its newest reading is this tick's.
+            let e = p.predict_um(ahead_s);
+            return [self.centre_um[0] + e[0], self.centre_um[1] + e[1]];
+        }
         self.apply(
             &self.weights_for(ahead_s, self.reference_noise_um(), true),
             k,

@@ -4,6 +4,9 @@
 
 use super::*;
 
+/// Points of the stage's shape handed to the learned predictor, 0 to Nyquist.
+const SHAPE_GRID: usize = 4096;
+
 impl Airborne {
     /// Shapes the reference predictor for the stage that will follow it, and returns
     /// the penalty weight chosen.
@@ -33,6 +36,23 @@ impl Airborne {
         let dt = self.dt_s;
         let shape =
             |f: f64| hp.response(f, dt).0.powi(2) * (limits.drive_um_per_um)(f).max(1.0).powi(2);
+        if let Some(learned) = self.learned.as_mut() {
+            // The learned predictor re-chooses its own weight at each design, on its own
+            // estimate of the spectrum; it gets the stage's shape on a grid.
+            let nyquist = 0.5 / dt;
+            let grid = |g: &dyn Fn(f64) -> f64| -> Vec<f64> {
+                (0..=SHAPE_GRID)
+                    .map(|i| g(nyquist * i as f64 / SHAPE_GRID as f64))
+                    .collect()
+            };
+            learned.set_shape(super::SampledShape {
+                shape: grid(&shape),
+                drive: grid(&|f| (limits.drive_um_per_um)(f).max(1.0)),
+                volts_per_um: limits.volts_per_um,
+                step_limit_v: limits.step_limit_v,
+                advance_s: limits.advance_s,
+            });
+        }
         let unit = self.spectrum.autocorrelation(
             self.penalty.len() - 1,
             &shape,

@@ -21,7 +21,22 @@ pub struct AirborneFigures {
     pub bound_instant_rms_um: f64,
     /// Share of the time either axis's residual is over 0.1 pixel, %.
     pub above_tenth_px_pct: f64,
+    /// Which predictor the reference came from.
+    pub predictor: PredictorKind,
+    /// The same loop's residual with the oracle predictor, rms, µm, where it was run
+    /// beside (see [`crate::jobs::airborne`]).
+    pub oracle_rms_um: Option<f64>,
+    /// When the residual's moving rms (over [`CONVERGENCE_WINDOW_S`], the worse axis)
+    /// first stays within 1.2× of its final value (the rms over the run's last
+    /// quarter), s after the ramp-in: the end of the first window of that streak.
+    pub convergence_s: Option<f64>,
 }
+
+/// The moving rms's window for [`AirborneFigures::convergence_s`], s.
+pub const CONVERGENCE_WINDOW_S: f64 = 0.5;
+
+/// The blocks the moving rms is kept in, s.
+const BLOCK_S: f64 = 0.01;
 
 /// Accumulates an airborne run's residuals as the ticks arrive.
 #[derive(Debug, Clone, Default)]
@@ -34,6 +49,11 @@ pub struct AirborneAccumulator {
     bound_peak: f64,
     above: usize,
     pixel_um: f64,
+    predictor: PredictorKind,
+    /// Sums of squares per [`BLOCK_S`] block, per axis, and the ticks in the open block.
+    blocks: Vec<[f64; 2]>,
+    in_block: usize,
+    block_ticks: usize,
 }
 
 impl AirborneAccumulator {
@@ -45,6 +65,16 @@ impl AirborneAccumulator {
         }
     }
 
+    /// Counts ticks of `dt_s` into the convergence blocks.
+    pub fn set_period(&mut self, dt_s: f64) {
+        self.block_ticks = (BLOCK_S / dt_s).round().max(1.0) as usize;
+    }
+
+    /// Names the predictor the reference came from.
+    pub fn set_predictor(&mut self, predictor: PredictorKind) {
+        self.predictor = predictor;
+    }
+
     /// One measured tick: the stage's residual and the bound's two, µm.
     pub fn push(&mut self, residual_um: [f64; 2], bound_um: [f64; 2], instant_um: [f64; 2]) {
         self.n += 1;
@@ -52,6 +82,16 @@ impl AirborneAccumulator {
             self.sum_sq[i] += residual_um[i] * residual_um[i];
             self.bound_sq[i] += bound_um[i] * bound_um[i];
             self.instant_sq[i] += instant_um[i] * instant_um[i];
+        }
+        if self.block_ticks > 0 {
+            if self.in_block == 0 {
+                self.blocks.push([0.0, 0.0]);
+            }
+            if let Some(b) = self.blocks.last_mut() {
+                b[0] += residual_um[0] * residual_um[0];
+                b[1] += residual_um[1] * residual_um[1];
+            }
+            self.in_block = (self.in_block + 1) % self.block_ticks;
         }
         let worst = residual_um[0].abs().max(residual_um[1].abs());
         self.peak = self.peak.max(worst);
@@ -76,7 +116,40 @@ impl AirborneAccumulator {
             bound_peak_um: self.bound_peak,
             bound_instant_rms_um: rms(self.instant_sq),
             above_tenth_px_pct: 100.0 * self.above as f64 / n,
+            predictor: self.predictor,
+            oracle_rms_um: None,
+            convergence_s: self.convergence_s(),
         }
+    }
+
+    /// See [`AirborneFigures::convergence_s`]; `None` for a run shorter than four
+    /// windows.
+    fn convergence_s(&self) -> Option<f64> {
+        let per = (CONVERGENCE_WINDOW_S / BLOCK_S).round() as usize;
+        // Whole blocks only.
+        let full = if self.in_block == 0 {
+            self.blocks.len()
+        } else {
+            self.blocks.len().saturating_sub(1)
+        };
+        if self.block_ticks == 0 || full < 4 * per {
+            return None;
+        }
+        let blocks = &self.blocks[..full];
+        let rms = |bs: &[[f64; 2]]| {
+            let n = (bs.len() * self.block_ticks) as f64;
+            let s = bs
+                .iter()
+                .fold([0.0, 0.0], |a, b| [a[0] + b[0], a[1] + b[1]]);
+            (s[0] / n).sqrt().max((s[1] / n).sqrt())
+        };
+        let last = rms(&blocks[full - full / 4..]);
+        // The last window that is over 1.2× the final value; the streak starts after it.
+        let over = (per..=full)
+            .rev()
+            .find(|&end| rms(&blocks[end - per..end]) > 1.2 * last);
+        let end = over.map_or(per, |e| e + 1);
+        Some(end as f64 * BLOCK_S)
     }
 }
 

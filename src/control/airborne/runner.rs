@@ -42,6 +42,27 @@ pub fn shape_for_loop<S: Stage>(lp: &ClosedLoop<S>, air: &mut Airborne) -> Optio
     }))
 }
 
+/// How many seconds of readings the learned predictor's lines are taken from before
+/// the internal model is put at them (a window that resolves the rotor's harmonics).
+pub const LINES_TRAINING_S: f64 = 1.0;
+
+/// Both axes' lines as one list: lines within 2 % of each other are one (their mean).
+fn merged_lines(lines: &[Vec<f64>; 2]) -> Vec<f64> {
+    let mut all: Vec<f64> = lines.iter().flatten().copied().collect();
+    all.sort_by(f64::total_cmp);
+    let mut out: Vec<(f64, usize)> = Vec::new();
+    for f in all {
+        match out.last_mut() {
+            Some((m, n)) if (f - *m / *n as f64).abs() <= 0.02 * f => {
+                *m += f;
+                *n += 1;
+            }
+            _ => out.push((f, 1)),
+        }
+    }
+    out.into_iter().map(|(m, n)| m / n as f64).collect()
+}
+
 /// One tick of an airborne run.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AirborneTick {
@@ -68,6 +89,10 @@ pub struct AirborneRun {
     pub figures: AirborneFigures,
     /// The reference predictor's penalty weight, where it was shaped for the stage.
     pub penalty_weight: Option<f64>,
+    /// The learned predictor's lines at each of its designs (empty for the oracle).
+    pub learned_lines: Vec<LineEstimate>,
+    /// The lines the internal model was put at, Hz, and when, s after the run's start.
+    pub internal_lines: Option<(f64, Vec<f64>)>,
 }
 
 /// Runs the preset through a loop: each tick the loop follows the predictor's estimate
@@ -80,33 +105,70 @@ pub fn run_airborne<S: Stage>(
     sink: &mut dyn FnMut(&AirborneTick) -> bool,
 ) -> AirborneRun {
     let penalty_weight = shape_for_loop(lp, air);
-    let air: &Airborne = air;
     let dt = lp.dt_s();
     let t0 = lp.time_s();
     let start_um = lp.measured_um();
     let mut residuals = AirborneAccumulator::new(air.config().pixel_um);
+    residuals.set_predictor(air.predictor());
+    residuals.set_period(dt);
     let mut tracking = TrackingAccumulator::new(air.config().drift_um.max(1.0), None, None);
     let ramp_ticks = (air.ramp_in_s() / dt).round() as usize;
-    // Under the dynamic controller the spectrum's lines get an internal model.
-    let lines = air.lines_hz();
-    let lowest_hz = lines.iter().copied().fold(f64::INFINITY, f64::min);
     let stroke_um = 2.0 * air.config().drift_um.max(1.0);
-    let mut internal = match (lp.mode(), lp.plant()) {
-        (Mode::Dynamic, Some(plant)) if lowest_hz.is_finite() => Some((
-            InternalModel::at_lines(plant, &lp.config().designs(), true, dt, &lines),
-            Watch::new(lowest_hz, dt, stroke_um),
-        )),
-        _ => None,
-    };
     let mut warnings = Vec::new();
-    if internal.as_ref().is_some_and(|(im, _)| !im.is_active()) {
-        internal = None;
-        warnings.push(
-            "no internal model at the motion's lines: this loop leaves a lightly damped mode in the correction path (it peaks over 20 dB on the measured model); a damping structure (irc, ppf) takes one"
-                .to_owned(),
-        );
-    }
+    // Under the dynamic controller the spectrum's lines get an internal model: the
+    // oracle's from the settings at the start, the learned predictor's once it has
+    // [`LINES_TRAINING_S`] of readings.
+    let mut internal: Option<(InternalModel, Watch)> = None;
+    let mut internal_lines = None;
+    let mut designs_seen = 0;
+    let mut bank_due = lp.mode() == Mode::Dynamic && lp.plant().is_some();
     for k in 0..air.ticks() {
+        air.read_gyro_to(k);
+        if bank_due {
+            let lines = match air.learned() {
+                None => Some(air.lines_hz()),
+                Some(p) if p.window_s() >= LINES_TRAINING_S => {
+                    Some(merged_lines(&p.current_lines_hz()))
+                }
+                Some(_) => None,
+            };
+            if let (Some(lines), Some(plant)) = (lines, lp.plant()) {
+                bank_due = false;
+                let lowest_hz = lines.iter().copied().fold(f64::INFINITY, f64::min);
+                if lowest_hz.is_finite() {
+                    internal_lines = Some((k as f64 * dt, lines.clone()));
+                    let im =
+                        InternalModel::at_lines(plant, &lp.config().designs(), true, dt, &lines);
+                    if im.is_active() {
+                        internal = Some((im, Watch::new(lowest_hz, dt, stroke_um)));
+                    } else {
+                        warnings.push(
+                            "no internal model at the motion's lines: this loop leaves a lightly damped mode in the correction path (it peaks over 20 dB on the measured model); a damping structure (irc, ppf) takes one"
+                                .to_owned(),
+                        );
+                    }
+                }
+            }
+        }
+        // The learned lines move with the rotor and the structure: each new design
+        // retunes the oscillators to them.
+        let designs = air.learned().map_or(0, |p| p.designs());
+        if designs != designs_seen {
+            designs_seen = designs;
+            if let (Some((im, _)), Some(p), Some(plant)) =
+                (internal.as_mut(), air.learned(), lp.plant())
+            {
+                im.retune(
+                    plant,
+                    &lp.config().designs(),
+                    true,
+                    dt,
+                    k as f64 * dt,
+                    &merged_lines(&p.current_lines_hz()),
+                );
+            }
+        }
+        let air: &Airborne = air;
         let now = k as f64 * dt;
         let c = internal
             .as_ref()
@@ -160,6 +222,15 @@ pub fn run_airborne<S: Stage>(
             mode: lp.mode(),
         },
         figures: residuals.finish(),
-        penalty_weight,
+        // The learned predictor chose its own at its last design.
+        penalty_weight: match air.learned() {
+            Some(p) => p.penalty_weights().into_iter().flatten().reduce(f64::max),
+            None => penalty_weight,
+        },
+        learned_lines: air
+            .learned()
+            .map(|p| p.lines().to_vec())
+            .unwrap_or_default(),
+        internal_lines,
     }
 }
