@@ -161,7 +161,6 @@ pub fn run_learning_carried<S: Stage>(
             }
         },
     );
-    drop(trial);
     match result {
         Ok(_) if halted.get() => Err(JobError::Stopped),
         Ok(learned) => Ok((learned, shared)),
