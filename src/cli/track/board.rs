@@ -51,8 +51,7 @@ pub(super) fn track_on_board(
     let host = run(
         session,
         &host_args,
-        "sim",
-        &mut None,
+        &mut StageSource::fresh("sim"),
         false,
         &[],
         &mut |_| {},

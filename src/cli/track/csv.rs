@@ -8,8 +8,7 @@ use super::*;
 pub(super) fn run_to_file(
     session: &Session,
     args: &TrackArgs,
-    stage: &str,
-    carried: &mut Option<Box<dyn piezo_workbench::stage::Stage>>,
+    stage: &mut StageSource<'_>,
     keep: bool,
     corrections: &[[f64; 2]],
     path: &Path,
@@ -22,7 +21,7 @@ pub(super) fn run_to_file(
     ];
     // The trips are known only at the end; they are in the printed figures.
     stream_csv(path, &header, |rows| {
-        run(session, args, stage, carried, keep, corrections, &mut |s| {
+        run(session, args, stage, keep, corrections, &mut |s| {
             observe(s);
             rows.row(|mut w| write_sample_row(&mut w, s));
         })

@@ -130,11 +130,33 @@ pub fn trajectory(args: &TrackArgs, models: &[BoucWenParams; 2]) -> Result<Traje
 /// figures are computed as the run goes, so memory stays flat however long it is; `keep`
 /// also keeps the ticks in the record (a step run needs them for its step figures).
 /// What the gate predicted goes to stderr (not for learning trials, which run quietly).
+/// Where a run's stage comes from: the stage continuous learning ran on, when there is
+/// one (it carries on where the last trial left it), or a fresh one opened from `url`.
+pub struct StageSource<'a> {
+    /// The stage's URL (`sim`, `class:…`, `pyrpl://…`, …).
+    pub url: &'a str,
+    /// A stage already open.
+    pub carried: Option<Box<dyn piezo_workbench::stage::Stage>>,
+}
+
+impl<'a> StageSource<'a> {
+    /// A fresh stage from `url`.
+    pub fn fresh(url: &'a str) -> Self {
+        Self { url, carried: None }
+    }
+
+    fn open(&mut self, session: &Session) -> Result<Box<dyn piezo_workbench::stage::Stage>> {
+        match self.carried.take() {
+            Some(s) => Ok(s),
+            None => open_stage(self.url, session),
+        }
+    }
+}
+
 pub fn run(
     session: &Session,
     args: &TrackArgs,
-    stage: &str,
-    carried: &mut Option<Box<dyn piezo_workbench::stage::Stage>>,
+    stage: &mut StageSource<'_>,
     keep: bool,
     corrections: &[[f64; 2]],
     sink: &mut dyn FnMut(&Sample),
@@ -144,11 +166,7 @@ pub fn run(
     if !corrections.is_empty() {
         spec.corrections = Some(std::sync::Arc::new(corrections.to_vec()));
     }
-    // A stage that continuous learning ran on carries on; otherwise a fresh one.
-    let mut stage = match carried.take() {
-        Some(s) => s,
-        None => open_stage(stage, session)?,
-    };
+    let mut stage = stage.open(session)?;
     let out = piezo_workbench::jobs::track::run(&spec, &mut stage, &mut |s: &Sample| {
         sink(s);
         ControlFlow::Continue(())
@@ -246,10 +264,10 @@ pub fn track(
     };
     let mut corrections = Vec::new();
     let mut iterations = Vec::new();
-    let mut carried = None;
+    let mut source = StageSource::fresh(stage);
     if let Some(n) = args.learn {
         let (table, stage_after) = learn(&session, args, stage, n)?;
-        carried = stage_after;
+        source.carried = stage_after;
         corrections = table.corrections();
         iterations = table.iterations.clone();
         if let Some(path) = &args.save_session {
@@ -271,8 +289,7 @@ pub fn track(
         Some(out) => run_to_file(
             &session,
             args,
-            stage,
-            &mut carried,
+            &mut source,
             keep,
             &corrections,
             out,
@@ -281,8 +298,7 @@ pub fn track(
         None => run(
             &session,
             args,
-            stage,
-            &mut carried,
+            &mut source,
             keep,
             &corrections,
             &mut observe,
