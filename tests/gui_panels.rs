@@ -458,6 +458,21 @@ fn the_airborne_preset_runs_from_the_tracking_panel_and_shows_residual_bound_and
         .sqrt();
     assert!(total >= 0.9 * f.residual_rms_um, "{total} vs {f:?}");
     assert!(h.query_by_label_contains("Airborne (synthetic)").is_some());
+    // By default the predictor is learned from the gyro, with the oracle's run beside
+    // (its residual over time too), and the lines it found at each design are drawn.
+    assert_eq!(
+        f.predictor,
+        piezo_workbench::control::airborne::PredictorKind::Learned
+    );
+    let oracle = f.oracle_rms_um.expect("the oracle's run beside");
+    assert!(oracle > 0.0 && oracle < 1.0, "{f:?}");
+    assert!(r.oracle_trace.len() > 1000, "{}", r.oracle_trace.len());
+    assert!(!r.lines.is_empty() && r.lines.iter().any(|l| !l.lines_hz[0].is_empty()));
+    assert!(h.query_by_label("Predictor").is_some());
+    assert!(
+        h.query_by_label_contains("the oracle's, same run")
+            .is_some()
+    );
 }
 
 #[test]

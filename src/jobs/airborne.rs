@@ -65,6 +65,17 @@ pub fn run<S: Stage>(
     stage: &mut S,
     observer: &mut dyn Observer<AirborneTick>,
 ) -> Result<AirborneRun, JobError> {
+    run_both(spec, stage, observer, &mut super::unobserved)
+}
+
+/// [`run`], with the oracle's run beside (when there is one) watched by
+/// `oracle_observer`, which may stop it too (the job is then [`JobError::Stopped`]).
+pub fn run_both<S: Stage>(
+    spec: &AirborneSpec,
+    stage: &mut S,
+    observer: &mut dyn Observer<AirborneTick>,
+    oracle_observer: &mut dyn Observer<AirborneTick>,
+) -> Result<AirborneRun, JobError> {
     let mut stopped = false;
     let mut watched = |t: &AirborneTick| {
         let flow = observer.observe(t);
@@ -77,9 +88,18 @@ pub fn run<S: Stage>(
     if spec.predictor == PredictorKind::Oracle {
         run.figures.oracle_rms_um = Some(run.figures.residual_rms_um);
     } else if spec.oracle_beside && !stopped {
-        let result = run_on(spec, PredictorKind::Oracle, stage, &mut super::unobserved);
+        let mut oracle_stopped = false;
+        let mut watched = |t: &AirborneTick| {
+            let flow = oracle_observer.observe(t);
+            oracle_stopped |= flow.is_break();
+            flow
+        };
+        let result = run_on(spec, PredictorKind::Oracle, stage, &mut watched);
         let safe = stage.go_safe();
         let oracle = safe_end(result, safe)?;
+        if oracle_stopped {
+            return Err(JobError::Stopped);
+        }
         run.figures.oracle_rms_um = Some(oracle.figures.residual_rms_um);
     }
     Ok(run)

@@ -436,35 +436,58 @@ pub(super) fn airborne_job(
         Ok(st) => st,
         Err(e) => return Outcome::failed_in("airborne run", format!("the simulated stage: {e}")),
     };
-    let total_s = spec.config.duration_s;
-    let mut recorder = AirborneRecorder::default();
-    let mut cancelled = false;
+    // The learned run, then the oracle's beside it (the progress counts both).
+    let runs = if spec.predictor == crate::control::airborne::PredictorKind::Learned
+        && spec.oracle_beside
+    {
+        2.0
+    } else {
+        1.0
+    };
+    let total_s = runs * spec.config.duration_s;
+    let recorder = std::cell::RefCell::new(AirborneRecorder::default());
+    let oracle = std::cell::RefCell::new(AirborneRecorder::default());
+    let cancelled = std::cell::Cell::new(false);
     let progress_every = ((0.1 / dt).round() as usize).max(1);
-    let mut ticks = 0usize;
-    let run = crate::jobs::airborne::run(spec, &mut stage, &mut |tick: &AirborneTick| {
-        recorder.push(tick, crate::control::airborne::RAMP_IN_S);
-        ticks += 1;
-        if ticks.is_multiple_of(progress_every) {
+    let ticks = std::cell::Cell::new(0usize);
+    let watch = |into: &std::cell::RefCell<AirborneRecorder>, tick: &AirborneTick| {
+        into.borrow_mut()
+            .push(tick, crate::control::airborne::RAMP_IN_S);
+        ticks.set(ticks.get() + 1);
+        if ticks.get().is_multiple_of(progress_every) {
             if cancel.load(Ordering::Relaxed) {
-                cancelled = true;
+                cancelled.set(true);
                 return ControlFlow::Break(());
             }
             reporter.emit(Event::Progress {
                 id,
                 progress: Progress::Stage {
-                    done_s: ticks as f64 * dt,
+                    done_s: ticks.get() as f64 * dt,
                     total_s,
                 },
             });
         }
         ControlFlow::Continue(())
-    });
+    };
+    let run = crate::jobs::airborne::run_both(
+        spec,
+        &mut stage,
+        &mut |t: &AirborneTick| watch(&recorder, t),
+        &mut |t: &AirborneTick| watch(&oracle, t),
+    );
+    let recorder = recorder.into_inner();
+    let oracle = oracle.into_inner();
     match run {
-        Err(e) => Outcome::error(e),
-        Ok(_) if cancelled => Outcome::Stopped {
+        Err(crate::jobs::JobError::Stopped) => Outcome::Stopped {
             played_s: recorder.len() as f64 * dt,
         },
-        Ok(run) => Outcome::Done(Output::Airborne(Box::new(recorder.report(&run, dt)))),
+        Err(e) => Outcome::error(e),
+        Ok(_) if cancelled.get() => Outcome::Stopped {
+            played_s: recorder.len() as f64 * dt,
+        },
+        Ok(run) => Outcome::Done(Output::Airborne(Box::new(
+            recorder.report(&run, dt).with_oracle(&oracle),
+        ))),
     }
 }
 

@@ -95,7 +95,7 @@ impl SampledShape {
 }
 
 /// The lines one design found, per axis, Hz.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct LineEstimate {
     /// Readings' time of the design, s from the run's start (negative in the history).
     pub t_s: f64,

@@ -179,6 +179,11 @@ pub struct AirborneReport {
     pub spectrum: Vec<SpectrumBand>,
     /// Trips and warnings of the loop.
     pub notes: Vec<String>,
+    /// The oracle predictor's run beside it, where there was one: time after the ramp-in,
+    /// s, residual X and Y, µm, thinned like `trace`.
+    pub oracle_trace: Vec<[f64; 3]>,
+    /// The learned predictor's lines at each design (empty for the oracle).
+    pub lines: Vec<LineEstimate>,
 }
 
 /// The most points an [`AirborneReport`]'s trace keeps.
@@ -253,7 +258,23 @@ impl AirborneRecorder {
             trace,
             spectrum,
             notes,
+            oracle_trace: Vec::new(),
+            lines: run.learned_lines.clone(),
         }
+    }
+}
+
+impl AirborneReport {
+    /// The report with the oracle's run beside (from its recorder), thinned like the
+    /// trace.
+    pub fn with_oracle(mut self, oracle: &AirborneRecorder) -> Self {
+        let n = oracle.t_s.len();
+        let every = n.div_ceil(REPORT_POINTS).max(1);
+        self.oracle_trace = (0..n)
+            .step_by(every)
+            .map(|k| [oracle.t_s[k], oracle.residual[0][k], oracle.residual[1][k]])
+            .collect();
+        self
     }
 }
 

@@ -4,7 +4,11 @@
 use super::*;
 
 /// The airborne preset's knobs, labelled synthetic.
-pub(super) fn airborne_knobs(c: &mut AirborneConfig, ui: &mut egui::Ui) {
+pub(super) fn airborne_knobs(
+    c: &mut AirborneConfig,
+    predictor: &mut crate::control::airborne::PredictorKind,
+    ui: &mut egui::Ui,
+) {
     ui.label(
         "Airborne image shift: a SYNTHETIC preset (not a flight record). The stage sees it only through a gyro with latency, so it can be neither previewed nor learned.",
     );
@@ -82,6 +86,45 @@ pub(super) fn airborne_knobs(c: &mut AirborneConfig, ui: &mut egui::Ui) {
         );
         knob(ui, "Pixel pitch", &mut c.pixel_um, 0.1..=50.0, 0.1, " µm");
     });
+    ui.horizontal_wrapped(|ui| {
+        knob(
+            ui,
+            "Rotor wander",
+            &mut c.rotor_wander_pct,
+            0.0..=20.0,
+            0.1,
+            " %",
+        );
+        knob(
+            ui,
+            "Line drift",
+            &mut c.line_drift_pct,
+            0.0..=20.0,
+            0.1,
+            " %",
+        );
+        knob(ui, "Gust", &mut c.gust_factor, 0.0..=10.0, 0.05, "×");
+        if ui
+            .button("Stationary")
+            .on_hover_text("no rotor wander, no line drift, no gust")
+            .clicked()
+        {
+            *c = c.stationary();
+        }
+        use crate::choice::Choice;
+        use crate::control::airborne::PredictorKind;
+        let label = ui.label("Predictor");
+        egui::ComboBox::from_id_salt("airborne_predictor")
+            .selected_text(predictor.name())
+            .show_ui(ui, |ui| {
+                for k in PredictorKind::ALL {
+                    ui.selectable_value(predictor, *k, k.name())
+                        .on_hover_text(k.help());
+                }
+            })
+            .response
+            .labelled_by(label.id);
+    });
     if c.random_band_hz[1] < c.random_band_hz[0] {
         c.random_band_hz[1] = c.random_band_hz[0];
     }
@@ -112,6 +155,21 @@ pub(super) fn airborne_view(p: &TrackingPanel, ui: &mut egui::Ui) {
             ui.label(format!("predictor penalty {l}"));
         }
     });
+    {
+        use crate::choice::Choice;
+        ui.horizontal_wrapped(|ui| {
+            ui.label(format!("predictor: {}", f.predictor.name()));
+            if let Some(o) = f.oracle_rms_um {
+                ui.label(format!(
+                    "the oracle's, same run: {o:.3} µm rms (learned / oracle {:.2})",
+                    f.residual_rms_um / o.max(1e-12)
+                ));
+            }
+            if let Some(c) = f.convergence_s {
+                ui.label(format!("converged in {c:.2} s"));
+            }
+        });
+    }
     for n in &r.notes {
         ui.colored_label(ui.visuals().warn_fg_color, n);
     }
@@ -137,6 +195,14 @@ pub(super) fn airborne_view(p: &TrackingPanel, ui: &mut egui::Ui) {
                     plot.line(egui_plot::Line::new(
                         name,
                         egui_plot::PlotPoints::new(min_max_decimate(&t, v, 1500)),
+                    ));
+                }
+                if !r.oracle_trace.is_empty() {
+                    let to: Vec<f64> = r.oracle_trace.iter().map(|v| v[0]).collect();
+                    let ox: Vec<f64> = r.oracle_trace.iter().map(|v| v[1]).collect();
+                    plot.line(egui_plot::Line::new(
+                        "residual x, oracle predictor",
+                        egui_plot::PlotPoints::new(min_max_decimate(&to, &ox, 1500)),
                     ));
                 }
                 for sign in [1.0, -1.0] {
@@ -179,6 +245,33 @@ pub(super) fn airborne_view(p: &TrackingPanel, ui: &mut egui::Ui) {
                 ));
             });
     });
+    if !r.lines.is_empty() {
+        lines_view(&r.lines, ui);
+    }
+}
+
+/// The learned predictor's lines against time: each design's peaks (X and Y), so the
+/// user sees the rotor wander and the structural line drift as it found them.
+fn lines_view(lines: &[crate::control::airborne::LineEstimate], ui: &mut egui::Ui) {
+    let points = |axis: usize| -> Vec<[f64; 2]> {
+        lines
+            .iter()
+            .flat_map(|l| l.lines_hz[axis].iter().map(move |f| [l.t_s, *f]))
+            .collect()
+    };
+    Plot::new("airborne_lines")
+        .height(200.0)
+        .legend(Legend::default())
+        .x_axis_label("t from the run's start [s]")
+        .y_axis_label("line found by the learned predictor [Hz]")
+        .show(ui, |plot| {
+            for (name, axis) in [("lines x", 0), ("lines y", 1)] {
+                plot.points(
+                    egui_plot::Points::new(name, egui_plot::PlotPoints::new(points(axis)))
+                        .radius(2.0),
+                );
+            }
+        });
 }
 
 /// A log axis's label: the value at each whole decade (`2` → `100`), nothing between.

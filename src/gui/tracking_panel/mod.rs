@@ -81,6 +81,8 @@ pub struct TrackingPanel {
     pub replaying: bool,
     /// The airborne preset's knobs.
     pub air: AirborneConfig,
+    /// The airborne run's predictor (learned from the gyro, or the oracle).
+    pub air_predictor: crate::control::airborne::PredictorKind,
     /// The airborne job running and its share done.
     pub airborne_job: Option<(JobId, f64)>,
     /// The last airborne run's report.
@@ -124,6 +126,7 @@ impl Default for TrackingPanel {
             learned: None,
             replaying: false,
             air: AirborneConfig::default(),
+            air_predictor: Default::default(),
             airborne_job: None,
             airborne: None,
             creep: CreepRow::default(),
@@ -277,7 +280,10 @@ pub fn start_learning(p: &mut TrackingPanel, cx: &mut PanelCx<'_>) {
 /// Starts the airborne preset under the panel's controller on the simulated twin.
 pub fn start_airborne(p: &mut TrackingPanel, cx: &mut PanelCx<'_>) {
     let spec = match crate::jobs::airborne::AirborneSpec::new(cx.session, p.mode, p.air) {
-        Ok(spec) => spec,
+        Ok(mut spec) => {
+            spec.predictor = p.air_predictor;
+            spec
+        }
         Err(e) => {
             p.failure = Some(e.to_string());
             return;
@@ -359,7 +365,7 @@ fn draw(p: &mut TrackingPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui) {
             });
     });
     if p.kind == Kind::Airborne {
-        airborne_knobs(&mut p.air, ui);
+        airborne_knobs(&mut p.air, &mut p.air_predictor, ui);
         ui.horizontal(|ui| {
             let running = p.airborne_job;
             let busy = cx.view.running() || p.ab_running() || running.is_some();
