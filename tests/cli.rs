@@ -780,6 +780,42 @@ fn track_airborne_streams_its_run_to_out_with_the_residual_and_the_bound() {
     );
 }
 
+/// `--gyro rate`: the stabiliser integrates a rate gyro with a leak and is answerable
+/// for the shift above its corner; the unfiltered residual (the 0.2 Hz, ±20 µm drift it
+/// leaves to the pointing system) is reported beside it.
+#[test]
+fn track_airborne_with_a_rate_gyro_reports_the_residual_above_the_corner_and_unfiltered() {
+    let run = |extra: &[&str]| {
+        let mut a = vec![
+            "track",
+            "--trajectory",
+            "airborne",
+            "--controller",
+            "composite",
+            "--duration-s",
+            "2",
+            "--json",
+        ];
+        a.extend_from_slice(extra);
+        json(&a)
+    };
+    let rate = run(&["--gyro", "rate", "--gyro-corner-hz", "1"]);
+    assert_eq!(rate["gyro_corner_hz"].as_f64(), Some(1.0), "{rate}");
+    let above = rate["residual_rms_um"].as_f64().unwrap();
+    let unfiltered = rate["residual_unfiltered_rms_um"].as_f64().unwrap();
+    // The drift's 14 µm rms is nearly all below 1 Hz.
+    assert!(unfiltered > 5.0 && unfiltered < 20.0, "{rate}");
+    assert!(above < 0.1 * unfiltered, "{rate}");
+    // The displacement gyro reports neither.
+    let displacement = run(&[]);
+    assert!(
+        displacement.get("gyro_corner_hz").is_none(),
+        "{displacement}"
+    );
+    assert!(displacement.get("residual_unfiltered_rms_um").is_none());
+    assert_eq!(displacement["predictor"], "learned");
+}
+
 /// A session with PPF damping of the given ratio on both axes, written to `dir`.
 fn ppf_session(dir: &std::path::Path, damping_ratio: f64) -> String {
     let path = dir.join("ppf.json");

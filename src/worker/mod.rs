@@ -20,6 +20,7 @@
 //! - The GUI is woken through a closure it hands in (`move || ctx.request_repaint()`),
 //!   so this module knows nothing of the GUI toolkit.
 
+mod airborne_job;
 pub mod jobs;
 pub mod messages;
 pub mod recorder;

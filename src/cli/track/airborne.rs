@@ -3,7 +3,7 @@
 
 use super::*;
 use piezo_workbench::choice::Choice;
-use piezo_workbench::control::airborne::{AirborneConfig, PredictorKind};
+use piezo_workbench::control::airborne::{AirborneConfig, GyroKind, PredictorKind, RateGyro};
 
 /// `track --trajectory airborne`'s own flags: what moves in the preset, and which
 /// predictor the stage follows.
@@ -25,6 +25,13 @@ pub struct AirborneArgs {
     /// oracle told the preset's settings).
     #[arg(long, value_name = "PREDICTOR", value_parser = choice::<PredictorKind>(), default_value = "learned")]
     pub predictor: PredictorKind,
+    /// Airborne: what the gyro measures (the image shift, or angular rate with noise,
+    /// bias and random walk, integrated with a leak).
+    #[arg(long, value_name = "GYRO", value_parser = choice::<GyroKind>(), default_value = "displacement")]
+    pub gyro: GyroKind,
+    /// Airborne, `--gyro rate`: the integrator's leak (high-pass) corner, Hz.
+    #[arg(long, default_value_t = 1.0)]
+    pub gyro_corner_hz: f64,
 }
 
 impl AirborneArgs {
@@ -34,6 +41,11 @@ impl AirborneArgs {
             rotor_wander_pct: self.rotor_wander_pct,
             line_drift_pct: self.line_drift_pct,
             gust_factor: self.gust_factor,
+            gyro: self.gyro,
+            rate_gyro: RateGyro {
+                corner_hz: self.gyro_corner_hz,
+                ..RateGyro::default()
+            },
             ..base
         };
         if self.stationary { c.stationary() } else { c }
@@ -138,6 +150,12 @@ pub(super) fn airborne(session: &Session, args: &TrackArgs, json: bool, stage: &
         run.figures.bound_rms_um,
         run.figures.bound_instant_rms_um
     );
+    if let (Some(c), Some(u)) = (f.gyro_corner_hz, f.residual_unfiltered_rms_um) {
+        eprintln!(
+            "  rate gyro, integrated with a leak at {c} Hz: the residual above it {:.3} µm rms, unfiltered {u:.3} µm rms (below the corner is the pointing system's)",
+            f.residual_rms_um
+        );
+    }
     if let Some(w) = run.penalty_weight {
         eprintln!("  the reference predictor's penalty weight: {w}");
     }

@@ -211,6 +211,10 @@ struct TrackJson<'a> {
     oracle_rms_um: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     convergence_s: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    gyro_corner_hz: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    residual_unfiltered_rms_um: Option<f64>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     iterations: Vec<Iteration>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -376,6 +380,8 @@ fn report(
         predictor: air.map(|a| piezo_workbench::choice::Choice::name(a.predictor)),
         oracle_rms_um: air.and_then(|a| a.oracle_rms_um),
         convergence_s: air.and_then(|a| a.convergence_s),
+        gyro_corner_hz: air.and_then(|a| a.gyro_corner_hz),
+        residual_unfiltered_rms_um: air.and_then(|a| a.residual_unfiltered_rms_um),
         trial0_rms_um: iterations.first().map(|i| i.e_rms_um),
         gain_over_trial0: iterations
             .first()

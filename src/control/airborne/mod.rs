@@ -63,10 +63,12 @@ use crate::stage::Stage;
 mod learned;
 mod motion;
 mod predictor;
+mod rate_gyro;
 mod report;
 mod runner;
 pub use learned::{LearnedPredictor, LineEstimate, SampledShape};
 use predictor::{Spectrum, high_pass, noise_power};
+pub use rate_gyro::RateGyro;
 pub use report::{
     AirborneAccumulator, AirborneFigures, AirborneRecorder, AirborneReport, BANDS_PER_DECADE,
     REPORT_POINTS, SpectrumBand, band_rms,
@@ -149,6 +151,12 @@ pub struct AirborneConfig {
     /// half).
     #[serde(default = "default_gust_factor")]
     pub gust_factor: f64,
+    /// What the gyro measures.
+    #[serde(default)]
+    pub gyro: GyroKind,
+    /// The rate gyro's figures and the stabiliser's leak (for [`GyroKind::Rate`]).
+    #[serde(default)]
+    pub rate_gyro: RateGyro,
 }
 
 fn default_rotor_wander_pct() -> f64 {
@@ -196,6 +204,31 @@ impl Default for AirborneConfig {
             rotor_wander_pct: default_rotor_wander_pct(),
             line_drift_pct: default_line_drift_pct(),
             gust_factor: default_gust_factor(),
+            gyro: GyroKind::Displacement,
+            rate_gyro: RateGyro::default(),
+        }
+    }
+}
+
+/// What the gyro measures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GyroKind {
+    /// The image shift itself, late and with white noise (the preset's first gyro).
+    #[default]
+    Displacement,
+    /// Angular rate, with rate noise, a wandering bias and the latency
+    /// ([`RateGyro`]), integrated by the stabiliser with a leak.
+    Rate,
+}
+
+impl crate::choice::Choice for GyroKind {
+    const WHAT: &'static str = "gyro";
+    const ALL: &'static [Self] = &[GyroKind::Displacement, GyroKind::Rate];
+    fn name(self) -> &'static str {
+        match self {
+            GyroKind::Displacement => "displacement",
+            GyroKind::Rate => "rate",
         }
     }
 }
@@ -260,8 +293,11 @@ pub struct Airborne {
     /// The motion about the centre, per tick from the start (including the ramp-in and
     /// a margin of history before it), µm.
     motion_um: Vec<[f64; 2]>,
-    /// The gyro's reading per tick, µm (latency and noise).
+    /// The gyro's reading per tick, µm (latency and noise; for a rate gyro, the
+    /// stabiliser's leaky integral of its rate).
     gyro_um: Vec<[f64; 2]>,
+    /// For a rate gyro, the shift the stabiliser is responsible for per tick, µm.
+    target_um: Option<Vec<[f64; 2]>>,
     /// Ticks of history before the run's start.
     history: usize,
     /// The motion's autocorrelation per lag in ticks (0 … taps + the longest horizon).
@@ -306,6 +342,9 @@ impl Airborne {
         check("rotor_wander_pct", config.rotor_wander_pct, 0.0, 20.0)?;
         check("line_drift_pct", config.line_drift_pct, 0.0, 20.0)?;
         check("gust_factor", config.gust_factor, 0.0, 10.0)?;
+        if config.gyro == GyroKind::Rate {
+            config.rate_gyro.check(dt_s)?;
+        }
         let [lo_hz, hi_hz] = config.random_band_hz;
         check("random_band_hz[0]", lo_hz, 1e-3, 0.45 / dt_s)?;
         check("random_band_hz[1]", hi_hz, lo_hz, 0.45 / dt_s)?;
@@ -316,6 +355,7 @@ impl Airborne {
         let motion::Realisation {
             motion_um,
             gyro_um,
+            target_um,
             spectrum,
         } = motion::realise(&config, dt_s, history, ticks, ramp_in_s)?;
         let max_lag = PREDICTOR_TAPS + latency_ticks.ceil() as usize + 64;
@@ -327,6 +367,7 @@ impl Airborne {
             ramp_in_s,
             motion_um,
             gyro_um,
+            target_um,
             history,
             autocorrelation,
             penalty: vec![0.0; max_lag + 1],
@@ -416,9 +457,28 @@ impl Airborne {
     }
 
     /// The true image shift at tick `k` (what the stage must follow), µm.
+    ///
+    /// For a rate gyro it is the shift above the stabiliser's corner (the true shift
+    /// through its integrator's leak): what it is responsible for.
     pub fn shift_um(&self, k: usize) -> [f64; 2] {
+        let i = (self.history + k).min(self.motion_um.len() - 1);
+        let m = match &self.target_um {
+            Some(t) => t[i],
+            None => self.motion_um[i],
+        };
+        [self.centre_um[0] + m[0], self.centre_um[1] + m[1]]
+    }
+
+    /// The true image shift at tick `k`, unfiltered (for a displacement gyro the same as
+    /// [`Self::shift_um`]), µm.
+    pub fn raw_shift_um(&self, k: usize) -> [f64; 2] {
         let m = self.motion_um[(self.history + k).min(self.motion_um.len() - 1)];
         [self.centre_um[0] + m[0], self.centre_um[1] + m[1]]
+    }
+
+    /// The stabiliser's corner, Hz, for a rate gyro.
+    pub fn gyro_corner_hz(&self) -> Option<f64> {
+        (self.config.gyro == GyroKind::Rate).then_some(self.config.rate_gyro.corner_hz)
     }
 
     /// The reference predictor's estimate at tick `k` of the shift `ahead_s` after it,

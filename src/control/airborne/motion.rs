@@ -33,8 +33,12 @@ const SPREAD_LINES: usize = 9;
 pub(super) struct Realisation {
     /// The motion about the centre, µm.
     pub(super) motion_um: Vec<[f64; 2]>,
-    /// The gyro's reading, µm (latency and noise).
+    /// The gyro's reading, µm (latency and noise; for a rate gyro, the stabiliser's
+    /// leaky integral of its rate).
     pub(super) gyro_um: Vec<[f64; 2]>,
+    /// For a rate gyro, the shift the stabiliser is responsible for: the motion through
+    /// the integrator's leak, µm.
+    pub(super) target_um: Option<Vec<[f64; 2]>>,
     /// The oracle's spectrum: the lines as the settings give them (a wandering line's
     /// power spread over its range) and the random band (its power averaged over the
     /// gust).
@@ -181,8 +185,8 @@ pub(super) fn realise(
             [motion_at(0, t, k), motion_at(1, t, k)]
         })
         .collect();
-    // The gyro: the motion `latency` late (linear between ticks), plus its noise.
-    let gyro_um: Vec<[f64; 2]> = (0..ticks)
+    // The motion `latency` late (linear between ticks).
+    let late_um: Vec<[f64; 2]> = (0..ticks)
         .map(|k| {
             let x = k as f64 - latency_ticks;
             let i = x.floor().max(0.0) as usize;
@@ -192,17 +196,37 @@ pub(super) fn realise(
                 let b = motion_um[(i + 1).min(ticks - 1)][axis];
                 a + w * (b - a)
             };
+            [at(0), at(1)]
+        })
+        .collect();
+    // The displacement gyro: that plus its noise.
+    let gyro_um: Vec<[f64; 2]> = late_um
+        .iter()
+        .map(|l| {
             let n0: f64 = StandardNormal.sample(&mut rng);
             let n1: f64 = StandardNormal.sample(&mut rng);
             [
-                at(0) + config.gyro_noise_um * n0,
-                at(1) + config.gyro_noise_um * n1,
+                l[0] + config.gyro_noise_um * n0,
+                l[1] + config.gyro_noise_um * n1,
             ]
         })
         .collect();
+    // The rate gyro instead: the stabiliser's integral of its rate, and the shift it is
+    // responsible for (the same leak on the true shift).
+    let (gyro_um, target_um) = match config.gyro {
+        GyroKind::Displacement => (gyro_um, None),
+        GyroKind::Rate => {
+            let (readings, target) =
+                config
+                    .rate_gyro
+                    .integrate(config.seed, dt_s, &motion_um, &late_um);
+            (readings, Some(target))
+        }
+    };
     Ok(Realisation {
         motion_um,
         gyro_um,
+        target_um,
         spectrum: oracle_spectrum(config, dt_s, &axis_lines[0]),
     })
 }

@@ -30,6 +30,12 @@ pub struct AirborneFigures {
     /// first stays within 1.2× of its final value (the rms over the run's last
     /// quarter), s after the ramp-in: the end of the first window of that streak.
     pub convergence_s: Option<f64>,
+    /// For a rate gyro, the stabiliser's corner, Hz: `residual_rms_um` is then the
+    /// residual against the shift above it.
+    pub gyro_corner_hz: Option<f64>,
+    /// For a rate gyro, the residual against the unfiltered shift, rms, the worse axis,
+    /// µm (the motion below the corner is the pointing system's).
+    pub residual_unfiltered_rms_um: Option<f64>,
 }
 
 /// The moving rms's window for [`AirborneFigures::convergence_s`], s.
@@ -50,6 +56,8 @@ pub struct AirborneAccumulator {
     above: usize,
     pixel_um: f64,
     predictor: PredictorKind,
+    gyro_corner_hz: Option<f64>,
+    unfiltered_sq: Option<[f64; 2]>,
     /// Sums of squares per [`BLOCK_S`] block, per axis, and the ticks in the open block.
     blocks: Vec<[f64; 2]>,
     in_block: usize,
@@ -68,6 +76,21 @@ impl AirborneAccumulator {
     /// Counts ticks of `dt_s` into the convergence blocks.
     pub fn set_period(&mut self, dt_s: f64) {
         self.block_ticks = (BLOCK_S / dt_s).round().max(1.0) as usize;
+    }
+
+    /// Counts the residual against the unfiltered shift too, for a rate gyro whose
+    /// stabiliser leaks below `corner_hz`.
+    pub fn set_gyro_corner(&mut self, corner_hz: Option<f64>) {
+        self.gyro_corner_hz = corner_hz;
+        self.unfiltered_sq = corner_hz.map(|_| [0.0, 0.0]);
+    }
+
+    /// One measured tick's residual against the unfiltered shift, µm.
+    pub fn push_unfiltered(&mut self, residual_um: [f64; 2]) {
+        if let Some(s) = &mut self.unfiltered_sq {
+            s[0] += residual_um[0] * residual_um[0];
+            s[1] += residual_um[1] * residual_um[1];
+        }
     }
 
     /// Names the predictor the reference came from.
@@ -119,6 +142,8 @@ impl AirborneAccumulator {
             predictor: self.predictor,
             oracle_rms_um: None,
             convergence_s: self.convergence_s(),
+            gyro_corner_hz: self.gyro_corner_hz,
+            residual_unfiltered_rms_um: self.unfiltered_sq.map(rms),
         }
     }
 

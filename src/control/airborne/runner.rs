@@ -111,6 +111,7 @@ pub fn run_airborne<S: Stage>(
     let mut residuals = AirborneAccumulator::new(air.config().pixel_um);
     residuals.set_predictor(air.predictor());
     residuals.set_period(dt);
+    residuals.set_gyro_corner(air.gyro_corner_hz());
     let mut tracking = TrackingAccumulator::new(air.config().drift_um.max(1.0), None, None);
     let ramp_ticks = (air.ramp_in_s() / dt).round() as usize;
     let stroke_um = 2.0 * air.config().drift_um.max(1.0);
@@ -197,6 +198,8 @@ pub fn run_airborne<S: Stage>(
             let (bound, instant) = air.bound_residuals_um(k + 1);
             bound_um = bound;
             residuals.push(residual_um, bound, instant);
+            let raw = air.raw_shift_um(k + 1);
+            residuals.push_unfiltered([raw[0] - s.measured_um[0], raw[1] - s.measured_um[1]]);
             tracking.push(s.t_s - air.ramp_in_s(), s.reference_um, s.measured_um);
         }
         let go_on = sink(&AirborneTick {

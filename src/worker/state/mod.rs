@@ -343,7 +343,7 @@ impl State {
                 id,
                 jobs::ComputeKind::Airborne,
                 "airborne",
-                move |r, cancel| jobs::airborne_job(id, &setup, cancel, r),
+                move |r, cancel| super::airborne_job::airborne_job(id, &setup, cancel, r),
             ),
             Job::ImportSweep { path, columns } => {
                 jobs::spawn(&self.reporter, id, "import", move |_| {
