@@ -254,6 +254,14 @@ impl LearnedPredictor {
             .map_or([Vec::new(), Vec::new()], |l| l.lines_hz.clone())
     }
 
+    /// The largest reading so far, either axis, µm: the motion's reach as the gyro saw
+    /// it (what a divergence watch measures a stroke by, without being told one).
+    pub fn peak_um(&self) -> f64 {
+        self.readings
+            .iter()
+            .fold(0.0, |m, r| m.max(r[0].abs()).max(r[1].abs()))
+    }
+
     /// How many designs were made.
     pub fn designs(&self) -> usize {
         self.designs

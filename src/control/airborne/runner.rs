@@ -141,6 +141,11 @@ pub fn run_airborne<S: Stage>(
                     let im =
                         InternalModel::at_lines(plant, &lp.config().designs(), true, dt, &lines);
                     if im.is_active() {
+                        // The watch's stroke: the oracle's from the settings, the
+                        // learned path's from the gyro's readings so far.
+                        let stroke_um = air
+                            .learned()
+                            .map_or(stroke_um, |p| (2.0 * p.peak_um()).max(2.0));
                         internal = Some((im, Watch::new(lowest_hz, dt, stroke_um)));
                     } else {
                         warnings.push(
