@@ -7,4 +7,5 @@
 //! [`crate::stage::pyrpl`], which knows nothing of the controller) and control.
 
 pub mod plan;
+pub mod pyrpl_export;
 pub mod response;

@@ -28,9 +28,15 @@ pub struct TuneArgs {
     /// unchanged; the previous file survives a failed write).
     #[arg(long)]
     pub save_session: Option<PathBuf>,
-    /// Also write the designed controller as second-order sections plus gains (JSON).
+    /// Also write the designed controller, in the format its extension names: .json
+    /// (second-order sections plus gains), .pyrpl.json (PyRPL's IIR and PID set-up), .py
+    /// (a python-control script), .m (a MATLAB script).
     #[arg(long)]
     pub export: Option<PathBuf>,
+    /// `--export FILE.pyrpl.json`: the IIR's decimation from 125 MHz (the damping block
+    /// runs at 125 MHz / loops).
+    #[arg(long, default_value_t = 1000)]
+    pub loops: u32,
     #[command(flatten)]
     pub json: JsonOpt,
 }
@@ -87,27 +93,44 @@ impl TuneArgs {
         if let Some(path) = &self.export {
             use piezo_workbench::control::export_script::{ScriptLanguage, script};
             let name = path.to_string_lossy().to_lowercase();
-            let language = if name.ends_with(".py") {
-                Some(ScriptLanguage::PythonControl)
+            enum Format {
+                Sections,
+                Pyrpl,
+                Script(ScriptLanguage),
+            }
+            let format = if name.ends_with(".py") {
+                Format::Script(ScriptLanguage::PythonControl)
             } else if name.ends_with(".m") {
-                Some(ScriptLanguage::Matlab)
-            } else if name.ends_with(".json") && !name.ends_with(".pyrpl.json") {
-                None
+                Format::Script(ScriptLanguage::Matlab)
+            } else if name.ends_with(".pyrpl.json") {
+                Format::Pyrpl
+            } else if name.ends_with(".json") {
+                Format::Sections
             } else {
                 anyhow::bail!(
-                    "--export {}: the format is chosen by the extension: .json (second-order sections), .py (a python-control script) or .m (a MATLAB script)",
+                    "--export {}: the format is chosen by the extension: .json (second-order sections), .pyrpl.json (PyRPL's IIR and PID set-up), .py (a python-control script) or .m (a MATLAB script)",
                     path.display()
                 );
             };
-            let text = match language {
-                None => serde_json::to_string_pretty(&piezo_workbench::control::export::export(
-                    &session.control,
-                    (
-                        session.stage.x.amplifier.min_v,
-                        session.stage.x.amplifier.max_v,
-                    ),
-                ))?,
-                Some(language) => {
+            let text = match format {
+                Format::Pyrpl => serde_json::to_string_pretty(
+                    &piezo_workbench::board::pyrpl_export::export(
+                        &session.control,
+                        &session.hardware,
+                        self.loops,
+                    )
+                    .with_context(|| format!("--export {}", path.display()))?,
+                )?,
+                Format::Sections => {
+                    serde_json::to_string_pretty(&piezo_workbench::control::export::export(
+                        &session.control,
+                        (
+                            session.stage.x.amplifier.min_v,
+                            session.stage.x.amplifier.max_v,
+                        ),
+                    ))?
+                }
+                Format::Script(language) => {
                     let Some(plant) = session.plant.as_ref() else {
                         anyhow::bail!(
                             "--export: the script builds the measured plant, and the session has none"
