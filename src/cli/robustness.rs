@@ -244,28 +244,56 @@ fn goals(name: &str, session: &str, dir: &Path, out: &mut Vec<GoalResult>) -> Re
         };
         push(goal, f(&v, "radial_max_um")?, 0.12, true);
     }
-    let v = json(&[
-        "track",
-        "--trajectory",
-        "airborne",
-        "--controller",
-        "dynamic",
-        "--seed",
-        "1",
-        "--duration-s",
-        "10",
-        "--session",
-        session,
-        "--json",
-    ])?;
-    let (rms, peak, bound) = (
-        f(&v, "residual_rms_um")?,
-        f(&v, "residual_peak_um")?,
-        f(&v, "bound_rms_um")?,
-    );
-    push("airborne residual rms µm", rms, 0.23, true);
-    push("airborne residual peak µm", peak, 0.46, true);
-    push("airborne residual / bound", rms / bound, 1.5, true);
+    // The airborne preset as it is by default (moving, the learned predictor), and the
+    // stationary preset with the oracle (the previous wave's goals).
+    for (names, extra) in [
+        (
+            [
+                "airborne (moving, learned) residual rms µm",
+                "airborne (moving, learned) residual peak µm",
+                "airborne (moving, learned) residual / bound",
+                "airborne (moving, learned) convergence s",
+            ],
+            &[][..],
+        ),
+        (
+            [
+                "airborne (stationary, oracle) residual rms µm",
+                "airborne (stationary, oracle) residual peak µm",
+                "airborne (stationary, oracle) residual / bound",
+                "",
+            ],
+            &["--stationary", "--predictor", "oracle"][..],
+        ),
+    ] {
+        let mut args = vec![
+            "track",
+            "--trajectory",
+            "airborne",
+            "--controller",
+            "dynamic",
+            "--seed",
+            "1",
+            "--duration-s",
+            "10",
+            "--session",
+            session,
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        let v = json(&args)?;
+        let (rms, peak, bound) = (
+            f(&v, "residual_rms_um")?,
+            f(&v, "residual_peak_um")?,
+            f(&v, "bound_rms_um")?,
+        );
+        push(names[0], rms, 0.23, true);
+        push(names[1], peak, 0.46, true);
+        push(names[2], rms / bound, 1.5, true);
+        if !names[3].is_empty() {
+            push(names[3], f(&v, "convergence_s")?, 2.0, true);
+        }
+    }
     Ok(())
 }
 
