@@ -37,7 +37,8 @@ use std::sync::Arc;
 use rustfft::FftPlanner;
 use rustfft::num_complex::Complex as C;
 
-use super::predictor::levinson;
+use super::predictor::{levinson, levinson_many};
+use super::spectral::{bin_hz, blackman_harris, hann, peaks, tapered_power};
 use super::{PENALTY_LADDER, PREDICTOR_TAPS};
 
 /// How long a new design is blended in over the last (raised cosine), s: a step in
@@ -311,6 +312,13 @@ impl LearnedPredictor {
     /// newest reading plus the predicted change. Its correlation with the increment `i`
     /// back is `Σ_{j=1..h} r(j + i)` (the fractional part of `h` linear).
     fn solve(&self, column: &[f64], est: &AxisEstimate, h: f64) -> Vec<f64> {
+        let p = self.target_correlation(est, h);
+        levinson(&column[..self.taps.min(column.len())], &p).unwrap_or_else(|| vec![0.0; self.taps])
+    }
+
+    /// The right-hand side of [`Self::solve`]: the change over `h` ticks against each
+    /// past increment.
+    fn target_correlation(&self, est: &AxisEstimate, h: f64) -> Vec<f64> {
         let r = &est.r;
         let whole = h.floor().max(0.0) as usize;
         let frac = h - h.floor();
@@ -322,10 +330,42 @@ impl LearnedPredictor {
             let last = sums[sums.len() - 1];
             sums.push(last + at(l));
         }
-        let p: Vec<f64> = (0..self.taps)
+        (0..self.taps)
             .map(|i| sums[i + 1 + whole] - sums[i + 1] + frac * at(i + 1 + whole))
-            .collect();
-        levinson(&column[..self.taps.min(column.len())], &p).unwrap_or_else(|| vec![0.0; self.taps])
+            .collect()
+    }
+
+    /// Solves every horizon of the last design at once for the new one (the forward
+    /// recursion shared), into the cache.
+    fn solve_known_horizons(&mut self) {
+        let keys: Vec<u64> = self.previous.keys().copied().collect();
+        if keys.is_empty() {
+            return;
+        }
+        let mut solved: Vec<[Vec<f64>; 2]> =
+            keys.iter().map(|_| [Vec::new(), Vec::new()]).collect();
+        for axis in 0..2 {
+            let est = &self.axes[axis];
+            let rhs: Vec<Vec<f64>> = keys
+                .iter()
+                .map(|k| {
+                    let h = (self.latency_s + f64::from_bits(*k)) / self.dt_s;
+                    self.target_correlation(est, h)
+                })
+                .collect();
+            let refs: Vec<&[f64]> = rhs.iter().map(|v| v.as_slice()).collect();
+            let column = &est.column[..self.taps.min(est.column.len())];
+            let xs = levinson_many(column, &refs)
+                .unwrap_or_else(|| keys.iter().map(|_| vec![0.0; self.taps]).collect());
+            for (s, x) in solved.iter_mut().zip(xs) {
+                s[axis] = x;
+            }
+        }
+        if let Ok(mut cache) = self.cache.lock() {
+            for (k, [x, y]) in keys.into_iter().zip(solved) {
+                cache.insert(k, [Arc::new(x), Arc::new(y)]);
+            }
+        }
     }
 
     /// Renews the estimate and the design from the window of readings.
@@ -394,6 +434,7 @@ impl LearnedPredictor {
             self.previous = std::mem::take(&mut *cache);
         }
         self.designed_at = self.readings.len();
+        self.solve_known_horizons();
         self.designs += 1;
         let t_s = (self.readings.len() as f64 - self.before_start as f64) * self.dt_s;
         self.lines.push(LineEstimate {
@@ -466,115 +507,6 @@ impl LearnedPredictor {
 }
 
 const PI_F: f64 = std::f64::consts::PI;
-
-/// The frequency of FFT bin `b` of `nfft` (its magnitude: the negative half mirrored).
-fn bin_hz(b: usize, nfft: usize, df: f64) -> f64 {
-    b.min(nfft - b) as f64 * df
-}
-
-/// `|FFT(x · taper)|²` on `nfft` bins, and the taper's `Σ w²`.
-fn tapered_power(
-    x: &[f64],
-    nfft: usize,
-    fft: &dyn rustfft::Fft<f64>,
-    taper: fn(usize, usize) -> f64,
-) -> (Vec<f64>, f64) {
-    let n = x.len();
-    let mut norm = 0.0;
-    let mut buf: Vec<C<f64>> = (0..nfft)
-        .map(|i| {
-            if i < n {
-                let w = taper(i, n);
-                norm += w * w;
-                C::new(x[i] * w, 0.0)
-            } else {
-                C::new(0.0, 0.0)
-            }
-        })
-        .collect();
-    fft.process(&mut buf);
-    (buf.iter().map(|v| v.norm_sqr()).collect(), norm.max(1e-300))
-}
-
-fn hann(i: usize, n: usize) -> f64 {
-    (PI_F * (i as f64 + 0.5) / n as f64).sin().powi(2)
-}
-
-fn blackman_harris(i: usize, n: usize) -> f64 {
-    let x = 2.0 * PI_F * (i as f64 + 0.5) / n as f64;
-    0.35875 - 0.48829 * x.cos() + 0.14128 * (2.0 * x).cos() - 0.01168 * (3.0 * x).cos()
-}
-
-/// The median power of log-spaced bands 10 % wide (at least `least` bins: six of the
-/// taper's main lobes, so a line never fills its band) from bin `first` up, as a
-/// function of the bin (the band it falls in).
-fn band_medians(power: &[f64], first: usize, least: usize) -> impl Fn(usize) -> f64 {
-    let mut edges = vec![first];
-    while let Some(&e) = edges.last() {
-        let next = ((e as f64 * 1.1).ceil() as usize).max(e + least.max(8));
-        if next >= power.len() {
-            break;
-        }
-        edges.push(next);
-    }
-    edges.push(power.len());
-    let medians: Vec<f64> = edges
-        .windows(2)
-        .map(|w| {
-            let mut v = power[w[0]..w[1]].to_vec();
-            v.sort_by(f64::total_cmp);
-            v.get(v.len() / 2).copied().unwrap_or(0.0)
-        })
-        .collect();
-    move |b: usize| {
-        let i = edges.partition_point(|&e| e <= b).saturating_sub(1);
-        medians.get(i).or(medians.last()).copied().unwrap_or(0.0)
-    }
-}
-
-/// The spectrum's lines: local maxima over the Blackman–Harris main lobe that stand
-/// [`LINE_PROMINENCE_DB`] over the median of the 10 % band they are in, above
-/// [`MIN_LINE_HZ`]; the
-/// [`MAX_LINES`] strongest, by frequency.
-fn peaks(power: &[f64], df: f64, nyquist_hz: f64, padding: f64) -> Vec<f64> {
-    let half = power.len() / 2;
-    let top = ((0.9 * nyquist_hz) / df) as usize;
-    let first = (MIN_LINE_HZ / df).ceil() as usize;
-    let prominence = 10f64.powf(LINE_PROMINENCE_DB / 10.0);
-    let mut found: Vec<(f64, f64)> = Vec::new();
-    // The main lobe's half-width: 4 bins of the window's own resolution.
-    let width = (4.0 * padding).ceil() as usize;
-    // The floor: the median of bands 10 % wide or six main lobes (a line's few bins do
-    // not move it), computed once.
-    let floor = band_medians(
-        &power[..half.max(1)],
-        first.max(1),
-        (48.0 * padding) as usize,
-    );
-    for b in first.max(width)..top.min(half.saturating_sub(width)) {
-        let p = power[b];
-        if p <= 0.0 || p < prominence * floor(b) {
-            continue;
-        }
-        if (b - width..=b + width).any(|j| j != b && power[j] > p) {
-            continue;
-        }
-        let (a, c) = (power[b - 1].max(1e-300).ln(), power[b + 1].max(1e-300).ln());
-        let m = p.ln();
-        let denom = a - 2.0 * m + c;
-        let shift = if denom < 0.0 {
-            (0.5 * (a - c) / denom).clamp(-0.5, 0.5)
-        } else {
-            0.0
-        };
-        found.push(((b as f64 + shift) * df, p));
-    }
-    found.sort_by(|a, b| b.1.total_cmp(&a.1));
-    found.truncate(MAX_LINES);
-    let mut f: Vec<f64> = found.into_iter().map(|(f, _)| f).collect();
-    f.sort_by(f64::total_cmp);
-    f
-}
 
 #[cfg(test)]
 mod tests {

@@ -66,6 +66,7 @@ mod predictor;
 mod rate_gyro;
 mod report;
 mod runner;
+mod spectral;
 pub use learned::{LearnedPredictor, LineEstimate, SampledShape};
 use predictor::{Spectrum, high_pass, noise_power};
 pub use rate_gyro::RateGyro;

@@ -193,13 +193,25 @@ impl Airborne {
 /// Solves `T x = b` for the symmetric Toeplitz `T` with first column `column`
 /// (Levinson's recursion, O(n²)); `None` if a leading minor is not positive.
 pub(super) fn levinson(column: &[f64], b: &[f64]) -> Option<Vec<f64>> {
-    let n = b.len().min(column.len());
+    levinson_many(column, &[b]).and_then(|mut x| x.pop())
+}
+
+/// [`levinson`] for several right-hand sides at once: the forward vectors are worked
+/// out once and each solution follows them (the same arithmetic, in the same order, as
+/// one at a time).
+pub(super) fn levinson_many(column: &[f64], bs: &[&[f64]]) -> Option<Vec<Vec<f64>>> {
+    let n = bs
+        .iter()
+        .map(|b| b.len())
+        .min()
+        .unwrap_or(0)
+        .min(column.len());
     if n == 0 || column[0] <= 0.0 {
         return None;
     }
     // f: T_k f = e_1; its reverse solves T_k g = e_k.
     let mut f = vec![1.0 / column[0]];
-    let mut x = vec![b[0] / column[0]];
+    let mut xs: Vec<Vec<f64>> = bs.iter().map(|b| vec![b[0] / column[0]]).collect();
     let mut next = Vec::with_capacity(n);
     for k in 1..n {
         let e: f64 = (0..k).map(|i| column[k - i] * f[i]).sum();
@@ -214,14 +226,18 @@ pub(super) fn levinson(column: &[f64], b: &[f64]) -> Option<Vec<f64>> {
             (fi - e * gi) / denom
         }));
         std::mem::swap(&mut f, &mut next);
-        let ex: f64 = (0..k).map(|i| column[k - i] * x[i]).sum();
-        x.push(0.0);
-        let c = b[k] - ex;
-        for i in 0..=k {
-            x[i] += c * f[k - i];
+        for (x, b) in xs.iter_mut().zip(bs) {
+            let ex: f64 = (0..k).map(|i| column[k - i] * x[i]).sum();
+            x.push(0.0);
+            let c = b[k] - ex;
+            for i in 0..=k {
+                x[i] += c * f[k - i];
+            }
         }
     }
-    x.iter().all(|v| v.is_finite()).then_some(x)
+    xs.iter()
+        .all(|x| x.iter().all(|v| v.is_finite()))
+        .then_some(xs)
 }
 
 /// A second-order Butterworth high-pass at `corner_hz` (bilinear, pre-warped).
