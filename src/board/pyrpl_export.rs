@@ -27,7 +27,7 @@ use crate::control::ControlConfig;
 use crate::control::feedback::Damping;
 use crate::stage::Axis;
 use crate::stage::pyrpl::iir::{CLOCK_HZ, IirFormat};
-use crate::stage::pyrpl::loader::{LoadError, board_units};
+use crate::stage::pyrpl::loader::LoadError;
 use crate::stage::redpitaya::RedPitayaConfig;
 
 /// PyRPL's IIR set-up for the damping block.
@@ -185,15 +185,11 @@ fn sensor_name(input: u8) -> &'static str {
     if input == 2 { "in2" } else { "in1" }
 }
 
-/// The wiring's scale from V/µm to the board's counts per count.
-pub fn scale(wiring: &RedPitayaConfig) -> f64 {
-    board_units(wiring)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::control::feedback::{Damping, Structure};
+    use crate::stage::pyrpl::loader::board_units;
     use nalgebra::Complex;
 
     #[test]
@@ -248,11 +244,11 @@ mod tests {
         // The DC gain is Γ in board units: the designed sections sum to it at DC.
         let dc: f64 = q.designed.iter().map(|s| s.response(0.0, dt).re).sum();
         assert!((dc / iir.gain - 1.0).abs() < 1e-9, "{dc} vs {}", iir.gain);
-        assert!((iir.gain - 0.8 * scale(&wiring)).abs() < 1e-9 * iir.gain.abs());
+        assert!((iir.gain - 0.8 * board_units(&wiring)).abs() < 1e-9 * iir.gain.abs());
         // The PIDs: i in Hz is k_i / 2π, and pid.p's and pid.i's registers as PyRPL
         // computes them are the loader's.
         let i_hz = e.x.pids[0].i;
-        let ki = control.design(Axis::X).gains.ki_v_per_um_s * scale(&wiring);
+        let ki = control.design(Axis::X).gains.ki_v_per_um_s * board_units(&wiring);
         assert!((i_hz + ki / std::f64::consts::TAU).abs() < 1e-9 * ki);
         let register =
             |hz: f64| (hz * (1u64 << 32) as f64 * std::f64::consts::TAU * 8e-9).round() as i64;

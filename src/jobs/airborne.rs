@@ -77,24 +77,24 @@ pub fn run_both<S: Stage>(
     oracle_observer: &mut dyn Observer<AirborneTick>,
 ) -> Result<AirborneRun, JobError> {
     let mut stopped = false;
-    let mut watched = |t: &AirborneTick| {
-        let flow = observer.observe(t);
-        stopped |= flow.is_break();
-        flow
-    };
-    let result = run_on(spec, spec.predictor, stage, &mut watched);
+    let result = run_on(
+        spec,
+        spec.predictor,
+        stage,
+        &mut flagging(observer, &mut stopped),
+    );
     let safe = stage.go_safe();
     let mut run = safe_end(result, safe)?;
     if spec.predictor == PredictorKind::Oracle {
         run.figures.oracle_rms_um = Some(run.figures.residual_rms_um);
     } else if spec.oracle_beside && !stopped {
         let mut oracle_stopped = false;
-        let mut watched = |t: &AirborneTick| {
-            let flow = oracle_observer.observe(t);
-            oracle_stopped |= flow.is_break();
-            flow
-        };
-        let result = run_on(spec, PredictorKind::Oracle, stage, &mut watched);
+        let result = run_on(
+            spec,
+            PredictorKind::Oracle,
+            stage,
+            &mut flagging(oracle_observer, &mut oracle_stopped),
+        );
         let safe = stage.go_safe();
         let oracle = safe_end(result, safe)?;
         if oracle_stopped {
@@ -103,6 +103,18 @@ pub fn run_both<S: Stage>(
         run.figures.oracle_rms_um = Some(oracle.figures.residual_rms_um);
     }
     Ok(run)
+}
+
+/// `observer`, noting in `stopped` whether it ever asked to stop.
+fn flagging<'a>(
+    observer: &'a mut dyn Observer<AirborneTick>,
+    stopped: &'a mut bool,
+) -> impl FnMut(&AirborneTick) -> std::ops::ControlFlow<()> + 'a {
+    move |t| {
+        let flow = observer.observe(t);
+        *stopped |= flow.is_break();
+        flow
+    }
 }
 
 fn run_on<S: Stage>(
