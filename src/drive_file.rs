@@ -27,12 +27,12 @@ pub struct Drive {
 #[derive(Debug, thiserror::Error)]
 pub enum DriveFileError {
     /// The file could not be opened, read or written.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Io {
         /// The file.
         path: PathBuf,
         /// What the OS said.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The CSV structure is broken (for example a row with too few cells).
     #[error("{path}:{line}: {message}")]
@@ -202,18 +202,18 @@ pub fn write_positions(
             m.t_s[i], x_v[i], y_v[i], m.x_um[i], m.y_um[i]
         );
     }
-    atomic_file::write(path, text.as_bytes()).map_err(|source| DriveFileError::Io {
+    atomic_file::write(path, text.as_bytes()).map_err(|error| DriveFileError::Io {
         path: path.to_owned(),
-        source,
+        error,
     })
 }
 
 fn csv_error(path: &Path, e: csv::Error) -> DriveFileError {
     let line = e.position().map_or(0, |p| p.line());
     match e.into_kind() {
-        csv::ErrorKind::Io(source) => DriveFileError::Io {
+        csv::ErrorKind::Io(error) => DriveFileError::Io {
             path: path.to_owned(),
-            source,
+            error,
         },
         kind => DriveFileError::Csv {
             path: path.to_owned(),

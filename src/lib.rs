@@ -51,6 +51,7 @@ pub mod identify;
 pub mod jobs;
 pub(crate) mod lanes;
 pub mod plant;
+pub mod report;
 pub mod session;
 pub mod stage;
 pub mod sweep;

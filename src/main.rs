@@ -47,6 +47,10 @@ enum Command {
     /// sections at 125 MHz / loops, rounded to the board's fixed point, checked for
     /// range and stability, with the designed against the rounded poles and response.
     Board(cli::board::BoardArgs),
+    /// Write a self-contained report: the session's plant, fit, tune, closed loop,
+    /// tracking and airborne parts, run through the job layer, as one HTML page with
+    /// its plots (SVG, PNG) and the data behind them (CSV, report.json).
+    Report(cli::report::ReportArgs),
 }
 
 fn main() -> ExitCode {
@@ -94,5 +98,6 @@ fn run(cli: Cli) -> Result<()> {
         Some(Command::Synth(a)) => a.run(),
         Some(Command::Tune(a)) => a.run(),
         Some(Command::Board(a)) => a.run(),
+        Some(Command::Report(a)) => a.run(),
     }
 }

@@ -79,15 +79,22 @@ pub struct SweepRef {
 impl SweepRef {
     /// Hashes the file at `path`.
     pub fn of_file(path: &Path) -> std::io::Result<Self> {
-        use sha2::Digest;
         let bytes = std::fs::read(path)?;
-        let digest = sha2::Sha256::digest(&bytes);
-        let sha256 = digest.iter().map(|b| format!("{b:02x}")).collect();
         Ok(Self {
             path: path.to_owned(),
-            sha256,
+            sha256: sha256_hex(&bytes),
         })
     }
+}
+
+/// SHA-256 of `bytes`, lower-case hex: how a session names a file's contents (its sweep,
+/// a report's session).
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }
 
 /// Bouc–Wen models per axis, as identified from recorded sweeps.
@@ -177,12 +184,12 @@ impl Validate for HysteresisModels {
 #[derive(Debug, thiserror::Error)]
 pub enum SessionError {
     /// The file could not be read or written.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Io {
         /// The file.
         path: PathBuf,
         /// What the OS said.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The file is not valid JSON.
     #[error("{path}:{line}:{column}: not valid JSON: {message}")]
@@ -251,9 +258,9 @@ impl Session {
 
     /// Reads and validates a session file.
     pub fn load(path: &Path) -> Result<Self, SessionError> {
-        let text = std::fs::read_to_string(path).map_err(|source| SessionError::Io {
+        let text = std::fs::read_to_string(path).map_err(|error| SessionError::Io {
             path: path.to_owned(),
-            source,
+            error,
         })?;
         Self::from_json(&text, path)
     }
@@ -345,9 +352,9 @@ impl Session {
 
     /// Saves atomically: on failure the previous file is intact.
     pub fn save(&self, path: &Path) -> Result<(), SessionError> {
-        atomic_file::write(path, self.to_json().as_bytes()).map_err(|source| SessionError::Io {
+        atomic_file::write(path, self.to_json().as_bytes()).map_err(|error| SessionError::Io {
             path: path.to_owned(),
-            source,
+            error,
         })
     }
 }

@@ -978,3 +978,46 @@ fn a_fitted_class_is_stored_and_inverted_by_track_on_a_stage_of_that_class() {
         );
     }
 }
+
+#[test]
+fn plot_draws_the_commands_one_plot_as_svg_or_png_and_refuses_other_formats() {
+    let dir = tempfile::tempdir().unwrap();
+    let svg = dir.path().join("closed-loop.svg");
+    let out = workbench(&["experiment", "closed-loop", "--plot", svg.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&svg).unwrap();
+    let doc = roxmltree::Document::parse(&text).unwrap();
+    assert!(doc.root_element().has_tag_name("svg"));
+    assert!(text.contains("|T| = |y/r|") && text.contains("predicted"));
+
+    let record = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/records/bipolar-sine.csv"
+    );
+    let png = dir.path().join("fit.png");
+    let out = workbench(&["fit", record, "--plot", png.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(&std::fs::read(&png).unwrap()[..4], b"\x89PNG");
+
+    let bad = dir.path().join("loop.pdf");
+    let out = workbench(&["experiment", "closed-loop", "--plot", bad.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("loop.pdf") && err.contains(".svg or .png"),
+        "{err}"
+    );
+    let out = workbench(&["experiment", "travel", "--plot", svg.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("--plot draws"),
+        "{err}"
+    );
+}

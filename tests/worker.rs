@@ -733,3 +733,71 @@ fn the_worker_runs_the_closed_loop_and_creep_specs_as_the_cli_does() {
     assert_eq!(format!("{worker:?}"), format!("{cli:?}"));
     w.shutdown();
 }
+
+/// The report job on the worker (the GUI's "Report…") writes what `report` writes: the
+/// same parts, the same figures and data, to the digit.
+#[test]
+fn the_worker_writes_the_report_the_cli_writes() {
+    use piezo_workbench::report::{Part, ReportSpec};
+    use piezo_workbench::worker::ReportSetup;
+    let s = Session::paper_platform().unwrap();
+    let mut spec = ReportSpec::all(s.clone(), None);
+    spec.parts = vec![Part::Plant, Part::Tune, Part::ClosedLoop];
+    let cli_dir = tempfile::tempdir().unwrap();
+    let mut stage = SimStage::new(s.stage.clone()).unwrap();
+    let report =
+        piezo_workbench::report::run(&spec, &mut stage, &mut piezo_workbench::jobs::unobserved)
+            .unwrap();
+    piezo_workbench::report::write(&report, cli_dir.path()).unwrap();
+
+    let stage = Box::new(SimStage::new(s.stage.clone()).unwrap());
+    let mut config = WorkerConfig::new(s.control.clone(), [s.model.x.unwrap(), s.model.y.unwrap()]);
+    config.pacing = Pacing::AsFastAsPossible;
+    let w = Worker::spawn(stage, config, Box::new(|| {})).unwrap();
+    let worker_dir = tempfile::tempdir().unwrap();
+    let id = w
+        .begin(Job::Report(Box::new(ReportSetup {
+            stage: s.stage.clone(),
+            spec,
+            dir: worker_dir.path().to_path_buf(),
+        })))
+        .unwrap();
+    let mut parts_seen = Vec::new();
+    let e = wait_for(&w, Duration::from_secs(60), |e| {
+        if let Event::Progress {
+            progress: Progress::Report(p),
+            ..
+        } = e
+        {
+            parts_seen.push(p.part);
+        }
+        matches!(e, Event::Finished { id: i, .. } if *i == id)
+    });
+    let Event::Finished {
+        outcome: Outcome::Done(Output::Report(done)),
+        ..
+    } = e
+    else {
+        panic!("{e:?}")
+    };
+    assert_eq!(parts_seen, [Part::Plant, Part::Tune, Part::ClosedLoop]);
+    assert_eq!(
+        done.written.plots,
+        ["plant", "tune_loop", "closed_loop", "step"]
+    );
+    let json = |dir: &std::path::Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap()
+    };
+    // Everything but when it was made.
+    assert_eq!(
+        json(cli_dir.path())["parts"],
+        json(worker_dir.path())["parts"]
+    );
+    for name in &done.written.plots {
+        let read = |dir: &std::path::Path| {
+            std::fs::read_to_string(dir.join(format!("{name}.csv"))).unwrap()
+        };
+        assert_eq!(read(cli_dir.path()), read(worker_dir.path()), "{name}.csv");
+    }
+    w.shutdown();
+}

@@ -5,13 +5,17 @@
 //!
 //! Conventions, as PyRPL defines them (its `iir` and `pid` hardware modules):
 //!
-//! - The IIR's transfer function is `H(s) = k · Π(s − 2π z) / Π(s − 2π p)`, with zeros and
-//!   poles in Hz on the s-plane and `k` set so the DC gain is `gain`; PyRPL discretises it
-//!   itself (bilinear, not pre-warped) at `125 MHz / loops`. The damping block here is
-//!   the PPF filter `Γ ω² / (s² + 2ζω s + ω²)`: no zeros, two poles, DC gain Γ. The host
-//!   and the loader discretise it pre-warped at ω, so the exported poles are scaled by
-//!   `tan(x)/x`, `x = π f dt` (1 + 1.2·10⁻⁵ at 420 Hz and 125 kHz), which makes PyRPL's
-//!   filter the loader's.
+//! - The IIR is PyRPL's `IirFilter` (`iir_theory.py`, PyRPL 0.9.9.1 as PyPI serves it):
+//!   `H(s) = k · Π(s − 2π z) / Π(s − 2π p)` with zeros and poles in Hz on the s-plane and
+//!   `k = gain · Π|2π p| / Π|2π z|`; it maps zeros and poles to the z-plane by the
+//!   matched transform `e^{2π s T}` at `T = loops / 125 MHz` and keeps `k` as the
+//!   leading coefficient in z. So `gain` is PyRPL's normalisation and equals the DC gain
+//!   only when zeros and poles balance. The export takes the loader's own discrete
+//!   filter (its designed sections, in board units) and maps its zeros and poles back,
+//!   `s = ln z / (2π T)`, with `gain` chosen so that PyRPL's `k` is the loader's leading
+//!   coefficient: PyRPL then builds the loader's filter. PPF's bilinear zeros at
+//!   z = −1 come out at ±j 62.5 kHz (at loops 1000), the module's Nyquist frequency.
+//!   `dc_gain` states the filter's DC gain for a reader.
 //! - A PID's `p` is dimensionless and its `i` is the integrator's unity-gain frequency in
 //!   Hz: `p + i / (j f)`, so `i = k_i / 2π`.
 //! - Gains are in the board's units: DAC counts per ADC count (volts at the board's
@@ -35,12 +39,15 @@ use crate::stage::redpitaya::RedPitayaConfig;
 pub struct PyrplIir {
     /// The module's input (the axis's sensor).
     pub input: &'static str,
-    /// Zeros, Hz, s-plane, as (re, im) pairs (none for PPF).
+    /// Zeros, Hz, s-plane, as (re, im) pairs.
     pub zeros: Vec<[f64; 2]>,
     /// Poles, Hz, s-plane, as (re, im) pairs: `complex(re, im)` in Python.
     pub poles: Vec<[f64; 2]>,
-    /// The DC gain, counts per count.
+    /// PyRPL's `gain` argument: `k = gain · Π|2πp| / Π|2πz|` is the filter's leading
+    /// coefficient in z.
     pub gain: f64,
+    /// The filter's DC gain, counts per count (for the reader; PyRPL does not take it).
+    pub dc_gain: f64,
     /// The decimation from 125 MHz.
     pub loops: u32,
 }
@@ -129,33 +136,9 @@ pub fn export(
                 i: 0.0,
             },
         ];
-        let iir = match design.active_damping() {
-            Some(Damping::Ppf {
-                freq_hz,
-                damping_ratio,
-                ..
-            }) => {
-                // Pre-warped: the host's filter is the bilinear map pre-warped at the
-                // filter's frequency; PyRPL maps without pre-warping, so the poles are
-                // scaled by tan(x)/x, x = π f dt, and PyRPL's map lands them on the
-                // host's.
-                let x = std::f64::consts::PI * freq_hz * f64::from(plan.loops) / CLOCK_HZ;
-                let f = freq_hz * x.tan() / x;
-                let z = damping_ratio;
-                let poles = if z < 1.0 {
-                    let (re, im) = (-z * f, f * (1.0 - z * z).sqrt());
-                    vec![[re, im], [re, -im]]
-                } else {
-                    let d = f * (z * z - 1.0).sqrt();
-                    vec![[-z * f + d, 0.0], [-z * f - d, 0.0]]
-                };
-                Some(PyrplIir {
-                    input: sensor,
-                    zeros: Vec::new(),
-                    poles,
-                    gain: plan.damping_gain,
-                    loops: plan.loops,
-                })
+        let iir = match (design.active_damping(), plan.iir.as_ref()) {
+            (Some(Damping::Ppf { .. }), Some(q)) => {
+                Some(pyrpl_iir(&q.designed, q.dt_s, sensor, plan.loops)?)
             }
             _ => None,
         };
@@ -169,7 +152,7 @@ pub fn export(
     Ok(PyrplExport {
         format: "piezo-workbench pyrpl loop, v1",
         conventions: vec![
-            "iir: H(s) = k·Π(s − 2πz)/Π(s − 2πp), zeros and poles in Hz on the s-plane, k such that H(0) = gain; PyRPL discretises it (bilinear) at 125 MHz / loops",
+            "iir: PyRPL's IirFilter, H(s) = k·Π(s − 2πz)/Π(s − 2πp), zeros and poles in Hz on the s-plane, k = gain·Π|2πp|/Π|2πz|, mapped to z = exp(2πsT) at T = loops/125 MHz with k the leading coefficient in z; the zeros and poles are the loader's discrete ones mapped back, gain chosen so PyRPL builds the loader's filter; dc_gain is its DC gain",
             "pid: p dimensionless, i the integrator's unity-gain frequency in Hz (p + i/(j f))",
             "gains in board units: DAC counts per ADC count, from V/µm by the wiring (sensor µm/V over amplifier V/V)",
             "the loop u = kp(b·r − y) + ki∫(r − y) + Γ·F(y), negative feedback through the stage, broken at the plant input",
@@ -177,6 +160,79 @@ pub fn export(
         module_rate_hz: CLOCK_HZ / f64::from(loops),
         x: axis(Axis::X)?,
         y: axis(Axis::Y)?,
+    })
+}
+
+/// The real part given to a zero at the module's Nyquist frequency, Hz (see
+/// [`pyrpl_iir`]).
+const NYQUIST_ZERO_RE_HZ: f64 = -1e-6;
+
+/// The loader's damping filter (parallel sections in board units at period `dt_s`) as
+/// PyRPL's `IirFilter` arguments: its zeros and poles mapped back to the s-plane through
+/// PyRPL's matched map, and the `gain` that makes PyRPL's leading coefficient the
+/// loader's. One second-order section beside a constant path (what the loader makes of
+/// PPF) is what this maps; its zeros must be a conjugate pair, positive reals, or the
+/// double zero at z = −1 of a bilinear low-pass.
+fn pyrpl_iir(
+    sections: &[crate::stage::pyrpl::iir::BoardSection],
+    dt_s: f64,
+    input: &'static str,
+    loops: u32,
+) -> Result<PyrplIir, LoadError> {
+    use nalgebra::Complex;
+    let unsupported = |reason| LoadError::Unsupported {
+        structure: "ppf",
+        reason,
+    };
+    type Sections<'a> = Vec<&'a crate::stage::pyrpl::iir::BoardSection>;
+    let (constant, dynamic): (Sections<'_>, Sections<'_>) = sections
+        .iter()
+        .partition(|s| s.a1 == 0.0 && s.a2 == 0.0 && s.b1 == 0.0);
+    let [sec] = dynamic.as_slice() else {
+        return Err(unsupported(
+            "the export maps one second-order section (and a constant path) to PyRPL's zeros and poles",
+        ));
+    };
+    let d: f64 = constant.iter().map(|s| s.b0).sum();
+    // d + (b0 + b1 q)/(1 + a1 q + a2 q²), q = z⁻¹, over one denominator, in powers of z:
+    // (n0 z² + n1 z + n2) / (z² + a1 z + a2).
+    let (n0, n1, n2) = (d + sec.b0, d * sec.a1 + sec.b1, d * sec.a2);
+    let roots = |a: f64, b: f64, c: f64| -> [Complex<f64>; 2] {
+        let disc = Complex::new(b * b - 4.0 * a * c, 0.0).sqrt();
+        [(-b + disc) / (2.0 * a), (-b - disc) / (2.0 * a)]
+    };
+    let tau = std::f64::consts::TAU;
+    let back = |z: Complex<f64>| z.ln() / (tau * dt_s);
+    let poles: Vec<Complex<f64>> = sec.poles().iter().map(|&p| back(p)).collect();
+    let zd = roots(n0, n1, n2);
+    let nyquist_hz = 0.5 / dt_s;
+    let zeros: Vec<Complex<f64>> = if zd.iter().all(|z| (z + 1.0).norm() < 1e-6) {
+        // The bilinear double zero at z = −1: a conjugate pair at the Nyquist frequency,
+        // which PyRPL's map sends to −1 both. Its real part is a hair below 0, since
+        // PyRPL's `iir.zeros` rewrites a real part of exactly 0 to −1 Hz (which would move
+        // the zeros to −0.99995); at −10⁻⁶ Hz they sit 5·10⁻¹¹ inside −1.
+        vec![
+            Complex::new(NYQUIST_ZERO_RE_HZ, nyquist_hz),
+            Complex::new(NYQUIST_ZERO_RE_HZ, -nyquist_hz),
+        ]
+    } else if zd.iter().all(|z| z.im.abs() > 1e-12 || z.re > 0.0) {
+        zd.iter().map(|&z| back(z)).collect()
+    } else {
+        return Err(unsupported(
+            "the filter's zeros include a negative real one, which PyRPL's matched map cannot place",
+        ));
+    };
+    let norm = |v: &[Complex<f64>]| v.iter().map(|c| (c * tau).norm()).product::<f64>();
+    let gain = n0 * norm(&zeros) / norm(&poles);
+    let dc_gain = (n0 + n1 + n2) / (1.0 + sec.a1 + sec.a2);
+    let pairs = |v: &[Complex<f64>]| v.iter().map(|c| [c.re, c.im]).collect();
+    Ok(PyrplIir {
+        input,
+        zeros: pairs(&zeros),
+        poles: pairs(&poles),
+        gain,
+        dc_gain,
+        loops,
     })
 }
 
@@ -193,7 +249,7 @@ mod tests {
     use nalgebra::Complex;
 
     #[test]
-    fn the_pyrpl_export_is_the_loaders_filter_within_its_rounding() {
+    fn the_pyrpl_export_is_the_loaders_filter_through_pyrpls_own_map() {
         let session = crate::session::Session::paper_platform().unwrap();
         let mut control = session.control.clone();
         control.structure = Structure::Ppf;
@@ -217,34 +273,60 @@ mod tests {
         )
         .unwrap();
         let iir = e.x.iir.as_ref().unwrap();
-        assert!(iir.zeros.is_empty());
         assert_eq!(iir.loops, loops);
-        // The s-plane poles (Hz) through PyRPL's own (bilinear) map at the module's
-        // period land on the loader's rounded poles, within how far rounding moved them.
+        // Through PyRPL's own map (IirFilter: z = exp(2π s T), k = gain·Π|2πp|/Π|2πz| as
+        // the leading coefficient in z), the exported zeros and poles are the loader's
+        // filter: its designed poles, the bilinear double zero at −1, and its response.
         let q = plan.iir.as_ref().unwrap();
         let dt = q.dt_s;
-        for p in &iir.poles {
-            let s = Complex::new(p[0], p[1]) * std::f64::consts::TAU;
-            let z = (Complex::new(1.0, 0.0) + s * (dt / 2.0))
-                / (Complex::new(1.0, 0.0) - s * (dt / 2.0));
-            let (d, moved) = q
+        let tau = std::f64::consts::TAU;
+        let to_z = |p: &[f64; 2]| (Complex::new(p[0], p[1]) * (tau * dt)).exp();
+        let zd: Vec<Complex<f64>> = iir.zeros.iter().map(to_z).collect();
+        let pd: Vec<Complex<f64>> = iir.poles.iter().map(to_z).collect();
+        assert_eq!((zd.len(), pd.len()), (2, 2));
+        for z in &zd {
+            assert!((z + 1.0).norm() < 1e-9, "a zero at {z}, not −1");
+        }
+        for p in &pd {
+            let nearest = |v: &[f64; 2]| (p - Complex::new(v[0], v[1])).norm();
+            let (designed, rounded, moved) = q
                 .poles
                 .iter()
-                .map(|ps| {
-                    let r = Complex::new(ps.quantised[0], ps.quantised[1]);
-                    ((z - r).norm(), ps.moved)
-                })
+                .map(|ps| (nearest(&ps.designed), nearest(&ps.quantised), ps.moved))
                 .min_by(|a, b| a.0.total_cmp(&b.0))
                 .unwrap();
             assert!(
-                d <= moved + 1e-12,
-                "pole {p:?} → z {z}: {d} from the loader's, which rounding moved {moved}"
+                designed < 1e-12,
+                "pole {p}: {designed} from the loader's design"
+            );
+            assert!(
+                rounded <= moved + 1e-12,
+                "{rounded} from the rounded pole, moved {moved}"
             );
         }
-        // The DC gain is Γ in board units: the designed sections sum to it at DC.
+        let norm = |v: &[[f64; 2]]| {
+            v.iter()
+                .map(|c| (Complex::new(c[0], c[1]) * tau).norm())
+                .product::<f64>()
+        };
+        let k = iir.gain * norm(&iir.poles) / norm(&iir.zeros);
+        for f in [0.0, 10.0, 420.0, 5_000.0, 40_000.0] {
+            let z = Complex::from_polar(1.0, tau * f * dt);
+            let pyrpl = k * (z - zd[0]) * (z - zd[1]) / ((z - pd[0]) * (z - pd[1]));
+            let loader: Complex<f64> = q.designed.iter().map(|s| s.response(f, dt)).sum();
+            assert!(
+                (pyrpl / loader - 1.0).norm() < 1e-9,
+                "at {f} Hz: PyRPL's {pyrpl} against the loader's {loader}"
+            );
+        }
+        // The DC gain is Γ in board units.
         let dc: f64 = q.designed.iter().map(|s| s.response(0.0, dt).re).sum();
-        assert!((dc / iir.gain - 1.0).abs() < 1e-9, "{dc} vs {}", iir.gain);
-        assert!((iir.gain - 0.8 * board_units(&wiring)).abs() < 1e-9 * iir.gain.abs());
+        assert!(
+            (dc / iir.dc_gain - 1.0).abs() < 1e-9,
+            "{dc} vs {}",
+            iir.dc_gain
+        );
+        assert!((iir.dc_gain - 0.8 * board_units(&wiring)).abs() < 1e-9 * iir.dc_gain.abs());
         // The PIDs: i in Hz is k_i / 2π, and pid.p's and pid.i's registers as PyRPL
         // computes them are the loader's.
         let i_hz = e.x.pids[0].i;

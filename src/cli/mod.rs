@@ -16,6 +16,7 @@ pub mod experiment;
 pub mod figures;
 pub mod fit;
 pub mod geometry;
+pub mod report;
 pub mod robustness;
 pub mod table;
 pub mod track;
@@ -101,6 +102,20 @@ impl<T: Choice + Clone + Send + Sync> clap::builder::TypedValueParser for Choice
             }
         })))
     }
+}
+
+/// `--plot FILE`: the command's figures drawn as one, `columns` panels to a row, to an
+/// .svg or .png (its extension checked before the command ran).
+pub fn draw(
+    path: &Path,
+    name: &str,
+    title: &str,
+    figures: Vec<piezo_workbench::report::Figure>,
+    columns: usize,
+) -> Result<()> {
+    piezo_workbench::report::Figure::merge(name, title, figures, columns).write(path)?;
+    eprintln!("drew {title} to {}", path.display());
+    Ok(())
 }
 
 /// The session at `path`, or the built-in paper platform.

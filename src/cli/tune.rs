@@ -37,6 +37,10 @@ pub struct TuneArgs {
     /// runs at 125 MHz / loops).
     #[arg(long, default_value_t = 1000)]
     pub loops: u32,
+    /// Also draw the designed loop at the plant input on the measured plant (Bode, with
+    /// the margins marked) to this .svg or .png.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
     #[command(flatten)]
     pub json: JsonOpt,
 }
@@ -82,6 +86,9 @@ impl TuneArgs {
             objective: self.objective,
             ..TuneSettings::default()
         };
+        if let Some(path) = &self.plot {
+            piezo_workbench::report::check_format(path)?;
+        }
         let spec = TuneSpec::new(&session, settings.clone())?;
         let tuned =
             piezo_workbench::jobs::tune::run(&spec, &mut piezo_workbench::jobs::unobserved)?;
@@ -90,6 +97,20 @@ impl TuneArgs {
         let robust = tuned.robust();
         let pred = FiguresJson::worse_of(&x.predicted, &y.predicted);
         tuned.apply(&mut session.control);
+        if let Some(path) = &self.plot {
+            let plant = session
+                .plant
+                .as_ref()
+                .ok_or_else(|| anyhow::anyhow!("--plot: the session has no measured plant"))?;
+            let (figure, _, _) = piezo_workbench::report::tune_figure(plant, &session.control);
+            super::draw(
+                path,
+                "tune_loop",
+                "the designed loop at the plant input",
+                vec![figure],
+                2,
+            )?;
+        }
         if let Some(path) = &self.export {
             use piezo_workbench::control::export_script::{ScriptLanguage, script};
             let name = path.to_string_lossy().to_lowercase();

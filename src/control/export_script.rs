@@ -123,11 +123,13 @@ fn axis_block(
             -t.derivative_pole
         );
     } else {
+        let (pade_num, pade_den) = pade_coefficients(plant.delay_s, 4);
         let _ = writeln!(out, "G_{name} = {g};");
         let _ = writeln!(
             out,
-            "[num, den] = pade({:?}, 4);\nG_{name} = G_{name} * tf(num, den);\nGd_{name} = c2d(G_{name}, T, 'zoh');",
-            plant.delay_s
+            "{c} The delay's Pade approximant of order 4, written out (Octave's control package has no pade).\nnum = [{}]; den = [{}];\nG_{name} = G_{name} * tf(num, den);\nGd_{name} = c2d(G_{name}, T, 'zoh');",
+            join_numbers(&pade_num),
+            join_numbers(&pade_den)
         );
         let _ = writeln!(
             out,
@@ -185,7 +187,7 @@ fn axis_block(
     } else {
         let _ = writeln!(
             out,
-            "[Gm, Pm] = margin(L_{name});\nf = logspace(-3, log10(0.4999/T), 20000);\nl = squeeze(freqresp(L_{name}, 2*pi*f));\nMs = max(abs(1./(1 + l)));\nalpha = 2/max(abs((1 - l)./(1 + l)));\nfprintf('{name}: GM %.2f dB, PM %.2f deg, Ms %.2f dB, disk margin %.4f (workbench: {:.2} dB, {:.2} deg, {:.2} dB, {:.4})\\n', 20*log10(Gm), Pm, 20*log10(Ms), alpha);\ntry\n    dm = diskmargin(L_{name});\n    fprintf('{name}: diskmargin: %.4f\\n', dm.DiskMargin);\ncatch\nend",
+            "f = logspace(-3, log10(0.4999/T), 20000);\nl = squeeze(freqresp(L_{name}, 2*pi*f));\nmag = abs(l); ph = unwrap(angle(l))*180/pi;\n{c} GM: at each crossing of an odd multiple of 180 deg, the gain change that reaches |L| = 1 (the smallest);\n{c} PM: at each gain crossover, the phase's distance from the nearest odd multiple of 180 deg (the smallest).\nk = find(floor((ph(1:end-1) + 180)/360) ~= floor((ph(2:end) + 180)/360));\n[~, i] = min(abs(log10(mag(k + 1)))); Gm_db = -20*log10(mag(k(i) + 1));\nj = find((mag(1:end-1) >= 1) ~= (mag(2:end) >= 1));\nd = mod(ph(j + 1) + 180, 360); Pm = min(min(d, 360 - d));\nMs = max(abs(1./(1 + l)));\nalpha = 2/max(abs((1 - l)./(1 + l)));\nfprintf('{name}: GM %.2f dB, PM %.2f deg, Ms %.2f dB, disk margin %.4f (workbench: {:.2} dB, {:.2} deg, {:.2} dB, {:.4})\\n', Gm_db, Pm, 20*log10(Ms), alpha);\ntry\n    [Gm, Pm] = margin(L_{name});\n    fprintf('{name}: margin(): GM %.2f dB, PM %.2f deg\\n', 20*log10(Gm), Pm);\n    dm = diskmargin(L_{name});\n    fprintf('{name}: diskmargin(): %.4f\\n', dm.DiskMargin);\ncatch\nend",
             predicted.gain_margin_db,
             predicted.phase_margin_deg,
             predicted.ms_db,
@@ -194,9 +196,50 @@ fn axis_block(
     }
 }
 
+/// The Padé approximant of `e^{−sτ}` of order `n`, numerator and denominator in
+/// descending powers of s: `Σ c_k (∓sτ)^k` with `c_k = (2n−k)! n! / ((2n)! k! (n−k)!)`
+/// (Franklin, Powell & Emami-Naeini, *Feedback Control of Dynamic Systems*, §5.6.3).
+fn pade_coefficients(tau_s: f64, n: usize) -> (Vec<f64>, Vec<f64>) {
+    let fact = |m: usize| (1..=m).map(|i| i as f64).product::<f64>();
+    let c = |k: usize| fact(2 * n - k) * fact(n) / (fact(2 * n) * fact(k) * fact(n - k));
+    let num = (0..=n)
+        .rev()
+        .map(|k| c(k) * (-tau_s).powi(k as i32))
+        .collect();
+    let den = (0..=n).rev().map(|k| c(k) * tau_s.powi(k as i32)).collect();
+    (num, den)
+}
+
+/// Numbers separated by spaces, each to full precision.
+fn join_numbers(v: &[f64]) -> String {
+    v.iter()
+        .map(|x| format!("{x:?}"))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The written-out Padé approximant is e^{−sτ}'s to many digits well inside its band,
+    /// and its order-1 case is the textbook (1 − sτ/2)/(1 + sτ/2).
+    #[test]
+    fn the_pade_coefficients_approximate_the_delay() {
+        let (n1, d1) = pade_coefficients(2.0, 1);
+        assert_eq!((n1, d1), (vec![-1.0, 1.0], vec![1.0, 1.0]));
+        let tau = 46e-6;
+        let (num, den) = pade_coefficients(tau, 4);
+        let w = 2.0 * std::f64::consts::PI * 1000.0;
+        let poly = |c: &[f64]| {
+            c.iter().fold(nalgebra::Complex::new(0.0, 0.0), |acc, &k| {
+                acc * nalgebra::Complex::new(0.0, w) + k
+            })
+        };
+        let h = poly(&num) / poly(&den);
+        let exact = nalgebra::Complex::new(0.0, -w * tau).exp();
+        assert!((h - exact).norm() < 1e-12, "{h} against {exact}");
+    }
 
     /// Both scripts state their conventions, build both axes' plant, controller and
     /// loop, and carry the workbench's own prediction to compare with.

@@ -63,10 +63,17 @@ pub fn touchstone(r: &SweepResult) -> String {
          ! Only the frequencies measured on both axes are listed.\n\
          # HZ S MA R 1\n",
     );
+    // A frequency both the coarse grid and a zoom measured is written once (the first
+    // measurement): Touchstone's frequencies increase strictly.
+    let mut last = f64::NEG_INFINITY;
     for (i, &f) in r.x.freq_hz.iter().enumerate() {
+        if f <= last {
+            continue;
+        }
         let Some(j) = r.y.freq_hz.iter().position(|&g| g == f) else {
             continue;
         };
+        last = f;
         let s11 = point(&r.x, false, i);
         let s21 = point(&r.x, true, i);
         let s12 = point(&r.y, true, j);
@@ -163,5 +170,33 @@ mod tests {
         let path = dir.path().join("plant.csv");
         write(&path, &r).unwrap();
         assert_eq!(std::fs::read_to_string(&path).unwrap(), text);
+    }
+
+    /// A frequency measured twice (a coarse point a zoom lands on, as the real sweep
+    /// does at 355 and 421 Hz) is one Touchstone line: readers such as scikit-rf want
+    /// strictly increasing frequencies. The CSV keeps both measurements.
+    #[test]
+    fn a_frequency_measured_twice_is_one_touchstone_line() {
+        let mut r = result();
+        for f in [&mut r.x, &mut r.y] {
+            f.freq_hz.insert(2, 10.0);
+            f.magnitude_um_per_v.insert(2, 0.2);
+            f.phase_deg.insert(2, -12.0);
+            f.cross_magnitude_um_per_v.insert(2, 0.001);
+            f.cross_phase_deg.insert(2, 160.0);
+        }
+        let freqs: Vec<f64> = touchstone(&r)
+            .lines()
+            .filter(|l| !l.starts_with('!') && !l.starts_with('#'))
+            .map(|l| l.split_whitespace().next().unwrap().parse().unwrap())
+            .collect();
+        assert_eq!(freqs, [1.0, 10.0, 100.0]);
+        assert_eq!(
+            csv(&r)
+                .lines()
+                .filter(|l| l.starts_with("x_to_x,10.0,"))
+                .count(),
+            2
+        );
     }
 }

@@ -61,6 +61,8 @@ pub struct WorkbenchApp {
     pub hardware: HardwareWindow,
     /// The telemetry strip.
     pub telemetry: TelemetryStrip,
+    /// The top bar's report action.
+    pub report: super::report_action::ReportAction,
     pub(super) worker: Worker,
     /// Whether the session differed from its file at the start of this frame (the
     /// comparison serialises the session, so it is done once per frame).
@@ -107,6 +109,7 @@ impl WorkbenchApp {
             tracking: TrackingPanel::default(),
             hardware: HardwareWindow::default(),
             telemetry: TelemetryStrip::new(10.0),
+            report: Default::default(),
             worker,
             dirty_now: false,
             title: String::new(),

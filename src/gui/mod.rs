@@ -16,6 +16,7 @@ mod hysteresis_panel;
 mod identification_panel;
 pub mod panel;
 mod plot;
+mod report_action;
 pub mod state;
 pub mod telemetry_strip;
 mod top_bar;

@@ -85,6 +85,8 @@ pub enum JobOwner {
     UseStage,
     /// The geometry panel's off-thread recompute.
     Geometry,
+    /// The top bar's report.
+    Report,
 }
 
 /// The jobs in flight, by id.
@@ -180,6 +182,11 @@ impl WorkbenchApp {
                     },
                 ) => {
                     self.tracking.on_trial(trial, of, iteration);
+                }
+                (Some(JobOwner::Report), Progress::Report(p)) => {
+                    if let Some(job) = &mut self.report.job {
+                        job.1 = Some(p);
+                    }
                 }
                 (Some(JobOwner::Creep), Progress::Creep(c)) => {
                     if let Some(job) = &mut self.tracking.creep.job {
@@ -296,6 +303,7 @@ impl WorkbenchApp {
             JobOwner::Learn => self.tracking.learning = None,
             JobOwner::Airborne => self.tracking.airborne_job = None,
             JobOwner::Creep => self.tracking.creep.job = None,
+            JobOwner::Report => self.report.job = None,
             JobOwner::StepTest(_) => {
                 self.tuning.identifying = false;
                 self.tuning.step_progress = None;
@@ -539,6 +547,19 @@ impl WorkbenchApp {
                 self.session.model.creep = Some(out.models.clone());
                 self.tracking.creep.last = Some(*out);
             }
+            Output::Report(done) => {
+                let w = &done.written;
+                self.view.status = format!(
+                    "report written: {} ({} kB, {} plots)",
+                    w.index.display(),
+                    w.index_bytes / 1000,
+                    w.plots.len()
+                );
+                for s in &done.skipped {
+                    self.view.log(format!("report: skipped {s}"));
+                }
+                self.report.last = Some(*done);
+            }
             Output::Run { .. } => {}
         }
     }
@@ -564,5 +585,6 @@ fn owner_name(owner: &JobOwner) -> &'static str {
         JobOwner::BoardLoad => "board load",
         JobOwner::UseStage => "stage change",
         JobOwner::Geometry => "geometry analysis",
+        JobOwner::Report => "report",
     }
 }

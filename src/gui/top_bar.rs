@@ -83,6 +83,8 @@ pub fn ui(app: &mut WorkbenchApp, ui: &mut egui::Ui) {
             app.view.send(Command::Reset);
         }
         ui.separator();
+        super::report_action::ui(app, ui);
+        ui.separator();
         // One line, whatever the text: a long status is cut at the bar's end (the full
         // text in its tooltip and the log), so the panels below never move (issue 30).
         let mut status = app.view.status.clone();

@@ -24,6 +24,7 @@ pub mod fit;
 pub mod learn;
 pub mod record;
 pub mod spec;
+pub mod step;
 pub mod sweep;
 pub mod track;
 pub mod tune;

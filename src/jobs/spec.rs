@@ -61,12 +61,12 @@ pub fn gate_loop(
     match gate(plant, control) {
         Ok(_) if quiet => Ok(Vec::new()),
         Ok([ax, ay]) => Ok(vec![format!(
-            "predicted on the measured plant at {:.0} Hz: gain margin X {:.1} / Y {:.1} dB, phase margin X {:.1} / Y {:.1}°, bandwidth X {:.1} / Y {:.1} Hz",
+            "predicted on the measured plant at {:.0} Hz, the loop broken at the plant input: gain margin X {:.1} / Y {:.1} dB, phase margin X {:.1} / Y {:.1}°; bandwidth X {:.1} / Y {:.1} Hz",
             control.control_rate_hz,
-            ax.figures.gain_margin_db,
-            ay.figures.gain_margin_db,
-            ax.figures.phase_margin_deg,
-            ay.figures.phase_margin_deg,
+            ax.figures.plant_input.gain_margin_db,
+            ay.figures.plant_input.gain_margin_db,
+            ax.figures.plant_input.phase_margin_deg,
+            ay.figures.plant_input.phase_margin_deg,
             ax.figures.bandwidth_hz,
             ay.figures.bandwidth_hz
         )]),
@@ -104,11 +104,11 @@ pub fn plan_loop(
         let rate = control.control_rate_hz;
         let [ax, ay] = gate(spec.plant.as_ref(), &control)?;
         let note = format!(
-            "host loop over the link at {rate:.1} Hz (the session's gains were set for {session_rate:.0} Hz), on the measured plant: predicted gain margin X {:.1} / Y {:.1} dB, phase margin X {:.1} / Y {:.1}°, bandwidth X {:.1} / Y {:.1} Hz; voltage slew held to {:.0} V/s so each tick is one sample's step",
-            ax.figures.gain_margin_db,
-            ay.figures.gain_margin_db,
-            ax.figures.phase_margin_deg,
-            ay.figures.phase_margin_deg,
+            "host loop over the link at {rate:.1} Hz (the session's gains were set for {session_rate:.0} Hz), on the measured plant, broken at the plant input: predicted gain margin X {:.1} / Y {:.1} dB, phase margin X {:.1} / Y {:.1}°; bandwidth X {:.1} / Y {:.1} Hz; voltage slew held to {:.0} V/s so each tick is one sample's step",
+            ax.figures.plant_input.gain_margin_db,
+            ay.figures.plant_input.gain_margin_db,
+            ax.figures.plant_input.phase_margin_deg,
+            ay.figures.plant_input.phase_margin_deg,
             ax.figures.bandwidth_hz,
             ay.figures.bandwidth_hz,
             control.slew_v_per_s

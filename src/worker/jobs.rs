@@ -378,6 +378,48 @@ pub(super) fn creep_job(
     }
 }
 
+/// The report job ([`crate::report`]): every part on one fresh copy of the simulated
+/// stage, a progress event as each part starts, cancelled between parts; then the
+/// folder written.
+pub(super) fn report_job(
+    id: JobId,
+    setup: &super::ReportSetup,
+    cancel: &AtomicBool,
+    reporter: &Reporter,
+) -> Outcome {
+    use crate::jobs::JobError;
+    let mut stage = match crate::stage::sim::SimStage::new(setup.stage.clone()) {
+        Ok(s) => s,
+        Err(e) => return Outcome::failed_in("report", format!("the simulated stage: {e}")),
+    };
+    let made = crate::report::run(
+        &setup.spec,
+        &mut stage,
+        &mut |p: &crate::report::ReportProgress| {
+            reporter.emit(Event::Progress {
+                id,
+                progress: Progress::Report(*p),
+            });
+            until(cancel)
+        },
+    );
+    match made {
+        Ok(report) => match crate::report::write(&report, &setup.dir) {
+            Ok(written) => Outcome::Done(Output::Report(Box::new(super::ReportDone {
+                written,
+                skipped: report
+                    .skipped
+                    .iter()
+                    .map(|(p, why)| format!("{}: {why}", crate::choice::Choice::name(*p)))
+                    .collect(),
+            }))),
+            Err(e) => Outcome::failed_in("report", e.to_string()),
+        },
+        Err(JobError::Stopped) => Outcome::Stopped { played_s: 0.0 },
+        Err(e) => Outcome::error(e),
+    }
+}
+
 /// The learning job: trials on fresh copies of the simulated stage, one update between
 /// each, a progress event per trial; cancelled between trials.
 pub(super) fn learn_job(
@@ -500,6 +542,8 @@ pub(super) enum ComputeKind {
     Airborne,
     /// `Job::Creep`.
     Creep,
+    /// `Job::Report`.
+    Report,
 }
 
 /// A running compute job's cancel flag.

@@ -103,6 +103,9 @@ pub enum Job {
     /// Run the airborne image-shift preset on the simulated twin (a fresh copy, from
     /// rest; on a job thread; cancellable): the residual, its spectrum and the bound.
     Airborne(Box<AirborneSetup>),
+    /// Write a report of the session ([`crate::report`]) into a folder: its parts run on
+    /// a fresh copy of the simulated stage (on a job thread; cancellable between parts).
+    Report(Box<ReportSetup>),
     /// Fit a hysteresis class to a record ([`crate::jobs::fit`]; on a job thread; a new
     /// fit cancels the running one).
     Fit(Box<crate::jobs::fit::FitSpec>),
@@ -159,6 +162,7 @@ impl Job {
             Job::Creep(_) => "creep identification",
             Job::Learn(_) => "learning",
             Job::Airborne(_) => "airborne run",
+            Job::Report(_) => "report",
             Job::Fit(_) => "fit",
             Job::CompareClasses { .. } => "class comparison",
             Job::ImportSweep { .. } => "import",
@@ -231,6 +235,8 @@ pub enum Progress {
     Tune(f64),
     /// A creep hold moved on.
     Creep(crate::jobs::creep::CreepProgress),
+    /// A report started a part.
+    Report(crate::report::ReportProgress),
     /// A learning trial finished: its number (0 without correction) and figures.
     Learn {
         /// The trial.
@@ -260,6 +266,17 @@ pub struct CreepSetup {
     pub spec: crate::jobs::creep::CreepSpec,
 }
 
+/// What [`Job::Report`] makes, on what, and where it goes.
+#[derive(Debug, Clone)]
+pub struct ReportSetup {
+    /// The simulated stage the parts run on (a fresh copy).
+    pub stage: crate::stage::sim::SimStageConfig,
+    /// The parts and the session.
+    pub spec: crate::report::ReportSpec,
+    /// The folder written.
+    pub dir: PathBuf,
+}
+
 /// What [`Job::Airborne`] runs on.
 #[derive(Debug, Clone)]
 pub struct AirborneSetup {
@@ -267,6 +284,15 @@ pub struct AirborneSetup {
     pub stage: crate::stage::sim::SimStageConfig,
     /// The job.
     pub spec: crate::jobs::airborne::AirborneSpec,
+}
+
+/// A written report.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReportDone {
+    /// What was written.
+    pub written: crate::report::Written,
+    /// The parts skipped, and why.
+    pub skipped: Vec<String>,
 }
 
 /// What a job that completed produced.
@@ -307,6 +333,8 @@ pub enum Output {
     Learned(Box<crate::control::learning::LearnedTable>),
     /// An airborne run's report.
     Airborne(Box<crate::control::airborne::AirborneReport>),
+    /// A report written: where, its size, its plots, the parts skipped and why.
+    Report(Box<ReportDone>),
     /// A fit's result.
     Fitted(Box<crate::identify::classes::ClassFit>),
     /// Every hysteresis class on one record, in [`crate::hysteresis::class::HysteresisClass::ALL`]'s order.

@@ -37,7 +37,7 @@ use crate::hysteresis::BoucWenParams;
 use crate::stage::Stage;
 pub use messages::{
     AirborneSetup, Command, CreepSetup, Event, FitProgress, Job, JobId, LearnSetup, LoopSetup,
-    Outcome, Output, Pacing, Progress, StageChoice, TelemetryBatch,
+    Outcome, Output, Pacing, Progress, ReportDone, ReportSetup, StageChoice, TelemetryBatch,
 };
 pub use recorder::Recorder;
 use state::State;

@@ -143,12 +143,37 @@ pub(super) fn closed_loop(
     session_path: Option<&Path>,
     json: bool,
     stage: &str,
+    plot: Option<&Path>,
 ) -> Result<()> {
     use piezo_workbench::jobs::closed_loop::{ClosedLoopSpec, run};
     let session = load_session(session_path)?;
     let spec = ClosedLoopSpec::new(&session, controller, Axis::X)?;
     let mut stage = open_stage(stage, &session)?;
     let out = run(&spec, stage.as_mut())?;
+    if let Some(path) = plot {
+        let plant = session.plant.as_ref().ok_or_else(|| {
+            anyhow::anyhow!(
+                "--plot draws the prediction on the measured plant, and the session has none"
+            )
+        })?;
+        let mut control = spec.setup.control.clone();
+        control.control_rate_hz = out.control_rate_hz;
+        let predicted = piezo_workbench::control::tuning::analyse(
+            plant.axis(Axis::X),
+            &control.design(Axis::X),
+            out.control_rate_hz,
+            400,
+        );
+        let figures =
+            piezo_workbench::report::closed_loop_figures(&[(Axis::X, &out, &predicted)], None);
+        super::super::draw(
+            path,
+            "closed_loop",
+            "the closed loop measured over its prediction",
+            figures,
+            2,
+        )?;
+    }
     let r = &out.measured;
     let predicted = out.predicted.as_ref().map(FiguresJson::of);
     let step = r.step.as_ref();

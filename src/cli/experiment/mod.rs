@@ -41,6 +41,10 @@ pub struct ExperimentArgs {
     /// Touchstone 2-port (magnitude/angle of the four drive-to-sensor paths).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// `sweep` and `closed-loop`: also draw the measurement to this .svg or .png (the
+    /// plant's four paths over the fitted model; |T| and |S| measured over predicted).
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
     /// `creep` only: the step, µm, and how long it is held, s.
     #[arg(long, default_value_t = 40.0)]
     pub step_um: f64,
@@ -59,6 +63,15 @@ pub struct ExperimentArgs {
 impl ExperimentArgs {
     /// Runs the test.
     pub fn run(&self) -> Result<()> {
+        if self.plot.is_some() && !matches!(self.which, Which::Sweep | Which::ClosedLoop) {
+            anyhow::bail!(
+                "--plot draws `experiment sweep` and `experiment closed-loop`, not `experiment {}`",
+                self.which.name()
+            );
+        }
+        if let Some(path) = &self.plot {
+            piezo_workbench::report::check_format(path)?;
+        }
         if let Which::Creep = self.which {
             return creep(
                 self.session.session.as_deref(),
@@ -71,6 +84,11 @@ impl ExperimentArgs {
         }
         if let Which::ClosedLoop = self.which {
             if self.stage.stage.starts_with("pyrpl://") {
+                if self.plot.is_some() {
+                    anyhow::bail!(
+                        "--plot draws the host's closed-loop measurement; the board's loop is not drawn"
+                    );
+                }
                 return closed_loop_on_board(
                     self.controller,
                     self.session.session.as_deref(),
@@ -84,6 +102,7 @@ impl ExperimentArgs {
                 self.session.session.as_deref(),
                 self.json.json,
                 &self.stage.stage,
+                self.plot.as_deref(),
             );
         }
         experiment(
@@ -93,6 +112,7 @@ impl ExperimentArgs {
             &self.stage.stage,
             self.save_session.as_deref(),
             self.out.as_deref(),
+            self.plot.as_deref(),
         )
     }
 }
@@ -225,6 +245,7 @@ pub fn experiment(
     stage: &str,
     save_session: Option<&Path>,
     out: Option<&Path>,
+    plot: Option<&Path>,
 ) -> Result<()> {
     if save_session.is_some() && !matches!(which, Which::Sweep | Which::Creep) {
         anyhow::bail!(
@@ -238,7 +259,7 @@ pub fn experiment(
     }
     let session = load_session(session_path)?;
     let mut stage = open_stage(stage, &session)?;
-    let result = run_experiment(which, stage.as_mut(), json, out);
+    let result = run_experiment(which, stage.as_mut(), json, out, plot);
     let safe = stage.go_safe();
     let plant = result?;
     safe.context("returning the stage to 0 V")?;
@@ -270,6 +291,7 @@ fn run_experiment(
     stage: &mut dyn Stage,
     json: bool,
     out: Option<&Path>,
+    plot: Option<&Path>,
 ) -> Result<Option<piezo_workbench::plant::PlantModel>> {
     match which {
         Which::Travel => {
@@ -294,6 +316,15 @@ fn run_experiment(
                 &mut piezo_workbench::jobs::unobserved,
             )
             .context("frequency sweep")?;
+            if let Some(path) = plot {
+                super::draw(
+                    path,
+                    "plant",
+                    "the measured plant over the fitted model",
+                    vec![piezo_workbench::report::sweep_figure(&r)],
+                    2,
+                )?;
+            }
             if let Some(path) = out {
                 piezo_workbench::experiments::response_file::write(path, &r).with_context(
                     || format!("writing the measured response to {}", path.display()),

@@ -93,6 +93,10 @@ pub struct FitArgs {
     /// Write t, u, measured, model and residual to this CSV.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Also draw the record against the fitted model and the residual to this .svg or
+    /// .png.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
 }
 
 /// `synth`: a synthetic sweep from the discrete Bouc–Wen model.
@@ -296,6 +300,9 @@ fn parse_bounds(spec: &str, free: &FreeParams, defaults: &Bounds) -> Result<Boun
 
 /// Fits a Bouc–Wen model to one axis of a recorded sweep.
 pub fn run_fit(args: &FitArgs) -> Result<()> {
+    if let Some(path) = &args.plot {
+        piezo_workbench::report::check_format(path)?;
+    }
     let options = ImportOptions {
         columns: args
             .columns
@@ -390,6 +397,22 @@ pub fn run_fit(args: &FitArgs) -> Result<()> {
     if let Some(out) = &args.out {
         let model = fitted.model_over(&record.voltage_v);
         write_model_vs_measured(out, sweep.t_s.as_deref(), record, &model)?;
+    }
+    if let Some(path) = &args.plot {
+        let model = fitted.model_over(&record.voltage_v);
+        let figures = piezo_workbench::report::fit_figures(
+            &record.voltage_v,
+            &record.displacement_um,
+            &model,
+            sweep.t_s.as_deref(),
+        );
+        super::draw(
+            path,
+            "fit",
+            "the record against the fitted model, and the residual",
+            figures,
+            2,
+        )?;
     }
     let result = match &fitted {
         ClassFit::BoucWen(r) => Some(r.as_ref().clone()),

@@ -111,11 +111,16 @@ pub(super) fn airborne(session: &Session, args: &TrackArgs, json: bool, stage: &
     let mut spec = AirborneSpec::new(session, args.mode, config)?;
     spec.predictor = args.air.predictor;
     let mut st = open_stage(stage, session)?;
+    let mut recorder = piezo_workbench::control::airborne::AirborneRecorder::default();
+    let drawing = args.plot.is_some();
     let mut run_with = |sink: &mut dyn FnMut(&AirborneTick) -> bool| -> Result<AirborneRun> {
         Ok(piezo_workbench::jobs::airborne::run(
             &spec,
             &mut st,
             &mut |t: &AirborneTick| {
+                if drawing {
+                    recorder.push(t, piezo_workbench::control::airborne::RAMP_IN_S);
+                }
                 if sink(t) {
                     ControlFlow::Continue(())
                 } else {
@@ -128,6 +133,17 @@ pub(super) fn airborne(session: &Session, args: &TrackArgs, json: bool, stage: &
         None => run_with(&mut |_| true)?,
         Some(path) => airborne_to_file(path, args, &mut run_with)?,
     };
+    if let Some(path) = &args.plot {
+        let dt = 1.0 / spec.setup.control.control_rate_hz;
+        let figures = piezo_workbench::report::airborne_figures(&recorder.report(&run, dt));
+        super::super::draw(
+            path,
+            "airborne",
+            "the residual against the bound, and their spectra",
+            figures,
+            2,
+        )?;
+    }
     let f = &run.figures;
     eprintln!(
         "airborne (synthetic) seed {}, {} s, {} predictor: residual {:.3} µm rms{}{}",

@@ -71,6 +71,11 @@ pub struct TrackArgs {
     /// Write every control tick to this CSV.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Also draw the run to this .svg or .png: the path (desired against actual, equal
+    /// scales) and the error against time; for the airborne preset, the residual against
+    /// the bound and their spectra.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
     /// Learn a feedforward correction over N iterations (ILC) before the reported run.
     #[arg(long, value_name = "N")]
     pub learn: Option<usize>,
@@ -246,6 +251,9 @@ pub fn track(
     out: Option<&Path>,
     stage: &str,
 ) -> Result<()> {
+    if let Some(path) = &args.plot {
+        piezo_workbench::report::check_format(path)?;
+    }
     let mut session = load_session(session)?;
     if let Some(seed) = args.seed {
         session.stage.seed = seed;
@@ -254,6 +262,9 @@ pub fn track(
         return airborne(&session, args, json, stage);
     }
     if stage.starts_with("pyrpl://") {
+        if args.plot.is_some() {
+            anyhow::bail!("--plot draws a run on the host; the board's loop is not drawn");
+        }
         return track_on_board(&session, args, json, stage);
     }
     let planned = trajectory(args, &session_models(&session)?)?;
@@ -261,10 +272,21 @@ pub fn track(
     // goes).
     let keep = args.kind == Kind::Step && planned.path_duration_s() <= 10.0;
     let mut drift = Drift::of(&planned);
+    // The plot keeps at most about 20 000 ticks, evenly (a long run draws no better).
+    let stride = ((planned.duration_s() * session.control.control_rate_hz / 20_000.0).ceil()
+        as usize)
+        .max(1);
+    let mut drawn: Vec<Sample> = Vec::new();
+    let mut ticks = 0usize;
+    let drawing = args.plot.is_some();
     let mut observe = |s: &Sample| {
         if let Some(d) = &mut drift {
             d.push(s);
         }
+        if drawing && ticks.is_multiple_of(stride) && s.t_s >= planned.ramp_in_s {
+            drawn.push(*s);
+        }
+        ticks += 1;
     };
     let mut corrections = Vec::new();
     let mut iterations = Vec::new();
@@ -309,6 +331,16 @@ pub fn track(
         )?,
     };
     let drift_pct = drift.as_ref().and_then(Drift::pct);
+    if let Some(path) = &args.plot {
+        let figures = piezo_workbench::report::track_figures(&[(args.mode, drawn)]);
+        super::draw(
+            path,
+            "track",
+            "desired against actual, and the error",
+            figures,
+            2,
+        )?;
+    }
     report(args, json, &r, Some(&planned), drift_pct, None, iterations)
 }
 

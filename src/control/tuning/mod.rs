@@ -188,6 +188,16 @@ impl PlantGrid {
         (sum, n)
     }
 
+    /// The physical loop `L = K_y·G` at each grid frequency, broken at the plant input
+    /// (the curve the `plant_input` margins are read from): what the report's and
+    /// `tune --plot`'s Bode plot draws.
+    pub fn input_loop(&self, design: &AxisDesign) -> Vec<(f64, Complex<f64>)> {
+        let k = design.response_plan(self.dt_s);
+        (0..self.freq_hz.len())
+            .map(|i| (self.freq_hz[i], k.at(self.zinv[i]).1 * self.g[i]))
+            .collect()
+    }
+
     /// The full analysis of `design` on this plant.
     pub fn analyse(&self, design: &AxisDesign) -> LoopAnalysis {
         let n = self.freq_hz.len();

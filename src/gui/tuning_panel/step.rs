@@ -6,12 +6,12 @@
 
 use eframe::egui;
 
+use crate::control::autotune::StepPrediction;
+
 use super::TuningPanel;
-use crate::control::autotune::{StepPrediction, StepSpec, predicted_step_trace};
 use crate::control::{Mode, Shape, Trajectory};
 use crate::gui::panel::PanelCx;
 use crate::gui::state::RunOwner;
-use crate::stage::Axis;
 
 /// Which step the test runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -31,15 +31,7 @@ impl StepKind {
     }
 }
 
-/// The tuner's prediction of a shaped step on one axis: its trace (s from the path's
-/// start, µm) and figures.
-#[derive(Debug, Clone)]
-pub struct PredictedStep {
-    /// (t, position) points.
-    pub trace: Vec<[f64; 2]>,
-    /// Overshoot and settling.
-    pub figures: StepPrediction,
-}
+pub use crate::jobs::step::PredictedStep;
 
 /// When the step starts after the path's start, s; how long it is held after, s.
 const AT_S: f64 = 0.1;
@@ -62,15 +54,13 @@ pub fn start_step_test(p: &mut TuningPanel, cx: &mut PanelCx<'_>) {
             cx.session.control.mode,
         ),
         StepKind::Shaped => (
-            Trajectory::new(
-                Shape::ShapedStep {
-                    from_um,
-                    to_um,
-                    at_s: AT_S,
-                    rise_s: StepSpec::default().shape_s,
-                },
-                HOLD_S,
-            ),
+            crate::jobs::step::ShapedStep {
+                from_um,
+                to_um,
+                at_s: AT_S,
+                hold_s: HOLD_S,
+            }
+            .trajectory(),
             Mode::Feedback,
         ),
     };
@@ -84,28 +74,13 @@ pub fn start_step_test(p: &mut TuningPanel, cx: &mut PanelCx<'_>) {
 
 /// The tuner's prediction on the session's measured plant for both axes, if measured.
 fn predicted(cx: &PanelCx<'_>, from_um: f64, to_um: f64) -> Option<[PredictedStep; 2]> {
-    let plant = cx.session.plant.as_ref()?;
-    let control = &cx.session.control;
-    let dt = 1.0 / control.control_rate_hz;
-    let spec = StepSpec {
-        height_um: to_um - from_um,
-        ..StepSpec::default()
+    let step = crate::jobs::step::ShapedStep {
+        from_um,
+        to_um,
+        at_s: AT_S,
+        hold_s: HOLD_S,
     };
-    let axis = |a: Axis| -> Option<PredictedStep> {
-        let design = control.design(a);
-        // Over the test's whole hold (a slow loop settles after the tuner's window).
-        let window_s = spec.shape_s + HOLD_S;
-        let (t, y) = predicted_step_trace(plant.axis(a), &design, dt, &spec, window_s)?;
-        let figures = StepPrediction::judge(&t, &y, &spec)?;
-        let trace = t
-            .iter()
-            .zip(&y)
-            .map(|(t, y)| [AT_S + t, from_um + y])
-            .take_while(|p| p[0] <= AT_S + spec.shape_s + HOLD_S)
-            .collect();
-        Some(PredictedStep { trace, figures })
-    };
-    Some([axis(Axis::X)?, axis(Axis::Y)?])
+    step.predicted(cx.session.plant.as_ref()?, &cx.session.control)
 }
 
 /// The step test's controls and figures.

@@ -345,6 +345,11 @@ impl State {
                 "airborne",
                 move |r, cancel| super::airborne_job::airborne_job(id, &setup, cancel, r),
             ),
+            Job::Report(setup) => {
+                self.spawn_cancellable(id, jobs::ComputeKind::Report, "report", move |r, cancel| {
+                    jobs::report_job(id, &setup, cancel, r)
+                })
+            }
             Job::ImportSweep { path, columns } => {
                 jobs::spawn(&self.reporter, id, "import", move |_| {
                     jobs::import_job(path, columns)
