@@ -8,14 +8,19 @@
 //! - The IIR is PyRPL's `IirFilter` (`iir_theory.py`, PyRPL 0.9.9.1 as PyPI serves it):
 //!   `H(s) = k · Π(s − 2π z) / Π(s − 2π p)` with zeros and poles in Hz on the s-plane and
 //!   `k = gain · Π|2π p| / Π|2π z|`; it maps zeros and poles to the z-plane by the
-//!   matched transform `e^{2π s T}` at `T = loops / 125 MHz` and keeps `k` as the
-//!   leading coefficient in z. So `gain` is PyRPL's normalisation and equals the DC gain
-//!   only when zeros and poles balance. The export takes the loader's own discrete
-//!   filter (its designed sections, in board units) and maps its zeros and poles back,
-//!   `s = ln z / (2π T)`, with `gain` chosen so that PyRPL's `k` is the loader's leading
-//!   coefficient: PyRPL then builds the loader's filter. PPF's bilinear zeros at
-//!   z = −1 come out at ±j 62.5 kHz (at loops 1000), the module's Nyquist frequency.
-//!   `dc_gain` states the filter's DC gain for a reader.
+//!   matched transform `e^{2π s T}` at `T = loops / 125 MHz`, expands
+//!   `k · Π(x − z_d) / Π(x − p_d)` into `c + Σ r_i / (x − p_i)` (`residues`: c = k when
+//!   there are as many zeros as poles, else 0) and builds the sections
+//!   `c + Σ r_i / (1 − p_i z⁻¹)` (`rp2coefficients`). So what the board runs is
+//!   `c + z · (H_zpk(z) − c)`: the strictly proper part one sample earlier than the
+//!   zeros and poles say, and `gain` is PyRPL's normalisation, not the DC gain. The
+//!   export starts from the loader's own discrete filter `d + S(z)` (its designed
+//!   sections, in board units: a constant path d and one section S) and hands PyRPL
+//!   `H_zpk = d + z⁻¹ S(z)`: its zeros and poles mapped back, `s = ln z / (2π T)`, with
+//!   `gain` chosen so that `k` is d (the leading coefficient; S's own when d is 0). PyRPL
+//!   then builds the loader's filter. `dc_gain` states the filter's DC gain for a reader.
+//!   (Checked against PyRPL 0.9.9.1's `IirFilter` itself, run on an export: the same
+//!   sections within the coefficients' rounding.)
 //! - A PID's `p` is dimensionless and its `i` is the integrator's unity-gain frequency in
 //!   Hz: `p + i / (j f)`, so `i = k_i / 2π`.
 //! - Gains are in the board's units: DAC counts per ADC count (volts at the board's
@@ -43,8 +48,9 @@ pub struct PyrplIir {
     pub zeros: Vec<[f64; 2]>,
     /// Poles, Hz, s-plane, as (re, im) pairs: `complex(re, im)` in Python.
     pub poles: Vec<[f64; 2]>,
-    /// PyRPL's `gain` argument: `k = gain · Π|2πp| / Π|2πz|` is the filter's leading
-    /// coefficient in z.
+    /// PyRPL's `gain` argument: `k = gain · Π|2πp| / Π|2πz|` is the leading coefficient
+    /// in z of the zeros and poles given (the module's doc says how PyRPL builds its
+    /// sections from them).
     pub gain: f64,
     /// The filter's DC gain, counts per count (for the reader; PyRPL does not take it).
     pub dc_gain: f64,
@@ -152,7 +158,7 @@ pub fn export(
     Ok(PyrplExport {
         format: "piezo-workbench pyrpl loop, v1",
         conventions: vec![
-            "iir: PyRPL's IirFilter, H(s) = k·Π(s − 2πz)/Π(s − 2πp), zeros and poles in Hz on the s-plane, k = gain·Π|2πp|/Π|2πz|, mapped to z = exp(2πsT) at T = loops/125 MHz with k the leading coefficient in z; the zeros and poles are the loader's discrete ones mapped back, gain chosen so PyRPL builds the loader's filter; dc_gain is its DC gain",
+            "iir: PyRPL's IirFilter, H(s) = k·Π(s − 2πz)/Π(s − 2πp), zeros and poles in Hz on the s-plane, k = gain·Π|2πp|/Π|2πz|, mapped to z = exp(2πsT) at T = loops/125 MHz with k the leading coefficient in z, expanded by PyRPL into c + Σ r/(1 − p z⁻¹) (one sample ahead of its zeros and poles); the zeros and poles given are those of the loader's filter with that sample taken back, gain chosen so PyRPL builds the loader's filter; dc_gain is its DC gain",
             "pid: p dimensionless, i the integrator's unity-gain frequency in Hz (p + i/(j f))",
             "gains in board units: DAC counts per ADC count, from V/µm by the wiring (sensor µm/V over amplifier V/V)",
             "the loop u = kp(b·r − y) + ki∫(r − y) + Γ·F(y), negative feedback through the stage, broken at the plant input",
@@ -194,19 +200,27 @@ fn pyrpl_iir(
         ));
     };
     let d: f64 = constant.iter().map(|s| s.b0).sum();
-    // d + (b0 + b1 q)/(1 + a1 q + a2 q²), q = z⁻¹, over one denominator, in powers of z:
+    // What PyRPL is handed: d + z⁻¹ (b0 + b1 z⁻¹)/(1 + a1 z⁻¹ + a2 z⁻²) (the module's
+    // doc says why the shift), over one denominator in powers of z:
     // (n0 z² + n1 z + n2) / (z² + a1 z + a2).
-    let (n0, n1, n2) = (d + sec.b0, d * sec.a1 + sec.b1, d * sec.a2);
-    let roots = |a: f64, b: f64, c: f64| -> [Complex<f64>; 2] {
-        let disc = Complex::new(b * b - 4.0 * a * c, 0.0).sqrt();
-        [(-b + disc) / (2.0 * a), (-b - disc) / (2.0 * a)]
+    let (n0, n1, n2) = (d, d * sec.a1 + sec.b0, d * sec.a2 + sec.b1);
+    // Its zeros, and its leading coefficient (PyRPL's k).
+    let (zd, lead): (Vec<Complex<f64>>, f64) = if n0 != 0.0 {
+        let disc = Complex::new(n1 * n1 - 4.0 * n0 * n2, 0.0).sqrt();
+        (
+            vec![(-n1 + disc) / (2.0 * n0), (-n1 - disc) / (2.0 * n0)],
+            n0,
+        )
+    } else if n1 != 0.0 {
+        (vec![Complex::new(-n2 / n1, 0.0)], n1)
+    } else {
+        (Vec::new(), n2)
     };
     let tau = std::f64::consts::TAU;
     let back = |z: Complex<f64>| z.ln() / (tau * dt_s);
     let poles: Vec<Complex<f64>> = sec.poles().iter().map(|&p| back(p)).collect();
-    let zd = roots(n0, n1, n2);
     let nyquist_hz = 0.5 / dt_s;
-    let zeros: Vec<Complex<f64>> = if zd.iter().all(|z| (z + 1.0).norm() < 1e-6) {
+    let zeros: Vec<Complex<f64>> = if zd.len() == 2 && zd.iter().all(|z| (z + 1.0).norm() < 1e-6) {
         // The bilinear double zero at z = −1: a conjugate pair at the Nyquist frequency,
         // which PyRPL's map sends to −1 both. Its real part is a hair below 0, since
         // PyRPL's `iir.zeros` rewrites a real part of exactly 0 to −1 Hz (which would move
@@ -223,7 +237,7 @@ fn pyrpl_iir(
         ));
     };
     let norm = |v: &[Complex<f64>]| v.iter().map(|c| (c * tau).norm()).product::<f64>();
-    let gain = n0 * norm(&zeros) / norm(&poles);
+    let gain = lead * norm(&zeros) / norm(&poles);
     let dc_gain = (n0 + n1 + n2) / (1.0 + sec.a1 + sec.a2);
     let pairs = |v: &[Complex<f64>]| v.iter().map(|c| [c.re, c.im]).collect();
     Ok(PyrplIir {
@@ -274,9 +288,11 @@ mod tests {
         .unwrap();
         let iir = e.x.iir.as_ref().unwrap();
         assert_eq!(iir.loops, loops);
-        // Through PyRPL's own map (IirFilter: z = exp(2π s T), k = gain·Π|2πp|/Π|2πz| as
-        // the leading coefficient in z), the exported zeros and poles are the loader's
-        // filter: its designed poles, the bilinear double zero at −1, and its response.
+        // Through PyRPL's own steps (IirFilter.coefficients): z = exp(2π s T), k =
+        // gain·Π|2πp|/Π|2πz|, the expansion k·Π(x − z_d)/Π(x − p_d) = c + Σ r_i/(x − p_i)
+        // (`residues`: c = k with as many zeros as poles), and the sections
+        // c + Σ r_i/(1 − p_i z⁻¹) (`rp2coefficients`). The result is the loader's filter,
+        // with its designed poles.
         let q = plan.iir.as_ref().unwrap();
         let dt = q.dt_s;
         let tau = std::f64::consts::TAU;
@@ -284,9 +300,6 @@ mod tests {
         let zd: Vec<Complex<f64>> = iir.zeros.iter().map(to_z).collect();
         let pd: Vec<Complex<f64>> = iir.poles.iter().map(to_z).collect();
         assert_eq!((zd.len(), pd.len()), (2, 2));
-        for z in &zd {
-            assert!((z + 1.0).norm() < 1e-9, "a zero at {z}, not −1");
-        }
         for p in &pd {
             let nearest = |v: &[f64; 2]| (p - Complex::new(v[0], v[1])).norm();
             let (designed, rounded, moved) = q
@@ -310,12 +323,26 @@ mod tests {
                 .product::<f64>()
         };
         let k = iir.gain * norm(&iir.poles) / norm(&iir.zeros);
-        for f in [0.0, 10.0, 420.0, 5_000.0, 40_000.0] {
-            let z = Complex::from_polar(1.0, tau * f * dt);
-            let pyrpl = k * (z - zd[0]) * (z - zd[1]) / ((z - pd[0]) * (z - pd[1]));
+        let residue = |i: usize| {
+            let mut r = Complex::new(k, 0.0);
+            for (j, p) in pd.iter().enumerate() {
+                r *= pd[i] - zd[j];
+                if j != i {
+                    r /= pd[i] - p;
+                }
+            }
+            r
+        };
+        let c = if zd.len() == pd.len() { k } else { 0.0 };
+        for f in [0.0, 10.0, 420.0, 5_000.0, 40_000.0, 60_000.0] {
+            let zinv = Complex::from_polar(1.0, -tau * f * dt);
+            let pyrpl: Complex<f64> = (0..pd.len())
+                .map(|i| residue(i) / (1.0 - pd[i] * zinv))
+                .sum::<Complex<f64>>()
+                + c;
             let loader: Complex<f64> = q.designed.iter().map(|s| s.response(f, dt)).sum();
             assert!(
-                (pyrpl / loader - 1.0).norm() < 1e-9,
+                (pyrpl - loader).norm() < 1e-9 * loader.norm().max(1e-3 * iir.dc_gain.abs()),
                 "at {f} Hz: PyRPL's {pyrpl} against the loader's {loader}"
             );
         }

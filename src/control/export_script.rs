@@ -57,6 +57,9 @@ pub fn script(control: &ControlConfig, plant: &PlantModel, language: ScriptLangu
         }
         ScriptLanguage::Matlab => {
             let _ = writeln!(out, "T = {:?};", dt);
+            // Octave keeps tf, c2d and freqresp in its control package, which must be
+            // loaded; MATLAB has no pkg and skips the line.
+            out.push_str("if exist('OCTAVE_VERSION', 'builtin'), pkg load control; end\n");
             out.push_str("s = tf('s');\nzi = tf([1], [1 0], T);  % z^-1\n\n");
         }
     }
