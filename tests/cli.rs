@@ -699,7 +699,30 @@ fn tune_writes_the_structure_and_its_sections_and_the_loop_runs() {
         assert!(v["predicted"][key].is_f64(), "predicted.{key}: {v}");
     }
     assert!(v["predicted"]["bandwidth_hz"].as_f64().unwrap() > 100.0);
-    assert!(v["robust"]["ms_db"].as_f64().unwrap() <= 4.1 + 1e-9);
+    // The constraints hold at the plant input: margins on the measured plant, Ms over
+    // the family and its gain span.
+    let input = &v["predicted"]["plant_input"];
+    assert!(
+        input["gain_margin_db"].as_f64().unwrap() >= 6.0 - 1e-9,
+        "{v}"
+    );
+    assert!(
+        input["phase_margin_deg"].as_f64().unwrap() >= 45.0 - 1e-9,
+        "{v}"
+    );
+    assert!(input["ms_db"].as_f64().unwrap() <= 6.0 + 1e-9, "{v}");
+    assert!(
+        v["robust"]["span_ms_db"].as_f64().unwrap() <= 8.0 + 1e-9,
+        "{v}"
+    );
+    assert_eq!(v["robust"]["span_stable"], true, "{v}");
+    for axis in v["axes"].as_array().unwrap() {
+        let free = axis["bandwidth_without_gain_span_hz"].as_f64().unwrap();
+        assert!(
+            free >= axis["predicted"]["bandwidth_hz"].as_f64().unwrap(),
+            "{v}"
+        );
+    }
     assert!(v["gains"]["x"]["damping"]["kind"] == "ppf", "{v}");
     // The session holds the structure; the export holds a section per axis.
     let text = std::fs::read_to_string(&session).unwrap();

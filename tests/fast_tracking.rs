@@ -22,7 +22,10 @@ fn json(args: &[&str]) -> serde_json::Value {
 
 /// The stage every goal is checked on here: the shipped one with every mode at ×0.9 and
 /// every damping ratio halved, re-measured (`experiment sweep --save-session`) and
-/// re-tuned (`tune --controller irc`), with no gain set by hand. Built once per test
+/// re-tuned (`tune --controller ppf`: with the tuner's constraints at the plant input
+/// and its ×0.7–1.4 gain span, IRC's feedthrough must clear 1.4 G(0) and its damping is
+/// too light there for the internal model, which diverged on this stage over thirty
+/// cycles), with no gain set by hand. Built once per test
 /// binary. The whole family — the shipped stage, modes ×0.9 and ×1.1, damping halved —
 /// is `piezo-workbench bench --robustness` (minutes, so not in every `cargo test`).
 fn stages() -> &'static [(String, String)] {
@@ -58,12 +61,12 @@ fn stages() -> &'static [(String, String)] {
             } else {
                 std::fs::write(&measured, s.to_string()).unwrap();
             }
-            let tuned = dir.join(format!("{name}-irc.json"));
+            let tuned = dir.join(format!("{name}-ppf.json"));
             let t = tuned.to_str().unwrap().to_owned();
             json(&[
                 "tune",
                 "--controller",
-                "irc",
+                "ppf",
                 "--session",
                 &m,
                 "--save-session",

@@ -324,22 +324,33 @@ proptest! {
         };
         let c = settings.constraints;
         let f = Family::default();
+        // On the measured plant, the physical loop's margins.
+        let nominal = PlantGrid::new(&plant, 10_000.0, 800, 240).analyse(&t.design).figures;
+        let input = nominal.plant_input;
+        let pm = if input.phase_margin_deg.is_nan() { 180.0 } else { input.phase_margin_deg };
+        prop_assert!(input.gain_margin_db >= c.gain_margin_db - 0.3, "{} GM {}", structure.name(), input.gain_margin_db);
+        prop_assert!(pm >= c.phase_margin_deg - 1.5, "{} PM {}", structure.name(), pm);
+        prop_assert!(input.ms_db <= c.ms_db + 0.15, "{} Ms {}", structure.name(), input.ms_db);
+        // On every member, at the span's ends and its middle: stable, Ms bounded.
         let spreads = [1.0 - f.freq_spread, 1.0, 1.0 + f.freq_spread];
         for zs in [f.damping_scale.0, 1.0, f.damping_scale.1] {
             for s0 in spreads {
                 for s1 in spreads {
-                    let mut p = plant.clone();
-                    p.modes[0].freq_hz *= s0;
-                    p.modes[1].freq_hz *= s1;
-                    for m in &mut p.modes {
-                        m.damping_ratio *= zs;
+                    for g in [f.dc_gain_span.0, 1.0, f.dc_gain_span.1] {
+                        let mut p = plant.clone();
+                        p.dc_gain_um_per_v *= g;
+                        p.feedthrough_um_per_v *= g;
+                        p.modes[0].freq_hz *= s0;
+                        p.modes[1].freq_hz *= s1;
+                        for m in &mut p.modes {
+                            m.damping_ratio *= zs;
+                            m.residue_um_per_v *= g;
+                        }
+                        let a = PlantGrid::new(&p, 10_000.0, 800, 240).analyse(&t.design).figures;
+                        let at = format!("{} on ×{s0}/×{s1}, ζ×{zs}, gain ×{g}", structure.name());
+                        prop_assert!(a.stable, "unstable: {at}");
+                        prop_assert!(a.plant_input.ms_db <= c.family_ms_db + 0.15, "Ms {} {at}", a.plant_input.ms_db);
                     }
-                    let a = PlantGrid::new(&p, 10_000.0, 800, 240).analyse(&t.design);
-                    let pm = if a.figures.phase_margin_deg.is_nan() { 180.0 } else { a.figures.phase_margin_deg };
-                    prop_assert!(a.figures.stable, "{} unstable on ×{s0}/×{s1}, ζ×{zs}", structure.name());
-                    prop_assert!(a.figures.gain_margin_db >= c.gain_margin_db - 0.3, "{} GM {}", structure.name(), a.figures.gain_margin_db);
-                    prop_assert!(pm >= c.phase_margin_deg - 1.5, "{} PM {}", structure.name(), pm);
-                    prop_assert!(a.figures.ms_db <= c.ms_db + 0.15, "{} Ms {}", structure.name(), a.figures.ms_db);
                 }
             }
         }

@@ -17,6 +17,9 @@ pub struct FiguresJson {
     /// The margins of the physical loop, broken at the plant input (predicted, or
     /// measured by injection there; absent if nothing was injected).
     pub plant_input: Option<LoopMargins>,
+    /// The peak of |G·S|/|G(0)|, dB, predicted (absent for a measurement).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub input_disturbance_peak_db: Option<f64>,
 }
 
 impl FiguresJson {
@@ -29,6 +32,7 @@ impl FiguresJson {
             ms_db: f.ms_db,
             peak_t_db: f.peak_t_db,
             plant_input: Some(f.plant_input),
+            input_disturbance_peak_db: Some(f.input_disturbance_peak_db),
         }
     }
 
@@ -41,6 +45,7 @@ impl FiguresJson {
             ms_db: r.ms_db,
             peak_t_db: r.peak_t_db,
             plant_input: r.input_loop,
+            input_disturbance_peak_db: None,
         }
     }
 
@@ -53,6 +58,9 @@ impl FiguresJson {
             ms_db: x.ms_db.max(y.ms_db),
             peak_t_db: x.peak_t_db.max(y.peak_t_db),
             plant_input: Some(x.plant_input.worse(&y.plant_input)),
+            input_disturbance_peak_db: Some(
+                x.input_disturbance_peak_db.max(y.input_disturbance_peak_db),
+            ),
         }
     }
 }

@@ -1,7 +1,7 @@
 //! `bench --robustness`: every tracking goal on every stage of the family the goals must
 //! hold on — the shipped stage, and the same with every mode at ×0.9 or ×1.1 and every
 //! damping ratio halved — each re-measured (`experiment sweep`) and re-tuned (`tune
-//! --controller irc`) with nothing set by hand, then run through the same commands a
+//! --controller ppf`) with nothing set by hand, then run through the same commands a
 //! user types. The test suite keeps one representative stage of each goal
 //! (`tests/fast_tracking.rs`); this sweep is the whole family, too slow for every
 //! `cargo test` (minutes).
@@ -91,12 +91,12 @@ fn stages(dir: &Path) -> Result<Vec<(String, String)>> {
         } else {
             std::fs::write(&measured, s.to_string())?;
         }
-        let tuned = dir.join(format!("{name}-irc.json"));
+        let tuned = dir.join(format!("{name}-ppf.json"));
         let t = tuned.to_string_lossy().into_owned();
         json(&[
             "tune",
             "--controller",
-            "irc",
+            "ppf",
             "--session",
             &m,
             "--save-session",

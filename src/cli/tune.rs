@@ -52,6 +52,7 @@ struct AxisJson<'a> {
     active_constraint: &'a str,
     step: Option<piezo_workbench::control::autotune::StepPrediction>,
     objective_value: f64,
+    bandwidth_without_gain_span_hz: f64,
     evaluations: usize,
 }
 
@@ -96,6 +97,7 @@ impl TuneArgs {
         let worse = tuned.worse_axis();
         let robust = tuned.robust();
         let pred = FiguresJson::worse_of(&x.predicted, &y.predicted);
+        let pred_input = x.predicted.plant_input.worse(&y.predicted.plant_input);
         tuned.apply(&mut session.control);
         if let Some(path) = &self.plot {
             let plant = session
@@ -193,6 +195,7 @@ impl TuneArgs {
                 active_constraint: &a.active_constraint,
                 step: a.step,
                 objective_value: a.objective_value,
+                bandwidth_without_gain_span_hz: a.bandwidth_without_gain_span_hz,
                 evaluations: a.evaluations,
             }),
         };
@@ -216,53 +219,68 @@ impl TuneArgs {
                     "",
                 ),
                 row(
-                    "worst gain margin, reference to output",
-                    robust.gain_margin_db,
+                    "without the gain span X",
+                    x.bandwidth_without_gain_span_hz,
+                    1,
+                    "Hz",
+                    "",
+                ),
+                row(
+                    "without the gain span Y",
+                    y.bandwidth_without_gain_span_hz,
+                    1,
+                    "Hz",
+                    "",
+                ),
+                row(
+                    "plant input: gain margin",
+                    pred_input.gain_margin_db,
                     2,
                     "dB",
                     "≥ 6",
                 ),
                 row(
-                    "worst phase margin, reference to output",
-                    robust.phase_margin_deg,
+                    "plant input: phase margin",
+                    pred_input.phase_margin_deg,
                     1,
                     "°",
                     "≥ 45",
                 ),
+                row("plant input: Ms", pred_input.ms_db, 2, "dB", "≤ 6"),
                 row(
-                    "worst Ms, reference to output",
-                    robust.ms_db,
+                    "plant input: disk margin",
+                    pred_input.disk_margin,
+                    3,
+                    "",
+                    "",
+                ),
+                row(
+                    "family and gain span: worst Ms",
+                    robust.span_ms_db,
                     2,
                     "dB",
-                    "≤ 4.1",
+                    "≤ 8",
+                ),
+                row(
+                    "family and gain span: stable",
+                    if robust.span_stable { 1.0 } else { 0.0 },
+                    0,
+                    "",
+                    "1",
                 ),
                 row("worst peak |T|", robust.peak_t_db, 2, "dB", "≤ 1"),
                 row(
-                    "plant input: worst gain margin",
+                    "family: worst gain margin at the plant input",
                     robust.plant_input.gain_margin_db,
                     2,
                     "dB",
                     "",
                 ),
                 row(
-                    "plant input: worst phase margin",
+                    "family: worst phase margin at the plant input",
                     robust.plant_input.phase_margin_deg,
                     1,
                     "°",
-                    "",
-                ),
-                row(
-                    "plant input: worst Ms",
-                    robust.plant_input.ms_db,
-                    2,
-                    "dB",
-                    "",
-                ),
-                row(
-                    "plant input: worst disk margin",
-                    robust.plant_input.disk_margin,
-                    3,
-                    "",
                     "",
                 ),
                 row(

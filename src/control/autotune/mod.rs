@@ -1,14 +1,25 @@
 //! The auto-tuner: for a chosen feedback structure, the parameters that maximise the
 //! closed-loop bandwidth (or minimise the error over a reference band) subject to
-//! margins that hold robustly — on the session's measured plant and on every plant of a
-//! family around it, each mode moved by ±10 % and every damping ratio scaled by 0.5–2
-//! (a payload changes both: Fleming & Leang, *Design, Modeling and Control of
-//! Nanopositioning Systems*, ch. 2 and 9).
+//! margins of the loop the amplifier and the stage close — on the session's measured
+//! plant, and robustly on a family of plants around it: each mode moved by ±10 %, every
+//! damping ratio scaled by 0.5–2 (a payload changes both: Fleming & Leang, *Design,
+//! Modeling and Control of Nanopositioning Systems*, ch. 2 and 9), and the plant's gain
+//! anywhere in ×0.7–1.4 (the small-signal slope of a stack moves by about ±40 % with
+//! stroke and position, between a minor loop and the large-signal branch).
 //!
-//! The constraints: gain margin ≥ 6 dB, phase margin ≥ 45°, Ms = max |1/(1 + L)| ≤ 4.1 dB
-//! (1.6), and — as a guard on the step's overshoot, which the margins of a
-//! two-degree-of-freedom loop do not bound — peak |T| ≤ 1 dB. Every one is read on every
-//! plant of the family, and the closed loop must be stable (Nyquist) on each.
+//! The constraints, all on `L = K_y·G` broken at the plant input (Skogestad &
+//! Postlethwaite §2.4, what the tuner reports as `plant_input`):
+//! - on the measured plant: gain margin ≥ 6 dB, phase margin ≥ 45°, Ms = max |1/(1 + L)|
+//!   ≤ 6 dB, and the damping loop alone (tracking open) with the same gain and phase
+//!   margins;
+//! - on every plant of the family, at every gain of the span: stable (Nyquist) with
+//!   Ms ≤ 8 dB;
+//! - everywhere, the reference-to-output peak |T| ≤ 1 dB, a guard on the step's
+//!   overshoot that the margins of a two-degree-of-freedom loop do not bound;
+//! - for a damping structure, on the measured plant, the input-disturbance response
+//!   |G·S|/|G(0)| peaking at most 17 dB: a damping loop must damp, and the internal
+//!   model and the learning, which run on that path, need it under 20 dB (3 dB left for
+//!   their own, finer grids).
 //!
 //! The search: each structure's parameters are mapped to a unit box, in logarithmic
 //! coordinates scaled by what the measured plant says (its DC gain, its dominant mode),
@@ -61,17 +72,24 @@ impl Objective {
 
 crate::choice::named_choice!(Objective, "objective", &Objective::ALL);
 
-/// The constraints every plant of the family must meet.
+/// The constraints (the module's doc says where each is read).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Constraints {
-    /// Least gain margin, dB.
+    /// Least gain margin at the plant input on the measured plant, dB.
     pub gain_margin_db: f64,
-    /// Least phase margin, degrees.
+    /// Least phase margin at the plant input on the measured plant, degrees.
     pub phase_margin_deg: f64,
-    /// Largest max |S|, dB.
+    /// Largest max |1/(1 + L)| at the plant input on the measured plant, dB.
     pub ms_db: f64,
-    /// Largest peak |T|, dB.
+    /// Largest max |1/(1 + L)| at the plant input on every plant of the family and every
+    /// gain of the span, dB.
+    pub family_ms_db: f64,
+    /// Largest peak |T| (reference to output) on every plant of the family, dB.
     pub peak_t_db: f64,
+    /// For a damping structure (IRC, PPF), the largest peak of |G·S|/|G(0)| on the
+    /// measured plant, dB: the modes damped, not only kept stable (the internal model
+    /// and the learning run on that path and need it under 20 dB; 17 dB leaves them 3).
+    pub input_disturbance_peak_db: f64,
 }
 
 impl Default for Constraints {
@@ -79,8 +97,10 @@ impl Default for Constraints {
         Self {
             gain_margin_db: 6.0,
             phase_margin_deg: 45.0,
-            ms_db: 4.1,
+            ms_db: 6.0,
+            family_ms_db: 8.0,
             peak_t_db: 1.0,
+            input_disturbance_peak_db: 17.0,
         }
     }
 }
@@ -92,6 +112,10 @@ pub struct Family {
     pub freq_spread: f64,
     /// Every damping ratio is scaled by this range's ends (and kept).
     pub damping_scale: (f64, f64),
+    /// The plant's gain (all of it: DC gain, feedthrough and every mode) anywhere in
+    /// this range, on every member: what hysteresis does to the stack's small-signal
+    /// slope. (1, 1) for none.
+    pub dc_gain_span: (f64, f64),
 }
 
 impl Default for Family {
@@ -99,7 +123,16 @@ impl Default for Family {
         Self {
             freq_spread: 0.10,
             damping_scale: (0.5, 2.0),
+            dc_gain_span: (0.7, 1.4),
         }
+    }
+}
+
+impl Family {
+    /// The gain span as the walk reads it (`None` when it is only the nominal gain).
+    pub(crate) fn span(&self) -> Option<(f64, f64)> {
+        let (lo, hi) = self.dc_gain_span;
+        (lo != 1.0 || hi != 1.0).then_some((lo.min(hi), lo.max(hi)))
     }
 }
 
@@ -196,6 +229,10 @@ pub struct Robust {
     /// The worst margins of the physical loop (`L = K_y·G`, broken at the plant input)
     /// over the family, figure by figure.
     pub plant_input: crate::control::tuning::LoopMargins,
+    /// Whether every member stays stable at every plant gain of the family's span.
+    pub span_stable: bool,
+    /// The largest max |1/(1 + g·L)| over the members and the span's ends, dB.
+    pub span_ms_db: f64,
 }
 
 /// One axis's result.
@@ -214,6 +251,11 @@ pub struct AxisTune {
     /// The constraint nearest its limit, and on which plant (or the parameter at its
     /// bound when no constraint is within 5 %).
     pub active_constraint: String,
+    /// The bandwidth on the measured plant of the best design found without the
+    /// family's gain span, Hz: what the span costs (a search from this design and the
+    /// box's centre with the span left out). The design's own bandwidth where the span
+    /// binds nothing (its constraints have more than 5 % slack).
+    pub bandwidth_without_gain_span_hz: f64,
     /// Cost evaluations.
     pub evaluations: usize,
 }
@@ -247,6 +289,8 @@ impl Robust {
                 self.bandwidth_hz.1.max(o.bandwidth_hz.1),
             ),
             plant_input: self.plant_input.worse(&o.plant_input),
+            span_stable: self.span_stable && o.span_stable,
+            span_ms_db: self.span_ms_db.max(o.span_ms_db),
         }
     }
 }
@@ -303,9 +347,13 @@ pub fn tune_axis(
     let band = settings.iae_band_hz;
     // Margins first (cost ≥ 10 while any is missed), then the step (5 + its shortfall),
     // then the objective (below 5).
-    let cost_on = |grids: &[PlantGrid], step: Option<&StepSpec>, x: &[f64]| -> f64 {
+    let cost_on = |grids: &[PlantGrid],
+                   step: Option<&StepSpec>,
+                   span: Option<(f64, f64)>,
+                   x: &[f64]|
+     -> f64 {
         let d = space.design(x);
-        let v = judge(&d, grids, &c);
+        let v = judge(&d, grids, &c, span);
         if v.violation > 0.0 {
             return 10.0 + v.violation;
         }
@@ -354,64 +402,73 @@ pub fn tune_axis(
     };
     let fine = grids(&members, control_rate_hz, true);
     let mut evaluations = 0;
-    // With a step spec, a second pass without it if no design meets it.
-    let passes: Vec<Option<&StepSpec>> = match &settings.step {
-        Some(spec) => vec![Some(spec), None],
-        None => vec![None],
-    };
-    let total = (starts.len() + 2) * passes.len();
-    let mut done = 0;
-    let mut found = None;
-    for step in passes {
-        let mut best: Option<(Vec<f64>, f64)> = None;
-        for s in &starts {
+    // With a step spec, a second pass without it if no design meets it. `share` is the
+    // part of the progress bar the search fills.
+    let mut search = |span: Option<(f64, f64)>,
+                      starts: &[Vec<f64>],
+                      share: (f64, f64),
+                      evaluations: &mut usize|
+     -> Result<Vec<f64>, TuneError> {
+        let passes: Vec<Option<&StepSpec>> = match &settings.step {
+            Some(spec) => vec![Some(spec), None],
+            None => vec![None],
+        };
+        let total = (starts.len() + 2) * passes.len();
+        let mut done = 0;
+        let mut tell =
+            |done: usize| progress(share.0 + (share.1 - share.0) * done as f64 / total as f64);
+        let mut found = None;
+        for step in passes {
+            let mut best: Option<(Vec<f64>, f64)> = None;
+            for s in starts {
+                if cancelled() {
+                    return Err(TuneError::Cancelled);
+                }
+                let (x, f, n) = nm.minimise(s, |x| cost_on(&coarse, step, span, x));
+                *evaluations += n;
+                if best.as_ref().is_none_or(|b| f < b.1) {
+                    best = Some((x, f));
+                }
+                done += 1;
+                tell(done);
+            }
+            let Some((x, _)) = best else {
+                return Err(TuneError::Cancelled);
+            };
+            // Polish on the fine grids, which the constraints are finally checked on:
+            // the coarse grid can miss a crossing by a few per cent.
             if cancelled() {
                 return Err(TuneError::Cancelled);
             }
-            let (x, f, n) = nm.minimise(s, |x| cost_on(&coarse, step, x));
-            evaluations += n;
-            if best.as_ref().is_none_or(|b| f < b.1) {
-                best = Some((x, f));
+            let polish = NelderMead {
+                initial_step: 0.03,
+                ..nm
+            };
+            let (mut x, mut fx, n) = polish.minimise(&x, |x| cost_on(&fine, step, span, x));
+            *evaluations += n;
+            if fx >= 5.0 {
+                // Still outside: once more from there, with a larger simplex.
+                let (x2, f2, n) = nm.minimise(&x, |x| cost_on(&fine, step, span, x));
+                *evaluations += n;
+                if f2 < fx {
+                    (x, fx) = (x2, f2);
+                }
             }
-            done += 1;
-            progress(done as f64 / total as f64);
-        }
-        let Some((x, _)) = best else {
-            return Err(TuneError::Cancelled);
-        };
-        // Polish on the fine grids, which the constraints are finally checked on: the
-        // coarse grid can miss a crossing by a few per cent.
-        if cancelled() {
-            return Err(TuneError::Cancelled);
-        }
-        let polish = NelderMead {
-            initial_step: 0.03,
-            ..nm
-        };
-        let (mut x, mut fx, n) = polish.minimise(&x, |x| cost_on(&fine, step, x));
-        evaluations += n;
-        if fx >= 5.0 {
-            // Still outside: once more from there, with a larger simplex.
-            let (x2, f2, n) = nm.minimise(&x, |x| cost_on(&fine, step, x));
-            evaluations += n;
-            if f2 < fx {
-                (x, fx) = (x2, f2);
+            done += 2;
+            tell(done);
+            let met = fx < 5.0;
+            found = Some(x);
+            if met {
+                break;
             }
         }
-        done += 2;
-        progress(done as f64 / total as f64);
-        let met = fx < 5.0;
-        found = Some(x);
-        if met {
-            break;
-        }
-    }
-    let Some(x) = found else {
-        return Err(TuneError::Cancelled);
+        found.ok_or(TuneError::Cancelled)
     };
+    let span = settings.family.span();
+    let share = if span.is_some() { 0.9 } else { 1.0 };
+    let x = search(span, &starts, (0.0, share), &mut evaluations)?;
     let design = space.design(&x);
-    let verdict = judge(&design, &fine, &c);
-    progress(1.0);
+    let verdict = judge(&design, &fine, &c, span);
     if verdict.violation > 0.0 {
         let (s, name, i) = verdict.tightest;
         return Err(TuneError::Infeasible {
@@ -424,6 +481,20 @@ pub fn tune_axis(
             ),
         });
     }
+    // What the gain span costs: where it binds, the search without it, from the design
+    // (which meets every constraint that is left, so the answer is never below its
+    // bandwidth) and from the box's centre.
+    let bandwidth_without_gain_span_hz = if verdict.span_slack < 0.05 {
+        let from = [x.clone(), space.centre()];
+        let free = search(None, &from, (share, 1.0), &mut evaluations)?;
+        let free_hz = judge(&space.design(&free), &fine, &c, None)
+            .nominal
+            .bandwidth_hz;
+        free_hz.max(verdict.nominal.bandwidth_hz)
+    } else {
+        verdict.nominal.bandwidth_hz
+    };
+    progress(1.0);
     let step = settings
         .step
         .as_ref()
@@ -468,6 +539,7 @@ pub fn tune_axis(
         robust: verdict.robust,
         step,
         active_constraint,
+        bandwidth_without_gain_span_hz,
         evaluations,
     })
 }

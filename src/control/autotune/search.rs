@@ -225,9 +225,17 @@ pub(super) struct Verdict {
     pub(super) violation: f64,
     /// (slack, constraint, plant) of the tightest constraint.
     pub(super) tightest: (f64, &'static str, usize),
+    /// The least slack of the gain span's own constraints (its stability, and its Ms
+    /// where the nominal gain's Ms is not already the larger): whether the span binds.
+    pub(super) span_slack: f64,
 }
 
-pub(super) fn judge(design: &AxisDesign, grids: &[PlantGrid], c: &Constraints) -> Verdict {
+pub(super) fn judge(
+    design: &AxisDesign,
+    grids: &[PlantGrid],
+    c: &Constraints,
+    span: Option<(f64, f64)>,
+) -> Verdict {
     let mut violation = 0.0;
     let mut robust = Robust {
         plants: grids.len(),
@@ -245,48 +253,68 @@ pub(super) fn judge(design: &AxisDesign, grids: &[PlantGrid], c: &Constraints) -
             disk_gain_margin_db: f64::INFINITY,
             disk_phase_margin_deg: f64::INFINITY,
         },
+        span_stable: true,
+        span_ms_db: f64::NEG_INFINITY,
     };
     let mut tightest = (f64::INFINITY, "stability", 0);
+    let mut span_slack = f64::INFINITY;
     let mut nominal = None;
+    let or_180 = |p: f64| if p.is_nan() { 180.0 } else { p };
     for (i, g) in grids.iter().enumerate() {
-        let f = g.figures(design);
+        let f = g.figures_spanned(design, span);
         if i == 0 {
             nominal = Some(f);
         }
-        let pm = if f.phase_margin_deg.is_nan() {
-            180.0
-        } else {
-            f.phase_margin_deg
-        };
-        let dpm = if f.damping_phase_margin_deg.is_nan() {
-            180.0
-        } else {
-            f.damping_phase_margin_deg
-        };
-        let slacks = [
+        let input = &f.plant_input;
+        // Every member: Ms at the plant input, over the gain span, and the reference's
+        // peak |T|.
+        let mut slacks = vec![
             (
-                (f.gain_margin_db - c.gain_margin_db) / c.gain_margin_db,
-                "gain_margin",
+                (c.family_ms_db - f.span_ms_db) / c.family_ms_db,
+                "gain_span_ms",
             ),
-            (
-                (pm - c.phase_margin_deg) / c.phase_margin_deg,
-                "phase_margin",
-            ),
-            ((c.ms_db - f.ms_db) / c.ms_db, "ms"),
-            ((c.peak_t_db - f.peak_t_db) / c.ms_db, "peak_t"),
-            (
-                (f.damping_gain_margin_db - c.gain_margin_db) / c.gain_margin_db,
-                "damping_gain_margin",
-            ),
-            (
-                (dpm - c.phase_margin_deg) / c.phase_margin_deg,
-                "damping_phase_margin",
-            ),
+            ((c.peak_t_db - f.peak_t_db) / c.family_ms_db, "peak_t"),
         ];
+        if i == 0 {
+            // The measured plant: the physical loop's margins, and the damping loop's.
+            slacks.extend([
+                (
+                    (input.gain_margin_db - c.gain_margin_db) / c.gain_margin_db,
+                    "gain_margin",
+                ),
+                (
+                    (or_180(input.phase_margin_deg) - c.phase_margin_deg) / c.phase_margin_deg,
+                    "phase_margin",
+                ),
+                ((c.ms_db - input.ms_db) / c.ms_db, "ms"),
+                (
+                    (f.damping_gain_margin_db - c.gain_margin_db) / c.gain_margin_db,
+                    "damping_gain_margin",
+                ),
+                (
+                    (or_180(f.damping_phase_margin_deg) - c.phase_margin_deg) / c.phase_margin_deg,
+                    "damping_phase_margin",
+                ),
+            ]);
+            if design.damping.is_some() {
+                slacks.push((
+                    (c.input_disturbance_peak_db - f.input_disturbance_peak_db)
+                        / c.input_disturbance_peak_db,
+                    "input_disturbance_peak",
+                ));
+            }
+        }
         if !f.stable {
             violation += 1.0;
             robust.all_stable = false;
             tightest = (-1.0, "stability", i);
+        } else if !f.span_stable {
+            violation += 1.0;
+            tightest = (-1.0, "gain_span_stability", i);
+            span_slack = -1.0;
+        }
+        if span.is_some() && f.span_ms_db > f.plant_input.ms_db {
+            span_slack = span_slack.min((c.family_ms_db - f.span_ms_db) / c.family_ms_db);
         }
         for (s, name) in slacks {
             let s = if s.is_nan() { -1.0 } else { s };
@@ -298,18 +326,21 @@ pub(super) fn judge(design: &AxisDesign, grids: &[PlantGrid], c: &Constraints) -
             }
         }
         robust.gain_margin_db = robust.gain_margin_db.min(f.gain_margin_db);
-        robust.phase_margin_deg = robust.phase_margin_deg.min(pm);
+        robust.phase_margin_deg = robust.phase_margin_deg.min(or_180(f.phase_margin_deg));
         robust.ms_db = robust.ms_db.max(f.ms_db);
         robust.peak_t_db = robust.peak_t_db.max(f.peak_t_db);
         robust.bandwidth_hz.0 = robust.bandwidth_hz.0.min(f.bandwidth_hz);
         robust.bandwidth_hz.1 = robust.bandwidth_hz.1.max(f.bandwidth_hz);
         robust.plant_input = robust.plant_input.worse(&f.plant_input);
+        robust.span_stable &= f.span_stable;
+        robust.span_ms_db = robust.span_ms_db.max(f.span_ms_db);
     }
     Verdict {
         nominal: nominal.unwrap_or(LoopFigures::NONE),
         robust,
         violation,
         tightest,
+        span_slack,
     }
 }
 

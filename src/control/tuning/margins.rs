@@ -170,12 +170,38 @@ pub(super) struct Walk {
     /// The largest |T|² so far.
     peak_t2: f64,
     bad: bool,
+    /// The span of plant gain (lo, hi) the input loop is also read over, as g·L: the
+    /// small-signal slope of a piezo stack moves with stroke and position (issue 31:
+    /// about ±40 % between a minor loop and the large-signal branch), and a loop tuned on
+    /// one slope must survive the others. `None`: the nominal gain only.
+    span: Option<(f64, f64)>,
+    /// The least |1 + g·L|² at the span's two ends so far.
+    span_min_return_m2: f64,
+    /// Whether L crossed the negative real axis inside [−1/lo, −1/hi]: there the
+    /// Nyquist count of g·L changes for some g in the span.
+    span_crossed: bool,
 }
 
 /// |T|² at −3 dB.
 const MINUS_3_DB_SQUARED: f64 = 0.501_187_233_627_272_2;
 
 impl Walk {
+    /// A walk that also reads the input loop over the plant gains `lo..=hi` (see
+    /// [`Walk::span`]).
+    pub(super) fn spanned(span: Option<(f64, f64)>) -> Self {
+        Self {
+            span,
+            span_min_return_m2: f64::INFINITY,
+            ..Self::default()
+        }
+    }
+
+    /// Whether the point `re` of the negative real axis is −1/g for a g in the span.
+    fn in_span(&self, re: f64) -> bool {
+        self.span
+            .is_some_and(|(lo, hi)| re < 0.0 && re >= -1.0 / lo && re <= -1.0 / hi)
+    }
+
     /// Adds a point: the reference path G·K_r and the loop L = G·K_y. Returns (T, S).
     pub(super) fn push(
         &mut self,
@@ -195,10 +221,25 @@ impl Walk {
         self.tracking.push(f, lt);
         self.damping.push(f, ld);
         self.input.push_with_disk(f, l);
+        if let Some((lo, hi)) = self.span {
+            let ends = (l * lo + 1.0).norm_sqr().min((l * hi + 1.0).norm_sqr());
+            self.span_min_return_m2 = self.span_min_return_m2.min(ends);
+        }
         if !self.started {
             self.started = true;
             self.peak_t2 = t2;
+            // A loop that starts on the negative real axis (positive feedback at DC).
+            if (-l).arg().abs() < 0.02 && self.in_span(l.re) {
+                self.span_crossed = true;
+            }
         } else {
+            let (a, b) = (self.last_l, l);
+            if self.span.is_some() && (a.im >= 0.0) != (b.im >= 0.0) {
+                let re = a.re + a.im / (a.im - b.im) * (b.re - a.re);
+                if self.in_span(re) {
+                    self.span_crossed = true;
+                }
+            }
             let a = self.last_return;
             let cross = a.re * one_plus.im - a.im * one_plus.re;
             if a.im >= 0.0 && one_plus.im < 0.0 && cross > 0.0 {
@@ -236,6 +277,20 @@ impl Walk {
         let unwrapped = self.last_return.arg() + 2.0 * PI * self.wraps as f64;
         let winding = (unwrapped / PI).round();
         let stable = self.started && !self.bad && winding == 0.0 && self.last_l.re > -1.0;
+        // g·L has L's Nyquist count around −1/g; as g moves over the span, that count
+        // changes only where −1/g meets the curve, on the real axis: inside the sweep (a
+        // crossing) or at its Nyquist end.
+        let (span_stable, span_ms_db) = match self.span {
+            Some((_, hi)) => (
+                stable
+                    && !self.span_crossed
+                    && (self.last_l.re >= 0.0 || hi * self.last_l.re > -1.0),
+                self.input
+                    .ms_db()
+                    .max(-10.0 * self.span_min_return_m2.log10()),
+            ),
+            None => (stable, self.input.ms_db()),
+        };
         // An unstable loop has no margin: its gain margin is given negative, so that
         // "GM < 0" keeps meaning unstable.
         let gm = self.tracking.gain_margin_db();
@@ -268,6 +323,10 @@ impl Walk {
                 m
             },
             stable,
+            span_stable,
+            span_ms_db,
+            // The walk sees L and G·K_r, not G: the grid fills it in.
+            input_disturbance_peak_db: f64::NAN,
         }
     }
 }

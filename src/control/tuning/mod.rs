@@ -102,6 +102,8 @@ pub struct PlantGrid {
     pub freq_hz: Vec<f64>,
     zinv: Vec<Complex<f64>>,
     g: Vec<Complex<f64>>,
+    /// |G(0)|, µm/V: what [`LoopFigures::input_disturbance_peak_db`] is relative to.
+    dc_gain_um_per_v: f64,
 }
 
 /// The lowest frequency of a [`PlantGrid`], Hz: low enough that an integrating loop's
@@ -155,19 +157,36 @@ impl PlantGrid {
             freq_hz: grid,
             zinv,
             g,
+            dc_gain_um_per_v: plant.dc_gain_um_per_v.abs(),
         }
     }
 
     /// The figures of `design` on this plant, without the per-frequency curves (the
     /// tuner's fast path).
     pub fn figures(&self, design: &AxisDesign) -> LoopFigures {
-        let mut walk = Walk::default();
+        self.figures_spanned(design, None)
+    }
+
+    /// [`Self::figures`], with the input loop also read over a span of plant gain
+    /// (`span_stable`, `span_ms_db`).
+    pub fn figures_spanned(&self, design: &AxisDesign, span: Option<(f64, f64)>) -> LoopFigures {
+        let mut walk = Walk::spanned(span);
         let k = design.response_plan(self.dt_s);
+        let mut peak2 = 0.0f64;
         for i in 0..self.freq_hz.len() {
             let (kr, ky) = k.at(self.zinv[i]);
-            walk.push(self.freq_hz[i], kr * self.g[i], ky * self.g[i]);
+            let l = ky * self.g[i];
+            walk.push(self.freq_hz[i], kr * self.g[i], l);
+            peak2 = peak2.max(self.g[i].norm_sqr() / (l + 1.0).norm_sqr());
         }
-        walk.finish(self.freq_hz.last().copied().unwrap_or(f64::NAN))
+        let mut f = walk.finish(self.freq_hz.last().copied().unwrap_or(f64::NAN));
+        f.input_disturbance_peak_db = self.relative_db(peak2);
+        f
+    }
+
+    /// A squared magnitude of G·S, relative to |G(0)|, in dB.
+    fn relative_db(&self, peak2: f64) -> f64 {
+        10.0 * (peak2 / (self.dc_gain_um_per_v * self.dc_gain_um_per_v)).log10()
     }
 
     /// Σ |1 − T| over the grid's points inside `band_hz`, and how many there are (the
@@ -211,10 +230,12 @@ impl PlantGrid {
             figures: LoopFigures::NONE,
         };
         let mut prev = 0.0;
+        let mut peak2 = 0.0f64;
         let k = design.response_plan(self.dt_s);
         for i in 0..n {
             let (kr, ky) = k.at(self.zinv[i]);
             let (gr, l) = (kr * self.g[i], ky * self.g[i]);
+            peak2 = peak2.max(self.g[i].norm_sqr() / (l + 1.0).norm_sqr());
             let (t, s) = walk.push(self.freq_hz[i], gr, l);
             let lt = gr / (l - gr + 1.0);
             out.magnitude_db.push(20.0 * lt.norm().log10());
@@ -231,6 +252,7 @@ impl PlantGrid {
             out.s_db.push(20.0 * s.norm().log10());
         }
         out.figures = walk.finish(self.freq_hz.last().copied().unwrap_or(f64::NAN));
+        out.figures.input_disturbance_peak_db = self.relative_db(peak2);
         out
     }
 }
@@ -271,6 +293,18 @@ pub struct LoopFigures {
     /// Whether the closed loop is stable (Nyquist: the encirclements of −1 by L, counted
     /// from the unwrapped phase of 1 + L up to the Nyquist frequency).
     pub stable: bool,
+    /// Whether it stays stable for every plant gain g of the span it was read over
+    /// (the loop g·L; `stable` when read at the nominal gain only).
+    pub span_stable: bool,
+    /// The largest max |1/(1 + g·L)| at the nominal gain and the span's ends, dB
+    /// (`plant_input.ms_db` when read at the nominal gain only).
+    pub span_ms_db: f64,
+    /// The peak of |G·S| = |G/(1 + L)| relative to |G(0)|, dB: how far the closed loop
+    /// lets a disturbance at the plant input (the hysteresis, the amplifier's noise) ring
+    /// at a mode. It is the internal model's and the learning's correction path
+    /// (`learning::correction_path`): a damping loop brings it down to a few dB, a loop
+    /// that leaves a mode undamped (PID, notches) keeps the mode's whole peak.
+    pub input_disturbance_peak_db: f64,
 }
 
 impl LoopFigures {
@@ -287,6 +321,9 @@ impl LoopFigures {
         input_ms_db: f64::NAN,
         plant_input: LoopMargins::NONE,
         stable: false,
+        span_stable: false,
+        span_ms_db: f64::NAN,
+        input_disturbance_peak_db: f64::NAN,
     };
 }
 

@@ -37,11 +37,11 @@ pub fn on_tuned(p: &mut TuningPanel, cx: &mut PanelCx<'_>, t: Tuned) {
     t.apply(&mut control);
     let [x, y] = &t.axes;
     cx.view.status = format!(
-        "auto-tuned {}: predicted bandwidth {:.1} / {:.1} Hz, worst Ms {:.2} dB over {} plants ({:.1} s); active: {}",
+        "auto-tuned {}: predicted bandwidth {:.1} / {:.1} Hz, worst Ms at the plant input {:.2} dB over {} plants and the gain span ({:.1} s); active: {}",
         t.structure.name(),
         x.predicted.bandwidth_hz,
         y.predicted.bandwidth_hz,
-        t.robust().ms_db,
+        t.robust().span_ms_db,
         x.robust.plants,
         t.wall_s,
         t.worse_axis().active_constraint
@@ -96,9 +96,11 @@ pub(super) fn section(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::
             });
     });
     ui.label(
-        "Constraints on the measured plant and 26 plants around it (modes ±10 %, damping ×0.5–2): \
-         gain margin ≥ 6 dB, phase margin ≥ 45°, max |S| ≤ 4.1 dB, peak |T| ≤ 1 dB, \
-         and a 5 µm step settled (2 %) in 5 ms with ≤ 5 % overshoot where any design can.",
+        "Constraints on the loop broken at the plant input: on the measured plant gain margin \
+         ≥ 6 dB, phase margin ≥ 45°, Ms ≤ 6 dB; on 26 plants around it (modes ±10 %, damping \
+         ×0.5–2), each at plant gain ×0.7–1.4, stable with Ms ≤ 8 dB; peak |T| ≤ 1 dB; for \
+         IRC and PPF |G·S|/|G(0)| ≤ 17 dB (the modes damped); and a 5 µm step settled (2 %) \
+         in 5 ms with ≤ 5 % overshoot where any design can.",
     );
     ui.horizontal(|ui| {
         if let Some(share) = p.structure.tuning {
@@ -145,15 +147,20 @@ pub(super) fn section(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::
     if let Some(t) = &p.structure.tuned {
         let [x, y] = &t.axes;
         let robust = t.robust();
+        let input = x.predicted.plant_input.worse(&y.predicted.plant_input);
         ui.label(format!(
-            "Last auto-tune ({}, {}): bandwidth X {:.1} Hz, Y {:.1} Hz; worst over the family: GM {:.1} dB, PM {:.1}°, Ms {:.2} dB; active: {}",
+            "Last auto-tune ({}, {}): bandwidth X {:.1} Hz, Y {:.1} Hz ({:.1} / {:.1} Hz without the gain span); at the plant input on the measured plant: GM {:.1} dB, PM {:.1}°, Ms {:.2} dB; over the family and the gain span: Ms {:.2} dB, {}; active: {}",
             t.structure.name(),
             t.objective.name(),
             x.predicted.bandwidth_hz,
             y.predicted.bandwidth_hz,
-            robust.gain_margin_db,
-            robust.phase_margin_deg,
-            robust.ms_db,
+            x.bandwidth_without_gain_span_hz,
+            y.bandwidth_without_gain_span_hz,
+            input.gain_margin_db,
+            input.phase_margin_deg,
+            input.ms_db,
+            robust.span_ms_db,
+            if robust.span_stable { "all stable" } else { "NOT all stable" },
             t.worse_axis().active_constraint
         ));
         if let Some(step) = x.step {
