@@ -78,9 +78,10 @@ fn cmul(a: (f64, f64), b: (f64, f64)) -> (f64, f64) {
 pub struct LoopAnalysis {
     /// Frequencies, Hz.
     pub freq_hz: Vec<f64>,
-    /// |L_t|, dB: the tracking loop (see the loops below).
+    /// |L|, dB: the physical loop `L = K_y·G`, broken at the plant input (the curve its
+    /// `plant_input` margins are read from).
     pub magnitude_db: Vec<f64>,
-    /// ∠L_t, degrees (unwrapped).
+    /// ∠L, degrees (unwrapped).
     pub phase_deg: Vec<f64>,
     /// |T| = |y/r|, dB.
     pub t_db: Vec<f64>,
@@ -237,9 +238,8 @@ impl PlantGrid {
             let (gr, l) = (kr * self.g[i], ky * self.g[i]);
             peak2 = peak2.max(self.g[i].norm_sqr() / (l + 1.0).norm_sqr());
             let (t, s) = walk.push(self.freq_hz[i], gr, l);
-            let lt = gr / (l - gr + 1.0);
-            out.magnitude_db.push(20.0 * lt.norm().log10());
-            let mut p = lt.arg().to_degrees();
+            out.magnitude_db.push(20.0 * l.norm().log10());
+            let mut p = l.arg().to_degrees();
             while p - prev > 180.0 {
                 p -= 360.0;
             }

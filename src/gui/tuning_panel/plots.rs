@@ -144,7 +144,7 @@ pub(super) fn plots(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui
         .show(ui, |p| {
             p.line(Line::new("plant model", PlotPoints::new(model_db.clone())));
             p.line(Line::new(
-                "tracking loop |L| (model)",
+                "|L| = |K_y·G| at the plant input (model)",
                 PlotPoints::new(
                     log_f
                         .iter()
@@ -172,7 +172,7 @@ pub(super) fn plots(p: &mut TuningPanel, cx: &mut PanelCx<'_>, ui: &mut egui::Ui
                 PlotPoints::new(model_phase.clone()),
             ));
             p.line(Line::new(
-                "loop phase (model)",
+                "phase of L at the plant input (model)",
                 PlotPoints::new(
                     log_f
                         .iter()
