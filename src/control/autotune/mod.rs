@@ -353,7 +353,7 @@ pub fn tune_axis(
                    x: &[f64]|
      -> f64 {
         let d = space.design(x);
-        let v = judge(&d, grids, &c, span);
+        let v = judge(&d, grids, &c, span, true);
         if v.violation > 0.0 {
             return 10.0 + v.violation;
         }
@@ -468,7 +468,7 @@ pub fn tune_axis(
     let share = if span.is_some() { 0.9 } else { 1.0 };
     let x = search(span, &starts, (0.0, share), &mut evaluations)?;
     let design = space.design(&x);
-    let verdict = judge(&design, &fine, &c, span);
+    let verdict = judge(&design, &fine, &c, span, false);
     if verdict.violation > 0.0 {
         let (s, name, i) = verdict.tightest;
         return Err(TuneError::Infeasible {
@@ -487,7 +487,7 @@ pub fn tune_axis(
     let bandwidth_without_gain_span_hz = if verdict.span_slack < 0.05 {
         let from = [x.clone(), space.centre()];
         let free = search(None, &from, (share, 1.0), &mut evaluations)?;
-        let free_hz = judge(&space.design(&free), &fine, &c, None)
+        let free_hz = judge(&space.design(&free), &fine, &c, None, false)
             .nominal
             .bandwidth_hz;
         free_hz.max(verdict.nominal.bandwidth_hz)

@@ -230,11 +230,14 @@ pub(super) struct Verdict {
     pub(super) span_slack: f64,
 }
 
+/// `lean`: the search's fast path (the reference-to-output margins in `robust` and the
+/// disk margins come out NaN or infinite; no constraint reads them).
 pub(super) fn judge(
     design: &AxisDesign,
     grids: &[PlantGrid],
     c: &Constraints,
     span: Option<(f64, f64)>,
+    lean: bool,
 ) -> Verdict {
     let mut violation = 0.0;
     let mut robust = Robust {
@@ -261,7 +264,7 @@ pub(super) fn judge(
     let mut nominal = None;
     let or_180 = |p: f64| if p.is_nan() { 180.0 } else { p };
     for (i, g) in grids.iter().enumerate() {
-        let f = g.figures_spanned(design, span);
+        let f = g.figures_spanned(design, span, lean);
         if i == 0 {
             nominal = Some(f);
         }

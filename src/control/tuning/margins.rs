@@ -180,6 +180,10 @@ pub(super) struct Walk {
     /// Whether L crossed the negative real axis inside [−1/lo, −1/hi]: there the
     /// Nyquist count of g·L changes for some g in the span.
     span_crossed: bool,
+    /// Only what the tuner's constraints read: no tracking-loop margins (its figures
+    /// come out NaN) and no disk margin. The tuner's search pushes millions of points;
+    /// its final check reads everything.
+    lean: bool,
 }
 
 /// |T|² at −3 dB.
@@ -188,10 +192,11 @@ const MINUS_3_DB_SQUARED: f64 = 0.501_187_233_627_272_2;
 impl Walk {
     /// A walk that also reads the input loop over the plant gains `lo..=hi` (see
     /// [`Walk::span`]).
-    pub(super) fn spanned(span: Option<(f64, f64)>) -> Self {
+    pub(super) fn spanned(span: Option<(f64, f64)>, lean: bool) -> Self {
         Self {
             span,
             span_min_return_m2: f64::INFINITY,
+            lean,
             ..Self::default()
         }
     }
@@ -213,14 +218,17 @@ impl Walk {
         let t = gr / one_plus;
         let ld = l - gr;
         let s = (ld + 1.0) / one_plus;
-        let lt = gr / (ld + 1.0);
         let t2 = t.norm_sqr();
         if !l.re.is_finite() || !l.im.is_finite() || !gr.re.is_finite() || !gr.im.is_finite() {
             self.bad = true;
         }
-        self.tracking.push(f, lt);
         self.damping.push(f, ld);
-        self.input.push_with_disk(f, l);
+        if self.lean {
+            self.input.push(f, l);
+        } else {
+            self.tracking.push(f, gr / (ld + 1.0));
+            self.input.push_with_disk(f, l);
+        }
         if let Some((lo, hi)) = self.span {
             let ends = (l * lo + 1.0).norm_sqr().min((l * hi + 1.0).norm_sqr());
             self.span_min_return_m2 = self.span_min_return_m2.min(ends);
@@ -293,7 +301,11 @@ impl Walk {
         };
         // An unstable loop has no margin: its gain margin is given negative, so that
         // "GM < 0" keeps meaning unstable.
-        let gm = self.tracking.gain_margin_db();
+        let gm = if self.lean {
+            f64::NAN
+        } else {
+            self.tracking.gain_margin_db()
+        };
         LoopFigures {
             gain_margin_db: if stable { gm } else { -gm.abs() },
             phase_margin_deg: self.tracking.phase_margin_deg(),
@@ -310,7 +322,11 @@ impl Walk {
             } else {
                 0.0
             },
-            ms_db: self.tracking.ms_db(),
+            ms_db: if self.lean {
+                f64::NAN
+            } else {
+                self.tracking.ms_db()
+            },
             damping_gain_margin_db: self.damping.gain_margin_db(),
             damping_phase_margin_deg: self.damping.phase_margin_deg(),
             input_ms_db: self.input.ms_db(),

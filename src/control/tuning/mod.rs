@@ -165,13 +165,19 @@ impl PlantGrid {
     /// The figures of `design` on this plant, without the per-frequency curves (the
     /// tuner's fast path).
     pub fn figures(&self, design: &AxisDesign) -> LoopFigures {
-        self.figures_spanned(design, None)
+        self.figures_spanned(design, None, false)
     }
 
     /// [`Self::figures`], with the input loop also read over a span of plant gain
-    /// (`span_stable`, `span_ms_db`).
-    pub fn figures_spanned(&self, design: &AxisDesign, span: Option<(f64, f64)>) -> LoopFigures {
-        let mut walk = Walk::spanned(span);
+    /// (`span_stable`, `span_ms_db`). `lean`: only what the tuner's constraints read
+    /// (the reference-to-output margins and Ms, and the disk margin, come out NaN).
+    pub fn figures_spanned(
+        &self,
+        design: &AxisDesign,
+        span: Option<(f64, f64)>,
+        lean: bool,
+    ) -> LoopFigures {
+        let mut walk = Walk::spanned(span, lean);
         let k = design.response_plan(self.dt_s);
         let mut peak2 = 0.0f64;
         for i in 0..self.freq_hz.len() {
