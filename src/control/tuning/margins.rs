@@ -32,7 +32,11 @@ struct Margins {
 }
 
 impl Margins {
-    fn push(&mut self, f: f64, l: Complex<f64>) {
+    /// Adds a point. Returns where L crossed the negative real axis since the last point
+    /// (its real part there), or where it starts on it: the points that decide the gain
+    /// margin, and the Nyquist count of g·L as the gain g moves (the walk's gain span).
+    fn push(&mut self, f: f64, l: Complex<f64>) -> Option<f64> {
+        let mut crossing = None;
         let return_m2 = (l + 1.0).norm_sqr();
         let m2 = l.norm_sqr();
         if !self.started {
@@ -66,6 +70,7 @@ impl Margins {
                 if re < 0.0 {
                     let gm = (20.0 * (-re).log10()).abs();
                     self.gm_db = Some(self.gm_db.map_or(gm, |v: f64| v.min(gm)));
+                    crossing = Some(re);
                 }
             }
             self.min_return_m2 = self.min_return_m2.min(return_m2);
@@ -75,10 +80,12 @@ impl Margins {
         if !self.started_before(f) && (-l).arg().abs() < 0.02 {
             let gm = (20.0 * (-l.re).log10()).abs();
             self.gm_db = Some(self.gm_db.map_or(gm, |v: f64| v.min(gm)));
+            crossing = Some(l.re);
         }
         self.last_f = f;
         self.last_l = l;
         self.last_m2 = m2;
+        crossing
     }
 
     /// Max |S| = max 1/|1 + L|, dB.
@@ -91,10 +98,11 @@ impl Margins {
     }
 
     /// [`Margins::push`], keeping |S − T| for the disk margin too.
-    fn push_with_disk(&mut self, f: f64, l: Complex<f64>) {
-        self.push(f, l);
+    fn push_with_disk(&mut self, f: f64, l: Complex<f64>) -> Option<f64> {
+        let crossing = self.push(f, l);
         let balanced2 = (Complex::new(1.0, 0.0) - l).norm_sqr() / (l + 1.0).norm_sqr();
         self.max_balanced2 = self.max_balanced2.max(balanced2);
+        crossing
     }
 
     /// The balanced disk margin α = 2 / max |S − T| (Blight, Dailey & Gangsaas 1994;
@@ -223,11 +231,14 @@ impl Walk {
             self.bad = true;
         }
         self.damping.push(f, ld);
-        if self.lean {
-            self.input.push(f, l);
+        let crossing = if self.lean {
+            self.input.push(f, l)
         } else {
             self.tracking.push(f, gr / (ld + 1.0));
-            self.input.push_with_disk(f, l);
+            self.input.push_with_disk(f, l)
+        };
+        if crossing.is_some_and(|re| self.in_span(re)) {
+            self.span_crossed = true;
         }
         if let Some((lo, hi)) = self.span {
             let ends = (l * lo + 1.0).norm_sqr().min((l * hi + 1.0).norm_sqr());
@@ -236,18 +247,7 @@ impl Walk {
         if !self.started {
             self.started = true;
             self.peak_t2 = t2;
-            // A loop that starts on the negative real axis (positive feedback at DC).
-            if (-l).arg().abs() < 0.02 && self.in_span(l.re) {
-                self.span_crossed = true;
-            }
         } else {
-            let (a, b) = (self.last_l, l);
-            if self.span.is_some() && (a.im >= 0.0) != (b.im >= 0.0) {
-                let re = a.re + a.im / (a.im - b.im) * (b.re - a.re);
-                if self.in_span(re) {
-                    self.span_crossed = true;
-                }
-            }
             let a = self.last_return;
             let cross = a.re * one_plus.im - a.im * one_plus.re;
             if a.im >= 0.0 && one_plus.im < 0.0 && cross > 0.0 {
